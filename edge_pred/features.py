@@ -1,0 +1,214 @@
+"""The model input contract: agent-centric histories, candidate lanes and neighbours, padded and masked.
+
+Every agent is expressed in its own frame: origin at its last observed position, x along its last
+heading. Training, evaluation, serve and replay all build model inputs through `build_features`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge_pred.contract import LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, NEIGHBOUR_RADIUS_M, OBS_STEPS
+from edge_pred.maps import LaneCandidate, LaneMap, resample_polyline
+
+MODEL_INPUTS = ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "nbr_idx", "nbr_rel", "nbr_mask")
+
+
+@dataclass
+class FrameHistory:
+    """The observed past of the A agents present at one instant, map frame, last column = now.
+
+    positions: (A, OBS_STEPS, 2) float64, NaN where unobserved
+    velocities: (A, OBS_STEPS, 2) float64
+    headings: (A, OBS_STEPS) float64
+    valid: (A, OBS_STEPS) bool; valid[:, -1] must be True
+    """
+
+    agent_ids: list[str]
+    positions: np.ndarray
+    velocities: np.ndarray
+    headings: np.ndarray
+    valid: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.positions.shape[1:] != (OBS_STEPS, 2) or not self.valid[:, -1].all():
+            raise ValueError("FrameHistory needs (A, OBS_STEPS, 2) positions observed at the last step")
+
+    @property
+    def num_agents(self) -> int:
+        return len(self.agent_ids)
+
+
+@dataclass
+class FeatureBatch:
+    """Model inputs for A agents (several frames may be concatenated), plus what maps outputs back.
+
+    hist_pos, hist_vel: (A, OBS_STEPS, 2) float32, own agent frame, right-padded (valid steps first)
+    hist_len: (A,) int64, number of valid history steps (>= 1)
+    lanes: (A, L, LANE_POINTS, 2) float32, candidate lane centerlines in the agent frame
+    lane_mask: (A, L) bool
+    nbr_idx: (A, M) int64 indices into the A agents (self where padded)
+    nbr_rel: (A, M, 4) float32, neighbour's (x, y, cos, sin) of its pose in the target's frame
+    nbr_mask: (A, M) bool
+    origin: (A, 2) float64 map-frame position of each agent frame; yaw: (A,) float64 its heading
+    lane_ids: per agent, the lane-id tuple of each candidate
+    """
+
+    hist_pos: np.ndarray
+    hist_vel: np.ndarray
+    hist_len: np.ndarray
+    lanes: np.ndarray
+    lane_mask: np.ndarray
+    nbr_idx: np.ndarray
+    nbr_rel: np.ndarray
+    nbr_mask: np.ndarray
+    origin: np.ndarray
+    yaw: np.ndarray
+    lane_ids: list[list[tuple[str, ...]]]
+
+    @property
+    def num_agents(self) -> int:
+        return int(self.hist_len.shape[0])
+
+    def model_inputs(self) -> dict[str, np.ndarray]:
+        """The arrays the network takes, by input name."""
+        return {name: getattr(self, name) for name in MODEL_INPUTS}
+
+
+def to_agent_frame(xy: np.ndarray, origin: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Map-frame points (A, ..., 2) into each agent's frame given origin (A, 2) and yaw (A,)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    shape = (-1,) + (1,) * (xy.ndim - 2)
+    d = xy - origin.reshape(shape + (2,))
+    c, s = c.reshape(shape), s.reshape(shape)
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def from_agent_frame(xy: np.ndarray, origin: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Inverse of to_agent_frame: agent-frame points (A, ..., 2) back to the map frame."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    shape = (-1,) + (1,) * (xy.ndim - 2)
+    c, s = c.reshape(shape), s.reshape(shape)
+    x = c * xy[..., 0] - s * xy[..., 1]
+    y = s * xy[..., 0] + c * xy[..., 1]
+    return np.stack([x, y], axis=-1) + origin.reshape(shape + (2,))
+
+
+def rotate_vectors(v: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Map-frame vectors (A, ..., 2) into each agent's frame orientation (no translation)."""
+    return to_agent_frame(v, np.zeros((v.shape[0], 2)), yaw)
+
+
+def _right_pad(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Move the valid steps of (A, T, C) to the front in time order; zeros after."""
+    order = np.argsort(~valid, axis=1, kind="stable")
+    packed = np.take_along_axis(np.where(valid[..., None], values, 0.0), order[..., None], axis=1)
+    return packed
+
+
+def agent_yaw(history: FrameHistory) -> np.ndarray:
+    """Heading at the last step; where it is missing, the direction of the last velocity."""
+    yaw = history.headings[:, -1].copy()
+    missing = ~np.isfinite(yaw)
+    vel = np.nan_to_num(history.velocities[:, -1])
+    yaw[missing] = np.arctan2(vel[missing, 1], vel[missing, 0])
+    return yaw
+
+
+def lookup_lanes(
+    history: FrameHistory, lane_map: LaneMap, wanted: np.ndarray, max_lanes: int = MAX_LANES
+) -> list[list[LaneCandidate]]:
+    """Candidate lanes at each wanted agent's last pose (empty lists for the others)."""
+    yaw = agent_yaw(history)
+    speed = np.linalg.norm(np.nan_to_num(history.velocities[:, -1]), axis=1)
+    return [
+        lane_map.candidate_lanes(history.positions[i, -1], float(yaw[i]), float(speed[i]), max_lanes)
+        if wanted[i]
+        else []
+        for i in range(history.num_agents)
+    ]
+
+
+def _neighbours(positions: np.ndarray, yaw: np.ndarray, origin: np.ndarray, max_nbrs: int):
+    count = positions.shape[0]
+    dist = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+    np.fill_diagonal(dist, np.inf)
+    m = max(1, min(max_nbrs, count - 1))
+    order = np.argsort(dist, axis=1, kind="stable")[:, :m]
+    nbr_dist = np.take_along_axis(dist, order, axis=1)
+    mask = nbr_dist <= NEIGHBOUR_RADIUS_M
+    rel_xy = to_agent_frame(positions[order], origin, yaw)
+    rel_yaw = yaw[order] - yaw[:, None]
+    rel = np.concatenate([rel_xy, np.cos(rel_yaw)[..., None], np.sin(rel_yaw)[..., None]], axis=-1)
+    idx = np.where(mask, order, np.arange(count)[:, None])
+    return idx.astype(np.int64), np.where(mask[..., None], rel, 0.0).astype(np.float32), mask
+
+
+def build_features(
+    history: FrameHistory,
+    candidates: list[list[LaneCandidate]],
+    max_lanes: int = MAX_LANES,
+    max_neighbours: int = MAX_NEIGHBOURS,
+) -> FeatureBatch:
+    """Model inputs for one frame from its history and each agent's candidate lanes."""
+    count = history.num_agents
+    origin = history.positions[:, -1].astype(float)
+    yaw = agent_yaw(history)
+    valid = history.valid & np.isfinite(history.positions).all(-1)
+    local_pos = to_agent_frame(np.nan_to_num(history.positions), origin, yaw)
+    local_vel = rotate_vectors(np.nan_to_num(history.velocities), yaw)
+    width = max(1, max((len(c) for c in candidates), default=0))
+    width = min(width, max_lanes)
+    lanes = np.zeros((count, width, LANE_POINTS, 2), dtype=np.float32)
+    lane_mask = np.zeros((count, width), dtype=bool)
+    for i, agent_candidates in enumerate(candidates):
+        for j, cand in enumerate(agent_candidates[:width]):
+            lanes[i, j] = to_agent_frame(resample_polyline(cand.polyline, LANE_POINTS)[None], origin[i : i + 1], yaw[i : i + 1])[0]
+            lane_mask[i, j] = True
+    nbr_idx, nbr_rel, nbr_mask = _neighbours(origin, yaw, origin, max_neighbours)
+    return FeatureBatch(
+        hist_pos=_right_pad(local_pos, valid).astype(np.float32),
+        hist_vel=_right_pad(local_vel, valid).astype(np.float32),
+        hist_len=valid.sum(axis=1).astype(np.int64),
+        lanes=lanes,
+        lane_mask=lane_mask,
+        nbr_idx=nbr_idx,
+        nbr_rel=nbr_rel,
+        nbr_mask=nbr_mask,
+        origin=origin,
+        yaw=yaw,
+        lane_ids=[[c.lane_ids for c in agent_candidates[:width]] for agent_candidates in candidates],
+    )
+
+
+def _pad_axis1(arr: np.ndarray, width: int) -> np.ndarray:
+    pad = [(0, 0)] * arr.ndim
+    pad[1] = (0, width - arr.shape[1])
+    return np.pad(arr, pad)
+
+
+def concat_batches(batches: list[FeatureBatch]) -> FeatureBatch:
+    """Concatenate frames along the agent axis, padding lanes and neighbours to the widest."""
+    lanes_w = max(b.lanes.shape[1] for b in batches)
+    nbr_w = max(b.nbr_idx.shape[1] for b in batches)
+    offsets = np.cumsum([0] + [b.num_agents for b in batches[:-1]])
+    nbr_idx = []
+    for b, off in zip(batches, offsets):
+        idx = b.nbr_idx + off
+        self_idx = np.arange(b.num_agents)[:, None] + off
+        nbr_idx.append(np.concatenate([idx, np.repeat(self_idx, nbr_w - idx.shape[1], axis=1)], axis=1))
+    return FeatureBatch(
+        hist_pos=np.concatenate([b.hist_pos for b in batches]),
+        hist_vel=np.concatenate([b.hist_vel for b in batches]),
+        hist_len=np.concatenate([b.hist_len for b in batches]),
+        lanes=np.concatenate([_pad_axis1(b.lanes, lanes_w) for b in batches]),
+        lane_mask=np.concatenate([_pad_axis1(b.lane_mask, lanes_w) for b in batches]),
+        nbr_idx=np.concatenate(nbr_idx).astype(np.int64),
+        nbr_rel=np.concatenate([_pad_axis1(b.nbr_rel, nbr_w) for b in batches]),
+        nbr_mask=np.concatenate([_pad_axis1(b.nbr_mask, nbr_w) for b in batches]),
+        origin=np.concatenate([b.origin for b in batches]),
+        yaw=np.concatenate([b.yaw for b in batches]),
+        lane_ids=[ids for b in batches for ids in b.lane_ids],
+    )

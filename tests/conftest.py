@@ -1,0 +1,24 @@
+"""Shared fixtures: the real NGSIM data in ../shared, read in place (never copied into the repository)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+NGSIM = REPO.parent / "shared" / "data" / "commonroad-ngsim"
+
+
+@pytest.fixture(scope="session")
+def ngsim_dir() -> Path:
+    if not NGSIM.is_dir():
+        pytest.skip(f"the shared NGSIM data is not at {NGSIM}")
+    return NGSIM
+
+
+@pytest.fixture(scope="session")
+def lankershim_scene(ngsim_dir):
+    from edge_pred.data.commonroad import load_commonroad
+
+    return load_commonroad(ngsim_dir / "Lankershim" / "USA_Lanker-2_10_T-1.xml")
