@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -13,6 +14,8 @@ NGSIM = REPO.parent / "shared" / "data" / "commonroad-ngsim"
 @pytest.fixture(scope="session")
 def ngsim_dir() -> Path:
     if not NGSIM.is_dir():
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must have the shared NGSIM data at {NGSIM}")
         pytest.skip(f"the shared NGSIM data is not at {NGSIM}")
     return NGSIM
 
