@@ -113,8 +113,10 @@ def project_onto_polyline(points: np.ndarray, cumlen: np.ndarray, xy: np.ndarray
 class LaneMap:
     """Lanes with topology, an STRtree over their centerlines and the drivable area."""
 
-    def __init__(self, lanes: list[Lane], name: str = "map") -> None:
+    def __init__(self, lanes: list[Lane], name: str = "map", drivable_polygons: list[np.ndarray] | None = None) -> None:
+        """drivable_polygons: (N, 2) outlines of the drivable area when the source has them (AV2)."""
         self.name = name
+        self._drivable_polygons = drivable_polygons
         self.lanes: dict[str, Lane] = {}
         for lane in lanes:
             self._check_lane(lane)
@@ -149,9 +151,10 @@ class LaneMap:
 
     @cached_property
     def drivable_area(self) -> shapely.Geometry:
-        """Union of the lane polygons (from the boundaries, or the centerline buffered by 1.8 m)."""
-        polygons = []
-        for lane in self.lanes.values():
+        """The given drivable polygons, or the union of the lane polygons (from the boundaries, or the
+        centerline buffered by 1.8 m)."""
+        polygons = [shapely.make_valid(shapely.Polygon(p)) for p in self._drivable_polygons or []]
+        for lane in self.lanes.values() if not polygons else []:
             if lane.left is not None and lane.right is not None and len(lane.left) >= 2 and len(lane.right) >= 2:
                 ring = np.concatenate([lane.left, lane.right[::-1]], axis=0)
                 polygons.append(shapely.make_valid(shapely.Polygon(ring)))
