@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 import shapely
@@ -37,7 +37,8 @@ class Lane:
 class LaneCandidate:
     """A lane sequence an agent may follow over the horizon.
 
-    polyline: (M, 2) float64 centerline in map frame, starting BACK_M behind the agent's projection
+    polyline: (CANDIDATE_POINTS, 2) float64 centerline in map frame, equally spaced, from BACK_M behind the
+        agent's projection to the horizon distance ahead (or the end of the sequence)
     """
 
     lane_ids: tuple[str, ...]
@@ -63,7 +64,8 @@ MIN_HORIZON_M = 25.0
 HORIZON_MARGIN = 1.3  # the lane must cover 1.3 x the distance driven at the current speed in 3 s
 OFFSET_SCALE_M = 1.0  # ranking cost = |offset| / OFFSET_SCALE_M + heading_error / HEADING_SCALE_RAD
 HEADING_SCALE_RAD = 0.3
-DUPLICATE_MEAN_DISTANCE_M = 0.5  # candidates whose resampled centerlines are this close are one
+DUPLICATE_MEAN_DISTANCE_M = 0.5
+CANDIDATE_POINTS = 41  # a candidate's centerline, sampled equally along its arc length  # candidates whose resampled centerlines are this close are one
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
@@ -71,24 +73,26 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
+def arc_lengths(points: np.ndarray) -> np.ndarray:
+    """Cumulative arc length (N,) of a polyline (N, 2), starting at 0."""
+    d = np.diff(points, axis=0)
+    return np.concatenate([[0.0], np.cumsum(np.sqrt(np.einsum("ij,ij->i", d, d)))])
+
+
 def resample_polyline(points: np.ndarray, num: int) -> np.ndarray:
     """Resample a polyline (N, 2) to (num, 2) points equally spaced along its arc length."""
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s = arc_lengths(points)
     if s[-1] <= 0.0:
         return np.repeat(points[:1], num, axis=0)
     target = np.linspace(0.0, s[-1], num)
     return np.stack([np.interp(target, s, points[:, 0]), np.interp(target, s, points[:, 1])], axis=1)
 
 
-def cut_polyline(points: np.ndarray, start: float, end: float) -> np.ndarray:
-    """The part of polyline (N, 2) between arc lengths start and end (clipped to the line)."""
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    start, end = max(0.0, start), min(s[-1], end)
-    inner = points[(s > start) & (s < end)]
-    ends = np.stack([np.interp([start, end], s, points[:, 0]), np.interp([start, end], s, points[:, 1])], axis=1)
-    return np.concatenate([ends[:1], inner, ends[1:]], axis=0)
+def sample_polyline(points: np.ndarray, cumlen: np.ndarray, start: float, end: float, num: int) -> np.ndarray:
+    """num points (num, 2) equally spaced between arc lengths start and end, clipped to the line."""
+    start, end = max(0.0, start), min(float(cumlen[-1]), end)
+    target = np.linspace(start, max(start, end), num)
+    return np.stack([np.interp(target, cumlen, points[:, 0]), np.interp(target, cumlen, points[:, 1])], axis=1)
 
 
 def project_onto_polyline(points: np.ndarray, cumlen: np.ndarray, xy: np.ndarray) -> _Projection:
@@ -125,10 +129,8 @@ class LaneMap:
             self.lanes[lane.lane_id] = lane
         self._check_topology()
         self._ids = list(self.lanes)
-        self._cumlen = {
-            lane_id: np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(lane.centerline, axis=0), axis=1))])
-            for lane_id, lane in self.lanes.items()
-        }
+        self._cumlen = {lane_id: arc_lengths(lane.centerline) for lane_id, lane in self.lanes.items()}
+        self._sequence_polyline = lru_cache(maxsize=8192)(self._join_sequence)
         self._tree = STRtree([shapely.LineString(self.lanes[i].centerline) for i in self._ids])
 
     def _check_lane(self, lane: Lane) -> None:
@@ -208,12 +210,15 @@ class LaneMap:
                 stack.append((seq + (succ,), left - float(self._cumlen[succ][-1])))
         return done
 
-    def _sequence_polyline(self, seq: tuple[str, ...]) -> np.ndarray:
+    def _join_sequence(self, seq: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """The joined centerline (N, 2) of a lane sequence and its arc lengths (N,); cached per map."""
         parts = [self.lanes[seq[0]].centerline]
         for lane_id in seq[1:]:
             nxt = self.lanes[lane_id].centerline
-            parts.append(nxt[1:] if np.allclose(nxt[0], parts[-1][-1], atol=0.05) else nxt)
-        return np.concatenate(parts, axis=0)
+            gap = nxt[0] - parts[-1][-1]
+            parts.append(nxt[1:] if abs(gap[0]) <= 0.05 and abs(gap[1]) <= 0.05 else nxt)
+        line = np.concatenate(parts, axis=0)
+        return line, arc_lengths(line)
 
     def candidate_lanes(
         self, xy: np.ndarray, heading: float, speed: float, max_lanes: int = 8, horizon_s: float = 3.0
@@ -241,19 +246,22 @@ class LaneMap:
                 if seq in seen:
                     continue
                 seen.add(seq)
-                line = cut_polyline(self._sequence_polyline(seq), proj.arc_length - BACK_M, proj.arc_length + ahead)
+                joined, cumlen = self._sequence_polyline(seq)
+                line = sample_polyline(joined, cumlen, proj.arc_length - BACK_M, proj.arc_length + ahead, CANDIDATE_POINTS)
                 candidates.append(LaneCandidate(seq, line, proj.lateral_offset, heading_error, cost))
         candidates.sort(key=lambda c: c.cost)
         return _drop_duplicates(candidates)[:max_lanes]
 
 
-def _drop_duplicates(ranked: list[LaneCandidate], num_points: int = 10) -> list[LaneCandidate]:
+def _drop_duplicates(ranked: list[LaneCandidate]) -> list[LaneCandidate]:
     """Drop candidates whose centerline runs within DUPLICATE_MEAN_DISTANCE_M of a better-ranked one."""
-    kept: list[LaneCandidate] = []
-    shapes: list[np.ndarray] = []
-    for cand in ranked:
-        shape = resample_polyline(cand.polyline, num_points)
-        if all(np.linalg.norm(shape - other, axis=1).mean() > DUPLICATE_MEAN_DISTANCE_M for other in shapes):
-            kept.append(cand)
-            shapes.append(shape)
-    return kept
+    if len(ranked) < 2:
+        return ranked
+    shapes = np.stack([c.polyline[::4] for c in ranked])  # (C, P, 2)
+    diff = shapes[:, None] - shapes[None]
+    mean_dist = np.sqrt(np.einsum("abpk,abpk->abp", diff, diff)).mean(axis=2)  # (C, C)
+    kept: list[int] = []
+    for i in range(len(ranked)):
+        if all(mean_dist[i, j] > DUPLICATE_MEAN_DISTANCE_M for j in kept):
+            kept.append(i)
+    return [ranked[i] for i in kept]
