@@ -1,0 +1,48 @@
+"""Small hand-made maps and histories for tests (no file I/O)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from edge_pred.contract import OBS_STEPS
+from edge_pred.features import FrameHistory
+from edge_pred.maps import Lane, LaneMap
+
+
+def straight(x0: float, x1: float, y: float, n: int = 11) -> np.ndarray:
+    return np.stack([np.linspace(x0, x1, n), np.full(n, y)], axis=1)
+
+
+def bounded_lane(lane_id: str, centre: np.ndarray, **topology) -> Lane:
+    """A lane 3.5 m wide around a straight-ish centerline (boundaries offset in y)."""
+    return Lane(lane_id, centre, left=centre + [0.0, 1.75], right=centre - [0.0, 1.75], **topology)
+
+
+def two_lane_road_with_fork() -> LaneMap:
+    """Lanes R (y=0) and L (y=3.5) from x=0 to 100 eastbound; R continues as R2 (straight) or F (fork up-right).
+
+    W (y=-3.5) runs westbound: opposite direction, never a neighbour.
+    """
+    fork = np.stack([np.linspace(100, 150, 11), np.linspace(0, -25, 11)], axis=1)
+    return LaneMap(
+        [
+            bounded_lane("R", straight(0, 100, 0.0), successors=["R2", "F"], left_neighbour="L"),
+            bounded_lane("L", straight(0, 100, 3.5), successors=["L2"], right_neighbour="R"),
+            bounded_lane("R2", straight(100, 200, 0.0), predecessors=["R"], left_neighbour="L2"),
+            bounded_lane("L2", straight(100, 200, 3.5), predecessors=["L"], right_neighbour="R2"),
+            bounded_lane("F", fork, predecessors=["R"]),
+            bounded_lane("W", straight(200, 0, -3.5)),
+        ],
+        name="fork-road",
+    )
+
+
+def history_along(positions_now: np.ndarray, velocities: np.ndarray, valid: np.ndarray | None = None) -> FrameHistory:
+    """Constant-velocity histories ending at positions_now (A, 2) with velocities (A, 2)."""
+    steps = np.arange(-OBS_STEPS + 1, 1) * 0.1
+    pos = positions_now[:, None] + steps[None, :, None] * velocities[:, None]
+    vel = np.repeat(velocities[:, None], OBS_STEPS, axis=1)
+    heading = np.repeat(np.arctan2(velocities[:, 1], velocities[:, 0])[:, None], OBS_STEPS, axis=1)
+    if valid is None:
+        valid = np.ones(pos.shape[:2], dtype=bool)
+    return FrameHistory([str(i) for i in range(len(pos))], pos, vel, heading, valid)

@@ -1,0 +1,70 @@
+import numpy as np
+
+from edge_pred.contract import LANE_POINTS, OBS_STEPS
+from edge_pred.features import (
+    build_features,
+    concat_batches,
+    from_agent_frame,
+    lookup_lanes,
+    to_agent_frame,
+)
+from tests.helpers import history_along, two_lane_road_with_fork
+
+
+def test_agent_frame_round_trip_is_exact():
+    rng = np.random.default_rng(0)
+    origin, yaw = rng.normal(size=(5, 2)) * 100, rng.uniform(-np.pi, np.pi, 5)
+    pts = rng.normal(size=(5, 7, 30, 2)) * 50
+    assert np.allclose(from_agent_frame(to_agent_frame(pts, origin, yaw), origin, yaw), pts)
+
+
+def test_agent_frame_puts_the_agent_at_the_origin_heading_along_x():
+    history = history_along(np.array([[10.0, 5.0]]), np.array([[0.0, 8.0]]))  # driving north at 8 m/s
+    batch = build_features(history, [[]])
+    assert np.allclose(batch.hist_pos[0, -1], 0.0, atol=1e-6)
+    assert np.allclose(batch.hist_pos[0, 0], [-(OBS_STEPS - 1) * 0.8, 0.0], atol=1e-5)
+    assert np.allclose(batch.hist_vel[0], [8.0, 0.0], atol=1e-5)
+
+
+def test_history_with_gaps_is_right_padded_in_time_order():
+    valid = np.ones((1, OBS_STEPS), dtype=bool)
+    valid[0, :5] = False
+    valid[0, 10] = False
+    history = history_along(np.array([[0.0, 0.0]]), np.array([[10.0, 0.0]]), valid)
+    history.positions[~valid] = np.nan
+    batch = build_features(history, [[]])
+    n = OBS_STEPS - 6
+    assert batch.hist_len[0] == n
+    xs = batch.hist_pos[0, :n, 0]
+    assert np.all(np.diff(xs) > 0) and xs[-1] == 0.0
+    assert np.all(batch.hist_pos[0, n:] == 0.0)
+
+
+def test_lanes_are_resampled_into_the_agent_frame_and_masked():
+    lane_map = two_lane_road_with_fork()
+    history = history_along(np.array([[50.0, 0.0], [60.0, 3.5]]), np.array([[10.0, 0.0], [10.0, 0.0]]))
+    cands = lookup_lanes(history, lane_map, np.array([True, False]))
+    batch = build_features(history, cands)
+    assert batch.lanes.shape[2:] == (LANE_POINTS, 2)
+    assert batch.lane_mask[0].sum() == len(cands[0]) and not batch.lane_mask[1].any()
+    own = batch.lanes[0, 0]
+    assert np.allclose(own[:, 1], 0.0, atol=1e-5) and own[0, 0] < 0 < own[-1, 0]
+
+
+def test_neighbours_are_nearest_first_with_relative_pose():
+    history = history_along(np.array([[0.0, 0.0], [10.0, 0.0], [0.0, -3.0], [500.0, 0.0]]), np.tile([[5.0, 0.0]], (4, 1)))
+    batch = build_features(history, [[]] * 4)
+    assert batch.nbr_idx[0, 0] == 2 and batch.nbr_idx[0, 1] == 1
+    assert np.allclose(batch.nbr_rel[0, 0], [0.0, -3.0, 1.0, 0.0], atol=1e-6)
+    far = batch.nbr_idx[0] == 3
+    assert not batch.nbr_mask[0][far].any()  # 500 m away: beyond the neighbour radius
+    assert not batch.nbr_mask[3].any() and (batch.nbr_idx[3] == 3).all()
+
+
+def test_concatenated_frames_keep_neighbours_within_their_frame():
+    a = build_features(history_along(np.array([[0.0, 0.0], [5.0, 0.0]]), np.tile([[5.0, 0.0]], (2, 1))), [[]] * 2)
+    b = build_features(history_along(np.array([[0.0, 0.0], [5.0, 0.0], [9.0, 0.0]]), np.tile([[5.0, 0.0]], (3, 1))), [[]] * 3)
+    joined = concat_batches([a, b])
+    assert joined.num_agents == 5
+    assert joined.nbr_idx[0, 0] == 1 and joined.nbr_idx[2, 0] == 3
+    assert (joined.nbr_idx[:2] < 2).all() and (joined.nbr_idx[2:] >= 2).all()
