@@ -1,0 +1,1 @@
+"""The LaneAttention network in torch: model, losses, checkpoints and a torch predictor (never imported by the runtime)."""

@@ -1,0 +1,287 @@
+"""LaneAttention (paper section "Proposed Algorithm"): trajectory, lane and interaction encoders, lane attention
+and a Gaussian LSTM decoder.
+
+`LaneAttention.forward` is the inference path over every candidate lane and is exactly the ONNX output
+contract: mu (A, H, 30, 2), sigma (A, H, 30, 3), prob (A, H), lane_index (A, H) int64, lane_prob (A, L), with
+H = L x S (S speed hypotheses per lane) for the lane variants and H = S for the lane-free ones. It is written
+for `torch.onnx.export(dynamo=True)` with dynamic A, L, M: LSTMs run over right-padded input and are gathered
+at hist_len - 1, masks use a large negative instead of -inf, and no Python branch looks at tensor values.
+`LaneAttention.forward_train` feeds each target's ground-truth lane instead of every lane.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import Tensor, nn
+
+from edge_pred.contract import PRED_STEPS
+
+VARIANTS = ("lstm-vel", "lstm-posvel", "lane", "full", "full-speed")
+NEG_LARGE = -1.0e9  # masked logit: exp underflows to exactly 0, never NaN
+POS_SCALE_M = 10.0  # inputs are divided by this to keep them O(1)
+VEL_SCALE_MPS = 10.0
+STEP_SCALE_M = 2.0  # the decoder emits per-step displacements in units of this
+
+
+@dataclass
+class ModelConfig:
+    """Hyper-parameters of one network; stored as a plain dict in every checkpoint."""
+
+    variant: str = "full"
+    hidden: int = 64  # width of each trajectory LSTM, the attention embeddings and the decoder
+    lane_dim: int = 128  # lane feature after max-pooling (paper: 128)
+    speed_hypotheses: int = 1  # S: trajectories per lane (per agent for the lane-free variants)
+    sigma_floor_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; use one of {', '.join(VARIANTS)}")
+        if self.speed_hypotheses < 1:
+            raise ValueError("speed_hypotheses must be >= 1")
+
+    @property
+    def uses_position(self) -> bool:
+        return self.variant != "lstm-vel"
+
+    @property
+    def uses_lanes(self) -> bool:
+        return self.variant in ("lane", "full", "full-speed")
+
+    @property
+    def uses_interaction(self) -> bool:
+        return self.variant in ("full", "full-speed")
+
+    @classmethod
+    def for_variant(cls, variant: str, hidden: int = 64) -> "ModelConfig":
+        """The settings each ablation row uses; `full-speed` adds 3 speed hypotheses per lane."""
+        return cls(variant=variant, hidden=hidden, speed_hypotheses=3 if variant == "full-speed" else 1)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class DecoderOutput:
+    """Gaussian trajectories of N decoded (agent, lane) pairs, S hypotheses each.
+
+    mu: (N, S, PRED_STEPS, 2); sigma: (N, S, PRED_STEPS, 3) (sigma_x, sigma_y, rho); speed_logits: (N, S)
+    """
+
+    mu: Tensor
+    sigma: Tensor
+    speed_logits: Tensor
+
+
+@dataclass
+class TrainOutput:
+    """What the training losses need: lane logits over every candidate and the decoded ground-truth lane.
+
+    lane_logits: (A, L), NEG_LARGE on padded lanes; decoded: one entry per agent (ground-truth lane fed)
+    """
+
+    lane_logits: Tensor
+    decoded: DecoderOutput
+
+
+def masked_softmax(logits: Tensor, mask: Tensor) -> Tensor:
+    """Softmax over the last axis where mask is True; an all-False row gives all zeros (no NaN)."""
+    weights = torch.softmax(torch.where(mask, logits, torch.full_like(logits, NEG_LARGE)), dim=-1)
+    return weights * mask.to(weights.dtype)
+
+
+def gather_last_valid(outputs: Tensor, hist_len: Tensor) -> Tensor:
+    """outputs (A, T, C) of an LSTM over right-padded input -> (A, C) at step hist_len - 1."""
+    index = (hist_len - 1).clamp(min=0).view(-1, 1, 1).expand(-1, 1, outputs.shape[-1])
+    return torch.gather(outputs, 1, index).squeeze(1)
+
+
+class TrajectoryEncoder(nn.Module):
+    """One LSTM over positions and one over velocities (paper eq. 1), features concatenated."""
+
+    def __init__(self, hidden: int, use_position: bool) -> None:
+        super().__init__()
+        self.vel_lstm = nn.LSTM(2, hidden, batch_first=True)
+        self.pos_lstm = nn.LSTM(2, hidden, batch_first=True) if use_position else None
+        self.out_dim = hidden * (2 if use_position else 1)
+
+    def forward(self, hist_pos: Tensor, hist_vel: Tensor, hist_len: Tensor) -> Tensor:
+        """hist_pos, hist_vel (A, T, 2), hist_len (A,) -> (A, out_dim)."""
+        features = [gather_last_valid(self.vel_lstm(hist_vel / VEL_SCALE_MPS)[0], hist_len)]
+        if self.pos_lstm is not None:
+            features.insert(0, gather_last_valid(self.pos_lstm(hist_pos / POS_SCALE_M)[0], hist_len))
+        return torch.cat(features, dim=-1)
+
+
+class LaneEncoder(nn.Module):
+    """Per lane two 1-D convolutions over its points and an MLP, max-pooled over the points (paper fig. 2b)."""
+
+    def __init__(self, lane_dim: int) -> None:
+        super().__init__()
+        self.convs = nn.Sequential(
+            nn.Conv1d(4, 64, kernel_size=3, padding=1), nn.ReLU(), nn.Conv1d(64, 64, kernel_size=3, padding=1), nn.ReLU()
+        )
+        self.mlp = nn.Sequential(nn.Linear(64, lane_dim), nn.ReLU(), nn.Linear(lane_dim, lane_dim))
+
+    def forward(self, lanes: Tensor, lane_mask: Tensor) -> Tensor:
+        """lanes (A, L, P, 2), lane_mask (A, L) -> (A, L, lane_dim), zero on padded lanes."""
+        count, width, points, _ = lanes.shape
+        xy = lanes.reshape(-1, points, 2) / POS_SCALE_M
+        direction = torch.cat([xy[:, 1:] - xy[:, :-1], xy[:, -1:] - xy[:, -2:-1]], dim=1) * POS_SCALE_M
+        x = self.convs(torch.cat([xy, direction], dim=-1).transpose(1, 2)).transpose(1, 2)
+        pooled = self.mlp(x).amax(dim=1).reshape(count, width, -1)
+        return pooled * lane_mask.unsqueeze(-1).to(pooled.dtype)
+
+
+class LaneAttentionHead(nn.Module):
+    """Goal-oriented lane attention: embedded target feature dot embedded lane features (paper fig. 2c)."""
+
+    def __init__(self, traj_dim: int, lane_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.query = nn.Sequential(nn.Linear(traj_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden))
+        self.key = nn.Sequential(nn.Linear(lane_dim + traj_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden))
+        self.scale = hidden**-0.5
+
+    def forward(self, target: Tensor, lane_features: Tensor) -> Tensor:
+        """target (A, D), lane_features (A, L, C) -> logits (A, L), unmasked."""
+        context = target.unsqueeze(1).expand(-1, lane_features.shape[1], -1)
+        keys = self.key(torch.cat([lane_features, context], dim=-1))
+        return (keys * self.query(target).unsqueeze(1)).sum(-1) * self.scale
+
+
+class InteractionAttention(nn.Module):
+    """Dot-product attention of the target over its neighbours' trajectory features and relative poses."""
+
+    def __init__(self, traj_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.query = nn.Linear(traj_dim, hidden)
+        self.neighbour = nn.Sequential(nn.Linear(traj_dim + 4, hidden), nn.ReLU(), nn.Linear(hidden, hidden))
+        self.key = nn.Linear(hidden, hidden)
+        self.value = nn.Linear(hidden, hidden)
+        self.scale = hidden**-0.5
+        self.out_dim = hidden
+
+    def forward(self, traj: Tensor, nbr_idx: Tensor, nbr_rel: Tensor, nbr_mask: Tensor) -> Tensor:
+        """traj (A, D) of every agent, nbr_idx (A, M), nbr_rel (A, M, 4), nbr_mask (A, M) -> (A, hidden)."""
+        rel = torch.cat([nbr_rel[..., :2] / POS_SCALE_M, nbr_rel[..., 2:]], dim=-1)
+        nbr = self.neighbour(torch.cat([traj[nbr_idx], rel], dim=-1))
+        logits = (self.key(nbr) * self.query(traj).unsqueeze(1)).sum(-1) * self.scale
+        weights = masked_softmax(logits, nbr_mask)
+        return (weights.unsqueeze(-1) * self.value(nbr)).sum(1)
+
+
+class GaussianDecoder(nn.Module):
+    """An LSTM fed the same context at every step, emitting S bivariate Gaussians per step.
+
+    Means are cumulative sums of per-step displacements; sigma = softplus + floor; rho = 0.99 tanh.
+    """
+
+    def __init__(self, in_dim: int, hidden: int, hypotheses: int, sigma_floor: float) -> None:
+        super().__init__()
+        self.hypotheses = hypotheses
+        self.sigma_floor = sigma_floor
+        self.lstm = nn.LSTM(in_dim, hidden, batch_first=True)
+        self.head = nn.Linear(hidden, hypotheses * 5)
+        self.speed = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hypotheses))
+
+    def forward(self, context: Tensor) -> DecoderOutput:
+        """context (N, in_dim) -> DecoderOutput of N entries."""
+        steps = self.lstm(context.unsqueeze(1).expand(-1, PRED_STEPS, -1))[0]
+        out = self.head(steps).reshape(context.shape[0], PRED_STEPS, self.hypotheses, 5).transpose(1, 2)
+        mu = torch.cumsum(out[..., :2] * STEP_SCALE_M, dim=2)
+        sigma_xy = nn.functional.softplus(out[..., 2:4]) + self.sigma_floor
+        rho = 0.99 * torch.tanh(out[..., 4:5])
+        return DecoderOutput(mu=mu, sigma=torch.cat([sigma_xy, rho], dim=-1), speed_logits=self.speed(context))
+
+
+class LaneAttention(nn.Module):
+    """The whole network; `config.variant` switches the ablation components off."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.trajectory = TrajectoryEncoder(config.hidden, config.uses_position)
+        context_dim = self.trajectory.out_dim
+        self.lanes = LaneEncoder(config.lane_dim) if config.uses_lanes else None
+        self.attention = (
+            LaneAttentionHead(self.trajectory.out_dim, config.lane_dim, config.hidden) if config.uses_lanes else None
+        )
+        self.interaction = InteractionAttention(self.trajectory.out_dim, config.hidden) if config.uses_interaction else None
+        context_dim += config.lane_dim if config.uses_lanes else 0
+        context_dim += config.hidden if config.uses_interaction else 0
+        self.decoder = GaussianDecoder(context_dim, config.hidden, config.speed_hypotheses, config.sigma_floor_m)
+
+    def _agent_context(self, hist_pos, hist_vel, hist_len, nbr_idx, nbr_rel, nbr_mask) -> tuple[Tensor, Tensor]:
+        """(trajectory feature (A, D), agent context (A, D + interaction))."""
+        traj = self.trajectory(hist_pos, hist_vel, hist_len)
+        if self.interaction is None:
+            return traj, traj
+        return traj, torch.cat([traj, self.interaction(traj, nbr_idx, nbr_rel, nbr_mask)], dim=-1)
+
+    def forward(
+        self,
+        hist_pos: Tensor,
+        hist_vel: Tensor,
+        hist_len: Tensor,
+        lanes: Tensor,
+        lane_mask: Tensor,
+        nbr_idx: Tensor,
+        nbr_rel: Tensor,
+        nbr_mask: Tensor,
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Inference over every candidate lane -> (mu, sigma, prob, lane_index, lane_prob), the ONNX contract."""
+        traj, agent = self._agent_context(hist_pos, hist_vel, hist_len, nbr_idx, nbr_rel, nbr_mask)
+        count, width = lane_mask.shape
+        hyps = self.config.speed_hypotheses
+        if self.lanes is None:
+            decoded = self.decoder(agent)
+            prob = torch.softmax(decoded.speed_logits, dim=-1)
+            lane_index = torch.full_like(prob, -1, dtype=torch.int64)
+            return decoded.mu, decoded.sigma, prob, lane_index, torch.zeros_like(lane_mask, dtype=prob.dtype)
+        lane_features = self.lanes(lanes, lane_mask)
+        slots = torch.arange(width, device=lane_mask.device).unsqueeze(0)
+        has_lane = lane_mask.any(dim=1, keepdim=True)
+        # An agent without lanes keeps lane slot 0 (zero lane feature) as its one hypothesis.
+        usable = lane_mask | ((slots == 0) & ~has_lane)
+        lane_prob = masked_softmax(self.attention(traj, lane_features), usable)
+        context = torch.cat([agent.unsqueeze(1).expand(-1, width, -1), lane_features], dim=-1)
+        decoded = self.decoder(context.reshape(count * width, -1))
+        speed_prob = torch.softmax(decoded.speed_logits, dim=-1).reshape(count, width, hyps)
+        prob = (lane_prob.unsqueeze(-1) * speed_prob).reshape(count, width * hyps)
+        lane_index = torch.where(lane_mask, slots.expand(count, -1), torch.full_like(slots, -1).expand(count, -1))
+        lane_index = lane_index.unsqueeze(-1).expand(-1, -1, hyps).reshape(count, width * hyps)
+        mu = decoded.mu.reshape(count, width * hyps, PRED_STEPS, 2)
+        sigma = decoded.sigma.reshape(count, width * hyps, PRED_STEPS, 3)
+        return mu, sigma, prob, lane_index, lane_prob * lane_mask.to(lane_prob.dtype)
+
+    def forward_train(
+        self,
+        hist_pos: Tensor,
+        hist_vel: Tensor,
+        hist_len: Tensor,
+        lanes: Tensor,
+        lane_mask: Tensor,
+        nbr_idx: Tensor,
+        nbr_rel: Tensor,
+        nbr_mask: Tensor,
+        target_lane: Tensor,
+        targets: Tensor,
+    ) -> TrainOutput:
+        """Decode each target agent (indices `targets` (N,)) with its ground-truth lane target_lane (N,), -1 none.
+
+        All A agents are encoded (they are each other's neighbours); only the N targets are decoded.
+        lane_logits is (N, L); the lane-free variants return an (N, L) tensor of NEG_LARGE.
+        """
+        traj, agent = self._agent_context(hist_pos, hist_vel, hist_len, nbr_idx, nbr_rel, nbr_mask)
+        traj, agent = traj[targets], agent[targets]
+        mask = lane_mask[targets]
+        if self.lanes is None:
+            return TrainOutput(lane_logits=torch.full(mask.shape, NEG_LARGE), decoded=self.decoder(agent))
+        lane_features = self.lanes(lanes[targets], mask)
+        chosen = lane_features[torch.arange(len(targets)), target_lane.clamp(min=0)]
+        chosen = chosen * (target_lane >= 0).unsqueeze(-1).to(chosen.dtype)
+        return TrainOutput(
+            lane_logits=torch.where(mask, self.attention(traj, lane_features), NEG_LARGE),
+            decoded=self.decoder(torch.cat([agent, chosen], dim=-1)),
+        )
