@@ -11,6 +11,16 @@ REPO = Path(__file__).resolve().parents[1]
 NGSIM = REPO.parent / "shared" / "data" / "commonroad-ngsim"
 
 
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--model",
+        type=Path,
+        default=None,
+        help="ONNX model that tests/export validates (default: export/lane_attention.onnx when present, "
+        "else a model exported from a tiny checkpoint in the test)",
+    )
+
+
 @pytest.fixture(scope="session")
 def ngsim_dir() -> Path:
     if not NGSIM.is_dir():
