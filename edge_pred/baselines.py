@@ -1,0 +1,256 @@
+"""Baseline predictors on the model's own inputs (`FeatureBatch`, agent frame), so that they share its path.
+
+- `KalmanCvPredictor` (`cv`): a constant-velocity Kalman filter over the observed positions and
+  velocities, extrapolated over the horizon; one mode, the predicted position covariance as sigma.
+- `CvFanPredictor` (`cv-fan`): FAN_ACCELERATIONS_MPS2 applied along the current heading from the filter's
+  speed (speed clipped at 0); probabilities = Laplace-smoothed frequencies, on training frames, of which
+  acceleration's endpoint lies nearest the true endpoint.
+- `LaneFollowPredictor` (`lane-follow`, after Autoware's map_based_prediction): one path per candidate lane
+  at the filter's speed along the lane centerline from the agent's projection onto it, the lateral offset
+  blended over LANE_BLEND_S (smoothstep) to the offset the agent keeps in its own lane (the candidate
+  nearest to it; clipped to LANE_KEEP_OFFSET_MAX_M: on the NGSIM train split keeping it lowers minFDE6
+  by 0.09 m against blending to the centerline); confidence softmax(-cost) with cost =
+  0.5 (offset / LANE_OFFSET_SIGMA_M)^2 + 0.5 (heading error / LANE_HEADING_SIGMA_RAD)^2; top MAX_MODES
+  modes. Agents without a candidate lane get the constant-velocity path (lane_index -1).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge_pred.contract import DT_S, MAX_MODES, PRED_STEPS
+from edge_pred.data.windows import Frame
+from edge_pred.features import FeatureBatch
+from edge_pred.maps import project_onto_polyline, wrap_angle
+from edge_pred.prediction import Prediction, select_modes
+
+# Kalman filter noise, chosen by FDE of `cv` on the NGSIM train split (velocity measurements matter most)
+KF_ACCEL_SIGMA_MPS2 = 3.0  # white-acceleration process noise
+KF_POSITION_SIGMA_M = 0.5  # position measurement noise
+KF_VELOCITY_SIGMA_MPS = 0.1  # velocity measurement noise
+FAN_ACCELERATIONS_MPS2 = (-3.0, -1.5, -0.5, 0.0, 0.7, 1.5)
+LANE_BLEND_S = 2.0
+LANE_KEEP_OFFSET_MAX_M = 1.0  # the offset within its own lane an agent keeps on every lane, clipped
+LANE_OFFSET_SIGMA_M = 1.0
+LANE_HEADING_SIGMA_RAD = 0.2
+HORIZON_S = DT_S * np.arange(1, PRED_STEPS + 1)  # (PRED_STEPS,) seconds after now
+
+
+@dataclass
+class KalmanState:
+    """Filtered constant-velocity state of A agents at their last observed step (agent frame).
+
+    mean: (A, 4) float64 (x, y, vx, vy); cov: (A, 4, 4) float64
+    """
+
+    mean: np.ndarray
+    cov: np.ndarray
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.mean[:, 2:]
+
+
+def _cv_matrices(dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Transition F (4, 4) and process noise Q (4, 4) of the white-acceleration CV model."""
+    f = np.eye(4)
+    f[0, 2] = f[1, 3] = dt
+    g = np.array([[dt**2 / 2, 0.0], [0.0, dt**2 / 2], [dt, 0.0], [0.0, dt]])
+    return f, KF_ACCEL_SIGMA_MPS2**2 * g @ g.T
+
+
+def kalman_filter(features: FeatureBatch) -> KalmanState:
+    """Run the CV Kalman filter over each agent's hist_len valid (right-padded) positions and velocities.
+
+    Measurement z = (x, y, vx, vy) with noise KF_POSITION_SIGMA_M / KF_VELOCITY_SIGMA_MPS; initialised on
+    the first observed step. Steps are taken to be DT_S apart.
+    """
+    z = np.concatenate([features.hist_pos, features.hist_vel], axis=-1).astype(np.float64)  # (A, T, 4)
+    length = features.hist_len
+    r = np.diag([KF_POSITION_SIGMA_M**2] * 2 + [KF_VELOCITY_SIGMA_MPS**2] * 2)
+    mean = z[:, 0].copy()
+    cov = np.tile(r, (z.shape[0], 1, 1))
+    f, q = _cv_matrices(DT_S)
+    for t in range(1, z.shape[1]):
+        active = length > t
+        if not active.any():
+            break
+        pred_mean = mean @ f.T
+        pred_cov = f @ cov @ f.T + q
+        gain = pred_cov @ np.linalg.inv(pred_cov + r)  # (A, 4, 4)
+        new_mean = pred_mean + np.einsum("aij,aj->ai", gain, z[:, t] - pred_mean)
+        new_cov = pred_cov - gain @ pred_cov
+        mean = np.where(active[:, None], new_mean, mean)
+        cov = np.where(active[:, None, None], new_cov, cov)
+    return KalmanState(mean=mean, cov=cov)
+
+
+def forward_speed(state: KalmanState) -> np.ndarray:
+    """(A,) filtered speed along the agent's heading (the agent frame's x axis), clipped at 0."""
+    return np.maximum(state.velocity[:, 0], 0.0)
+
+
+def braking_distance(speed: np.ndarray, accel: float, times: np.ndarray = HORIZON_S) -> np.ndarray:
+    """Distance (A, T) driven from speed (A,) under constant accel, the speed clipped at 0 (no reversing)."""
+    t = times[None, :]
+    v = speed[:, None]
+    if accel >= 0.0:
+        return v * t + 0.5 * accel * t**2
+    stop = v / -accel
+    tc = np.minimum(t, stop)
+    return v * tc + 0.5 * accel * tc**2
+
+
+def _single_mode(xy: np.ndarray, sigma: np.ndarray) -> Prediction:
+    count = xy.shape[0]
+    return Prediction(
+        xy=xy[:, None].astype(np.float32),
+        sigma=sigma[:, None].astype(np.float32),
+        prob=np.ones((count, 1), dtype=np.float32),
+        lane_index=np.full((count, 1), -1, dtype=np.int64),
+    )
+
+
+class KalmanCvPredictor:
+    """`cv`: constant-velocity Kalman filter, one mode, sigma from the predicted position covariance."""
+
+    name = "cv"
+
+    def predict(self, features: FeatureBatch) -> Prediction:
+        state = kalman_filter(features)
+        f, q = _cv_matrices(DT_S)
+        mean, cov = state.mean, state.cov
+        xy, sigma = [], []
+        for _ in range(PRED_STEPS):
+            mean = mean @ f.T
+            cov = f @ cov @ f.T + q
+            sx, sy = np.sqrt(cov[:, 0, 0]), np.sqrt(cov[:, 1, 1])
+            xy.append(mean[:, :2])
+            sigma.append(np.stack([sx, sy, cov[:, 0, 1] / (sx * sy)], axis=1))
+        return _single_mode(np.stack(xy, axis=1), np.stack(sigma, axis=1))
+
+
+class CvFanPredictor:
+    """`cv-fan`: one mode per acceleration of FAN_ACCELERATIONS_MPS2 along the current heading."""
+
+    name = "cv-fan"
+
+    def __init__(self, probabilities: np.ndarray) -> None:
+        """probabilities: (len(FAN_ACCELERATIONS_MPS2),), one per acceleration, summing to 1."""
+        probabilities = np.asarray(probabilities, dtype=np.float64)
+        if probabilities.shape != (len(FAN_ACCELERATIONS_MPS2),) or not np.isclose(probabilities.sum(), 1.0):
+            raise ValueError(f"cv-fan needs {len(FAN_ACCELERATIONS_MPS2)} probabilities summing to 1, got {probabilities}")
+        self.probabilities = probabilities
+
+    @staticmethod
+    def fan_paths(features: FeatureBatch) -> np.ndarray:
+        """(A, F, PRED_STEPS, 2) agent-frame paths, one per fan acceleration."""
+        speed = forward_speed(kalman_filter(features))
+        dist = np.stack([braking_distance(speed, a) for a in FAN_ACCELERATIONS_MPS2], axis=1)
+        return np.stack([dist, np.zeros_like(dist)], axis=-1)
+
+    @classmethod
+    def fit(cls, frames: Iterable[Frame]) -> CvFanPredictor:
+        """Laplace-smoothed frequencies of the acceleration whose endpoint is nearest each target's truth."""
+        counts = np.ones(len(FAN_ACCELERATIONS_MPS2))
+        for frame in frames:
+            targets = frame.is_target
+            if not targets.any():
+                continue
+            ends = cls.fan_paths(frame.features)[targets, :, -1]  # (N, F, 2)
+            nearest = np.argmin(np.linalg.norm(ends - frame.future[targets, None, -1], axis=-1), axis=1)
+            counts += np.bincount(nearest, minlength=len(FAN_ACCELERATIONS_MPS2))
+        return cls(counts / counts.sum())
+
+    def predict(self, features: FeatureBatch) -> Prediction:
+        paths = self.fan_paths(features)
+        count, fan = paths.shape[:2]
+        return select_modes(
+            mu=paths,
+            sigma=np.zeros(paths.shape[:-1] + (3,)),
+            prob=np.tile(self.probabilities, (count, 1)),
+            lane_index=np.full((count, fan), -1, dtype=np.int64),
+            k=MAX_MODES,
+        )
+
+
+@dataclass
+class LanePath:
+    """A path along one lane and the pose of the agent relative to the lane at its projection."""
+
+    xy: np.ndarray  # (PRED_STEPS, 2) agent frame
+    lateral_offset: float  # agent's signed offset from the centerline, left positive
+    heading_error: float  # |lane heading at the projection| in the agent frame, rad
+
+
+def _smoothstep(u: np.ndarray) -> np.ndarray:
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def follow_lane(lane: np.ndarray, speed: float, end_offset: float = 0.0, blend_s: float = LANE_BLEND_S) -> LanePath:
+    """Path at constant speed along a lane centerline (P, 2), agent frame, from the agent (the origin).
+
+    The lateral offset goes from the agent's offset at its projection to end_offset over blend_s
+    (smoothstep); beyond the lane's end the path continues along its last segment.
+    """
+    seg = np.diff(lane, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    keep = seg_len > 1e-6
+    if not keep.any():
+        raise ValueError("a lane needs two distinct points")
+    points = np.concatenate([lane[:1], lane[1:][keep]])
+    seg, seg_len = seg[keep], seg_len[keep]
+    cumlen = np.concatenate([[0.0], np.cumsum(seg_len)])
+    proj = project_onto_polyline(points, cumlen, np.zeros(2))
+    s = proj.arc_length + speed * HORIZON_S  # (T,) arc lengths
+    index = np.clip(np.searchsorted(cumlen, s, side="right") - 1, 0, len(seg) - 1)
+    unit = seg[index] / seg_len[index, None]
+    normal = np.stack([-unit[:, 1], unit[:, 0]], axis=1)
+    lateral = end_offset + (proj.lateral_offset - end_offset) * (1.0 - _smoothstep(HORIZON_S / blend_s))
+    xy = points[index] + (s - cumlen[index])[:, None] * unit + lateral[:, None] * normal
+    return LanePath(xy=xy, lateral_offset=proj.lateral_offset, heading_error=abs(float(wrap_angle(proj.lane_heading))))
+
+
+def _lane_length(lane: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(lane, axis=0), axis=1).sum())
+
+
+def lane_cost(path: LanePath) -> float:
+    """The documented confidence cost of following a lane (lower is likelier)."""
+    return 0.5 * (path.lateral_offset / LANE_OFFSET_SIGMA_M) ** 2 + 0.5 * (path.heading_error / LANE_HEADING_SIGMA_RAD) ** 2
+
+
+class LaneFollowPredictor:
+    """`lane-follow`: one constant-speed path per candidate lane, confidence from offset and heading."""
+
+    name = "lane-follow"
+
+    def predict(self, features: FeatureBatch) -> Prediction:
+        state = kalman_filter(features)
+        speed = forward_speed(state)
+        count, lanes = features.lane_mask.shape
+        hyps = max(lanes, 1)
+        mu = np.zeros((count, hyps, PRED_STEPS, 2))
+        prob = np.zeros((count, hyps))
+        lane_index = np.full((count, hyps), -1, dtype=np.int64)
+        for a in range(count):
+            slots = [j for j in np.flatnonzero(features.lane_mask[a]) if _lane_length(features.lanes[a, j]) > 1e-3]
+            if not slots:
+                mu[a, 0, :, 0] = braking_distance(speed[a : a + 1], 0.0)[0]
+                prob[a, 0] = 1.0
+                continue
+            lanes_a = [features.lanes[a, j].astype(np.float64) for j in slots]
+            paths = [follow_lane(lane, float(speed[a])) for lane in lanes_a]
+            own = paths[int(np.argmin([abs(p.lateral_offset) for p in paths]))].lateral_offset
+            keep = float(np.clip(own, -LANE_KEEP_OFFSET_MAX_M, LANE_KEEP_OFFSET_MAX_M))
+            paths = [follow_lane(lane, float(speed[a]), end_offset=keep) for lane in lanes_a]
+            costs = np.array([lane_cost(p) for p in paths])
+            weights = np.exp(-(costs - costs.min()))
+            mu[a, slots] = np.stack([p.xy for p in paths])
+            prob[a, slots] = weights / weights.sum()
+            lane_index[a, slots] = slots
+        return select_modes(mu, np.zeros(mu.shape[:-1] + (3,)), prob, lane_index, k=MAX_MODES)

@@ -1,0 +1,124 @@
+"""`edge-pred eval`: run a predictor over the frames of a data set; Markdown table on stdout, JSON report.
+
+Every agent of a frame goes through the predictor (the others are its neighbours); the targets of
+`edge_pred.data.windows` with at least one candidate lane are scored (`edge_pred.metrics`). Files or frames
+that cannot be read and targets without a candidate lane are counted in the report's `skipped`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+from edge_pred.contract import MAX_LANES
+
+log = logging.getLogger(__name__)
+
+DEFAULT_STRIDE = 5
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="data spec: commonroad:PATH, av2:PATH, av1:PATH or synthetic:SEED")
+    parser.add_argument("--split", default="val", choices=("train", "val", "all"), help="file split to evaluate (default val)")
+    parser.add_argument("--predictor", default="cv", help="cv, cv-fan, lane-follow, checkpoint:PATH or onnx:PATH (default cv)")
+    parser.add_argument("--json", type=Path, help="write the JSON report to this file")
+    parser.add_argument("--agents", default="all", choices=("all", "focal"), help="targets: every complete track or focal agents only")
+    parser.add_argument("--stride", type=int, default=DEFAULT_STRIDE, help=f"steps between frames (default {DEFAULT_STRIDE})")
+    parser.add_argument("--map-dir", help="map folder (av1 data)")
+    parser.add_argument("--max-lanes", type=int, default=MAX_LANES, help=f"candidate lanes per agent (default {MAX_LANES})")
+
+
+def scene_frames(sources, report, stride: int, agents: str, max_lanes: int, desc: str) -> Iterator[tuple]:
+    """(scene, its frames) per loadable source, with a progress bar on stderr; bad ones go to `report`."""
+    from tqdm import tqdm
+
+    from edge_pred.data import load_scenes
+    from edge_pred.data.windows import extract_frames
+
+    for scene in tqdm(load_scenes(sources, report), total=len(sources), desc=desc, unit="scene", file=sys.stderr):
+        try:
+            frames = list(extract_frames(scene, stride, agents, max_lanes))
+        except ValueError as exc:
+            report.skip(f"{scene.scene_id}: no frames ({exc})")
+            continue
+        yield scene, frames
+
+
+def _train_frames(args: argparse.Namespace) -> Iterator:
+    """Frames of the train split of the same data, for predictors that fit on it (loaded lazily)."""
+    from edge_pred.data import LoadReport, scene_sources
+
+    sources = scene_sources(args.data, "train", args.map_dir)
+    for _, frames in scene_frames(sources, LoadReport(), args.stride, args.agents, args.max_lanes, "fit (train)"):
+        yield from frames
+
+
+def evaluate(args: argparse.Namespace):
+    """The EvalReport of args.predictor on args.data / args.split."""
+    from edge_pred.data import LoadReport, scene_sources
+    from edge_pred.metrics import EvalReport, MetricAccumulator, SkipCounts, summarize
+    from edge_pred.predictors import make_predictor
+
+    sources = scene_sources(args.data, args.split, args.map_dir)
+    predictor = make_predictor(args.predictor, train_frames=_train_frames(args))
+    report = LoadReport()
+    acc = MetricAccumulator()
+    for scene, frames in scene_frames(sources, report, args.stride, args.agents, args.max_lanes, f"eval {predictor.name}"):
+        for frame in frames:
+            feats = frame.features
+            acc.add(
+                predictor.predict(feats),
+                frame.future,
+                frame.is_target,
+                feats.lane_mask.any(axis=1),
+                frame.non_straight,
+                feats.origin,
+                feats.yaw,
+                scene.lane_map,
+            )
+    errors, ns = acc.errors()
+    return EvalReport(
+        predictor=args.predictor,
+        data=args.data,
+        split=args.split,
+        stride=args.stride,
+        agents=args.agents,
+        n=errors.count,
+        n_ns=int(ns.sum()),
+        all=summarize(errors),
+        ns=summarize(errors.subset(ns)),
+        skipped=SkipCounts(files=report.skipped, no_lane=acc.no_lane),
+    )
+
+
+def _cell(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"
+
+
+def markdown_table(report) -> str:
+    """The report as a Markdown table, one row per subset (all, NS)."""
+    header = "| subset | n | ADE | FDE | MR | minADE3 | minFDE3 | MR3 | minADE6 | minFDE6 | MR6 | DAC | brier-minFDE6 |"
+    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+    for label, count, m in (("all", report.n, report.all), ("NS", report.n_ns, report.ns)):
+        cells = [m.k1.ade, m.k1.fde, m.k1.mr, m.k3.minade, m.k3.minfde, m.k3.mr]
+        cells += [m.k6.minade, m.k6.minfde, m.k6.mr, m.k6.dac, m.k6.brier_minfde]
+        lines.append(f"| {label} | {count} | " + " | ".join(_cell(c) for c in cells) + " |")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    report = evaluate(args)
+    print(f"{report.predictor} on {report.data} ({report.split}); skipped: {len(report.skipped.files)} file(s), "
+          f"{report.skipped.no_lane} target(s) without a lane")
+    print(markdown_table(report))
+    if args.json:
+        args.json.write_text(json.dumps(report.to_json(), indent=2) + "\n")
+        log.info("wrote %s", args.json)
+    if report.n == 0:
+        log.error("no target could be evaluated")
+        return 1
+    return 0

@@ -1,0 +1,169 @@
+"""Baselines on hand-built histories: the Kalman CV, the fitted fan and lane following on a curve."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from edge_pred.baselines import (
+    FAN_ACCELERATIONS_MPS2,
+    HORIZON_S,
+    CvFanPredictor,
+    KalmanCvPredictor,
+    LaneFollowPredictor,
+    braking_distance,
+)
+from edge_pred.contract import DT_S, OBS_STEPS, PRED_STEPS
+from edge_pred.data.windows import Frame
+from edge_pred.features import FrameHistory, build_features, to_agent_frame
+from edge_pred.maps import LaneCandidate
+from edge_pred.predictors import make_predictor
+
+PAST_S = DT_S * np.arange(-(OBS_STEPS - 1), 1)  # (20,) seconds, 0 = now
+
+
+def _history(positions: np.ndarray, velocities: np.ndarray) -> FrameHistory:
+    """positions, velocities: (A, OBS_STEPS, 2) map frame; headings from the velocities."""
+    count = positions.shape[0]
+    return FrameHistory(
+        agent_ids=[str(i) for i in range(count)],
+        positions=positions,
+        velocities=velocities,
+        headings=np.arctan2(velocities[..., 1], velocities[..., 0]),
+        valid=np.ones((count, OBS_STEPS), dtype=bool),
+    )
+
+
+def _constant_velocity(start: np.ndarray, velocity: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """(A, T, 2) positions start (A, 2) + velocity (A, 2) * times (T,)."""
+    return start[:, None] + velocity[:, None] * times[None, :, None]
+
+
+def test_kalman_cv_is_exact_on_a_constant_velocity_track():
+    start = np.array([[100.0, -20.0], [3.0, 4.0]])
+    velocity = np.array([[8.0, 3.0], [-2.0, 0.5]])
+    history = _history(_constant_velocity(start, velocity, PAST_S), np.repeat(velocity[:, None], OBS_STEPS, axis=1))
+    features = build_features(history, [[], []])
+    prediction = KalmanCvPredictor().predict(features)
+    truth = to_agent_frame(_constant_velocity(start, velocity, HORIZON_S), features.origin, features.yaw)
+    assert prediction.xy.shape == (2, 1, PRED_STEPS, 2)
+    np.testing.assert_allclose(prediction.xy[:, 0], truth, atol=1e-3)
+    assert (np.diff(prediction.sigma[:, 0, :, 0], axis=1) > 0).all()  # uncertainty grows with time
+
+
+def test_kalman_cv_beats_last_step_extrapolation_on_noisy_tracks():
+    rng = np.random.default_rng(7)
+    count = 300
+    start = rng.uniform(-50, 50, (count, 2))
+    angle = rng.uniform(-np.pi, np.pi, count)
+    velocity = rng.uniform(3, 15, count)[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    clean = _constant_velocity(start, velocity, PAST_S)
+    positions = clean + rng.normal(0.0, 0.3, clean.shape)
+    velocities = velocity[:, None] + rng.normal(0.0, 0.3, clean.shape)
+    features = build_features(_history(positions, velocities), [[] for _ in range(count)])
+    truth = to_agent_frame(_constant_velocity(start, velocity, HORIZON_S), features.origin, features.yaw)
+    kalman = KalmanCvPredictor().predict(features).xy[:, 0]
+    last = features.hist_pos[:, -1]
+    last_step = last[:, None] + (last - features.hist_pos[:, -2])[:, None] / DT_S * HORIZON_S[None, :, None]
+    kalman_fde = np.linalg.norm(kalman[:, -1] - truth[:, -1], axis=1).mean()
+    last_step_fde = np.linalg.norm(last_step[:, -1] - truth[:, -1], axis=1).mean()
+    assert kalman_fde < 0.5 * last_step_fde
+
+
+def test_fan_paths_stop_instead_of_reversing():
+    dist = braking_distance(np.array([2.0]), -3.0)[0]
+    assert dist[-1] == pytest.approx(2.0**2 / (2 * 3.0))  # stops after 2/3 s
+    assert (np.diff(dist) >= 0).all()
+    assert braking_distance(np.array([10.0]), 1.5)[0, -1] == pytest.approx(10 * 3.0 + 0.5 * 1.5 * 9.0)
+
+
+def _straight_frame(speed: float, accelerations: list[float]) -> Frame:
+    """Agents driving along +x at `speed`, then each under its own acceleration over the horizon."""
+    count = len(accelerations)
+    start = np.stack([np.zeros(count), 10.0 * np.arange(count)], axis=1)  # 10 m apart sideways
+    velocity = np.tile([speed, 0.0], (count, 1))
+    history = _history(_constant_velocity(start, velocity, PAST_S), np.repeat(velocity[:, None], OBS_STEPS, axis=1))
+    features = build_features(history, [[] for _ in range(count)])
+    ahead = np.stack([braking_distance(np.array([speed]), a)[0] for a in accelerations])  # (A, T)
+    future_world = start[:, None] + np.stack([ahead, np.zeros_like(ahead)], axis=-1)
+    return Frame(
+        scene_id="straight",
+        t0=OBS_STEPS - 1,
+        features=features,
+        future=to_agent_frame(future_world, features.origin, features.yaw).astype(np.float32),
+        future_world=future_world,
+        is_target=np.ones(count, dtype=bool),
+        target_lane=np.full(count, -1),
+        non_straight=np.zeros(count, dtype=bool),
+        candidates=[[] for _ in range(count)],
+    )
+
+
+def test_cv_fan_probabilities_are_laplace_smoothed_training_frequencies():
+    frame = _straight_frame(10.0, [-1.5] * 7 + [0.0] * 3)
+    fan = CvFanPredictor.fit([frame])
+    expected = np.array([1, 8, 1, 4, 1, 1]) / 16  # one extra count per acceleration
+    np.testing.assert_allclose(fan.probabilities, expected)
+    prediction = fan.predict(frame.features)
+    assert prediction.num_modes == len(FAN_ACCELERATIONS_MPS2)
+    np.testing.assert_allclose(prediction.prob[0], np.sort(expected)[::-1], rtol=1e-6)
+    # the most probable mode is the -1.5 m/s^2 path, which is exactly the truth of the first agent
+    np.testing.assert_allclose(prediction.xy[0, 0], frame.future[0], atol=1e-3)
+
+
+def test_make_predictor_refuses_an_unfitted_fan_and_unknown_names():
+    with pytest.raises(ValueError, match="training frames"):
+        make_predictor("cv-fan")
+    with pytest.raises(ValueError, match="cv, cv-fan, lane-follow"):
+        make_predictor("kalman")
+
+
+RADIUS_M = 40.0
+
+
+def _arc(s: np.ndarray, radius: float = RADIUS_M) -> np.ndarray:
+    """Points at arc lengths s of a left-turning circle through the origin heading +x, centre (0, R)."""
+    return np.stack([radius * np.sin(s / RADIUS_M), RADIUS_M - radius * np.cos(s / RADIUS_M)], axis=-1)
+
+
+def _candidate(polyline: np.ndarray, lane_id: str) -> LaneCandidate:
+    return LaneCandidate((lane_id,), polyline, lateral_offset=0.0, heading_error=0.0, cost=0.0)
+
+
+def test_lane_follow_drives_along_a_curved_lane_and_prefers_the_lane_it_is_on():
+    speed = 10.0
+    s_past = speed * PAST_S
+    positions = _arc(s_past)[None]
+    headings = s_past / RADIUS_M
+    velocities = speed * np.stack([np.cos(headings), np.sin(headings)], axis=-1)[None]
+    history = _history(positions, velocities)
+    curve = _arc(np.linspace(-5.0, 60.0, 200))
+    straight = np.stack([np.linspace(-5.0, 60.0, 50), np.full(50, -3.5)], axis=1)  # 3.5 m to the right
+    features = build_features(history, [[_candidate(straight, "straight"), _candidate(curve, "curve")]])
+    prediction = LaneFollowPredictor().predict(features)
+    assert prediction.lane_index[0, 0] == 1  # the curve it is on
+    assert prediction.prob[0, prediction.lane_index[0] == 1].sum() > 0.99
+    end_map = prediction.xy[0, 0, -1]  # agent frame == map frame here (origin 0, heading 0)
+    np.testing.assert_allclose(features.origin[0], 0.0, atol=1e-9)
+    travelled = RADIUS_M * np.arctan2(end_map[0], RADIUS_M - end_map[1])
+    assert np.linalg.norm(end_map - [0.0, RADIUS_M]) == pytest.approx(RADIUS_M, abs=0.1)
+    assert travelled == pytest.approx(speed * PRED_STEPS * DT_S, abs=0.3)
+    cv_end = KalmanCvPredictor().predict(features).xy[0, 0, -1]
+    assert np.linalg.norm(cv_end - [0.0, RADIUS_M]) - RADIUS_M > 5.0  # the straight line leaves the curve
+
+
+def test_lane_follow_keeps_the_agents_offset_within_its_lane():
+    speed = 8.0
+    start = np.array([[0.0, 0.6]])  # 0.6 m left of a straight lane along the x axis
+    velocity = np.array([[speed, 0.0]])
+    history = _history(_constant_velocity(start, velocity, PAST_S), np.repeat(velocity[:, None], OBS_STEPS, axis=1))
+    lane = np.stack([np.linspace(-10.0, 60.0, 30), np.zeros(30)], axis=1)
+    left = lane + [0.0, 3.6]
+    features = build_features(history, [[_candidate(lane, "own"), _candidate(left, "left")]])
+    prediction = LaneFollowPredictor().predict(features)
+    own = prediction.lane_index[0] == 0
+    np.testing.assert_allclose(prediction.xy[0, own][0, :, 1], 0.0, atol=1e-4)  # stays 0.6 m left of own
+    change = prediction.xy[0, prediction.lane_index[0] == 1][0]
+    assert change[-1, 1] == pytest.approx(3.6, abs=1e-3)  # ends 0.6 m left of the left lane's centre
+    assert prediction.lane_index[0, 0] == 0
+    assert prediction.prob[0, own].sum() > 0.9
