@@ -1,0 +1,236 @@
+"""`edge-pred export`: a trained checkpoint -> one self-contained ONNX file + manifest, validated.
+
+The graph holds the whole inference path (trajectory and lane encoders, lane attention, interaction,
+the decoder over every candidate lane, lane probabilities) with symbolic agents (A), lanes (L) and
+neighbours (M) axes. Top-K selection and the Gaussian draws for missing modes stay out of the graph, in
+numpy (`edge_pred.prediction.select_modes`): they are data-dependent control flow (how many valid
+hypotheses an agent has decides how many modes are drawn, from which hypothesis, with a seeded RNG),
+which ONNX expresses poorly and ONNX Runtime would not speed up, and keeping them in one numpy function
+means torch, ONNX Runtime and the runtime select modes identically by construction.
+
+`edge-pred export --check MODEL.onnx [--checkpoint C]` runs the validation alone (`edge_pred.export_check`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import warnings
+from datetime import datetime, timezone
+from pathlib import Path
+
+from edge_pred.contract import FEATURE_CONTRACT_VERSION
+from edge_pred.export_check import INPUT_AXES, CheckReport, assert_symbolic_axes, check_model_file, graph_axes
+from edge_pred.features import MODEL_INPUTS
+from edge_pred.model_manifest import (
+    MODEL_OUTPUTS,
+    Manifest,
+    Provenance,
+    TensorSpec,
+    file_sha256,
+    load_manifest,
+    manifest_path_for,
+)
+
+log = logging.getLogger(__name__)
+
+DEFAULT_OUT = Path("export/lane_attention.onnx")
+DEFAULT_OPSET = 18
+# Example sizes for tracing: distinct and >= 2, so no axis is specialised to 1 or merged with another.
+EXAMPLE_SIZES = {"A": 3, "L": 4, "M": 5}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", type=Path, help="checkpoint written by `edge-pred train` (the torch reference)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"ONNX file to write (default {DEFAULT_OUT})")
+    parser.add_argument("--opset", type=int, default=DEFAULT_OPSET, help=f"ONNX opset, >= 18 (default {DEFAULT_OPSET})")
+    parser.add_argument(
+        "--check",
+        type=Path,
+        metavar="MODEL",
+        help="only validate MODEL against its manifest and torch (the checkpoint from --checkpoint or the manifest)",
+    )
+
+
+def example_inputs():
+    """Torch tensors shaped by EXAMPLE_SIZES, in MODEL_INPUTS order, with valid masks and indices."""
+    import torch
+
+    from edge_pred.export_check import ValidationCase, case_inputs
+
+    case = ValidationCase("trace", EXAMPLE_SIZES["A"], EXAMPLE_SIZES["L"], EXAMPLE_SIZES["M"], lane_counts="ragged")
+    inputs = case_inputs(case)
+    return tuple(torch.from_numpy(inputs[name]) for name in MODEL_INPUTS)
+
+
+def dynamic_shapes() -> dict[str, dict[int, object]]:
+    """torch.export Dims for every symbolic axis of INPUT_AXES, one Dim per axis name."""
+    from torch.export import Dim
+
+    dims = {name: Dim(name, min=1) for name in EXAMPLE_SIZES}
+    return {
+        name: {axis: dims[size] for axis, size in enumerate(axes) if isinstance(size, str)}
+        for name, axes in INPUT_AXES.items()
+    }
+
+
+def strip_debug_metadata(model) -> None:
+    """Drop the exporter's per-node doc strings and metadata (source lines, fx nodes), in place."""
+    graphs = [model.graph]
+    while graphs:
+        graph = graphs.pop()
+        graph.doc_string = ""
+        del graph.metadata_props[:]
+        for value in list(graph.input) + list(graph.output) + list(graph.value_info):
+            del value.metadata_props[:]
+        for node in graph.node:
+            node.doc_string = ""
+            del node.metadata_props[:]
+            graphs.extend(attr.g for attr in node.attribute if attr.HasField("g"))
+            graphs.extend(sub for attr in node.attribute for sub in attr.graphs)
+
+
+def to_onnx(torch_model, opset: int = DEFAULT_OPSET):
+    """onnx.ModelProto of the model's inference path with symbolic A, L, M (asserted) and no debug metadata."""
+    import torch
+
+    if opset < 18:
+        raise ValueError(f"opset {opset} < 18: the dynamo exporter and this contract need opset 18 or newer")
+    for chatty in ("onnx_ir", "onnxscript"):  # one INFO line per rewritten node otherwise
+        logging.getLogger(chatty).setLevel(logging.WARNING)
+    with warnings.catch_warnings():
+        # "The axis name: A will not be used, since it shares the same shape constraints": A stays A.
+        warnings.filterwarnings("ignore", message=".*axis name.*will not be used", category=UserWarning)
+        program = torch.onnx.export(
+            torch_model.eval(),
+            example_inputs(),
+            dynamo=True,
+            dynamic_shapes=dynamic_shapes(),
+            input_names=list(MODEL_INPUTS),
+            output_names=list(MODEL_OUTPUTS),
+            opset_version=opset,
+            external_data=False,
+            verbose=False,
+        )
+    model = program.model_proto
+    strip_debug_metadata(model)
+    assert_symbolic_axes(model)
+    return model
+
+
+def tensor_specs(model, names: tuple[str, ...]) -> list[TensorSpec]:
+    """Name, dtype and shape (symbolic names kept) of graph inputs or outputs, in `names` order."""
+    import onnx
+
+    shapes = graph_axes(model)
+    values = {v.name: v for v in list(model.graph.input) + list(model.graph.output)}
+    return [
+        TensorSpec(
+            name=name,
+            dtype=onnx.helper.tensor_dtype_to_np_dtype(values[name].type.tensor_type.elem_type).name,
+            shape=list(shapes[name]),
+        )
+        for name in names
+    ]
+
+
+def provenance(checkpoint: Path, meta: dict, variant: str) -> Provenance:
+    """Training data, split and validation metrics from a checkpoint's meta (plain types)."""
+    metrics = meta.get("val_metrics") or meta.get("metrics") or {}
+    return Provenance(
+        checkpoint=str(checkpoint),
+        checkpoint_sha256=file_sha256(checkpoint),
+        variant=variant,
+        training_data=str(meta.get("data", "unknown")),
+        training_split=str(meta.get("split", "unknown")),
+        val_metrics={str(k): float(v) for k, v in metrics.items() if isinstance(v, (int, float))},
+    )
+
+
+def write_model(model, out: Path, source: Provenance) -> Manifest:
+    """Save the ModelProto as one file and its manifest beside it; return the manifest."""
+    import onnx
+    import torch
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save_model(model, str(out), save_as_external_data=False)
+    manifest = Manifest(
+        model_file=out.name,
+        sha256=file_sha256(out),
+        size_bytes=out.stat().st_size,
+        opset=next(o.version for o in model.opset_import if o.domain in ("", "ai.onnx")),
+        inputs=tensor_specs(model, MODEL_INPUTS),
+        outputs=tensor_specs(model, MODEL_OUTPUTS),
+        feature_contract_version=FEATURE_CONTRACT_VERSION,
+        provenance=source,
+        torch_version=torch.__version__,
+        onnx_version=onnx.__version__,
+        exported_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    )
+    manifest_path_for(out).write_text(manifest.to_json())
+    return manifest
+
+
+def export_checkpoint(checkpoint: Path, out: Path, opset: int = DEFAULT_OPSET) -> CheckReport:
+    """Export, write the manifest, then validate the written file against the checkpoint's torch model."""
+    from edge_pred.model.checkpoint import load_checkpoint
+
+    torch_model, config, meta = load_checkpoint(checkpoint)
+    model = to_onnx(torch_model, opset)
+    manifest = write_model(model, out, provenance(checkpoint, meta, config.variant))
+    log.info("wrote %s (%d bytes, sha256 %s) and %s", out, manifest.size_bytes, manifest.sha256, manifest_path_for(out))
+    return check_model_file(out, torch_model)
+
+
+def reference_checkpoint(model_path: Path, given: Path | None) -> Path | None:
+    """The checkpoint to compare against: --checkpoint, else the manifest's when that file exists."""
+    if given is not None:
+        return given
+    recorded = Path(load_manifest(model_path).provenance.checkpoint)
+    return recorded if recorded.is_file() else None
+
+
+def check_only(model_path: Path, checkpoint: Path | None) -> CheckReport:
+    """Validate an existing model file; compare with torch when torch and a checkpoint are available."""
+    from edge_pred.model_manifest import ManifestError
+
+    try:
+        checkpoint = reference_checkpoint(model_path, checkpoint)
+    except ManifestError:
+        checkpoint = None  # check_model_file reports the manifest problem itself
+    torch_model = None
+    try:
+        if checkpoint is not None:
+            from edge_pred.model.checkpoint import load_checkpoint
+
+            torch_model = load_checkpoint(checkpoint)[0]
+    except ImportError:
+        log.warning("torch is not installed: ONNX Runtime outputs are checked, not compared with torch")
+    report = check_model_file(model_path, torch_model)
+    if checkpoint is None:
+        report.skipped.append("no checkpoint (give --checkpoint, or keep the manifest's checkpoint file)")
+    return report
+
+
+def print_report(report: CheckReport) -> None:
+    print(report.table())
+    for line in report.problems + [p for c in report.cases for p in (f"{c.case.name}: {q}" for q in c.problems)]:
+        print(f"FAIL {line}")
+    for line in report.skipped:
+        print(f"SKIPPED {line}")
+    print(f"{report.model_path}: {'PASSED' if report.passed else 'FAILED'} "
+          f"(sha256 {'matches' if report.sha256_ok else 'DOES NOT MATCH'} the manifest, {len(report.cases)} cases)")  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    from edge_pred.export_check import InvalidModelError
+
+    if args.check is None and args.checkpoint is None:
+        raise SystemExit("edge-pred export: give --checkpoint PATH (to export) or --check MODEL.onnx")
+    try:
+        report = check_only(args.check, args.checkpoint) if args.check else export_checkpoint(args.checkpoint, args.out, args.opset)
+    except InvalidModelError as exc:
+        print(f"FAIL {exc}")
+        return 1
+    print_report(report)
+    return 0 if report.passed else 1

@@ -1,0 +1,69 @@
+"""Fixtures of the export suite: a tiny real checkpoint exported once per session, and the model under test.
+
+The model under test is `--model PATH`, else the embedded export/lane_attention.onnx, else the model this
+session exports from the tiny checkpoint. Its torch reference is the checkpoint its manifest names, when
+that file exists here (runs/ is not in git, so a fresh clone checks the embedded model without torch).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+EMBEDDED_MODEL = Path(__file__).resolve().parents[2] / "export" / "lane_attention.onnx"
+
+
+@dataclass
+class ExportedTiny:
+    """A randomly initialised real LaneAttention (3 speed hypotheses per lane), saved and exported."""
+
+    checkpoint: Path
+    model_path: Path
+    torch_model: object
+    report: object
+
+
+@pytest.fixture(scope="session")
+def exported_tiny(tmp_path_factory) -> ExportedTiny:
+    import torch
+
+    from edge_pred.export import export_checkpoint
+    from edge_pred.model.checkpoint import load_checkpoint, save_checkpoint
+    from edge_pred.model.lane_attention import LaneAttention, ModelConfig
+
+    folder = tmp_path_factory.mktemp("tiny_export")
+    torch.manual_seed(7)
+    config = ModelConfig(variant="full-speed", hidden=16, lane_dim=32, speed_hypotheses=3)
+    meta = {"data": "synthetic:7", "split": "train", "val_metrics": {"minfde6": 4.25, "mr6": 0.5}}
+    save_checkpoint(folder / "tiny.pt", LaneAttention(config), config, meta)
+    report = export_checkpoint(folder / "tiny.pt", folder / "lane_attention.onnx")
+    return ExportedTiny(folder / "tiny.pt", folder / "lane_attention.onnx", load_checkpoint(folder / "tiny.pt")[0], report)
+
+
+@pytest.fixture(scope="session")
+def model_under_test(request) -> Path:
+    chosen = request.config.getoption("--model")
+    if chosen is not None:
+        return Path(chosen)
+    if EMBEDDED_MODEL.is_file():
+        return EMBEDDED_MODEL
+    return request.getfixturevalue("exported_tiny").model_path
+
+
+@pytest.fixture(scope="session")
+def reference_torch_model(model_under_test):
+    """The torch model behind model_under_test, or skip when its checkpoint is not on this machine."""
+    from edge_pred.export import reference_checkpoint
+    from edge_pred.model.checkpoint import load_checkpoint
+
+    from edge_pred.model_manifest import ManifestError
+
+    try:
+        checkpoint = reference_checkpoint(model_under_test, None)
+    except ManifestError as exc:
+        pytest.skip(f"no usable manifest, so no checkpoint to compare with: {exc}")
+    if checkpoint is None:
+        pytest.skip(f"the checkpoint named in {model_under_test}'s manifest is not here: nothing to compare torch with")
+    return load_checkpoint(checkpoint)[0]
