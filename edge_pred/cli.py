@@ -10,6 +10,7 @@ import sys
 # sub-command -> (module with add_arguments(parser) and run(args) -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("edge_pred.evaluate", "evaluate a predictor on a data set (Markdown table, JSON report)"),
+    "export": ("edge_pred.export", "export a checkpoint to ONNX with its manifest, and validate ONNX Runtime against torch"),
 }
 
 
