@@ -16,13 +16,14 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
-from edge_pred.contract import PRED_STEPS
+from edge_pred.contract import DT_S, PRED_STEPS
 
 VARIANTS = ("lstm-vel", "lstm-posvel", "lane", "full", "full-speed")
+DEFAULT_SPEEDS = 6  # speed hypotheses per lane of `full-speed`
 NEG_LARGE = -1.0e9  # masked logit: exp underflows to exactly 0, never NaN
 POS_SCALE_M = 10.0  # inputs are divided by this to keep them O(1)
 VEL_SCALE_MPS = 10.0
-STEP_SCALE_M = 2.0  # the decoder emits per-step displacements in units of this
+STEP_SCALE_M = 0.1  # the decoder emits per-step corrections of the prior in units of this
 
 
 @dataclass
@@ -54,9 +55,10 @@ class ModelConfig:
         return self.variant in ("full", "full-speed")
 
     @classmethod
-    def for_variant(cls, variant: str, hidden: int = 64) -> "ModelConfig":
-        """The settings each ablation row uses; `full-speed` adds 3 speed hypotheses per lane."""
-        return cls(variant=variant, hidden=hidden, speed_hypotheses=3 if variant == "full-speed" else 1)
+    def for_variant(cls, variant: str, hidden: int = 64, speed_hypotheses: int | None = None) -> "ModelConfig":
+        """The settings each ablation row uses; `full-speed` has DEFAULT_SPEEDS speed hypotheses per lane."""
+        default = DEFAULT_SPEEDS if variant == "full-speed" else 1
+        return cls(variant=variant, hidden=hidden, speed_hypotheses=speed_hypotheses or default)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -97,6 +99,13 @@ def gather_last_valid(outputs: Tensor, hist_len: Tensor) -> Tensor:
     return torch.gather(outputs, 1, index).squeeze(1)
 
 
+def constant_velocity_prior(hist_vel: Tensor, hist_len: Tensor) -> Tensor:
+    """The path (A, PRED_STEPS, 2) of each agent keeping its last observed velocity (agent frame)."""
+    velocity = gather_last_valid(hist_vel, hist_len)
+    times = torch.arange(1, PRED_STEPS + 1, dtype=hist_vel.dtype, device=hist_vel.device) * DT_S
+    return velocity.unsqueeze(1) * times.view(1, -1, 1)
+
+
 class TrajectoryEncoder(nn.Module):
     """One LSTM over positions and one over velocities (paper eq. 1), features concatenated."""
 
@@ -115,14 +124,16 @@ class TrajectoryEncoder(nn.Module):
 
 
 class LaneEncoder(nn.Module):
-    """Per lane two 1-D convolutions over its points and an MLP, max-pooled over the points (paper fig. 2b)."""
+    """Per lane two 1-D convolutions over its points and an MLP whose hidden layer is max-pooled over the points
+    (paper fig. 2b); the input per point is its position and the direction to the next point."""
 
     def __init__(self, lane_dim: int) -> None:
         super().__init__()
         self.convs = nn.Sequential(
-            nn.Conv1d(4, 64, kernel_size=3, padding=1), nn.ReLU(), nn.Conv1d(64, 64, kernel_size=3, padding=1), nn.ReLU()
+            nn.Conv1d(4, 32, kernel_size=3, padding=1), nn.ReLU(), nn.Conv1d(32, 64, kernel_size=3, padding=1), nn.ReLU()
         )
-        self.mlp = nn.Sequential(nn.Linear(64, lane_dim), nn.ReLU(), nn.Linear(lane_dim, lane_dim))
+        self.point_mlp = nn.Sequential(nn.Linear(64, lane_dim), nn.ReLU())
+        self.out = nn.Linear(lane_dim, lane_dim)
 
     def forward(self, lanes: Tensor, lane_mask: Tensor) -> Tensor:
         """lanes (A, L, P, 2), lane_mask (A, L) -> (A, L, lane_dim), zero on padded lanes."""
@@ -130,7 +141,7 @@ class LaneEncoder(nn.Module):
         xy = lanes.reshape(-1, points, 2) / POS_SCALE_M
         direction = torch.cat([xy[:, 1:] - xy[:, :-1], xy[:, -1:] - xy[:, -2:-1]], dim=1) * POS_SCALE_M
         x = self.convs(torch.cat([xy, direction], dim=-1).transpose(1, 2)).transpose(1, 2)
-        pooled = self.mlp(x).amax(dim=1).reshape(count, width, -1)
+        pooled = self.out(self.point_mlp(x).amax(dim=1)).reshape(count, width, -1)
         return pooled * lane_mask.unsqueeze(-1).to(pooled.dtype)
 
 
@@ -174,7 +185,8 @@ class InteractionAttention(nn.Module):
 class GaussianDecoder(nn.Module):
     """An LSTM fed the same context at every step, emitting S bivariate Gaussians per step.
 
-    Means are cumulative sums of per-step displacements; sigma = softplus + floor; rho = 0.99 tanh.
+    Means are a prior path (constant velocity) plus cumulative sums of learned per-step corrections;
+    sigma = softplus + floor; rho = 0.99 tanh.
     """
 
     def __init__(self, in_dim: int, hidden: int, hypotheses: int, sigma_floor: float) -> None:
@@ -185,11 +197,11 @@ class GaussianDecoder(nn.Module):
         self.head = nn.Linear(hidden, hypotheses * 5)
         self.speed = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hypotheses))
 
-    def forward(self, context: Tensor) -> DecoderOutput:
-        """context (N, in_dim) -> DecoderOutput of N entries."""
+    def forward(self, context: Tensor, prior: Tensor) -> DecoderOutput:
+        """context (N, in_dim), prior (N, PRED_STEPS, 2) -> DecoderOutput of N entries."""
         steps = self.lstm(context.unsqueeze(1).expand(-1, PRED_STEPS, -1))[0]
         out = self.head(steps).reshape(context.shape[0], PRED_STEPS, self.hypotheses, 5).transpose(1, 2)
-        mu = torch.cumsum(out[..., :2] * STEP_SCALE_M, dim=2)
+        mu = prior.unsqueeze(1) + torch.cumsum(out[..., :2] * STEP_SCALE_M, dim=2)
         sigma_xy = nn.functional.softplus(out[..., 2:4]) + self.sigma_floor
         rho = 0.99 * torch.tanh(out[..., 4:5])
         return DecoderOutput(mu=mu, sigma=torch.cat([sigma_xy, rho], dim=-1), speed_logits=self.speed(context))
@@ -234,8 +246,9 @@ class LaneAttention(nn.Module):
         traj, agent = self._agent_context(hist_pos, hist_vel, hist_len, nbr_idx, nbr_rel, nbr_mask)
         count, width = lane_mask.shape
         hyps = self.config.speed_hypotheses
+        prior = constant_velocity_prior(hist_vel, hist_len)
         if self.lanes is None:
-            decoded = self.decoder(agent)
+            decoded = self.decoder(agent, prior)
             prob = torch.softmax(decoded.speed_logits, dim=-1)
             lane_index = torch.full_like(prob, -1, dtype=torch.int64)
             return decoded.mu, decoded.sigma, prob, lane_index, torch.zeros_like(lane_mask, dtype=prob.dtype)
@@ -246,7 +259,8 @@ class LaneAttention(nn.Module):
         usable = lane_mask | ((slots == 0) & ~has_lane)
         lane_prob = masked_softmax(self.attention(traj, lane_features), usable)
         context = torch.cat([agent.unsqueeze(1).expand(-1, width, -1), lane_features], dim=-1)
-        decoded = self.decoder(context.reshape(count * width, -1))
+        prior = prior.unsqueeze(1).expand(-1, width, -1, -1).reshape(count * width, PRED_STEPS, 2)
+        decoded = self.decoder(context.reshape(count * width, -1), prior)
         speed_prob = torch.softmax(decoded.speed_logits, dim=-1).reshape(count, width, hyps)
         prob = (lane_prob.unsqueeze(-1) * speed_prob).reshape(count, width * hyps)
         lane_index = torch.where(lane_mask, slots.expand(count, -1), torch.full_like(slots, -1).expand(count, -1))
@@ -276,12 +290,13 @@ class LaneAttention(nn.Module):
         traj, agent = self._agent_context(hist_pos, hist_vel, hist_len, nbr_idx, nbr_rel, nbr_mask)
         traj, agent = traj[targets], agent[targets]
         mask = lane_mask[targets]
+        prior = constant_velocity_prior(hist_vel[targets], hist_len[targets])
         if self.lanes is None:
-            return TrainOutput(lane_logits=torch.full(mask.shape, NEG_LARGE), decoded=self.decoder(agent))
+            return TrainOutput(lane_logits=torch.full(mask.shape, NEG_LARGE), decoded=self.decoder(agent, prior))
         lane_features = self.lanes(lanes[targets], mask)
         chosen = lane_features[torch.arange(len(targets)), target_lane.clamp(min=0)]
         chosen = chosen * (target_lane >= 0).unsqueeze(-1).to(chosen.dtype)
         return TrainOutput(
             lane_logits=torch.where(mask, self.attention(traj, lane_features), NEG_LARGE),
-            decoded=self.decoder(torch.cat([agent, chosen], dim=-1)),
+            decoded=self.decoder(torch.cat([agent, chosen], dim=-1), prior),
         )

@@ -1,0 +1,228 @@
+"""`edge-pred train`: fit LaneAttention on the train split, one validation line per epoch, checkpoints in --out.
+
+Every complete track of a frame is a target (agents=all, the paper's every-vehicle-as-focal augmentation);
+batches are whole frames joined by `concat_batches`, about --batch-size targets each. Adam at --lr, divided by
+10 for the last --low-lr-epochs epochs (the paper: 1e-2 for ~50 epochs, then 1e-3 for ~5). Seeded: the
+same command gives the same weights. Under `torchrun` (WORLD_SIZE > 1) the batches of an epoch are shared
+between the processes and the gradients averaged by DistributedDataParallel (gloo on CPU).
+
+Outputs: OUT/model.pt (final weights, config, meta with validation metrics and training time) and
+OUT/last.pt (the same plus optimizer state, for --resume), rewritten after every epoch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from edge_pred.contract import MAX_LANES
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="data spec: commonroad:PATH, av2:PATH, av1:PATH or synthetic:SEED")
+    parser.add_argument("--extra-data", action="append", default=[], help="further data spec mixed into training only")
+    parser.add_argument("--variant", default="full", help="lstm-vel, lstm-posvel, lane, full or full-speed (default full)")
+    parser.add_argument("--hidden", type=int, default=64, help="hidden size (default 64)")
+    parser.add_argument("--speed-hypotheses", type=int, help="trajectories per lane (default: 6 for full-speed, else 1)")
+    parser.add_argument("--epochs", type=int, default=10, help="epochs (default 10)")
+    parser.add_argument("--low-lr-epochs", type=int, default=2, help="final epochs at lr / 10 (default 2)")
+    parser.add_argument("--batch-size", type=int, default=1024, help="targets per batch (default 1024)")
+    parser.add_argument("--lr", type=float, default=1e-2, help="initial Adam learning rate (default 1e-2)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of weights and batch order (default 0)")
+    parser.add_argument("--stride", type=int, default=2, help="steps between training frames (default 2)")
+    parser.add_argument("--val-stride", type=int, default=5, help="steps between validation frames (default 5, as eval)")
+    parser.add_argument("--max-lanes", type=int, default=MAX_LANES, help=f"candidate lanes per agent (default {MAX_LANES})")
+    parser.add_argument("--map-dir", help="map folder (av1 data)")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads per process (default: torch's choice)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder for model.pt and last.pt")
+    parser.add_argument("--resume", type=Path, help="continue from this last.pt")
+
+
+@dataclass
+class SceneFrames:
+    """The frames of one scene with its lane map (for DAC in validation)."""
+
+    lane_map: object
+    frames: list
+
+
+def load_frames(spec: str, split: str, stride: int, max_lanes: int, map_dir: str | None) -> list[SceneFrames]:
+    """All frames of a data spec's split, every complete track a target, held in memory."""
+    from edge_pred.data import LoadReport, scene_sources
+    from edge_pred.evaluate import scene_frames
+
+    report = LoadReport()
+    sources = scene_sources(spec, split, map_dir)
+    loaded = [SceneFrames(s.lane_map, f) for s, f in scene_frames(sources, report, stride, "all", max_lanes, f"frames {split}")]
+    log.info("%s/%s: %d scenes, %d frames, %d skipped", spec, split, len(loaded), sum(len(s.frames) for s in loaded), len(report.skipped))
+    return loaded
+
+
+def validate(model, scenes: list[SceneFrames]):
+    """MetricSummary (edge_pred.metrics) of the model on validation frames, all targets and NS."""
+    from edge_pred.metrics import MetricAccumulator, summarize
+    from edge_pred.model.predictor import predict_with_model
+
+    model.eval()
+    acc = MetricAccumulator()
+    for scene in scenes:
+        for frame in scene.frames:
+            feats = frame.features
+            acc.add(
+                predict_with_model(model, feats),
+                frame.future,
+                frame.is_target,
+                feats.lane_mask.any(axis=1),
+                frame.non_straight,
+                feats.origin,
+                feats.yaw,
+                scene.lane_map,
+            )
+    model.train()
+    errors, ns = acc.errors()
+    return summarize(errors), summarize(errors.subset(ns))
+
+
+def _objective(model):
+    """An nn.Module whose forward is the training loss (DistributedDataParallel wraps forward)."""
+    import torch
+
+    from edge_pred.model.losses import lane_attention_loss
+
+    class TrainingObjective(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.model = model
+
+        def forward(self, inputs, targets, target_lane, future):
+            out = self.model.forward_train(**inputs, target_lane=target_lane, targets=targets)
+            parts = lane_attention_loss(out, inputs["lane_mask"][targets], target_lane, future)
+            return parts.total, parts.lane, parts.position, parts.speed
+
+    return TrainingObjective()
+
+
+def _distributed() -> tuple[int, int]:
+    """(rank, world size); initialises the gloo process group under torchrun."""
+    import torch.distributed as dist
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("gloo")
+    return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+def _epoch_groups(frames: list, batch_size: int, seed: int, epoch: int, rank: int, world: int) -> list[list]:
+    """This process's batches (groups of frames) of one epoch; every process gets the same number."""
+    import numpy as np
+
+    from edge_pred.model.batch import group_frames
+
+    order = np.random.default_rng([seed, epoch]).permutation(len(frames))
+    groups = group_frames(frames, batch_size, order)
+    usable = len(groups) - len(groups) % world
+    if usable == 0:
+        raise ValueError(f"{len(groups)} batch(es) cannot be shared by {world} processes; lower --batch-size")
+    return groups[rank:usable:world]
+
+
+def train(args: argparse.Namespace) -> Path:
+    """Train; returns the path of the final checkpoint (OUT/model.pt)."""
+    import torch
+    from torch.nn.parallel import DistributedDataParallel
+    from tqdm import tqdm
+
+    from edge_pred.model.batch import collate
+    from edge_pred.model.checkpoint import load_checkpoint, load_training_state, save_checkpoint
+    from edge_pred.model.lane_attention import LaneAttention, ModelConfig
+
+    rank, world = _distributed()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    if args.resume:
+        model, config, meta = load_checkpoint(args.resume)
+        model.train()
+    else:
+        config, meta = ModelConfig.for_variant(args.variant, args.hidden, args.speed_hypotheses), {}
+        model = LaneAttention(config)
+    objective = _objective(model)
+    step = DistributedDataParallel(objective) if world > 1 else objective
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
+    start_epoch, spent = 0, 0.0
+    if args.resume:
+        state = load_training_state(args.resume)
+        optimizer.load_state_dict(state["optimizer"])
+        start_epoch, spent = state["epoch"] + 1, state["train_time_s"]
+
+    t_data = time.perf_counter()
+    train_frames = [f for s in load_frames(args.data, "train", args.stride, args.max_lanes, args.map_dir) for f in s.frames]
+    for spec in args.extra_data:
+        train_frames += [f for s in load_frames(spec, "train", args.stride, args.max_lanes, args.map_dir) for f in s.frames]
+    val_scenes = load_frames(args.data, "val", args.val_stride, args.max_lanes, args.map_dir) if rank == 0 else []
+    data_time = time.perf_counter() - t_data
+    train_targets = sum(int(f.is_target.sum()) for f in train_frames)
+
+    out_model, out_last = args.out / "model.pt", args.out / "last.pt"
+    for epoch in range(start_epoch, args.epochs):
+        t_epoch = time.perf_counter()
+        lr = args.lr * (0.1 if epoch >= args.epochs - args.low_lr_epochs else 1.0)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        groups = _epoch_groups(train_frames, args.batch_size, args.seed, epoch, rank, world)
+        bar = tqdm(groups, desc=f"epoch {epoch + 1}/{args.epochs}", unit="batch", file=sys.stderr, disable=rank != 0)
+        for frames in bar:
+            batch = collate(frames)
+            total, lane, position, speed = step(batch.inputs, batch.targets, batch.target_lane, batch.future)
+            optimizer.zero_grad()
+            total.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+            optimizer.step()
+            bar.set_postfix(loss=f"{total.item():.3f}", lane=f"{lane.item():.3f}", nll=f"{position.item():.3f}")
+        spent += time.perf_counter() - t_epoch
+        if rank != 0:
+            continue
+        val_all, val_ns = validate(model, val_scenes)
+        k6, ns6 = val_all.k6, val_ns.k6
+        log.info(
+            "epoch %d/%d lr %.0e: val minADE6 %.3f minFDE6 %.3f MR6 %.3f | NS minFDE6 %.3f MR6 %.3f | FDE1 %.3f (%.0f s)",
+            epoch + 1, args.epochs, lr, k6.minade, k6.minfde, k6.mr, ns6.minfde or 0.0, ns6.mr or 0.0, val_all.k1.fde, spent,
+        )
+        meta = {
+            "variant": config.variant,
+            "data": [args.data, *args.extra_data],
+            "train_split": "train",
+            "val_split": "val",
+            "stride": args.stride,
+            "train_targets": train_targets,
+            "seed": args.seed,
+            "epochs": epoch + 1,
+            "batch_size": args.batch_size,
+            "lr": args.lr,
+            "low_lr_epochs": args.low_lr_epochs,
+            "world_size": world,
+            "train_time_s": round(spent, 1),
+            "data_time_s": round(data_time, 1),
+            "command": " ".join(["edge-pred", *sys.argv[1:]]),
+            "val": asdict(val_all),
+            "val_ns": asdict(val_ns),
+        }
+        save_checkpoint(out_model, model, config, meta)
+        save_checkpoint(out_last, model, config, meta, {"optimizer": optimizer.state_dict(), "epoch": epoch, "train_time_s": spent})
+    if world > 1:
+        torch.distributed.barrier()
+        torch.distributed.destroy_process_group()
+    return out_model
+
+
+def run(args: argparse.Namespace) -> int:
+    path = train(args)
+    log.info("wrote %s", path)
+    return 0
