@@ -11,6 +11,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("edge_pred.evaluate", "evaluate a predictor on a data set (Markdown table, JSON report)"),
     "export": ("edge_pred.export", "export a checkpoint to ONNX with its manifest, and validate ONNX Runtime against torch"),
+    "train": ("edge_pred.train", "train LaneAttention on a data set (checkpoints in --out)"),
 }
 
 
