@@ -9,6 +9,10 @@ import sys
 
 # sub-command -> (module with add_arguments(parser) and run(args) -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "serve": ("edge_pred.runtime.node", "serve predictions over zenoh from perception frames, logging to MCAP"),
+    "replay": ("edge_pred.runtime.replay", "replay a serve MCAP log through the same pipeline and compare"),
+    "sim": ("edge_pred.runtime.sim", "publish a scene as 10 Hz perception frames over zenoh"),
+    "log": ("edge_pred.runtime.recover", "MCAP log tools: recover a file whose writer died"),
     "eval": ("edge_pred.evaluate", "evaluate a predictor on a data set (Markdown table, JSON report)"),
     "export": ("edge_pred.export", "export a checkpoint to ONNX with its manifest, and validate ONNX Runtime against torch"),
     "train": ("edge_pred.train", "train LaneAttention on a data set (checkpoints in --out)"),

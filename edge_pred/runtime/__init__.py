@@ -1,0 +1,11 @@
+"""The vehicle runtime: perception frames in over zenoh, tracks, lanes, features, ONNX Runtime, predictions
+out, every input and output into MCAP. No module of this package imports torch.
+
+- `messages`: the perception / prediction / diagnostics frames of DESIGN.md (strict decode, compact encode).
+- `tracks`: per-object history buffers on the 10 Hz grid -> `edge_pred.features.FrameHistory`.
+- `predictor`: `OnnxPredictor`, one warmed-up ONNX Runtime session.
+- `pipeline`: the hot path, one function per stage, shared by `node` (serve) and `replay`.
+- `config`: `runtime/serve.toml`, typed and validated.
+- `recorder`: the MCAP audit log (chunks flushed every second, rotation), `recover`: `edge-pred log recover`.
+- `node` (`edge-pred serve`), `replay` (`edge-pred replay`), `sim` (`edge-pred sim`), `plotting`.
+"""

@@ -1,0 +1,209 @@
+"""`runtime/serve.toml`: the serve configuration, every field typed, bounded and documented here.
+
+Relative paths in the file are relative to the file's own folder; paths given on the command line are
+relative to the working directory. Unknown sections or keys are errors (a typo never goes unnoticed).
+`ConfigError` names the field and what is wrong with it.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_CONFIG = REPO_ROOT / "runtime" / "serve.toml"
+
+
+class ConfigError(ValueError):
+    """A serve configuration that cannot be used; the message names the field."""
+
+
+def _field(default: Any, doc: str, low: float | None = None, high: float | None = None) -> Any:
+    return field(default=default, metadata={"doc": doc, "low": low, "high": high})
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    path: Path = _field(Path("../export/lane_attention.onnx"), "ONNX model; its manifest.json must sit beside it")
+    threads: int = _field(1, "ONNX Runtime intra-op threads (inter-op is always 1)", 1, 64)
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    path: Path = _field(Path("demo_map.json"), "lane map: CommonRoad XML, Argoverse 2 map JSON or edge_pred.LaneMap/1 JSON")
+
+
+@dataclass(frozen=True)
+class TopicsConfig:
+    perception: str = _field("edge_pred/perception/objects", "zenoh key the perception frames arrive on")
+    prediction: str = _field("edge_pred/prediction/objects", "zenoh key the prediction frames are published on")
+    diagnostics: str = _field("edge_pred/diagnostics", "zenoh key of the per-frame stage timings and counters")
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    config: Path = _field(Path("zenoh.json5"), "zenoh session configuration (endpoints, scouting)")
+
+
+@dataclass(frozen=True)
+class BudgetConfig:
+    budget_ms: float = _field(50.0, "receive-to-publish budget per frame; a frame that would overrun it gets the fallback", 1.0, 10000.0)
+    max_agents: int = _field(64, "objects per frame given to the model; the others get the fallback", 1, 4096)
+    max_objects: int = _field(512, "objects accepted per frame; the others are rejected and counted", 1, 100000)
+    max_frame_bytes: int = _field(4_000_000, "perception payloads larger than this are refused before parsing", 1024, 1 << 30)
+
+
+@dataclass(frozen=True)
+class TracksConfig:
+    drop_after_s: float = _field(1.0, "an object unseen for longer than this is forgotten", 0.1, 60.0)
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    enabled: bool = _field(True, "write the MCAP audit log")
+    dir: Path = _field(Path("../logs"), "folder of the MCAP files")
+    flush_s: float = _field(0.5, "a chunk is closed and flushed to disk at least this often", 0.05, 10.0)
+    rotate_mb: float = _field(512.0, "start a new file when the current one reaches this size", 1.0, 1.0e6)
+    rotate_s: float = _field(3600.0, "start a new file when the current one is this old", 1.0, 1.0e7)
+    scene: bool = _field(True, "also write a foxglove.SceneUpdate of lanes and predicted paths")
+    queue: int = _field(256, "log records waiting for the writer thread; beyond, records are dropped and counted", 1, 100000)
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    topics: TopicsConfig = field(default_factory=TopicsConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    budget: BudgetConfig = field(default_factory=BudgetConfig)
+    tracks: TracksConfig = field(default_factory=TracksConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+    def to_json(self) -> dict:
+        """Plain JSON-able dict (paths as strings), for the log's metadata record."""
+        return {name: {k: str(v) if isinstance(v, Path) else v for k, v in section.items()} for name, section in asdict(self).items()}
+
+
+def _coerce(where: str, kind: type, value: Any, base: Path) -> Any:
+    if kind is Path:
+        if not isinstance(value, str) or not value:
+            raise ConfigError(f"{where} must be a non-empty path string, got {value!r}")
+        path = Path(value).expanduser()
+        return path if path.is_absolute() else (base / path).resolve()
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return value
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"{where} must be a non-empty string, got {value!r}")
+    return value
+
+
+_TYPES = {"Path": Path, "int": int, "float": float, "bool": bool, "str": str}
+
+
+def _section(name: str, cls: type, table: Any, base: Path) -> Any:
+    """One [section] of the file: known keys only, each coerced to its type; default paths resolved too."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{name}] must be a table")
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(table) - set(known))
+    if unknown:
+        raise ConfigError(f"[{name}] has unknown key(s) {', '.join(unknown)}; known: {', '.join(known)}")
+    values = {}
+    for key, spec in known.items():
+        kind = _TYPES[spec.type] if isinstance(spec.type, str) else spec.type
+        if key in table:
+            values[key] = _coerce(f"{name}.{key}", kind, table[key], base)
+        elif kind is Path:
+            values[key] = (base / spec.default).resolve()
+    return cls(**values)
+
+
+def check_bounds(config: ServeConfig) -> ServeConfig:
+    """Every numeric field within its documented bounds."""
+    for section_field in fields(config):
+        section = getattr(config, section_field.name)
+        for spec in fields(section):
+            value, low, high = getattr(section, spec.name), spec.metadata["low"], spec.metadata["high"]
+            if low is not None and not low <= value <= high:
+                raise ConfigError(f"{section_field.name}.{spec.name} = {value} is outside [{low}, {high}]: {spec.metadata['doc']}")
+    return config
+
+
+def load_config(path: str | Path = DEFAULT_CONFIG) -> ServeConfig:
+    """Parse and validate a serve.toml; ConfigError on any problem."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"no config file {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path} is not valid TOML: {exc}") from None
+    sections = {f.name: f for f in fields(ServeConfig)}
+    unknown = sorted(set(raw) - set(sections))
+    if unknown:
+        raise ConfigError(f"{path}: unknown section(s) {', '.join(unknown)}; known: {', '.join(sections)}")
+    base = path.resolve().parent
+    values = {}
+    for name, spec in sections.items():
+        cls = spec.default_factory().__class__
+        values[name] = _section(name, cls, raw.get(name, {}), base)
+    return check_bounds(ServeConfig(**values))
+
+
+def with_overrides(config: ServeConfig, **overrides: Any) -> ServeConfig:
+    """Command-line overrides (None = keep): model, map, log_dir, zenoh_config, budget_ms, max_agents."""
+    where = {
+        "model": ("model", "path"), "map": ("map", "path"), "log_dir": ("log", "dir"),
+        "zenoh_config": ("zenoh", "config"), "budget_ms": ("budget", "budget_ms"), "max_agents": ("budget", "max_agents"),
+    }
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        section_name, name = where[key]
+        if isinstance(value, Path) or key in ("model", "map", "log_dir", "zenoh_config"):
+            value = Path(value).expanduser().resolve()
+        config = replace(config, **{section_name: replace(getattr(config, section_name), **{name: value})})
+    return check_bounds(config)
+
+
+def describe_fields() -> str:
+    """A Markdown table of every field, its type, default, bounds and meaning (for docs and --help)."""
+    rows = ["| field | type | default | bounds | meaning |", "|---|---|---|---|---|"]
+    for section_field in fields(ServeConfig):
+        for spec in fields(section_field.default_factory()):
+            low, high = spec.metadata["low"], spec.metadata["high"]
+            bounds = f"[{low}, {high}]" if low is not None else ""
+            rows.append(f"| {section_field.name}.{spec.name} | {spec.type} | {spec.default} | {bounds} | {spec.metadata['doc']} |")
+    return "\n".join(rows)
+
+
+def config_from_json(raw: dict) -> ServeConfig:
+    """The inverse of ServeConfig.to_json (a log's metadata record back to a config)."""
+    sections = {}
+    for section_field in fields(ServeConfig):
+        cls = section_field.default_factory().__class__
+        values = {}
+        for spec in fields(cls):
+            if spec.name in raw.get(section_field.name, {}):
+                kind = _TYPES[spec.type] if isinstance(spec.type, str) else spec.type
+                value = raw[section_field.name][spec.name]
+                values[spec.name] = Path(value) if kind is Path else value
+        sections[section_field.name] = cls(**values)
+    return check_bounds(ServeConfig(**sections))

@@ -1,0 +1,216 @@
+"""The runtime's messages (DESIGN.md "Perception frame" / "Prediction frame"), strict decode, compact encode.
+
+Decode rules for a perception frame:
+- the payload is refused before parsing when it is over `max_bytes`;
+- it must be a UTF-8 JSON object with `schema` == PERCEPTION_SCHEMA, an integer `stamp_ns` >= 0, an integer
+  `seq` and a list `objects`; otherwise the whole frame is refused with `MalformedFrame(reason)`;
+- unknown fields are ignored at every level;
+- an object without a string `id`, with a non-finite or out-of-range `x`, `y`, `heading`, `vx`, `vy`,
+  `length` or `width`, with an id already seen in the same frame, or beyond `max_objects`, is rejected
+  alone (its reason kept in `PerceptionFrame.rejected`); the frame's other objects are still used.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import orjson
+
+PERCEPTION_SCHEMA = "edge_pred.PerceptionFrame/1"
+PREDICTION_SCHEMA = "edge_pred.PredictionFrame/1"
+DIAGNOSTICS_SCHEMA = "edge_pred.Diagnostics/1"
+MAX_ABS_COORDINATE_M = 1.0e7
+MAX_ABS_SPEED_MPS = 200.0
+MAX_ID_CHARS = 128
+XY_DECIMALS = 3  # published positions and sigmas are rounded to the millimetre (by the pipeline)
+
+
+class MalformedFrame(ValueError):
+    """A received payload that is not a usable frame; `reason` says why (counted, logged, dropped)."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass
+class PerceptionObject:
+    """One tracked object of a perception frame, map frame; vx / vy NaN when the sender left them out."""
+
+    object_id: str
+    object_class: str
+    x: float
+    y: float
+    heading: float
+    vx: float
+    vy: float
+    length: float
+    width: float
+
+
+@dataclass
+class PerceptionFrame:
+    stamp_ns: int
+    seq: int
+    frame_id: str
+    objects: list[PerceptionObject]
+    rejected: list[str] = field(default_factory=list)  # one reason per rejected object
+
+
+def _number(obj: dict, key: str, limit: float, default: float | None = None) -> float:
+    value = obj.get(key, default)
+    if value is None:
+        raise MalformedFrame(f"missing {key}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise MalformedFrame(f"{key} is not a number")
+    value = float(value)
+    if not math.isfinite(value) or abs(value) > limit:
+        raise MalformedFrame(f"{key}={value} out of range")
+    return value
+
+
+def _decode_object(obj: object) -> PerceptionObject:
+    if not isinstance(obj, dict):
+        raise MalformedFrame("object is not a JSON object")
+    object_id = obj.get("id")
+    if not isinstance(object_id, str) or not object_id or len(object_id) > MAX_ID_CHARS:
+        raise MalformedFrame("id is not a non-empty string of at most 128 characters")
+    try:
+        has_velocity = "vx" in obj or "vy" in obj
+        return PerceptionObject(
+            object_id=object_id,
+            object_class=str(obj.get("class", "vehicle"))[:32],
+            x=_number(obj, "x", MAX_ABS_COORDINATE_M),
+            y=_number(obj, "y", MAX_ABS_COORDINATE_M),
+            heading=_number(obj, "heading", 100.0),
+            vx=_number(obj, "vx", MAX_ABS_SPEED_MPS) if has_velocity else math.nan,
+            vy=_number(obj, "vy", MAX_ABS_SPEED_MPS) if has_velocity else math.nan,
+            length=_number(obj, "length", 100.0, 4.5),
+            width=_number(obj, "width", 100.0, 1.8),
+        )
+    except MalformedFrame as exc:
+        raise MalformedFrame(f"object {object_id}: {exc.reason}") from None
+
+
+def _integer(top: dict, key: str) -> int:
+    value = top.get(key)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise MalformedFrame(f"{key} is not an integer")
+    return value
+
+
+def decode_perception(raw: bytes, max_bytes: int, max_objects: int) -> PerceptionFrame:
+    """A perception frame from its payload, by the rules of this module's docstring."""
+    if len(raw) > max_bytes:
+        raise MalformedFrame(f"payload of {len(raw)} bytes is over the {max_bytes}-byte cap")
+    try:
+        top = orjson.loads(raw)
+    except orjson.JSONDecodeError as exc:
+        raise MalformedFrame(f"not UTF-8 JSON ({str(exc)[:80]})") from None
+    if not isinstance(top, dict):
+        raise MalformedFrame("not a JSON object")
+    if top.get("schema") != PERCEPTION_SCHEMA:
+        raise MalformedFrame(f"schema is {str(top.get('schema'))[:60]!r}, expected {PERCEPTION_SCHEMA}")
+    stamp_ns, seq = _integer(top, "stamp_ns"), _integer(top, "seq")
+    if not 0 <= stamp_ns < 2**63:
+        raise MalformedFrame(f"stamp_ns={stamp_ns} out of range")
+    items = top.get("objects")
+    if not isinstance(items, list):
+        raise MalformedFrame("objects is not a list")
+    objects: list[PerceptionObject] = []
+    rejected: list[str] = []
+    seen: set[str] = set()
+    for item in items:
+        try:
+            obj = _decode_object(item)
+        except MalformedFrame as exc:
+            rejected.append(exc.reason)
+            continue
+        if obj.object_id in seen:
+            rejected.append(f"object {obj.object_id}: duplicate id in the frame")
+        elif len(objects) >= max_objects:
+            rejected.append(f"object {obj.object_id}: over the {max_objects}-object cap")
+        else:
+            seen.add(obj.object_id)
+            objects.append(obj)
+    return PerceptionFrame(stamp_ns, seq, str(top.get("frame_id", "map"))[:64], objects, rejected)
+
+
+def encode_perception(frame: PerceptionFrame) -> bytes:
+    """The JSON payload of a perception frame (velocity left out where it is NaN)."""
+    objects = []
+    for o in frame.objects:
+        item = {"id": o.object_id, "class": o.object_class, "x": o.x, "y": o.y, "heading": o.heading,
+                "length": o.length, "width": o.width}
+        if math.isfinite(o.vx) and math.isfinite(o.vy):
+            item.update(vx=o.vx, vy=o.vy)
+        objects.append(item)
+    return orjson.dumps({"schema": PERCEPTION_SCHEMA, "stamp_ns": frame.stamp_ns, "seq": frame.seq,
+                         "frame_id": frame.frame_id, "objects": objects})
+
+
+@dataclass
+class PredictedMode:
+    """xy: (PRED_STEPS, 2) float32 map frame; sigma: (PRED_STEPS, 3) float32 (sigma_x, sigma_y, rho)."""
+
+    prob: float
+    lane_id: str | None
+    xy: np.ndarray
+    sigma: np.ndarray
+
+
+@dataclass
+class PredictedObject:
+    object_id: str
+    fallback: bool
+    modes: list[PredictedMode]
+
+
+@dataclass
+class PredictionFrame:
+    stamp_ns: int
+    source_seq: int
+    model_sha256: str
+    dt_s: float
+    latency_ms: float
+    objects: list[PredictedObject]
+
+
+def encode_prediction(frame: PredictionFrame) -> bytes:
+    """The JSON payload of a prediction frame (xy and sigma as given: the pipeline rounds them to
+    XY_DECIMALS once per frame, float32 prints them in their shortest form)."""
+    objects = [
+        {"id": o.object_id, "fallback": o.fallback,
+         "modes": [{"prob": round(float(m.prob), 6), "lane_id": m.lane_id,
+                    "xy": m.xy, "sigma": m.sigma} for m in o.modes]}
+        for o in frame.objects
+    ]
+    return orjson.dumps(
+        {"schema": PREDICTION_SCHEMA, "stamp_ns": frame.stamp_ns, "source_seq": frame.source_seq,
+         "model_sha256": frame.model_sha256, "dt_s": frame.dt_s, "latency_ms": round(frame.latency_ms, 3),
+         "objects": objects},
+        option=orjson.OPT_SERIALIZE_NUMPY,
+    )
+
+
+def decode_prediction(raw: bytes) -> PredictionFrame:
+    """A prediction frame from its payload (the runtime's own output: replay and tests read it back)."""
+    try:
+        top = orjson.loads(raw)
+        if top.get("schema") != PREDICTION_SCHEMA:
+            raise MalformedFrame(f"schema is {top.get('schema')!r}, expected {PREDICTION_SCHEMA}")
+        objects = [
+            PredictedObject(
+                object_id=o["id"],
+                fallback=bool(o["fallback"]),
+                modes=[PredictedMode(float(m["prob"]), m["lane_id"], np.asarray(m["xy"], dtype=np.float32),
+                                     np.asarray(m["sigma"], dtype=np.float32)) for m in o["modes"]],
+            )
+            for o in top["objects"]
+        ]
+        return PredictionFrame(int(top["stamp_ns"]), int(top["source_seq"]), str(top["model_sha256"]),
+                               float(top["dt_s"]), float(top["latency_ms"]), objects)
+    except (orjson.JSONDecodeError, KeyError, TypeError, AttributeError, ValueError) as exc:
+        raise MalformedFrame(f"not a prediction frame ({exc})") from None

@@ -1,0 +1,209 @@
+"""`edge-pred serve`: perception frames from zenoh through the pipeline, predictions and diagnostics back
+out on zenoh, everything into the MCAP log.
+
+Freshest frame wins: the zenoh callback only stamps and queues payloads; the main loop takes everything
+queued, runs every payload but the newest as `stale` (decoded, tracked, logged, never predicted) and
+predicts the newest. SIGINT / SIGTERM (or `--duration`) stop the loop; the log is then finished and
+readable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+PENDING_CAP = 1000  # payloads queued beyond this (a stalled loop) are dropped, counted as stale
+
+
+class Mailbox:
+    """Payloads from the zenoh callback thread, stamped with their receive time and arrival index."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._items: list = []
+        self._next_rx = 0
+        self.overflow = 0
+
+    def put(self, raw: bytes) -> None:
+        from edge_pred.runtime.pipeline import Received
+
+        with self._cond:
+            if len(self._items) >= PENDING_CAP:
+                self._items.pop(0)
+                self.overflow += 1
+            self._items.append(Received(raw=raw, received_ns=time.time_ns(), rx_index=self._next_rx))
+            self._next_rx += 1
+            self._cond.notify()
+
+    def take(self, timeout_s: float) -> list:
+        """Everything queued (oldest first, all but the newest marked stale); [] after timeout_s."""
+        with self._cond:
+            if not self._items:
+                self._cond.wait(timeout_s)
+            items, self._items = self._items, []
+        for item in items[:-1]:
+            item.stale = True
+        return items
+
+
+class ServeSink:
+    """Publishes on zenoh and hands log records to the background MCAP writer."""
+
+    def __init__(self, prediction_pub, diagnostics_pub, writer) -> None:
+        self.prediction_pub, self.diagnostics_pub, self.writer = prediction_pub, diagnostics_pub, writer
+
+    def publish(self, payload: bytes) -> None:
+        self.prediction_pub.put(payload)
+
+    def log(self, outcome) -> None:
+        if self.writer is not None:
+            self.writer.submit(lambda recorder: write_outcome(recorder, outcome))
+
+    def report(self, diagnostics) -> None:
+        payload = diagnostics.encode()
+        self.diagnostics_pub.put(payload)
+        if self.writer is not None:
+            stamp = diagnostics.received_ns + int(diagnostics.total_ms * 1e6)
+            self.writer.submit(lambda recorder: recorder.write("diagnostics", payload, stamp, diagnostics.rx_index))
+
+
+def write_outcome(recorder, outcome) -> None:
+    """The received payload, and the prediction frame and its scene when there is one."""
+    from edge_pred.runtime.scene_update import prediction_scene
+
+    received = outcome.received
+    recorder.write("perception", received.raw, received.received_ns, received.rx_index)
+    if outcome.prediction is not None:
+        stamp = received.received_ns + int(outcome.prediction.latency_ms * 1e6)
+        recorder.write("prediction", outcome.payload, stamp, received.rx_index)
+        if recorder.scene:
+            recorder.write("scene", prediction_scene(outcome.frame, outcome.prediction), stamp, received.rx_index)
+
+
+def make_pipeline(config, lane_map, predictor, budget, sink):
+    """The hot path's state for a config (serve and replay build it the same way)."""
+    from edge_pred.baselines import KalmanCvPredictor
+    from edge_pred.contract import DT_S
+    from edge_pred.runtime.pipeline import Limits, Pipeline
+    from edge_pred.runtime.tracks import TrackTable
+
+    b = config.budget
+    return Pipeline(
+        tracks=TrackTable(drop_after_steps=max(1, round(config.tracks.drop_after_s / DT_S))),
+        lane_map=lane_map,
+        predictor=predictor,
+        fallback=KalmanCvPredictor(),
+        model_sha256=predictor.sha256,
+        limits=Limits(max_agents=b.max_agents, max_objects=b.max_objects, max_frame_bytes=b.max_frame_bytes),
+        budget=budget,
+        sink=sink,
+    )
+
+
+def log_metadata(config, predictor, lane_map) -> dict[str, str]:
+    import json
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        package_version = version("edge-pred")
+    except PackageNotFoundError:
+        package_version = "unknown"
+    return {
+        "model_sha256": predictor.sha256,
+        "model_path": str(config.model.path),
+        "config": json.dumps(config.to_json()),
+        "package_version": package_version,
+        "map": lane_map.name,
+        "map_path": str(config.map.path),
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from edge_pred.runtime.config import DEFAULT_CONFIG
+
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="serve.toml (default: %(default)s)")
+    parser.add_argument("--model", type=Path, help="ONNX model (overrides model.path)")
+    parser.add_argument("--map", type=Path, help="lane map file (overrides map.path)")
+    parser.add_argument("--log-dir", type=Path, help="MCAP log folder (overrides log.dir)")
+    parser.add_argument("--zenoh-config", type=Path, help="zenoh json5 (overrides zenoh.config)")
+    parser.add_argument("--budget-ms", type=float, help="latency budget per frame (overrides budget.budget_ms)")
+    parser.add_argument("--max-agents", type=int, help="objects given to the model (overrides budget.max_agents)")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+
+
+def load_runtime(args: argparse.Namespace):
+    """Config, map and model, validated; raises ConfigError / MapError / ManifestError with a clear text."""
+    from edge_pred.runtime.config import load_config, with_overrides
+    from edge_pred.runtime.mapfile import load_map
+    from edge_pred.runtime.predictor import OnnxPredictor
+
+    config = with_overrides(
+        load_config(args.config), model=args.model, map=args.map, log_dir=args.log_dir,
+        zenoh_config=args.zenoh_config, budget_ms=args.budget_ms, max_agents=args.max_agents,
+    )
+    lane_map = load_map(config.map.path)
+    predictor = OnnxPredictor(config.model.path, threads=config.model.threads)
+    return config, lane_map, predictor
+
+
+def run(args: argparse.Namespace) -> int:
+    from edge_pred.maps import MapError
+    from edge_pred.model_manifest import ManifestError
+    from edge_pred.runtime.config import ConfigError
+
+    try:
+        config, lane_map, predictor = load_runtime(args)
+    except (ConfigError, MapError, ManifestError, OSError, ValueError) as exc:
+        log.error("serve cannot start: %s", exc)
+        return 2
+    return serve(config, lane_map, predictor, args.duration)
+
+
+def serve(config, lane_map, predictor, duration_s: float | None) -> int:
+    """Run until SIGINT / SIGTERM or duration_s; 0 on a clean stop."""
+    from edge_pred.runtime.pipeline import DeadlineBudget, process_frame
+    from edge_pred.runtime.recorder import LogTopics, LogWriter, McapRecorder, Rotation
+    from edge_pred.runtime.zenoh_session import listen_config, open_session
+
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    writer = None
+    if config.log.enabled:
+        t, c = config.topics, config.log
+        writer = LogWriter(
+            lambda: McapRecorder(c.dir, LogTopics(t.perception, t.prediction, t.diagnostics),
+                                 log_metadata(config, predictor, lane_map), lane_map,
+                                 Rotation(int(c.rotate_mb * 1e6), c.rotate_s, c.flush_s), scene=c.scene),
+            c.queue,
+        )
+    session = open_session(listen_config(config.zenoh.config))
+    mailbox = Mailbox()
+    try:
+        sink = ServeSink(session.declare_publisher(config.topics.prediction),
+                         session.declare_publisher(config.topics.diagnostics), writer)
+        pipe = make_pipeline(config, lane_map, predictor, DeadlineBudget(config.budget.budget_ms), sink)
+        subscriber = session.declare_subscriber(config.topics.perception, lambda s: mailbox.put(s.payload.to_bytes()))
+        log.info("serving %s on %s with %s (map %s, %d lanes)", config.topics.perception, config.zenoh.config,
+                 predictor.name, lane_map.name, len(lane_map))
+        deadline = time.monotonic() + duration_s if duration_s else None
+        while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+            for received in mailbox.take(0.1):
+                if writer is not None:
+                    pipe.counters.log_dropped, pipe.counters.log_errors = writer.dropped, writer.errors
+                process_frame(pipe, received)
+        subscriber.undeclare()
+        pipe.counters.stale += mailbox.overflow
+    finally:
+        files = writer.close() if writer is not None else []
+        session.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    log.info("stopped: %s; log %s", asdict(pipe.counters), ", ".join(str(f) for f in files) or "off")
+    return 0

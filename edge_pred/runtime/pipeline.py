@@ -1,0 +1,382 @@
+"""The hot path, perception payload -> published prediction, shared by `serve` (node) and `replay`.
+
+`process_frame` calls one function per stage and times each: decode, tracks, lanes, features, inference,
+publish, log. Where the frame comes from and where its results go is the caller's business: serve hands in
+frames from zenoh and a sink that publishes and logs, replay hands in recorded frames and a sink that
+collects; the stages are the same functions (tracks -> `lookup_lanes` -> `build_features`, as in training).
+
+Fallback rule (constant velocity, `fallback: true`): an object with fewer than MIN_MODEL_HISTORY observed
+steps, with no candidate lane, beyond the first `max_agents` objects of the frame (objects with enough
+history come first, in frame order), or every object of a frame that would overrun the budget.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+import orjson
+
+from edge_pred.contract import DT_S, MIN_MODEL_HISTORY
+from edge_pred.features import FeatureBatch, FrameHistory, build_features, from_agent_frame, lookup_lanes
+from edge_pred.maps import LaneMap
+from edge_pred.prediction import Prediction
+from edge_pred.runtime.messages import (
+    DIAGNOSTICS_SCHEMA,
+    XY_DECIMALS,
+    MalformedFrame,
+    PerceptionFrame,
+    PredictedMode,
+    PredictedObject,
+    PredictionFrame,
+    decode_perception,
+    encode_prediction,
+)
+from edge_pred.runtime.tracks import TrackTable
+
+STAGES = ("decode", "tracks", "lanes", "features", "inference", "publish", "log")
+
+
+class Predictor(Protocol):
+    name: str
+
+    def predict(self, features: FeatureBatch) -> Prediction: ...
+
+
+@dataclass
+class Received:
+    """One perception payload as it arrived: bytes, wall-clock receive time, arrival index.
+
+    stale: a newer frame arrived before this one could be processed (serve), or was recorded so (replay).
+    """
+
+    raw: bytes
+    received_ns: int
+    rx_index: int
+    stale: bool = False
+
+
+@dataclass
+class Limits:
+    max_agents: int
+    max_objects: int
+    max_frame_bytes: int
+
+
+@dataclass
+class RuntimeCounters:
+    """Cumulative counts since start: every received frame ends in exactly one of the status counters."""
+
+    received: int = 0
+    predicted: int = 0
+    stale: int = 0
+    duplicate: int = 0
+    late: int = 0
+    malformed: int = 0
+    rejected_objects: int = 0
+    over_budget_frames: int = 0
+    fallback_objects: int = 0
+    log_dropped: int = 0
+    log_errors: int = 0
+
+
+@dataclass
+class FrameDiagnostics:
+    """What happened to one received frame (`edge_pred/diagnostics`, and the log)."""
+
+    rx_index: int
+    received_ns: int
+    status: str  # predicted | stale | duplicate | late | malformed
+    source_seq: int | None = None
+    reason: str | None = None
+    objects: int = 0
+    model_agents: int = 0
+    fallback_agents: int = 0
+    rejected: list[str] = field(default_factory=list)
+    over_budget: bool = False
+    stages_ms: dict[str, float] = field(default_factory=dict)
+    total_ms: float = 0.0
+    counters: RuntimeCounters = field(default_factory=RuntimeCounters)
+
+    def encode(self) -> bytes:
+        return orjson.dumps({"schema": DIAGNOSTICS_SCHEMA, **asdict(self)})
+
+
+@dataclass
+class AgentPlan:
+    """Which rows of a frame's history go to the model (model_rows) and which do not (other_rows).
+
+    usable: (len(model_rows),) bool, the row has enough history for the model's prediction to be used.
+    """
+
+    model_rows: np.ndarray
+    other_rows: np.ndarray
+    usable: np.ndarray
+
+
+@dataclass
+class FrameFeatures:
+    """Model inputs of the model rows, and fallback inputs (no lanes) of the other rows (None if none)."""
+
+    model: FeatureBatch | None
+    other: FeatureBatch | None
+
+
+@dataclass
+class FrameOutcome:
+    """Everything one frame produced, for the sink (publish, log) and for replay's comparisons."""
+
+    received: Received
+    diagnostics: FrameDiagnostics
+    frame: PerceptionFrame | None = None
+    history: FrameHistory | None = None
+    prediction: PredictionFrame | None = None
+    payload: bytes | None = None
+
+
+class Sink(Protocol):
+    def publish(self, payload: bytes) -> None: ...
+
+    def log(self, outcome: FrameOutcome) -> None: ...
+
+    def report(self, diagnostics: FrameDiagnostics) -> None: ...
+
+
+class BudgetPolicy(Protocol):
+    def over_budget(self, received: Received, agents: int) -> bool: ...
+
+    def observe(self, agents: int, inference_ms: float, after_ms: float) -> None: ...
+
+
+class DeadlineBudget:
+    """Serve's rule: a frame overruns when time since receipt + the expected inference time for its
+    agents + the expected publish and log time exceeds budget_ms. Expectations are running means
+    (exponential, weight EMA_WEIGHT) of the measured inference ms per agent and publish+log ms."""
+
+    EMA_WEIGHT = 0.2
+
+    def __init__(self, budget_ms: float) -> None:
+        self.budget_ms = budget_ms
+        self.ms_per_agent = 0.0
+        self.after_ms = 0.0
+
+    def over_budget(self, received: Received, agents: int) -> bool:
+        """Also decays the inference expectation when over, so that a past slow spell is not forever."""
+        elapsed_ms = (time.time_ns() - received.received_ns) / 1e6
+        over = elapsed_ms + self.ms_per_agent * agents + self.after_ms > self.budget_ms
+        if over:
+            self.ms_per_agent *= 1 - self.EMA_WEIGHT
+        return over
+
+    def observe(self, agents: int, inference_ms: float, after_ms: float) -> None:
+        w = self.EMA_WEIGHT
+        if agents:
+            self.ms_per_agent = (1 - w) * self.ms_per_agent + w * inference_ms / agents
+        self.after_ms = (1 - w) * self.after_ms + w * after_ms
+
+
+class RecordedBudget:
+    """Replay's rule: the frames serve found over budget (by arrival index), as its diagnostics recorded."""
+
+    def __init__(self, over_budget_rx: set[int]) -> None:
+        self.over_budget_rx = over_budget_rx
+
+    def over_budget(self, received: Received, agents: int) -> bool:
+        return received.rx_index in self.over_budget_rx
+
+    def observe(self, agents: int, inference_ms: float, after_ms: float) -> None:
+        return None
+
+
+@dataclass
+class Pipeline:
+    """The state and collaborators of the hot path (one per serve process or replay run)."""
+
+    tracks: TrackTable
+    lane_map: LaneMap
+    predictor: Predictor
+    fallback: Predictor
+    model_sha256: str
+    limits: Limits
+    budget: BudgetPolicy
+    sink: Sink
+    counters: RuntimeCounters = field(default_factory=RuntimeCounters)
+
+
+class StageTimer:
+    """Runs one stage function and records its wall time in ms."""
+
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+
+    def run(self, stage: str, fn: Callable, *args):
+        start = time.perf_counter_ns()
+        try:
+            return fn(*args)
+        finally:
+            self.ms[stage] = (time.perf_counter_ns() - start) / 1e6
+
+
+def subset_history(history: FrameHistory, rows: np.ndarray) -> FrameHistory:
+    return FrameHistory(
+        agent_ids=[history.agent_ids[i] for i in rows],
+        positions=history.positions[rows],
+        velocities=history.velocities[rows],
+        headings=history.headings[rows],
+        valid=history.valid[rows],
+    )
+
+
+def plan_agents(history: FrameHistory, max_agents: int) -> AgentPlan:
+    """The fallback rule's agent cap: enough-history objects first (frame order), then the rest."""
+    enough = history.valid.sum(axis=1) >= MIN_MODEL_HISTORY
+    order = np.concatenate([np.flatnonzero(enough), np.flatnonzero(~enough)])
+    model_rows, other_rows = order[:max_agents], order[max_agents:]
+    return AgentPlan(model_rows=model_rows, other_rows=other_rows, usable=enough[model_rows])
+
+
+def lookup_frame_lanes(pipe: Pipeline, history: FrameHistory, plan: AgentPlan) -> list[list]:
+    """Candidate lanes of the model rows that have enough history (the training lookup)."""
+    return lookup_lanes(subset_history(history, plan.model_rows), pipe.lane_map, plan.usable)
+
+
+def frame_features(history: FrameHistory, plan: AgentPlan, candidates: list[list]) -> FrameFeatures:
+    model = build_features(subset_history(history, plan.model_rows), candidates) if len(plan.model_rows) else None
+    other = None
+    if len(plan.other_rows):
+        other = build_features(subset_history(history, plan.other_rows), [[] for _ in plan.other_rows])
+    return FrameFeatures(model=model, other=other)
+
+
+def rotate_sigma(sigma: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(sigma_x, sigma_y, rho) of (A, ..., 3) agent-frame Gaussians in the map frame (rotated by yaw (A,))."""
+    sx, sy, rho = sigma[..., 0].astype(np.float64), sigma[..., 1].astype(np.float64), sigma[..., 2].astype(np.float64)
+    shape = (-1,) + (1,) * (sigma.ndim - 2)
+    c, s = np.cos(yaw).reshape(shape), np.sin(yaw).reshape(shape)
+    cxx, cyy, cxy = sx**2, sy**2, rho * sx * sy
+    mxx = c * c * cxx - 2 * c * s * cxy + s * s * cyy
+    myy = s * s * cxx + 2 * c * s * cxy + c * c * cyy
+    mxy = c * s * (cxx - cyy) + (c * c - s * s) * cxy
+    msx, msy = np.sqrt(np.maximum(mxx, 0.0)), np.sqrt(np.maximum(myy, 0.0))
+    mrho = np.where(msx * msy > 1e-12, mxy / np.maximum(msx * msy, 1e-12), 0.0)
+    return np.stack([msx, msy, np.clip(mrho, -1.0, 1.0)], axis=-1)
+
+
+def map_frame_objects(
+    ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool
+) -> list[PredictedObject]:
+    """Predicted objects in the map frame, xy and sigma rounded to XY_DECIMALS, modes by probability."""
+    xy = np.round(from_agent_frame(prediction.xy.astype(np.float64), features.origin, features.yaw), XY_DECIMALS)
+    sigma = np.round(rotate_sigma(prediction.sigma, features.yaw), XY_DECIMALS)
+    xy, sigma = xy.astype(np.float32), sigma.astype(np.float32)
+    objects = []
+    for a, object_id in enumerate(ids):
+        lanes = features.lane_ids[a]
+        modes = [
+            PredictedMode(
+                prob=float(prediction.prob[a, k]),
+                lane_id=lanes[j][0] if 0 <= (j := int(prediction.lane_index[a, k])) < len(lanes) else None,
+                xy=xy[a, k],
+                sigma=sigma[a, k],
+            )
+            for k in range(prediction.num_modes)
+        ]
+        objects.append(PredictedObject(object_id=object_id, fallback=fallback, modes=modes))
+    return objects
+
+
+def predict_objects(
+    pipe: Pipeline, received: Received, history: FrameHistory, plan: AgentPlan, features: FrameFeatures
+) -> tuple[list[PredictedObject], bool]:
+    """Model predictions where the fallback rule allows, constant velocity elsewhere; frame order.
+
+    Returns the objects and whether the frame was over budget.
+    """
+    by_row: dict[int, PredictedObject] = {}
+    over = bool(len(plan.model_rows)) and pipe.budget.over_budget(received, len(plan.model_rows))
+    if features.model is not None:
+        model_ids = [history.agent_ids[i] for i in plan.model_rows]
+        use_model = plan.usable & features.model.lane_mask.any(axis=1) & (not over)
+        if use_model.any():
+            start = time.perf_counter_ns()
+            predicted = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False)
+            inference_ms = (time.perf_counter_ns() - start) / 1e6
+            pipe.budget.observe(len(plan.model_rows), inference_ms, 0.0)
+            by_row.update({int(plan.model_rows[i]): predicted[i] for i in np.flatnonzero(use_model)})
+        if not use_model.all():
+            cv = map_frame_objects(model_ids, pipe.fallback.predict(features.model), features.model, True)
+            by_row.update({int(plan.model_rows[i]): cv[i] for i in np.flatnonzero(~use_model)})
+    if features.other is not None:
+        other_ids = [history.agent_ids[i] for i in plan.other_rows]
+        cv = map_frame_objects(other_ids, pipe.fallback.predict(features.other), features.other, True)
+        by_row.update({int(r): cv[i] for i, r in enumerate(plan.other_rows)})
+    return [by_row[i] for i in range(history.num_agents)], over
+
+
+def publish_prediction(pipe: Pipeline, frame: PerceptionFrame, objects: list[PredictedObject], received: Received):
+    """Encode the prediction frame and hand it to the sink; returns (frame, payload)."""
+    prediction = PredictionFrame(
+        stamp_ns=frame.stamp_ns,
+        source_seq=frame.seq,
+        model_sha256=pipe.model_sha256,
+        dt_s=DT_S,
+        latency_ms=(time.time_ns() - received.received_ns) / 1e6,
+        objects=objects,
+    )
+    payload = encode_prediction(prediction)
+    pipe.sink.publish(payload)
+    return prediction, payload
+
+
+def _count(pipe: Pipeline, diagnostics: FrameDiagnostics) -> None:
+    counters = pipe.counters
+    counters.received += 1
+    setattr(counters, diagnostics.status, getattr(counters, diagnostics.status) + 1)
+    counters.rejected_objects += len(diagnostics.rejected)
+    counters.fallback_objects += diagnostics.fallback_agents
+    counters.over_budget_frames += int(diagnostics.over_budget)
+
+
+def finish(pipe: Pipeline, outcome: FrameOutcome, timer: StageTimer) -> FrameOutcome:
+    """Log the frame, count it and report its diagnostics."""
+    diagnostics = outcome.diagnostics
+    _count(pipe, diagnostics)
+    timer.run("log", pipe.sink.log, outcome)
+    diagnostics.stages_ms = {stage: round(timer.ms.get(stage, 0.0), 4) for stage in STAGES}
+    diagnostics.total_ms = round((time.time_ns() - outcome.received.received_ns) / 1e6, 4)
+    diagnostics.counters = RuntimeCounters(**asdict(pipe.counters))
+    if diagnostics.status == "predicted":
+        pipe.budget.observe(0, 0.0, timer.ms["publish"] + timer.ms["log"])
+    pipe.sink.report(diagnostics)
+    return outcome
+
+
+def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
+    """One received payload through every stage (see the module docstring)."""
+    timer = StageTimer()
+    diagnostics = FrameDiagnostics(rx_index=received.rx_index, received_ns=received.received_ns, status="malformed")
+    outcome = FrameOutcome(received=received, diagnostics=diagnostics)
+    limits = pipe.limits
+    try:
+        frame = timer.run("decode", decode_perception, received.raw, limits.max_frame_bytes, limits.max_objects)
+    except MalformedFrame as exc:
+        diagnostics.reason = exc.reason
+        return finish(pipe, outcome, timer)
+    outcome.frame = frame
+    diagnostics.source_seq, diagnostics.objects, diagnostics.rejected = frame.seq, len(frame.objects), frame.rejected
+    diagnostics.status = "stale" if received.stale else pipe.tracks.classify(frame)
+    history = timer.run("tracks", pipe.tracks.update, frame)
+    if history is None or received.stale:
+        return finish(pipe, outcome, timer)
+    outcome.history = history
+    plan = plan_agents(history, limits.max_agents)
+    candidates = timer.run("lanes", lookup_frame_lanes, pipe, history, plan)
+    features = timer.run("features", frame_features, history, plan, candidates)
+    objects, diagnostics.over_budget = timer.run("inference", predict_objects, pipe, received, history, plan, features)
+    diagnostics.status = "predicted"
+    diagnostics.model_agents = sum(not o.fallback for o in objects)
+    diagnostics.fallback_agents = len(objects) - diagnostics.model_agents
+    outcome.prediction, outcome.payload = timer.run("publish", publish_prediction, pipe, frame, objects, received)
+    return finish(pipe, outcome, timer)

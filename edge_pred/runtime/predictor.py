@@ -1,0 +1,82 @@
+"""`OnnxPredictor`: the exported LaneAttention graph in one ONNX Runtime session, verified, warmed up.
+
+The model file is checked against its manifest (`edge_pred.model_manifest.verify_manifest`: sha256,
+feature contract, input/output names) before the session is opened; a mismatch raises and nothing runs.
+The thread count is pinned (intra-op from the config, inter-op 1) and the session is warmed up at load
+on a few batch shapes, so that the first real frame does not pay for allocation.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from edge_pred.contract import LANE_POINTS, MAX_MODES, OBS_STEPS
+from edge_pred.features import MODEL_INPUTS, FeatureBatch
+from edge_pred.model_manifest import verify_manifest
+from edge_pred.prediction import Prediction, select_modes
+
+WARMUP_SHAPES = ((1, 1, 1), (16, 4, 8), (64, 8, 16))  # (agents, lanes, neighbours)
+SELECT_OUTPUTS = ("mu", "sigma", "prob", "lane_index")
+
+
+def session_options(threads: int) -> ort.SessionOptions:
+    """Pinned threads, sequential execution, every graph optimisation."""
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return options
+
+
+def dummy_features(agents: int, lanes: int, neighbours: int) -> FeatureBatch:
+    """A valid all-straight batch of the given shape (warm-up and benchmarks)."""
+    hist_pos = np.zeros((agents, OBS_STEPS, 2), dtype=np.float32)
+    hist_pos[..., 0] = np.linspace(-19.0, 0.0, OBS_STEPS, dtype=np.float32)
+    lanes_xy = np.zeros((agents, lanes, LANE_POINTS, 2), dtype=np.float32)
+    lanes_xy[..., 0] = np.linspace(-5.0, 40.0, LANE_POINTS, dtype=np.float32)
+    return FeatureBatch(
+        hist_pos=hist_pos,
+        hist_vel=np.tile(np.array([10.0, 0.0], dtype=np.float32), (agents, OBS_STEPS, 1)),
+        hist_len=np.full(agents, OBS_STEPS, dtype=np.int64),
+        lanes=lanes_xy,
+        lane_mask=np.ones((agents, lanes), dtype=bool),
+        nbr_idx=np.tile(np.arange(agents, dtype=np.int64)[:, None], (1, neighbours)),
+        nbr_rel=np.zeros((agents, neighbours, 4), dtype=np.float32),
+        nbr_mask=np.zeros((agents, neighbours), dtype=bool),
+        origin=np.zeros((agents, 2)),
+        yaw=np.zeros(agents),
+        lane_ids=[[("0",)] * lanes for _ in range(agents)],
+    )
+
+
+class OnnxPredictor:
+    """The predictor protocol over an exported model: `predict(FeatureBatch) -> Prediction`."""
+
+    def __init__(self, model_path: str | Path, threads: int = 1, seed: int = 0) -> None:
+        self.model_path = Path(model_path)
+        self.manifest = verify_manifest(self.model_path)
+        self.sha256 = self.manifest.sha256
+        self.name = f"onnx:{self.model_path}"
+        self.seed = seed
+        self.session = ort.InferenceSession(
+            str(self.model_path), session_options(threads), providers=["CPUExecutionProvider"]
+        )
+        names = tuple(i.name for i in self.session.get_inputs())
+        if set(names) != set(MODEL_INPUTS):
+            raise ValueError(f"{self.model_path} takes inputs {names}, expected {MODEL_INPUTS}")
+        for shape in WARMUP_SHAPES:
+            self.raw_outputs(dummy_features(*shape))
+
+    def raw_outputs(self, features: FeatureBatch) -> list[np.ndarray]:
+        """mu (A, H, 30, 2), sigma (A, H, 30, 3), prob (A, H), lane_index (A, H) of the graph."""
+        return self.session.run(list(SELECT_OUTPUTS), features.model_inputs())
+
+    def predict(self, features: FeatureBatch) -> Prediction:
+        mu, sigma, prob, lane_index = self.raw_outputs(features)
+        return select_modes(mu, sigma, prob, lane_index, k=MAX_MODES, seed=self.seed)

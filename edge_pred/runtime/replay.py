@@ -1,0 +1,294 @@
+"""`edge-pred replay LOG.mcap [LOG2.mcap ...]`: the recorded perception frames through the serve pipeline.
+
+Same `process_frame` as serve, no network: the frames are fed in arrival order with serve's own
+decisions that depended on the clock (which frames were stale, which were over budget, from the recorded
+diagnostics), so that with the same model the prediction frames come out identical. Reports:
+- frames / recorded / predicted / matched: a replayed prediction frame matches the recorded one when it
+  has the same objects, fallback flags and mode counts and every prob, xy and sigma value is within
+  MATCH_TOLERANCE; max_abs_diff is the largest difference over all compared frames;
+- k6 minADE / minFDE / MR of the replayed predictions against the positions the objects were then
+  observed at in the same log (objects observed at all 30 later steps; edge_pred.metrics definitions);
+- latency_ms p50 / p99 of the replayed pipeline per frame, recorded_latency_ms of serve's
+  receive-to-publish, speed_x = the log's time span / replay wall time;
+- `--plot DIR`: PNGs of `--plot-frames` evenly spaced frames; `--model PATH`: A/B on the same log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+MATCH_TOLERANCE = 1e-4
+
+
+@dataclass
+class RecordedLog:
+    """A serve log's contents, by arrival index (rx_index)."""
+
+    metadata: dict[str, str]
+    perception: list  # Received, in arrival order
+    predictions: dict[int, bytes]
+    diagnostics: dict[int, dict]
+
+    @property
+    def span_s(self) -> float:
+        if len(self.perception) < 2:
+            return 0.0
+        return (self.perception[-1].received_ns - self.perception[0].received_ns) / 1e9
+
+
+def read_log(paths: list[Path]) -> RecordedLog:
+    """Perception payloads, prediction payloads, diagnostics and metadata of one or more (rotated) files."""
+    from mcap.reader import make_reader
+
+    from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PERCEPTION_SCHEMA, PREDICTION_SCHEMA
+    from edge_pred.runtime.pipeline import Received
+    from edge_pred.runtime.recorder import METADATA_NAME
+
+    metadata: dict[str, str] = {}
+    perception, predictions, diagnostics = [], {}, {}
+    for path in paths:
+        with open(path, "rb") as stream:
+            reader = make_reader(stream)
+            for record in reader.iter_metadata():
+                if record.name == METADATA_NAME:
+                    metadata = dict(record.metadata)
+            for schema, _, message in reader.iter_messages(log_time_order=False):
+                name = schema.name if schema is not None else ""
+                if name == PERCEPTION_SCHEMA:
+                    perception.append(Received(raw=message.data, received_ns=message.log_time, rx_index=message.sequence))
+                elif name == PREDICTION_SCHEMA:
+                    predictions[message.sequence] = message.data
+                elif name == DIAGNOSTICS_SCHEMA:
+                    diagnostics[message.sequence] = json.loads(message.data)
+    perception.sort(key=lambda r: r.rx_index)
+    return RecordedLog(metadata, perception, predictions, diagnostics)
+
+
+class CollectingSink:
+    """Replay's sink: nothing leaves the process; the outcomes are kept by the caller."""
+
+    def publish(self, payload: bytes) -> None:
+        return None
+
+    def log(self, outcome) -> None:
+        return None
+
+    def report(self, diagnostics) -> None:
+        return None
+
+
+@dataclass
+class FrameComparison:
+    matched: bool
+    max_abs_diff: float
+
+
+def compare_frames(recorded: bytes, replayed: bytes | None) -> FrameComparison:
+    """The match rule of the module docstring (inf difference when the structure differs)."""
+    from edge_pred.runtime.messages import decode_prediction
+
+    if replayed is None:
+        return FrameComparison(False, float("inf"))
+    a, b = decode_prediction(recorded), decode_prediction(replayed)
+    same = [o.object_id for o in a.objects] == [o.object_id for o in b.objects] and all(
+        x.fallback == y.fallback and len(x.modes) == len(y.modes) for x, y in zip(a.objects, b.objects)
+    )
+    if not same:
+        return FrameComparison(False, float("inf"))
+    diff = 0.0
+    for x, y in zip(a.objects, b.objects):
+        for mx, my in zip(x.modes, y.modes):
+            diff = max(diff, abs(mx.prob - my.prob), float(np.abs(mx.xy - my.xy).max()), float(np.abs(mx.sigma - my.sigma).max()))
+    return FrameComparison(diff <= MATCH_TOLERANCE, diff)
+
+
+@dataclass
+class ReplayedFrame:
+    rx_index: int
+    step: int
+    frame: object  # PerceptionFrame
+    history: object  # FrameHistory
+    prediction: object  # PredictionFrame
+    payload: bytes
+
+
+@dataclass
+class ReplayRun:
+    frames: list[ReplayedFrame]
+    frame_ms: list[float]
+    stage_ms: dict[str, list[float]]
+    wall_s: float
+    truth: dict[str, dict[int, tuple[float, float]]]  # object id -> grid step -> observed (x, y)
+
+
+def replay_frames(recorded: RecordedLog, pipe) -> ReplayRun:
+    """Every recorded payload through `process_frame`, with serve's stale decisions."""
+    from edge_pred.runtime.pipeline import Received, process_frame
+    from edge_pred.runtime.tracks import grid_step
+
+    stale = {rx for rx, d in recorded.diagnostics.items() if d.get("status") == "stale"}
+    frames, frame_ms = [], []
+    stage_ms: dict[str, list[float]] = {}
+    truth: dict[str, dict[int, tuple[float, float]]] = {}
+    start = time.perf_counter()
+    for rec in recorded.perception:
+        received = Received(raw=rec.raw, received_ns=rec.received_ns, rx_index=rec.rx_index, stale=rec.rx_index in stale)
+        t0 = time.perf_counter_ns()
+        outcome = process_frame(pipe, received)
+        if outcome.frame is not None:
+            step = grid_step(outcome.frame.stamp_ns)
+            for obj in outcome.frame.objects:
+                truth.setdefault(obj.object_id, {}).setdefault(step, (obj.x, obj.y))
+        if outcome.prediction is None:
+            continue
+        frame_ms.append((time.perf_counter_ns() - t0) / 1e6)
+        for stage, ms in outcome.diagnostics.stages_ms.items():
+            stage_ms.setdefault(stage, []).append(ms)
+        frames.append(ReplayedFrame(rec.rx_index, grid_step(outcome.frame.stamp_ns), outcome.frame, outcome.history,
+                                    outcome.prediction, outcome.payload))
+    return ReplayRun(frames, frame_ms, stage_ms, time.perf_counter() - start, truth)
+
+
+def true_future(truth: dict[str, dict[int, tuple[float, float]]], object_id: str, step: int) -> np.ndarray | None:
+    """(PRED_STEPS, 2) observed positions after `step`, or None unless all 30 were observed."""
+    from edge_pred.contract import PRED_STEPS
+
+    track = truth.get(object_id, {})
+    points = [track.get(step + k) for k in range(1, PRED_STEPS + 1)]
+    return None if any(p is None for p in points) else np.asarray(points, dtype=np.float64)
+
+
+def accuracy(run: ReplayRun, lane_map) -> dict:
+    """k6 minADE / minFDE / MR (and n) of the replayed predictions against the log's later positions."""
+    from edge_pred.contract import PRED_STEPS
+    from edge_pred.metrics import TargetErrors, summarize, target_errors
+    from edge_pred.prediction import Prediction
+
+    by_modes: dict[int, list[tuple[np.ndarray, list[float], np.ndarray]]] = {}  # mode count -> targets
+    for replayed in run.frames:
+        for obj in replayed.prediction.objects:
+            future = true_future(run.truth, obj.object_id, replayed.step)
+            if future is not None:
+                target = (np.stack([m.xy for m in obj.modes]), [m.prob for m in obj.modes], future)
+                by_modes.setdefault(len(obj.modes), []).append(target)
+    parts = []
+    for k, targets in by_modes.items():
+        n = len(targets)
+        prediction = Prediction(
+            xy=np.stack([t[0] for t in targets]), sigma=np.zeros((n, k, PRED_STEPS, 3), dtype=np.float32),
+            prob=np.asarray([t[1] for t in targets], dtype=np.float32), lane_index=np.full((n, k), -1),
+        )
+        # map-frame paths and truths: identity agent frame (distances do not depend on the frame)
+        parts.append(target_errors(prediction, np.stack([t[2] for t in targets]), np.zeros((n, 2)), np.zeros(n), lane_map))
+    errors = TargetErrors.concat(parts)
+    k6 = asdict(summarize(errors).k6)
+    return {"minade": k6["minade"], "minfde": k6["minfde"], "mr": k6["mr"], "n": errors.count}
+
+
+def _percentiles(values: list[float]) -> dict:
+    if not values:
+        return {"p50": None, "p99": None}
+    return {"p50": round(float(np.percentile(values, 50)), 3), "p99": round(float(np.percentile(values, 99)), 3)}
+
+
+@dataclass
+class ReplayReport:
+    """The `--json` report (DESIGN keys: frames, matched, max_abs_diff, k6, latency_ms)."""
+
+    frames: int
+    recorded: int
+    predicted: int
+    matched: int
+    max_abs_diff: float | None
+    k6: dict
+    latency_ms: dict
+    recorded_latency_ms: dict
+    stage_share: dict
+    speed_x: float | None
+    model_sha256: str
+    recorded_model_sha256: str
+    counters: dict = field(default_factory=dict)
+
+
+def build_report(recorded: RecordedLog, run: ReplayRun, lane_map, model_sha256: str, counters: dict) -> ReplayReport:
+    replayed = {f.rx_index: f.payload for f in run.frames}
+    comparisons = [compare_frames(payload, replayed.get(rx)) for rx, payload in sorted(recorded.predictions.items())]
+    diffs = [c.max_abs_diff for c in comparisons]
+    totals = {stage: float(np.sum(ms)) for stage, ms in run.stage_ms.items()}
+    grand = sum(totals.values()) or 1.0
+    serve_latency = [d["total_ms"] for d in recorded.diagnostics.values() if d.get("status") == "predicted"]
+    return ReplayReport(
+        frames=len(recorded.perception),
+        recorded=len(recorded.predictions),
+        predicted=len(run.frames),
+        matched=sum(c.matched for c in comparisons),
+        max_abs_diff=max(diffs) if diffs else None,
+        k6=accuracy(run, lane_map),
+        latency_ms=_percentiles(run.frame_ms),
+        recorded_latency_ms=_percentiles(serve_latency),
+        stage_share={stage: round(total / grand, 4) for stage, total in totals.items()},
+        speed_x=round(recorded.span_s / run.wall_s, 1) if run.wall_s > 0 and recorded.span_s > 0 else None,
+        model_sha256=model_sha256,
+        recorded_model_sha256=recorded.metadata.get("model_sha256", ""),
+        counters=counters,
+    )
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("logs", type=Path, nargs="+", help="serve MCAP log file(s), rotated files in order")
+    parser.add_argument("--model", type=Path, help="replay with this ONNX model instead of the recorded one (A/B)")
+    parser.add_argument("--map", type=Path, help="lane map (default: the one the log's metadata names)")
+    parser.add_argument("--plot", type=Path, help="write PNGs of chosen frames into this folder")
+    parser.add_argument("--plot-frames", type=int, default=4, help="how many frames to plot (default: 4)")
+    parser.add_argument("--json", type=Path, help="write the report as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from edge_pred.maps import MapError
+    from edge_pred.model_manifest import ManifestError
+    from edge_pred.runtime.config import config_from_json
+    from edge_pred.runtime.mapfile import load_map
+    from edge_pred.runtime.node import make_pipeline
+    from edge_pred.runtime.pipeline import RecordedBudget
+    from edge_pred.runtime.predictor import OnnxPredictor
+
+    recorded = read_log(args.logs)
+    if "config" not in recorded.metadata:
+        log.error("%s has no edge_pred metadata record: not a serve log", args.logs[0])
+        return 2
+    config = config_from_json(json.loads(recorded.metadata["config"]))
+    try:
+        lane_map = load_map(args.map or config.map.path)
+        predictor = OnnxPredictor(args.model or config.model.path, threads=config.model.threads)
+    except (MapError, ManifestError, OSError, ValueError) as exc:
+        log.error("replay cannot start: %s", exc)
+        return 2
+    over_budget = {rx for rx, d in recorded.diagnostics.items() if d.get("over_budget")}
+    pipe = make_pipeline(config, lane_map, predictor, RecordedBudget(over_budget), CollectingSink())
+    result = replay_frames(recorded, pipe)
+    report = build_report(recorded, result, lane_map, predictor.sha256, asdict(pipe.counters))
+    if args.plot:
+        from edge_pred.runtime.plotting import plot_frames
+
+        written = plot_frames(result, lane_map, args.plot, args.plot_frames)
+        log.info("wrote %d plots to %s", len(written), args.plot)
+    if args.json:
+        args.json.write_text(json.dumps(asdict(report), indent=2) + "\n")
+    k6 = report.k6
+    fmt = lambda v: "n/a" if v is None else f"{v:.3f}"
+    print(f"replayed {report.frames} frames ({report.predicted} predicted, {report.recorded} recorded): "
+          f"{report.matched} matched, max abs diff {report.max_abs_diff}; "
+          f"k6 minADE {fmt(k6['minade'])} minFDE {fmt(k6['minfde'])} MR {fmt(k6['mr'])} over {k6['n']} objects; "
+          f"latency p50 {report.latency_ms['p50']} ms p99 {report.latency_ms['p99']} ms "
+          f"(serve: p50 {report.recorded_latency_ms['p50']} p99 {report.recorded_latency_ms['p99']}); "
+          f"{report.speed_x}x real time")
+    return 0

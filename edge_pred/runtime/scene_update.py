@@ -1,0 +1,107 @@
+"""Foxglove `foxglove.SceneUpdate` messages (JSON encoding) of what the model saw and said.
+
+`/map`: one entity per lane (grey centerline strips), written at the start of every log file.
+`/scene`: per prediction frame, one entity per object: its box (cube), one line strip per mode (the more
+probable, the more opaque; orange for the constant-velocity fallback) and a text with id and mode
+probabilities. Entities live 0.3 s, so an object that disappears leaves the view.
+"""
+
+from __future__ import annotations
+
+import math
+
+import orjson
+
+from edge_pred.maps import LaneMap
+from edge_pred.runtime.messages import PerceptionFrame, PredictionFrame
+
+SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
+ENTITY_LIFETIME_NS = 300_000_000
+
+
+def _obj(**props: dict) -> dict:
+    return {"type": "object", "properties": props}
+
+
+def _num() -> dict:
+    return {"type": "number"}
+
+
+def _list(item: dict) -> dict:
+    return {"type": "array", "items": item}
+
+
+def scene_json_schema() -> bytes:
+    """The JSON schema of the subset of foxglove.SceneUpdate that this module writes."""
+    vec3 = _obj(x=_num(), y=_num(), z=_num())
+    pose = _obj(position=vec3, orientation=_obj(x=_num(), y=_num(), z=_num(), w=_num()))
+    color = _obj(r=_num(), g=_num(), b=_num(), a=_num())
+    time = _obj(sec={"type": "integer"}, nsec={"type": "integer"})
+    line = _obj(type={"type": "integer"}, pose=pose, thickness=_num(), scale_invariant={"type": "boolean"},
+                points=_list(vec3), color=color, colors=_list(color), indices=_list({"type": "integer"}))
+    cube = _obj(pose=pose, size=vec3, color=color)
+    text = _obj(pose=pose, billboard={"type": "boolean"}, font_size=_num(), scale_invariant={"type": "boolean"},
+                color=color, text={"type": "string"})
+    entity = _obj(timestamp=time, frame_id={"type": "string"}, id={"type": "string"}, lifetime=time,
+                  frame_locked={"type": "boolean"}, metadata=_list(_obj(key={"type": "string"}, value={"type": "string"})),
+                  arrows=_list({}), cubes=_list(cube), spheres=_list({}), cylinders=_list({}), lines=_list(line),
+                  triangles=_list({}), texts=_list(text), models=_list({}))
+    schema = {"title": SCENE_SCHEMA_NAME, "description": "An update to the entities displayed in a 3D scene",
+              **_obj(deletions=_list(_obj(timestamp=time, type={"type": "integer"}, id={"type": "string"})),
+                     entities=_list(entity))}
+    return orjson.dumps(schema)
+
+
+def _time(ns: int) -> dict:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _pose(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> dict:
+    return {"position": {"x": x, "y": y, "z": 0.0},
+            "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}}
+
+
+def _strip(points: list[list[float]], color: dict, thickness: float) -> dict:
+    return {"type": 0, "pose": _pose(), "thickness": thickness, "scale_invariant": False,
+            "points": [{"x": x, "y": y, "z": 0.0} for x, y in points], "color": color, "colors": [], "indices": []}
+
+
+def _entity(entity_id: str, stamp_ns: int, frame_id: str, lifetime_ns: int, **primitives: list) -> dict:
+    entity = {"timestamp": _time(stamp_ns), "frame_id": frame_id, "id": entity_id, "lifetime": _time(lifetime_ns),
+              "frame_locked": False, "metadata": [], "arrows": [], "cubes": [], "spheres": [], "cylinders": [],
+              "lines": [], "triangles": [], "texts": [], "models": []}
+    entity.update(primitives)
+    return entity
+
+
+def map_scene(lane_map: LaneMap, stamp_ns: int, frame_id: str = "map") -> bytes:
+    """All lane centerlines, kept until replaced (lifetime 0)."""
+    grey = {"r": 0.6, "g": 0.6, "b": 0.6, "a": 1.0}
+    entities = [
+        _entity(f"lane/{lane.lane_id}", stamp_ns, frame_id, 0, lines=[_strip(lane.centerline.tolist(), grey, 0.15)])
+        for lane in lane_map.lanes.values()
+    ]
+    return orjson.dumps({"deletions": [], "entities": entities})
+
+
+def prediction_scene(perception: PerceptionFrame, prediction: PredictionFrame) -> bytes:
+    """Boxes, predicted paths and probabilities of one prediction frame."""
+    boxes = {o.object_id: o for o in perception.objects}
+    entities = []
+    for obj in prediction.objects:
+        box = boxes[obj.object_id]
+        base = (1.0, 0.55, 0.0) if obj.fallback else (0.1, 0.5, 1.0)
+        lines = [
+            _strip(m.xy.tolist(), {"r": base[0], "g": base[1], "b": base[2], "a": 0.25 + 0.75 * m.prob}, 0.1 + 0.3 * m.prob)
+            for m in obj.modes
+        ]
+        label = f"{obj.object_id}{' cv' if obj.fallback else ''} " + " ".join(f"{m.prob:.2f}" for m in obj.modes)
+        entities.append(_entity(
+            f"object/{obj.object_id}", prediction.stamp_ns, perception.frame_id, ENTITY_LIFETIME_NS,
+            cubes=[{"pose": _pose(box.x, box.y, box.heading), "size": {"x": box.length, "y": box.width, "z": 1.5},
+                    "color": {"r": base[0], "g": base[1], "b": base[2], "a": 0.6}}],
+            lines=lines,
+            texts=[{"pose": _pose(box.x, box.y + 1.5), "billboard": True, "font_size": 12.0, "scale_invariant": True,
+                    "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}, "text": label}],
+        ))
+    return orjson.dumps({"deletions": [], "entities": entities})

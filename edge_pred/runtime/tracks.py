@@ -1,0 +1,137 @@
+"""Per-object history buffers on the 10 Hz grid, producing the `FrameHistory` that training also uses.
+
+Rules (the grid step of a frame is round(stamp_ns / 100 ms)):
+- A frame newer than every frame seen so far is *new*: its objects are stored at its step, objects unseen
+  for more than `drop_after_steps` steps are dropped (an id that comes back later starts a fresh
+  history), and the history of the objects in the frame is returned for prediction.
+- A frame at the newest step already seen is a *duplicate*, one at an older step is *late*. Neither is
+  predicted (a prediction for a past instant is of no use); their observations only fill the steps an
+  object has no observation for yet (an existing observation is never overwritten), so a late frame
+  within the 2 s window repairs a gap. Observations older than the window are ignored.
+- A step with no observation of an object is a gap: invalid in the history (NaN position, valid False),
+  exactly as a missing step of a dataset track.
+- When a frame has no `vx` / `vy` for an object, its velocity is derived from the object's previous
+  observation in the window: (p_now - p_prev) / (steps between them x DT_S); NaN (zero in the model input)
+  when there is none.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge_pred.contract import DT_S, OBS_STEPS
+from edge_pred.features import FrameHistory
+from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject
+
+STEP_NS = round(DT_S * 1e9)
+
+
+def grid_step(stamp_ns: int) -> int:
+    """The 10 Hz grid step of a time stamp (rounded to the nearest step)."""
+    return (stamp_ns + STEP_NS // 2) // STEP_NS
+
+
+class Track:
+    """The last OBS_STEPS grid steps of one object, in a ring indexed by step % OBS_STEPS.
+
+    state: (OBS_STEPS, 5) float64 rows (x, y, heading, vx, vy); steps: (OBS_STEPS,) int64 step held by each
+    slot, -1 when empty.
+    """
+
+    def __init__(self) -> None:
+        self.state = np.full((OBS_STEPS, 5), np.nan)
+        self.steps = np.full(OBS_STEPS, -1, dtype=np.int64)
+        self.last_step = -1
+
+    def previous(self, step: int) -> int:
+        """Slot of the latest observation before `step` within the window, -1 when none."""
+        held = np.where((self.steps < step) & (self.steps > step - OBS_STEPS), self.steps, -1)
+        slot = int(np.argmax(held))
+        return slot if held[slot] >= 0 else -1
+
+    def observe(self, step: int, obj: PerceptionObject) -> bool:
+        """Store an observation at `step` unless that step is already held or out of the window."""
+        slot = step % OBS_STEPS
+        if self.steps[slot] == step or step <= self.last_step - OBS_STEPS:
+            return False
+        vx, vy = obj.vx, obj.vy
+        if not (math.isfinite(vx) and math.isfinite(vy)):
+            vx = vy = math.nan
+            prev = self.previous(step)
+            if prev >= 0:
+                gap = (step - int(self.steps[prev])) * DT_S
+                vx = (obj.x - self.state[prev, 0]) / gap
+                vy = (obj.y - self.state[prev, 1]) / gap
+        self.state[slot] = (obj.x, obj.y, obj.heading, vx, vy)
+        self.steps[slot] = step
+        self.last_step = max(self.last_step, step)
+        return True
+
+
+@dataclass
+class TrackCounters:
+    new: int = 0
+    duplicate: int = 0
+    late: int = 0
+    dropped_tracks: int = 0
+
+
+class TrackTable:
+    """All tracked objects by id; `update` applies the rules of this module's docstring."""
+
+    def __init__(self, drop_after_steps: int) -> None:
+        if drop_after_steps < 1:
+            raise ValueError(f"drop_after_steps must be >= 1, got {drop_after_steps}")
+        self.drop_after_steps = drop_after_steps
+        self.tracks: dict[str, Track] = {}
+        self.newest_step: int | None = None
+        self.counters = TrackCounters()
+
+    def classify(self, frame: PerceptionFrame) -> str:
+        """'new', 'duplicate' or 'late' (see the module docstring)."""
+        step = grid_step(frame.stamp_ns)
+        if self.newest_step is None or step > self.newest_step:
+            return "new"
+        return "duplicate" if step == self.newest_step else "late"
+
+    def update(self, frame: PerceptionFrame) -> FrameHistory | None:
+        """Store the frame; the history of its objects when it is new, else None."""
+        status = self.classify(frame)
+        step = grid_step(frame.stamp_ns)
+        setattr(self.counters, status, getattr(self.counters, status) + 1)
+        if status != "new":
+            for obj in frame.objects:
+                track = self.tracks.get(obj.object_id)
+                if track is not None:
+                    track.observe(step, obj)
+            return None
+        self.newest_step = step
+        for obj in frame.objects:
+            self.tracks.setdefault(obj.object_id, Track()).observe(step, obj)
+        self._drop_unseen(step)
+        return self.history([o.object_id for o in frame.objects], step)
+
+    def _drop_unseen(self, step: int) -> None:
+        stale = [i for i, t in self.tracks.items() if step - t.last_step > self.drop_after_steps]
+        for object_id in stale:
+            del self.tracks[object_id]
+        self.counters.dropped_tracks += len(stale)
+
+    def history(self, object_ids: list[str], step: int) -> FrameHistory:
+        """The OBS_STEPS window ending at `step` of the given objects (each observed at `step`)."""
+        wanted = np.arange(step - OBS_STEPS + 1, step + 1)
+        slots = wanted % OBS_STEPS
+        tracks = [self.tracks[i] for i in object_ids]
+        state = np.array([t.state for t in tracks]).reshape(len(tracks), OBS_STEPS, 5)[:, slots]
+        valid = np.array([t.steps for t in tracks], dtype=np.int64).reshape(len(tracks), OBS_STEPS)[:, slots] == wanted
+        state = np.where(valid[..., None], state, np.nan)
+        return FrameHistory(
+            agent_ids=list(object_ids),
+            positions=state[..., 0:2],
+            velocities=state[..., 3:5],
+            headings=state[..., 2],
+            valid=valid,
+        )

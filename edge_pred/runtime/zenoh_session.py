@@ -1,0 +1,45 @@
+"""Zenoh sessions from `runtime/zenoh.json5`: serve listens on the file's endpoints, clients connect to them.
+
+zenoh 1.x notes: payloads are bytes; a put right after a remote subscriber is declared can be lost, so a
+publisher that must not lose its first frames waits for `matching_status` first (`wait_for_subscriber`).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import zenoh
+
+
+def listen_config(path: Path) -> zenoh.Config:
+    """The file as it is: the serving side listens on its `listen.endpoints`."""
+    return zenoh.Config.from_file(str(path))
+
+
+def connect_config(path: Path) -> zenoh.Config:
+    """The same file for a client: connect to its listen endpoints, listen on none."""
+    config = zenoh.Config.from_file(str(path))
+    endpoints = json.loads(config.get_json("listen/endpoints"))
+    if isinstance(endpoints, dict):  # per-mode form {"peer": [...], "router": [...]}
+        endpoints = endpoints.get("peer") or next(iter(endpoints.values()), [])
+    if not endpoints:
+        raise ValueError(f"{path} has no listen endpoints to connect to")
+    config.insert_json5("connect/endpoints", json.dumps(endpoints))
+    config.insert_json5("listen/endpoints", "[]")
+    return config
+
+
+def open_session(config: zenoh.Config) -> zenoh.Session:
+    return zenoh.open(config)
+
+
+def wait_for_subscriber(publisher: zenoh.Publisher, timeout_s: float) -> bool:
+    """Block until a subscriber matches the publisher's key (True) or timeout_s passes (False)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if publisher.matching_status:
+            return True
+        time.sleep(0.02)
+    return bool(publisher.matching_status)

@@ -1,0 +1,106 @@
+"""Perception-frame decoding: strict, capped before parsing, bad objects rejected alone."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import orjson
+import pytest
+
+from edge_pred.runtime.messages import (
+    PERCEPTION_SCHEMA,
+    MalformedFrame,
+    PredictedMode,
+    PredictedObject,
+    PredictionFrame,
+    decode_perception,
+    decode_prediction,
+    encode_prediction,
+)
+
+CAP_BYTES, CAP_OBJECTS = 100_000, 50
+
+
+def frame_bytes(objects: list, **top) -> bytes:
+    body = {"schema": PERCEPTION_SCHEMA, "stamp_ns": 1_700_000_000_000_000_000, "seq": 7, "frame_id": "map", "objects": objects}
+    body.update(top)
+    return orjson.dumps(body)
+
+
+def car(object_id: str, **fields) -> dict:
+    obj = {"id": object_id, "class": "vehicle", "x": 12.3, "y": -4.5, "heading": 1.57, "vx": 5.0, "vy": 0.1,
+           "length": 4.5, "width": 1.9}
+    obj.update(fields)
+    return obj
+
+
+def test_design_example_frame_decodes_with_every_field():
+    frame = decode_perception(frame_bytes([car("17")]), CAP_BYTES, CAP_OBJECTS)
+    obj = frame.objects[0]
+    assert (frame.stamp_ns, frame.seq, frame.frame_id) == (1_700_000_000_000_000_000, 7, "map")
+    assert (obj.object_id, obj.x, obj.y, obj.heading, obj.vx, obj.vy, obj.length, obj.width) == (
+        "17", 12.3, -4.5, 1.57, 5.0, 0.1, 4.5, 1.9)
+    assert frame.rejected == []
+
+
+def test_unknown_fields_are_ignored_and_missing_velocity_is_nan():
+    obj = car("3", colour="red", extra={"nested": [1, 2]})
+    del obj["vx"], obj["vy"]
+    frame = decode_perception(frame_bytes([obj], producer="lidar-7"), CAP_BYTES, CAP_OBJECTS)
+    assert math.isnan(frame.objects[0].vx) and math.isnan(frame.objects[0].vy)
+    assert frame.objects[0].x == 12.3
+
+
+def test_oversize_payload_is_refused_before_parsing():
+    huge = b"{" + b" " * (CAP_BYTES + 10)  # not even JSON: the cap must answer first
+    with pytest.raises(MalformedFrame, match="over the 100000-byte cap"):
+        decode_perception(huge, CAP_BYTES, CAP_OBJECTS)
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"not json", "not UTF-8 JSON"),
+        (b"\xff\xfe", "not UTF-8 JSON"),
+        (b"[1, 2]", "not a JSON object"),
+        (frame_bytes([], schema="other/1"), "schema is 'other/1'"),
+        (frame_bytes([], stamp_ns="soon"), "stamp_ns is not an integer"),
+        (frame_bytes([], stamp_ns=-5), "stamp_ns=-5 out of range"),
+        (frame_bytes([], seq=True), "seq is not an integer"),
+        (frame_bytes({"id": "1"}), "objects is not a list"),
+        (b'{"schema": "edge_pred.PerceptionFrame/1", "stamp_ns": 1, "seq": 1, "objects": [{"id": "1", "x": NaN}]}', "not UTF-8 JSON"),
+    ],
+)
+def test_malformed_frames_raise_a_named_reason(payload, reason):
+    with pytest.raises(MalformedFrame) as info:
+        decode_perception(payload, CAP_BYTES, CAP_OBJECTS)
+    assert reason in info.value.reason
+
+
+def test_a_bad_object_is_rejected_alone_and_the_others_are_kept():
+    objects = [car("1"), car("2", x="far"), car("3", y=1e12), {"x": 1.0}, car("1"), car("4", heading=None), car("5")]
+    frame = decode_perception(frame_bytes(objects), CAP_BYTES, CAP_OBJECTS)
+    assert [o.object_id for o in frame.objects] == ["1", "5"]
+    assert len(frame.rejected) == 5
+    assert any("object 2: x is not a number" in r for r in frame.rejected)
+    assert any("duplicate id" in r for r in frame.rejected)
+    assert any("object 4: missing heading" in r for r in frame.rejected)
+
+
+def test_objects_beyond_the_cap_are_rejected_and_counted():
+    frame = decode_perception(frame_bytes([car(str(i)) for i in range(CAP_OBJECTS + 3)]), CAP_BYTES * 10, CAP_OBJECTS)
+    assert len(frame.objects) == CAP_OBJECTS
+    assert len(frame.rejected) == 3 and "cap" in frame.rejected[0]
+
+
+def test_prediction_frame_round_trips_through_its_json():
+    xy = np.round(np.random.default_rng(0).normal(size=(30, 2)) * 40, 3).astype(np.float32)
+    sigma = np.abs(xy[:, :1]).repeat(3, axis=1) / 100
+    frame = PredictionFrame(5, 9, "abc", 0.1, 3.25, [PredictedObject("17", False, [PredictedMode(0.7, "1203", xy, sigma)])])
+    back = decode_prediction(encode_prediction(frame))
+    assert (back.stamp_ns, back.source_seq, back.model_sha256, back.latency_ms) == (5, 9, "abc", 3.25)
+    mode = back.objects[0].modes[0]
+    assert mode.lane_id == "1203" and mode.prob == pytest.approx(0.7)
+    np.testing.assert_array_equal(mode.xy, xy)
+    np.testing.assert_array_equal(mode.sigma, sigma)

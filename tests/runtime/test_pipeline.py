@@ -1,0 +1,139 @@
+"""The hot path on a synthetic scene: fallback paths, budget, malformed frames, map-frame outputs."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import orjson
+import pytest
+
+from edge_pred.contract import DT_S, MIN_MODEL_HISTORY
+from edge_pred.data.synthetic import generate_scene
+from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
+from edge_pred.runtime.messages import encode_perception
+from edge_pred.runtime.node import make_pipeline
+from edge_pred.runtime.pipeline import DeadlineBudget, Received, RecordedBudget, process_frame, rotate_sigma
+from edge_pred.runtime.predictor import OnnxPredictor
+from edge_pred.runtime.replay import CollectingSink
+from edge_pred.runtime.sim import scene_frames
+
+T0_NS = 1_700_000_000_000_000_000
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return generate_scene(0, 0)
+
+
+@pytest.fixture(scope="module")
+def predictor(cv_model):
+    return OnnxPredictor(cv_model)
+
+
+def make(predictor, lane_map, max_agents: int = 64, budget=None):
+    config = with_overrides(load_config(DEFAULT_CONFIG), max_agents=max_agents)
+    return make_pipeline(config, lane_map, predictor, budget or RecordedBudget(set()), CollectingSink())
+
+
+def run_frames(pipe, payloads: list[bytes], stale: set[int] = frozenset()):
+    return [process_frame(pipe, Received(raw, time.time_ns(), rx, rx in stale)) for rx, raw in enumerate(payloads)]
+
+
+def scene_payloads(scene, count: int) -> list[bytes]:
+    return [encode_perception(f) for f, _ in zip(scene_frames(scene, T0_NS), range(count))]
+
+
+def test_objects_with_short_history_get_the_fallback_then_the_model(scene, predictor):
+    outcomes = run_frames(make(predictor, scene.lane_map), scene_payloads(scene, 30))
+    early = outcomes[MIN_MODEL_HISTORY - 2].prediction
+    assert early.objects and all(o.fallback for o in early.objects)
+    late = outcomes[-1]
+    history_len = late.history.valid.sum(axis=1)
+    for obj, length in zip(late.prediction.objects, history_len):
+        if length < MIN_MODEL_HISTORY:
+            assert obj.fallback
+    assert sum(not o.fallback for o in late.prediction.objects) >= 5
+    assert late.diagnostics.model_agents + late.diagnostics.fallback_agents == len(late.prediction.objects)
+
+
+def test_model_paths_come_back_in_the_map_frame(scene, predictor):
+    outcome = run_frames(make(predictor, scene.lane_map), scene_payloads(scene, 25))[-1]
+    by_id = {o.object_id: o for o in outcome.frame.objects}
+    model_objects = [o for o in outcome.prediction.objects if not o.fallback]
+    assert model_objects
+    for obj in model_objects:
+        seen = by_id[obj.object_id]
+        # the fixture model extrapolates the last velocity: first point = position + v * dt
+        np.testing.assert_allclose(obj.modes[0].xy[0], [seen.x + seen.vx * DT_S, seen.y + seen.vy * DT_S], atol=2e-3)
+        assert obj.modes[0].lane_id in scene.lane_map.lanes
+        probs = [m.prob for m in obj.modes]
+        assert probs == sorted(probs, reverse=True) and sum(probs) == pytest.approx(1.0, abs=1e-5)
+
+
+def test_objects_beyond_max_agents_get_the_fallback(scene, predictor):
+    outcome = run_frames(make(predictor, scene.lane_map, max_agents=3), scene_payloads(scene, 25))[-1]
+    flags = [o.fallback for o in outcome.prediction.objects]
+    assert len(flags) > 3 and sum(not f for f in flags) <= 3 and flags.count(True) >= len(flags) - 3
+
+
+def test_a_frame_over_budget_is_predicted_entirely_by_the_fallback(scene, predictor):
+    payloads = scene_payloads(scene, 25)
+    outcomes = run_frames(make(predictor, scene.lane_map, budget=RecordedBudget({24})), payloads)
+    assert not outcomes[23].diagnostics.over_budget and not all(o.fallback for o in outcomes[23].prediction.objects)
+    assert outcomes[24].diagnostics.over_budget and all(o.fallback for o in outcomes[24].prediction.objects)
+
+
+def test_the_deadline_budget_counts_time_already_spent_since_receipt():
+    budget = DeadlineBudget(budget_ms=50.0)
+    budget.observe(agents=10, inference_ms=20.0, after_ms=5.0)  # 0.4 ms/agent, 1 ms after
+    fresh = Received(b"", time.time_ns(), 0)
+    old = Received(b"", time.time_ns() - 60_000_000, 1)  # received 60 ms ago
+    assert not budget.over_budget(fresh, agents=10)
+    assert budget.over_budget(old, agents=10)
+
+
+def test_an_object_off_the_map_gets_the_fallback(scene, predictor):
+    frames = list(scene_frames(scene, T0_NS))[:25]
+    for k, frame in enumerate(frames):
+        far = frame.objects[0].__class__("far", "vehicle", 1e5 + 10.0 * k * DT_S, 1e5, 0.0, 10.0, 0.0, 4.5, 1.8)
+        frame.objects.append(far)
+    outcome = run_frames(make(predictor, scene.lane_map), [encode_perception(f) for f in frames])[-1]
+    far_prediction = next(o for o in outcome.prediction.objects if o.object_id == "far")
+    assert far_prediction.fallback and far_prediction.modes[0].lane_id is None
+    np.testing.assert_allclose(far_prediction.modes[0].xy[-1], [1e5 + 24.0 + 30.0, 1e5], atol=0.5)
+
+
+def test_malformed_frames_are_counted_and_never_stop_the_next_frame(scene, predictor):
+    payloads = scene_payloads(scene, 12)
+    payloads[5:5] = [b"{broken", b'{"schema": "x"}', b"\x00" * 10]
+    pipe = make(predictor, scene.lane_map)
+    outcomes = run_frames(pipe, payloads)
+    assert [o.diagnostics.status for o in outcomes[5:8]] == ["malformed"] * 3
+    assert outcomes[5].diagnostics.reason.startswith("not UTF-8 JSON")
+    assert outcomes[8].prediction is not None and outcomes[-1].prediction is not None
+    assert pipe.counters.malformed == 3 and pipe.counters.predicted == 12 and pipe.counters.received == 15
+
+
+def test_a_frame_with_one_bad_object_still_predicts_the_others(scene, predictor):
+    payloads = scene_payloads(scene, 15)
+    body = orjson.loads(payloads[-1])
+    body["objects"].append({"id": "bad", "x": "nowhere", "y": 0.0, "heading": 0.0})
+    payloads[-1] = orjson.dumps(body)
+    outcome = run_frames(make(predictor, scene.lane_map), payloads)[-1]
+    assert [o.object_id for o in outcome.prediction.objects] == [o["id"] for o in body["objects"][:-1]]
+    assert outcome.diagnostics.rejected == ["object bad: x is not a number"]
+
+
+def test_stale_frames_are_tracked_but_not_predicted(scene, predictor):
+    pipe = make(predictor, scene.lane_map)
+    outcomes = run_frames(pipe, scene_payloads(scene, 15), stale={12, 13})
+    assert outcomes[12].prediction is None and outcomes[12].diagnostics.status == "stale"
+    assert outcomes[14].history.valid[:, -3:-1].any()  # the stale steps are in the history
+    assert pipe.counters.stale == 2 and pipe.counters.predicted == 13
+
+
+def test_rotating_a_gaussian_by_a_quarter_turn_swaps_its_axes():
+    sigma = np.array([[[2.0, 0.5, 0.3]]])
+    rotated = rotate_sigma(sigma, np.array([np.pi / 2]))
+    np.testing.assert_allclose(rotated[0, 0], [0.5, 2.0, -0.3], atol=1e-9)

@@ -1,0 +1,109 @@
+"""Track buffers: the documented rules for new, duplicate, late and gapped frames, and no train/serve skew."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from edge_pred.contract import OBS_STEPS
+from edge_pred.data.windows import frame_history
+from edge_pred.features import build_features, lookup_lanes
+from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject, decode_perception, encode_perception
+from edge_pred.runtime.sim import scene_frames
+from edge_pred.runtime.tracks import STEP_NS, TrackTable
+
+T0_NS = 1_700_000_000_000_000_000
+
+
+def obj(object_id: str, x: float, y: float = 0.0, vx: float = 10.0) -> PerceptionObject:
+    return PerceptionObject(object_id, "vehicle", x, y, 0.0, vx, 0.0, 4.5, 1.8)
+
+
+def frame_at(step: int, *objects: PerceptionObject) -> PerceptionFrame:
+    return PerceptionFrame(stamp_ns=T0_NS + step * STEP_NS, seq=step, frame_id="map", objects=list(objects))
+
+
+def test_a_late_frame_fills_its_gap_without_being_predicted():
+    table = TrackTable(drop_after_steps=10)
+    assert table.update(frame_at(0, obj("a", 0.0))) is not None
+    history = table.update(frame_at(2, obj("a", 2.0)))
+    assert history.valid[0, -3:].tolist() == [True, False, True]  # step 1 missing: a gap
+    assert table.update(frame_at(1, obj("a", 1.0))) is None  # late: repairs, not predicted
+    assert table.counters.late == 1
+    history = table.update(frame_at(3, obj("a", 3.0)))
+    assert history.valid[0, -4:].all()
+    np.testing.assert_allclose(history.positions[0, -4:, 0], [0.0, 1.0, 2.0, 3.0])
+
+
+def test_a_duplicate_frame_never_overwrites_the_first_observation():
+    table = TrackTable(drop_after_steps=10)
+    table.update(frame_at(0, obj("a", 0.0)))
+    table.update(frame_at(1, obj("a", 1.0)))
+    assert table.update(frame_at(1, obj("a", 99.0), obj("b", 5.0))) is None
+    assert table.counters.duplicate == 1
+    history = table.update(frame_at(2, obj("a", 2.0)))
+    np.testing.assert_allclose(history.positions[0, -3:, 0], [0.0, 1.0, 2.0])
+    assert "b" not in table.tracks  # a duplicate frame starts no track
+
+
+def test_stamps_off_the_grid_round_to_the_nearest_step():
+    table = TrackTable(drop_after_steps=10)
+    table.update(PerceptionFrame(T0_NS + 40_000_000, 0, "map", [obj("a", 0.0)]))  # +40 ms -> step 0
+    history = table.update(PerceptionFrame(T0_NS + 160_000_000, 1, "map", [obj("a", 1.6)]))  # +160 ms -> 2
+    assert history.valid[0, -3:].tolist() == [True, False, True]
+
+
+def test_objects_unseen_for_longer_than_drop_after_are_forgotten_and_start_afresh():
+    table = TrackTable(drop_after_steps=3)
+    for step in range(5):
+        table.update(frame_at(step, obj("a", float(step)), obj("b", 50.0 + step)))
+    table.update(frame_at(8, obj("b", 58.0)))  # a last seen at step 4: 4 steps ago > 3
+    assert set(table.tracks) == {"b"} and table.counters.dropped_tracks == 1
+    history = table.update(frame_at(9, obj("a", 100.0), obj("b", 59.0)))
+    assert history.valid[0].sum() == 1  # the returning id has only its new observation
+    assert history.valid[1, -6:].tolist() == [True, False, False, False, True, True]
+
+
+def test_the_history_window_holds_only_the_last_obs_steps():
+    table = TrackTable(drop_after_steps=10)
+    for step in range(OBS_STEPS + 7):
+        history = table.update(frame_at(step, obj("a", float(step))))
+    assert history.valid.all()
+    np.testing.assert_allclose(history.positions[0, :, 0], np.arange(7, OBS_STEPS + 7))
+
+
+def test_missing_velocity_is_derived_from_the_previous_observation():
+    table = TrackTable(drop_after_steps=10)
+    nan = math.nan
+    table.update(frame_at(0, obj("a", 0.0, vx=nan)))
+    table.update(frame_at(2, PerceptionObject("a", "vehicle", 3.0, 1.0, 0.0, nan, nan, 4.5, 1.8)))
+    history = table.update(frame_at(3, PerceptionObject("a", "vehicle", 4.5, 1.0, 0.0, nan, nan, 4.5, 1.8)))
+    assert np.isnan(history.velocities[0, -4]).all()  # first observation: nothing to derive from
+    np.testing.assert_allclose(history.velocities[0, -2], [15.0, 5.0])  # 3 m, 1 m over 0.2 s
+    np.testing.assert_allclose(history.velocities[0, -1], [15.0, 0.0])
+
+
+def test_tracks_from_perception_frames_equal_the_training_history(lankershim_scene):
+    """Frames of a real scene, sent as JSON, give exactly the history and features training builds."""
+    scene = lankershim_scene
+    table = TrackTable(drop_after_steps=10)
+    checked = 0
+    for t, frame in enumerate(scene_frames(scene, T0_NS)):
+        decoded = decode_perception(encode_perception(frame), 10_000_000, 10_000)
+        history = table.update(decoded)
+        if t < OBS_STEPS - 1 or t % 10:
+            continue
+        present = np.flatnonzero(scene.valid[:, t])
+        expected = frame_history(scene, t, present)
+        assert history.agent_ids == expected.agent_ids
+        np.testing.assert_array_equal(history.valid, expected.valid)
+        np.testing.assert_array_equal(np.nan_to_num(history.positions), np.nan_to_num(expected.positions))
+        np.testing.assert_array_equal(np.nan_to_num(history.velocities), np.nan_to_num(expected.velocities))
+        wanted = history.valid.sum(axis=1) >= 10
+        ours = build_features(history, lookup_lanes(history, scene.lane_map, wanted))
+        theirs = build_features(expected, lookup_lanes(expected, scene.lane_map, wanted))
+        for name, value in ours.model_inputs().items():
+            np.testing.assert_array_equal(value, getattr(theirs, name), err_msg=name)
+        checked += 1
+    assert checked >= 5
