@@ -8,9 +8,12 @@ same (seed, index) always gives identical arrays. The layout depends on `index %
   turns right; with two the left lane turns left or goes straight and the right lane goes straight or
   turns right; with three the left lane is a dedicated left-turn lane. Turns are cubic Bezier connector
   lanes through the box. A signal cycle gives opposite arms green together, first for
-  through and right turns (7-10 s), then for left turns (3.5-5 s), with 3 s all-red between phases; a
-  vehicle that can stop before a red stop line (at <= 3.5 m/s^2) does. Vehicles side by side at a merge
-  yield to the one that entered the scene first.
+  through and right turns (6-9 s), then for left turns (3.5-5 s), with 2 s all-red between phases
+  (index % 4 == 0); index % 4 == 2 has no signals. In both, a vehicle claims its connector once within
+  comfortable braking distance of the stop line, and yields (stops at the line, if it can at
+  <= 3.5 m/s^2) while a red light or another vehicle's claim on a crossing or merging connector (within
+  2.5 m) holds; without signals also for a vehicle that has waited at a conflicting line since earlier
+  (first come, first served). Vehicles side by side at a merge yield to the one that entered first.
 - 1: a curved freeway (2-4 lanes, 450-600 m, radii >= 250 m) whose right lane forks into an exit ramp.
 - 3: a curved two-way arterial (1-3 lanes each way, radii >= 120 m) with a side street forking off to
   the right (radius 25-40 m, a right turn).
@@ -35,9 +38,10 @@ The focal agent is the vehicle observed longest.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 
 from edge_pred.contract import DT_S
 from edge_pred.maps import Lane, LaneMap, project_onto_polyline, resample_polyline
@@ -62,7 +66,11 @@ MERGE_LOOKAHEAD_M = 12.0
 ENTRY_CLEARANCE_M = 20.0
 LANE_CHANGE_CLEARANCE_M = 12.0
 LAST_SPAWN_S = 10.0
-ALL_RED_S = 3.0
+ALL_RED_S = 2.0
+CONFLICT_M = 2.5
+COMMIT_MARGIN_M = 5.0
+WAITING_ZONE_M = 8.0
+INITIAL_SHARE = 0.6
 
 
 @dataclass
@@ -71,8 +79,10 @@ class _Layout:
 
     lanes: list[Lane]
     entries: list[str]
-    stop_group: dict[str, int]  # connector lane id whose start is a stop line -> signal phase (0-3)
     freeway: bool
+    connector_phase: dict[str, int] = field(default_factory=dict)  # intersection connector -> signal phase
+    conflicts: dict[str, set[str]] = field(default_factory=dict)  # connector -> connectors it crosses or merges with
+    signalised: bool = True
 
 
 @dataclass
@@ -90,7 +100,7 @@ class _Path:
     speed_cap: np.ndarray
     lane_start: np.ndarray
     lane_end: np.ndarray
-    stops: list[tuple[float, int]]  # (arc length of a stop line, its signal group)
+    stops: list[tuple[float, float, str]]  # (arc length where an intersection connector starts, ends, its id)
 
     @property
     def length(self) -> float:
@@ -128,6 +138,8 @@ class _Vehicle:
     lane_change_from: float = 0.0  # lateral offset (left positive) from the new lane when it began
     lane_change_start: float = -math.inf
     lane_change_duration: float = 4.0
+    committed: str | None = None  # the connector of an unsignalised box the vehicle has claimed
+    release_s: float = math.inf  # arc length at which its rear leaves that connector
 
     def lateral(self, time: float) -> tuple[float, float]:
         """Offset from the path (m, left positive) and its rate (m/s): a quintic blend to zero."""
@@ -247,12 +259,24 @@ def _movements(i: int, num_lanes: int) -> list[str]:
     return ["L"] if i == 0 else (["S"] if i == 1 else ["S", "R"])
 
 
-def _intersection(rng: np.random.Generator) -> _Layout:
+def _conflicts(connectors: list[tuple[Lane, str]]) -> dict[str, set[str]]:
+    """Connector pairs from different incoming lanes whose centerlines come within 2.5 m (cross or merge)."""
+    lines = {c.lane_id: shapely.LineString(c.centerline) for c, _ in connectors}
+    found: dict[str, set[str]] = {c.lane_id: set() for c, _ in connectors}
+    for a, (ca, from_a) in enumerate(connectors):
+        for cb, from_b in connectors[a + 1 :]:
+            if from_a != from_b and lines[ca.lane_id].distance(lines[cb.lane_id]) < CONFLICT_M:
+                found[ca.lane_id].add(cb.lane_id)
+                found[cb.lane_id].add(ca.lane_id)
+    return found
+
+
+def _intersection(rng: np.random.Generator, signalised: bool) -> _Layout:
     counts = rng.integers(1, 4, size=4)
     box = LANE_WIDTH_M * counts.max() + rng.uniform(3.0, 6.0)
     rotation = rng.uniform(-math.pi, math.pi)
-    arm_m = rng.uniform(70.0, 110.0)
-    incoming, outgoing, lanes, stop_group = [], [], [], {}
+    arm_m = rng.uniform(50.0, 80.0)
+    incoming, outgoing, lanes, phase, connectors = [], [], [], {}, []
     for k in range(4):
         phi = rotation + k * math.pi / 2 + rng.uniform(-0.12, 0.12)
         u = np.array([math.cos(phi), math.sin(phi)])
@@ -272,12 +296,13 @@ def _intersection(rng: np.random.Generator) -> _Layout:
                 h0 = math.atan2(*(last.centerline[-1] - last.centerline[-2])[::-1])
                 h1 = math.atan2(*(first.centerline[1] - first.centerline[0])[::-1])
                 connector = _lane(f"x{k}.{i}.{move}", _bezier(start, h0, end, h1))
-                stop_group[connector.lane_id] = 2 * (k % 2) + (move == "L")
+                phase[connector.lane_id] = 2 * (k % 2) + (move == "L")
+                connectors.append((connector, last.lane_id))
                 _link(last, connector)
                 _link(connector, first)
                 lanes.append(connector)
     entries = [lane.lane_id for road in incoming for lane in road[0]]
-    return _Layout(lanes, entries, stop_group, freeway=False)
+    return _Layout(lanes, entries, False, phase, _conflicts(connectors), signalised)
 
 
 def _freeway(rng: np.random.Generator) -> _Layout:
@@ -287,7 +312,7 @@ def _freeway(rng: np.random.Generator) -> _Layout:
     road = _road("f", edge, count, FREEWAY_PIECE_M)
     fork = road[len(road) // 2 - 1][count - 1]
     ramp = _branch(rng, "ramp", fork, rng.uniform(150.0, 250.0), rng.uniform(0.3, 0.5))
-    return _Layout(_flatten(road) + ramp, [lane.lane_id for lane in road[0]], {}, freeway=True)
+    return _Layout(_flatten(road) + ramp, [lane.lane_id for lane in road[0]], freeway=True)
 
 
 def _arterial(rng: np.random.Generator) -> _Layout:
@@ -298,13 +323,13 @@ def _arterial(rng: np.random.Generator) -> _Layout:
     backward = _road("w", centre[::-1].copy(), count, PIECE_M)
     side = _branch(rng, "side", forward[len(forward) // 2 - 1][count - 1], rng.uniform(25.0, 40.0), math.pi / 2)
     entries = [lane.lane_id for lane in forward[0] + backward[0]]
-    return _Layout(_flatten(forward) + _flatten(backward) + side, entries, {}, freeway=False)
+    return _Layout(_flatten(forward) + _flatten(backward) + side, entries, freeway=False)
 
 
 # ---------------------------------------------------------------- motion
 
 
-def _build_path(route: tuple[str, ...], lanes: dict[str, Lane], stop_group: dict[str, int]) -> _Path:
+def _build_path(route: tuple[str, ...], lanes: dict[str, Lane], connectors: dict[str, int]) -> _Path:
     parts, ends = [], []
     total = 0.0
     for lane_id in route:
@@ -327,7 +352,7 @@ def _build_path(route: tuple[str, ...], lanes: dict[str, Lane], stop_group: dict
         cap[i] = min(cap[i], math.sqrt(cap[i + 1] ** 2 + 2.0 * ANTICIPATION_DECEL * spacing))
     lane_end = np.asarray(ends)
     lane_start = np.concatenate([[0.0], lane_end[:-1]])
-    stops = [(float(lane_start[k]), stop_group[r]) for k, r in enumerate(route) if r in stop_group]
+    stops = [(float(lane_start[k]), float(lane_end[k]), r) for k, r in enumerate(route) if r in connectors]
     return _Path(route, xy, s, heading, cap, lane_start, lane_end, stops)
 
 
@@ -340,12 +365,14 @@ class _Traffic:
         self.lanes = {lane.lane_id: lane for lane in layout.lanes}
         self.lane_index = {lane_id: i for i, lane_id in enumerate(self.lanes)}
         self.paths: dict[tuple[str, ...], _Path] = {}
-        through_s, left_s = rng.uniform(7.0, 10.0), rng.uniform(3.5, 5.0)
+        through_s, left_s = rng.uniform(6.0, 9.0), rng.uniform(3.5, 5.0)
         self.phases = [0, -1, 1, -1, 2, -1, 3, -1]  # -1: all red, clearing the box
         self.phase_ends = np.cumsum([through_s, ALL_RED_S, left_s, ALL_RED_S] * 2)
         self.signal_offset = rng.uniform(0.0, float(self.phase_ends[-1]))
         self.active: list[_Vehicle] = []
         self.states = np.zeros((0, 5))
+        self.box_users: dict[str, set[int]] = {}  # connector -> rows that claimed it
+        self.waiting: dict[int, tuple[float, str]] = {}  # row -> (since when, connector) stopped at a line
 
     def path_from(self, lane_id: str) -> _Path:
         route = [lane_id]
@@ -356,7 +383,7 @@ class _Traffic:
             route.append(options[int(self.rng.integers(len(options)))])
         key = tuple(route)
         if key not in self.paths:
-            self.paths[key] = _build_path(key, self.lanes, self.layout.stop_group)
+            self.paths[key] = _build_path(key, self.lanes, self.layout.connector_phase)
         return self.paths[key]
 
     def new_vehicle(self, row: int, path: _Path, s: float, time: float) -> _Vehicle:
@@ -438,15 +465,42 @@ class _Traffic:
         return mask
 
     def stop_ahead(self, v: _Vehicle, time: float) -> float:
-        """Distance to a red stop line the vehicle can still stop for, inf when none."""
-        for line_s, group in v.path.stops:
-            distance = line_s - v.s - v.length / 2.0
+        """Distance to the stop line of the next intersection connector when the vehicle must and can stop
+        there, else inf. It must stop for a red light, for another vehicle's claim on a conflicting
+        connector and, without signals, for a vehicle waiting at a conflicting line since earlier. It claims
+        its connector once within comfortable braking distance of the line, or when it can no longer stop."""
+        for start, end, connector in v.path.stops:
+            distance = start - v.s - v.length / 2.0
             if distance <= -0.5:
                 continue
-            if self.is_green(group, time) or distance < v.speed**2 / (2.0 * STOP_DECEL) - 0.5:
+            if v.committed == connector:
                 return math.inf
-            return max(distance, 0.1)
+            conflicts = self.layout.conflicts[connector]
+            red = self.layout.signalised and not self.is_green(self.layout.connector_phase[connector], time)
+            since = self.waiting.get(v.row, (time, connector))[0]
+            earlier = (w for row, w in self.waiting.items() if row != v.row and w[1] in conflicts)
+            blocked = (
+                red
+                or any(self.box_users.get(c) for c in conflicts)
+                or (not self.layout.signalised and any(w[0] < since for w in earlier))
+            )
+            if blocked and distance >= v.speed**2 / (2.0 * STOP_DECEL) - 0.5:
+                if distance < WAITING_ZONE_M:
+                    self.waiting[v.row] = (since, connector)
+                return max(distance, 0.1)
+            if blocked or distance < v.speed**2 / (2.0 * COMFORT_DECEL) + COMMIT_MARGIN_M:
+                self.release(v)
+                v.committed, v.release_s = connector, end + v.length / 2.0
+                self.box_users.setdefault(connector, set()).add(v.row)
+            return math.inf
         return math.inf
+
+    def release(self, v: _Vehicle) -> None:
+        """Give up the vehicle's claim on (or its place in the queue for) an intersection connector."""
+        self.waiting.pop(v.row, None)
+        if v.committed is not None:
+            self.box_users[v.committed].discard(v.row)
+            v.committed, v.release_s = None, math.inf
 
     def idm(self, v: _Vehicle, gap: float, lead_speed: float) -> float:
         target = max(0.5, min(v.desired_speed, float(np.interp(v.s + v.speed, v.path.s, v.path.speed_cap))))
@@ -476,6 +530,7 @@ class _Traffic:
         proj = project_onto_polyline(path.xy, path.s, here)
         if not 2.5 < abs(proj.lateral_offset) < 4.5 or path.length - proj.arc_length < 40.0:
             return
+        self.release(v)
         v.path, v.s = path, proj.arc_length
         v.lane_change_from, v.lane_change_start = proj.lateral_offset, time
         v.lane_change_at = math.inf
@@ -484,12 +539,13 @@ class _Traffic:
 def _layout(rng: np.random.Generator, index: int) -> _Layout:
     kind = index % 4
     if kind in (0, 2):
-        return _intersection(rng)
+        return _intersection(rng, signalised=kind == 0)
     return _freeway(rng) if kind == 1 else _arterial(rng)
 
 
 def _place_initial(traffic: _Traffic, count: int) -> list[_Vehicle]:
-    """Vehicles already on the road at t = 0, at least 15 m apart."""
+    """Vehicles already on the road at t = 0, at least 15 m apart, outside intersection boxes and slow enough
+    to stop at the next stop line."""
     placed: list[_Vehicle] = []
     entries = traffic.layout.entries
     for _ in range(count):
@@ -497,10 +553,14 @@ def _place_initial(traffic: _Traffic, count: int) -> list[_Vehicle]:
             path = traffic.path_from(entries[int(traffic.rng.integers(len(entries)))])
             s = traffic.rng.uniform(0.0, 0.6 * path.length)
             x, y, _ = path.pose(s)
-            if path.lane_at(s) in traffic.layout.stop_group:
+            if path.lane_at(s) in traffic.layout.connector_phase:
                 continue  # never start inside the intersection box
             if all(math.dist(v.path.pose(v.s)[:2], (x, y)) > 15.0 for v in placed):
-                placed.append(traffic.new_vehicle(len(placed), path, s, 0.0))
+                vehicle = traffic.new_vehicle(len(placed), path, s, 0.0)
+                ahead = [start - s - vehicle.length / 2.0 for start, _, _ in path.stops if start > s]
+                if ahead:  # near an intersection: slow enough to stop at its line
+                    vehicle.speed = min(vehicle.speed, math.sqrt(2.0 * COMFORT_DECEL * max(ahead[0] - 2.0, 0.0)))
+                placed.append(vehicle)
                 break
     return placed
 
@@ -512,7 +572,7 @@ def generate_scene(seed: int, index: int) -> Scene:
     lane_map = LaneMap(layout.lanes, name=f"synthetic-{seed}-{index}")
     traffic = _Traffic(rng, layout)
     total = int(rng.integers(15, 41))
-    traffic.active = _place_initial(traffic, round(0.4 * total))
+    traffic.active = _place_initial(traffic, round(INITIAL_SHARE * total))
     rows = len(traffic.active)
     pending = sorted(rng.uniform(0.0, LAST_SPAWN_S, size=total - rows).tolist())
     pending_entries = [layout.entries[int(i)] for i in rng.integers(len(layout.entries), size=len(pending))]
@@ -550,6 +610,8 @@ def generate_scene(seed: int, index: int) -> Scene:
             new_speed = max(0.0, v.speed + a * DT_S)
             v.s += 0.5 * (v.speed + new_speed) * DT_S
             v.speed = new_speed
+            if v.s > v.release_s or v.s >= v.path.length:
+                traffic.release(v)
         traffic.active = [v for v in traffic.active if v.s < v.path.length]
     positions, velocities, headings, sizes = positions[:rows], velocities[:rows], headings[:rows], sizes[:rows]
     valid = np.isfinite(positions).all(-1)
