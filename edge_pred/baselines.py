@@ -8,14 +8,15 @@
 - `LaneFollowPredictor` (`lane-follow`, after Autoware's map_based_prediction): one path per candidate lane
   at the filter's speed along the lane centerline from the agent's projection onto it, the lateral offset
   blended over LANE_BLEND_S (smoothstep) to the offset the agent keeps in its own lane (the candidate
-  nearest to it; clipped to LANE_KEEP_OFFSET_MAX_M: on the NGSIM train split keeping it lowers minFDE6
-  by 0.09 m against blending to the centerline); confidence softmax(-cost) with cost =
+  nearest to it, clipped to LANE_KEEP_OFFSET_MAX_M; on the NGSIM train split this beat blending to the
+  centerline); confidence softmax(-cost) with cost =
   0.5 (offset / LANE_OFFSET_SIGMA_M)^2 + 0.5 (heading error / LANE_HEADING_SIGMA_RAD)^2; top MAX_MODES
   modes. Agents without a candidate lane get the constant-velocity path (lane_index -1).
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -26,6 +27,8 @@ from edge_pred.data.windows import Frame
 from edge_pred.features import FeatureBatch
 from edge_pred.maps import project_onto_polyline, wrap_angle
 from edge_pred.prediction import Prediction, select_modes
+
+log = logging.getLogger(__name__)
 
 # Kalman filter noise, chosen by FDE of `cv` on the NGSIM train split (velocity measurements matter most)
 KF_ACCEL_SIGMA_MPS2 = 3.0  # white-acceleration process noise
@@ -163,7 +166,10 @@ class CvFanPredictor:
             ends = cls.fan_paths(frame.features)[targets, :, -1]  # (N, F, 2)
             nearest = np.argmin(np.linalg.norm(ends - frame.future[targets, None, -1], axis=-1), axis=1)
             counts += np.bincount(nearest, minlength=len(FAN_ACCELERATIONS_MPS2))
-        return cls(counts / counts.sum())
+        probabilities = counts / counts.sum()
+        log.info("cv-fan fitted on %d targets: %s", int(counts.sum()) - len(counts),
+                 ", ".join(f"{a:+.1f} m/s2: {p:.3f}" for a, p in zip(FAN_ACCELERATIONS_MPS2, probabilities)))
+        return cls(probabilities)
 
     def predict(self, features: FeatureBatch) -> Prediction:
         paths = self.fan_paths(features)

@@ -1,0 +1,94 @@
+"""`edge-pred eval` end to end on real NGSIM files (linked into a temporary data folder)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from edge_pred import evaluate
+from edge_pred.data import in_split
+from edge_pred.data.commonroad import load_commonroad
+from edge_pred.data.windows import extract_frames
+
+VAL_FILE = "Peachtree/USA_Peach-3_1_T-1.xml"  # 5 complete tracks, in the val split
+TRAIN_FILE = "Peachtree/USA_Peach-3_2_T-1.xml"  # 8 complete tracks, in the train split
+BAD_FILE = "truncated_6.xml"  # a name in the val split
+DESIGN_KEYS = {
+    "k1": {"ade", "fde", "mr"},
+    "k3": {"minade", "minfde", "mr"},
+    "k6": {"minade", "minfde", "mr", "dac", "brier_minfde"},
+}
+
+
+def main(argv: list[str]) -> int:
+    """`edge-pred eval ARGS` through the eval module's own parser (independent of other sub-commands)."""
+    parser = argparse.ArgumentParser(prog="edge-pred eval")
+    evaluate.add_arguments(parser)
+    return evaluate.run(parser.parse_args(argv))
+
+
+@pytest.fixture
+def data_dir(ngsim_dir: Path, tmp_path: Path) -> Path:
+    """A data folder with one val and one train NGSIM file and a truncated XML file."""
+    folder = tmp_path / "data"
+    folder.mkdir()
+    for name in (VAL_FILE, TRAIN_FILE):
+        (folder / Path(name).name).symlink_to(ngsim_dir / name)
+    text = (ngsim_dir / VAL_FILE).read_text()
+    (folder / BAD_FILE).write_text(text[: len(text) // 2])
+    assert in_split(BAD_FILE, "val") and in_split(Path(VAL_FILE).name, "val") and in_split(Path(TRAIN_FILE).name, "train")
+    return folder
+
+
+def _eval(data_dir: Path, tmp_path: Path, predictor: str, capsys) -> tuple[dict, str]:
+    out = tmp_path / f"{predictor}.json"
+    code = main(["--data", f"commonroad:{data_dir}", "--split", "val", "--predictor", predictor, "--json", str(out)])
+    assert code == 0
+    return json.loads(out.read_text()), capsys.readouterr().out
+
+
+def test_eval_writes_every_report_key_and_counts_the_bad_file(data_dir, tmp_path, capsys):
+    report, stdout = _eval(data_dir, tmp_path, "cv", capsys)
+    assert {"n", "n_ns", "predictor", "data", "all", "ns"} <= set(report)
+    for subset in ("all", "ns"):
+        assert {k: set(v) for k, v in report[subset].items()} == DESIGN_KEYS
+    frames = list(extract_frames(load_commonroad(data_dir / Path(VAL_FILE).name)))
+    assert report["n"] == sum(int(f.is_target.sum()) for f in frames) > 0
+    assert report["n_ns"] == sum(int((f.is_target & f.non_straight).sum()) for f in frames)
+    assert report["predictor"] == "cv" and report["data"] == f"commonroad:{data_dir}"
+    assert len(report["skipped"]["files"]) == 1 and BAD_FILE in report["skipped"]["files"][0]
+    assert report["skipped"]["no_lane"] == 0
+    all_k1 = report["all"]["k1"]
+    assert 0.0 < all_k1["ade"] < all_k1["fde"] < 20.0
+    assert report["all"]["k6"]["minfde"] == pytest.approx(all_k1["fde"])  # one mode only
+    assert 0.5 < report["all"]["k6"]["dac"] <= 1.0
+    assert f"| all | {report['n']} |" in stdout and f"| NS | {report['n_ns']} |" in stdout
+
+
+def test_cv_fan_fits_on_the_train_file_and_beats_cv_at_six_modes(data_dir, tmp_path, capsys):
+    cv, _ = _eval(data_dir, tmp_path, "cv", capsys)
+    fan, _ = _eval(data_dir, tmp_path, "cv-fan", capsys)
+    assert fan["n"] == cv["n"]
+    assert fan["all"]["k6"]["minfde"] < cv["all"]["k6"]["minfde"]
+    assert fan["all"]["k6"]["brier_minfde"] > fan["all"]["k6"]["minfde"]  # no mode is certain
+
+
+def test_lane_follow_runs_through_eval_with_lane_modes(data_dir, tmp_path, capsys):
+    report, _ = _eval(data_dir, tmp_path, "lane-follow", capsys)
+    assert report["n"] > 0 and report["all"]["k6"]["dac"] > 0.9  # paths along lanes stay on the road
+    assert report["all"]["k6"]["minfde"] <= report["all"]["k3"]["minfde"] <= report["all"]["k1"]["fde"]
+
+
+def test_eval_of_a_folder_of_only_bad_files_reports_and_fails_cleanly(tmp_path, capsys):
+    folder = tmp_path / "bad"
+    folder.mkdir()
+    (folder / BAD_FILE).write_text("<commonRoad><lanelet id='1'>")
+    out = tmp_path / "r.json"
+    code = main(["--data", f"commonroad:{folder}", "--split", "val", "--json", str(out)])
+    report = json.loads(out.read_text())
+    assert code == 1
+    assert report["n"] == 0 and report["all"]["k1"]["ade"] is None
+    assert len(report["skipped"]["files"]) == 1
