@@ -166,6 +166,8 @@ class CvFanPredictor:
             ends = cls.fan_paths(frame.features)[targets, :, -1]  # (N, F, 2)
             nearest = np.argmin(np.linalg.norm(ends - frame.future[targets, None, -1], axis=-1), axis=1)
             counts += np.bincount(nearest, minlength=len(FAN_ACCELERATIONS_MPS2))
+        if counts.sum() == len(counts):
+            raise ValueError("cv-fan: the training frames hold no target to fit its probabilities on")
         probabilities = counts / counts.sum()
         log.info("cv-fan fitted on %d targets: %s", int(counts.sum()) - len(counts),
                  ", ".join(f"{a:+.1f} m/s2: {p:.3f}" for a, p in zip(FAN_ACCELERATIONS_MPS2, probabilities)))

@@ -13,8 +13,16 @@ import logging
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from edge_pred.contract import MAX_LANES
+
+if TYPE_CHECKING:
+    from edge_pred.data import LoadReport, SceneSource
+    from edge_pred.data.windows import Frame
+    from edge_pred.metrics import EvalReport
+    from edge_pred.predictors import Predictor
+    from edge_pred.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -32,7 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-lanes", type=int, default=MAX_LANES, help=f"candidate lanes per agent (default {MAX_LANES})")
 
 
-def scene_frames(sources, report, stride: int, agents: str, max_lanes: int, desc: str) -> Iterator[tuple]:
+def scene_frames(
+    sources: list[SceneSource], report: LoadReport, stride: int, agents: str, max_lanes: int, desc: str
+) -> Iterator[tuple[Scene, list[Frame]]]:
     """(scene, its frames) per loadable source, with a progress bar on stderr; bad ones go to `report`."""
     from tqdm import tqdm
 
@@ -48,7 +58,7 @@ def scene_frames(sources, report, stride: int, agents: str, max_lanes: int, desc
         yield scene, frames
 
 
-def _train_frames(args: argparse.Namespace) -> Iterator:
+def _train_frames(args: argparse.Namespace) -> Iterator[Frame]:
     """Frames of the train split of the same data, for predictors that fit on it (loaded lazily)."""
     from edge_pred.data import LoadReport, scene_sources
 
@@ -57,14 +67,11 @@ def _train_frames(args: argparse.Namespace) -> Iterator:
         yield from frames
 
 
-def evaluate(args: argparse.Namespace):
-    """The EvalReport of args.predictor on args.data / args.split."""
-    from edge_pred.data import LoadReport, scene_sources
+def evaluate(predictor: Predictor, sources: list[SceneSource], args: argparse.Namespace) -> EvalReport:
+    """The EvalReport of a predictor on the scenes of sources (args: the eval settings)."""
+    from edge_pred.data import LoadReport
     from edge_pred.metrics import EvalReport, MetricAccumulator, SkipCounts, summarize
-    from edge_pred.predictors import make_predictor
 
-    sources = scene_sources(args.data, args.split, args.map_dir)
-    predictor = make_predictor(args.predictor, train_frames=_train_frames(args))
     report = LoadReport()
     acc = MetricAccumulator()
     for scene, frames in scene_frames(sources, report, args.stride, args.agents, args.max_lanes, f"eval {predictor.name}"):
@@ -99,7 +106,7 @@ def _cell(value: float | None) -> str:
     return "-" if value is None else f"{value:.3f}"
 
 
-def markdown_table(report) -> str:
+def markdown_table(report: EvalReport) -> str:
     """The report as a Markdown table, one row per subset (all, NS)."""
     header = "| subset | n | ADE | FDE | MR | minADE3 | minFDE3 | MR3 | minADE6 | minFDE6 | MR6 | DAC | brier-minFDE6 |"
     lines = [header, "|" + "---|" * (header.count("|") - 1)]
@@ -111,7 +118,16 @@ def markdown_table(report) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    report = evaluate(args)
+    from edge_pred.data import scene_sources
+    from edge_pred.predictors import make_predictor
+
+    try:
+        sources = scene_sources(args.data, args.split, args.map_dir)
+        predictor = make_predictor(args.predictor, train_frames=_train_frames(args))
+    except (ValueError, OSError) as exc:
+        log.error("%s", exc)
+        return 2
+    report = evaluate(predictor, sources, args)
     print(f"{report.predictor} on {report.data} ({report.split}); skipped: {len(report.skipped.files)} file(s), "
           f"{report.skipped.no_lane} target(s) without a lane")
     print(markdown_table(report))

@@ -114,6 +114,8 @@ def test_cv_fan_probabilities_are_laplace_smoothed_training_frequencies():
 def test_make_predictor_refuses_an_unfitted_fan_and_unknown_names():
     with pytest.raises(ValueError, match="training frames"):
         make_predictor("cv-fan")
+    with pytest.raises(ValueError, match="no target"):
+        make_predictor("cv-fan", train_frames=iter([]))
     with pytest.raises(ValueError, match="cv, cv-fan, lane-follow"):
         make_predictor("kalman")
 

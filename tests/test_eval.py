@@ -92,3 +92,10 @@ def test_eval_of_a_folder_of_only_bad_files_reports_and_fails_cleanly(tmp_path, 
     assert code == 1
     assert report["n"] == 0 and report["all"]["k1"]["ade"] is None
     assert len(report["skipped"]["files"]) == 1
+
+
+def test_eval_names_the_problem_with_a_missing_folder_or_unknown_predictor(tmp_path, caplog):
+    assert main(["--data", f"commonroad:{tmp_path / 'nowhere'}"]) == 2
+    assert "nowhere" in caplog.text
+    assert main(["--data", f"commonroad:{tmp_path}", "--predictor", "magic"]) == 2
+    assert "unknown predictor 'magic'" in caplog.text
