@@ -3,8 +3,8 @@
 `generate_scene(seed, index)` draws everything from `numpy.random.default_rng([seed, index])`, so the
 same (seed, index) always gives identical arrays. The layout depends on `index % 4`:
 
-- 0, 2: a 4-way signalised intersection. Four arms at about 90 degrees (jittered, whole scene rotated),
-  1-3 lanes each way per arm, 70-110 m long. Turn lanes: with one lane it turns left, goes straight and
+- 0, 2: a 4-way intersection. Four arms at about 90 degrees (jittered, whole scene rotated),
+  1-3 lanes each way per arm, 50-80 m long. Turn lanes: with one lane it turns left, goes straight and
   turns right; with two the left lane turns left or goes straight and the right lane goes straight or
   turns right; with three the left lane is a dedicated left-turn lane. Turns are cubic Bezier connector
   lanes through the box. A signal cycle gives opposite arms green together, first for
@@ -22,7 +22,7 @@ Lanes are 3.5 m wide with left/right boundaries; roads are cut into pieces of ab
 60 m), so that lanes have successors, predecessors and left/right neighbours (same direction only;
 opposite lanes and connector lanes have none).
 
-Vehicles (15-40 per scene, 40 % present at the start, the rest entering over the first 10 s at the
+Vehicles (15-40 per scene, 60 % present at the start, the rest entering over the first 10 s at the
 road entries when the entry is free) follow a random route along successors. Longitudinally they obey
 the IDM (max acceleration 1.5 m/s^2, comfortable deceleration 2 m/s^2, jam gap 2 m, time headway 1-1.8 s)
 behind the nearest vehicle ahead in the lanes of their route, a red stop line, or a curve speed limit
@@ -75,7 +75,8 @@ INITIAL_SHARE = 0.6
 
 @dataclass
 class _Layout:
-    """A generated road network: its lanes, where vehicles enter, and the signalised stop lines."""
+    """A generated road network: its lanes, where vehicles enter, and its intersection connectors' signal
+    phases and conflicts."""
 
     lanes: list[Lane]
     entries: list[str]
@@ -126,6 +127,8 @@ class _Path:
 
 @dataclass
 class _Vehicle:
+    """One simulated vehicle: its route, arc length s along it, speed, driver parameters, lane change."""
+
     row: int
     path: _Path
     s: float
@@ -205,6 +208,21 @@ def _link(before: Lane, after: Lane) -> None:
     after.predecessors.append(before.lane_id)
 
 
+def _direction(a: np.ndarray, b: np.ndarray) -> float:
+    """Heading of the vector from point a to point b."""
+    return math.atan2(b[1] - a[1], b[0] - a[0])
+
+
+def _connector(lane_id: str, last: Lane, first: Lane) -> Lane:
+    """A lane through the intersection box from the end of `last` to the start of `first`, linked to both."""
+    start, end = last.centerline, first.centerline
+    centre = _bezier(start[-1], _direction(start[-2], start[-1]), end[0], _direction(end[0], end[1]))
+    connector = _lane(lane_id, centre)
+    _link(last, connector)
+    _link(connector, first)
+    return connector
+
+
 def _road(prefix: str, left_edge: np.ndarray, num_lanes: int, piece_m: float) -> list[list[Lane]]:
     """Lanes right of a left edge (N, 2) in its direction: road[piece][i], i = 0 the leftmost lane."""
     pieces = max(1, round((len(left_edge) - 1) / piece_m))
@@ -238,7 +256,7 @@ def _flatten(road: list[list[Lane]]) -> list[Lane]:
 
 def _branch(rng: np.random.Generator, prefix: str, from_lane: Lane, radius: float, angle: float) -> list[Lane]:
     """A one-lane road forking off the end of from_lane to the right: an arc, then 60-100 m straight."""
-    end_heading = math.atan2(*(from_lane.centerline[-1] - from_lane.centerline[-2])[::-1])
+    end_heading = _direction(from_lane.centerline[-2], from_lane.centerline[-1])
     arc_m = int(radius * angle)
     profile = np.concatenate([np.full(arc_m, -1.0 / radius), np.zeros(int(rng.uniform(60, 100)))])
     left_edge = _integrate(from_lane.left[-1], end_heading, profile)
@@ -285,24 +303,22 @@ def _intersection(rng: np.random.Generator, signalised: bool) -> _Layout:
         incoming.append(_road(f"a{k}.in", axis[::-1].copy(), int(counts[k]), PIECE_M))
         lanes += _flatten(outgoing[-1]) + _flatten(incoming[-1])
     for k in range(4):
-        through = [i for i in range(int(counts[k])) if "S" in _movements(i, int(counts[k]))]
+        movements = [_movements(i, int(counts[k])) for i in range(int(counts[k]))]
+        through = [i for i, moves in enumerate(movements) if "S" in moves]
         for i, last in enumerate(incoming[k][-1]):
-            for move in _movements(i, int(counts[k])):
-                target = {"L": (k - 1) % 4, "S": (k + 2) % 4, "R": (k + 1) % 4}[move]
-                out_lanes = outgoing[target][0]
-                j = {"L": 0, "S": min(through.index(i) if i in through else 0, len(out_lanes) - 1), "R": len(out_lanes) - 1}[move]
-                first = out_lanes[j]
-                start, end = last.centerline[-1], first.centerline[0]
-                h0 = math.atan2(*(last.centerline[-1] - last.centerline[-2])[::-1])
-                h1 = math.atan2(*(first.centerline[1] - first.centerline[0])[::-1])
-                connector = _lane(f"x{k}.{i}.{move}", _bezier(start, h0, end, h1))
+            for move in movements[i]:
+                target = outgoing[{"L": (k - 1) % 4, "S": (k + 2) % 4, "R": (k + 1) % 4}[move]][0]
+                if move == "S":
+                    first = target[min(through.index(i), len(target) - 1)]
+                else:
+                    first = target[0] if move == "L" else target[-1]
+                connector = _connector(f"x{k}.{i}.{move}", last, first)
                 phase[connector.lane_id] = 2 * (k % 2) + (move == "L")
                 connectors.append((connector, last.lane_id))
-                _link(last, connector)
-                _link(connector, first)
                 lanes.append(connector)
     entries = [lane.lane_id for road in incoming for lane in road[0]]
-    return _Layout(lanes, entries, False, phase, _conflicts(connectors), signalised)
+    return _Layout(lanes, entries, freeway=False, connector_phase=phase, conflicts=_conflicts(connectors),
+                   signalised=signalised)
 
 
 def _freeway(rng: np.random.Generator) -> _Layout:
@@ -369,7 +385,8 @@ class _Traffic:
         self.phases = [0, -1, 1, -1, 2, -1, 3, -1]  # -1: all red, clearing the box
         self.phase_ends = np.cumsum([through_s, ALL_RED_S, left_s, ALL_RED_S] * 2)
         self.signal_offset = rng.uniform(0.0, float(self.phase_ends[-1]))
-        self.active: list[_Vehicle] = []
+        self.vehicles: list[_Vehicle] = []  # every vehicle of the scene, by row
+        self.active: list[_Vehicle] = []  # those on the road now
         self.states = np.zeros((0, 5))
         self.box_users: dict[str, set[int]] = {}  # connector -> rows that claimed it
         self.waiting: dict[int, tuple[float, str]] = {}  # row -> (since when, connector) stopped at a line
@@ -407,6 +424,38 @@ class _Traffic:
             lane_change_at=time + rng.uniform(0.5, 8.0) if changes else math.inf,
             lane_change_duration=rng.uniform(3.0, 5.0),
         )
+
+    def add_vehicle(self, path: _Path, s: float, time: float) -> _Vehicle:
+        vehicle = self.new_vehicle(len(self.vehicles), path, s, time)
+        self.vehicles.append(vehicle)
+        self.active.append(vehicle)
+        self.update_states(time)
+        return vehicle
+
+    def spawn(self, pending: list[tuple[float, str]], time: float) -> list[tuple[float, str]]:
+        """Enter the pending (time, entry lane) vehicles that are due and whose entry is free; the rest wait
+        (up to 2 s after LAST_SPAWN_S, then they are dropped)."""
+        if time > LAST_SPAWN_S + 2.0:
+            return []
+        waiting = []
+        for spawn_time, entry in pending:
+            if spawn_time <= time and self.entry_is_free(entry):
+                self.add_vehicle(self.path_from(entry), 0.0, time)
+            else:
+                waiting.append((spawn_time, entry))
+        return waiting
+
+    def advance(self, time: float) -> None:
+        """One DT_S step: IDM accelerations, due lane changes, motion; vehicles past their route's end leave."""
+        for v, a in zip(self.active, self.accelerations(time)):
+            if time >= v.lane_change_at:
+                self.try_lane_change(v, time)
+            new_speed = max(0.0, v.speed + a * DT_S)
+            v.s += 0.5 * (v.speed + new_speed) * DT_S
+            v.speed = new_speed
+            if v.s > v.release_s or v.s >= v.path.length:
+                self.release(v)
+        self.active = [v for v in self.active if v.s < v.path.length]
 
     def state(self, v: _Vehicle, time: float) -> tuple[float, float, float, float, float]:
         """Noise-free x, y, vx, vy and heading of a vehicle."""
@@ -543,10 +592,9 @@ def _layout(rng: np.random.Generator, index: int) -> _Layout:
     return _freeway(rng) if kind == 1 else _arterial(rng)
 
 
-def _place_initial(traffic: _Traffic, count: int) -> list[_Vehicle]:
+def _place_initial(traffic: _Traffic, count: int) -> None:
     """Vehicles already on the road at t = 0, at least 15 m apart, outside intersection boxes and slow enough
     to stop at the next stop line."""
-    placed: list[_Vehicle] = []
     entries = traffic.layout.entries
     for _ in range(count):
         for _attempt in range(10):
@@ -555,14 +603,12 @@ def _place_initial(traffic: _Traffic, count: int) -> list[_Vehicle]:
             x, y, _ = path.pose(s)
             if path.lane_at(s) in traffic.layout.connector_phase:
                 continue  # never start inside the intersection box
-            if all(math.dist(v.path.pose(v.s)[:2], (x, y)) > 15.0 for v in placed):
-                vehicle = traffic.new_vehicle(len(placed), path, s, 0.0)
+            if all(math.dist(v.path.pose(v.s)[:2], (x, y)) > 15.0 for v in traffic.active):
+                vehicle = traffic.add_vehicle(path, s, 0.0)
                 ahead = [start - s - vehicle.length / 2.0 for start, _, _ in path.stops if start > s]
                 if ahead:  # near an intersection: slow enough to stop at its line
                     vehicle.speed = min(vehicle.speed, math.sqrt(2.0 * COMFORT_DECEL * max(ahead[0] - 2.0, 0.0)))
-                placed.append(vehicle)
                 break
-    return placed
 
 
 def generate_scene(seed: int, index: int) -> Scene:
@@ -572,61 +618,34 @@ def generate_scene(seed: int, index: int) -> Scene:
     lane_map = LaneMap(layout.lanes, name=f"synthetic-{seed}-{index}")
     traffic = _Traffic(rng, layout)
     total = int(rng.integers(15, 41))
-    traffic.active = _place_initial(traffic, round(INITIAL_SHARE * total))
-    rows = len(traffic.active)
-    pending = sorted(rng.uniform(0.0, LAST_SPAWN_S, size=total - rows).tolist())
-    pending_entries = [layout.entries[int(i)] for i in rng.integers(len(layout.entries), size=len(pending))]
-    capacity = rows + len(pending)
-    positions = np.full((capacity, SCENE_STEPS, 2), np.nan)
-    velocities = np.full((capacity, SCENE_STEPS, 2), np.nan)
-    headings = np.full((capacity, SCENE_STEPS), np.nan)
-    sizes = np.zeros((capacity, 2))
-    for v in traffic.active:
-        sizes[v.row] = v.length, v.width
+    _place_initial(traffic, round(INITIAL_SHARE * total))
+    later = total - len(traffic.vehicles)
+    times = np.sort(rng.uniform(0.0, LAST_SPAWN_S, size=later)).tolist()
+    pending = list(zip(times, [layout.entries[int(i)] for i in rng.integers(len(layout.entries), size=later)]))
+    positions = np.full((total, SCENE_STEPS, 2), np.nan)
+    velocities = np.full((total, SCENE_STEPS, 2), np.nan)
+    headings = np.full((total, SCENE_STEPS), np.nan)
     for step in range(SCENE_STEPS):
         time = step * DT_S
         traffic.update_states(time)
-        waiting = []
-        for spawn_time, entry in zip(pending, pending_entries):
-            if spawn_time <= time and time <= LAST_SPAWN_S + 2.0 and traffic.entry_is_free(entry):
-                vehicle = traffic.new_vehicle(rows, traffic.path_from(entry), 0.0, time)
-                traffic.active.append(vehicle)
-                traffic.update_states(time)
-                sizes[rows] = vehicle.length, vehicle.width
-                rows += 1
-            elif time <= LAST_SPAWN_S + 2.0:
-                waiting.append((spawn_time, entry))
-        pending, pending_entries = [w[0] for w in waiting], [w[1] for w in waiting]
-        if not traffic.active:
-            continue
-        at = [v.row for v in traffic.active]
-        positions[at, step] = traffic.states[:, :2]
-        velocities[at, step] = traffic.states[:, 2:4]
-        headings[at, step] = traffic.states[:, 4]
-        accel = traffic.accelerations(time)
-        for v, a in zip(traffic.active, accel):
-            if time >= v.lane_change_at:
-                traffic.try_lane_change(v, time)
-            new_speed = max(0.0, v.speed + a * DT_S)
-            v.s += 0.5 * (v.speed + new_speed) * DT_S
-            v.speed = new_speed
-            if v.s > v.release_s or v.s >= v.path.length:
-                traffic.release(v)
-        traffic.active = [v for v in traffic.active if v.s < v.path.length]
-    positions, velocities, headings, sizes = positions[:rows], velocities[:rows], headings[:rows], sizes[:rows]
-    valid = np.isfinite(positions).all(-1)
-    positions = positions + rng.normal(0.0, POSITION_NOISE_M, positions.shape)
-    headings = headings + rng.normal(0.0, HEADING_NOISE_RAD, headings.shape)
-    velocities = velocities + rng.normal(0.0, VELOCITY_NOISE_MPS, velocities.shape)
+        pending = traffic.spawn(pending, time)
+        if traffic.active:
+            rows = [v.row for v in traffic.active]
+            positions[rows, step] = traffic.states[:, :2]
+            velocities[rows, step] = traffic.states[:, 2:4]
+            headings[rows, step] = traffic.states[:, 4]
+            traffic.advance(time)
+    count = len(traffic.vehicles)
+    valid = np.isfinite(positions[:count]).all(-1)
     return Scene(
         scene_id=f"synthetic-{seed}-{index}",
-        agent_ids=[str(i) for i in range(rows)],
-        classes=["vehicle"] * rows,
-        positions=positions,
-        headings=headings,
-        velocities=velocities,
+        agent_ids=[str(i) for i in range(count)],
+        classes=["vehicle"] * count,
+        positions=positions[:count] + rng.normal(0.0, POSITION_NOISE_M, (count, SCENE_STEPS, 2)),
+        headings=headings[:count] + rng.normal(0.0, HEADING_NOISE_RAD, (count, SCENE_STEPS)),
+        velocities=velocities[:count] + rng.normal(0.0, VELOCITY_NOISE_MPS, (count, SCENE_STEPS, 2)),
         valid=valid,
-        sizes=sizes,
+        sizes=np.array([[v.length, v.width] for v in traffic.vehicles]),
         lane_map=lane_map,
         focal=[int(np.argmax(valid.sum(axis=1)))],
         timestamps_ns=np.arange(SCENE_STEPS, dtype=np.int64) * round(DT_S * 1e9),
