@@ -256,6 +256,8 @@ def load_av2(directory: Path) -> Scene:
     steps = table.column("timestep").to_numpy(zero_copy_only=False)
     if num_steps < 1 or steps.min() < 0 or steps.max() >= num_steps:
         raise SceneError(f"{name}: timestep outside 0..{num_steps - 1} (num_timestamps)")
+    if len(np.unique(row_agent * num_steps + steps)) != len(steps):
+        raise SceneError(f"{name}: a track has two rows for the same timestep")
     count = len(agent_ids)
     positions = np.full((count, num_steps, 2), np.nan)
     headings = np.full((count, num_steps), np.nan)

@@ -105,6 +105,20 @@ def test_a_missing_column_is_named(av2_root):
         load_av2(parquet.parent)
 
 
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda rows: rows["timestep"].__setitem__(3, 110), "timestep outside 0..109"),
+        (lambda rows: rows["timestep"].__setitem__(3, 2), "two rows for the same timestep"),
+    ],
+)
+def test_timesteps_off_the_scenario_grid_are_refused(tmp_path, edit, message):
+    rows = av2_tracks()
+    edit(rows)
+    with pytest.raises(SceneError, match=message):
+        load_av2(write_av2_scenario(tmp_path, "bad-steps", rows=rows))
+
+
 def test_a_focal_track_without_rows_is_refused(tmp_path):
     rows = av2_tracks()
     keep = [i for i, t in enumerate(rows["track_id"]) if t != "F"]
