@@ -44,7 +44,7 @@ def data_dir(ngsim_dir: Path, tmp_path: Path) -> Path:
 
 
 def _eval(data_dir: Path, tmp_path: Path, predictor: str, capsys) -> tuple[dict, str]:
-    out = tmp_path / f"{predictor}.json"
+    out = tmp_path / "report.json"
     code = main(["--data", f"commonroad:{data_dir}", "--split", "val", "--predictor", predictor, "--json", str(out)])
     assert code == 0
     return json.loads(out.read_text()), capsys.readouterr().out
@@ -99,3 +99,20 @@ def test_eval_names_the_problem_with_a_missing_folder_or_unknown_predictor(tmp_p
     assert "nowhere" in caplog.text
     assert main(["--data", f"commonroad:{tmp_path}", "--predictor", "magic"]) == 2
     assert "unknown predictor 'magic'" in caplog.text
+
+
+def test_eval_runs_a_checkpoint_through_the_same_path(data_dir, tmp_path, capsys):
+    torch = pytest.importorskip("torch")
+    from edge_pred.model.checkpoint import save_checkpoint
+    from edge_pred.model.lane_attention import LaneAttention, ModelConfig
+
+    torch.manual_seed(0)
+    config = ModelConfig(hidden=16, lane_dim=16)
+    path = tmp_path / "untrained.pt"
+    save_checkpoint(path, LaneAttention(config), config, {"note": "untrained, for the eval path only"})
+    cv, _ = _eval(data_dir, tmp_path, "cv", capsys)
+    report, _ = _eval(data_dir, tmp_path, f"checkpoint:{path}", capsys)
+    assert report["n"] == cv["n"] and report["n_ns"] == cv["n_ns"]
+    assert report["predictor"] == f"checkpoint:{path}"
+    k6 = report["all"]["k6"]
+    assert k6["minfde"] <= report["all"]["k1"]["fde"] and 0.0 <= k6["dac"] <= 1.0
