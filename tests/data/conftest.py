@@ -87,7 +87,10 @@ def av2_tracks() -> dict[str, list]:
     return rows
 
 
-def write_av2_scenario(root: Path, scenario_id: str = AV2_ID, rows: dict | None = None, the_map: dict | None = None) -> Path:
+def write_av2_scenario(
+    root: Path, scenario_id: str = AV2_ID, rows: dict | None = None, the_map: dict | None = None,
+    focal: str = "F", num_steps: int = AV2_STEPS,
+) -> Path:
     """A scenario folder in the AV2 layout; returns the folder."""
     folder = root / scenario_id
     folder.mkdir(parents=True)
@@ -97,14 +100,40 @@ def write_av2_scenario(root: Path, scenario_id: str = AV2_ID, rows: dict | None 
     columns.update(
         scenario_id=[scenario_id] * n,
         start_timestamp=[AV2_START_NS] * n,
-        end_timestamp=[AV2_START_NS + (AV2_STEPS - 1) * 100_000_000] * n,
-        num_timestamps=[AV2_STEPS] * n,
-        focal_track_id=["F"] * n,
+        end_timestamp=[AV2_START_NS + (num_steps - 1) * 100_000_000] * n,
+        num_timestamps=[num_steps] * n,
+        focal_track_id=[focal] * n,
         city=["PIT"] * n,
     )
     pq.write_table(pa.table(columns), folder / f"scenario_{scenario_id}.parquet")
     (folder / f"log_map_archive_{scenario_id}.json").write_text(json.dumps(av2_map() if the_map is None else the_map))
     return folder
+
+
+def scene_to_av2(scene, root: Path) -> Path:
+    """Write a Scene (with bounded lanes) as an AV2 scenario folder: integer lane ids, no centerlines."""
+    number = {lane_id: i + 1 for i, lane_id in enumerate(scene.lane_map.lanes)}
+    segments = {}
+    for lane_id, lane in scene.lane_map.lanes.items():
+        segments[str(number[lane_id])] = lane_segment(
+            number[lane_id], lane.left, lane.right,
+            successors=[number[s] for s in lane.successors], predecessors=[number[p] for p in lane.predecessors],
+            left_neighbor_id=number.get(lane.left_neighbour), right_neighbor_id=number.get(lane.right_neighbour))
+    agent, step = np.nonzero(scene.valid)
+    rows = {
+        "observed": (step < 50).tolist(),
+        "track_id": [scene.agent_ids[a] for a in agent],
+        "object_type": ["vehicle"] * len(agent),
+        "object_category": [3 if a in scene.focal else 1 for a in agent],
+        "timestep": step.tolist(),
+        "position_x": scene.positions[agent, step, 0].tolist(),
+        "position_y": scene.positions[agent, step, 1].tolist(),
+        "heading": scene.headings[agent, step].tolist(),
+        "velocity_x": scene.velocities[agent, step, 0].tolist(),
+        "velocity_y": scene.velocities[agent, step, 1].tolist(),
+    }
+    return write_av2_scenario(root, scene.scene_id, rows, {"lane_segments": segments, "drivable_areas": {}},
+                              focal=scene.agent_ids[scene.focal[0]], num_steps=scene.num_steps)
 
 
 @pytest.fixture

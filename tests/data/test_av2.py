@@ -4,12 +4,14 @@ import re
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import shapely
 
 from edge_pred.data import LoadReport, load_scenes, scene_sources
 from edge_pred.data.av2 import find_av2_scenarios, load_av2, parse_av2_map
 from edge_pred.data.windows import extract_frames
 from edge_pred.scene import SceneError
-from tests.data.conftest import AV2_ID, AV2_START_NS, av2_map, av2_tracks, write_av2_scenario
+from edge_pred.data.synthetic import generate_scene
+from tests.data.conftest import AV2_ID, AV2_START_NS, av2_map, av2_tracks, scene_to_av2, write_av2_scenario
 
 
 def _map_file(tmp_path, the_map) -> object:
@@ -158,3 +160,21 @@ def test_malformed_json_is_a_scene_error_and_loading_skips_it(tmp_path, av2_root
     scenes = list(load_scenes(scene_sources(f"av2:{av2_root}"), report))
     assert [s.scene_id for s in scenes] == [AV2_ID]
     assert report.loaded == 1 and len(report.skipped) == 1 and "bad-1" in report.skipped[0]
+
+
+def test_a_synthetic_intersection_survives_the_av2_format(tmp_path):
+    original = generate_scene(2, 4)
+    scene = load_av2(scene_to_av2(original, tmp_path))
+    order = [scene.agent_ids.index(a) for a in original.agent_ids]
+    np.testing.assert_array_equal(scene.valid[order], original.valid)
+    np.testing.assert_allclose(scene.positions[order][original.valid], original.positions[original.valid])
+    assert scene.agent_ids[scene.focal[0]] == original.agent_ids[original.focal[0]]
+    number = {lane_id: str(i + 1) for i, lane_id in enumerate(original.lane_map.lanes)}
+    for lane_id, lane in original.lane_map.lanes.items():
+        loaded = scene.lane_map.lanes[number[lane_id]]
+        # computed from the two boundaries: on the true centerline (resampling moves points along it only)
+        np.testing.assert_allclose(loaded.centerline[[0, -1]], lane.centerline[[0, -1]], atol=1e-9)
+        off_line = shapely.distance(shapely.LineString(lane.centerline), shapely.points(loaded.centerline))
+        assert off_line.max() < 0.1, lane_id
+        assert loaded.successors == [number[s] for s in lane.successors]
+        assert loaded.left_neighbour == (number[lane.left_neighbour] if lane.left_neighbour else None)
