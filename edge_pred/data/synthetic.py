@@ -25,13 +25,14 @@ opposite lanes and connector lanes have none).
 Vehicles (15-40 per scene, 60 % present at the start, the rest entering over the first 10 s at the
 road entries when the entry is free) follow a random route along successors. Longitudinally they obey
 the IDM (max acceleration 1.5 m/s^2, comfortable deceleration 2 m/s^2, jam gap 2 m, time headway 1-1.8 s)
-behind the nearest vehicle ahead in the lanes of their route, a red stop line, or a curve speed limit
-(lateral acceleration <= 2.5 m/s^2, anticipated at 1.5 m/s^2); accelerations are clipped to [-6, 1.5].
-Desired speeds: 10-15 m/s urban, 22-32 m/s freeway (10 % trucks of 10-12 m at 20-24 m/s). About 40 %
-(freeway 50 %) of the vehicles change lane once, to a same-direction neighbour when the target lane is
-free within 12 m, moving across with a smooth (quintic) lateral profile over 3-5 s. Scenes last 15 s at
-10 Hz. Positions carry Gaussian noise of 0.1 m, headings 0.02 rad, velocities 0.1 m/s; headings and
-velocities are those of the noise-free motion (so they agree with the positions up to that noise).
+behind the nearest vehicle ahead in the lanes of their route, a stop line they must yield at, or a
+curve speed limit (lateral acceleration <= 2.5 m/s^2, anticipated at 1.5 m/s^2); accelerations are
+clipped to [-6, 1.5]. Desired speeds: 10-15 m/s urban, 22-32 m/s freeway (10 % trucks of 10-12 m at
+20-24 m/s). About 40 % (freeway 50 %) of the vehicles change lane once, to a same-direction neighbour
+when the target lane is free within 12 m (else retried every second), moving across with a smooth
+(quintic) lateral profile over 3-5 s. Scenes last 15 s at 10 Hz. Positions carry Gaussian noise of
+0.1 m, headings 0.02 rad, velocities 0.1 m/s; headings and velocities are those of the noise-free
+motion (so they agree with the positions up to that noise).
 The focal agent is the vehicle observed longest.
 """
 
