@@ -239,6 +239,26 @@ def _scenario_value(table: pa.Table, column: str, name: str) -> object:
     return value
 
 
+def _timesteps(table: pa.Table, num_steps: int, name: str) -> np.ndarray:
+    column = table.column("timestep")
+    steps = column.to_numpy(zero_copy_only=False)
+    if column.null_count or num_steps < 1 or not np.array_equal(steps, np.round(steps)):
+        raise SceneError(f"{name}: timestep has empty or non-integer values")
+    steps = steps.astype(np.int64)
+    if steps.min() < 0 or steps.max() >= num_steps:
+        raise SceneError(f"{name}: timestep outside 0..{num_steps - 1} (num_timestamps)")
+    return steps
+
+
+def _on_grid(
+    table: pa.Table, rows: tuple[np.ndarray, np.ndarray], columns: tuple[str, ...], count: int, num_steps: int
+) -> np.ndarray:
+    """The float columns scattered to (agent, step) = rows of a (count, num_steps, len(columns)) NaN grid."""
+    grid = np.full((count, num_steps, len(columns)), np.nan)
+    grid[rows] = np.stack([_floats(table, c) for c in columns], axis=1)
+    return grid
+
+
 def load_av2(directory: Path) -> Scene:
     """Read one scenario folder into a Scene on its 10 Hz grid (see the module docstring)."""
     directory = Path(directory)
@@ -247,31 +267,26 @@ def load_av2(directory: Path) -> Scene:
     name = str(parquet)
     table = _read_table(parquet)
     num_steps = int(_scenario_value(table, "num_timestamps", name))
-    start_ns = int(_scenario_value(table, "start_timestamp", name))
-    end_ns = int(_scenario_value(table, "end_timestamp", name))
     track_of_row = [str(t) for t in table.column("track_id").to_pylist()]
     agent_ids = list(dict.fromkeys(track_of_row))
     index_of = {t: i for i, t in enumerate(agent_ids)}
     row_agent = np.asarray([index_of[t] for t in track_of_row])
-    steps = table.column("timestep").to_numpy(zero_copy_only=False)
-    if num_steps < 1 or steps.min() < 0 or steps.max() >= num_steps:
-        raise SceneError(f"{name}: timestep outside 0..{num_steps - 1} (num_timestamps)")
+    steps = _timesteps(table, num_steps, name)
     if len(np.unique(row_agent * num_steps + steps)) != len(steps):
         raise SceneError(f"{name}: a track has two rows for the same timestep")
     count = len(agent_ids)
-    positions = np.full((count, num_steps, 2), np.nan)
-    headings = np.full((count, num_steps), np.nan)
-    velocities = np.full((count, num_steps, 2), np.nan)
-    positions[row_agent, steps] = np.stack([_floats(table, "position_x"), _floats(table, "position_y")], axis=1)
-    headings[row_agent, steps] = _floats(table, "heading")
-    velocities[row_agent, steps] = np.stack([_floats(table, "velocity_x"), _floats(table, "velocity_y")], axis=1)
+    positions = _on_grid(table, (row_agent, steps), ("position_x", "position_y"), count, num_steps)
+    velocities = _on_grid(table, (row_agent, steps), ("velocity_x", "velocity_y"), count, num_steps)
+    headings = _on_grid(table, (row_agent, steps), ("heading",), count, num_steps)[..., 0]
     valid = np.isfinite(positions).all(-1) & np.isfinite(headings) & np.isfinite(velocities).all(-1)
     _, first_row = np.unique(row_agent, return_index=True)
     types = table.column("object_type").to_pylist()
     object_types = [str(types[row]) for row in first_row]
     focal_id = str(_scenario_value(table, "focal_track_id", name))
-    if focal_id not in agent_ids:
+    if focal_id not in index_of:
         raise SceneError(f"{name}: focal_track_id {focal_id} has no track")
+    start_ns = int(_scenario_value(table, "start_timestamp", name))
+    end_ns = int(_scenario_value(table, "end_timestamp", name))
     return Scene(
         scene_id=str(_scenario_value(table, "scenario_id", name)),
         agent_ids=agent_ids,
@@ -285,4 +300,3 @@ def load_av2(directory: Path) -> Scene:
         focal=[index_of[focal_id]],
         timestamps_ns=np.round(np.linspace(start_ns, end_ns, num_steps)).astype(np.int64),
     )
-

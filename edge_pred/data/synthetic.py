@@ -499,7 +499,9 @@ class _Traffic:
         result = np.zeros(count)
         for i, v in enumerate(self.active):
             leader = int(np.argmin(gap[i]))
-            lead_gap, lead_speed = (gap[i, leader], self.active[leader].speed) if follows[i, leader] else (math.inf, 0.0)
+            lead_gap, lead_speed = math.inf, 0.0
+            if follows[i, leader]:
+                lead_gap, lead_speed = gap[i, leader], self.active[leader].speed
             stop = self.stop_ahead(v, time)
             if stop < lead_gap:
                 lead_gap, lead_speed = stop, 0.0
@@ -557,9 +559,8 @@ class _Traffic:
         free = 1.0 - (v.speed / target) ** 4
         interaction = 0.0
         if math.isfinite(gap):
-            wanted = JAM_GAP_M + max(
-                0.0, v.speed * v.headway_s + v.speed * (v.speed - lead_speed) / (2.0 * math.sqrt(MAX_ACCEL * COMFORT_DECEL))
-            )
+            braking = v.speed * (v.speed - lead_speed) / (2.0 * math.sqrt(MAX_ACCEL * COMFORT_DECEL))
+            wanted = JAM_GAP_M + max(0.0, v.speed * v.headway_s + braking)
             interaction = (wanted / max(gap, 0.1)) ** 2
         return float(np.clip(MAX_ACCEL * (free - interaction), -MAX_DECEL, MAX_ACCEL))
 

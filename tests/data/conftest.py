@@ -10,6 +10,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from edge_pred.data.av1 import CSV_COLUMNS
+
 AV2_START_NS = 1_650_000_000_000_000_000
 AV2_STEPS = 110
 AV2_ID = "0a1b2c3d-0000-4000-8000-000000000001"
@@ -150,7 +152,8 @@ def av1_map_xml(ways: str | None = None) -> str:
     """Eastbound 100 (y=0, x 0..50) -> 101 (x 50..100), left neighbour 102 (y=3.5) whose left neighbour
     103 drives west; 100 names the pruned-away lane 555 as a successor."""
     nodes = []
-    coords = [(x, 0.0) for x in (0, 25, 50, 75, 100)] + [(x, 3.5) for x in (0, 25, 50)] + [(x, 7.0) for x in (50, 25, 0)]
+    coords = [(x, 0.0) for x in (0, 25, 50, 75, 100)] + [(x, 3.5) for x in (0, 25, 50)]
+    coords += [(x, 7.0) for x in (50, 25, 0)]
     for i, (x, y) in enumerate(coords):
         nodes.append(f'<node id="{i}" x="{x}" y="{y}" />')
     default_ways = """
@@ -166,7 +169,8 @@ def av1_map_xml(ways: str | None = None) -> str:
 <way lane_id="103"><tag k="has_traffic_control" v="True" /><tag k="turn_direction" v="LEFT" />
  <tag k="is_intersection" v="True" /><tag k="l_neighbor_id" v="None" /><tag k="r_neighbor_id" v="None" />
  <nd ref="8" /><nd ref="9" /><nd ref="10" /></way>"""
-    return "<ArgoverseVectorMap>\n" + "\n".join(nodes) + (default_ways if ways is None else ways) + "\n</ArgoverseVectorMap>\n"
+    body = "\n".join(nodes) + (default_ways if ways is None else ways)
+    return f"<ArgoverseVectorMap>\n{body}\n</ArgoverseVectorMap>\n"
 
 
 def av1_csv_rows() -> list[tuple]:
@@ -180,11 +184,12 @@ def av1_csv_rows() -> list[tuple]:
         rows.append((stamp, "00000000-0000-0000-0000-00000000a9e1", "AGENT", 5.0 + 1.0 * t, 0.0, "PIT"))
         rows.append((stamp, "00000000-0000-0000-0000-0000000000aa", "OTHERS", 40.0, 7.0, "PIT"))
         if t < 10:
-            rows.append((stamp, "00000000-0000-0000-0000-0000000000bb", "OTHERS", "" if t == 2 else 20.0 + t, 0.0, "PIT"))
+            x = "" if t == 2 else 20.0 + t
+            rows.append((stamp, "00000000-0000-0000-0000-0000000000bb", "OTHERS", x, 0.0, "PIT"))
     return rows
 
 
-def write_av1_csv(path: Path, rows: list[tuple] | None = None, header: str = "TIMESTAMP,TRACK_ID,OBJECT_TYPE,X,Y,CITY_NAME") -> Path:
+def write_av1_csv(path: Path, rows: list[tuple] | None = None, header: str = ",".join(CSV_COLUMNS)) -> Path:
     lines = [header] + [",".join(str(v) for v in row) for row in (av1_csv_rows() if rows is None else rows)]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")

@@ -112,6 +112,7 @@ def test_a_missing_column_is_named(av2_root):
     [
         (lambda rows: rows["timestep"].__setitem__(3, 110), "timestep outside 0..109"),
         (lambda rows: rows["timestep"].__setitem__(3, 2), "two rows for the same timestep"),
+        (lambda rows: rows["timestep"].__setitem__(3, None), "timestep has empty or non-integer values"),
     ],
 )
 def test_timesteps_off_the_scenario_grid_are_refused(tmp_path, edit, message):
