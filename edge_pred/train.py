@@ -226,3 +226,15 @@ def run(args: argparse.Namespace) -> int:
     path = train(args)
     log.info("wrote %s", path)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m edge_pred.train ...`: the train command alone, e.g. under `torchrun -m edge_pred.train`."""
+    parser = argparse.ArgumentParser(prog="edge-pred train", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

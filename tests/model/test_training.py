@@ -1,0 +1,113 @@
+"""Training on real NGSIM frames: the loss falls, runs are reproducible, checkpoints round-trip, DDP on gloo."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from edge_pred.contract import FEATURE_CONTRACT_VERSION
+from edge_pred.model.batch import collate
+from edge_pred.model.checkpoint import CheckpointError, load_checkpoint, load_training_state, save_checkpoint
+from edge_pred.model.lane_attention import LaneAttention, ModelConfig
+from edge_pred.model.losses import lane_attention_loss
+from edge_pred.model.predictor import TorchPredictor
+from edge_pred.train import add_arguments, train
+
+
+def _loss(model, batch):
+    out = model.forward_train(**batch.inputs, target_lane=batch.target_lane, targets=batch.targets)
+    return lane_attention_loss(out, batch.inputs["lane_mask"][batch.targets], batch.target_lane, batch.future)
+
+
+@pytest.mark.parametrize("variant", ["lstm-posvel", "full-speed"])
+def test_a_short_training_run_lowers_the_loss(variant, lankershim_frames):
+    torch.manual_seed(0)
+    batch = collate(lankershim_frames[:2])
+    model = LaneAttention(ModelConfig.for_variant(variant, hidden=32))
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(15):
+        parts = _loss(model, batch)
+        optimizer.zero_grad()
+        parts.total.backward()
+        optimizer.step()
+        losses.append(float(parts.total.detach()))
+    assert np.isfinite(losses).all()
+    assert losses[-1] < 0.8 * losses[0]
+
+
+def test_checkpoint_round_trip_gives_the_same_predictions(tmp_path, busy_frame):
+    torch.manual_seed(3)
+    config = ModelConfig.for_variant("full-speed", hidden=16)
+    model = LaneAttention(config).eval()
+    path = tmp_path / "model.pt"
+    save_checkpoint(path, model, config, {"seed": 3, "val": {"k6": {"minfde": 1.0}}})
+    loaded, loaded_config, meta = load_checkpoint(path)
+    assert loaded_config == config and meta["seed"] == 3
+    assert meta["feature_contract_version"] == FEATURE_CONTRACT_VERSION
+    inputs = {k: torch.from_numpy(v) for k, v in busy_frame.features.model_inputs().items()}
+    with torch.no_grad():
+        for a, b in zip(model(**inputs), loaded(**inputs)):
+            assert torch.equal(a, b)
+    prediction = TorchPredictor(path).predict(busy_frame.features)
+    assert prediction.xy.shape[:2] == (busy_frame.features.num_agents, 6)
+    np.testing.assert_allclose(prediction.prob.sum(axis=1), 1.0, atol=1e-5)
+
+
+def test_a_checkpoint_of_another_feature_contract_is_refused(tmp_path):
+    config = ModelConfig.for_variant("lane", hidden=8)
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, LaneAttention(config), config, {"feature_contract_version": FEATURE_CONTRACT_VERSION + 1})
+    with pytest.raises(CheckpointError, match="feature contract"):
+        load_checkpoint(path)
+
+
+def _train_args(tiny_ngsim, out, *extra: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return parser.parse_args(
+        ["--data", f"commonroad:{tiny_ngsim}", "--variant", "full", "--hidden", "16", "--epochs", "2", "--low-lr-epochs", "1",
+         "--batch-size", "256", "--stride", "10", "--val-stride", "10", "--out", str(out), *extra]
+    )
+
+
+def test_training_is_reproducible_and_resumes_where_it_stopped(tiny_ngsim, tmp_path):
+    # the first run stops after epoch 1 of the same schedule (lr / 10 only in the last epoch of 2)
+    first = train(_train_args(tiny_ngsim, tmp_path / "a", "--epochs", "1", "--low-lr-epochs", "0"))
+    resumed = train(_train_args(tiny_ngsim, tmp_path / "a", "--resume", str(tmp_path / "a" / "last.pt")))
+    straight = train(_train_args(tiny_ngsim, tmp_path / "b"))
+    _, _, meta = load_checkpoint(resumed)
+    assert meta["epochs"] == 2 and load_training_state(resumed.parent / "last.pt")["epoch"] == 1
+    assert meta["val"]["k6"]["minfde"] > 0 and meta["seed"] == 0 and meta["world_size"] == 1
+    a = torch.load(resumed, weights_only=True)["state_dict"]
+    b = torch.load(straight, weights_only=True)["state_dict"]
+    assert first.exists() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_distributed_training_on_two_gloo_processes(tiny_ngsim, tmp_path):
+    out = tmp_path / "ddp"
+    command = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+        "--master_port", str(_free_port()), "-m", "edge_pred.train",
+        "--data", f"commonroad:{tiny_ngsim}", "--variant", "full", "--hidden", "16", "--epochs", "1",
+        "--low-lr-epochs", "0", "--batch-size", "4", "--stride", "10", "--val-stride", "10", "--threads", "1",
+        "--out", str(out),
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(command, capture_output=True, text=True, timeout=240, env=env)
+    assert result.returncode == 0, result.stderr[-3000:]
+    _, _, meta = load_checkpoint(out / "model.pt")
+    assert meta["world_size"] == 2 and meta["epochs"] == 1 and meta["val"]["k6"]["minfde"] > 0
