@@ -168,21 +168,19 @@ def headings_from_velocities(velocities: np.ndarray, valid: np.ndarray) -> np.nd
     return np.where(valid, headings, np.nan)
 
 
-def load_av1(csv_path: Path, maps: dict[str, LaneMap]) -> Scene:
-    """One forecasting CSV on the 10 Hz grid, with its city's lane map (see the module docstring)."""
-    csv_path = Path(csv_path)
-    name = str(csv_path)
-    table = _read_csv(csv_path)
+def _city(table: pa.Table, maps: dict[str, LaneMap], name: str) -> str:
     cities = set(table.column("CITY_NAME").to_pylist())
     if len(cities) != 1:
         raise SceneError(f"{name}: expected one CITY_NAME, got {sorted(map(str, cities))}")
     city = str(cities.pop())
     if city not in maps:
         raise SceneError(f"{name}: no vector map for city {city} (have {', '.join(sorted(maps)) or 'none'})")
-    times = table.column("TIMESTAMP").to_numpy(zero_copy_only=False).astype(float)
-    if not np.isfinite(times).all():
-        raise SceneError(f"{name}: TIMESTAMP has empty or non-finite values")
-    steps = np.round((times - times.min()) / DT_S).astype(int)
+    return city
+
+
+def _tracks_on_grid(table: pa.Table, steps: np.ndarray) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Track ids in order of appearance, the track of each row (R,), positions (A, T, 2) NaN where unseen;
+    of two rows of a track on one step the later wins."""
     track_of_row = [str(t) for t in table.column("TRACK_ID").to_pylist()]
     agent_ids = list(dict.fromkeys(track_of_row))
     index_of = {t: i for i, t in enumerate(agent_ids)}
@@ -191,11 +189,24 @@ def load_av1(csv_path: Path, maps: dict[str, LaneMap]) -> Scene:
     num_steps = int(steps.max()) + 1
     key = row_agent * num_steps + steps
     _, last_of_reversed = np.unique(key[::-1], return_index=True)
-    rows = len(key) - 1 - last_of_reversed  # the later row of each (track, step)
+    rows = len(key) - 1 - last_of_reversed
     positions = np.full((len(agent_ids), num_steps, 2), np.nan)
     positions[row_agent[rows], steps[rows]] = xy[rows]
+    positions[~np.isfinite(positions).all(-1)] = np.nan
+    return agent_ids, row_agent, positions
+
+
+def load_av1(csv_path: Path, maps: dict[str, LaneMap]) -> Scene:
+    """One forecasting CSV on the 10 Hz grid, with its city's lane map (see the module docstring)."""
+    csv_path = Path(csv_path)
+    name = str(csv_path)
+    table = _read_csv(csv_path)
+    city = _city(table, maps, name)
+    times = table.column("TIMESTAMP").to_numpy(zero_copy_only=False).astype(float)
+    if not np.isfinite(times).all():
+        raise SceneError(f"{name}: TIMESTAMP has empty or non-finite values")
+    agent_ids, row_agent, positions = _tracks_on_grid(table, np.round((times - times.min()) / DT_S).astype(int))
     valid = np.isfinite(positions).all(-1)
-    positions[~valid] = np.nan
     velocities = finite_difference_velocities(positions, valid)
     types = table.column("OBJECT_TYPE").to_pylist()
     focal = sorted({int(row_agent[r]) for r, kind in enumerate(types) if kind == "AGENT"})
@@ -213,5 +224,5 @@ def load_av1(csv_path: Path, maps: dict[str, LaneMap]) -> Scene:
         sizes=np.tile(np.asarray(SIZE_OF_TYPE["vehicle"], dtype=float), (len(agent_ids), 1)),
         lane_map=maps[city],
         focal=focal,
-        timestamps_ns=start_ns + np.arange(num_steps, dtype=np.int64) * round(DT_S * 1e9),
+        timestamps_ns=start_ns + np.arange(positions.shape[1], dtype=np.int64) * round(DT_S * 1e9),
     )

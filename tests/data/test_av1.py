@@ -114,3 +114,13 @@ def test_broken_vector_maps_are_scene_errors_naming_file_and_element(tmp_path):
         parse_av1_map(path)
     with pytest.raises(SceneError, match="no pruned_argoverse_.*vector_map.xml"):
         load_av1_maps(tmp_path / "nothing-here")
+
+
+def test_of_two_rows_on_one_step_the_later_wins(tmp_path, av1_dirs):
+    _, map_dir = av1_dirs
+    rows = av1_csv_rows()
+    rows.append((AV1_T0 + 2.01, AGENT, "AGENT", 99.0, 1.0, "PIT"))  # lands on step 20 again
+    scene = load_av1(write_av1_csv(tmp_path / "dup.csv", rows), load_av1_maps(map_dir))
+    agent = scene.agent_ids.index(AGENT)
+    np.testing.assert_allclose(scene.positions[agent, 20], [99.0, 1.0])
+    np.testing.assert_allclose(scene.positions[agent, 19], [24.0, 0.0])
