@@ -112,6 +112,9 @@ def test_broken_vector_maps_are_scene_errors_naming_file_and_element(tmp_path):
     path.write_text(av1_map_xml(""))
     with pytest.raises(SceneError, match="the map has no lanes"):
         parse_av1_map(path)
+    path.write_text(av1_map_xml().replace('<node id="3" x="75"', '<node id="3" x="nan"'))
+    with pytest.raises(SceneError, match="node 3 has non-finite coordinates"):
+        parse_av1_map(path)
     with pytest.raises(SceneError, match="no pruned_argoverse_.*vector_map.xml"):
         load_av1_maps(tmp_path / "nothing-here")
 
