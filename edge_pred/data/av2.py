@@ -26,7 +26,8 @@ Map JSON (the av2-api's `ArgoverseStaticMap.from_json` layout):
     the map's `centerline` when present, otherwise the mean of the two boundaries after resampling both
     to the same number of points. Neighbours are kept only when they drive the same direction. The local
     map is cropped around the ego trajectory, so references to segments outside it are dropped. The
-    drivable area is the union of the `drivable_areas` polygons. Pedestrian crossings are not used.
+    drivable area is the union of the `drivable_areas` polygons (of the lane polygons when that object is
+    empty). Pedestrian crossings are not used.
 """
 
 from __future__ import annotations
