@@ -126,6 +126,19 @@ def cv_model(tmp_path_factory) -> Path:
     return write_model_with_manifest(cv_graph(), tmp_path_factory.mktemp("cv_model"))
 
 
+@pytest.fixture(scope="session")
+def served_model(cv_model) -> Path:
+    """The model the end-to-end run serves: the embedded export once it exists, else the fixture."""
+    return EXPORT_MODEL if EXPORT_MODEL.is_file() else cv_model
+
+
+@pytest.fixture(scope="session")
+def loopback_zenoh(tmp_path_factory) -> tuple[Path, int]:
+    """A zenoh config on a free loopback port, and the port."""
+    port = free_port()
+    return write_zenoh_config(tmp_path_factory.mktemp("zenoh") / "zenoh.json5", port), port
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
