@@ -2,7 +2,8 @@
 
 A *frame* is one instant t0 of a scene (t0 = OBS_STEPS - 1, OBS_STEPS - 1 + stride, ...). Every agent
 observed at t0 is in the frame (as a neighbour at least); the *targets* are those observed over the whole
-50-step window (20 past steps ending at t0, 30 future steps), or only the focal ones with agents="focal".
+50-step window (20 past steps ending at t0, 30 future steps) and of class "vehicle" (pedestrians, cyclists
+and static objects of AV1/AV2 stay neighbours), or only the focal ones with agents="focal".
 
 Ground-truth lane: the candidate whose centerline is closest to the true future, by the mean distance of
 the 30 future positions to the candidate polyline; -1 when the agent has no candidate.
@@ -88,6 +89,7 @@ def extract_frame(scene: Scene, t0: int, agents: str = "all", max_lanes: int = M
     """The frame at t0, or None when it has no target."""
     present = np.flatnonzero(scene.valid[:, t0])
     full = scene.valid[present, t0 - OBS_STEPS + 1 : t0 + PRED_STEPS + 1].all(axis=1)
+    full &= np.asarray(scene.classes)[present] == "vehicle"
     if agents == "focal":
         full &= np.isin(present, scene.focal)
     if not full.any():
