@@ -6,6 +6,8 @@
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import time
 
 from edge_pred.data import LoadReport, load_scenes, scene_sources
@@ -18,7 +20,11 @@ def main() -> None:
     parser.add_argument("--data", default="commonroad:../shared/data/commonroad-ngsim")
     parser.add_argument("--split", default="all")
     parser.add_argument("--stride", type=int, default=DEFAULT_STRIDE)
+    parser.add_argument("--profile", action="store_true", help="print the top functions by cumulative time")
     args = parser.parse_args()
+    profiler = cProfile.Profile() if args.profile else None
+    if profiler:
+        profiler.enable()
     sources = scene_sources(args.data, args.split)
     report = LoadReport()
     load_s = extract_s = 0.0
@@ -37,9 +43,13 @@ def main() -> None:
             targets += int(frame.is_target.sum())
         extract_s += time.perf_counter() - t
     total, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    if profiler:
+        profiler.disable()
     print(f"{args.data} ({args.split}, stride {args.stride}): {report.loaded} scenes loaded, "
           f"{len(report.skipped)} skipped, {frames} frames, {targets} targets")
     print(f"load {load_s:.1f} s + frames {extract_s:.1f} s = total {total:.1f} s wall, {cpu:.1f} s CPU (goal < 60 s)")
+    if profiler:
+        pstats.Stats(profiler).sort_stats("cumulative").print_stats(20)
 
 
 if __name__ == "__main__":
