@@ -38,6 +38,7 @@ DEFAULT_OUT = Path("export/lane_attention.onnx")
 DEFAULT_OPSET = 18
 # Example sizes for tracing: distinct and >= 2, so no axis is specialised to 1 or merged with another.
 EXAMPLE_SIZES = {"A": 3, "L": 4, "M": 5}
+HOIST_REWRITE = "decoder LSTM input projection computed once (edge_pred.export_rewrite.RepeatedInputLSTM)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -49,6 +50,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         metavar="MODEL",
         help="only validate MODEL against its manifest and torch (the checkpoint from --checkpoint or the manifest)",
+    )
+    parser.add_argument(
+        "--plain",
+        action="store_true",
+        help="export the decoder as trained, without hoisting its loop-invariant input projection (slower; for comparison)",
     )
 
 
@@ -90,19 +96,24 @@ def strip_debug_metadata(model) -> None:
             graphs.extend(sub for attr in node.attribute for sub in attr.graphs)
 
 
-def to_onnx(torch_model, opset: int = DEFAULT_OPSET):
-    """onnx.ModelProto of the model's inference path with symbolic A, L, M (asserted) and no debug metadata."""
+def to_onnx(torch_model, opset: int = DEFAULT_OPSET, hoist: bool = True):
+    """(onnx.ModelProto of the model's inference path with symbolic A, L, M (asserted) and no debug
+    metadata, the rewrites applied). hoist: compute the decoder's input projection once
+    (`edge_pred.export_rewrite`) when the decoder has a plain nn.LSTM."""
     import torch
+
+    from edge_pred.export_rewrite import hoist_decoder_input_projection
 
     if opset < 18:
         raise ValueError(f"opset {opset} < 18: the dynamo exporter and this contract need opset 18 or newer")
+    exported = hoist_decoder_input_projection(torch_model) if hoist else torch_model.eval()
     for chatty in ("onnx_ir", "onnxscript"):  # one INFO line per rewritten node otherwise
         logging.getLogger(chatty).setLevel(logging.WARNING)
     with warnings.catch_warnings():
         # "The axis name: A will not be used, since it shares the same shape constraints": A stays A.
         warnings.filterwarnings("ignore", message=".*axis name.*will not be used", category=UserWarning)
         program = torch.onnx.export(
-            torch_model.eval(),
+            exported,
             example_inputs(),
             dynamo=True,
             dynamic_shapes=dynamic_shapes(),
@@ -115,7 +126,7 @@ def to_onnx(torch_model, opset: int = DEFAULT_OPSET):
     model = program.model_proto
     strip_debug_metadata(model)
     assert_symbolic_axes(model)
-    return model
+    return model, [HOIST_REWRITE] if exported is not torch_model else []
 
 
 def tensor_specs(model, names: tuple[str, ...]) -> list[TensorSpec]:
@@ -147,7 +158,7 @@ def provenance(checkpoint: Path, meta: dict, variant: str) -> Provenance:
     )
 
 
-def write_model(model, out: Path, source: Provenance) -> Manifest:
+def write_model(model, out: Path, source: Provenance, rewrites: list[str]) -> Manifest:
     """Save the ModelProto as one file and its manifest beside it; return the manifest."""
     import onnx
     import torch
@@ -166,18 +177,19 @@ def write_model(model, out: Path, source: Provenance) -> Manifest:
         torch_version=torch.__version__,
         onnx_version=onnx.__version__,
         exported_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        rewrites=rewrites,
     )
     manifest_path_for(out).write_text(manifest.to_json())
     return manifest
 
 
-def export_checkpoint(checkpoint: Path, out: Path, opset: int = DEFAULT_OPSET) -> CheckReport:
-    """Export, write the manifest, then validate the written file against the checkpoint's torch model."""
+def export_checkpoint(checkpoint: Path, out: Path, opset: int = DEFAULT_OPSET, hoist: bool = True) -> CheckReport:
+    """Export, write the manifest, then validate the written file against the checkpoint's unmodified torch model."""
     from edge_pred.model.checkpoint import load_checkpoint
 
     torch_model, config, meta = load_checkpoint(checkpoint)
-    model = to_onnx(torch_model, opset)
-    manifest = write_model(model, out, provenance(checkpoint, meta, config.variant))
+    model, rewrites = to_onnx(torch_model, opset, hoist)
+    manifest = write_model(model, out, provenance(checkpoint, meta, config.variant), rewrites)
     log.info("wrote %s (%d bytes, sha256 %s) and %s", out, manifest.size_bytes, manifest.sha256, manifest_path_for(out))
     return check_model_file(out, torch_model)
 
@@ -228,7 +240,10 @@ def run(args: argparse.Namespace) -> int:
     if args.check is None and args.checkpoint is None:
         raise SystemExit("edge-pred export: give --checkpoint PATH (to export) or --check MODEL.onnx")
     try:
-        report = check_only(args.check, args.checkpoint) if args.check else export_checkpoint(args.checkpoint, args.out, args.opset)
+        if args.check:
+            report = check_only(args.check, args.checkpoint)
+        else:
+            report = export_checkpoint(args.checkpoint, args.out, args.opset, hoist=not args.plain)
     except InvalidModelError as exc:
         print(f"FAIL {exc}")
         return 1

@@ -66,6 +66,7 @@ class Manifest:
     torch_version: str
     onnx_version: str
     exported_at: str  # ISO 8601, UTC
+    rewrites: list[str] = field(default_factory=list)  # export-time graph rewrites (same outputs, fewer FLOPs)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2) + "\n"

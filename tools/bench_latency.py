@@ -1,0 +1,239 @@
+"""Benchmark: LaneAttention inference latency, ONNX Runtime (1 and 2 intra-op threads) vs torch eager.
+
+One run measures every backend on the same inputs (`edge_pred.export_check.case_inputs`: realistic agent-
+frame histories, up to 8 candidate lanes per agent with some padded, up to 16 neighbours) for 1, 8, 32, 64
+and 128 agents; calls are interleaved in small blocks so that load from other processes on this shared
+machine hits every backend alike. Also: the model's FLOPs per agent counted from the ONNX graph (MatMul,
+Gemm, Conv and LSTM nodes after shape inference at the benchmark's shapes; element-wise ops not counted),
+this CPU's single-core GEMM throughput (numpy/OpenBLAS and torch, measured here), and with --int8 an ONNX
+Runtime dynamic int8 quantisation of the model: its latency and its minFDE6 on the given data vs the float
+model's.
+
+    .venv/bin/python tools/bench_latency.py --model export/lane_attention.onnx --checkpoint runs/shipped/model.pt \
+        --int8 --data commonroad:../shared/data/commonroad-ngsim
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # numpy's GEMM on one core (set before numpy loads)
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from dataclasses import asdict, dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import onnx  # noqa: E402
+import torch  # noqa: E402
+
+from edge_pred.contract import MAX_LANES, MAX_NEIGHBOURS  # noqa: E402
+from edge_pred.export import reference_checkpoint, write_model  # noqa: E402
+from edge_pred.export_check import ValidationCase, case_inputs, ort_session, run_torch  # noqa: E402
+from edge_pred.model.checkpoint import load_checkpoint  # noqa: E402
+from edge_pred.model_manifest import load_manifest  # noqa: E402
+
+AGENT_COUNTS = (1, 8, 32, 64, 128)
+BLOCK = 5  # consecutive calls of one backend before the next takes over
+
+
+@dataclass
+class Latency:
+    """Latency of one backend at one agent count, in milliseconds."""
+
+    backend: str
+    agents: int
+    median_ms: float
+    p99_ms: float
+    runs: int
+
+
+def bench_inputs(agents: int) -> dict[str, np.ndarray]:
+    """Up to MAX_LANES lanes (ragged, padded to 8) and up to MAX_NEIGHBOURS neighbours per agent."""
+    neighbours = max(1, min(MAX_NEIGHBOURS, agents - 1))
+    case = ValidationCase(f"bench_{agents}", agents, MAX_LANES, neighbours, lane_counts="ragged",
+                          nbr_counts="ragged" if agents > 1 else "none", hist="ragged")  # fmt: skip
+    return case_inputs(case, seed=agents)
+
+
+def torch_call(model, threads: int):
+    def call(inputs):
+        torch.set_num_threads(threads)
+        return run_torch(model, inputs)
+
+    return call
+
+
+def ort_call(path: Path, threads: int):
+    session = ort_session(path, threads)
+    return lambda inputs: session.run(None, inputs)
+
+
+def measure(backends: dict, inputs: dict[str, np.ndarray], runs: int) -> dict[str, list[float]]:
+    """Per backend `runs` call times (ms), interleaved in blocks of BLOCK calls after 3 warm-up calls."""
+    times = {name: [] for name in backends}
+    for call in backends.values():
+        for _ in range(3):
+            call(inputs)
+    for _ in range(0, runs, BLOCK):
+        for name, call in backends.items():
+            for _ in range(BLOCK):
+                start = time.perf_counter()
+                call(inputs)
+                times[name].append((time.perf_counter() - start) * 1e3)
+    return times
+
+
+FLOP_OPS = ("MatMul", "Gemm", "Conv", "LSTM")
+
+
+def value_shapes(path: Path, inputs: dict[str, np.ndarray]) -> dict[str, tuple[int, ...]]:
+    """Shapes of the inputs and outputs of every FLOP_OPS node, from one ONNX Runtime call on `inputs`."""
+    model = onnx.load(str(path))
+    shapes = {t.name: tuple(t.dims) for t in model.graph.initializer}
+    shapes.update({name: value.shape for name, value in inputs.items()})
+    wanted = {name for n in model.graph.node if n.op_type in FLOP_OPS for name in list(n.input) + list(n.output)}
+    wanted -= set(shapes) | {o.name for o in model.graph.output} | {""}
+    model.graph.output.extend(onnx.helper.make_empty_tensor_value_info(name) for name in sorted(wanted))
+    session = ort_session_from_bytes(model.SerializeToString())
+    names = [o.name for o in session.get_outputs()]
+    shapes.update({name: value.shape for name, value in zip(names, session.run(names, inputs))})
+    return shapes
+
+
+def ort_session_from_bytes(model_bytes: bytes):
+    import onnxruntime as ort
+
+    return ort.InferenceSession(model_bytes, providers=["CPUExecutionProvider"])
+
+
+def graph_flops(path: Path, inputs: dict[str, np.ndarray]) -> float:
+    """2 x multiply-adds of the MatMul, Gemm, Conv and LSTM nodes of one call on `inputs`."""
+    model = onnx.load(str(path))
+    shape = value_shapes(path, inputs)
+    total = 0.0
+    for node in model.graph.node:
+        if node.op_type == "MatMul":
+            total += 2.0 * np.prod(shape[node.output[0]]) * shape[node.input[0]][-1]
+        elif node.op_type == "Gemm":
+            trans_a = next((a.i for a in node.attribute if a.name == "transA"), 0)
+            a = shape[node.input[0]]
+            total += 2.0 * np.prod(shape[node.output[0]]) * (a[0] if trans_a else a[1])
+        elif node.op_type == "Conv":
+            total += 2.0 * np.prod(shape[node.output[0]]) * np.prod(shape[node.input[1]][1:])
+        elif node.op_type == "LSTM":
+            layout = next((a.i for a in node.attribute if a.name == "layout"), 0)
+            x, w, r = shape[node.input[0]], shape[node.input[1]], shape[node.input[2]]
+            seq, batch = (x[1], x[0]) if layout else (x[0], x[1])
+            total += 2.0 * seq * batch * w[0] * w[1] * (w[2] + r[2])
+    return total
+
+
+def gemm_gflops(size: int = 512, repeats: int = 30) -> dict[str, float]:
+    """Single-core float32 GEMM throughput (median) of numpy/OpenBLAS and torch, GFLOP/s."""
+    a = np.random.default_rng(0).standard_normal((size, size)).astype(np.float32)
+    b = a.T.copy()
+    ta, tb = torch.from_numpy(a), torch.from_numpy(b)
+    torch.set_num_threads(1)
+    result = {}
+    for name, call in (("numpy", lambda: a @ b), ("torch", lambda: ta @ tb)):
+        call()
+        samples = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            call()
+            samples.append(time.perf_counter() - start)
+        result[name] = 2.0 * size**3 / float(np.median(samples)) / 1e9
+    return result
+
+
+def quantized_copy(model_path: Path, folder: Path) -> Path:
+    """ONNX Runtime dynamic int8 quantisation (weights int8, activations quantised per call), with a manifest."""
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    out = folder / "lane_attention.onnx"
+    quantize_dynamic(str(model_path), str(folder / "raw.onnx"), weight_type=QuantType.QInt8)
+    source = load_manifest(model_path)
+    write_model(onnx.load(str(folder / "raw.onnx")), out, source.provenance, source.rewrites + ["int8 dynamic quantisation"])
+    (folder / "raw.onnx").unlink()
+    return out
+
+
+def min_fde6(model_path: Path, data: str, split: str) -> float:
+    """minFDE6 of `edge-pred eval --predictor onnx:model_path` on data/split (the eval command's code path)."""
+    from edge_pred.evaluate import add_arguments, evaluate
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    report = evaluate(parser.parse_args(["--data", data, "--split", split, "--predictor", f"onnx:{model_path}"]))
+    return float(report.all.k6.minfde)
+
+
+def latency_table(results: list[Latency]) -> str:
+    """Markdown: per agent count, median/p99 of each backend and torch/ORT ratios at equal threads."""
+    by = {(r.backend, r.agents): r for r in results}
+    backends = list(dict.fromkeys(r.backend for r in results))
+    head = "| agents | " + " | ".join(f"{b} median / p99 ms" for b in backends) + " | torch/ORT 1 thread | torch/ORT 2 threads |"
+    rows = [head, "|" + "---|" * (3 + len(backends))]
+    for agents in sorted({r.agents for r in results}):
+        cells = [f"{by[b, agents].median_ms:.2f} / {by[b, agents].p99_ms:.2f}" for b in backends]
+        ratios = [by[f"torch-{t}t", agents].median_ms / by[f"ort-{t}t", agents].median_ms for t in (1, 2)]
+        rows.append(f"| {agents} | " + " | ".join(cells) + " | " + " | ".join(f"{x:.2f}x" for x in ratios) + " |")
+    return "\n".join(rows)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", type=Path, default=Path("export/lane_attention.onnx"))
+    parser.add_argument("--checkpoint", type=Path, help="torch reference (default: the manifest's checkpoint)")
+    parser.add_argument("--runs", type=int, default=200, help="timed calls per backend and agent count")
+    parser.add_argument("--agents", default=",".join(map(str, AGENT_COUNTS)))
+    parser.add_argument("--plain-model", type=Path, help="also time this model (e.g. `edge-pred export --plain`)")
+    parser.add_argument("--int8", action="store_true", help="also try dynamic int8 quantisation (latency + minFDE6)")
+    parser.add_argument("--data", default="commonroad:../shared/data/commonroad-ngsim", help="data for the int8 minFDE6 check")
+    parser.add_argument("--split", default="val")
+    parser.add_argument("--json", type=Path, help="write all figures to this file")
+    args = parser.parse_args()
+    checkpoint = reference_checkpoint(args.model, args.checkpoint)
+    if checkpoint is None:
+        raise SystemExit(f"no torch checkpoint for {args.model}: give --checkpoint")
+    torch_model = load_checkpoint(checkpoint)[0]
+    scratch = Path(tempfile.mkdtemp(prefix="bench_int8_"))
+    int8_path = quantized_copy(args.model, scratch) if args.int8 else None
+    backends = {"ort-1t": ort_call(args.model, 1), "ort-2t": ort_call(args.model, 2)}
+    if args.plain_model is not None:
+        backends |= {"ort-plain-1t": ort_call(args.plain_model, 1), "ort-plain-2t": ort_call(args.plain_model, 2)}
+    if int8_path is not None:
+        backends |= {"ort-int8-1t": ort_call(int8_path, 1), "ort-int8-2t": ort_call(int8_path, 2)}
+    backends |= {"torch-1t": torch_call(torch_model, 1), "torch-2t": torch_call(torch_model, 2)}
+    results = []
+    for agents in map(int, args.agents.split(",")):
+        times = measure(backends, bench_inputs(agents), args.runs)
+        for name, samples in times.items():
+            results.append(Latency(name, agents, float(np.median(samples)), float(np.percentile(samples, 99)), len(samples)))
+        print(f"measured {agents} agents", flush=True)
+    print(latency_table(results))
+    flops_per_agent = graph_flops(args.model, bench_inputs(32)) / 32
+    gemm = gemm_gflops()
+    ort32 = next(r for r in results if r.backend == "ort-1t" and r.agents == 32)
+    achieved = flops_per_agent * 32 / (ort32.median_ms / 1e3) / 1e9
+    peak = max(gemm.values())
+    print(f"\nFLOPs per agent (graph count at 32 agents, L={MAX_LANES} lanes, M={MAX_NEIGHBOURS} neighbours): {flops_per_agent / 1e6:.2f} MFLOP")
+    print(f"single-core GEMM 512x512 float32: numpy {gemm['numpy']:.1f} GFLOP/s, torch {gemm['torch']:.1f} GFLOP/s")
+    print(f"ORT 1 thread at 32 agents: {achieved:.2f} GFLOP/s = {achieved / peak:.1%} of the best single-core GEMM")
+    summary = {"latency": [asdict(r) for r in results], "flops_per_agent": flops_per_agent, "gemm_gflops": gemm,
+               "ort_1t_gflops_at_32": achieved}  # fmt: skip
+    if int8_path is not None:
+        fde = {"float": min_fde6(args.model, args.data, args.split), "int8": min_fde6(int8_path, args.data, args.split)}
+        change = fde["int8"] / fde["float"] - 1.0
+        print(f"int8 dynamic quantisation: minFDE6 {fde['float']:.4f} -> {fde['int8']:.4f} m ({change:+.2%}) on {args.data} {args.split}")
+        summary["int8_minfde6"] = fde
+    if args.json:
+        args.json.write_text(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()
