@@ -98,7 +98,7 @@ def evaluate(predictor: Predictor, sources: list[SceneSource], args: argparse.Na
         n_ns=int(ns.sum()),
         all=summarize(errors),
         ns=summarize(errors.subset(ns)),
-        skipped=SkipCounts(files=report.skipped, no_lane=acc.no_lane),
+        skipped=SkipCounts(files=report.skipped, no_lane=acc.no_lane, nonfinite=acc.nonfinite),
     )
 
 
@@ -128,8 +128,9 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", exc)
         return 2
     report = evaluate(predictor, sources, args)
-    print(f"{report.predictor} on {report.data} ({report.split}); skipped: {len(report.skipped.files)} file(s), "
-          f"{report.skipped.no_lane} target(s) without a lane")
+    skipped = report.skipped
+    print(f"{report.predictor} on {report.data} ({report.split}); skipped: {len(skipped.files)} file(s), "
+          f"{skipped.no_lane} target(s) without a lane, {skipped.nonfinite} with a non-finite prediction")
     print(markdown_table(report))
     if args.json:
         args.json.write_text(json.dumps(report.to_json(), indent=2) + "\n")

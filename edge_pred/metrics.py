@@ -14,6 +14,7 @@ A subset with no target reports None for every metric (JSON null).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -22,8 +23,9 @@ from edge_pred.features import from_agent_frame
 from edge_pred.maps import LaneMap
 from edge_pred.prediction import Prediction
 
+log = logging.getLogger(__name__)
+
 MISS_THRESHOLD_M = 2.0
-TOP_K = (3, 6)
 
 
 @dataclass
@@ -154,10 +156,12 @@ def summarize(errors: TargetErrors) -> MetricSummary:
 
 @dataclass
 class SkipCounts:
-    """What could not be evaluated: unreadable files / frames (reasons) and targets without a lane."""
+    """What could not be evaluated: unreadable files / frames (reasons), targets without a lane, and
+    targets whose prediction was not finite (a predictor bug, never averaged in)."""
 
     files: list[str] = field(default_factory=list)
     no_lane: int = 0
+    nonfinite: int = 0
 
 
 @dataclass
@@ -187,6 +191,7 @@ class MetricAccumulator:
     parts: list[TargetErrors] = field(default_factory=list)
     ns_parts: list[np.ndarray] = field(default_factory=list)
     no_lane: int = 0
+    nonfinite: int = 0
 
     def add(
         self,
@@ -201,10 +206,16 @@ class MetricAccumulator:
     ) -> None:
         """Add the targets of one batch of A agents (all arrays indexed by agent, as in a Frame).
 
-        Targets without any candidate lane are counted in `no_lane` and not evaluated.
+        Targets without any candidate lane are counted in `no_lane`, targets with a non-finite predicted
+        position or probability in `nonfinite` (and logged); neither is evaluated.
         """
+        finite = np.isfinite(prediction.xy).all(axis=(1, 2, 3)) & np.isfinite(prediction.prob).all(axis=1)
         self.no_lane += int((is_target & ~has_lane).sum())
-        keep = is_target & has_lane
+        bad = is_target & has_lane & ~finite
+        if bad.any():
+            log.warning("%d target(s) with a non-finite prediction, not evaluated", int(bad.sum()))
+        self.nonfinite += int(bad.sum())
+        keep = is_target & has_lane & finite
         rows = Prediction(
             xy=prediction.xy[keep], sigma=prediction.sigma[keep], prob=prediction.prob[keep], lane_index=prediction.lane_index[keep]
         )

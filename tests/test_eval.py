@@ -60,7 +60,7 @@ def test_eval_writes_every_report_key_and_counts_the_bad_file(data_dir, tmp_path
     assert report["n_ns"] == sum(int((f.is_target & f.non_straight).sum()) for f in frames)
     assert report["predictor"] == "cv" and report["data"] == f"commonroad:{data_dir}"
     assert len(report["skipped"]["files"]) == 1 and BAD_FILE in report["skipped"]["files"][0]
-    assert report["skipped"]["no_lane"] == 0
+    assert report["skipped"]["no_lane"] == 0 and report["skipped"]["nonfinite"] == 0
     all_k1 = report["all"]["k1"]
     assert 0.0 < all_k1["ade"] < all_k1["fde"] < 20.0
     assert report["all"]["k6"]["minfde"] == pytest.approx(all_k1["fde"])  # one mode only

@@ -122,3 +122,16 @@ def test_an_empty_subset_reports_none_not_nan(square_map):
     errors, ns = MetricAccumulator().errors()
     summary = summarize(errors.subset(ns))
     assert summary.k1.ade is None and summary.k6.dac is None and summary.k6.brier_minfde is None
+
+
+def test_a_non_finite_prediction_is_counted_and_kept_out_of_the_means(square_map):
+    xy = np.stack([_shifted(1.0), _shifted(1.0)])[:, None].astype(np.float32)
+    xy[1, 0, 10, 0] = np.nan
+    prediction = Prediction(xy=xy, sigma=np.zeros((2, 1, STEPS, 3), np.float32), prob=np.ones((2, 1), np.float32),
+                            lane_index=np.full((2, 1), -1))
+    acc = MetricAccumulator()
+    acc.add(prediction, np.repeat(TRUTH[None], 2, axis=0), np.ones(2, bool), np.ones(2, bool), np.zeros(2, bool),
+            np.zeros((2, 2)), np.zeros(2), square_map)
+    errors, _ = acc.errors()
+    assert acc.nonfinite == 1 and errors.count == 1
+    assert summarize(errors).k1.ade == pytest.approx(1.0)
