@@ -187,11 +187,20 @@ class CvFanPredictor:
 
 @dataclass
 class LanePath:
-    """A path along one lane and the pose of the agent relative to the lane at its projection."""
+    """A path along one lane and the pose of the agent relative to the lane at its projection.
 
-    xy: np.ndarray  # (PRED_STEPS, 2) agent frame
+    xy: (PRED_STEPS, 2) agent frame, the lateral offset blended to 0; normal: (PRED_STEPS, 2) the lane's
+    left normal at each point
+    """
+
+    xy: np.ndarray
+    normal: np.ndarray
     lateral_offset: float  # agent's signed offset from the centerline, left positive
     heading_error: float  # |lane heading at the projection| in the agent frame, rad
+
+    def ending_at(self, end_offset: float, blend_s: float = LANE_BLEND_S) -> np.ndarray:
+        """(PRED_STEPS, 2) the path whose lateral offset blends to end_offset instead of 0."""
+        return self.xy + end_offset * _smoothstep(HORIZON_S / blend_s)[:, None] * self.normal
 
 
 def _smoothstep(u: np.ndarray) -> np.ndarray:
@@ -199,11 +208,11 @@ def _smoothstep(u: np.ndarray) -> np.ndarray:
     return u * u * (3.0 - 2.0 * u)
 
 
-def follow_lane(lane: np.ndarray, speed: float, end_offset: float = 0.0, blend_s: float = LANE_BLEND_S) -> LanePath:
+def follow_lane(lane: np.ndarray, speed: float, blend_s: float = LANE_BLEND_S) -> LanePath:
     """Path at constant speed along a lane centerline (P, 2), agent frame, from the agent (the origin).
 
-    The lateral offset goes from the agent's offset at its projection to end_offset over blend_s
-    (smoothstep); beyond the lane's end the path continues along its last segment.
+    The lateral offset goes from the agent's offset at its projection to 0 over blend_s (smoothstep);
+    beyond the lane's end the path continues along its last segment.
     """
     seg = np.diff(lane, axis=0)
     seg_len = np.linalg.norm(seg, axis=1)
@@ -218,9 +227,10 @@ def follow_lane(lane: np.ndarray, speed: float, end_offset: float = 0.0, blend_s
     index = np.clip(np.searchsorted(cumlen, s, side="right") - 1, 0, len(seg) - 1)
     unit = seg[index] / seg_len[index, None]
     normal = np.stack([-unit[:, 1], unit[:, 0]], axis=1)
-    lateral = end_offset + (proj.lateral_offset - end_offset) * (1.0 - _smoothstep(HORIZON_S / blend_s))
+    lateral = proj.lateral_offset * (1.0 - _smoothstep(HORIZON_S / blend_s))
     xy = points[index] + (s - cumlen[index])[:, None] * unit + lateral[:, None] * normal
-    return LanePath(xy=xy, lateral_offset=proj.lateral_offset, heading_error=abs(float(wrap_angle(proj.lane_heading))))
+    heading_error = abs(float(wrap_angle(proj.lane_heading)))
+    return LanePath(xy=xy, normal=normal, lateral_offset=proj.lateral_offset, heading_error=heading_error)
 
 
 def _lane_length(lane: np.ndarray) -> float:
@@ -251,14 +261,12 @@ class LaneFollowPredictor:
                 mu[a, 0, :, 0] = braking_distance(speed[a : a + 1], 0.0)[0]
                 prob[a, 0] = 1.0
                 continue
-            lanes_a = [features.lanes[a, j].astype(np.float64) for j in slots]
-            paths = [follow_lane(lane, float(speed[a])) for lane in lanes_a]
+            paths = [follow_lane(features.lanes[a, j].astype(np.float64), float(speed[a])) for j in slots]
             own = paths[int(np.argmin([abs(p.lateral_offset) for p in paths]))].lateral_offset
             keep = float(np.clip(own, -LANE_KEEP_OFFSET_MAX_M, LANE_KEEP_OFFSET_MAX_M))
-            paths = [follow_lane(lane, float(speed[a]), end_offset=keep) for lane in lanes_a]
             costs = np.array([lane_cost(p) for p in paths])
             weights = np.exp(-(costs - costs.min()))
-            mu[a, slots] = np.stack([p.xy for p in paths])
+            mu[a, slots] = np.stack([p.ending_at(keep) for p in paths])
             prob[a, slots] = weights / weights.sum()
             lane_index[a, slots] = slots
         return select_modes(mu, np.zeros(mu.shape[:-1] + (3,)), prob, lane_index, k=MAX_MODES)
