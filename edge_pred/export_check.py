@@ -213,14 +213,12 @@ def assert_symbolic_axes(model) -> None:
 
 
 def ort_session(path: str | Path, threads: int = 1):
-    """An ONNX Runtime CPU session with a pinned thread count."""
+    """An ONNX Runtime CPU session with the runtime's options (pinned threads, all graph optimisations)."""
     import onnxruntime as ort
 
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    options.log_severity_level = 3
-    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    from edge_pred.runtime.predictor import session_options
+
+    return ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
 
 
 def run_ort(session, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
