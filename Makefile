@@ -13,8 +13,14 @@ $(BIN)/edge-pred: pyproject.toml
 
 install: $(BIN)/edge-pred
 
+DEMO_LOGS := logs/demo
+# sim (the synthetic demo scene, 15 s at 10 Hz) -> serve (embedded model, loopback zenoh) -> MCAP log,
+# then replay of that log through the same pipeline, with a JSON report and plots in $(DEMO_LOGS).
 demo: install
-	$(BIN)/edge-pred eval --data commonroad:$(DATA) --split val --predictor lane-follow
+	rm -rf $(DEMO_LOGS)
+	$(BIN)/edge-pred serve --log-dir $(DEMO_LOGS) --duration 120 & serve=$$!; \
+	$(BIN)/edge-pred sim --wait-s 60; sim=$$?; sleep 1; kill -TERM $$serve; wait $$serve && test $$sim -eq 0
+	$(BIN)/edge-pred replay $(DEMO_LOGS)/serve-*.mcap --json $(DEMO_LOGS)/replay.json --plot $(DEMO_LOGS)/plots
 
 test: install
 	$(BIN)/python -m pytest

@@ -55,8 +55,8 @@ def lane_map_from_json(raw: dict, name: str) -> LaneMap:
 
 
 def lane_map_to_json(lane_map: LaneMap) -> dict:
-    """The `edge_pred.LaneMap/1` object of a LaneMap (centimetre precision)."""
-    points = lambda arr: None if arr is None else np.round(arr, 2).tolist()
+    """The `edge_pred.LaneMap/1` object of a LaneMap (full float precision: the same lanes, bit for bit)."""
+    points = lambda arr: None if arr is None else arr.tolist()
     return {
         "schema": LANE_MAP_SCHEMA,
         "name": lane_map.name,

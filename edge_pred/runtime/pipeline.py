@@ -118,10 +118,16 @@ class AgentPlan:
 
 @dataclass
 class FrameFeatures:
-    """Model inputs of the model rows, and fallback inputs (no lanes) of the other rows (None if none)."""
+    """Model inputs of the model rows; fallback inputs (no lanes) of the rows that cannot use the model.
+
+    model_used: (len(model_rows),) bool, the row has enough history and a candidate lane.
+    fallback_rows: indices into the frame's history of every other row; fallback: their inputs (or None).
+    """
 
     model: FeatureBatch | None
-    other: FeatureBatch | None
+    model_used: np.ndarray
+    fallback_rows: np.ndarray
+    fallback: FeatureBatch | None
 
 
 @dataclass
@@ -242,12 +248,16 @@ def lookup_frame_lanes(pipe: Pipeline, history: FrameHistory, plan: AgentPlan) -
     return lookup_lanes(subset_history(history, plan.model_rows), pipe.lane_map, plan.usable)
 
 
+def fallback_features(history: FrameHistory, rows: np.ndarray) -> FeatureBatch | None:
+    """Inputs of the constant-velocity fallback (own history only, no lanes) for the given rows."""
+    return build_features(subset_history(history, rows), [[] for _ in rows]) if len(rows) else None
+
+
 def frame_features(history: FrameHistory, plan: AgentPlan, candidates: list[list]) -> FrameFeatures:
     model = build_features(subset_history(history, plan.model_rows), candidates) if len(plan.model_rows) else None
-    other = None
-    if len(plan.other_rows):
-        other = build_features(subset_history(history, plan.other_rows), [[] for _ in plan.other_rows])
-    return FrameFeatures(model=model, other=other)
+    used = plan.usable & np.array([bool(c) for c in candidates], dtype=bool)
+    rows = np.sort(np.concatenate([plan.model_rows[~used], plan.other_rows])).astype(np.int64)
+    return FrameFeatures(model=model, model_used=used, fallback_rows=rows, fallback=fallback_features(history, rows))
 
 
 def rotate_sigma(sigma: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -295,23 +305,21 @@ def predict_objects(
     Returns the objects and whether the frame was over budget.
     """
     by_row: dict[int, PredictedObject] = {}
-    over = bool(len(plan.model_rows)) and pipe.budget.over_budget(received, len(plan.model_rows))
-    if features.model is not None:
+    over = bool(features.model_used.any()) and pipe.budget.over_budget(received, len(plan.model_rows))
+    fallback_rows, fallback = features.fallback_rows, features.fallback
+    if over:  # every object falls back: inputs for all of them
+        fallback_rows = np.arange(history.num_agents)
+        fallback = fallback_features(history, fallback_rows)
+    elif features.model_used.any():
+        start = time.perf_counter_ns()
         model_ids = [history.agent_ids[i] for i in plan.model_rows]
-        use_model = plan.usable & features.model.lane_mask.any(axis=1) & (not over)
-        if use_model.any():
-            start = time.perf_counter_ns()
-            predicted = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False)
-            inference_ms = (time.perf_counter_ns() - start) / 1e6
-            pipe.budget.observe(len(plan.model_rows), inference_ms, 0.0)
-            by_row.update({int(plan.model_rows[i]): predicted[i] for i in np.flatnonzero(use_model)})
-        if not use_model.all():
-            cv = map_frame_objects(model_ids, pipe.fallback.predict(features.model), features.model, True)
-            by_row.update({int(plan.model_rows[i]): cv[i] for i in np.flatnonzero(~use_model)})
-    if features.other is not None:
-        other_ids = [history.agent_ids[i] for i in plan.other_rows]
-        cv = map_frame_objects(other_ids, pipe.fallback.predict(features.other), features.other, True)
-        by_row.update({int(r): cv[i] for i, r in enumerate(plan.other_rows)})
+        predicted = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False)
+        pipe.budget.observe(len(plan.model_rows), (time.perf_counter_ns() - start) / 1e6, 0.0)
+        by_row.update({int(plan.model_rows[i]): predicted[i] for i in np.flatnonzero(features.model_used)})
+    if fallback is not None:
+        ids = [history.agent_ids[i] for i in fallback_rows]
+        cv = map_frame_objects(ids, pipe.fallback.predict(fallback), fallback, True)
+        by_row.update({int(r): cv[i] for i, r in enumerate(fallback_rows)})
     return [by_row[i] for i in range(history.num_agents)], over
 
 

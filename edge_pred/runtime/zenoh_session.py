@@ -39,7 +39,7 @@ def wait_for_subscriber(publisher: zenoh.Publisher, timeout_s: float) -> bool:
     """Block until a subscriber matches the publisher's key (True) or timeout_s passes (False)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if publisher.matching_status:
+        if publisher.matching_status.matching:
             return True
         time.sleep(0.02)
-    return bool(publisher.matching_status)
+    return publisher.matching_status.matching

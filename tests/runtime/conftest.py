@@ -132,9 +132,9 @@ def served_model(cv_model) -> Path:
     return EXPORT_MODEL if EXPORT_MODEL.is_file() else cv_model
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def loopback_zenoh(tmp_path_factory) -> tuple[Path, int]:
-    """A zenoh config on a free loopback port, and the port."""
+    """A zenoh config on a free loopback port (one per test module), and the port."""
     port = free_port()
     return write_zenoh_config(tmp_path_factory.mktemp("zenoh") / "zenoh.json5", port), port
 
