@@ -163,10 +163,12 @@ def build_features(
     width = min(width, max_lanes)
     lanes = np.zeros((count, width, LANE_POINTS, 2), dtype=np.float32)
     lane_mask = np.zeros((count, width), dtype=bool)
-    for i, agent_candidates in enumerate(candidates):
-        for j, cand in enumerate(agent_candidates[:width]):
-            lanes[i, j] = to_agent_frame(resample_polyline(cand.polyline, LANE_POINTS)[None], origin[i : i + 1], yaw[i : i + 1])[0]
-            lane_mask[i, j] = True
+    slots = [(i, j) for i, agent_candidates in enumerate(candidates) for j in range(min(width, len(agent_candidates)))]
+    if slots:
+        rows, cols = np.asarray(slots).T
+        points = np.stack([resample_polyline(candidates[i][j].polyline, LANE_POINTS) for i, j in slots])
+        lanes[rows, cols] = to_agent_frame(points, origin[rows], yaw[rows])
+        lane_mask[rows, cols] = True
     nbr_idx, nbr_rel, nbr_mask = _neighbours(origin, yaw, origin, max_neighbours)
     return FeatureBatch(
         hist_pos=_right_pad(local_pos, valid).astype(np.float32),

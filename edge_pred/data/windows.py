@@ -67,9 +67,9 @@ def target_lane_index(candidates: list[LaneCandidate], future_world: np.ndarray)
     """Index of the candidate nearest the true future (mean point-to-centerline distance), -1 if none."""
     if not candidates:
         return -1
-    points = shapely.points(future_world)
-    costs = [float(shapely.distance(shapely.LineString(c.polyline), points).mean()) for c in candidates]
-    return int(np.argmin(costs))
+    lines = shapely.linestrings(np.stack([c.polyline for c in candidates]))
+    distances = shapely.distance(lines[:, None], shapely.points(future_world)[None, :])  # (C, PRED_STEPS)
+    return int(np.argmin(distances.mean(axis=1)))
 
 
 def is_non_straight(candidates: list[LaneCandidate], positions: np.ndarray, headings: np.ndarray) -> bool:
