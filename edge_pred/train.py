@@ -210,7 +210,7 @@ def train(args: argparse.Namespace) -> Path:
             "world_size": world,
             "train_time_s": round(spent, 1),
             "data_time_s": round(data_time, 1),
-            "command": " ".join(["edge-pred", *sys.argv[1:]]),
+            "command": " ".join(["edge-pred", "train", *sys.argv[1 + (sys.argv[1:2] == ["train"]) :]]),
             "val": asdict(val_all),
             "val_ns": asdict(val_ns),
         }

@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
+from edge_pred.baselines import FAN_ACCELERATIONS_MPS2
 from edge_pred.contract import DT_S, PRED_STEPS
 
 VARIANTS = ("lstm-vel", "lstm-posvel", "lane", "full", "full-speed")
@@ -33,7 +34,8 @@ class ModelConfig:
     variant: str = "full"
     hidden: int = 64  # width of each trajectory LSTM, the attention embeddings and the decoder
     lane_dim: int = 128  # lane feature after max-pooling (paper: 128)
-    speed_hypotheses: int = 1  # S: trajectories per lane (per agent for the lane-free variants)
+    speed_hypotheses: int = 1  # S: trajectories per lane (per agent for the lane-free variants), anchored on
+    # the accelerations of `anchor_accelerations`
     sigma_floor_m: float = 0.05
 
     def __post_init__(self) -> None:
@@ -99,11 +101,28 @@ def gather_last_valid(outputs: Tensor, hist_len: Tensor) -> Tensor:
     return torch.gather(outputs, 1, index).squeeze(1)
 
 
-def constant_velocity_prior(hist_vel: Tensor, hist_len: Tensor) -> Tensor:
-    """The path (A, PRED_STEPS, 2) of each agent keeping its last observed velocity (agent frame)."""
+def anchor_accelerations(speed_hypotheses: int) -> tuple[float, ...]:
+    """The longitudinal acceleration (m/s^2) each speed hypothesis starts from: 0 for one hypothesis, the
+    `cv-fan` baseline's fan for six, an even spread over the same range otherwise."""
+    if speed_hypotheses == 1:
+        return (0.0,)
+    if speed_hypotheses == len(FAN_ACCELERATIONS_MPS2):
+        return tuple(FAN_ACCELERATIONS_MPS2)
+    low, high = min(FAN_ACCELERATIONS_MPS2), max(FAN_ACCELERATIONS_MPS2)
+    return tuple(low + (high - low) * i / (speed_hypotheses - 1) for i in range(speed_hypotheses))
+
+
+def speed_anchors(hist_vel: Tensor, hist_len: Tensor, accelerations: Tensor) -> Tensor:
+    """Anchor paths (A, S, PRED_STEPS, 2): along the last observed velocity, under each acceleration (S,),
+    stopping (never reversing) when braking; acceleration 0 is the constant-velocity path."""
     velocity = gather_last_valid(hist_vel, hist_len)
+    speed = torch.linalg.norm(velocity, dim=-1, keepdim=True).clamp(min=1e-3)  # (A, 1)
     times = torch.arange(1, PRED_STEPS + 1, dtype=hist_vel.dtype, device=hist_vel.device) * DT_S
-    return velocity.unsqueeze(1) * times.view(1, -1, 1)
+    accel = accelerations.view(1, -1, 1)
+    stop = speed.unsqueeze(-1) / (-accel).clamp(min=1e-6)  # (A, S, 1); huge when not braking
+    t = torch.minimum(times.view(1, 1, -1), stop)
+    distance = speed.unsqueeze(-1) * t + 0.5 * accel * t**2  # (A, S, T)
+    return (velocity / speed).view(-1, 1, 1, 2) * distance.unsqueeze(-1)
 
 
 class TrajectoryEncoder(nn.Module):
@@ -185,8 +204,8 @@ class InteractionAttention(nn.Module):
 class GaussianDecoder(nn.Module):
     """An LSTM fed the same context at every step, emitting S bivariate Gaussians per step.
 
-    Means are a prior path (constant velocity) plus cumulative sums of learned per-step corrections;
-    sigma = softplus + floor; rho = 0.99 tanh.
+    Means are the hypotheses' anchor paths (`speed_anchors`) plus cumulative sums of learned per-step
+    corrections; sigma = softplus + floor; rho = 0.99 tanh.
     """
 
     def __init__(self, in_dim: int, hidden: int, hypotheses: int, sigma_floor: float) -> None:
@@ -197,11 +216,11 @@ class GaussianDecoder(nn.Module):
         self.head = nn.Linear(hidden, hypotheses * 5)
         self.speed = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hypotheses))
 
-    def forward(self, context: Tensor, prior: Tensor) -> DecoderOutput:
-        """context (N, in_dim), prior (N, PRED_STEPS, 2) -> DecoderOutput of N entries."""
+    def forward(self, context: Tensor, anchors: Tensor) -> DecoderOutput:
+        """context (N, in_dim), anchors (N, S, PRED_STEPS, 2) -> DecoderOutput of N entries."""
         steps = self.lstm(context.unsqueeze(1).expand(-1, PRED_STEPS, -1))[0]
         out = self.head(steps).reshape(context.shape[0], PRED_STEPS, self.hypotheses, 5).transpose(1, 2)
-        mu = prior.unsqueeze(1) + torch.cumsum(out[..., :2] * STEP_SCALE_M, dim=2)
+        mu = anchors + torch.cumsum(out[..., :2] * STEP_SCALE_M, dim=2)
         sigma_xy = nn.functional.softplus(out[..., 2:4]) + self.sigma_floor
         rho = 0.99 * torch.tanh(out[..., 4:5])
         return DecoderOutput(mu=mu, sigma=torch.cat([sigma_xy, rho], dim=-1), speed_logits=self.speed(context))
@@ -223,6 +242,8 @@ class LaneAttention(nn.Module):
         context_dim += config.lane_dim if config.uses_lanes else 0
         context_dim += config.hidden if config.uses_interaction else 0
         self.decoder = GaussianDecoder(context_dim, config.hidden, config.speed_hypotheses, config.sigma_floor_m)
+        accelerations = torch.tensor(anchor_accelerations(config.speed_hypotheses), dtype=torch.float32)
+        self.register_buffer("accelerations", accelerations, persistent=False)
 
     def _agent_context(self, hist_pos, hist_vel, hist_len, nbr_idx, nbr_rel, nbr_mask) -> tuple[Tensor, Tensor]:
         """(trajectory feature (A, D), agent context (A, D + interaction))."""
@@ -246,9 +267,9 @@ class LaneAttention(nn.Module):
         traj, agent = self._agent_context(hist_pos, hist_vel, hist_len, nbr_idx, nbr_rel, nbr_mask)
         count, width = lane_mask.shape
         hyps = self.config.speed_hypotheses
-        prior = constant_velocity_prior(hist_vel, hist_len)
+        anchors = speed_anchors(hist_vel, hist_len, self.accelerations)
         if self.lanes is None:
-            decoded = self.decoder(agent, prior)
+            decoded = self.decoder(agent, anchors)
             prob = torch.softmax(decoded.speed_logits, dim=-1)
             lane_index = torch.full_like(prob, -1, dtype=torch.int64)
             return decoded.mu, decoded.sigma, prob, lane_index, torch.zeros_like(lane_mask, dtype=prob.dtype)
@@ -259,8 +280,8 @@ class LaneAttention(nn.Module):
         usable = lane_mask | ((slots == 0) & ~has_lane)
         lane_prob = masked_softmax(self.attention(traj, lane_features), usable)
         context = torch.cat([agent.unsqueeze(1).expand(-1, width, -1), lane_features], dim=-1)
-        prior = prior.unsqueeze(1).expand(-1, width, -1, -1).reshape(count * width, PRED_STEPS, 2)
-        decoded = self.decoder(context.reshape(count * width, -1), prior)
+        anchors = anchors.unsqueeze(1).expand(-1, width, -1, -1, -1).reshape(count * width, hyps, PRED_STEPS, 2)
+        decoded = self.decoder(context.reshape(count * width, -1), anchors)
         speed_prob = torch.softmax(decoded.speed_logits, dim=-1).reshape(count, width, hyps)
         prob = (lane_prob.unsqueeze(-1) * speed_prob).reshape(count, width * hyps)
         lane_index = torch.where(lane_mask, slots.expand(count, -1), torch.full_like(slots, -1).expand(count, -1))
@@ -290,13 +311,13 @@ class LaneAttention(nn.Module):
         traj, agent = self._agent_context(hist_pos, hist_vel, hist_len, nbr_idx, nbr_rel, nbr_mask)
         traj, agent = traj[targets], agent[targets]
         mask = lane_mask[targets]
-        prior = constant_velocity_prior(hist_vel[targets], hist_len[targets])
+        anchors = speed_anchors(hist_vel[targets], hist_len[targets], self.accelerations)
         if self.lanes is None:
-            return TrainOutput(lane_logits=torch.full(mask.shape, NEG_LARGE), decoded=self.decoder(agent, prior))
+            return TrainOutput(lane_logits=torch.full(mask.shape, NEG_LARGE), decoded=self.decoder(agent, anchors))
         lane_features = self.lanes(lanes[targets], mask)
         chosen = lane_features[torch.arange(len(targets)), target_lane.clamp(min=0)]
         chosen = chosen * (target_lane >= 0).unsqueeze(-1).to(chosen.dtype)
         return TrainOutput(
             lane_logits=torch.where(mask, self.attention(traj, lane_features), NEG_LARGE),
-            decoded=self.decoder(torch.cat([agent, chosen], dim=-1), prior),
+            decoded=self.decoder(torch.cat([agent, chosen], dim=-1), anchors),
         )
