@@ -54,7 +54,7 @@ class Mailbox:
 
 
 class ServeSink:
-    """Publishes on zenoh and hands log records to the background MCAP writer."""
+    """Publishes on zenoh and hands log records to the MCAP writer process."""
 
     def __init__(self, prediction_pub, diagnostics_pub, writer) -> None:
         self.prediction_pub, self.diagnostics_pub, self.writer = prediction_pub, diagnostics_pub, writer
@@ -63,28 +63,18 @@ class ServeSink:
         self.prediction_pub.put(payload)
 
     def log(self, outcome) -> None:
-        if self.writer is not None:
-            self.writer.submit(lambda recorder: write_outcome(recorder, outcome))
+        if self.writer is None:
+            return
+        received, prediction = outcome.received, outcome.prediction
+        published_ns = received.received_ns + int(prediction.latency_ms * 1e6) if prediction else 0
+        self.writer.submit_frame(received.raw, received.received_ns, received.rx_index, outcome.payload, published_ns)
 
     def report(self, diagnostics) -> None:
         payload = diagnostics.encode()
         self.diagnostics_pub.put(payload)
         if self.writer is not None:
             stamp = diagnostics.received_ns + int(diagnostics.total_ms * 1e6)
-            self.writer.submit(lambda recorder: recorder.write("diagnostics", payload, stamp, diagnostics.rx_index))
-
-
-def write_outcome(recorder, outcome) -> None:
-    """The received payload, and the prediction frame and its scene when there is one."""
-    from edge_pred.runtime.scene_update import prediction_scene
-
-    received = outcome.received
-    recorder.write("perception", received.raw, received.received_ns, received.rx_index)
-    if outcome.prediction is not None:
-        stamp = received.received_ns + int(outcome.prediction.latency_ms * 1e6)
-        recorder.write("prediction", outcome.payload, stamp, received.rx_index)
-        if recorder.scene:
-            recorder.write("scene", prediction_scene(outcome.frame, outcome.prediction), stamp, received.rx_index)
+            self.writer.submit_diagnostics(payload, stamp, diagnostics.rx_index)
 
 
 def make_pipeline(config, lane_map, predictor, budget, sink):
@@ -169,7 +159,8 @@ def run(args: argparse.Namespace) -> int:
 def serve(config, lane_map, predictor, duration_s: float | None) -> int:
     """Run until SIGINT / SIGTERM or duration_s; 0 on a clean stop."""
     from edge_pred.runtime.pipeline import DeadlineBudget, process_frame
-    from edge_pred.runtime.recorder import LogTopics, LogWriter, McapRecorder, Rotation
+    from edge_pred.runtime.recorder import LogTopics, LogWriter, RecorderSpec, Rotation
+    from edge_pred.runtime.scene_update import lane_centerlines
     from edge_pred.runtime.zenoh_session import listen_config, open_session
 
     stop = threading.Event()
@@ -177,12 +168,10 @@ def serve(config, lane_map, predictor, duration_s: float | None) -> int:
     writer = None
     if config.log.enabled:
         t, c = config.topics, config.log
-        writer = LogWriter(
-            lambda: McapRecorder(c.dir, LogTopics(t.perception, t.prediction, t.diagnostics),
-                                 log_metadata(config, predictor, lane_map), lane_map,
-                                 Rotation(int(c.rotate_mb * 1e6), c.rotate_s, c.flush_s), scene=c.scene),
-            c.queue,
-        )
+        spec = RecorderSpec(c.dir, LogTopics(t.perception, t.prediction, t.diagnostics),
+                            log_metadata(config, predictor, lane_map), lane_centerlines(lane_map),
+                            Rotation(int(c.rotate_mb * 1e6), c.rotate_s, c.flush_s), c.scene)
+        writer = LogWriter(spec, c.queue)
     session = open_session(listen_config(config.zenoh.config))
     mailbox = Mailbox()
     try:

@@ -275,25 +275,21 @@ def rotate_sigma(sigma: np.ndarray, yaw: np.ndarray) -> np.ndarray:
 
 
 def map_frame_objects(
-    ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool
+    ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool, rows: np.ndarray
 ) -> list[PredictedObject]:
-    """Predicted objects in the map frame, xy and sigma rounded to XY_DECIMALS, modes by probability."""
-    xy = np.round(from_agent_frame(prediction.xy.astype(np.float64), features.origin, features.yaw), XY_DECIMALS)
-    sigma = np.round(rotate_sigma(prediction.sigma, features.yaw), XY_DECIMALS)
-    xy, sigma = xy.astype(np.float32), sigma.astype(np.float32)
+    """The given rows as predicted objects in the map frame, xy and sigma rounded to XY_DECIMALS."""
+    origin, yaw = features.origin[rows], features.yaw[rows]
+    xy = np.round(from_agent_frame(prediction.xy[rows].astype(np.float64), origin, yaw), XY_DECIMALS).astype(np.float32)
+    sigma = np.round(rotate_sigma(prediction.sigma[rows], yaw), XY_DECIMALS).astype(np.float32)
+    probs, lane_index = prediction.prob[rows].tolist(), prediction.lane_index[rows].tolist()
     objects = []
-    for a, object_id in enumerate(ids):
-        lanes = features.lane_ids[a]
+    for i, row in enumerate(rows.tolist()):
+        lanes = features.lane_ids[row]
         modes = [
-            PredictedMode(
-                prob=float(prediction.prob[a, k]),
-                lane_id=lanes[j][0] if 0 <= (j := int(prediction.lane_index[a, k])) < len(lanes) else None,
-                xy=xy[a, k],
-                sigma=sigma[a, k],
-            )
-            for k in range(prediction.num_modes)
+            PredictedMode(prob=p, lane_id=lanes[j][0] if 0 <= j < len(lanes) else None, xy=xy[i, k], sigma=sigma[i, k])
+            for k, (p, j) in enumerate(zip(probs[i], lane_index[i]))
         ]
-        objects.append(PredictedObject(object_id=object_id, fallback=fallback, modes=modes))
+        objects.append(PredictedObject(object_id=ids[row], fallback=fallback, modes=modes))
     return objects
 
 
@@ -313,12 +309,13 @@ def predict_objects(
     elif features.model_used.any():
         start = time.perf_counter_ns()
         model_ids = [history.agent_ids[i] for i in plan.model_rows]
-        predicted = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False)
+        used = np.flatnonzero(features.model_used)
+        predicted = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False, used)
         pipe.budget.observe(len(plan.model_rows), (time.perf_counter_ns() - start) / 1e6, 0.0)
-        by_row.update({int(plan.model_rows[i]): predicted[i] for i in np.flatnonzero(features.model_used)})
+        by_row.update({int(plan.model_rows[i]): obj for i, obj in zip(used, predicted)})
     if fallback is not None:
         ids = [history.agent_ids[i] for i in fallback_rows]
-        cv = map_frame_objects(ids, pipe.fallback.predict(fallback), fallback, True)
+        cv = map_frame_objects(ids, pipe.fallback.predict(fallback), fallback, True, np.arange(len(ids)))
         by_row.update({int(r): cv[i] for i, r in enumerate(fallback_rows)})
     return [by_row[i] for i in range(history.num_agents)], over
 

@@ -10,27 +10,37 @@ A metadata record `edge_pred` holds model sha256 and path, the config, the packa
 
 Durability: the open chunk is closed and flushed at least every `flush_s` (so a killed process loses at most
 that much), and a new file is started when the current one reaches `rotate_bytes` or `rotate_s`.
-Writing happens on one background thread (`LogWriter`), off the hot path; a full queue drops the record
-and counts it, a failing disk is counted and retried on the next file, never fatal to serving.
+Writing happens in a child process (`LogWriter`), off the hot path and off serve's GIL: serve hands it
+the payloads (bytes), the child builds the scene, compresses and writes. A full queue drops the record and
+counts it; a failing write is counted and logged, never fatal to serving. The child ignores SIGINT /
+SIGTERM (serve closes it after the last frame) and, should serve die without closing it, finishes the
+file by itself within a flush interval.
 """
 
 from __future__ import annotations
 
 import logging
+import multiprocessing as mp
+import os
 import queue
-import threading
+import signal
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable
 
+import numpy as np
 import orjson
 from mcap.writer import CompressionType, Writer
 
-from edge_pred.maps import LaneMap
-from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PERCEPTION_SCHEMA, PREDICTION_SCHEMA
-from edge_pred.runtime.scene_update import SCENE_SCHEMA_NAME, map_scene, scene_json_schema
+from edge_pred.runtime.messages import (
+    DIAGNOSTICS_SCHEMA,
+    PERCEPTION_SCHEMA,
+    PREDICTION_SCHEMA,
+    decode_perception,
+    decode_prediction,
+)
+from edge_pred.runtime.scene_update import SCENE_SCHEMA_NAME, map_scene, prediction_scene, scene_json_schema
 
 log = logging.getLogger(__name__)
 
@@ -61,11 +71,12 @@ def _json_schema(title: str, required: list[str]) -> bytes:
 class McapRecorder:
     """Writes the channels of the module docstring into rotating files `serve-<UTC time>-<n>.mcap`."""
 
-    def __init__(self, log_dir: Path, topics: LogTopics, metadata: dict[str, str], lane_map: LaneMap,
+    def __init__(self, log_dir: Path, topics: LogTopics, metadata: dict[str, str], lanes: dict[str, np.ndarray],
                  rotation: Rotation, scene: bool = True) -> None:
+        """lanes: lane id -> (N, 2) centerline, for the /map view."""
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.topics, self.metadata, self.lane_map = topics, metadata, lane_map
+        self.topics, self.metadata, self.lanes = topics, metadata, lanes
         self.rotation, self.scene = rotation, scene
         self.files: list[Path] = []
         self._stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
@@ -95,7 +106,7 @@ class McapRecorder:
         self.files.append(path)
         if self.scene:
             now = time.time_ns()
-            self._add("map", map_scene(self.lane_map, now), now, 0)
+            self._add("map", map_scene(self.lanes, now), now, 0)
         log.info("logging to %s", path)
 
     def _add(self, kind: str, data: bytes, log_ns: int, sequence: int) -> None:
@@ -128,44 +139,93 @@ class McapRecorder:
         self._close_current()
 
 
-class LogWriter:
-    """Runs every recorder call on one background thread, in order; bounded queue, counted drops."""
+def record_frame(recorder: McapRecorder, raw: bytes, received_ns: int, rx_index: int,
+                 prediction: bytes | None, published_ns: int) -> None:
+    """A received payload, and its prediction frame and scene when it was predicted."""
+    recorder.write("perception", raw, received_ns, rx_index)
+    if prediction is not None:
+        recorder.write("prediction", prediction, published_ns, rx_index)
+        if recorder.scene:
+            perception = decode_perception(raw, len(raw), 1 << 30)
+            recorder.write("scene", prediction_scene(perception, decode_prediction(prediction)), published_ns, rx_index)
 
-    def __init__(self, make_recorder: Callable[[], McapRecorder], queue_size: int) -> None:
-        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
-        self.dropped = 0
-        self.errors = 0
-        self.recorder = make_recorder()
-        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
-        self._thread.start()
 
-    def submit(self, job: Callable[[McapRecorder], None]) -> None:
+@dataclass(frozen=True)
+class RecorderSpec:
+    """Everything the writer process needs to build its McapRecorder (picklable)."""
+
+    log_dir: Path
+    topics: LogTopics
+    metadata: dict[str, str]
+    lanes: dict[str, np.ndarray]
+    rotation: Rotation
+    scene: bool
+
+
+def _writer_main(spec: RecorderSpec, jobs: mp.Queue, files_out: mp.Queue, errors, parent_pid: int) -> None:
+    """The writer process: ("frame", ...) / ("diagnostics", ...) jobs until None or until serve is gone."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    recorder = McapRecorder(spec.log_dir, spec.topics, spec.metadata, spec.lanes, spec.rotation, spec.scene)
+    while True:
         try:
-            self._queue.put_nowait(job)
+            job = jobs.get(timeout=spec.rotation.flush_s)
+        except queue.Empty:
+            recorder.flush_if_due()
+            if os.getppid() != parent_pid:  # serve died without closing us: finish the file
+                break
+            continue
+        if job is None:
+            break
+        try:
+            if job[0] == "frame":
+                record_frame(recorder, *job[1:])
+            else:
+                recorder.write("diagnostics", *job[1:])
+        except (OSError, ValueError) as exc:
+            with errors.get_lock():
+                errors.value += 1
+            log.error("log write failed (%s); serving goes on", exc)
+    recorder.close()
+    files_out.put([str(f) for f in recorder.files])
+
+
+class LogWriter:
+    """The MCAP recorder in a child process; `submit_*` never block (a full queue counts a drop)."""
+
+    def __init__(self, spec: RecorderSpec, queue_size: int) -> None:
+        context = mp.get_context("spawn")
+        self._jobs = context.Queue(maxsize=queue_size)
+        self._files = context.Queue()
+        self._errors = context.Value("i", 0)
+        self.dropped = 0
+        self._process = context.Process(target=_writer_main, name="mcap-writer", daemon=False,
+                                        args=(spec, self._jobs, self._files, self._errors, os.getpid()))
+        self._process.start()
+
+    @property
+    def errors(self) -> int:
+        return int(self._errors.value)
+
+    def _submit(self, job: tuple) -> None:
+        try:
+            self._jobs.put_nowait(job)
         except queue.Full:
             self.dropped += 1
 
-    def _run(self) -> None:
-        while True:
-            try:
-                job = self._queue.get(timeout=self.recorder.rotation.flush_s)
-            except queue.Empty:
-                self._guard(McapRecorder.flush_if_due)
-                continue
-            if job is None:
-                break
-            self._guard(job)
+    def submit_frame(self, raw: bytes, received_ns: int, rx_index: int, prediction: bytes | None, published_ns: int) -> None:
+        self._submit(("frame", raw, received_ns, rx_index, prediction, published_ns))
 
-    def _guard(self, job: Callable[[McapRecorder], None]) -> None:
-        try:
-            job(self.recorder)
-        except OSError as exc:
-            self.errors += 1
-            log.error("log write failed (%s); serving goes on", exc)
+    def submit_diagnostics(self, payload: bytes, log_ns: int, rx_index: int) -> None:
+        self._submit(("diagnostics", payload, log_ns, rx_index))
 
-    def close(self) -> list[Path]:
+    def close(self, timeout_s: float = 60.0) -> list[Path]:
         """Write what is queued, finish the file; returns every file written."""
-        self._queue.put(None)
-        self._thread.join()
-        self._guard(McapRecorder.close)
-        return self.recorder.files
+        self._jobs.put(None)
+        try:
+            files = [Path(f) for f in self._files.get(timeout=timeout_s)]
+        except queue.Empty:
+            log.error("the MCAP writer did not finish within %.0f s", timeout_s)
+            files = []
+        self._process.join(timeout=5.0)
+        return files

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import orjson
 
 from edge_pred.maps import LaneMap
@@ -74,12 +75,17 @@ def _entity(entity_id: str, stamp_ns: int, frame_id: str, lifetime_ns: int, **pr
     return entity
 
 
-def map_scene(lane_map: LaneMap, stamp_ns: int, frame_id: str = "map") -> bytes:
+def lane_centerlines(lane_map: LaneMap) -> dict[str, np.ndarray]:
+    """lane id -> (N, 2) centerline: all that the map view needs (small, picklable)."""
+    return {lane_id: lane.centerline for lane_id, lane in lane_map.lanes.items()}
+
+
+def map_scene(centerlines: dict[str, np.ndarray], stamp_ns: int, frame_id: str = "map") -> bytes:
     """All lane centerlines, kept until replaced (lifetime 0)."""
     grey = {"r": 0.6, "g": 0.6, "b": 0.6, "a": 1.0}
     entities = [
-        _entity(f"lane/{lane.lane_id}", stamp_ns, frame_id, 0, lines=[_strip(lane.centerline.tolist(), grey, 0.15)])
-        for lane in lane_map.lanes.values()
+        _entity(f"lane/{lane_id}", stamp_ns, frame_id, 0, lines=[_strip(line.tolist(), grey, 0.15)])
+        for lane_id, line in centerlines.items()
     ]
     return orjson.dumps({"deletions": [], "entities": entities})
 

@@ -14,13 +14,14 @@ from mcap.reader import make_reader
 from edge_pred.cli import main
 from edge_pred.data.synthetic import generate_scene
 from edge_pred.runtime.recorder import METADATA_NAME, LogTopics, McapRecorder, Rotation
+from edge_pred.runtime.scene_update import lane_centerlines
 
 TOPICS = LogTopics("edge_pred/perception/objects", "edge_pred/prediction/objects", "edge_pred/diagnostics")
 
 
 @pytest.fixture(scope="module")
 def lane_map():
-    return generate_scene(0, 0).lane_map
+    return lane_centerlines(generate_scene(0, 0).lane_map)
 
 
 def read_all(path):
@@ -58,29 +59,28 @@ def test_age_rotation_starts_a_new_file(tmp_path, lane_map):
     assert [m.sequence for _, m in read_all(recorder.files[1])[1]] == [2]
 
 
-KILLED_WRITER = textwrap.dedent(
+KILLED_RECORDER = textwrap.dedent(
     """
     import os, signal, sys, time
+    import numpy as np
     from pathlib import Path
-    from edge_pred.data.synthetic import generate_scene
-    from edge_pred.runtime.recorder import LogTopics, LogWriter, McapRecorder, Rotation
+    from edge_pred.runtime.recorder import LogTopics, McapRecorder, Rotation
     topics = LogTopics("edge_pred/perception/objects", "edge_pred/prediction/objects", "edge_pred/diagnostics")
-    lane_map = generate_scene(0, 0).lane_map
-    writer = LogWriter(lambda: McapRecorder(Path(sys.argv[1]), topics, {"model_sha256": "abc"}, lane_map,
-                                            Rotation(10**9, 3600.0, 0.2)), 256)
+    recorder = McapRecorder(Path(sys.argv[1]), topics, {"model_sha256": "abc"}, {"1": np.array([[0.0, 0.0], [1.0, 0.0]])},
+                            Rotation(10**9, 3600.0, 0.2))
     for i in range(int(sys.argv[2])):
-        writer.submit(lambda r, i=i: r.write("perception", b'{"seq": %d}' % i, time.time_ns(), i))
+        recorder.write("perception", b'{"seq": %d}' % i, time.time_ns(), i)
         time.sleep(0.01)
-    time.sleep(1.0)  # > flush_s: everything submitted is on disk
-    writer.submit(lambda r: r.write("perception", b'{"seq": -1}', time.time_ns(), 999))  # in the open chunk
-    time.sleep(0.05)
+    time.sleep(0.3)
+    recorder.flush_if_due()  # what the writer loop does when idle for flush_s
+    recorder.write("perception", b'{"seq": -1}', time.time_ns(), 999)  # still in the open chunk
     os.kill(os.getpid(), signal.SIGKILL)
     """
 )
 
 
-def test_a_writer_killed_before_finish_loses_only_its_last_flush_interval(tmp_path, capsys):
-    result = subprocess.run([sys.executable, "-c", KILLED_WRITER, str(tmp_path), "60"], timeout=60)
+def test_a_recorder_killed_before_finish_loses_only_its_last_flush_interval(tmp_path, capsys):
+    result = subprocess.run([sys.executable, "-c", KILLED_RECORDER, str(tmp_path), "60"], timeout=60)
     assert result.returncode == -9
     (broken,) = tmp_path.glob("serve-*.mcap")
     fixed = tmp_path / "fixed.mcap"
@@ -91,3 +91,37 @@ def test_a_writer_killed_before_finish_loses_only_its_last_flush_interval(tmp_pa
     sequences = [m.sequence for t, m in messages if t == "edge_pred/perception/objects"]
     assert sequences[:60] == list(range(60))  # every message flushed before the kill is back
     assert {t for t, _ in messages} >= {"edge_pred/perception/objects", "/map"}
+
+
+KILLED_SERVE = textwrap.dedent(
+    """
+    import os, signal, sys, time
+    import numpy as np
+    from pathlib import Path
+    from edge_pred.runtime.recorder import LogTopics, LogWriter, RecorderSpec, Rotation
+    topics = LogTopics("edge_pred/perception/objects", "edge_pred/prediction/objects", "edge_pred/diagnostics")
+    spec = RecorderSpec(Path(sys.argv[1]), topics, {"model_sha256": "abc"}, {"1": np.array([[0.0, 0.0], [1.0, 0.0]])},
+                        Rotation(10**9, 3600.0, 0.2), True)
+    writer = LogWriter(spec, 256)
+    for i in range(50):
+        writer.submit_frame(b'{"seq": %d}' % i, time.time_ns(), i, None, 0)
+        writer.submit_diagnostics(b'{}', time.time_ns(), i)
+    time.sleep(0.5)
+    os.kill(os.getpid(), signal.SIGKILL)
+    """
+)
+
+
+def test_when_serve_is_killed_its_writer_process_still_finishes_the_log(tmp_path):
+    result = subprocess.run([sys.executable, "-c", KILLED_SERVE, str(tmp_path)], timeout=60)
+    assert result.returncode == -9
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        files = list(tmp_path.glob("serve-*.mcap"))
+        if files and files[0].read_bytes()[-8:] == b"\x89MCAP0\r\n":  # the closing magic: finished
+            break
+        time.sleep(0.2)
+    metadata, messages = read_all(files[0])
+    assert metadata[METADATA_NAME] == {"model_sha256": "abc"}
+    assert [m.sequence for t, m in messages if t == "edge_pred/perception/objects"] == list(range(50))
+    assert len([t for t, _ in messages if t == "edge_pred/diagnostics"]) == 50
