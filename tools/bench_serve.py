@@ -1,14 +1,16 @@
 """Serve end-to-end benchmark: frame latency (receive to publish) at 8, 32, 64, 128 objects, stage shares,
 and replay speed on the demo log.
 
-    .venv/bin/python tools/bench_serve.py [--model export/lane_attention.onnx] [--frames 100] [--json FILE]
+    .venv/bin/python tools/bench_serve.py [--model export/lane_attention.onnx] [--config runtime/serve.toml]
+        [--frames 100] [--json FILE]
 
 A real `edge-pred serve` process (one intra-op thread, budget and agent cap raised so that every object goes
 through the model) is fed 10 Hz perception frames over loopback zenoh. The objects are those of the demo
 scene (synthetic:0 scene 0, on the demo map), each present vehicle repeated COPIES times, copy j placed
 j x COPY_SPACING_M behind it along its heading (so every copy sits on the same lanes), the first N of them
 per frame. Per size: WARMUP frames (histories fill up), then --frames measured frames. Latencies come from
-serve's own diagnostics: total_ms = receive time to after publish and log hand-off, stages_ms per stage;
+serve's own diagnostics: total_ms = receive time to after publish and log hand-off, cpu_ms = the serving
+thread's CPU time on the frame (the cost without waiting for a busy CPU), stages_ms per stage;
 round_trip_ms is what this client measures from put to the prediction's arrival. Then the demo itself
 (`edge-pred sim` -> serve with its default config -> MCAP) and `edge-pred replay` of that log: replay
 speed = the log's time span / replay wall time.
@@ -91,10 +93,10 @@ def percentiles(values) -> dict:
             "mean": round(float(values.mean()), 2)}
 
 
-def bench_latency(model: Path, frames: int, folder: Path) -> list[dict]:
+def bench_latency(model: Path, config: Path, frames: int, folder: Path) -> list[dict]:
     zenoh_config, port = write_zenoh_config(folder)
     serve = subprocess.Popen(
-        [sys.executable, "-m", "edge_pred.cli", "serve", *(["--config", os.environ["BENCH_CONFIG"]] if "BENCH_CONFIG" in os.environ else []), "--model", str(model), "--zenoh-config", str(zenoh_config),
+        [sys.executable, "-m", "edge_pred.cli", "serve", "--config", str(config), "--model", str(model), "--zenoh-config", str(zenoh_config),
          "--log-dir", str(folder / "bench-logs"), "--budget-ms", "10000", "--max-agents", "128"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
@@ -144,6 +146,7 @@ def bench_latency(model: Path, frames: int, folder: Path) -> list[dict]:
             "not_predicted": (hi - lo) - len(diag),
             "fallback_objects_mean": round(float(np.mean([d["fallback_agents"] for d in diag])), 1),
             "receive_to_publish_ms": percentiles([d["total_ms"] for d in diag]),
+            "cpu_ms": percentiles([d["cpu_ms"] for d in diag]),
             "round_trip_ms": percentiles([(arrivals[s] - sent[s][0]) / 1e6 for s in range(lo, hi) if s in arrivals]),
             "stage_ms_mean": {stage: round(total / max(len(diag), 1), 3) for stage, total in stage_totals.items()},
             "stage_share": {stage: round(total / all_stages, 3) for stage, total in stage_totals.items()},
@@ -175,23 +178,26 @@ def bench_replay(model: Path, folder: Path) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=REPO / "export" / "lane_attention.onnx")
+    parser.add_argument("--config", type=Path, default=REPO / "runtime" / "serve.toml", help="serve config of the latency runs")
     parser.add_argument("--frames", type=int, default=100, help="measured frames per size (after the warm-up)")
     parser.add_argument("--json", type=Path, help="write all figures as JSON")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        rows = bench_latency(args.model, args.frames, Path(tmp))
+        rows = bench_latency(args.model, args.config, args.frames, Path(tmp))
         replay = bench_replay(args.model, Path(tmp))
     load = os.getloadavg()
     print(f"model {args.model}, 1 intra-op thread, {os.cpu_count()} CPUs, load average {load[0]:.1f} / {load[1]:.1f}")
-    print("| objects | frames | receive->publish p50 / p99 ms | round trip p50 / p99 ms | " + " | ".join(STAGES) + " | outside inference |")
-    print("|---" * (5 + len(STAGES)) + "|")
+    print("| objects | frames | receive->publish p50 / p99 ms | CPU p50 / p99 ms | round trip p50 / p99 ms | "
+          + " | ".join(STAGES) + " | outside inference |")
+    print("|---" * (6 + len(STAGES)) + "|")
     for r in rows:
         share = r["stage_share"]
         print(f"| {r['objects']} | {r['frames']} | {r['receive_to_publish_ms']['p50']} / {r['receive_to_publish_ms']['p99']} | "
+              f"{r['cpu_ms']['p50']} / {r['cpu_ms']['p99']} | "
               f"{r['round_trip_ms']['p50']} / {r['round_trip_ms']['p99']} | "
               + " | ".join(f"{share[s]:.0%}" for s in STAGES) + f" | {r['outside_inference_share']:.0%} |")
     print(f"replay of the demo log: {replay['frames']} frames, {replay['matched']}/{replay['recorded']} matched, "
-          f"{replay['speed_x']}x real time, replay latency p50 {replay['latency_ms']['p50']} ms p99 {replay['latency_ms']['p99']} ms")
+          f"{replay['speed_x']}x real time ({replay['cpu_speed_x']}x by CPU time), replay latency p50 {replay['latency_ms']['p50']} ms p99 {replay['latency_ms']['p99']} ms")
     if args.json:
         args.json.write_text(json.dumps({"latency": rows, "replay": replay, "load_average": load}, indent=2) + "\n")
     return 0

@@ -183,17 +183,6 @@ def with_overrides(config: ServeConfig, **overrides: Any) -> ServeConfig:
     return check_bounds(config)
 
 
-def describe_fields() -> str:
-    """A Markdown table of every field, its type, default, bounds and meaning (for docs and --help)."""
-    rows = ["| field | type | default | bounds | meaning |", "|---|---|---|---|---|"]
-    for section_field in fields(ServeConfig):
-        for spec in fields(section_field.default_factory()):
-            low, high = spec.metadata["low"], spec.metadata["high"]
-            bounds = f"[{low}, {high}]" if low is not None else ""
-            rows.append(f"| {section_field.name}.{spec.name} | {spec.type} | {spec.default} | {bounds} | {spec.metadata['doc']} |")
-    return "\n".join(rows)
-
-
 def config_from_json(raw: dict) -> ServeConfig:
     """The inverse of ServeConfig.to_json (a log's metadata record back to a config)."""
     sections = {}

@@ -97,7 +97,8 @@ class FrameDiagnostics:
     rejected: list[str] = field(default_factory=list)
     over_budget: bool = False
     stages_ms: dict[str, float] = field(default_factory=dict)
-    total_ms: float = 0.0
+    total_ms: float = 0.0  # receive time to the end of the log stage (wall clock)
+    cpu_ms: float = 0.0  # CPU time of this thread on the frame (what the frame cost, without waiting)
     counters: RuntimeCounters = field(default_factory=RuntimeCounters)
 
     def encode(self) -> bytes:
@@ -212,10 +213,14 @@ class Pipeline:
 
 
 class StageTimer:
-    """Runs one stage function and records its wall time in ms."""
+    """Runs one stage function and records its wall time in ms; `cpu_ms` is thread CPU time since creation."""
 
     def __init__(self) -> None:
         self.ms: dict[str, float] = {}
+        self._cpu_start = time.thread_time_ns()
+
+    def cpu_ms(self) -> float:
+        return (time.thread_time_ns() - self._cpu_start) / 1e6
 
     def run(self, stage: str, fn: Callable, *args):
         start = time.perf_counter_ns()
@@ -351,6 +356,7 @@ def finish(pipe: Pipeline, outcome: FrameOutcome, timer: StageTimer) -> FrameOut
     timer.run("log", pipe.sink.log, outcome)
     diagnostics.stages_ms = {stage: round(timer.ms.get(stage, 0.0), 4) for stage in STAGES}
     diagnostics.total_ms = round((time.time_ns() - outcome.received.received_ns) / 1e6, 4)
+    diagnostics.cpu_ms = round(timer.cpu_ms(), 4)
     diagnostics.counters = RuntimeCounters(**asdict(pipe.counters))
     if diagnostics.status == "predicted":
         pipe.budget.observe(0, 0.0, timer.ms["publish"] + timer.ms["log"])

@@ -9,7 +9,7 @@ diagnostics), so that with the same model the prediction frames come out identic
 - k6 minADE / minFDE / MR of the replayed predictions against the positions the objects were then
   observed at in the same log (objects observed at all 30 later steps; edge_pred.metrics definitions);
 - latency_ms p50 / p99 of the replayed pipeline per frame, recorded_latency_ms of serve's
-  receive-to-publish, speed_x = the log's time span / replay wall time;
+  receive-to-publish, speed_x = the log's time span / replay wall time (cpu_speed_x: / its CPU time);
 - `--plot DIR`: PNGs of `--plot-frames` evenly spaced frames; `--model PATH`: A/B on the same log.
 """
 
@@ -127,6 +127,7 @@ class ReplayRun:
     frame_ms: list[float]
     stage_ms: dict[str, list[float]]
     wall_s: float
+    cpu_s: float  # process CPU time of the replay loop
     truth: dict[str, dict[int, tuple[float, float]]]  # object id -> grid step -> observed (x, y)
 
 
@@ -139,7 +140,7 @@ def replay_frames(recorded: RecordedLog, pipe) -> ReplayRun:
     frames, frame_ms = [], []
     stage_ms: dict[str, list[float]] = {}
     truth: dict[str, dict[int, tuple[float, float]]] = {}
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     for rec in recorded.perception:
         received = Received(raw=rec.raw, received_ns=rec.received_ns, rx_index=rec.rx_index, stale=rec.rx_index in stale)
         t0 = time.perf_counter_ns()
@@ -155,7 +156,7 @@ def replay_frames(recorded: RecordedLog, pipe) -> ReplayRun:
             stage_ms.setdefault(stage, []).append(ms)
         frames.append(ReplayedFrame(rec.rx_index, grid_step(outcome.frame.stamp_ns), outcome.frame, outcome.history,
                                     outcome.prediction, outcome.payload))
-    return ReplayRun(frames, frame_ms, stage_ms, time.perf_counter() - start, truth)
+    return ReplayRun(frames, frame_ms, stage_ms, time.perf_counter() - start, time.process_time() - cpu_start, truth)
 
 
 def true_future(truth: dict[str, dict[int, tuple[float, float]]], object_id: str, step: int) -> np.ndarray | None:
@@ -214,6 +215,7 @@ class ReplayReport:
     recorded_latency_ms: dict
     stage_share: dict
     speed_x: float | None
+    cpu_speed_x: float | None  # the log's span / replay CPU time: the speed on an idle core
     model_sha256: str
     recorded_model_sha256: str
     counters: dict = field(default_factory=dict)
@@ -237,6 +239,7 @@ def build_report(recorded: RecordedLog, run: ReplayRun, lane_map, model_sha256: 
         recorded_latency_ms=_percentiles(serve_latency),
         stage_share={stage: round(total / grand, 4) for stage, total in totals.items()},
         speed_x=round(recorded.span_s / run.wall_s, 1) if run.wall_s > 0 and recorded.span_s > 0 else None,
+        cpu_speed_x=round(recorded.span_s / run.cpu_s, 1) if run.cpu_s > 0 and recorded.span_s > 0 else None,
         model_sha256=model_sha256,
         recorded_model_sha256=recorded.metadata.get("model_sha256", ""),
         counters=counters,
@@ -290,5 +293,5 @@ def run(args: argparse.Namespace) -> int:
           f"k6 minADE {fmt(k6['minade'])} minFDE {fmt(k6['minfde'])} MR {fmt(k6['mr'])} over {k6['n']} objects; "
           f"latency p50 {report.latency_ms['p50']} ms p99 {report.latency_ms['p99']} ms "
           f"(serve: p50 {report.recorded_latency_ms['p50']} p99 {report.recorded_latency_ms['p99']}); "
-          f"{report.speed_x}x real time")
+          f"{report.speed_x}x real time ({report.cpu_speed_x}x by CPU time)")
     return 0
