@@ -112,6 +112,8 @@ def to_onnx(torch_model, opset: int = DEFAULT_OPSET, hoist: bool = True):
     with warnings.catch_warnings():
         # "The axis name: A will not be used, since it shares the same shape constraints": A stays A.
         warnings.filterwarnings("ignore", message=".*axis name.*will not be used", category=UserWarning)
+        warnings.filterwarnings("ignore", message=".*were assigned during export", category=UserWarning)  # LSTM flat weights
+        warnings.filterwarnings("ignore", category=FutureWarning)  # torch.export internals
         program = torch.onnx.export(
             exported,
             example_inputs(),
@@ -145,17 +147,41 @@ def tensor_specs(model, names: tuple[str, ...]) -> list[TensorSpec]:
     ]
 
 
+def flat_metrics(metrics: dict, prefix: str = "") -> dict[str, float]:
+    """{"k6": {"minfde": 0.9}} -> {"k6.minfde": 0.9}: a nested metrics report as dotted numeric keys."""
+    flat = {}
+    for key, value in metrics.items():
+        if isinstance(value, dict):
+            flat.update(flat_metrics(value, f"{prefix}{key}."))
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            flat[f"{prefix}{key}"] = float(value)
+    return flat
+
+
 def provenance(checkpoint: Path, meta: dict, variant: str) -> Provenance:
-    """Training data, split and validation metrics from a checkpoint's meta (plain types)."""
-    metrics = meta.get("val_metrics") or meta.get("metrics") or {}
+    """Training data, split and validation metrics ("k6.minfde", "ns.k6.minfde", ...) from a checkpoint's meta."""
+    data = meta.get("data", "unknown")
     return Provenance(
         checkpoint=str(checkpoint),
         checkpoint_sha256=file_sha256(checkpoint),
         variant=variant,
-        training_data=str(meta.get("data", "unknown")),
-        training_split=str(meta.get("split", "unknown")),
-        val_metrics={str(k): float(v) for k, v in metrics.items() if isinstance(v, (int, float))},
+        training_data=", ".join(data) if isinstance(data, list) else str(data),
+        training_split=str(meta.get("train_split", meta.get("split", "unknown"))),
+        val_metrics={**flat_metrics(meta.get("val", {})), **flat_metrics(meta.get("val_ns", {}), "ns.")},
+        train_command=str(meta.get("command", "")),
     )
+
+
+def code_version() -> str:
+    """`git describe --always --dirty` of the code that traced the graph, "unknown" outside a git checkout."""
+    import subprocess
+
+    try:
+        done = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True,
+                              cwd=Path(__file__).parent, timeout=10, check=True)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return done.stdout.strip()
 
 
 def write_model(model, out: Path, source: Provenance, rewrites: list[str]) -> Manifest:
@@ -178,6 +204,7 @@ def write_model(model, out: Path, source: Provenance, rewrites: list[str]) -> Ma
         onnx_version=onnx.__version__,
         exported_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),
         rewrites=rewrites,
+        code_version=code_version(),
     )
     manifest_path_for(out).write_text(manifest.to_json())
     return manifest

@@ -48,7 +48,8 @@ class Provenance:
     variant: str
     training_data: str
     training_split: str
-    val_metrics: dict[str, float] = field(default_factory=dict)
+    val_metrics: dict[str, float] = field(default_factory=dict)  # e.g. "k6.minfde", "ns.k6.minfde"
+    train_command: str = ""
 
 
 @dataclass
@@ -67,6 +68,7 @@ class Manifest:
     onnx_version: str
     exported_at: str  # ISO 8601, UTC
     rewrites: list[str] = field(default_factory=list)  # export-time graph rewrites (same outputs, fewer FLOPs)
+    code_version: str = "unknown"  # git describe of the model code that was traced (the graph freezes it)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2) + "\n"

@@ -21,6 +21,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # numpy's GEMM on one core (
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from dataclasses import asdict, dataclass  # noqa: E402
@@ -163,13 +165,12 @@ def quantized_copy(model_path: Path, folder: Path) -> Path:
 
 
 def min_fde6(model_path: Path, data: str, split: str) -> float:
-    """minFDE6 of `edge-pred eval --predictor onnx:model_path` on data/split (the eval command's code path)."""
-    from edge_pred.evaluate import add_arguments, evaluate
-
-    parser = argparse.ArgumentParser()
-    add_arguments(parser)
-    report = evaluate(parser.parse_args(["--data", data, "--split", split, "--predictor", f"onnx:{model_path}"]))
-    return float(report.all.k6.minfde)
+    """minFDE6 of `edge-pred eval --predictor onnx:model_path` on data/split, read from its JSON report."""
+    report = Path(tempfile.mkdtemp(prefix="bench_eval_")) / "report.json"
+    command = [sys.executable, "-m", "edge_pred.cli", "eval", "--data", data, "--split", split,
+               "--predictor", f"onnx:{model_path}", "--json", str(report)]  # fmt: skip
+    subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return float(json.loads(report.read_text())["all"]["k6"]["minfde"])
 
 
 def latency_table(results: list[Latency]) -> str:

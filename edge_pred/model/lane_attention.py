@@ -214,6 +214,10 @@ class GaussianDecoder(nn.Module):
         self.sigma_floor = sigma_floor
         self.lstm = nn.LSTM(in_dim, hidden, batch_first=True)
         self.head = nn.Linear(hidden, hypotheses * 5)
+        with torch.no_grad():  # start exactly on the anchors: zero corrections of the means
+            mean_rows = self.head.weight.view(hypotheses, 5, hidden)[:, :2]
+            mean_rows.zero_()
+            self.head.bias.view(hypotheses, 5)[:, :2].zero_()
         self.speed = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hypotheses))
 
     def forward(self, context: Tensor, anchors: Tensor) -> DecoderOutput:

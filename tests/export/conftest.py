@@ -36,7 +36,8 @@ def exported_tiny(tmp_path_factory) -> ExportedTiny:
     folder = tmp_path_factory.mktemp("tiny_export")
     torch.manual_seed(7)
     config = ModelConfig(variant="full-speed", hidden=16, lane_dim=32, speed_hypotheses=3)
-    meta = {"data": "synthetic:7", "split": "train", "val_metrics": {"minfde6": 4.25, "mr6": 0.5}}
+    meta = {"data": ["synthetic:7"], "train_split": "train", "val": {"k6": {"minfde": 4.25, "mr": 0.5}},
+            "val_ns": {"k6": {"minfde": 6.5}}, "command": "edge-pred train --data synthetic:7"}  # fmt: skip
     save_checkpoint(folder / "tiny.pt", LaneAttention(config), config, meta)
     report = export_checkpoint(folder / "tiny.pt", folder / "lane_attention.onnx")
     return ExportedTiny(folder / "tiny.pt", folder / "lane_attention.onnx", load_checkpoint(folder / "tiny.pt")[0], report)

@@ -60,7 +60,8 @@ def test_manifest_records_hash_io_contract_and_the_checkpoint_provenance(exporte
     assert manifest.inputs[3].shape == ["A", "L", 20, 2] and manifest.outputs[3].dtype == "int64"
     source = manifest.provenance
     assert source.training_data == "synthetic:7" and source.training_split == "train"
-    assert source.val_metrics == {"minfde6": 4.25, "mr6": 0.5} and source.variant == "full-speed"
+    assert source.val_metrics == {"k6.minfde": 4.25, "k6.mr": 0.5, "ns.k6.minfde": 6.5} and source.variant == "full-speed"
+    assert source.train_command == "edge-pred train --data synthetic:7"
     assert source.checkpoint_sha256 == file_sha256(exported_tiny.checkpoint)
     assert manifest.torch_version.startswith("2.") and manifest.onnx_version
 

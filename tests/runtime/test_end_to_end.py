@@ -13,6 +13,7 @@ import pytest
 from mcap.reader import make_reader
 
 from edge_pred.cli import main
+from edge_pred.model_manifest import file_sha256
 from edge_pred.runtime.messages import decode_perception, decode_prediction
 from edge_pred.runtime.recorder import METADATA_NAME
 from edge_pred.runtime.zenoh_session import connect_config, open_session
@@ -43,7 +44,7 @@ def run_dir(tmp_path_factory, served_model, loopback_zenoh):
     zenoh_config, port = loopback_zenoh
     serve = subprocess.Popen(
         cli("serve", "--model", str(model), "--zenoh-config", str(zenoh_config), "--log-dir", str(folder / "logs"),
-            "--duration", "120"),
+            "--budget-ms", "1000", "--duration", "120"),  # a loaded CI machine must not push every frame to the fallback
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     received: dict[str, list[bytes]] = {key: [] for key in KEYS}  # list.append is atomic
@@ -102,8 +103,8 @@ def test_predictions_arrive_over_zenoh_for_every_object_of_every_predicted_frame
 def test_the_log_is_finished_with_every_channel_and_the_model_metadata(run_dir):
     folder, model, received = run_dir
     (log_path,) = (folder / "logs").glob("serve-*.mcap")
+    assert log_path.read_bytes()[-8:] == b"\x89MCAP0\r\n"  # finished: summary, footer, closing magic
     metadata, by_topic = read_log(log_path)
-    from edge_pred.model_manifest import file_sha256
 
     assert metadata[METADATA_NAME]["model_sha256"] == file_sha256(model)
     assert json.loads(metadata[METADATA_NAME]["config"])["budget"]["max_agents"] == 64
