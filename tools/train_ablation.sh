@@ -5,14 +5,14 @@
 set -euo pipefail
 DATA=${DATA:-commonroad:../shared/data/commonroad-ngsim}
 EDGE_PRED=${EDGE_PRED:-.venv/bin/edge-pred}
-THREADS=${THREADS:-0}
+THREADS=${THREADS:-1}
 VARIANTS=("$@")
 [ ${#VARIANTS[@]} -eq 0 ] && VARIANTS=(lstm-vel lstm-posvel lane full full-speed)
 for variant in "${VARIANTS[@]}"; do
   out=runs/ablation/$variant
   mkdir -p "$out"
-  "$EDGE_PRED" train --data "$DATA" --variant "$variant" --hidden 64 --epochs 10 --low-lr-epochs 2 \
-    --batch-size 512 --lr 1e-2 --stride 5 --seed 0 --threads "$THREADS" --out "$out" 2> "$out/train.log"
+  "$EDGE_PRED" train --data "$DATA" --variant "$variant" --hidden 64 --epochs 20 --low-lr-epochs 4 \
+    --batch-size 1024 --lr 1e-2 --stride 2 --seed 0 --threads "$THREADS" --out "$out" 2> "$out/train.log"
   "$EDGE_PRED" eval --data "$DATA" --split val --predictor "checkpoint:$out/model.pt" --json "$out/eval.json" \
     > "$out/eval.md" 2>> "$out/train.log"
 done

@@ -17,12 +17,32 @@ EMBEDDED_MODEL = Path(__file__).resolve().parents[2] / "export" / "lane_attentio
 
 @dataclass
 class ExportedTiny:
-    """A randomly initialised real LaneAttention (3 speed hypotheses per lane), saved and exported."""
+    """A tiny real LaneAttention (3 speed hypotheses per lane) after a few training steps, saved and exported."""
 
     checkpoint: Path
     model_path: Path
     torch_model: object
     report: object
+
+
+def trained_a_few_steps(model, steps: int = 5):
+    """The model after a few Adam steps on frames of a synthetic scene (weights away from their init)."""
+    import torch
+
+    from edge_pred.data.synthetic import generate_scene
+    from edge_pred.data.windows import extract_frames
+    from edge_pred.model.batch import collate
+    from edge_pred.model.losses import lane_attention_loss
+
+    batch = collate(list(extract_frames(generate_scene(7, 0), stride=10))[:2])
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(steps):
+        out = model.forward_train(**batch.inputs, target_lane=batch.target_lane, targets=batch.targets)
+        loss = lane_attention_loss(out, batch.inputs["lane_mask"][batch.targets], batch.target_lane, batch.future)
+        optimizer.zero_grad()
+        loss.total.backward()
+        optimizer.step()
+    return model.eval()
 
 
 @pytest.fixture(scope="session")
@@ -38,7 +58,7 @@ def exported_tiny(tmp_path_factory) -> ExportedTiny:
     config = ModelConfig(variant="full-speed", hidden=16, lane_dim=32, speed_hypotheses=3)
     meta = {"data": ["synthetic:7"], "train_split": "train", "val": {"k6": {"minfde": 4.25, "mr": 0.5}},
             "val_ns": {"k6": {"minfde": 6.5}}, "command": "edge-pred train --data synthetic:7"}  # fmt: skip
-    save_checkpoint(folder / "tiny.pt", LaneAttention(config), config, meta)
+    save_checkpoint(folder / "tiny.pt", trained_a_few_steps(LaneAttention(config)), config, meta)
     report = export_checkpoint(folder / "tiny.pt", folder / "lane_attention.onnx")
     return ExportedTiny(folder / "tiny.pt", folder / "lane_attention.onnx", load_checkpoint(folder / "tiny.pt")[0], report)
 
