@@ -6,8 +6,10 @@ Decode rules for a perception frame:
   `seq` and a list `objects`; otherwise the whole frame is refused with `MalformedFrame(reason)`;
 - unknown fields are ignored at every level;
 - an object without a string `id`, with a non-finite or out-of-range `x`, `y`, `heading`, `vx`, `vy`,
-  `length` or `width`, with an id already seen in the same frame, or beyond `max_objects`, is rejected
-  alone (its reason kept in `PerceptionFrame.rejected`); the frame's other objects are still used.
+  `length` or `width` (sizes must be positive), or with an id already seen in the same frame, is rejected
+  alone (its reason kept in `PerceptionFrame.rejected`); the frame's other objects are still used;
+- the list items after the first `max_objects` are rejected unread, with one reason for all of them, so
+  that a frame's decode cost is bounded whatever its length; `rejected_count` counts every rejected item.
 """
 
 from __future__ import annotations
@@ -56,17 +58,18 @@ class PerceptionFrame:
     seq: int
     frame_id: str
     objects: list[PerceptionObject]
-    rejected: list[str] = field(default_factory=list)  # one reason per rejected object
+    rejected: list[str] = field(default_factory=list)  # one reason per rejected object, one for all over the cap
+    rejected_count: int = 0  # rejected list items, those over the cap included
 
 
-def _number(obj: dict, key: str, limit: float, default: float | None = None) -> float:
+def _number(obj: dict, key: str, limit: float, default: float | None = None, positive: bool = False) -> float:
     value = obj.get(key, default)
     if value is None:
         raise MalformedFrame(f"missing {key}")
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise MalformedFrame(f"{key} is not a number")
     value = float(value)
-    if not math.isfinite(value) or abs(value) > limit:
+    if not math.isfinite(value) or abs(value) > limit or (positive and value <= 0.0):
         raise MalformedFrame(f"{key}={value} out of range")
     return value
 
@@ -87,8 +90,8 @@ def _decode_object(obj: object) -> PerceptionObject:
             heading=_number(obj, "heading", 100.0),
             vx=_number(obj, "vx", MAX_ABS_SPEED_MPS) if has_velocity else math.nan,
             vy=_number(obj, "vy", MAX_ABS_SPEED_MPS) if has_velocity else math.nan,
-            length=_number(obj, "length", 100.0, 4.5),
-            width=_number(obj, "width", 100.0, 1.8),
+            length=_number(obj, "length", 100.0, 4.5, positive=True),
+            width=_number(obj, "width", 100.0, 1.8, positive=True),
         )
     except MalformedFrame as exc:
         raise MalformedFrame(f"object {object_id}: {exc.reason}") from None
@@ -122,7 +125,7 @@ def decode_perception(raw: bytes, max_bytes: int, max_objects: int) -> Perceptio
     objects: list[PerceptionObject] = []
     rejected: list[str] = []
     seen: set[str] = set()
-    for item in items:
+    for item in items[:max_objects]:
         try:
             obj = _decode_object(item)
         except MalformedFrame as exc:
@@ -130,12 +133,14 @@ def decode_perception(raw: bytes, max_bytes: int, max_objects: int) -> Perceptio
             continue
         if obj.object_id in seen:
             rejected.append(f"object {obj.object_id}: duplicate id in the frame")
-        elif len(objects) >= max_objects:
-            rejected.append(f"object {obj.object_id}: over the {max_objects}-object cap")
         else:
             seen.add(obj.object_id)
             objects.append(obj)
-    return PerceptionFrame(stamp_ns, seq, str(top.get("frame_id", "map"))[:64], objects, rejected)
+    count = len(rejected)
+    over = len(items) - min(len(items), max_objects)
+    if over:
+        rejected.append(f"{over} object(s) after the first {max_objects}: over the {max_objects}-object cap")
+    return PerceptionFrame(stamp_ns, seq, str(top.get("frame_id", "map"))[:64], objects, rejected, count + over)
 
 
 def encode_perception(frame: PerceptionFrame) -> bytes:

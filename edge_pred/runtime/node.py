@@ -20,25 +20,36 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 
 PENDING_CAP = 1000  # payloads queued beyond this (a stalled loop) are dropped, counted as stale
+PENDING_BYTES = 64 << 20  # nor more bytes than this: the oldest queued payloads go first
 
 
 class Mailbox:
-    """Payloads from the zenoh callback thread, stamped with their receive time and arrival index."""
+    """Payloads from the zenoh callback thread, stamped with their receive time and arrival index.
 
-    def __init__(self) -> None:
+    A payload over `max_bytes` is not copied out of zenoh: it is queued empty, with the reason it was refused.
+    """
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max_bytes
         self._cond = threading.Condition()
         self._items: list = []
+        self._bytes = 0
         self._next_rx = 0
         self.overflow = 0
 
-    def put(self, raw: bytes) -> None:
+    def put(self, payload) -> None:
+        """payload: bytes, or a zenoh.ZBytes (copied to bytes only when within the cap)."""
         from edge_pred.runtime.pipeline import Received
 
+        size = len(payload)
+        refused = f"payload of {size} bytes is over the {self.max_bytes}-byte cap" if size > self.max_bytes else None
+        raw = b"" if refused else payload if isinstance(payload, bytes) else payload.to_bytes()
         with self._cond:
-            if len(self._items) >= PENDING_CAP:
-                self._items.pop(0)
+            while self._items and (len(self._items) >= PENDING_CAP or self._bytes + len(raw) > PENDING_BYTES):
+                self._bytes -= len(self._items.pop(0).raw)
                 self.overflow += 1
-            self._items.append(Received(raw=raw, received_ns=time.time_ns(), rx_index=self._next_rx))
+            self._items.append(Received(raw=raw, received_ns=time.time_ns(), rx_index=self._next_rx, refused=refused))
+            self._bytes += len(raw)
             self._next_rx += 1
             self._cond.notify()
 
@@ -47,7 +58,7 @@ class Mailbox:
         with self._cond:
             if not self._items:
                 self._cond.wait(timeout_s)
-            items, self._items = self._items, []
+            items, self._items, self._bytes = self._items, [], 0
         for item in items[:-1]:
             item.stale = True
         return items
@@ -173,12 +184,12 @@ def serve(config, lane_map, predictor, duration_s: float | None) -> int:
                             Rotation(int(c.rotate_mb * 1e6), c.rotate_s, c.flush_s), c.scene)
         writer = LogWriter(spec, c.queue)
     session = open_session(listen_config(config.zenoh.config))
-    mailbox = Mailbox()
+    mailbox = Mailbox(config.budget.max_frame_bytes)
     try:
         sink = ServeSink(session.declare_publisher(config.topics.prediction),
                          session.declare_publisher(config.topics.diagnostics), writer)
         pipe = make_pipeline(config, lane_map, predictor, DeadlineBudget(config.budget.budget_ms), sink)
-        subscriber = session.declare_subscriber(config.topics.perception, lambda s: mailbox.put(s.payload.to_bytes()))
+        subscriber = session.declare_subscriber(config.topics.perception, lambda s: mailbox.put(s.payload))
         log.info("serving %s on %s with %s (map %s, %d lanes)", config.topics.perception, config.zenoh.config,
                  predictor.name, lane_map.name, len(lane_map))
         deadline = time.monotonic() + duration_s if duration_s else None

@@ -37,6 +37,7 @@ from edge_pred.runtime.messages import (
 from edge_pred.runtime.tracks import TrackTable
 
 STAGES = ("decode", "tracks", "lanes", "features", "inference", "publish", "log")
+MAX_REASONS = 16  # rejection reasons kept in a frame's diagnostics (all rejected objects are counted)
 
 
 class Predictor(Protocol):
@@ -50,12 +51,14 @@ class Received:
     """One perception payload as it arrived: bytes, wall-clock receive time, arrival index.
 
     stale: a newer frame arrived before this one could be processed (serve), or was recorded so (replay).
+    refused: why the payload was refused at receipt (raw is then empty), e.g. over the size cap.
     """
 
     raw: bytes
     received_ns: int
     rx_index: int
     stale: bool = False
+    refused: str | None = None
 
 
 @dataclass
@@ -94,7 +97,8 @@ class FrameDiagnostics:
     objects: int = 0
     model_agents: int = 0
     fallback_agents: int = 0
-    rejected: list[str] = field(default_factory=list)
+    rejected: list[str] = field(default_factory=list)  # the first MAX_REASONS reasons
+    rejected_objects: int = 0
     over_budget: bool = False
     stages_ms: dict[str, float] = field(default_factory=dict)
     total_ms: float = 0.0  # receive time to the end of the log stage (wall clock)
@@ -344,7 +348,7 @@ def _count(pipe: Pipeline, diagnostics: FrameDiagnostics) -> None:
     counters = pipe.counters
     counters.received += 1
     setattr(counters, diagnostics.status, getattr(counters, diagnostics.status) + 1)
-    counters.rejected_objects += len(diagnostics.rejected)
+    counters.rejected_objects += diagnostics.rejected_objects
     counters.fallback_objects += diagnostics.fallback_agents
     counters.over_budget_frames += int(diagnostics.over_budget)
 
@@ -371,12 +375,15 @@ def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
     outcome = FrameOutcome(received=received, diagnostics=diagnostics)
     limits = pipe.limits
     try:
+        if received.refused:
+            raise MalformedFrame(received.refused)
         frame = timer.run("decode", decode_perception, received.raw, limits.max_frame_bytes, limits.max_objects)
     except MalformedFrame as exc:
         diagnostics.reason = exc.reason
         return finish(pipe, outcome, timer)
     outcome.frame = frame
-    diagnostics.source_seq, diagnostics.objects, diagnostics.rejected = frame.seq, len(frame.objects), frame.rejected
+    diagnostics.source_seq, diagnostics.objects = frame.seq, len(frame.objects)
+    diagnostics.rejected, diagnostics.rejected_objects = frame.rejected[:MAX_REASONS], frame.rejected_count
     diagnostics.status = "stale" if received.stale else pipe.tracks.classify(frame)
     history = timer.run("tracks", pipe.tracks.update, frame)
     if history is None or received.stale:

@@ -91,7 +91,7 @@ def test_a_bad_object_is_rejected_alone_and_the_others_are_kept():
 def test_objects_beyond_the_cap_are_rejected_and_counted():
     frame = decode_perception(frame_bytes([car(str(i)) for i in range(CAP_OBJECTS + 3)]), CAP_BYTES * 10, CAP_OBJECTS)
     assert len(frame.objects) == CAP_OBJECTS
-    assert len(frame.rejected) == 3 and "cap" in frame.rejected[0]
+    assert frame.rejected_count == 3 and "3 object(s) after the first 50: over the 50-object cap" in frame.rejected
 
 
 def test_prediction_frame_round_trips_through_its_json():

@@ -1,0 +1,31 @@
+"""Reliability fixtures: the runtime suite's fixture model and loopback zenoh, the demo map, a pipeline factory."""
+
+from __future__ import annotations
+
+import pytest
+
+from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
+from edge_pred.runtime.mapfile import load_map
+from edge_pred.runtime.node import make_pipeline
+from edge_pred.runtime.pipeline import RecordedBudget
+from edge_pred.runtime.predictor import OnnxPredictor
+from edge_pred.runtime.replay import CollectingSink
+from tests.runtime.conftest import cv_model, free_port, loopback_zenoh, served_model, write_zenoh_config  # noqa: F401
+
+SHIPPED = load_config(DEFAULT_CONFIG)
+
+
+@pytest.fixture(scope="session")
+def demo_map():
+    return load_map(SHIPPED.map.path)
+
+
+@pytest.fixture(scope="session")
+def cv_predictor(cv_model):  # noqa: F811
+    return OnnxPredictor(cv_model)
+
+
+@pytest.fixture(scope="session")
+def new_pipeline(demo_map, cv_predictor):
+    """A fresh pipeline (shipped config, demo map, fixture model, no budget overruns) per call."""
+    return lambda: make_pipeline(SHIPPED, demo_map, cv_predictor, RecordedBudget(set()), CollectingSink())
