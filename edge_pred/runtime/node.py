@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import threading
 import time
@@ -139,51 +140,83 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
 
 
+def check_log_dir(folder: Path) -> None:
+    """The log folder exists (created if need be) and this process may write in it; OSError otherwise."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(f"cannot create the log folder {folder}: {exc.strerror or exc}") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(f"the log folder {folder} is not writable by this user")
+
+
 def load_runtime(args: argparse.Namespace):
-    """Config, map and model, validated; raises ConfigError / MapError / ManifestError with a clear text."""
-    from edge_pred.runtime.config import load_config, with_overrides
+    """Config, map, model, zenoh config and log folder, validated; raises ConfigError / MapError /
+    ManifestError / ModelLoadError / OSError with a clear text. Nothing is started."""
+    import zenoh
+
+    from edge_pred.runtime.config import ConfigError, load_config, with_overrides
     from edge_pred.runtime.mapfile import load_map
     from edge_pred.runtime.predictor import OnnxPredictor
+    from edge_pred.runtime.zenoh_session import listen_config
 
     config = with_overrides(
         load_config(args.config), model=args.model, map=args.map, log_dir=args.log_dir,
         zenoh_config=args.zenoh_config, budget_ms=args.budget_ms, max_agents=args.max_agents,
     )
+    try:
+        listen_config(config.zenoh.config)
+    except zenoh.ZError as exc:
+        raise ConfigError(f"{config.zenoh.config} is not a usable zenoh configuration: {exc}") from None
     lane_map = load_map(config.map.path)
     predictor = OnnxPredictor(config.model.path, threads=config.model.threads)
+    if config.log.enabled:
+        check_log_dir(config.log.dir)
     return config, lane_map, predictor
 
 
+def open_outputs(config, predictor, lane_map):
+    """The zenoh session (listening), then the MCAP writer; if either fails, nothing is left running."""
+    from edge_pred.runtime.recorder import LogTopics, LogWriter, RecorderSpec, Rotation
+    from edge_pred.runtime.scene_update import lane_centerlines
+    from edge_pred.runtime.zenoh_session import listen_config, open_session
+
+    session = open_session(listen_config(config.zenoh.config))
+    if not config.log.enabled:
+        return session, None
+    t, c = config.topics, config.log
+    spec = RecorderSpec(c.dir, LogTopics(t.perception, t.prediction, t.diagnostics),
+                        log_metadata(config, predictor, lane_map), lane_centerlines(lane_map),
+                        Rotation(int(c.rotate_mb * 1e6), c.rotate_s, c.flush_s), c.scene)
+    try:
+        return session, LogWriter(spec, c.queue)
+    except BaseException:
+        session.close()
+        raise
+
+
 def run(args: argparse.Namespace) -> int:
+    import zenoh
+
     from edge_pred.maps import MapError
     from edge_pred.model_manifest import ManifestError
     from edge_pred.runtime.config import ConfigError
 
     try:
         config, lane_map, predictor = load_runtime(args)
-    except (ConfigError, MapError, ManifestError, OSError, ValueError) as exc:
+        session, writer = open_outputs(config, predictor, lane_map)
+    except (ConfigError, MapError, ManifestError, OSError, ValueError, zenoh.ZError) as exc:
         log.error("serve cannot start: %s", exc)
         return 2
-    return serve(config, lane_map, predictor, args.duration)
+    return serve(config, lane_map, predictor, session, writer, args.duration)
 
 
-def serve(config, lane_map, predictor, duration_s: float | None) -> int:
-    """Run until SIGINT / SIGTERM or duration_s; 0 on a clean stop."""
+def serve(config, lane_map, predictor, session, writer, duration_s: float | None) -> int:
+    """Run until SIGINT / SIGTERM or duration_s; 0 on a clean stop. Closes the session and the writer."""
     from edge_pred.runtime.pipeline import DeadlineBudget, process_frame
-    from edge_pred.runtime.recorder import LogTopics, LogWriter, RecorderSpec, Rotation
-    from edge_pred.runtime.scene_update import lane_centerlines
-    from edge_pred.runtime.zenoh_session import listen_config, open_session
 
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    writer = None
-    if config.log.enabled:
-        t, c = config.topics, config.log
-        spec = RecorderSpec(c.dir, LogTopics(t.perception, t.prediction, t.diagnostics),
-                            log_metadata(config, predictor, lane_map), lane_centerlines(lane_map),
-                            Rotation(int(c.rotate_mb * 1e6), c.rotate_s, c.flush_s), c.scene)
-        writer = LogWriter(spec, c.queue)
-    session = open_session(listen_config(config.zenoh.config))
     mailbox = Mailbox(config.budget.max_frame_bytes)
     try:
         sink = ServeSink(session.declare_publisher(config.topics.prediction),

@@ -55,6 +55,10 @@ def dummy_features(agents: int, lanes: int, neighbours: int) -> FeatureBatch:
     )
 
 
+class ModelLoadError(ValueError):
+    """ONNX Runtime cannot open the model file (truncated, not ONNX, unsupported operators)."""
+
+
 class OnnxPredictor:
     """The predictor protocol over an exported model: `predict(FeatureBatch) -> Prediction`."""
 
@@ -64,9 +68,12 @@ class OnnxPredictor:
         self.sha256 = self.manifest.sha256
         self.name = f"onnx:{self.model_path}"
         self.seed = seed
-        self.session = ort.InferenceSession(
-            str(self.model_path), session_options(threads), providers=["CPUExecutionProvider"]
-        )
+        try:
+            self.session = ort.InferenceSession(
+                str(self.model_path), session_options(threads), providers=["CPUExecutionProvider"]
+            )
+        except Exception as exc:  # ONNX Runtime's pybind errors (InvalidProtobuf, Fail, ...) share no narrower base
+            raise ModelLoadError(f"{self.model_path}: ONNX Runtime cannot load the model ({exc})") from None
         names = tuple(i.name for i in self.session.get_inputs())
         if set(names) != set(MODEL_INPUTS):
             raise ValueError(f"{self.model_path} takes inputs {names}, expected {MODEL_INPUTS}")

@@ -162,11 +162,17 @@ class RecorderSpec:
     scene: bool
 
 
-def _writer_main(spec: RecorderSpec, jobs: mp.Queue, files_out: mp.Queue, errors, parent_pid: int) -> None:
-    """The writer process: ("frame", ...) / ("diagnostics", ...) jobs until None or until serve is gone."""
+def _writer_main(spec: RecorderSpec, jobs: mp.Queue, replies: mp.Queue, errors, parent_pid: int) -> None:
+    """The writer process: replies None (started) or an error text, then runs ("frame", ...) /
+    ("diagnostics", ...) jobs until None or until serve is gone, then replies the list of files."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    recorder = McapRecorder(spec.log_dir, spec.topics, spec.metadata, spec.lanes, spec.rotation, spec.scene)
+    try:
+        recorder = McapRecorder(spec.log_dir, spec.topics, spec.metadata, spec.lanes, spec.rotation, spec.scene)
+    except OSError as exc:
+        replies.put(f"cannot start the MCAP log in {spec.log_dir}: {exc}")
+        return
+    replies.put(None)
     while True:
         try:
             job = jobs.get(timeout=spec.rotation.flush_s)
@@ -187,21 +193,34 @@ def _writer_main(spec: RecorderSpec, jobs: mp.Queue, files_out: mp.Queue, errors
                 errors.value += 1
             log.error("log write failed (%s); serving goes on", exc)
     recorder.close()
-    files_out.put([str(f) for f in recorder.files])
+    replies.put([str(f) for f in recorder.files])
 
 
 class LogWriter:
-    """The MCAP recorder in a child process; `submit_*` never block (a full queue counts a drop)."""
+    """The MCAP recorder in a child process; `submit_*` never block (a full queue counts a drop).
+
+    The constructor returns once the child has opened its first file, and raises OSError when it cannot.
+    """
+
+    START_TIMEOUT_S = 60.0
 
     def __init__(self, spec: RecorderSpec, queue_size: int) -> None:
         context = mp.get_context("spawn")
         self._jobs = context.Queue(maxsize=queue_size)
-        self._files = context.Queue()
+        self._replies = context.Queue()
         self._errors = context.Value("i", 0)
         self.dropped = 0
         self._process = context.Process(target=_writer_main, name="mcap-writer", daemon=False,
-                                        args=(spec, self._jobs, self._files, self._errors, os.getpid()))
+                                        args=(spec, self._jobs, self._replies, self._errors, os.getpid()))
         self._process.start()
+        try:
+            failure = self._replies.get(timeout=self.START_TIMEOUT_S)
+        except queue.Empty:
+            failure = f"the MCAP writer did not start within {self.START_TIMEOUT_S:.0f} s"
+        if failure is not None:
+            self._process.kill()
+            self._process.join()
+            raise OSError(failure)
 
     @property
     def errors(self) -> int:
@@ -223,7 +242,7 @@ class LogWriter:
         """Write what is queued, finish the file; returns every file written."""
         self._jobs.put(None)
         try:
-            files = [Path(f) for f in self._files.get(timeout=timeout_s)]
+            files = [Path(f) for f in self._replies.get(timeout=timeout_s)]
         except queue.Empty:
             log.error("the MCAP writer did not finish within %.0f s", timeout_s)
             files = []
