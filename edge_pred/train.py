@@ -35,6 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--low-lr-epochs", type=int, default=2, help="final epochs at lr / 10 (default 2)")
     parser.add_argument("--batch-size", type=int, default=1024, help="targets per batch (default 1024)")
     parser.add_argument("--lr", type=float, default=1e-2, help="initial Adam learning rate (default 1e-2)")
+    parser.add_argument(
+        "--displacement-weight", type=float, default=3.0,
+        help="weight of the winning hypothesis' mean displacement (m), added to its NLL (default 3)",
+    )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="seed of weights and batch order (default 0)")
     parser.add_argument("--stride", type=int, default=2, help="steps between training frames (default 2)")
     parser.add_argument("--val-stride", type=int, default=5, help="steps between validation frames (default 5, as eval)")
@@ -90,7 +94,7 @@ def validate(model, scenes: list[SceneFrames]):
     return summarize(errors), summarize(errors.subset(ns))
 
 
-def _objective(model):
+def _objective(model, displacement_weight: float):
     """An nn.Module whose forward is the training loss (DistributedDataParallel wraps forward)."""
     import torch
 
@@ -103,7 +107,7 @@ def _objective(model):
 
         def forward(self, inputs, targets, target_lane, future):
             out = self.model.forward_train(**inputs, target_lane=target_lane, targets=targets)
-            parts = lane_attention_loss(out, inputs["lane_mask"][targets], target_lane, future)
+            parts = lane_attention_loss(out, inputs["lane_mask"][targets], target_lane, future, displacement_weight)
             return parts.total, parts.lane, parts.position, parts.speed
 
     return TrainingObjective()
@@ -153,7 +157,7 @@ def train(args: argparse.Namespace) -> Path:
     else:
         config, meta = ModelConfig.for_variant(args.variant, args.hidden, args.speed_hypotheses), {}
         model = LaneAttention(config)
-    objective = _objective(model)
+    objective = _objective(model, args.displacement_weight)
     step = DistributedDataParallel(objective) if world > 1 else objective
     optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
     start_epoch, spent = 0, 0.0

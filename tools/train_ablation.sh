@@ -7,7 +7,7 @@ DATA=${DATA:-commonroad:../shared/data/commonroad-ngsim}
 EDGE_PRED=${EDGE_PRED:-.venv/bin/edge-pred}
 THREADS=${THREADS:-1}
 VARIANTS=("$@")
-[ ${#VARIANTS[@]} -eq 0 ] && VARIANTS=(lstm-vel lstm-posvel lane full full-speed)
+[ ${#VARIANTS[@]} -eq 0 ] && VARIANTS=(full-speed full lstm-posvel lane lstm-vel)
 for variant in "${VARIANTS[@]}"; do
   out=runs/ablation/$variant
   mkdir -p "$out"

@@ -45,17 +45,22 @@ def gaussian_nll(mu: Tensor, sigma: Tensor, target: Tensor) -> Tensor:
     return math.log(2.0 * math.pi) + torch.log(sx) + torch.log(sy) + 0.5 * torch.log(one_minus) + quad
 
 
-def lane_attention_loss(output: TrainOutput, lane_mask: Tensor, target_lane: Tensor, future: Tensor) -> LossParts:
+def lane_attention_loss(
+    output: TrainOutput, lane_mask: Tensor, target_lane: Tensor, future: Tensor, displacement_weight: float = 0.0
+) -> LossParts:
     """Losses of N targets: lane_mask (N, L), target_lane (N,) (-1: no lane, no lane loss), future (N, T, 2).
 
     Among the S hypotheses of the fed lane the one closest to the future (mean displacement) takes the NLL
-    and is the speed classifier's label (winner takes all; with S = 1 that is plain NLL).
+    and is the speed classifier's label (winner takes all; with S = 1 that is plain NLL). `displacement_weight`
+    x its mean displacement (m) is added to the NLL: the NLL alone lets a wide sigma excuse a biased mean, and
+    on NGSIM val that made the one-mode FDE worse than constant velocity (docs/RESULTS.md, "Training loss").
     """
     mu, sigma = output.decoded.mu, output.decoded.sigma
     displacement = torch.linalg.norm(mu - future.unsqueeze(1), dim=-1).mean(-1)
     winner = displacement.detach().argmin(dim=1)
     rows = torch.arange(len(winner))
     position = gaussian_nll(mu[rows, winner], sigma[rows, winner], future).mean()
+    position = position + displacement_weight * displacement[rows, winner].mean()
     speed = torch.nn.functional.cross_entropy(output.decoded.speed_logits, winner)
     has_lane = target_lane >= 0
     lane = mu.new_zeros(())
