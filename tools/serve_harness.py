@@ -88,10 +88,16 @@ class Traffic:
 
 
 class ServeProcess:
-    """`edge-pred serve` in its own process group (so that a test can kill it with its writer child)."""
+    """`edge-pred serve` in its own process group (so that a test can kill it with its writer child).
 
-    def __init__(self, folder: Path, model: Path, *extra: str, prefix: list[str] | None = None) -> None:
+    zenoh_template: a zenoh config whose port 7447 is replaced by a free one (default: bench_serve's).
+    """
+
+    def __init__(self, folder: Path, model: Path, *extra: str, prefix: list[str] | None = None,
+                 zenoh_template: Path | None = None) -> None:
         self.zenoh_config, self.port = write_zenoh_config(folder)
+        if zenoh_template is not None:
+            self.zenoh_config.write_text(zenoh_template.read_text().replace(":7447", f":{self.port}"))
         self.log_dir = folder / "logs"
         self.output = folder / "serve.out"
         self._out = open(self.output, "w")

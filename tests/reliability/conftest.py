@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import pytest
 
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
@@ -10,7 +12,7 @@ from edge_pred.runtime.node import make_pipeline
 from edge_pred.runtime.pipeline import RecordedBudget
 from edge_pred.runtime.predictor import OnnxPredictor
 from edge_pred.runtime.replay import CollectingSink
-from tests.runtime.conftest import cv_model, free_port, loopback_zenoh, served_model, write_zenoh_config  # noqa: F401
+from tests.runtime.conftest import REPO, cv_model, free_port, loopback_zenoh, served_model, write_zenoh_config  # noqa: F401
 
 SHIPPED = load_config(DEFAULT_CONFIG)
 
@@ -29,3 +31,6 @@ def cv_predictor(cv_model):  # noqa: F811
 def new_pipeline(demo_map, cv_predictor):
     """A fresh pipeline (shipped config, demo map, fixture model, no budget overruns) per call."""
     return lambda: make_pipeline(SHIPPED, demo_map, cv_predictor, RecordedBudget(set()), CollectingSink())
+
+
+sys.path.insert(0, str(REPO / "tools"))  # the reliability tools' serve harness (tools/serve_harness.py)

@@ -1,0 +1,134 @@
+"""Security: serve with the shipped zenoh settings binds nothing beyond loopback and no UDP (no scouting),
+every received payload meets a size cap, only ONNX / JSON / TOML are ever loaded (no pickle), the systemd
+unit runs serve unprivileged, and the vehicle (TLS + access control) zenoh settings are valid zenoh config."""
+
+from __future__ import annotations
+
+import ast
+import configparser
+import ipaddress
+import os
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from serve_harness import Client, ServeProcess, children
+
+from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
+from tests.runtime.conftest import REPO
+
+SHIPPED = load_config(DEFAULT_CONFIG)
+UNIT = REPO / "runtime" / "edge-pred-serve.service"
+VEHICLE_ZENOH = REPO / "runtime" / "zenoh-vehicle.json5"
+
+
+def socket_inodes(pid: int) -> set[int]:
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(int(target[8:-1]))
+    return inodes
+
+
+def inet_sockets(pid: int) -> list[tuple[str, str, int, str]]:
+    """(protocol, local address, local port, TCP state) of the process's IPv4 / IPv6 sockets (/proc/net)."""
+    mine, out = socket_inodes(pid), []
+    for proto in ("tcp", "tcp6", "udp", "udp6"):
+        for line in Path(f"/proc/{pid}/net/{proto}").read_text().splitlines()[1:]:
+            fields = line.split()
+            if int(fields[9]) not in mine:
+                continue
+            address, port = fields[1].split(":")
+            raw = bytes.fromhex(address)
+            words = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))  # /proc prints host-order words
+            out.append((proto, str(ipaddress.ip_address(words)), int(port, 16), fields[3]))
+    return out
+
+
+def is_loopback(address: str) -> bool:
+    ip = ipaddress.ip_address(address)
+    return ip.is_loopback or (ip.version == 6 and ip.ipv4_mapped is not None and ip.ipv4_mapped.is_loopback)
+
+
+@pytest.fixture(scope="module")
+def shipped_serve(tmp_path_factory, cv_model):
+    """serve with runtime/zenoh.json5 (on a free port), a client connected, both kept for the module."""
+    folder = tmp_path_factory.mktemp("security")
+    with ServeProcess(folder, cv_model, zenoh_template=REPO / "runtime" / "zenoh.json5") as serve, Client(serve.zenoh_config) as client:
+        yield serve, client
+
+
+def test_serve_with_the_shipped_zenoh_settings_binds_only_loopback_tcp(shipped_serve):
+    serve, _ = shipped_serve
+    sockets = [s for pid in [serve.process.pid, *children(serve.process.pid)] for s in inet_sockets(pid)]
+    listening = [s for s in sockets if s[0].startswith("tcp") and s[3] == "0A"]  # 0A: LISTEN
+    assert listening and all(is_loopback(address) for _, address, _, _ in listening), sockets
+    assert all(is_loopback(address) for _, address, _, _ in sockets), sockets
+    assert not [s for s in sockets if s[0].startswith("udp")], f"UDP sockets (scouting?): {sockets}"
+
+
+def test_every_received_payload_meets_a_size_cap_and_serving_goes_on(shipped_serve):
+    """Over serve's cap (4 MB): refused unparsed and counted; over zenoh's (8 MiB): dropped by zenoh."""
+    _, client = shipped_serve
+    client.publisher.put(b"{" + b" " * (6 << 20))
+    client.publisher.put(b"{" + b" " * (50 << 20))
+    client.send(0, [], time.time_ns())
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and not any(d.get("source_seq") == 0 for _, d in client.heard.diagnostics):
+        time.sleep(0.05)
+    statuses = [(d["status"], d["reason"]) for _, d in client.heard.diagnostics]
+    cap = SHIPPED.budget.max_frame_bytes
+    assert statuses == [("malformed", f"payload of {(6 << 20) + 1} bytes is over the {cap}-byte cap"), ("predicted", None)]
+    assert client.heard.diagnostics[-1][1]["counters"]["malformed"] == 1
+
+
+def test_shipped_zenoh_files_scout_nothing_and_cap_message_size():
+    for path in (REPO / "runtime" / "zenoh.json5", VEHICLE_ZENOH):
+        config = zenoh.Config.from_file(str(path))  # zenoh rejects unknown keys: the settings are real
+        assert config.get_json("scouting/multicast/enabled") == "false" and config.get_json("scouting/gossip/enabled") == "false"
+        assert SHIPPED.budget.max_frame_bytes <= int(config.get_json("transport/link/rx/max_message_size")) <= 64 << 20
+        assert "0.0.0.0" not in config.get_json("listen/endpoints") and "[::]" not in config.get_json("listen/endpoints")
+    assert config.get_json("listen/endpoints").startswith('["tls/')
+    assert config.get_json("transport/link/tls/enable_mtls") == "true"
+    assert config.get_json("access_control/enabled") == "true" and config.get_json("access_control/default_permission") == '"deny"'
+
+
+UNSAFE_MODULES = {"pickle", "cPickle", "_pickle", "dill", "cloudpickle", "joblib", "shelve", "marshal"}
+
+
+def calls(tree: ast.AST):
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and isinstance(node.func.value, ast.Name):
+            yield node.func.value.id, node.func.attr, {k.arg: k.value for k in node.keywords}
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "edge_pred").rglob("*.py")), ids=lambda p: str(p.relative_to(REPO)))
+def test_no_module_loads_pickle(path):
+    """No pickle-family import anywhere; torch.load only with weights_only=True; numpy never allows pickle."""
+    tree = ast.parse(path.read_text())
+    imported = {alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
+    imported |= {node.module.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module}
+    assert not imported & UNSAFE_MODULES
+    for owner, attr, keywords in calls(tree):
+        if (owner, attr) == ("torch", "load"):
+            assert isinstance(keywords.get("weights_only"), ast.Constant) and keywords["weights_only"].value is True
+        if owner in ("np", "numpy") and attr == "load":
+            assert not (isinstance(keywords.get("allow_pickle"), ast.Constant) and keywords["allow_pickle"].value)
+
+
+def test_the_systemd_unit_runs_serve_as_an_unprivileged_user_with_no_capabilities():
+    unit = configparser.ConfigParser(strict=False, interpolation=None)
+    unit.optionxform = str  # systemd keys are case-sensitive
+    unit.read_string(UNIT.read_text())
+    service = unit["Service"]
+    assert service["User"] not in ("", "root", "0") and service["Group"] not in ("", "root", "0")
+    assert service["ExecStart"].split()[1:2] == ["serve"] and "sudo" not in service["ExecStart"]
+    assert service["NoNewPrivileges"] == "yes" and service["ProtectSystem"] == "strict" and service["ProtectHome"] == "yes"
+    assert service["CapabilityBoundingSet"] == "" and service["AmbientCapabilities"] == ""
+    assert service["KillSignal"] == "SIGTERM"  # serve finishes its log on SIGTERM
+    assert "PermissionsStartOnly" not in service and not service.get("ExecStartPre", "").startswith("+")
