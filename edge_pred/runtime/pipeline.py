@@ -384,8 +384,8 @@ def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
     outcome.frame = frame
     diagnostics.source_seq, diagnostics.objects = frame.seq, len(frame.objects)
     diagnostics.rejected, diagnostics.rejected_objects = frame.rejected[:MAX_REASONS], frame.rejected_count
-    diagnostics.status = "stale" if received.stale else pipe.tracks.classify(frame)
-    history = timer.run("tracks", pipe.tracks.update, frame)
+    diagnostics.status = "stale" if received.stale else pipe.tracks.classify(frame, received.received_ns)
+    history = timer.run("tracks", pipe.tracks.update, frame, received.received_ns)
     if history is None or received.stale:
         return finish(pipe, outcome, timer)
     outcome.history = history

@@ -10,6 +10,10 @@ Rules (the grid step of a frame is round(stamp_ns / 100 ms)):
   within the 2 s window repairs a gap. Observations older than the window are ignored.
 - A step with no observation of an object is a gap: invalid in the history (NaN position, valid False),
   exactly as a missing step of a dataset track.
+- A source that restarts with its clock set back (a replayed recording started again, a reset clock) would
+  make every later frame late: so a frame at an older step, received after more than `drop_after_steps`
+  steps of receive time without a new frame, means a restart: every track is forgotten and the frame is new.
+  (A late frame within a running stream never resets anything.)
 - When a frame has no `vx` / `vy` for an object, its velocity is derived from the object's previous
   observation in the window: (p_now - p_prev) / (steps between them x DT_S); NaN (zero in the model input)
   when there is none.
@@ -77,6 +81,7 @@ class TrackCounters:
     duplicate: int = 0
     late: int = 0
     dropped_tracks: int = 0
+    restarts: int = 0
 
 
 class TrackTable:
@@ -88,17 +93,29 @@ class TrackTable:
         self.drop_after_steps = drop_after_steps
         self.tracks: dict[str, Track] = {}
         self.newest_step: int | None = None
+        self.newest_received_ns: int | None = None  # receive time of the newest new frame
         self.counters = TrackCounters()
 
-    def classify(self, frame: PerceptionFrame) -> str:
+    def restarted(self, frame: PerceptionFrame, received_ns: int | None) -> bool:
+        """The source restarted with its clock set back (module docstring); never when received_ns is None."""
+        return (received_ns is not None and self.newest_step is not None and self.newest_received_ns is not None
+                and grid_step(frame.stamp_ns) < self.newest_step
+                and received_ns - self.newest_received_ns > self.drop_after_steps * STEP_NS)
+
+    def classify(self, frame: PerceptionFrame, received_ns: int | None = None) -> str:
         """'new', 'duplicate' or 'late' (see the module docstring)."""
         step = grid_step(frame.stamp_ns)
-        if self.newest_step is None or step > self.newest_step:
+        if self.newest_step is None or step > self.newest_step or self.restarted(frame, received_ns):
             return "new"
         return "duplicate" if step == self.newest_step else "late"
 
-    def update(self, frame: PerceptionFrame) -> FrameHistory | None:
+    def update(self, frame: PerceptionFrame, received_ns: int | None = None) -> FrameHistory | None:
         """Store the frame; the history of its objects when it is new, else None."""
+        if self.restarted(frame, received_ns):
+            self.counters.dropped_tracks += len(self.tracks)
+            self.counters.restarts += 1
+            self.tracks.clear()
+            self.newest_step = None
         status = self.classify(frame)
         step = grid_step(frame.stamp_ns)
         setattr(self.counters, status, getattr(self.counters, status) + 1)
@@ -108,7 +125,7 @@ class TrackTable:
                 if track is not None:
                     track.observe(step, obj)
             return None
-        self.newest_step = step
+        self.newest_step, self.newest_received_ns = step, received_ns
         for obj in frame.objects:
             self.tracks.setdefault(obj.object_id, Track()).observe(step, obj)
         self._drop_unseen(step)
