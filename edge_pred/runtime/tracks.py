@@ -31,6 +31,7 @@ from edge_pred.features import FrameHistory
 from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject
 
 STEP_NS = round(DT_S * 1e9)
+EMPTY_STEP = -(2**62)  # the step of an empty slot: never in a window (stamps near 0 give windows of negative steps)
 
 
 def grid_step(stamp_ns: int) -> int:
@@ -42,12 +43,12 @@ class Track:
     """The last OBS_STEPS grid steps of one object, in a ring indexed by step % OBS_STEPS.
 
     state: (OBS_STEPS, 5) float64 rows (x, y, heading, vx, vy); steps: (OBS_STEPS,) int64 step held by each
-    slot, -1 when empty.
+    slot, EMPTY_STEP when empty.
     """
 
     def __init__(self) -> None:
         self.state = np.full((OBS_STEPS, 5), np.nan)
-        self.steps = np.full(OBS_STEPS, -1, dtype=np.int64)
+        self.steps = np.full(OBS_STEPS, EMPTY_STEP, dtype=np.int64)
         self.last_step = -1
 
     def previous(self, step: int) -> int:
