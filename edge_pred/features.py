@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge_pred.contract import LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, NEIGHBOUR_RADIUS_M, OBS_STEPS
-from edge_pred.maps import LaneCandidate, LaneMap, resample_polyline
+from edge_pred.maps import LaneCandidate, LaneMap, resample_polylines
 
 MODEL_INPUTS = ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "nbr_idx", "nbr_rel", "nbr_mask")
 
@@ -123,12 +123,12 @@ def lookup_lanes(
     """Candidate lanes at each wanted agent's last pose (empty lists for the others)."""
     yaw = agent_yaw(history)
     speed = np.linalg.norm(np.nan_to_num(history.velocities[:, -1]), axis=1)
-    return [
-        lane_map.candidate_lanes(history.positions[i, -1], float(yaw[i]), float(speed[i]), max_lanes)
-        if wanted[i]
-        else []
-        for i in range(history.num_agents)
-    ]
+    rows = np.flatnonzero(wanted)
+    found = lane_map.candidate_lanes_batch(history.positions[rows, -1], yaw[rows], speed[rows], max_lanes)
+    out: list[list[LaneCandidate]] = [[] for _ in range(history.num_agents)]
+    for row, candidates in zip(rows.tolist(), found):
+        out[row] = candidates
+    return out
 
 
 def _neighbours(positions: np.ndarray, yaw: np.ndarray, origin: np.ndarray, max_nbrs: int):
@@ -166,7 +166,7 @@ def build_features(
     slots = [(i, j) for i, agent_candidates in enumerate(candidates) for j in range(min(width, len(agent_candidates)))]
     if slots:
         rows, cols = np.asarray(slots).T
-        points = np.stack([resample_polyline(candidates[i][j].polyline, LANE_POINTS) for i, j in slots])
+        points = resample_polylines([candidates[i][j].polyline for i, j in slots], LANE_POINTS)
         lanes[rows, cols] = to_agent_frame(points, origin[rows], yaw[rows])
         lane_mask[rows, cols] = True
     nbr_idx, nbr_rel, nbr_mask = _neighbours(origin, yaw, origin, max_neighbours)

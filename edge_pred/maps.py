@@ -64,8 +64,8 @@ MIN_HORIZON_M = 25.0
 HORIZON_MARGIN = 1.3  # the lane must cover 1.3 x the distance driven at the current speed in 3 s
 OFFSET_SCALE_M = 1.0  # ranking cost = |offset| / OFFSET_SCALE_M + heading_error / HEADING_SCALE_RAD
 HEADING_SCALE_RAD = 0.3
-DUPLICATE_MEAN_DISTANCE_M = 0.5
-CANDIDATE_POINTS = 41  # a candidate's centerline, sampled equally along its arc length  # candidates whose resampled centerlines are this close are one
+DUPLICATE_MEAN_DISTANCE_M = 0.5  # candidates whose resampled centerlines are this close are one
+CANDIDATE_POINTS = 41  # a candidate's centerline, sampled equally along its arc length
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
@@ -88,13 +88,6 @@ def resample_polyline(points: np.ndarray, num: int) -> np.ndarray:
     return np.stack([np.interp(target, s, points[:, 0]), np.interp(target, s, points[:, 1])], axis=1)
 
 
-def sample_polyline(points: np.ndarray, cumlen: np.ndarray, start: float, end: float, num: int) -> np.ndarray:
-    """num points (num, 2) equally spaced between arc lengths start and end, clipped to the line."""
-    start, end = max(0.0, start), min(float(cumlen[-1]), end)
-    target = np.linspace(start, max(start, end), num)
-    return np.stack([np.interp(target, cumlen, points[:, 0]), np.interp(target, cumlen, points[:, 1])], axis=1)
-
-
 def project_onto_polyline(points: np.ndarray, cumlen: np.ndarray, xy: np.ndarray) -> _Projection:
     """Closest point of polyline (N, 2) with cumulative lengths (N,) to xy (2,)."""
     a, b = points[:-1], points[1:]
@@ -112,6 +105,107 @@ def project_onto_polyline(points: np.ndarray, cumlen: np.ndarray, xy: np.ndarray
         lane_heading=math.atan2(ab[i, 1], ab[i, 0]),
         distance=distance,
     )
+
+
+def _linspace_rows(start: np.ndarray, stop: np.ndarray, num: int) -> np.ndarray:
+    """np.linspace(start[r], stop[r], num) for every row r: (R, num), bit-identical to it; num >= 2."""
+    delta = stop - start
+    step = delta / (num - 1)
+    steps = np.arange(num, dtype=float)
+    zero = (step == 0)[:, None]  # np.linspace's path for subnormal steps
+    rows = np.where(zero, steps / (num - 1) * delta[:, None], steps * step[:, None]) + start[:, None]
+    rows[:, -1] = stop
+    return rows
+
+
+def _pad_rows(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Stack arrays (N_r, ...) into (R, max N_r, ...) by repeating each one's last row; and the sizes (R,)."""
+    sizes = np.array([len(line) for line in lines])
+    start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    index = start[:, None] + np.minimum(np.arange(sizes.max()), sizes[:, None] - 1)
+    return np.concatenate(lines)[index], sizes
+
+
+def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """np.interp(x[r], xp[r], fp[r, :, k]) for every row r and k, bit-identical to it for finite x.
+
+    x: (R, K); xp: (R, N) nondecreasing; fp: (R, N, 2); both padded past sizes[r] with their last value.
+    """
+    last = (sizes - 1)[:, None]
+    j = np.stack([np.searchsorted(row_xp, row_x, side="right") for row_xp, row_x in zip(xp, x)])
+    j = np.clip(j - 1, 0, last)
+    nxt = np.minimum(j + 1, last)
+    rows = np.arange(len(x))[:, None]
+    x0, x1, f0, f1 = xp[rows, j], xp[rows, nxt], fp[rows, j], fp[rows, nxt]
+    with np.errstate(divide="ignore", invalid="ignore"):  # the slope of a zero-length step is never used
+        value = (f1 - f0) / (x1 - x0)[..., None] * (x - x0)[..., None] + f0
+    return np.where(((j == last) | (x <= x0))[..., None], f0, value)
+
+
+def resample_polylines(lines: list[np.ndarray], num: int) -> np.ndarray:
+    """resample_polyline of each polyline (N_r, 2), N_r >= 2, at once: (R, num, 2), bit-identical to it; num >= 2."""
+    points, sizes = _pad_rows([np.asarray(line, dtype=float) for line in lines])
+    d = np.diff(points, axis=1)
+    cumlen = np.concatenate([np.zeros((len(lines), 1)), np.cumsum(np.sqrt(np.einsum("rij,rij->ri", d, d)), axis=1)], axis=1)
+    total = cumlen[:, -1]
+    out = _interp_rows(_linspace_rows(np.zeros(len(lines)), total, num), cumlen, points, sizes)
+    return np.where((total <= 0.0)[:, None, None], points[:, :1], out)
+
+
+@dataclass
+class _Pairs:
+    """Projections of agents onto lanes, one row per (agent, lane) pair: (P,) arrays."""
+
+    agent: np.ndarray  # int, index of the agent in the batch
+    lane: np.ndarray  # int, index of the lane in LaneMap._ids
+    arc_length: np.ndarray
+    lateral_offset: np.ndarray
+    lane_heading: np.ndarray
+
+    def take(self, rows: np.ndarray) -> _Pairs:
+        return _Pairs(*(getattr(self, f)[rows] for f in _PAIR_FIELDS))
+
+    @staticmethod
+    def concat(parts: list[_Pairs]) -> _Pairs:
+        """The rows of all parts, grouped by agent (stable: each agent's rows keep their order)."""
+        joined = _Pairs(*(np.concatenate([getattr(p, f) for p in parts]) for f in _PAIR_FIELDS))
+        return joined.take(np.argsort(joined.agent, kind="stable"))
+
+
+_PAIR_FIELDS = ("agent", "lane", "arc_length", "lateral_offset", "lane_heading")
+
+
+class _Segments:
+    """The centerline segments of every lane of a map, concatenated, for projecting many points at once."""
+
+    def __init__(self, centerlines: list[np.ndarray], cumlens: list[np.ndarray]) -> None:
+        self.count = np.array([len(c) - 1 for c in centerlines])
+        self.start = np.concatenate([[0], np.cumsum(self.count)[:-1]])
+        self.a = np.concatenate([c[:-1] for c in centerlines])
+        self.ab = np.concatenate([c[1:] for c in centerlines]) - self.a
+        self.denom = np.maximum(np.einsum("ij,ij->i", self.ab, self.ab), 1e-12)
+        self.length = np.sqrt(self.denom)
+        self.cumlen = np.concatenate([s[:-1] for s in cumlens])
+        self.heading = np.array([math.atan2(y, x) for x, y in self.ab.tolist()])
+
+    def project(self, agent: np.ndarray, lane: np.ndarray, xy: np.ndarray) -> _Pairs:
+        """project_onto_polyline of point xy[agent[p]] onto lane lane[p] for every pair p, bit-identical to it."""
+        if len(lane) == 0:
+            return _Pairs(agent, lane, np.zeros(0), np.zeros(0), np.zeros(0))
+        count = self.count[lane][:, None]
+        offsets = np.arange(int(count.max()))
+        seg = self.start[lane][:, None] + np.minimum(offsets, count - 1)  # (P, W), padded with the last segment
+        p = xy[agent][:, None]
+        a, ab = self.a[seg], self.ab[seg]
+        t = np.clip(np.einsum("pwk,pwk->pw", p - a, ab) / self.denom[seg], 0.0, 1.0)
+        gap = p - (a + t[..., None] * ab)
+        d2 = np.where(offsets < count, np.einsum("pwk,pwk->pw", gap, gap), np.inf)
+        best = np.argmin(d2, axis=1)
+        rows = np.arange(len(lane))
+        s, a, ab, t = seg[rows, best], a[rows, best], ab[rows, best], t[rows, best]
+        cross = ab[:, 0] * (p[:, 0, 1] - a[:, 1]) - ab[:, 1] * (p[:, 0, 0] - a[:, 0])
+        distance = np.sqrt(d2[rows, best])
+        return _Pairs(agent, lane, self.cumlen[s] + t * self.length[s], np.copysign(distance, cross), self.heading[s])
 
 
 class LaneMap:
@@ -132,6 +226,10 @@ class LaneMap:
         self._cumlen = {lane_id: arc_lengths(lane.centerline) for lane_id, lane in self.lanes.items()}
         self._sequence_polyline = lru_cache(maxsize=8192)(self._join_sequence)
         self._tree = STRtree([shapely.LineString(self.lanes[i].centerline) for i in self._ids])
+        index = {lane_id: k for k, lane_id in enumerate(self._ids)}
+        self._length = np.array([float(self._cumlen[i][-1]) for i in self._ids])
+        self._sides = [[index[n] for n in (self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) if n] for i in self._ids]
+        self._segments = _Segments([self.lanes[i].centerline for i in self._ids], [self._cumlen[i] for i in self._ids])
 
     def _check_lane(self, lane: Lane) -> None:
         c = np.asarray(lane.centerline, dtype=float)
@@ -171,30 +269,36 @@ class LaneMap:
         flat = xy.reshape(-1, 2)
         return shapely.contains_xy(self.drivable_area, flat[:, 0], flat[:, 1]).reshape(xy.shape[:-1])
 
-    def _start_lanes(self, xy: np.ndarray, heading: float) -> list[tuple[str, _Projection]]:
+    def _start_lanes(self, xy: np.ndarray, heading: np.ndarray, agents: np.ndarray) -> _Pairs:
+        """Lanes within SEARCH_RADIUS_M (else WIDE_SEARCH_RADIUS_M) of each agent whose direction agrees with
+        its heading, in STRtree order."""
+        found, pending = [], agents
         for radius in (SEARCH_RADIUS_M, WIDE_SEARCH_RADIUS_M):
-            hits = self._tree.query(shapely.Point(xy), predicate="dwithin", distance=radius)
-            starts = []
-            for index in hits:
-                lane_id = self._ids[int(index)]
-                proj = project_onto_polyline(self.lanes[lane_id].centerline, self._cumlen[lane_id], xy)
-                if abs(wrap_angle(heading - proj.lane_heading)) <= MAX_HEADING_ERROR:
-                    starts.append((lane_id, proj))
-            if starts:
-                return starts
-        return []
+            if len(pending) == 0:
+                break
+            which, lanes = self._tree.query(shapely.points(xy[pending]), predicate="dwithin", distance=radius)
+            pairs = self._segments.project(pending[which], lanes, xy)
+            aligned = np.abs(wrap_angle(heading[pairs.agent] - pairs.lane_heading)) <= MAX_HEADING_ERROR
+            found.append(pairs.take(aligned))
+            pending = np.setdiff1d(pending, pairs.agent[aligned])
+        return _Pairs.concat(found) if found else self._segments.project(agents[:0], agents[:0], xy)
 
-    def _neighbours_of(self, starts: list[tuple[str, _Projection]], xy: np.ndarray) -> list[tuple[str, _Projection]]:
-        known = {lane_id for lane_id, _ in starts}
-        extra = []
-        for lane_id, _ in starts:
-            lane = self.lanes[lane_id]
-            for neighbour in (lane.left_neighbour, lane.right_neighbour):
-                if neighbour and neighbour not in known:
+    def _with_neighbours(self, starts: _Pairs, xy: np.ndarray) -> _Pairs:
+        """The start lanes followed, per agent, by the left/right neighbours of its start lanes not among them."""
+        agents, lanes = [], []
+        known: set[int] = set()
+        previous = -1
+        for agent, lane in zip(starts.agent.tolist(), starts.lane.tolist()):
+            if agent != previous:
+                known = set(starts.lane[starts.agent == agent].tolist())
+                previous = agent
+            for neighbour in self._sides[lane]:
+                if neighbour not in known:
                     known.add(neighbour)
-                    proj = project_onto_polyline(self.lanes[neighbour].centerline, self._cumlen[neighbour], xy)
-                    extra.append((neighbour, proj))
-        return extra
+                    agents.append(agent)
+                    lanes.append(neighbour)
+        extra = self._segments.project(np.array(agents, dtype=int), np.array(lanes, dtype=int), xy)
+        return _Pairs.concat([starts, extra])
 
     def _sequences(self, start: str, remaining: float, max_sequences: int) -> list[tuple[str, ...]]:
         """Lane sequences from start along successors until `remaining` metres are covered (DFS)."""
@@ -230,38 +334,76 @@ class LaneMap:
         successors until it covers HORIZON_MARGIN x the distance driven at `speed`; forks give one sequence
         per branch. Ranked by |lateral offset| / 1 m + heading error / 0.3 rad; capped at max_lanes.
         """
-        xy = np.asarray(xy, dtype=float)
-        if not np.isfinite(xy).all() or not math.isfinite(heading):
-            return []
-        starts = self._start_lanes(xy, heading)
-        starts += self._neighbours_of(starts, xy)
-        ahead = max(MIN_HORIZON_M, HORIZON_MARGIN * max(speed, 0.0) * horizon_s)
-        candidates: list[LaneCandidate] = []
+        xy = np.asarray(xy, dtype=float).reshape(1, 2)
+        return self.candidate_lanes_batch(xy, np.array([heading], dtype=float), np.array([speed], dtype=float), max_lanes, horizon_s)[0]
+
+    def candidate_lanes_batch(
+        self, xy: np.ndarray, heading: np.ndarray, speed: np.ndarray, max_lanes: int = 8, horizon_s: float = 3.0
+    ) -> list[list[LaneCandidate]]:
+        """candidate_lanes of A agents at once (the same result per agent, in far fewer numpy calls).
+
+        xy: (A, 2) float64; heading, speed: (A,) float64. Agents with a non-finite pose get [].
+        """
+        xy, heading, speed = np.asarray(xy, dtype=float), np.asarray(heading, dtype=float), np.asarray(speed, dtype=float)
+        finite = np.flatnonzero(np.isfinite(xy).all(axis=1) & np.isfinite(heading))
+        starts = self._with_neighbours(self._start_lanes(xy, heading, finite), xy)
+        ahead = np.fmax(MIN_HORIZON_M, HORIZON_MARGIN * np.maximum(speed, 0.0) * horizon_s)  # fmax: max(25, nan) = 25
+        heading_error = np.abs(wrap_angle(heading[starts.agent] - starts.lane_heading))
+        cost = np.abs(starts.lateral_offset) / OFFSET_SCALE_M + heading_error / HEADING_SCALE_RAD
+        remaining = ahead[starts.agent] - (self._length[starts.lane] - starts.arc_length)
+        pair, seqs = [], []
         seen: set[tuple[str, ...]] = set()
-        for lane_id, proj in starts:
-            remaining = ahead - (float(self._cumlen[lane_id][-1]) - proj.arc_length)
-            heading_error = abs(float(wrap_angle(heading - proj.lane_heading)))
-            cost = abs(proj.lateral_offset) / OFFSET_SCALE_M + heading_error / HEADING_SCALE_RAD
-            for seq in self._sequences(lane_id, remaining, max_lanes):
-                if seq in seen:
-                    continue
-                seen.add(seq)
-                joined, cumlen = self._sequence_polyline(seq)
-                line = sample_polyline(joined, cumlen, proj.arc_length - BACK_M, proj.arc_length + ahead, CANDIDATE_POINTS)
-                candidates.append(LaneCandidate(seq, line, proj.lateral_offset, heading_error, cost))
-        candidates.sort(key=lambda c: c.cost)
-        return _drop_duplicates(candidates)[:max_lanes]
+        for p, (agent, lane, left) in enumerate(zip(starts.agent.tolist(), starts.lane.tolist(), remaining.tolist())):
+            if p == 0 or agent != starts.agent[p - 1]:
+                seen = set()
+            for seq in self._sequences(self._ids[lane], left, max_lanes):
+                if seq not in seen:
+                    seen.add(seq)
+                    pair.append(p)
+                    seqs.append(seq)
+        result: list[list[LaneCandidate]] = [[] for _ in range(len(xy))]
+        if not seqs:
+            return result
+        arc = starts.arc_length[pair]
+        lines = self._sample(seqs, arc - BACK_M, arc + ahead[starts.agent[pair]])
+        offsets, errors, costs = starts.lateral_offset.tolist(), heading_error.tolist(), cost.tolist()
+        for c, (p, seq) in enumerate(zip(pair, seqs)):
+            result[int(starts.agent[p])].append(LaneCandidate(seq, lines[c], offsets[p], errors[p], costs[p]))
+        ranked = [sorted(cands, key=lambda c: c.cost) for cands in result]
+        return _drop_duplicates(ranked, max_lanes)
+
+    def _sample(self, seqs: list[tuple[str, ...]], start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """sample_polyline of each sequence's joined centerline between arc lengths start and end (C,):
+        (C, CANDIDATE_POINTS, 2), bit-identical to it."""
+        joined = [self._sequence_polyline(seq) for seq in seqs]
+        points, sizes = _pad_rows([line for line, _ in joined])
+        cumlen, _ = _pad_rows([s for _, s in joined])
+        total = cumlen[:, -1]
+        start = np.where(start > 0.0, start, 0.0)  # as max(0.0, start), min(total, end), max(start, end)
+        end = np.where(end < total, end, total)
+        target = _linspace_rows(start, np.where(end > start, end, start), CANDIDATE_POINTS)
+        return _interp_rows(target, cumlen, points, sizes)
 
 
-def _drop_duplicates(ranked: list[LaneCandidate]) -> list[LaneCandidate]:
-    """Drop candidates whose centerline runs within DUPLICATE_MEAN_DISTANCE_M of a better-ranked one."""
-    if len(ranked) < 2:
-        return ranked
-    shapes = np.stack([c.polyline[::4] for c in ranked])  # (C, P, 2)
-    diff = shapes[:, None] - shapes[None]
-    mean_dist = np.sqrt(np.einsum("abpk,abpk->abp", diff, diff)).mean(axis=2)  # (C, C)
-    kept: list[int] = []
-    for i in range(len(ranked)):
-        if all(mean_dist[i, j] > DUPLICATE_MEAN_DISTANCE_M for j in kept):
-            kept.append(i)
-    return [ranked[i] for i in kept]
+def _drop_duplicates(ranked: list[list[LaneCandidate]], max_lanes: int) -> list[list[LaneCandidate]]:
+    """Per agent, drop candidates whose centerline runs within DUPLICATE_MEAN_DISTANCE_M of a better-ranked
+    one; keep at most max_lanes."""
+    width = max(len(cands) for cands in ranked)
+    if width < 2:
+        return [cands[:max_lanes] for cands in ranked]
+    groups = [i for i, cands in enumerate(ranked) if len(cands) >= 2]
+    shapes = np.zeros((len(groups), width, (CANDIDATE_POINTS + 3) // 4, 2))
+    for g, i in enumerate(groups):
+        shapes[g, : len(ranked[i])] = np.stack([c.polyline[::4] for c in ranked[i]])
+    diff = shapes[:, :, None] - shapes[:, None]
+    far = (np.sqrt(np.einsum("gabpk,gabpk->gabp", diff, diff)).mean(axis=3) > DUPLICATE_MEAN_DISTANCE_M).tolist()
+    out = [cands[:max_lanes] for cands in ranked]
+    for g, i in enumerate(groups):
+        kept: list[int] = []
+        for a in range(len(ranked[i])):
+            if len(kept) == max_lanes:
+                break
+            if all(far[g][a][b] for b in kept):
+                kept.append(a)
+        out[i] = [ranked[i][a] for a in kept]
+    return out

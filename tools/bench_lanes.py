@@ -1,10 +1,13 @@
-"""Benchmark: candidate lane lookup for one agent on the Lankershim maps (goal: median < 0.5 ms).
+"""Benchmark: candidate lane lookup and feature building on the Lankershim maps (goal: median < 0.5 ms per agent).
 
-Poses are real: every observed (position, heading, speed) of every vehicle of the Lankershim files, each
-looked up on its own scene's map with `LaneMap.candidate_lanes` (the call `features.lookup_lanes` makes
-per agent).
+Poses are real: every --every-th observed (position, heading, speed) of every vehicle of the Lankershim
+files, looked up on its own scene's map. Three measurements, wall and thread CPU time:
+  - single: `LaneMap.candidate_lanes` per agent, one call each;
+  - frame lanes: `features.lookup_lanes` for all agents observed at one step (the serve/train lookup:
+    one `LaneMap.candidate_lanes_batch` call), divided by the agents of the frame;
+  - frame features: `features.build_features` of that frame's history and candidates, per agent.
 
-    .venv/bin/python tools/bench_lanes.py --data ../shared/data/commonroad-ngsim/Lankershim
+    .venv/bin/python tools/bench_lanes.py --data ../shared/data/commonroad-ngsim/Lankershim [--profile]
 """
 
 from __future__ import annotations
@@ -13,48 +16,76 @@ import argparse
 import cProfile
 import pstats
 import time
+from collections.abc import Callable
 
 import numpy as np
 
-from edge_pred.contract import MAX_LANES
+from edge_pred.contract import MAX_LANES, OBS_STEPS
 from edge_pred.data import LoadReport, load_scenes, scene_sources
+from edge_pred.data.windows import frame_history
+from edge_pred.features import build_features, lookup_lanes
+
+
+class Timer:
+    """Wall and thread CPU milliseconds of timed calls, each divided by a count, optionally profiled."""
+
+    def __init__(self, profiler: cProfile.Profile | None) -> None:
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+        self.profiler = profiler
+
+    def __call__(self, fn: Callable, count: int, *args):
+        if self.profiler:
+            self.profiler.enable()
+        start, cpu_start = time.perf_counter_ns(), time.thread_time_ns()
+        out = fn(*args)
+        self.wall.append((time.perf_counter_ns() - start) / 1e6 / count)
+        self.cpu.append((time.thread_time_ns() - cpu_start) / 1e6 / count)
+        if self.profiler:
+            self.profiler.disable()
+        return out
+
+    def line(self, name: str) -> str:
+        wall, cpu = np.array(self.wall), np.array(self.cpu)
+        return (f"{name}: wall median {np.median(wall):.3f} ms, p99 {np.percentile(wall, 99):.3f} ms; "
+                f"thread CPU median {np.median(cpu):.3f} ms, p99 {np.percentile(cpu, 99):.3f} ms ({len(wall)} samples)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="../shared/data/commonroad-ngsim/Lankershim", help="folder of CommonRoad files")
-    parser.add_argument("--every", type=int, default=5, help="use every Nth observed step of each track")
+    parser.add_argument("--every", type=int, default=5, help="use every Nth observed pose / every Nth step as a frame")
     parser.add_argument("--max-lanes", type=int, default=MAX_LANES)
     parser.add_argument("--profile", action="store_true", help="print the top functions by cumulative time")
     args = parser.parse_args()
     scenes = list(load_scenes(scene_sources(f"commonroad:{args.data}", "all"), LoadReport()))
-    timings_ms, cpu_ms, counts = [], [], []
     profiler = cProfile.Profile() if args.profile else None
+    single, lanes, features = Timer(profiler), Timer(profiler), Timer(profiler)
+    counts, frame_sizes = [], []
     for scene in scenes:
         lane_map = scene.lane_map
         agent, step = np.nonzero(scene.valid)
         for a, t in zip(agent[:: args.every], step[:: args.every]):
-            xy = scene.positions[a, t]
-            heading = float(scene.headings[a, t])
             speed = float(np.linalg.norm(scene.velocities[a, t]))
-            if profiler:
-                profiler.enable()
-            start, cpu_start = time.perf_counter_ns(), time.thread_time_ns()
-            candidates = lane_map.candidate_lanes(xy, heading, speed, args.max_lanes)
-            timings_ms.append((time.perf_counter_ns() - start) / 1e6)
-            cpu_ms.append((time.thread_time_ns() - cpu_start) / 1e6)
-            if profiler:
-                profiler.disable()
-            counts.append(len(candidates))
-    timings = np.array(timings_ms)
-    print(f"{len(scenes)} Lankershim maps, {len(timings)} agent poses, {np.mean(counts):.2f} candidates per agent "
-          f"({np.mean(np.array(counts) == 0) * 100:.1f}% none)")
-    print(f"candidate_lanes: median {np.median(timings):.3f} ms, p99 {np.percentile(timings, 99):.3f} ms, "
-          f"mean {timings.mean():.3f} ms (goal: median < 0.5 ms)")
-    print(f"thread CPU time (excludes waiting for the other processes on the machine): median "
-          f"{np.median(cpu_ms):.3f} ms, p99 {np.percentile(cpu_ms, 99):.3f} ms")
+            cands = single(lane_map.candidate_lanes, 1, scene.positions[a, t], float(scene.headings[a, t]), speed, args.max_lanes)
+            counts.append(len(cands))
+        for t0 in range(OBS_STEPS - 1, scene.num_steps, args.every):
+            present = np.flatnonzero(scene.valid[:, t0])
+            if len(present) == 0:
+                continue
+            history = frame_history(scene, t0, present)
+            wanted = np.ones(len(present), dtype=bool)
+            cands = lanes(lookup_lanes, len(present), history, lane_map, wanted, args.max_lanes)
+            features(build_features, len(present), history, cands, args.max_lanes)
+            frame_sizes.append(len(present))
+    print(f"{len(scenes)} Lankershim maps, {len(counts)} agent poses, {np.mean(counts):.2f} candidates per agent "
+          f"({np.mean(np.array(counts) == 0) * 100:.1f}% none); {len(frame_sizes)} frames of "
+          f"{np.mean(frame_sizes):.1f} agents (max {max(frame_sizes)})")
+    print(single.line("candidate_lanes, one agent per call"))
+    print(lanes.line("lookup_lanes per agent of a frame"))
+    print(features.line("build_features per agent of a frame"))
     if profiler:
-        pstats.Stats(profiler).sort_stats("cumulative").print_stats(15)
+        pstats.Stats(profiler).sort_stats("cumulative").print_stats(20)
 
 
 if __name__ == "__main__":
