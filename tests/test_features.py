@@ -68,3 +68,24 @@ def test_concatenated_frames_keep_neighbours_within_their_frame():
     assert joined.num_agents == 5
     assert joined.nbr_idx[0, 0] == 1 and joined.nbr_idx[2, 0] == 3
     assert (joined.nbr_idx[:2] < 2).all() and (joined.nbr_idx[2:] >= 2).all()
+
+
+def test_frame_lanes_are_the_per_agent_lookups_resampled_one_by_one(lankershim_scene):
+    from edge_pred.data.windows import frame_history
+    from edge_pred.maps import resample_polyline
+
+    scene = lankershim_scene
+    present = np.flatnonzero(scene.valid[:, 40])
+    history = frame_history(scene, 40, present)
+    wanted = np.arange(len(present)) % 3 != 0
+    cands = lookup_lanes(history, scene.lane_map, wanted)
+    batch = build_features(history, cands)
+    assert len(present) > 20 and all(bool(c) == w for c, w in zip(cands, wanted))
+    speed = np.linalg.norm(history.velocities[:, -1], axis=1)
+    for i, agent_cands in enumerate(cands):
+        one = scene.lane_map.candidate_lanes(history.positions[i, -1], float(batch.yaw[i]), float(speed[i]))
+        assert [c.lane_ids for c in agent_cands] == ([c.lane_ids for c in one] if wanted[i] else [])
+        for j, c in enumerate(agent_cands):
+            assert c.polyline.tobytes() == one[j].polyline.tobytes()
+            own = to_agent_frame(resample_polyline(c.polyline, LANE_POINTS)[None], batch.origin[i : i + 1], batch.yaw[i : i + 1])
+            assert batch.lanes[i, j].tobytes() == own[0].astype(np.float32).tobytes()

@@ -2,8 +2,10 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 
-from edge_pred.maps import Lane, LaneMap, MapError, resample_polyline
+from edge_pred import maps
+from edge_pred.maps import Lane, LaneCandidate, LaneMap, MapError, project_onto_polyline, resample_polyline, resample_polylines
 from tests.helpers import straight, two_lane_road_with_fork
 
 
@@ -79,3 +81,94 @@ def test_most_real_ngsim_agents_find_an_aligned_lane(lankershim_scene):
             assert abs(cands[0].lateral_offset) <= 10.0  # the wide search radius
             assert cands[0].heading_error <= math.radians(60) + 1e-9
     assert found / total > 0.95
+
+
+def _reference_candidate_lanes(lane_map: LaneMap, xy: np.ndarray, heading: float, speed: float) -> list[LaneCandidate]:
+    """The lookup as it was before it was batched: one projection, linspace and interp per lane (the reference)."""
+    if not np.isfinite(xy).all() or not math.isfinite(heading):
+        return []
+    starts = []
+    for radius in (maps.SEARCH_RADIUS_M, maps.WIDE_SEARCH_RADIUS_M):
+        for index in lane_map._tree.query(shapely.Point(xy), predicate="dwithin", distance=radius):
+            lane_id = lane_map._ids[int(index)]
+            proj = project_onto_polyline(lane_map.lanes[lane_id].centerline, lane_map._cumlen[lane_id], xy)
+            if abs(maps.wrap_angle(heading - proj.lane_heading)) <= maps.MAX_HEADING_ERROR:
+                starts.append((lane_id, proj))
+        if starts:
+            break
+    known = {lane_id for lane_id, _ in starts}
+    for lane_id, _ in list(starts):
+        for neighbour in (lane_map.lanes[lane_id].left_neighbour, lane_map.lanes[lane_id].right_neighbour):
+            if neighbour and neighbour not in known:
+                known.add(neighbour)
+                starts.append((neighbour, project_onto_polyline(lane_map.lanes[neighbour].centerline, lane_map._cumlen[neighbour], xy)))
+    ahead = max(maps.MIN_HORIZON_M, maps.HORIZON_MARGIN * max(speed, 0.0) * 3.0)
+    candidates, seen = [], set()
+    for lane_id, proj in starts:
+        remaining = ahead - (float(lane_map._cumlen[lane_id][-1]) - proj.arc_length)
+        heading_error = abs(float(maps.wrap_angle(heading - proj.lane_heading)))
+        cost = abs(proj.lateral_offset) / maps.OFFSET_SCALE_M + heading_error / maps.HEADING_SCALE_RAD
+        for seq in lane_map._sequences(lane_id, remaining, 8):
+            if seq not in seen:
+                seen.add(seq)
+                joined, cumlen = lane_map._sequence_polyline(seq)
+                start, end = max(0.0, proj.arc_length - maps.BACK_M), min(float(cumlen[-1]), proj.arc_length + ahead)
+                target = np.linspace(start, max(start, end), maps.CANDIDATE_POINTS)
+                line = np.stack([np.interp(target, cumlen, joined[:, 0]), np.interp(target, cumlen, joined[:, 1])], axis=1)
+                candidates.append(LaneCandidate(seq, line, proj.lateral_offset, heading_error, cost))
+    candidates.sort(key=lambda c: c.cost)
+    if len(candidates) < 2:
+        return candidates
+    shapes = np.stack([c.polyline[::4] for c in candidates])
+    diff = shapes[:, None] - shapes[None]
+    mean_dist = np.sqrt(np.einsum("abpk,abpk->abp", diff, diff)).mean(axis=2)
+    kept: list[int] = []
+    for i in range(len(candidates)):
+        if all(mean_dist[i, j] > maps.DUPLICATE_MEAN_DISTANCE_M for j in kept):
+            kept.append(i)
+    return [candidates[i] for i in kept][:8]
+
+
+def _same_candidates(ours: list[LaneCandidate], theirs: list[LaneCandidate]) -> bool:
+    return [(c.lane_ids, c.polyline.tobytes(), c.lateral_offset, c.heading_error, c.cost) for c in ours] == [
+        (c.lane_ids, c.polyline.tobytes(), c.lateral_offset, c.heading_error, c.cost) for c in theirs
+    ]
+
+
+def test_batched_lookup_is_bit_identical_to_the_per_lane_reference_on_real_ngsim(lankershim_scene):
+    scene = lankershim_scene
+    agent, step = np.nonzero(scene.valid)
+    agent, step = agent[::3], step[::3]
+    xy, heading = scene.positions[agent, step], scene.headings[agent, step]
+    speed = np.linalg.norm(scene.velocities[agent, step], axis=1)
+    batch = scene.lane_map.candidate_lanes_batch(xy, heading, speed)
+    assert sum(map(len, batch)) > 3 * len(batch)
+    for i in range(len(xy)):
+        reference = _reference_candidate_lanes(scene.lane_map, xy[i], float(heading[i]), float(speed[i]))
+        assert _same_candidates(batch[i], reference), i
+        assert _same_candidates(scene.lane_map.candidate_lanes(xy[i], float(heading[i]), float(speed[i])), reference), i
+
+
+def test_batched_lookup_matches_the_reference_off_road_and_for_bad_poses():
+    lane_map = two_lane_road_with_fork()
+    rng = np.random.default_rng(3)
+    xy = np.concatenate([rng.uniform([-20, -15], [220, 20], size=(300, 2)), [[np.nan, 0.0], [50.0, 0.0], [50.0, 0.0]]])
+    heading = np.concatenate([rng.uniform(-np.pi, np.pi, 300), [0.0, np.inf, 0.1]])
+    speed = np.concatenate([rng.uniform(-5, 40, 300), [10.0, 10.0, np.nan]])
+    batch = lane_map.candidate_lanes_batch(xy, heading, speed)
+    assert batch[300] == [] and batch[301] == [] and batch[302]
+    assert sum(1 for b in batch if b) > 50 and sum(1 for b in batch if not b) > 50
+    for i in range(len(xy)):
+        assert _same_candidates(batch[i], _reference_candidate_lanes(lane_map, xy[i], float(heading[i]), float(speed[i]))), i
+    assert lane_map.candidate_lanes_batch(np.zeros((0, 2)), np.zeros(0), np.zeros(0)) == []
+
+
+def test_resample_polylines_is_bit_identical_to_resampling_each_polyline():
+    rng = np.random.default_rng(4)
+    lines = [np.cumsum(rng.normal(size=(int(rng.integers(2, 60)), 2)) * rng.uniform(0.01, 30), axis=0) for _ in range(200)]
+    lines[3][5] = lines[3][4]  # a zero-length step
+    lines += [np.zeros((4, 2)), np.array([[1.0, 2.0], [1.0, 2.0]]), np.array([[0.0, 0.0], [3.0, 4.0]])]
+    batch = resample_polylines(lines, 20)
+    assert batch.shape == (len(lines), 20, 2)
+    for line, ours in zip(lines, batch):
+        assert ours.tobytes() == resample_polyline(line, 20).tobytes()
