@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from edge_pred.runtime.tracks import STEP_NS  # noqa: E402
 from serve_harness import Client, ServeProcess, Traffic, default_model, finished, logged_seqs, model_label, paced  # noqa: E402
 
 MODES = ("kill9-group", "kill9-serve", "sigterm")
@@ -69,7 +70,7 @@ def trial(mode: str, model: Path, objects: int, seed: int, folder: Path) -> dict
                     serve.process.send_signal(signal.SIGKILL if mode == "kill9-serve" else signal.SIGTERM)
                 if mode != "sigterm":
                     break
-            client.send(seq, traffic.objects(seq), stamp0)
+            client.send(seq, traffic.objects(seq), stamp0 + seq * STEP_NS)
         code = serve.stop(timeout_s=60)
     files, recovered = readable_files(serve.log_dir, folder, 0.0 if mode == "kill9-group" else 20.0)
     logged = logged_seqs(files)

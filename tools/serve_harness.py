@@ -28,7 +28,6 @@ from edge_pred.maps import arc_lengths  # noqa: E402
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config  # noqa: E402
 from edge_pred.runtime.mapfile import load_map  # noqa: E402
 from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject, decode_perception, encode_perception  # noqa: E402
-from edge_pred.runtime.tracks import STEP_NS  # noqa: E402
 from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_subscriber  # noqa: E402
 
 PERCEPTION, PREDICTION, DIAGNOSTICS = "edge_pred/perception/objects", "edge_pred/prediction/objects", "edge_pred/diagnostics"
@@ -154,9 +153,9 @@ class Client:
         with self._lock:
             into.append((time.time_ns(), item))
 
-    def send(self, seq: int, objects: list[PerceptionObject], stamp0_ns: int) -> None:
+    def send(self, seq: int, objects: list[PerceptionObject], stamp_ns: int) -> None:
         self.sent[seq] = time.time_ns()
-        self.publisher.put(encode_perception(PerceptionFrame(stamp0_ns + seq * STEP_NS, seq, "map", objects)))
+        self.publisher.put(encode_perception(PerceptionFrame(stamp_ns, seq, "map", objects)))
 
     def close(self) -> None:
         for sub in self._subscribers:

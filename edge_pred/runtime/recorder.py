@@ -10,6 +10,9 @@ A metadata record `edge_pred` holds model sha256 and path, the config, the packa
 
 Durability: the open chunk is closed and flushed at least every `flush_s` (so a killed process loses at most
 that much), and a new file is started when the current one reaches `rotate_bytes` or `rotate_s`.
+A write that fails (disk full, I/O error) abandons the open file as it is (`edge-pred log recover` reads
+it up to the failure); records are then dropped and counted, and a new file is tried every RETRY_S, so
+logging resumes by itself when room returns.
 Writing happens in a child process (`LogWriter`), off the hot path and off serve's GIL: serve hands it
 the payloads (bytes), the child builds the scene, compresses and writes. A full queue drops the record and
 counts it; a failing write is counted and logged, never fatal to serving. The child ignores SIGINT /
@@ -19,6 +22,7 @@ file by itself within a flush interval.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing as mp
 import os
@@ -48,6 +52,7 @@ METADATA_NAME = "edge_pred"
 SCENE_TOPIC = "/scene"
 MAP_TOPIC = "/map"
 CHUNK_BYTES = 256 * 1024
+RETRY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -81,7 +86,13 @@ class McapRecorder:
         self.files: list[Path] = []
         self._stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
         self._writer: Writer | None = None
+        self._retry_at = 0.0
         self._open_next()
+
+    @property
+    def writing(self) -> bool:
+        """False after a failed write, until a new file could be opened."""
+        return self._writer is not None
 
     def _open_next(self) -> None:
         path = self.log_dir / f"serve-{self._stamp}-{len(self.files):03d}.mcap"
@@ -103,30 +114,59 @@ class McapRecorder:
             self._channels["map"] = writer.register_channel(MAP_TOPIC, "json", scene_schema)
         writer.add_metadata(METADATA_NAME, self.metadata)
         self._writer, self._opened, self._flushed = writer, time.monotonic(), time.monotonic()
-        self.files.append(path)
         if self.scene:
             now = time.time_ns()
             self._add("map", map_scene(self.lanes, now), now, 0)
+        self._stream.flush()  # a disk without room fails here, not at some later write
+        self.files.append(path)
         log.info("logging to %s", path)
 
     def _add(self, kind: str, data: bytes, log_ns: int, sequence: int) -> None:
         self._writer.add_message(self._channels[kind], log_time=log_ns, data=data, publish_time=log_ns, sequence=sequence)
 
     def write(self, kind: str, data: bytes, log_ns: int, sequence: int = 0) -> None:
-        """One message on a channel (perception, prediction, diagnostics, scene); then flush / rotate."""
+        """One message on a channel (perception, prediction, diagnostics, scene); then flush / rotate.
+
+        OSError when the message could not be written (it is lost; see the module docstring)."""
         if kind == "scene" and not self.scene:
             return
-        self._add(kind, data, log_ns, sequence)
-        if self._stream.tell() >= self.rotation.max_bytes or time.monotonic() - self._opened >= self.rotation.max_age_s:
-            self._close_current()
-            self._open_next()
-        else:
-            self.flush_if_due()
+        if self._writer is None:
+            self._reopen()
+        try:
+            self._add(kind, data, log_ns, sequence)
+            if self._stream.tell() >= self.rotation.max_bytes or time.monotonic() - self._opened >= self.rotation.max_age_s:
+                self._close_current()
+                self._open_next()
+            else:
+                self.flush_if_due()
+        except OSError:
+            self._abandon()
+            raise
 
     def flush_if_due(self) -> None:
         if self._writer is not None and time.monotonic() - self._flushed >= self.rotation.flush_s:
-            self._writer.flush()
+            try:
+                self._writer.flush()
+            except OSError:
+                self._abandon()
+                raise
             self._flushed = time.monotonic()
+
+    def _abandon(self) -> None:
+        """Leave the open file as it is after a failed write; the next file is tried after RETRY_S."""
+        with contextlib.suppress(OSError):
+            self._stream.close()
+        self._writer = None
+        self._retry_at = time.monotonic() + RETRY_S
+
+    def _reopen(self) -> None:
+        if time.monotonic() < self._retry_at:
+            raise OSError(f"the log is not writable; next try in {self._retry_at - time.monotonic():.1f} s")
+        try:
+            self._open_next()
+        except OSError:
+            self._abandon()
+            raise
 
     def _close_current(self) -> None:
         if self._writer is not None:
@@ -135,8 +175,12 @@ class McapRecorder:
             self._writer = None
 
     def close(self) -> None:
-        """Finish the file (summary, indexes): readable by any MCAP reader."""
-        self._close_current()
+        """Finish the file (summary, indexes): readable by any MCAP reader. OSError if that fails."""
+        try:
+            self._close_current()
+        except OSError:
+            self._abandon()
+            raise
 
 
 def record_frame(recorder: McapRecorder, raw: bytes, received_ns: int, rx_index: int,
@@ -173,27 +217,45 @@ def _writer_main(spec: RecorderSpec, jobs: mp.Queue, replies: mp.Queue, errors, 
         replies.put(f"cannot start the MCAP log in {spec.log_dir}: {exc}")
         return
     replies.put(None)
+    attempt = _Attempts(recorder, errors)
     while True:
         try:
             job = jobs.get(timeout=spec.rotation.flush_s)
         except queue.Empty:
-            recorder.flush_if_due()
+            attempt(recorder.flush_if_due)
             if os.getppid() != parent_pid:  # serve died without closing us: finish the file
                 break
             continue
         if job is None:
             break
-        try:
-            if job[0] == "frame":
-                record_frame(recorder, *job[1:])
-            else:
-                recorder.write("diagnostics", *job[1:])
-        except (OSError, ValueError) as exc:
-            with errors.get_lock():
-                errors.value += 1
-            log.error("log write failed (%s); serving goes on", exc)
-    recorder.close()
+        if job[0] == "frame":
+            attempt(record_frame, recorder, *job[1:])
+        else:
+            attempt(recorder.write, "diagnostics", *job[1:])
+    attempt(recorder.close)
     replies.put([str(f) for f in recorder.files])
+
+
+class _Attempts:
+    """Runs one log job; a failure counts one error (a record lost) and is logged when writing stops and
+    when it resumes, not at every record."""
+
+    def __init__(self, recorder: McapRecorder, errors) -> None:
+        self.recorder, self.errors, self.failing = recorder, errors, False
+
+    def __call__(self, fn, *args) -> None:
+        try:
+            fn(*args)
+        except (OSError, ValueError) as exc:
+            with self.errors.get_lock():
+                self.errors.value += 1
+            if not self.failing:
+                log.error("log write failed (%s); records are dropped and counted until writing works again, serving goes on", exc)
+            self.failing = not self.recorder.writing
+            return
+        if self.failing and self.recorder.writing:
+            log.warning("logging resumed in %s", self.recorder.files[-1])
+            self.failing = False
 
 
 class LogWriter:

@@ -1,11 +1,14 @@
 """Faults, by the short modes of the tools that measure them for docs/RELIABILITY.md: kill -9 and SIGTERM
-during a 10 Hz run (tools/kill_test.py)."""
+during a 10 Hz run (tools/kill_test.py), a full log disk (tools/disk_full.py)."""
 
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
+
+import pytest
 
 from tests.runtime.conftest import REPO
 
@@ -30,3 +33,18 @@ def test_kill_9_loses_at_most_the_last_second_and_sigterm_loses_nothing(tmp_path
     sigterm = by_mode["sigterm"]
     assert sigterm["exit_code"] == 0 and sigterm["reported_not_logged"] == [] and sigterm["recovered_files"] == 0
     assert report["passed"]
+
+
+def user_namespaces_work() -> bool:
+    return subprocess.run(["unshare", "-rm", "true"], capture_output=True).returncode == 0 if shutil.which("unshare") else False
+
+
+@pytest.mark.skipif(not user_namespaces_work(), reason="no unprivileged user + mount namespaces here: no private tmpfs")
+def test_a_full_log_disk_never_stops_predicting_and_logging_resumes_when_room_returns(tmp_path):
+    report = run_tool("disk_full.py", tmp_path)
+    frames = report["frames_per_phase"]
+    assert report["predicted_per_phase"] == {"room": frames, "full": frames, "room-again": frames}
+    errors = report["log_errors_at_end_of"]
+    assert errors["room"] == 0 and errors["full"] > 0  # the failure shows in serve's diagnostics
+    assert report["finished_files"] >= 1 and report["missing_after_room"] == [] and report["sent_after_room_plus_resume"] > 0
+    assert report["passed"], report

@@ -19,7 +19,7 @@ def send_phase(client: Client, traffic: Traffic, first_seq: int, stamp0_ns: int)
     start_ns, stamps = time.time_ns(), set()
     for i in paced(10.0, FRAMES):
         seq = first_seq + i
-        client.send(seq, traffic.objects(seq), stamp0_ns)
+        client.send(seq, traffic.objects(seq), stamp0_ns + seq * STEP_NS)
         stamps.add(stamp0_ns + seq * STEP_NS)
     time.sleep(0.5)
     return start_ns, stamps

@@ -77,7 +77,7 @@ def test_every_received_payload_meets_a_size_cap_and_serving_goes_on(shipped_ser
     _, client = shipped_serve
     client.publisher.put(b"{" + b" " * (6 << 20))
     client.publisher.put(b"{" + b" " * (50 << 20))
-    client.send(0, [], time.time_ns())
+    client.send(0, [], time.time_ns())  # an empty frame: predicted, with no objects
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline and not any(d.get("source_seq") == 0 for _, d in client.heard.diagnostics):
         time.sleep(0.05)
