@@ -65,6 +65,32 @@ class Mailbox:
         return items
 
 
+class DropLog:
+    """Malformed frames and rejected objects, logged as one warning per DROP_LOG_S at most (every one of
+    them is also counted and in the frame's diagnostics)."""
+
+    DROP_LOG_S = 10.0
+
+    def __init__(self) -> None:
+        self.frames = self.objects = 0
+        self.last_reason = ""
+        self._next_log = 0.0
+
+    def note(self, diagnostics) -> None:
+        if diagnostics.status == "malformed":
+            self.frames += 1
+            self.last_reason = diagnostics.reason or ""
+        elif diagnostics.rejected_objects:
+            self.objects += diagnostics.rejected_objects
+            self.last_reason = diagnostics.rejected[0] if diagnostics.rejected else ""
+        now = time.monotonic()
+        if (self.frames or self.objects) and now >= self._next_log:
+            log.warning("dropped %d malformed frame(s) and rejected %d object(s) since the last report; last reason: %s",
+                        self.frames, self.objects, self.last_reason[:200])
+            self.frames = self.objects = 0
+            self._next_log = now + self.DROP_LOG_S
+
+
 class ServeSink:
     """Publishes on zenoh and hands log records to the MCAP writer process."""
 
@@ -217,7 +243,7 @@ def serve(config, lane_map, predictor, session, writer, duration_s: float | None
 
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    mailbox = Mailbox(config.budget.max_frame_bytes)
+    mailbox, drops = Mailbox(config.budget.max_frame_bytes), DropLog()
     try:
         sink = ServeSink(session.declare_publisher(config.topics.prediction),
                          session.declare_publisher(config.topics.diagnostics), writer)
@@ -230,7 +256,7 @@ def serve(config, lane_map, predictor, session, writer, duration_s: float | None
             for received in mailbox.take(0.1):
                 if writer is not None:
                     pipe.counters.log_dropped, pipe.counters.log_errors = writer.dropped, writer.errors
-                process_frame(pipe, received)
+                drops.note(process_frame(pipe, received).diagnostics)
         subscriber.undeclare()
         pipe.counters.stale += mailbox.overflow
     finally:

@@ -74,7 +74,7 @@ def test_serve_with_the_shipped_zenoh_settings_binds_only_loopback_tcp(shipped_s
 
 def test_every_received_payload_meets_a_size_cap_and_serving_goes_on(shipped_serve):
     """Over serve's cap (4 MB): refused unparsed and counted; over zenoh's (8 MiB): dropped by zenoh."""
-    _, client = shipped_serve
+    serve, client = shipped_serve
     client.publisher.put(b"{" + b" " * (6 << 20))
     client.publisher.put(b"{" + b" " * (50 << 20))
     client.send(0, [], time.time_ns())  # an empty frame: predicted, with no objects
@@ -85,6 +85,7 @@ def test_every_received_payload_meets_a_size_cap_and_serving_goes_on(shipped_ser
     cap = SHIPPED.budget.max_frame_bytes
     assert statuses == [("malformed", f"payload of {(6 << 20) + 1} bytes is over the {cap}-byte cap"), ("predicted", None)]
     assert client.heard.diagnostics[-1][1]["counters"]["malformed"] == 1
+    assert "dropped 1 malformed frame(s) and rejected 0 object(s) since the last report; last reason: payload of" in serve.output.read_text()
 
 
 def test_shipped_zenoh_files_scout_nothing_and_cap_message_size():
