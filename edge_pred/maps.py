@@ -126,17 +126,31 @@ def _pad_rows(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(lines)[index], sizes
 
 
+def _count_at_most(xp: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Per row r, how many of xp[r] (R, N), nondecreasing, are <= each of x[r] (R, K): one binary search of
+    all rows at once (np.searchsorted(xp[r], x[r], side="right") for every r)."""
+    n = xp.shape[1]
+    flat, base = xp.ravel(), (np.arange(len(x)) * n)[:, None]
+    count = np.zeros(x.shape, dtype=np.int64)
+    step = 1 << (n.bit_length() - 1)
+    while step:
+        probe = count + step
+        count += step * ((probe <= n) & (flat[base + np.minimum(probe, n) - 1] <= x))
+        step >>= 1
+    return count
+
+
 def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, sizes: np.ndarray) -> np.ndarray:
     """np.interp(x[r], xp[r], fp[r, :, k]) for every row r and k, bit-identical to it for finite x.
 
     x: (R, K); xp: (R, N) nondecreasing; fp: (R, N, 2); both padded past sizes[r] with their last value.
     """
     last = (sizes - 1)[:, None]
-    j = np.stack([np.searchsorted(row_xp, row_x, side="right") for row_xp, row_x in zip(xp, x)])
-    j = np.clip(j - 1, 0, last)
-    nxt = np.minimum(j + 1, last)
-    rows = np.arange(len(x))[:, None]
-    x0, x1, f0, f1 = xp[rows, j], xp[rows, nxt], fp[rows, j], fp[rows, nxt]
+    j = np.clip(_count_at_most(xp, x) - 1, 0, last)
+    base = (np.arange(len(x)) * xp.shape[1])[:, None]
+    lo, hi = base + j, base + np.minimum(j + 1, last)
+    flat_xp, flat_fp = xp.ravel(), fp.reshape(-1, 2)
+    x0, x1, f0, f1 = flat_xp[lo], flat_xp[hi], flat_fp[lo], flat_fp[hi]
     with np.errstate(divide="ignore", invalid="ignore"):  # the slope of a zero-length step is never used
         value = (f1 - f0) / (x1 - x0)[..., None] * (x - x0)[..., None] + f0
     return np.where(((j == last) | (x <= x0))[..., None], f0, value)
@@ -227,6 +241,8 @@ class LaneMap:
         self._sequence_polyline = lru_cache(maxsize=8192)(self._join_sequence)
         self._tree = STRtree([shapely.LineString(self.lanes[i].centerline) for i in self._ids])
         index = {lane_id: k for k, lane_id in enumerate(self._ids)}
+        self._successors = {lane_id: tuple(lane.successors) for lane_id, lane in self.lanes.items()}
+        self._lane_length = {lane_id: float(cumlen[-1]) for lane_id, cumlen in self._cumlen.items()}
         self._length = np.array([float(self._cumlen[i][-1]) for i in self._ids])
         self._sides = [[index[n] for n in (self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) if n] for i in self._ids]
         self._segments = _Segments([self.lanes[i].centerline for i in self._ids], [self._cumlen[i] for i in self._ids])
@@ -306,12 +322,12 @@ class LaneMap:
         stack: list[tuple[tuple[str, ...], float]] = [((start,), remaining)]
         while stack and len(done) < max_sequences:
             seq, left = stack.pop()
-            successors = [s for s in self.lanes[seq[-1]].successors if s not in seq]
-            if left <= 0.0 or not successors or len(seq) >= 12:
+            successors = [s for s in self._successors[seq[-1]] if s not in seq] if left > 0.0 and len(seq) < 12 else ()
+            if not successors:
                 done.append(seq)
                 continue
             for succ in reversed(successors):
-                stack.append((seq + (succ,), left - float(self._cumlen[succ][-1])))
+                stack.append((seq + (succ,), left - self._lane_length[succ]))
         return done
 
     def _join_sequence(self, seq: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -366,11 +382,14 @@ class LaneMap:
             return result
         arc = starts.arc_length[pair]
         lines = self._sample(seqs, arc - BACK_M, arc + ahead[starts.agent[pair]])
-        offsets, errors, costs = starts.lateral_offset.tolist(), heading_error.tolist(), cost.tolist()
-        for c, (p, seq) in enumerate(zip(pair, seqs)):
-            result[int(starts.agent[p])].append(LaneCandidate(seq, lines[c], offsets[p], errors[p], costs[p]))
-        ranked = [sorted(cands, key=lambda c: c.cost) for cands in result]
-        return _drop_duplicates(ranked, max_lanes)
+        offsets, errors, costs, owner = starts.lateral_offset.tolist(), heading_error.tolist(), cost.tolist(), starts.agent.tolist()
+        ranked: list[list[int]] = [[] for _ in range(len(xy))]
+        for c, p in enumerate(pair):
+            ranked[owner[p]].append(c)
+        for agent, cands in enumerate(ranked):
+            kept = _drop_duplicates(lines, sorted(cands, key=lambda c: costs[pair[c]]), max_lanes)
+            result[agent] = [LaneCandidate(seqs[c], lines[c], offsets[pair[c]], errors[pair[c]], costs[pair[c]]) for c in kept]
+        return result
 
     def _sample(self, seqs: list[tuple[str, ...]], start: np.ndarray, end: np.ndarray) -> np.ndarray:
         """sample_polyline of each sequence's joined centerline between arc lengths start and end (C,):
@@ -385,25 +404,18 @@ class LaneMap:
         return _interp_rows(target, cumlen, points, sizes)
 
 
-def _drop_duplicates(ranked: list[list[LaneCandidate]], max_lanes: int) -> list[list[LaneCandidate]]:
-    """Per agent, drop candidates whose centerline runs within DUPLICATE_MEAN_DISTANCE_M of a better-ranked
-    one; keep at most max_lanes."""
-    width = max(len(cands) for cands in ranked)
-    if width < 2:
-        return [cands[:max_lanes] for cands in ranked]
-    groups = [i for i, cands in enumerate(ranked) if len(cands) >= 2]
-    shapes = np.zeros((len(groups), width, (CANDIDATE_POINTS + 3) // 4, 2))
-    for g, i in enumerate(groups):
-        shapes[g, : len(ranked[i])] = np.stack([c.polyline[::4] for c in ranked[i]])
-    diff = shapes[:, :, None] - shapes[:, None]
-    far = (np.sqrt(np.einsum("gabpk,gabpk->gabp", diff, diff)).mean(axis=3) > DUPLICATE_MEAN_DISTANCE_M).tolist()
-    out = [cands[:max_lanes] for cands in ranked]
-    for g, i in enumerate(groups):
-        kept: list[int] = []
-        for a in range(len(ranked[i])):
-            if len(kept) == max_lanes:
-                break
-            if all(far[g][a][b] for b in kept):
-                kept.append(a)
-        out[i] = [ranked[i][a] for a in kept]
-    return out
+def _drop_duplicates(lines: np.ndarray, ranked: list[int], max_lanes: int) -> list[int]:
+    """The candidates (indices into lines (C, CANDIDATE_POINTS, 2), best first) whose centerline does not run
+    within DUPLICATE_MEAN_DISTANCE_M of a better-ranked kept one; at most max_lanes."""
+    if len(ranked) < 2:
+        return ranked[:max_lanes]
+    shapes = lines[ranked, ::4]  # (C, P, 2)
+    diff = shapes[:, None] - shapes[None]
+    far = (np.sqrt(np.einsum("abpk,abpk->abp", diff, diff)).mean(axis=2) > DUPLICATE_MEAN_DISTANCE_M).tolist()
+    kept: list[int] = []
+    for i in range(len(ranked)):
+        if len(kept) == max_lanes:
+            break
+        if all(far[i][j] for j in kept):
+            kept.append(i)
+    return [ranked[i] for i in kept]
