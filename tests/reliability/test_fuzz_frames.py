@@ -159,7 +159,7 @@ def demo_lanes(demo_map) -> list[np.ndarray]:
 def tally():
     """Frames run through each property; written to EDGE_PRED_FUZZ_REPORT at the end when it is set."""
     counts = {"decoder_frames": 0, "path_frames": 0, "path_predicted": 0, "path_malformed": 0,
-              "objects_predicted": 0, "objects_rejected": 0, "fallback_objects": 0, "max_frame_ms": 0.0}
+              "objects_predicted": 0, "objects_rejected": 0, "fallback_objects": 0, "max_frame_ms": 0.0, "max_frame_cpu_ms": 0.0}
     yield counts
     if os.environ.get("EDGE_PRED_FUZZ_REPORT"):
         Path(os.environ["EDGE_PRED_FUZZ_REPORT"]).write_text(json.dumps({"examples": EXAMPLES, **counts}, indent=2) + "\n")
@@ -207,6 +207,7 @@ def test_every_valid_object_of_every_frame_is_predicted_and_every_drop_counted(d
         start = time.perf_counter()
         outcome = process_frame(pipe, Received(case.payload, time.time_ns(), k))
         tally["max_frame_ms"] = max(tally["max_frame_ms"], (time.perf_counter() - start) * 1e3)
+        tally["max_frame_cpu_ms"] = max(tally["max_frame_cpu_ms"], outcome.diagnostics.cpu_ms)
         diagnostics = outcome.diagnostics
         if case.accepted is None:
             assert diagnostics.status == "malformed" and diagnostics.reason and outcome.prediction is None
