@@ -386,8 +386,8 @@ class LaneMap:
         ranked: list[list[int]] = [[] for _ in range(len(xy))]
         for c, p in enumerate(pair):
             ranked[owner[p]].append(c)
-        for agent, cands in enumerate(ranked):
-            kept = _drop_duplicates(lines, sorted(cands, key=lambda c: costs[pair[c]]), max_lanes)
+        ranked = [sorted(cands, key=lambda c: costs[pair[c]]) for cands in ranked]
+        for agent, kept in enumerate(_drop_duplicates(lines, ranked, max_lanes)):
             result[agent] = [LaneCandidate(seqs[c], lines[c], offsets[pair[c]], errors[pair[c]], costs[pair[c]]) for c in kept]
         return result
 
@@ -404,18 +404,25 @@ class LaneMap:
         return _interp_rows(target, cumlen, points, sizes)
 
 
-def _drop_duplicates(lines: np.ndarray, ranked: list[int], max_lanes: int) -> list[int]:
-    """The candidates (indices into lines (C, CANDIDATE_POINTS, 2), best first) whose centerline does not run
-    within DUPLICATE_MEAN_DISTANCE_M of a better-ranked kept one; at most max_lanes."""
-    if len(ranked) < 2:
-        return ranked[:max_lanes]
-    shapes = lines[ranked, ::4]  # (C, P, 2)
-    diff = shapes[:, None] - shapes[None]
-    far = (np.sqrt(np.einsum("abpk,abpk->abp", diff, diff)).mean(axis=2) > DUPLICATE_MEAN_DISTANCE_M).tolist()
-    kept: list[int] = []
-    for i in range(len(ranked)):
-        if len(kept) == max_lanes:
-            break
-        if all(far[i][j] for j in kept):
-            kept.append(i)
-    return [ranked[i] for i in kept]
+def _drop_duplicates(lines: np.ndarray, ranked: list[list[int]], max_lanes: int) -> list[list[int]]:
+    """Per agent, its candidates (indices into lines (C, CANDIDATE_POINTS, 2), best first) less those whose
+    centerline runs within DUPLICATE_MEAN_DISTANCE_M of a better-ranked kept one; at most max_lanes.
+    Agents with the same number of candidates are compared in one call."""
+    out = [cands[:max_lanes] for cands in ranked]
+    by_count: dict[int, list[int]] = {}
+    for agent, cands in enumerate(ranked):
+        if len(cands) >= 2:
+            by_count.setdefault(len(cands), []).append(agent)
+    for count, agents in by_count.items():
+        shapes = lines[:, ::4][np.array([ranked[a] for a in agents])]  # (G, C, P, 2)
+        diff = shapes[:, :, None] - shapes[:, None]
+        far = (np.sqrt(np.einsum("gabpk,gabpk->gabp", diff, diff)).mean(axis=3) > DUPLICATE_MEAN_DISTANCE_M).tolist()
+        for agent, agent_far in zip(agents, far):
+            kept: list[int] = []
+            for i in range(count):
+                if len(kept) == max_lanes:
+                    break
+                if all(agent_far[i][j] for j in kept):
+                    kept.append(i)
+            out[agent] = [ranked[agent][i] for i in kept]
+    return out
