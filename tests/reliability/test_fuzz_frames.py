@@ -207,7 +207,9 @@ def test_every_valid_object_of_every_frame_is_predicted_and_every_drop_counted(d
         start = time.perf_counter()
         outcome = process_frame(pipe, Received(case.payload, time.time_ns(), k))
         tally["max_frame_ms"] = max(tally["max_frame_ms"], (time.perf_counter() - start) * 1e3)
-        tally["max_frame_cpu_ms"] = max(tally["max_frame_cpu_ms"], outcome.diagnostics.cpu_ms)
+        if outcome.diagnostics.cpu_ms > tally["max_frame_cpu_ms"]:
+            tally["max_frame_cpu_ms"], tally["slowest_frame_stages_ms"] = outcome.diagnostics.cpu_ms, outcome.diagnostics.stages_ms
+            tally["slowest_frame_objects"] = outcome.diagnostics.objects
         diagnostics = outcome.diagnostics
         if case.accepted is None:
             assert diagnostics.status == "malformed" and diagnostics.reason and outcome.prediction is None
