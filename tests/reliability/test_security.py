@@ -1,16 +1,21 @@
 """Security: serve with the shipped zenoh settings binds nothing beyond loopback and no UDP (no scouting),
 every received payload meets a size cap, only ONNX / JSON / TOML are ever loaded (no pickle), the systemd
-unit runs serve unprivileged, and the vehicle (TLS + access control) zenoh settings are valid zenoh config."""
+unit runs serve unprivileged, and the vehicle zenoh settings (mutual TLS + access control) are valid zenoh
+config that, on loopback with test certificates, admits only certified peers, each in its role."""
 
 from __future__ import annotations
 
 import ast
 import configparser
 import ipaddress
+import json
 import os
+import shutil
+import subprocess
 import time
 from pathlib import Path
 
+import orjson
 import pytest
 import zenoh
 from serve_harness import Client, ServeProcess, children
@@ -133,3 +138,59 @@ def test_the_systemd_unit_runs_serve_as_an_unprivileged_user_with_no_capabilitie
     assert service["CapabilityBoundingSet"] == "" and service["AmbientCapabilities"] == ""
     assert service["KillSignal"] == "SIGTERM"  # serve finishes its log on SIGTERM
     assert "PermissionsStartOnly" not in service and not service.get("ExecStartPre", "").startswith("+")
+
+
+def make_certificates(folder: Path) -> None:
+    """A vehicle CA with serve / perception / planner certificates, and a rogue CA's 'perception'."""
+    def run(*args: str) -> None:
+        subprocess.run(["openssl", *args], check=True, capture_output=True, cwd=folder)
+
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    for ca in ("ca", "rogue-ca"):
+        run("req", "-x509", *ec, "-days", "2", "-subj", f"/CN={ca}", "-keyout", f"{ca}.key", "-out", f"{ca}.pem")
+    (folder / "leaf.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n"
+                                     "extendedKeyUsage=serverAuth,clientAuth\n")
+    for name, cn, ca in (("serve", "edge-pred.vehicle.local", "ca"), ("perception", "perception.vehicle.local", "ca"),
+                         ("planner", "planner.vehicle.local", "ca"), ("rogue", "perception.vehicle.local", "rogue-ca")):
+        run("req", *ec, "-subj", f"/CN={cn}", "-keyout", f"{name}.key", "-out", f"{name}.csr")
+        run("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key", "-CAcreateserial", "-days", "2",
+            "-extfile", "leaf.ext", "-out", f"{name}.pem")
+
+
+def tls_client(folder: Path, port: int, name: str) -> zenoh.Session:
+    config = zenoh.Config()
+    for key, value in (("mode", "peer"), ("scouting/multicast/enabled", False), ("scouting/gossip/enabled", False),
+                       ("connect/endpoints", [f"tls/localhost:{port}"]), ("listen/endpoints", []),
+                       ("transport/link/tls", {"root_ca_certificate": str(folder / "ca.pem"), "enable_mtls": True,
+                                               "connect_certificate": str(folder / f"{name}.pem"),
+                                               "connect_private_key": str(folder / f"{name}.key")})):
+        config.insert_json5(key, json.dumps(value))
+    return zenoh.open(config)
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl makes the test certificates")
+def test_the_vehicle_settings_admit_only_certified_peers_in_their_roles(tmp_path, cv_model):
+    """runtime/zenoh-vehicle.json5 on loopback (its address and certificate paths replaced): mutual TLS, and
+    the access control lets perception only publish frames and the planner only hear predictions."""
+    make_certificates(tmp_path)
+    template = tmp_path / "vehicle.json5"
+    template.write_text(VEHICLE_ZENOH.read_text().replace("tls/192.168.10.5:7447", "tls/localhost:7447")
+                        .replace("/etc/edge-pred/tls/vehicle-ca.pem", str(tmp_path / "ca.pem"))
+                        .replace("/etc/edge-pred/tls/edge-pred", str(tmp_path / "serve")))
+    heard: dict[str, list] = {"perception": [], "planner": [], "rogue": []}
+    with ServeProcess(tmp_path, cv_model, zenoh_template=template) as serve:
+        sessions = {name: tls_client(tmp_path, serve.port, name) for name in heard}
+        for name, session in sessions.items():
+            session.declare_subscriber("edge_pred/diagnostics", lambda s, name=name: heard[name].append(json.loads(s.payload.to_bytes())))
+        publishers = {name: session.declare_publisher("edge_pred/perception/objects") for name, session in sessions.items()}
+        time.sleep(1.5)
+        matching = {name: p.matching_status.matching for name, p in publishers.items()}
+        for seq, name in enumerate(("rogue", "planner", "perception")):  # only the last may reach serve
+            publishers[name].put(orjson.dumps({"schema": "edge_pred.PerceptionFrame/1", "stamp_ns": time.time_ns(), "seq": seq, "objects": []}))
+            time.sleep(0.5)
+        time.sleep(1.0)
+        for session in sessions.values():
+            session.close()
+    assert matching == {"perception": True, "planner": False, "rogue": False}
+    assert [d["source_seq"] for d in heard["planner"]] == [2]  # serve got perception's frame only, the planner heard it
+    assert heard["perception"] == [] and heard["rogue"] == []
