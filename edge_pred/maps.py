@@ -296,7 +296,11 @@ class LaneMap:
             pairs = self._segments.project(pending[which], lanes, xy)
             aligned = np.abs(wrap_angle(heading[pairs.agent] - pairs.lane_heading)) <= MAX_HEADING_ERROR
             found.append(pairs.take(aligned))
-            pending = np.setdiff1d(pending, pairs.agent[aligned])
+            done = np.zeros(len(xy), dtype=bool)
+            done[pairs.agent[aligned]] = True
+            pending = pending[~done[pending]]
+        if len(found) == 1:
+            return found[0]  # the STRtree answers in the order of its queries: grouped by agent
         return _Pairs.concat(found) if found else self._segments.project(agents[:0], agents[:0], xy)
 
     def _with_neighbours(self, starts: _Pairs, xy: np.ndarray) -> _Pairs:
@@ -313,6 +317,8 @@ class LaneMap:
                     known.add(neighbour)
                     agents.append(agent)
                     lanes.append(neighbour)
+        if not lanes:
+            return starts
         extra = self._segments.project(np.array(agents, dtype=int), np.array(lanes, dtype=int), xy)
         return _Pairs.concat([starts, extra])
 
