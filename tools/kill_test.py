@@ -1,6 +1,6 @@
 """Kill serve during a 10 Hz run and count what its MCAP log kept.
 
-    .venv/bin/python tools/kill_test.py [--trials 10] [--objects 16] [--model M] [--json FILE]
+    .venv/bin/python tools/kill_test.py [--trials 10] [--objects 2] [--model M] [--json FILE]
     .venv/bin/python tools/kill_test.py --short   # CI: one trial per mode
 
 Modes, each trial after a random 2..5 s of 10 Hz frames:
@@ -11,6 +11,8 @@ Modes, each trial after a random 2..5 s of 10 Hz frames:
   Same pass rule, without recovery.
 - `sigterm`: SIGTERM while frames keep coming; serve finishes the log. Pass: the file is finished and holds
   every frame serve reported in its diagnostics, and every frame published 0.2 s or more before the signal.
+Few objects are the hard case: the log's chunks then fill slowly and only the flush timer (log.flush_s)
+puts them on disk; with 16 objects and the scene view on, every frame fills a chunk and is on disk at once.
 `lost_window_ms`: kill time minus the publish time of the newest frame such that it and every earlier one
 are in the log (what the kill cost, in time).
 """
@@ -94,7 +96,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=10, help="trials per mode")
     parser.add_argument("--short", action="store_true", help="one trial per mode (CI)")
-    parser.add_argument("--objects", type=int, default=16, help="moving objects per frame")
+    parser.add_argument("--objects", type=int, default=2, help="moving objects per frame (few: the worst case)")
     parser.add_argument("--model", type=Path, help="ONNX model (default: the export, else the fixture model)")
     parser.add_argument("--json", type=Path, help="write the trials as JSON")
     args = parser.parse_args()
