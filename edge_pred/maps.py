@@ -160,7 +160,8 @@ def resample_polylines(lines: list[np.ndarray], num: int) -> np.ndarray:
     """resample_polyline of each polyline (N_r, 2), N_r >= 2, at once: (R, num, 2), bit-identical to it; num >= 2."""
     points, sizes = _pad_rows([np.asarray(line, dtype=float) for line in lines])
     d = np.diff(points, axis=1)
-    cumlen = np.concatenate([np.zeros((len(lines), 1)), np.cumsum(np.sqrt(np.einsum("rij,rij->ri", d, d)), axis=1)], axis=1)
+    steps = np.sqrt(np.einsum("rij,rij->ri", d, d))
+    cumlen = np.concatenate([np.zeros((len(lines), 1)), np.cumsum(steps, axis=1)], axis=1)  # arc_lengths per row
     total = cumlen[:, -1]
     out = _interp_rows(_linspace_rows(np.zeros(len(lines)), total, num), cumlen, points, sizes)
     return np.where((total <= 0.0)[:, None, None], points[:, :1], out)
@@ -243,8 +244,9 @@ class LaneMap:
         index = {lane_id: k for k, lane_id in enumerate(self._ids)}
         self._successors = {lane_id: tuple(lane.successors) for lane_id, lane in self.lanes.items()}
         self._lane_length = {lane_id: float(cumlen[-1]) for lane_id, cumlen in self._cumlen.items()}
-        self._length = np.array([float(self._cumlen[i][-1]) for i in self._ids])
-        self._sides = [[index[n] for n in (self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) if n] for i in self._ids]
+        self._length = np.array([self._lane_length[i] for i in self._ids])  # by index into _ids
+        sides = [(self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) for i in self._ids]
+        self._sides = [[index[n] for n in pair if n] for pair in sides]
         self._segments = _Segments([self.lanes[i].centerline for i in self._ids], [self._cumlen[i] for i in self._ids])
 
     def _check_lane(self, lane: Lane) -> None:
@@ -305,16 +307,15 @@ class LaneMap:
 
     def _with_neighbours(self, starts: _Pairs, xy: np.ndarray) -> _Pairs:
         """The start lanes followed, per agent, by the left/right neighbours of its start lanes not among them."""
+        pairs = list(zip(starts.agent.tolist(), starts.lane.tolist()))
+        known: dict[int, set[int]] = {}
+        for agent, lane in pairs:
+            known.setdefault(agent, set()).add(lane)
         agents, lanes = [], []
-        known: set[int] = set()
-        previous = -1
-        for agent, lane in zip(starts.agent.tolist(), starts.lane.tolist()):
-            if agent != previous:
-                known = set(starts.lane[starts.agent == agent].tolist())
-                previous = agent
+        for agent, lane in pairs:
             for neighbour in self._sides[lane]:
-                if neighbour not in known:
-                    known.add(neighbour)
+                if neighbour not in known[agent]:
+                    known[agent].add(neighbour)
                     agents.append(agent)
                     lanes.append(neighbour)
         if not lanes:
@@ -357,7 +358,8 @@ class LaneMap:
         per branch. Ranked by |lateral offset| / 1 m + heading error / 0.3 rad; capped at max_lanes.
         """
         xy = np.asarray(xy, dtype=float).reshape(1, 2)
-        return self.candidate_lanes_batch(xy, np.array([heading], dtype=float), np.array([speed], dtype=float), max_lanes, horizon_s)[0]
+        heading_, speed_ = np.array([heading], dtype=float), np.array([speed], dtype=float)
+        return self.candidate_lanes_batch(xy, heading_, speed_, max_lanes, horizon_s)[0]
 
     def candidate_lanes_batch(
         self, xy: np.ndarray, heading: np.ndarray, speed: np.ndarray, max_lanes: int = 8, horizon_s: float = 3.0
@@ -366,18 +368,19 @@ class LaneMap:
 
         xy: (A, 2) float64; heading, speed: (A,) float64. Agents with a non-finite pose get [].
         """
-        xy, heading, speed = np.asarray(xy, dtype=float), np.asarray(heading, dtype=float), np.asarray(speed, dtype=float)
+        xy, heading, speed = (np.asarray(v, dtype=float) for v in (xy, heading, speed))
         finite = np.flatnonzero(np.isfinite(xy).all(axis=1) & np.isfinite(heading))
         starts = self._with_neighbours(self._start_lanes(xy, heading, finite), xy)
         ahead = np.fmax(MIN_HORIZON_M, HORIZON_MARGIN * np.maximum(speed, 0.0) * horizon_s)  # fmax: max(25, nan) = 25
         heading_error = np.abs(wrap_angle(heading[starts.agent] - starts.lane_heading))
         cost = np.abs(starts.lateral_offset) / OFFSET_SCALE_M + heading_error / HEADING_SCALE_RAD
         remaining = ahead[starts.agent] - (self._length[starts.lane] - starts.arc_length)
+        owner = starts.agent.tolist()
         pair, seqs = [], []
         seen: set[tuple[str, ...]] = set()
-        for p, (agent, lane, left) in enumerate(zip(starts.agent.tolist(), starts.lane.tolist(), remaining.tolist())):
-            if p == 0 or agent != starts.agent[p - 1]:
-                seen = set()
+        for p, (agent, lane, left) in enumerate(zip(owner, starts.lane.tolist(), remaining.tolist())):
+            if p == 0 or agent != owner[p - 1]:
+                seen = set()  # each agent's sequences are deduplicated on their own
             for seq in self._sequences(self._ids[lane], left, max_lanes):
                 if seq not in seen:
                     seen.add(seq)
@@ -388,18 +391,20 @@ class LaneMap:
             return result
         arc = starts.arc_length[pair]
         lines = self._sample(seqs, arc - BACK_M, arc + ahead[starts.agent[pair]])
-        offsets, errors, costs, owner = starts.lateral_offset.tolist(), heading_error.tolist(), cost.tolist(), starts.agent.tolist()
+        offsets, errors, costs = starts.lateral_offset.tolist(), heading_error.tolist(), cost.tolist()
         ranked: list[list[int]] = [[] for _ in range(len(xy))]
         for c, p in enumerate(pair):
             ranked[owner[p]].append(c)
         ranked = [sorted(cands, key=lambda c: costs[pair[c]]) for cands in ranked]
         for agent, kept in enumerate(_drop_duplicates(lines, ranked, max_lanes)):
-            result[agent] = [LaneCandidate(seqs[c], lines[c], offsets[pair[c]], errors[pair[c]], costs[pair[c]]) for c in kept]
+            result[agent] = [
+                LaneCandidate(seqs[c], lines[c], offsets[pair[c]], errors[pair[c]], costs[pair[c]]) for c in kept
+            ]
         return result
 
     def _sample(self, seqs: list[tuple[str, ...]], start: np.ndarray, end: np.ndarray) -> np.ndarray:
-        """sample_polyline of each sequence's joined centerline between arc lengths start and end (C,):
-        (C, CANDIDATE_POINTS, 2), bit-identical to it."""
+        """Each sequence's joined centerline at CANDIDATE_POINTS arc lengths equally spaced from start to end
+        (C,), both clipped to the line: (C, CANDIDATE_POINTS, 2) (np.linspace and np.interp, bit for bit)."""
         joined = [self._sequence_polyline(seq) for seq in seqs]
         points, sizes = _pad_rows([line for line, _ in joined])
         cumlen, _ = _pad_rows([s for _, s in joined])
