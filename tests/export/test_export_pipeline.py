@@ -14,6 +14,7 @@ from edge_pred.export_check import (
     ort_session,
     run_ort,
     run_torch,
+    within_tolerance,
 )
 from edge_pred.features import concat_batches
 from edge_pred.model_manifest import file_sha256, load_manifest
@@ -23,7 +24,7 @@ def test_export_passes_the_checker_and_matches_torch_on_every_case(exported_tiny
     report = exported_tiny.report
     assert report.passed, report.table() + "\n" + "\n".join(report.problems)
     assert len(report.cases) >= 12 and report.sha256_ok and not report.skipped
-    for result in report.cases:
+    for result in report.cases:  # the tiny model's paths are short: every output within the absolute tolerance
         assert max(result.max_abs_diff.values()) <= TOLERANCE, result.case.name
 
 
@@ -75,4 +76,4 @@ def test_onnx_matches_torch_on_real_ngsim_frames(exported_tiny, lankershim_scene
     ort_out = run_ort(ort_session(exported_tiny.model_path), inputs)
     torch_out = run_torch(exported_tiny.torch_model, inputs)
     for name, value in ort_out.items():
-        assert np.abs(value - torch_out[name]).max() <= TOLERANCE, name
+        assert within_tolerance(name, value, torch_out[name]), name
