@@ -76,17 +76,7 @@ def evaluate(predictor: Predictor, sources: list[SceneSource], args: argparse.Na
     acc = MetricAccumulator()
     for scene, frames in scene_frames(sources, report, args.stride, args.agents, args.max_lanes, f"eval {predictor.name}"):
         for frame in frames:
-            feats = frame.features
-            acc.add(
-                predictor.predict(feats),
-                frame.future,
-                frame.is_target,
-                feats.lane_mask.any(axis=1),
-                frame.non_straight,
-                feats.origin,
-                feats.yaw,
-                scene.lane_map,
-            )
+            acc.add_frame(predictor.predict(frame.features), frame, scene.lane_map)
     errors, ns = acc.errors()
     return EvalReport(
         predictor=args.predictor,

@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from edge_pred.data.windows import Frame
 from edge_pred.features import from_agent_frame
 from edge_pred.maps import LaneMap
 from edge_pred.prediction import Prediction
@@ -221,6 +222,14 @@ class MetricAccumulator:
         )
         self.parts.append(target_errors(rows, future[keep], origin[keep], yaw[keep], lane_map))
         self.ns_parts.append(non_straight[keep])
+
+    def add_frame(self, prediction: Prediction, frame: Frame, lane_map: LaneMap) -> None:
+        """`add` with the targets, futures, NS tags and agent frames of one extracted Frame."""
+        feats = frame.features
+        self.add(
+            prediction, frame.future, frame.is_target, feats.lane_mask.any(axis=1), frame.non_straight,
+            feats.origin, feats.yaw, lane_map,
+        )  # fmt: skip
 
     def errors(self) -> tuple[TargetErrors, np.ndarray]:
         """All per-target errors and the (N,) NS mask."""

@@ -78,17 +78,7 @@ def validate(model, scenes: list[SceneFrames]):
     acc = MetricAccumulator()
     for scene in scenes:
         for frame in scene.frames:
-            feats = frame.features
-            acc.add(
-                predict_with_model(model, feats),
-                frame.future,
-                frame.is_target,
-                feats.lane_mask.any(axis=1),
-                frame.non_straight,
-                feats.origin,
-                feats.yaw,
-                scene.lane_map,
-            )
+            acc.add_frame(predict_with_model(model, frame.features), frame, scene.lane_map)
     model.train()
     errors, ns = acc.errors()
     return summarize(errors), summarize(errors.subset(ns))
