@@ -7,6 +7,8 @@ import json
 import shutil
 import subprocess
 import sys
+import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -48,3 +50,41 @@ def test_a_full_log_disk_never_stops_predicting_and_logging_resumes_when_room_re
     assert errors["room"] == 0 and errors["full"] > 0  # the failure shows in serve's diagnostics
     assert report["finished_files"] >= 1 and report["missing_after_room"] == [] and report["sent_after_room_plus_resume"] > 0
     assert report["passed"], report
+
+
+FAILING_RECORDER = textwrap.dedent(
+    """
+    import json, os, resource, sys, time
+    from pathlib import Path
+    from edge_pred.runtime.recorder import LogTopics, McapRecorder, Rotation
+    _, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, hard))  # a write past 300 kB fails (EFBIG)
+    topics = LogTopics("edge_pred/perception/objects", "edge_pred/prediction/objects", "edge_pred/diagnostics")
+    recorder = McapRecorder(Path(sys.argv[1]), topics, {}, {}, Rotation(10**9, 3600.0, 0.05), scene=False)
+    failed = []
+    for i in range(80):
+        try:
+            recorder.write("perception", os.urandom(8_000).hex().encode(), time.time_ns(), i)  # 16 kB, incompressible
+        except OSError:
+            failed.append(i)
+        if i == 40:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (hard, hard))  # room again
+        time.sleep(0.05)
+    recorder.close()
+    print(json.dumps({"failed": failed, "files": [str(f) for f in recorder.files]}))
+    """
+)
+
+
+def test_a_recorder_whose_writes_fail_drops_counts_and_resumes_in_a_new_file(tmp_path):
+    """The disk-full rule without a tmpfs (RLIMIT_FSIZE in a child process): runs where namespaces do not."""
+    from mcap.reader import make_reader
+
+    result = subprocess.run([sys.executable, "-c", FAILING_RECORDER, str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    failed, files = report["failed"], [Path(f) for f in report["files"]]
+    assert failed and max(failed) < 60 and len(files) >= 2  # failures, then a retry that worked
+    with open(files[-1], "rb") as stream:
+        sequences = [m.sequence for _, _, m in make_reader(stream).iter_messages(log_time_order=False)]
+    assert sequences and sequences[-1] == 79 and set(range(max(failed) + 1, 80)) <= set(sequences)
