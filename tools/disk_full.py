@@ -15,7 +15,6 @@ the filler went away.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import subprocess
@@ -25,7 +24,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from serve_harness import Client, ServeProcess, Traffic, default_model, finished, logged_seqs, model_label, paced  # noqa: E402
+from serve_harness import (  # noqa: E402
+    Client, ServeProcess, Traffic, default_model, finish_report, finished, logged_seqs, model_label, paced,
+)
 
 from edge_pred.runtime.messages import decode_prediction  # noqa: E402
 from edge_pred.runtime.recorder import RETRY_S  # noqa: E402
@@ -112,10 +113,7 @@ def main() -> int:
                                env={**os.environ, INSIDE: "1"})
     with tempfile.TemporaryDirectory() as tmp:
         report = run_inside(args, Path(tmp))
-    print(json.dumps(report, indent=2))
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-    return 0 if report["passed"] else 1
+    return finish_report(report, args.json)
 
 
 if __name__ == "__main__":

@@ -215,3 +215,12 @@ def rss_mb(pid: int) -> float:
 def children(pid: int) -> list[int]:
     path = Path(f"/proc/{pid}/task/{pid}/children")
     return [int(p) for p in path.read_text().split()] if path.exists() else []
+
+
+def finish_report(report: dict, json_path: Path | None) -> int:
+    """Print a tool's JSON report (and write it to json_path); exit code 0 when it passed, else 1."""
+    text = json.dumps(report, indent=2)
+    print(text)
+    if json_path:
+        json_path.write_text(text + "\n")
+    return 0 if report["passed"] else 1

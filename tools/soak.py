@@ -18,7 +18,6 @@ at the end of the warm-up (WARMUP_S, or a sixth of a short steady phase).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -28,7 +27,9 @@ from collections import Counter
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from serve_harness import Client, ServeProcess, Traffic, children, default_model, model_label, paced, percentiles, rss_mb  # noqa: E402
+from serve_harness import (  # noqa: E402
+    Client, ServeProcess, Traffic, children, default_model, finish_report, model_label, paced, percentiles, rss_mb,
+)
 
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config  # noqa: E402
 from edge_pred.runtime.tracks import STEP_NS  # noqa: E402
@@ -126,10 +127,7 @@ def main() -> int:
     report["passed"] = bool(
         code == 0 and all(p["unaccounted"] == 0 for p in report["phases"]) and steady["miss_share"] < MAX_MISS_SHARE
         and report["memory"].get("serve_growth_mb", 1e9) <= MEMORY_BOUND_MB and report["memory"].get("writer_growth_mb", 1e9) <= MEMORY_BOUND_MB)
-    print(json.dumps(report, indent=2))
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-    return 0 if report["passed"] else 1
+    return finish_report(report, args.json)
 
 
 if __name__ == "__main__":
