@@ -1,0 +1,63 @@
+"""Where ONNX Runtime spends a model's time: its own profiler over one validation case, time per op type.
+
+    .venv/bin/python tools/profile_onnx.py [--model export/lane_attention.onnx] [--case agents_32] [--calls 50]
+
+The session has the runtime's options (`edge_pred.runtime.predictor.session_options`, one intra-op thread
+by default); the inputs are those of `edge_pred.export_check.case_inputs`. Prints the share of the kernel
+time per op type and the mean ms per call (profiling itself adds overhead; read the shares).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from collections import Counter
+from pathlib import Path
+
+import onnxruntime as ort
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from edge_pred.export_check import VALIDATION_CASES, case_inputs  # noqa: E402
+from edge_pred.runtime.predictor import session_options  # noqa: E402
+
+
+def kernel_time_by_op(model: Path, case_name: str, calls: int, threads: int) -> Counter:
+    """Total kernel microseconds per op type over `calls` runs of one validation case."""
+    (case,) = [c for c in VALIDATION_CASES if c.name == case_name]
+    options = session_options(threads)
+    options.enable_profiling = True
+    options.profile_file_prefix = str(Path(tempfile.mkdtemp(prefix="ort_profile_")) / "profile")
+    session = ort.InferenceSession(str(model), options, providers=["CPUExecutionProvider"])
+    inputs = case_inputs(case)
+    for _ in range(calls):
+        session.run(None, inputs)
+    events = json.loads(Path(session.end_profiling()).read_text())
+    by_op: Counter = Counter()
+    for event in events:
+        if event.get("cat") == "Node" and event["name"].endswith("_kernel_time"):
+            by_op[event["args"]["op_name"]] += event["dur"]
+    return by_op
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", type=Path, default=Path("export/lane_attention.onnx"))
+    parser.add_argument("--case", default="agents_32", help=f"one of {', '.join(c.name for c in VALIDATION_CASES)}")
+    parser.add_argument("--calls", type=int, default=50)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--top", type=int, default=12, help="op types to print")
+    args = parser.parse_args()
+    by_op = kernel_time_by_op(args.model, args.case, args.calls, args.threads)
+    total = sum(by_op.values())
+    print(f"{args.model}, case {args.case}, {args.calls} calls, {args.threads} thread(s)")
+    print("| op | share | ms per call |\n|---|---|---|")
+    for op, micros in by_op.most_common(args.top):
+        print(f"| {op} | {100 * micros / total:.1f}% | {micros / args.calls / 1000:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
