@@ -38,7 +38,7 @@ from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject, decode
 from edge_pred.runtime.pipeline import STAGES  # noqa: E402
 from edge_pred.runtime.sim import DEFAULT_DATA, load_scene  # noqa: E402
 from edge_pred.runtime.tracks import STEP_NS  # noqa: E402
-from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_subscriber  # noqa: E402
+from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port, wait_for_subscriber  # noqa: E402
 
 SIZES = (8, 32, 64, 128)
 COPIES = 12
@@ -59,16 +59,6 @@ def write_zenoh_config(folder: Path) -> tuple[Path, int]:
     path.write_text("{ mode: 'peer', listen: { endpoints: ['tcp/127.0.0.1:%d'] }, connect: { endpoints: [] },"
                     " scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }\n" % port)
     return path, port
-
-
-def wait_for_port(port: int, timeout_s: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as sock:
-            if sock.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.1)
-    raise TimeoutError(f"serve is not listening on {port}")
 
 
 def crowded_objects(scene, t: int, count: int, tag: str) -> list[PerceptionObject]:

@@ -22,13 +22,13 @@ import numpy as np
 from mcap.reader import make_reader
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_serve import REPO, percentiles, wait_for_port, write_zenoh_config  # noqa: E402
+from bench_serve import REPO, percentiles, write_zenoh_config  # noqa: E402
 
 from edge_pred.maps import arc_lengths  # noqa: E402
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config  # noqa: E402
 from edge_pred.runtime.mapfile import load_map  # noqa: E402
 from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject, decode_perception, encode_perception  # noqa: E402
-from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_subscriber  # noqa: E402
+from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port, wait_for_subscriber  # noqa: E402
 
 PERCEPTION, PREDICTION, DIAGNOSTICS = "edge_pred/perception/objects", "edge_pred/prediction/objects", "edge_pred/diagnostics"
 MCAP_MAGIC = b"\x89MCAP0\r\n"

@@ -7,6 +7,7 @@ publisher that must not lose its first frames waits for `matching_status` first 
 from __future__ import annotations
 
 import json
+import socket
 import time
 from pathlib import Path
 
@@ -43,3 +44,14 @@ def wait_for_subscriber(publisher: zenoh.Publisher, timeout_s: float) -> bool:
             return True
         time.sleep(0.02)
     return publisher.matching_status.matching
+
+
+def wait_for_port(port: int, timeout_s: float = 60.0, host: str = "127.0.0.1") -> None:
+    """Block until something accepts TCP connections on host:port (a serve that is listening); TimeoutError."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as sock:
+            if sock.connect_ex((host, port)) == 0:
+                return
+        time.sleep(0.1)
+    raise TimeoutError(f"nothing listens on {host}:{port} after {timeout_s} s")

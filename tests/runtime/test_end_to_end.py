@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -16,7 +15,7 @@ from edge_pred.cli import main
 from edge_pred.model_manifest import file_sha256
 from edge_pred.runtime.messages import decode_perception, decode_prediction
 from edge_pred.runtime.recorder import METADATA_NAME
-from edge_pred.runtime.zenoh_session import connect_config, open_session
+from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port
 
 STEPS = 40
 KEYS = ("edge_pred/prediction/objects", "edge_pred/diagnostics")
@@ -24,16 +23,6 @@ KEYS = ("edge_pred/prediction/objects", "edge_pred/diagnostics")
 
 def cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "edge_pred.cli", *args]
-
-
-def wait_for_port(port: int, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as sock:
-            if sock.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.1)
-    raise TimeoutError(f"serve did not listen on 127.0.0.1:{port} within {timeout_s} s")
 
 
 @pytest.fixture(scope="module")
