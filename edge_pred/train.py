@@ -31,8 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--variant", default="full", help="lstm-vel, lstm-posvel, lane, full or full-speed (default full)")
     parser.add_argument("--hidden", type=int, default=64, help="hidden size (default 64)")
     parser.add_argument("--speed-hypotheses", type=int, help="trajectories per lane (default: 6 for full-speed, else 1)")
-    parser.add_argument("--epochs", type=int, default=10, help="epochs (default 10)")
-    parser.add_argument("--low-lr-epochs", type=int, default=2, help="final epochs at lr / 10 (default 2)")
+    parser.add_argument("--epochs", type=int, default=20, help="epochs (default 20)")
+    parser.add_argument("--low-lr-epochs", type=int, default=4, help="final epochs at lr / 10 (default 4)")
     parser.add_argument("--batch-size", type=int, default=1024, help="targets per batch (default 1024)")
     parser.add_argument("--lr", type=float, default=1e-2, help="initial Adam learning rate (default 1e-2)")
     parser.add_argument(
