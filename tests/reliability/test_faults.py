@@ -48,7 +48,8 @@ def test_a_full_log_disk_never_stops_predicting_and_logging_resumes_when_room_re
     assert report["predicted_per_phase"] == {"room": frames, "full": frames, "room-again": frames}, report
     errors = report["log_errors_at_end_of"]
     assert errors["room"] == 0 and errors["full"] > 0, report  # the failure shows in serve's diagnostics
-    assert report["finished_files"] >= 1 and report["missing_after_room"] == [] and report["sent_after_room_plus_resume"] > 0, report
+    assert report["finished_files"] >= 1 and report["missing_after_room"] == [], report
+    assert report["sent_after_room_plus_resume"] > 0, report
     assert report["passed"], report
 
 
