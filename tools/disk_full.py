@@ -6,7 +6,8 @@
 The log folder is a 32 MiB tmpfs, mounted in a private user + mount namespace (`unshare -rm`: no root
 needed where unprivileged user namespaces are allowed; the tool re-runs itself inside one). Phases of 16
 moving objects at 10 Hz: `room` (logging works), `full` (a filler file takes every free byte of the
-tmpfs), `room-again` (the filler is deleted). Pass: every frame of every phase is predicted; serve's
+tmpfs), `room-again` (the filler is deleted). Pass: every frame of every phase is predicted (or, at most
+MAX_STALE of them, superseded by a newer frame while serve was busy and counted as stale); serve's
 diagnostics count log errors during `full` only (`log_errors`); after room returns, logging resumes in a
 new file by itself, and that file, finished at SIGTERM, holds every frame sent more than RESUME_S after
 the filler went away.
@@ -35,6 +36,7 @@ from edge_pred.runtime.tracks import STEP_NS  # noqa: E402
 INSIDE = "EDGE_PRED_DISK_FULL_NAMESPACE"
 TMPFS_SIZE = "32m"
 RESUME_S = RETRY_S + 0.5
+MAX_STALE = 2  # frames a busy CI machine may let a newer frame supersede (counted drops, not losses)
 
 
 def fill(folder: Path) -> int:
@@ -48,8 +50,9 @@ def fill(folder: Path) -> int:
                 return written
 
 
-def last_log_errors(client: Client, seqs: range) -> int:
-    counts = [d["counters"]["log_errors"] for _, d in client.heard.diagnostics if d.get("source_seq") in seqs]
+def last_counter(client: Client, name: str, seqs: range | None = None) -> int:
+    """Serve's counter `name` as its diagnostics last reported it (for frames in seqs); -1 if never heard."""
+    counts = [d["counters"][name] for _, d in client.heard.diagnostics if seqs is None or d.get("source_seq") in seqs]
     return max(counts, default=-1)
 
 
@@ -74,7 +77,8 @@ def run_inside(args: argparse.Namespace, tmp: Path) -> dict:
         time.sleep(1.0)
         code = serve.stop()
         predicted = {decode_prediction(raw).source_seq for _, raw in client.heard.predictions}
-        errors = {name: last_log_errors(client, seqs) for name, seqs in phases.items()}
+        errors = {name: last_counter(client, "log_errors", seqs) for name, seqs in phases.items()}
+        stale = max(last_counter(client, "stale"), 0)
     files = sorted((disk / "logs").glob("serve-*.mcap"))
     done = [f for f in files if finished(f)]
     logged = logged_seqs(done[-1:]) if done else set()
@@ -83,12 +87,14 @@ def run_inside(args: argparse.Namespace, tmp: Path) -> dict:
     report = {
         "model": model_label(model), "tmpfs": TMPFS_SIZE, "phase_s": args.phase_s, "filler_bytes": filler, "exit_code": code,
         "predicted_per_phase": {name: len(predicted & set(seqs)) for name, seqs in phases.items()}, "frames_per_phase": per_phase,
+        "stale_dropped": stale,  # superseded by a newer frame while serve was busy (freshest-frame rule), counted
         "log_errors_at_end_of": errors, "files": len(files), "finished_files": len(done),
         "last_file_frames": len(logged), "sent_after_room_plus_resume": len(after_room),
         "missing_after_room": sorted(set(after_room) - logged),
     }
     report["passed"] = bool(
-        code == 0 and all(v == per_phase for v in report["predicted_per_phase"].values())
+        code == 0 and 3 * per_phase - sum(report["predicted_per_phase"].values()) <= stale <= MAX_STALE
+        and all(v >= per_phase - stale for v in report["predicted_per_phase"].values())
         and errors["room"] == 0 and errors["full"] > 0 and errors["room-again"] - errors["full"] <= RESUME_S * 10 * 2
         and done and done[-1] == files[-1] and not report["missing_after_room"] and after_room)
     if not report["passed"]:

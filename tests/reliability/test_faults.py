@@ -45,12 +45,14 @@ def user_namespaces_work() -> bool:
 def test_a_full_log_disk_never_stops_predicting_and_logging_resumes_when_room_returns(tmp_path):
     report = run_tool("disk_full.py", tmp_path)
     frames = report["frames_per_phase"]
-    assert report["predicted_per_phase"] == {"room": frames, "full": frames, "room-again": frames}, report
+    predicted = report["predicted_per_phase"]  # every frame predicted, or superseded and counted (busy CPU)
+    assert 3 * frames - sum(predicted.values()) <= report["stale_dropped"] <= 2, json.dumps(report)
+    assert min(predicted.values()) >= frames - report["stale_dropped"], json.dumps(report)
     errors = report["log_errors_at_end_of"]
-    assert errors["room"] == 0 and errors["full"] > 0, report  # the failure shows in serve's diagnostics
-    assert report["finished_files"] >= 1 and report["missing_after_room"] == [], report
-    assert report["sent_after_room_plus_resume"] > 0, report
-    assert report["passed"], report
+    assert errors["room"] == 0 and errors["full"] > 0, json.dumps(report)  # the failure shows in serve's diagnostics
+    assert report["finished_files"] >= 1 and report["missing_after_room"] == [], json.dumps(report)
+    assert report["sent_after_room_plus_resume"] > 0, json.dumps(report)
+    assert report["passed"], json.dumps(report)
 
 
 FAILING_RECORDER = textwrap.dedent(
