@@ -29,6 +29,7 @@ import os
 import queue
 import signal
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -132,25 +133,28 @@ class McapRecorder:
             return
         if self._writer is None:
             self._reopen()
-        try:
+        with self._abandon_on_error():
             self._add(kind, data, log_ns, sequence)
             if self._stream.tell() >= self.rotation.max_bytes or time.monotonic() - self._opened >= self.rotation.max_age_s:
                 self._close_current()
                 self._open_next()
             else:
                 self.flush_if_due()
-        except OSError:
-            self._abandon()
-            raise
 
     def flush_if_due(self) -> None:
         if self._writer is not None and time.monotonic() - self._flushed >= self.rotation.flush_s:
-            try:
+            with self._abandon_on_error():
                 self._writer.flush()
-            except OSError:
-                self._abandon()
-                raise
             self._flushed = time.monotonic()
+
+    @contextlib.contextmanager
+    def _abandon_on_error(self) -> Iterator[None]:
+        """Run the block; an OSError in it abandons the open file (`_abandon`) and propagates."""
+        try:
+            yield
+        except OSError:
+            self._abandon()
+            raise
 
     def _abandon(self) -> None:
         """Leave the open file as it is after a failed write; the next file is tried after RETRY_S."""
@@ -162,11 +166,8 @@ class McapRecorder:
     def _reopen(self) -> None:
         if time.monotonic() < self._retry_at:
             raise OSError(f"the log is not writable; next try in {self._retry_at - time.monotonic():.1f} s")
-        try:
+        with self._abandon_on_error():
             self._open_next()
-        except OSError:
-            self._abandon()
-            raise
 
     def _close_current(self) -> None:
         if self._writer is not None:
@@ -176,11 +177,8 @@ class McapRecorder:
 
     def close(self) -> None:
         """Finish the file (summary, indexes): readable by any MCAP reader. OSError if that fails."""
-        try:
+        with self._abandon_on_error():
             self._close_current()
-        except OSError:
-            self._abandon()
-            raise
 
 
 def record_frame(recorder: McapRecorder, raw: bytes, received_ns: int, rx_index: int,
