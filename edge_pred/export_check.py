@@ -25,11 +25,19 @@ MU_RELATIVE_TOLERANCE = 1e-5  # ... plus this x |mu| on positions: 30 recurrent 
 # rounding along the path (measured up to 1.1e-4 m on 60 m paths of the shipped model, about 14 ulp)
 
 
+def abs_error(onnx_value: np.ndarray, torch_value: np.ndarray) -> np.ndarray:
+    """|onnx - torch| element by element, in float64."""
+    return np.abs(onnx_value.astype(np.float64) - torch_value)
+
+
+def _tolerated(name: str, error: np.ndarray, torch_value: np.ndarray) -> bool:
+    relative = MU_RELATIVE_TOLERANCE if name == "mu" else 0.0
+    return bool((error <= TOLERANCE + relative * np.abs(torch_value)).all())
+
+
 def within_tolerance(name: str, onnx_value: np.ndarray, torch_value: np.ndarray) -> bool:
     """Whether one output of ONNX Runtime matches torch: |onnx - torch| <= TOLERANCE (+ a relative part on mu)."""
-    relative = MU_RELATIVE_TOLERANCE if name == "mu" else 0.0
-    error = np.abs(onnx_value.astype(np.float64) - torch_value)
-    return bool((error <= TOLERANCE + relative * np.abs(torch_value)).all())
+    return _tolerated(name, abs_error(onnx_value, torch_value), torch_value)
 
 # Each model input and output axis by axis: ints are fixed, names are symbolic (A agents, L lanes,
 # M neighbours, H hypotheses per agent).
@@ -291,8 +299,9 @@ def compare_case(session, case: ValidationCase, torch_model=None, seed: int = 0)
         if ort_out[name].shape != torch_out[name].shape:
             problems.append(f"{name}: onnx shape {ort_out[name].shape} != torch {torch_out[name].shape}")
             continue
-        diffs[name] = float(np.abs(ort_out[name].astype(np.float64) - torch_out[name]).max(initial=0.0))
-        if not within_tolerance(name, ort_out[name], torch_out[name]):
+        error = abs_error(ort_out[name], torch_out[name])
+        diffs[name] = float(error.max(initial=0.0))
+        if not _tolerated(name, error, torch_out[name]):
             problems.append(f"{name}: max |onnx - torch| = {diffs[name]:.3g}, over {TOLERANCE:g} (mu: + {MU_RELATIVE_TOLERANCE:g} |mu|)")
     return CaseResult(case, diffs, problems)
 
