@@ -34,12 +34,13 @@ class Prediction:
         return int(self.prob.shape[1])
 
 
-def _draw(mu: np.ndarray, sigma: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One path from per-step bivariate Gaussians mu (T, 2), sigma (T, 3), with one shared normal draw."""
-    z = rng.standard_normal(2)
-    sx, sy, rho = sigma[:, 0], sigma[:, 1], sigma[:, 2]
-    dx = sx * z[0]
-    dy = sy * (rho * z[0] + np.sqrt(np.clip(1.0 - rho**2, 0.0, 1.0)) * z[1])
+def _draw(mu: np.ndarray, sigma: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """One path per row from per-step bivariate Gaussians mu (D, T, 2), sigma (D, T, 3), each row with its
+    own normal pair z (D, 2) shared by all its steps."""
+    sx, sy, rho = sigma[..., 0], sigma[..., 1], sigma[..., 2]
+    z0, z1 = z[:, 0:1], z[:, 1:2]
+    dx = sx * z0
+    dy = sy * (rho * z0 + np.sqrt(np.clip(1.0 - rho**2, 0.0, 1.0)) * z1)
     return mu + np.stack([dx, dy], axis=-1)
 
 
@@ -54,28 +55,31 @@ def select_modes(
     """Top-k hypotheses by probability; missing modes are drawn from the Gaussians.
 
     mu: (A, H, T, 2); sigma: (A, H, T, 3); prob: (A, H), 0 for padded hypotheses; lane_index: (A, H).
-    A drawn mode copies the probability mass of the hypothesis it was drawn from, split evenly between
-    that hypothesis and its draws; the probabilities of each agent are renormalised to sum to 1.
+    The n = min(k, hypotheses with prob > 0) most probable (at least one) are kept; modes n..k-1 repeat
+    them in turn, each drawn from the Gaussians of the hypothesis it repeats (one normal pair per drawn
+    mode, in agent then mode order, from a generator seeded with `seed`). A hypothesis's probability is
+    split evenly between its modes (floored at 1e-6); each agent's probabilities are renormalised to sum to 1.
     """
-    count, hyps = prob.shape
-    rng = np.random.default_rng(seed)
-    order = np.argsort(-prob, axis=1, kind="stable")
-    xy = np.zeros((count, k) + mu.shape[2:], dtype=np.float32)
-    out_sigma = np.zeros((count, k) + sigma.shape[2:], dtype=np.float32)
-    out_prob = np.zeros((count, k), dtype=np.float32)
-    out_lane = np.full((count, k), -1, dtype=np.int64)
-    for a in range(count):
-        valid = [h for h in order[a] if prob[a, h] > 0.0] or [int(order[a, 0])]
-        chosen = valid[:k]
-        sources = [chosen[i % len(chosen)] for i in range(k)]
-        shares = np.bincount(sources, minlength=hyps)
-        for m, h in enumerate(sources):
-            drawn = m >= len(chosen)
-            xy[a, m] = _draw(mu[a, h], sigma[a, h], rng) if drawn else mu[a, h]
-            out_sigma[a, m] = sigma[a, h]
-            out_prob[a, m] = max(float(prob[a, h]), 1e-6) / shares[h]
-            out_lane[a, m] = lane_index[a, h]
-        out_prob[a] /= out_prob[a].sum()
+    order = np.argsort(-prob, axis=1, kind="stable")  # hypotheses with prob > 0 first: they are a prefix
+    kept = np.clip((prob > 0.0).sum(axis=1), 1, k)[:, None]  # (A, 1)
+    mode = np.arange(k)[None]
+    slot = mode % kept  # (A, k) position in `order` of the hypothesis each mode repeats
+    source = np.take_along_axis(order, slot, axis=1)
+    shares = (k - slot + kept - 1) // kept  # modes that repeat the same hypothesis
+    rows = np.arange(prob.shape[0])[:, None]
+    xy = mu[rows, source].astype(np.float32)
+    drawn = mode >= kept
+    if drawn.any():
+        z = np.random.default_rng(seed).standard_normal((int(drawn.sum()), 2))
+        rows_drawn, hyps_drawn = np.broadcast_to(rows, drawn.shape)[drawn], source[drawn]
+        xy[drawn] = _draw(mu[rows_drawn, hyps_drawn], sigma[rows_drawn, hyps_drawn], z)
+    out_prob = (np.maximum(prob[rows, source].astype(np.float64), 1e-6) / shares).astype(np.float32)
+    out_prob /= out_prob.sum(axis=1, keepdims=True)
     resort = np.argsort(-out_prob, axis=1, kind="stable")
-    take = lambda arr: np.take_along_axis(arr, resort.reshape(resort.shape + (1,) * (arr.ndim - 2)), axis=1)
-    return Prediction(xy=take(xy), sigma=take(out_sigma), prob=take(out_prob), lane_index=take(out_lane))
+    final = source[rows, resort]  # the hypothesis of each mode in the final order
+    return Prediction(
+        xy=xy[rows, resort],
+        sigma=sigma[rows, final].astype(np.float32),
+        prob=out_prob[rows, resort],
+        lane_index=lane_index[rows, final].astype(np.int64),
+    )

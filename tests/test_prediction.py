@@ -30,3 +30,58 @@ def test_missing_modes_are_drawn_from_the_gaussians_reproducibly():
     assert np.isclose(out.prob[0][out.lane_index[0] == 0].sum(), 0.7, atol=1e-5)
     drawn = out.xy[0][~np.isin(out.xy[0, :, 0, 0], [1.0, 2.0])]
     assert len(drawn) == 4 and np.all(np.abs(drawn[:, :, 1]) < 6.0)  # within 6 sigma
+
+
+def _reference_select_modes(mu, sigma, prob, lane_index, k, seed):
+    """select_modes as it was before its vectorisation (one agent and one mode at a time)."""
+    count, hyps = prob.shape
+    rng = np.random.default_rng(seed)
+    order = np.argsort(-prob, axis=1, kind="stable")
+    xy = np.zeros((count, k) + mu.shape[2:], dtype=np.float32)
+    out_sigma = np.zeros((count, k) + sigma.shape[2:], dtype=np.float32)
+    out_prob = np.zeros((count, k), dtype=np.float32)
+    out_lane = np.full((count, k), -1, dtype=np.int64)
+    for a in range(count):
+        valid = [h for h in order[a] if prob[a, h] > 0.0] or [int(order[a, 0])]
+        chosen = valid[:k]
+        sources = [chosen[i % len(chosen)] for i in range(k)]
+        shares = np.bincount(sources, minlength=hyps)
+        for m, h in enumerate(sources):
+            if m >= len(chosen):
+                z = rng.standard_normal(2)
+                sx, sy, rho = sigma[a, h, :, 0], sigma[a, h, :, 1], sigma[a, h, :, 2]
+                dy = sy * (rho * z[0] + np.sqrt(np.clip(1.0 - rho**2, 0.0, 1.0)) * z[1])
+                xy[a, m] = mu[a, h] + np.stack([sx * z[0], dy], axis=-1)
+            else:
+                xy[a, m] = mu[a, h]
+            out_sigma[a, m] = sigma[a, h]
+            out_prob[a, m] = max(float(prob[a, h]), 1e-6) / shares[h]
+            out_lane[a, m] = lane_index[a, h]
+        out_prob[a] /= out_prob[a].sum()
+    resort = np.argsort(-out_prob, axis=1, kind="stable")
+    take = lambda arr: np.take_along_axis(arr, resort.reshape(resort.shape + (1,) * (arr.ndim - 2)), axis=1)
+    return take(xy), take(out_sigma), take(out_prob), take(out_lane)
+
+
+def _random_hypotheses(rng: np.random.Generator, agents: int, hyps: int, dtype):
+    """Random outputs of a network: some hypotheses padded (prob 0), some agents with none, tied probabilities."""
+    mu = (rng.standard_normal((agents, hyps, 30, 2)) * 20).astype(dtype)
+    sigma = np.abs(rng.standard_normal((agents, hyps, 30, 3))).astype(dtype)
+    sigma[..., 2] = rng.uniform(-1.2, 1.2, (agents, hyps, 30))  # |rho| > 1 is clipped in the draw
+    prob = rng.choice([0.0, 0.0, 1e-7, 0.05, 0.1, 0.25], size=(agents, hyps)) * rng.choice([1.0, rng.random()], size=(agents, 1))
+    prob[rng.random(agents) < 0.1] = 0.0
+    lane_index = rng.integers(-1, 8, (agents, hyps))
+    return mu, sigma, prob.astype(np.float32), lane_index
+
+
+def test_select_modes_equals_its_per_agent_reference_bit_for_bit():
+    rng = np.random.default_rng(11)
+    for trial in range(60):
+        agents, hyps, k = int(rng.integers(0, 40)), int(rng.integers(1, 60)), int(rng.integers(1, 9))
+        dtype = np.float32 if trial % 3 else np.float64
+        mu, sigma, prob, lane_index = _random_hypotheses(rng, agents, hyps, dtype)
+        out = select_modes(mu, sigma, prob, lane_index, k=k, seed=trial)
+        expected = _reference_select_modes(mu, sigma, prob, lane_index, k, trial)
+        for got, want in zip((out.xy, out.sigma, out.prob, out.lane_index), expected):
+            assert got.dtype == want.dtype and got.shape == want.shape
+            assert np.array_equal(got, want), f"trial {trial}: agents {agents}, hypotheses {hyps}, k {k}"
