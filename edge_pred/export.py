@@ -52,6 +52,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="only validate MODEL against its manifest and torch (the checkpoint from --checkpoint or the manifest)",
     )
     parser.add_argument(
+        "--decode-lanes",
+        type=int,
+        help="decode only the N most probable lanes per agent (H = N x speed hypotheses; 0: every candidate lane; "
+        "default: the checkpoint's setting)",
+    )
+    parser.add_argument(
         "--plain",
         action="store_true",
         help="export the decoder as trained, without hoisting its loop-invariant input projection (slower; for comparison)",
@@ -158,13 +164,15 @@ def flat_metrics(metrics: dict, prefix: str = "") -> dict[str, float]:
     return flat
 
 
-def provenance(checkpoint: Path, meta: dict, variant: str) -> Provenance:
-    """Training data, split and validation metrics ("k6.minfde", "ns.k6.minfde", ...) from a checkpoint's meta."""
+def provenance(checkpoint: Path, meta: dict, config) -> Provenance:
+    """Training data, split and validation metrics ("k6.minfde", "ns.k6.minfde", ...) from a checkpoint's meta,
+    the variant and the decoded lanes from its (export-time) ModelConfig."""
     data = meta.get("data", "unknown")
     return Provenance(
         checkpoint=str(checkpoint),
         checkpoint_sha256=file_sha256(checkpoint),
-        variant=variant,
+        variant=config.variant,
+        decode_lanes=config.decode_lanes,
         training_data=", ".join(data) if isinstance(data, list) else str(data),
         training_split=str(meta.get("train_split", meta.get("split", "unknown"))),
         val_metrics={**flat_metrics(meta.get("val", {})), **flat_metrics(meta.get("val_ns", {}), "ns.")},
@@ -210,15 +218,28 @@ def write_model(model, out: Path, source: Provenance, rewrites: list[str]) -> Ma
     return manifest
 
 
-def export_checkpoint(checkpoint: Path, out: Path, opset: int = DEFAULT_OPSET, hoist: bool = True) -> CheckReport:
-    """Export, write the manifest, then validate the written file against the checkpoint's unmodified torch model."""
+def export_checkpoint(
+    checkpoint: Path, out: Path, opset: int = DEFAULT_OPSET, hoist: bool = True, decode_lanes: int | None = None
+) -> CheckReport:
+    """Export, write the manifest, then validate the written file against the checkpoint's unmodified torch model
+    (decode_lanes, when given, replaces the checkpoint's setting in both)."""
     from edge_pred.model.checkpoint import load_checkpoint
 
     torch_model, config, meta = load_checkpoint(checkpoint)
+    if decode_lanes is not None:
+        torch_model = with_decode_lanes(torch_model, decode_lanes)
     model, rewrites = to_onnx(torch_model, opset, hoist)
-    manifest = write_model(model, out, provenance(checkpoint, meta, config.variant), rewrites)
+    manifest = write_model(model, out, provenance(checkpoint, meta, torch_model.config), rewrites)
     log.info("wrote %s (%d bytes, sha256 %s) and %s", out, manifest.size_bytes, manifest.sha256, manifest_path_for(out))
     return check_model_file(out, torch_model)
+
+
+def with_decode_lanes(torch_model, decode_lanes: int):
+    """The model set to decode the `decode_lanes` most probable lanes (0: all), its config validated."""
+    from dataclasses import replace
+
+    torch_model.config = replace(torch_model.config, decode_lanes=decode_lanes)
+    return torch_model
 
 
 def reference_checkpoint(model_path: Path, given: Path | None) -> Path | None:
@@ -227,6 +248,14 @@ def reference_checkpoint(model_path: Path, given: Path | None) -> Path | None:
         return given
     recorded = Path(load_manifest(model_path).provenance.checkpoint)
     return recorded if recorded.is_file() else None
+
+
+def reference_model(model_path: Path, checkpoint: Path):
+    """The checkpoint's torch model set up as the manifest of model_path says the graph was exported
+    (decode_lanes), the reference the graph is compared with."""
+    from edge_pred.model.checkpoint import load_checkpoint
+
+    return with_decode_lanes(load_checkpoint(checkpoint)[0], load_manifest(model_path).provenance.decode_lanes)
 
 
 def check_only(model_path: Path, checkpoint: Path | None) -> CheckReport:
@@ -240,9 +269,7 @@ def check_only(model_path: Path, checkpoint: Path | None) -> CheckReport:
     torch_model = None
     try:
         if checkpoint is not None:
-            from edge_pred.model.checkpoint import load_checkpoint
-
-            torch_model = load_checkpoint(checkpoint)[0]
+            torch_model = reference_model(model_path, checkpoint)
     except ImportError:
         log.warning("torch is not installed: ONNX Runtime outputs are checked, not compared with torch")
     report = check_model_file(model_path, torch_model)
@@ -270,7 +297,7 @@ def run(args: argparse.Namespace) -> int:
         if args.check:
             report = check_only(args.check, args.checkpoint)
         else:
-            report = export_checkpoint(args.checkpoint, args.out, args.opset, hoist=not args.plain)
+            report = export_checkpoint(args.checkpoint, args.out, args.opset, not args.plain, args.decode_lanes)
     except InvalidModelError as exc:
         print(f"FAIL {exc}")
         return 1

@@ -31,10 +31,17 @@ class RepeatedInputLSTM(nn.Module):
 
     def forward(self, x: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor]]:
         """x (N, T, in) with x[:, t] == x[:, 0] -> (outputs (N, T, hidden), (h, c) each (1, N, hidden))."""
-        gates_x = nn.functional.linear(x[:, 0], self.weight_ih, self.bias)
-        h = c = torch.zeros(x.shape[0], self.hidden, dtype=x.dtype)
+        return self._run(x[:, 0], x.shape[1])
+
+    def repeated(self, context: Tensor, steps: int) -> Tensor:
+        """Outputs (N, steps, hidden) for the input context (N, in) at every step, never expanded."""
+        return self._run(context, steps)[0]
+
+    def _run(self, context: Tensor, steps: int) -> tuple[Tensor, tuple[Tensor, Tensor]]:
+        gates_x = nn.functional.linear(context, self.weight_ih, self.bias)
+        h = c = torch.zeros(context.shape[0], self.hidden, dtype=context.dtype)
         outputs = []
-        for _ in range(x.shape[1]):
+        for _ in range(steps):
             i, f, g, o = torch.addmm(gates_x, h, self.weight_hh.t()).chunk(4, dim=-1)
             c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
             h = torch.sigmoid(o) * torch.tanh(c)

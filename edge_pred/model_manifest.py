@@ -50,6 +50,7 @@ class Provenance:
     training_split: str
     val_metrics: dict[str, float] = field(default_factory=dict)  # e.g. "k6.minfde", "ns.k6.minfde"
     train_command: str = ""
+    decode_lanes: int = 0  # lanes the graph decodes per agent, most probable first (0: every candidate lane)
 
 
 @dataclass

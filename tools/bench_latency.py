@@ -33,9 +33,8 @@ import onnx  # noqa: E402
 import torch  # noqa: E402
 
 from edge_pred.contract import MAX_LANES, MAX_NEIGHBOURS  # noqa: E402
-from edge_pred.export import reference_checkpoint, write_model  # noqa: E402
+from edge_pred.export import reference_checkpoint, reference_model, write_model  # noqa: E402
 from edge_pred.export_check import ValidationCase, case_inputs, ort_session, run_torch  # noqa: E402
-from edge_pred.model.checkpoint import load_checkpoint  # noqa: E402
 from edge_pred.model_manifest import load_manifest  # noqa: E402
 
 AGENT_COUNTS = (1, 8, 32, 64, 128)
@@ -192,7 +191,9 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, help="torch reference (default: the manifest's checkpoint)")
     parser.add_argument("--runs", type=int, default=200, help="timed calls per backend and agent count")
     parser.add_argument("--agents", default=",".join(map(str, AGENT_COUNTS)))
-    parser.add_argument("--plain-model", type=Path, help="also time this model (e.g. `edge-pred export --plain`)")
+    parser.add_argument(
+        "--compare-model", type=Path, help="also time this model (e.g. the previous export, or `edge-pred export --plain`)"
+    )
     parser.add_argument("--int8", action="store_true", help="also try dynamic int8 quantisation (latency + minFDE6)")
     parser.add_argument("--data", default="commonroad:../shared/data/commonroad-ngsim", help="data for the int8 minFDE6 check")
     parser.add_argument("--split", default="val")
@@ -201,12 +202,12 @@ def main() -> None:
     checkpoint = reference_checkpoint(args.model, args.checkpoint)
     if checkpoint is None:
         raise SystemExit(f"no torch checkpoint for {args.model}: give --checkpoint")
-    torch_model = load_checkpoint(checkpoint)[0]
+    torch_model = reference_model(args.model, checkpoint)
     scratch = Path(tempfile.mkdtemp(prefix="bench_int8_"))
     int8_path = quantized_copy(args.model, scratch) if args.int8 else None
     backends = {"ort-1t": ort_call(args.model, 1), "ort-2t": ort_call(args.model, 2)}
-    if args.plain_model is not None:
-        backends |= {"ort-plain-1t": ort_call(args.plain_model, 1), "ort-plain-2t": ort_call(args.plain_model, 2)}
+    if args.compare_model is not None:
+        backends |= {"ort-cmp-1t": ort_call(args.compare_model, 1), "ort-cmp-2t": ort_call(args.compare_model, 2)}
     if int8_path is not None:
         backends |= {"ort-int8-1t": ort_call(int8_path, 1), "ort-int8-2t": ort_call(int8_path, 2)}
     backends |= {"torch-1t": torch_call(torch_model, 1), "torch-2t": torch_call(torch_model, 2)}

@@ -1,9 +1,10 @@
 """LaneAttention (paper section "Proposed Algorithm"): trajectory, lane and interaction encoders, lane attention
 and a Gaussian LSTM decoder.
 
-`LaneAttention.forward` is the inference path over every candidate lane and is exactly the ONNX output
-contract: mu (A, H, 30, 2), sigma (A, H, 30, 3), prob (A, H), lane_index (A, H) int64, lane_prob (A, L), with
-H = L x S (S speed hypotheses per lane) for the lane variants and H = S for the lane-free ones. It is written
+`LaneAttention.forward` is the inference path and is exactly the ONNX output contract: mu (A, H, 30, 2),
+sigma (A, H, 30, 3), prob (A, H), lane_index (A, H) int64, lane_prob (A, L) over every candidate lane, with
+H = D x S for the lane variants (S speed hypotheses per decoded lane; D = L, or the `decode_lanes` most
+probable lanes when that is set) and H = S for the lane-free ones. It is written
 for `torch.onnx.export(dynamo=True)` with dynamic A, L, M: LSTMs run over right-padded input and are gathered
 at hist_len - 1, masks use a large negative instead of -inf, and no Python branch looks at tensor values.
 `LaneAttention.forward_train` feeds each target's ground-truth lane instead of every lane.
@@ -37,12 +38,15 @@ class ModelConfig:
     speed_hypotheses: int = 1  # S: trajectories per lane (per agent for the lane-free variants), anchored on
     # the accelerations of `anchor_accelerations`
     sigma_floor_m: float = 0.05
+    decode_lanes: int = 0  # inference only: decode the D most probable lanes (0: every candidate lane)
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; use one of {', '.join(VARIANTS)}")
         if self.speed_hypotheses < 1:
             raise ValueError("speed_hypotheses must be >= 1")
+        if self.decode_lanes < 0:
+            raise ValueError("decode_lanes must be >= 0 (0: every candidate lane)")
 
     @property
     def uses_position(self) -> bool:
@@ -76,6 +80,19 @@ class DecoderOutput:
     mu: Tensor
     sigma: Tensor
     speed_logits: Tensor
+
+
+@dataclass
+class DecodedLanes:
+    """The D lane slots of each agent that the decoder runs on.
+
+    features: (A, D, lane_dim); prob: (A, D), the lane probabilities of the decoded slots, summing to 1;
+    lane_index: (A, D) int64 candidate slot, -1 for a padded slot or an agent's lane-free hypothesis
+    """
+
+    features: Tensor
+    prob: Tensor
+    lane_index: Tensor
 
 
 @dataclass
@@ -125,6 +142,14 @@ def speed_anchors(hist_vel: Tensor, hist_len: Tensor, accelerations: Tensor) -> 
     return (velocity / speed).view(-1, 1, 1, 2) * distance.unsqueeze(-1)
 
 
+def repeated_input_outputs(lstm: nn.Module, context: Tensor, steps: int) -> Tensor:
+    """Outputs (N, steps, hidden) of an LSTM fed context (N, in) at every step. A module with a `repeated`
+    method (the export rewrite `RepeatedInputLSTM`) takes the context once instead of an expanded copy."""
+    if hasattr(lstm, "repeated"):
+        return lstm.repeated(context, steps)
+    return lstm(context.unsqueeze(1).expand(-1, steps, -1))[0]
+
+
 class TrajectoryEncoder(nn.Module):
     """One LSTM over positions and one over velocities (paper eq. 1), features concatenated."""
 
@@ -155,13 +180,17 @@ class LaneEncoder(nn.Module):
         self.out = nn.Linear(lane_dim, lane_dim)
 
     def forward(self, lanes: Tensor, lane_mask: Tensor) -> Tensor:
-        """lanes (A, L, P, 2), lane_mask (A, L) -> (A, L, lane_dim), zero on padded lanes."""
+        """lanes (A, L, P, 2), lane_mask (A, L) -> (A, L, lane_dim), zero on padded lanes.
+
+        Only the real lanes are encoded (gathered by the mask, scattered back): padding costs nothing."""
         count, width, points, _ = lanes.shape
-        xy = lanes.reshape(-1, points, 2) / POS_SCALE_M
+        real = torch.nonzero(lane_mask.reshape(-1)).squeeze(1)
+        xy = lanes.reshape(-1, points, 2)[real] / POS_SCALE_M
         direction = torch.cat([xy[:, 1:] - xy[:, :-1], xy[:, -1:] - xy[:, -2:-1]], dim=1) * POS_SCALE_M
         x = self.convs(torch.cat([xy, direction], dim=-1).transpose(1, 2)).transpose(1, 2)
-        pooled = self.out(self.point_mlp(x).amax(dim=1)).reshape(count, width, -1)
-        return pooled * lane_mask.unsqueeze(-1).to(pooled.dtype)
+        encoded = self.out(self.point_mlp(x).amax(dim=1))
+        slots = torch.zeros(count * width, encoded.shape[-1], dtype=encoded.dtype, device=encoded.device)
+        return slots.index_copy(0, real, encoded).reshape(count, width, -1)
 
 
 class LaneAttentionHead(nn.Module):
@@ -222,7 +251,7 @@ class GaussianDecoder(nn.Module):
 
     def forward(self, context: Tensor, anchors: Tensor) -> DecoderOutput:
         """context (N, in_dim), anchors (N, S, PRED_STEPS, 2) -> DecoderOutput of N entries."""
-        steps = self.lstm(context.unsqueeze(1).expand(-1, PRED_STEPS, -1))[0]
+        steps = repeated_input_outputs(self.lstm, context, PRED_STEPS)
         out = self.head(steps).reshape(context.shape[0], PRED_STEPS, self.hypotheses, 5).transpose(1, 2)
         mu = anchors + torch.cumsum(out[..., :2] * STEP_SCALE_M, dim=2)
         sigma_xy = nn.functional.softplus(out[..., 2:4]) + self.sigma_floor
@@ -283,16 +312,42 @@ class LaneAttention(nn.Module):
         # An agent without lanes keeps lane slot 0 (zero lane feature) as its one hypothesis.
         usable = lane_mask | ((slots == 0) & ~has_lane)
         lane_prob = masked_softmax(self.attention(traj, lane_features), usable)
-        context = torch.cat([agent.unsqueeze(1).expand(-1, width, -1), lane_features], dim=-1)
-        anchors = anchors.unsqueeze(1).expand(-1, width, -1, -1, -1).reshape(count * width, hyps, PRED_STEPS, 2)
-        decoded = self.decoder(context.reshape(count * width, -1), anchors)
-        speed_prob = torch.softmax(decoded.speed_logits, dim=-1).reshape(count, width, hyps)
-        prob = (lane_prob.unsqueeze(-1) * speed_prob).reshape(count, width * hyps)
-        lane_index = torch.where(lane_mask, slots.expand(count, -1), torch.full_like(slots, -1).expand(count, -1))
-        lane_index = lane_index.unsqueeze(-1).expand(-1, -1, hyps).reshape(count, width * hyps)
-        mu = decoded.mu.reshape(count, width * hyps, PRED_STEPS, 2)
-        sigma = decoded.sigma.reshape(count, width * hyps, PRED_STEPS, 3)
+        chosen = self._decoded_lanes(lane_prob, usable, lane_mask, lane_features)
+        lanes_decoded = chosen.features.shape[1]
+        context = torch.cat([agent.unsqueeze(1).expand(-1, lanes_decoded, -1), chosen.features], dim=-1)
+        anchors = anchors.unsqueeze(1).expand(-1, lanes_decoded, -1, -1, -1).reshape(-1, hyps, PRED_STEPS, 2)
+        decoded = self.decoder(context.reshape(count * lanes_decoded, -1), anchors)
+        speed_prob = torch.softmax(decoded.speed_logits, dim=-1).reshape(count, lanes_decoded, hyps)
+        prob = (chosen.prob.unsqueeze(-1) * speed_prob).reshape(count, lanes_decoded * hyps)
+        lane_index = chosen.lane_index.unsqueeze(-1).expand(-1, -1, hyps).reshape(count, lanes_decoded * hyps)
+        mu = decoded.mu.reshape(count, lanes_decoded * hyps, PRED_STEPS, 2)
+        sigma = decoded.sigma.reshape(count, lanes_decoded * hyps, PRED_STEPS, 3)
         return mu, sigma, prob, lane_index, lane_prob * lane_mask.to(lane_prob.dtype)
+
+    def _decoded_lanes(self, lane_prob: Tensor, usable: Tensor, lane_mask: Tensor, lane_features: Tensor) -> DecodedLanes:
+        """The lanes the decoder runs on: every slot, or the `decode_lanes` most probable usable ones.
+
+        With decode_lanes = D the lane axis is padded by D empty slots (so that D exist for any L) and the D
+        most probable usable slots are kept (top-k; the order among equal probabilities is unspecified); their
+        probabilities are renormalised to sum to 1, and a padded or unusable slot gets probability 0 (and,
+        like every such slot, a zero lane feature).
+        """
+        count, width = lane_mask.shape
+        slots = torch.arange(width, device=lane_mask.device).unsqueeze(0).expand(count, -1)
+        keep = self.config.decode_lanes
+        if keep == 0:
+            return DecodedLanes(lane_features, lane_prob, torch.where(lane_mask, slots, torch.full_like(slots, -1)))
+        no_slot = torch.zeros(count, keep, dtype=torch.bool, device=lane_mask.device)
+        usable, lane_mask = torch.cat([usable, no_slot], dim=1), torch.cat([lane_mask, no_slot], dim=1)
+        lane_prob = torch.cat([lane_prob, torch.zeros(count, keep, dtype=lane_prob.dtype, device=lane_prob.device)], dim=1)
+        padding = torch.zeros(count, keep, lane_features.shape[-1], dtype=lane_features.dtype, device=lane_features.device)
+        lane_features = torch.cat([lane_features, padding], dim=1)
+        score = torch.where(usable, lane_prob, torch.full_like(lane_prob, -1.0))
+        top = torch.topk(score, keep, dim=1).indices  # (A, D) slots in [0, L + D)
+        prob = torch.gather(lane_prob, 1, top) * torch.gather(usable, 1, top).to(lane_prob.dtype)
+        features = torch.gather(lane_features, 1, top.unsqueeze(-1).expand(-1, -1, lane_features.shape[-1]))
+        lane_index = torch.where(torch.gather(lane_mask, 1, top), top, torch.full_like(top, -1))
+        return DecodedLanes(features, prob / prob.sum(dim=1, keepdim=True), lane_index)
 
     def forward_train(
         self,

@@ -76,9 +76,7 @@ def model_under_test(request) -> Path:
 @pytest.fixture(scope="session")
 def reference_torch_model(model_under_test):
     """The torch model behind model_under_test, or skip when its checkpoint is not on this machine."""
-    from edge_pred.export import reference_checkpoint
-    from edge_pred.model.checkpoint import load_checkpoint
-
+    from edge_pred.export import reference_checkpoint, reference_model
     from edge_pred.model_manifest import ManifestError
 
     try:
@@ -87,4 +85,4 @@ def reference_torch_model(model_under_test):
         pytest.skip(f"no usable manifest, so no checkpoint to compare with: {exc}")
     if checkpoint is None:
         pytest.skip(f"the checkpoint named in {model_under_test}'s manifest is not here: nothing to compare torch with")
-    return load_checkpoint(checkpoint)[0]
+    return reference_model(model_under_test, checkpoint)

@@ -122,3 +122,50 @@ def test_model_tensors_take_every_model_input(busy_frame):
     tensors = model_tensors(busy_frame.features)
     assert tensors["hist_len"].dtype == torch.int64 and tensors["lane_mask"].dtype == torch.bool
     assert set(tensors) == set(busy_frame.features.model_inputs())
+
+
+def test_decoding_the_two_most_probable_lanes_keeps_their_hypotheses_and_renormalises(busy_frame):
+    inputs = dict(busy_frame.features.model_inputs())
+    mask = inputs["lane_mask"].copy()
+    mask[np.flatnonzero(mask.sum(axis=1) > 2)[0], 1:] = False  # one agent with a single lane
+    inputs["lane_mask"] = mask
+    model = _model("full-speed")
+    every = _run(model, inputs)
+    model.config.decode_lanes = 2
+    top = _run(model, inputs)
+    speeds = model.config.speed_hypotheses
+    assert top[0].shape[1] == top[2].shape[1] == 2 * speeds
+    np.testing.assert_allclose(top[4], every[4], atol=1e-6)  # lane probabilities over every lane, as before
+    np.testing.assert_allclose(top[2].sum(axis=1), 1.0, atol=1e-5)
+    counts = mask.sum(axis=1)
+    assert counts.max() > 2 and (counts == 1).any() and (counts == 0).any()
+    for agent in range(mask.shape[0]):
+        real = [int(s) for s in np.argsort(-every[4][agent], kind="stable") if mask[agent, s]][:2]
+        ranked = real or [0]  # an agent without lanes decodes its lane-free slot 0
+        lane_mass = every[2][agent].reshape(-1, speeds).sum(axis=1)[ranked].sum()
+        kept = top[3][agent, ::speeds]
+        assert kept[: len(real)].tolist() == real and (kept[len(real) :] == -1).all()
+        for block, slot in enumerate(ranked):
+            mine, theirs = slice(block * speeds, (block + 1) * speeds), slice(slot * speeds, (slot + 1) * speeds)
+            np.testing.assert_allclose(top[0][agent, mine], every[0][agent, theirs], atol=1e-5)
+            np.testing.assert_allclose(top[1][agent, mine], every[1][agent, theirs], atol=1e-5)
+            np.testing.assert_allclose(top[2][agent, mine], every[2][agent, theirs] / lane_mass, atol=1e-5)
+        assert (top[2][agent, len(ranked) * speeds :] == 0).all()
+
+
+def test_lane_encoder_encodes_only_real_lanes_and_gives_padding_zeros(busy_frame):
+    torch.manual_seed(0)
+    encoder = _model("full").lanes
+    lanes = torch.from_numpy(busy_frame.features.lanes)
+    mask = torch.from_numpy(busy_frame.features.lane_mask)
+    with torch.no_grad():
+        got = encoder(lanes, mask)
+        every = encoder(lanes, torch.ones_like(mask))  # the same network on every slot, padding included
+    assert (~mask).any() and mask.any()
+    np.testing.assert_allclose(got[mask].numpy(), every[mask].numpy(), atol=1e-6)
+    assert (got[~mask] == 0).all() and (every[~mask] != 0).any()
+
+
+def test_decode_lanes_must_not_be_negative():
+    with pytest.raises(ValueError, match="decode_lanes"):
+        ModelConfig(variant="full-speed", decode_lanes=-1)
