@@ -10,6 +10,7 @@ readable.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
 import signal
@@ -113,6 +114,13 @@ class ServeSink:
         if self.writer is not None:
             stamp = diagnostics.received_ns + int(diagnostics.total_ms * 1e6)
             self.writer.submit_diagnostics(payload, stamp, diagnostics.rx_index)
+
+
+def freeze_start_up_objects() -> None:
+    """Collect, then move every object alive now (modules, map, model session, pipeline) out of the
+    collector's reach: a full collection during a frame then scans only what was created since start-up."""
+    gc.collect()
+    gc.freeze()
 
 
 def make_pipeline(config, lane_map, predictor, budget, sink):
@@ -249,6 +257,7 @@ def serve(config, lane_map, predictor, session, writer, duration_s: float | None
                          session.declare_publisher(config.topics.diagnostics), writer)
         pipe = make_pipeline(config, lane_map, predictor, DeadlineBudget(config.budget.budget_ms), sink)
         subscriber = session.declare_subscriber(config.topics.perception, lambda s: mailbox.put(s.payload))
+        freeze_start_up_objects()
         log.info("serving %s on %s with %s (map %s, %d lanes)", config.topics.perception, config.zenoh.config,
                  predictor.name, lane_map.name, len(lane_map))
         deadline = time.monotonic() + duration_s if duration_s else None
