@@ -292,13 +292,13 @@ def map_frame_objects(
     sigma = np.round(rotate_sigma(prediction.sigma[rows], yaw), XY_DECIMALS).astype(np.float32)
     probs, lane_index = prediction.prob[rows].tolist(), prediction.lane_index[rows].tolist()
     objects = []
-    for i, row in enumerate(rows.tolist()):
-        lanes = features.lane_ids[row]
+    for row, row_probs, row_lanes, row_xy, row_sigma in zip(rows.tolist(), probs, lane_index, xy, sigma):
+        lanes = [ids_[0] for ids_ in features.lane_ids[row]]
         modes = [
-            PredictedMode(prob=p, lane_id=lanes[j][0] if 0 <= j < len(lanes) else None, xy=xy[i, k], sigma=sigma[i, k])
-            for k, (p, j) in enumerate(zip(probs[i], lane_index[i]))
+            PredictedMode(p, lanes[j] if 0 <= j < len(lanes) else None, mode_xy, mode_sigma)
+            for p, j, mode_xy, mode_sigma in zip(row_probs, row_lanes, row_xy, row_sigma)
         ]
-        objects.append(PredictedObject(object_id=ids[row], fallback=fallback, modes=modes))
+        objects.append(PredictedObject(ids[row], fallback, modes))
     return objects
 
 
