@@ -126,31 +126,30 @@ def _pad_rows(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(lines)[index], sizes
 
 
-def _count_at_most(xp: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Per row r, how many of xp[r] (R, N), nondecreasing, are <= each of x[r] (R, K): one binary search of
-    all rows at once (np.searchsorted(xp[r], x[r], side="right") for every r)."""
-    n = xp.shape[1]
-    flat, base = xp.ravel(), (np.arange(len(x)) * n)[:, None]
+def _count_at_most(xp: np.ndarray, start: np.ndarray, sizes: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Per row r, how many of its values xp[start[r] : start[r] + sizes[r]], nondecreasing, are <= each of
+    x[r] (R, K): one binary search of all rows at once (np.searchsorted(row, x[r], side="right") for every r).
+    xp: (M,) the rows' values, flat."""
+    n, base = sizes[:, None], start[:, None]
     count = np.zeros(x.shape, dtype=np.int64)
-    step = 1 << (n.bit_length() - 1)
+    step = 1 << (int(sizes.max()).bit_length() - 1)
     while step:
         probe = count + step
-        count += step * ((probe <= n) & (flat[base + np.minimum(probe, n) - 1] <= x))
+        count += step * ((probe <= n) & (xp[base + np.minimum(probe, n) - 1] <= x))
         step >>= 1
     return count
 
 
-def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, sizes: np.ndarray) -> np.ndarray:
-    """np.interp(x[r], xp[r], fp[r, :, k]) for every row r and k, bit-identical to it for finite x.
+def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, start: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """np.interp(x[r], xp_r, fp_r[:, k]) for every row r and k, bit-identical to it for finite x, where row r
+    is xp[start[r] : start[r] + sizes[r]] and the same rows of fp.
 
-    x: (R, K); xp: (R, N) nondecreasing; fp: (R, N, 2); both padded past sizes[r] with their last value.
+    x: (R, K); xp: (M,) flat, nondecreasing within each row; fp: (M, 2).
     """
     last = (sizes - 1)[:, None]
-    j = np.clip(_count_at_most(xp, x) - 1, 0, last)
-    base = (np.arange(len(x)) * xp.shape[1])[:, None]
-    lo, hi = base + j, base + np.minimum(j + 1, last)
-    flat_xp, flat_fp = xp.ravel(), fp.reshape(-1, 2)
-    x0, x1, f0, f1 = flat_xp[lo], flat_xp[hi], flat_fp[lo], flat_fp[hi]
+    j = np.clip(_count_at_most(xp, start, sizes, x) - 1, 0, last)
+    lo, hi = start[:, None] + j, start[:, None] + np.minimum(j + 1, last)
+    x0, x1, f0, f1 = xp[lo], xp[hi], fp[lo], fp[hi]
     with np.errstate(divide="ignore", invalid="ignore"):  # the slope of a zero-length step is never used
         value = (f1 - f0) / (x1 - x0)[..., None] * (x - x0)[..., None] + f0
     return np.where(((j == last) | (x <= x0))[..., None], f0, value)
@@ -163,7 +162,8 @@ def resample_polylines(lines: list[np.ndarray], num: int) -> np.ndarray:
     steps = np.sqrt(np.einsum("rij,rij->ri", d, d))
     cumlen = np.concatenate([np.zeros((len(lines), 1)), np.cumsum(steps, axis=1)], axis=1)  # arc_lengths per row
     total = cumlen[:, -1]
-    out = _interp_rows(_linspace_rows(np.zeros(len(lines)), total, num), cumlen, points, sizes)
+    start = np.arange(len(lines)) * points.shape[1]
+    out = _interp_rows(_linspace_rows(np.zeros(len(lines)), total, num), cumlen.ravel(), points.reshape(-1, 2), start, sizes)
     return np.where((total <= 0.0)[:, None, None], points[:, :1], out)
 
 
@@ -406,13 +406,14 @@ class LaneMap:
         """Each sequence's joined centerline at CANDIDATE_POINTS arc lengths equally spaced from start to end
         (C,), both clipped to the line: (C, CANDIDATE_POINTS, 2) (np.linspace and np.interp, bit for bit)."""
         joined = [self._sequence_polyline(seq) for seq in seqs]
-        points, sizes = _pad_rows([line for line, _ in joined])
-        cumlen, _ = _pad_rows([s for _, s in joined])
-        total = cumlen[:, -1]
+        sizes = np.array([len(s) for _, s in joined])
+        first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        cumlen = np.concatenate([s for _, s in joined])
+        total = cumlen[first + sizes - 1]
         start = np.where(start > 0.0, start, 0.0)  # as max(0.0, start), min(total, end), max(start, end)
         end = np.where(end < total, end, total)
         target = _linspace_rows(start, np.where(end > start, end, start), CANDIDATE_POINTS)
-        return _interp_rows(target, cumlen, points, sizes)
+        return _interp_rows(target, cumlen, np.concatenate([line for line, _ in joined]), first, sizes)
 
 
 def _drop_duplicates(lines: np.ndarray, ranked: list[list[int]], max_lanes: int) -> list[list[int]]:
