@@ -196,29 +196,31 @@ class _Segments:
     def __init__(self, centerlines: list[np.ndarray], cumlens: list[np.ndarray]) -> None:
         self.count = np.array([len(c) - 1 for c in centerlines])
         self.start = np.concatenate([[0], np.cumsum(self.count)[:-1]])
-        self.a = np.concatenate([c[:-1] for c in centerlines])
-        self.ab = np.concatenate([c[1:] for c in centerlines]) - self.a
-        self.denom = np.maximum(np.einsum("ij,ij->i", self.ab, self.ab), 1e-12)
+        a = np.concatenate([c[:-1] for c in centerlines])
+        ab = np.concatenate([c[1:] for c in centerlines]) - a
+        self.ax, self.ay, self.abx, self.aby = a[:, 0].copy(), a[:, 1].copy(), ab[:, 0].copy(), ab[:, 1].copy()
+        self.denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
         self.length = np.sqrt(self.denom)
         self.cumlen = np.concatenate([s[:-1] for s in cumlens])
-        self.heading = np.array([math.atan2(y, x) for x, y in self.ab.tolist()])
+        self.heading = np.array([math.atan2(y, x) for x, y in ab.tolist()])
 
     def project(self, agent: np.ndarray, lane: np.ndarray, xy: np.ndarray) -> _Pairs:
-        """project_onto_polyline of point xy[agent[p]] onto lane lane[p] for every pair p, bit-identical to it."""
+        """project_onto_polyline of point xy[agent[p]] onto lane lane[p] for every pair p, bit-identical to it
+        (x and y apart: a product that is -0.0 here and +0.0 there never changes a result)."""
         if len(lane) == 0:
             return _Pairs(agent, lane, np.zeros(0), np.zeros(0), np.zeros(0))
         count = self.count[lane][:, None]
         offsets = np.arange(int(count.max()))
         seg = self.start[lane][:, None] + np.minimum(offsets, count - 1)  # (P, W), padded with the last segment
-        p = xy[agent][:, None]
-        a, ab = self.a[seg], self.ab[seg]
-        t = np.clip(np.einsum("pwk,pwk->pw", p - a, ab) / self.denom[seg], 0.0, 1.0)
-        gap = p - (a + t[..., None] * ab)
-        d2 = np.where(offsets < count, np.einsum("pwk,pwk->pw", gap, gap), np.inf)
+        px, py = xy[agent, 0], xy[agent, 1]
+        ax, ay, abx, aby = self.ax[seg], self.ay[seg], self.abx[seg], self.aby[seg]
+        t = np.clip(((px[:, None] - ax) * abx + (py[:, None] - ay) * aby) / self.denom[seg], 0.0, 1.0)
+        gx, gy = px[:, None] - (ax + t * abx), py[:, None] - (ay + t * aby)
+        d2 = np.where(offsets < count, gx * gx + gy * gy, np.inf)
         best = np.argmin(d2, axis=1)
         rows = np.arange(len(lane))
-        s, a, ab, t = seg[rows, best], a[rows, best], ab[rows, best], t[rows, best]
-        cross = ab[:, 0] * (p[:, 0, 1] - a[:, 1]) - ab[:, 1] * (p[:, 0, 0] - a[:, 0])
+        s, t = seg[rows, best], t[rows, best]
+        cross = self.abx[s] * (py - self.ay[s]) - self.aby[s] * (px - self.ax[s])
         distance = np.sqrt(d2[rows, best])
         return _Pairs(agent, lane, self.cumlen[s] + t * self.length[s], np.copysign(distance, cross), self.heading[s])
 
