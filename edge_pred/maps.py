@@ -121,6 +121,8 @@ def _linspace_rows(start: np.ndarray, stop: np.ndarray, num: int) -> np.ndarray:
 def _pad_rows(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Stack arrays (N_r, ...) into (R, max N_r, ...) by repeating each one's last row; and the sizes (R,)."""
     sizes = np.array([len(line) for line in lines])
+    if sizes.min() == sizes.max():
+        return np.stack(lines), sizes
     start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     index = start[:, None] + np.minimum(np.arange(sizes.max()), sizes[:, None] - 1)
     return np.concatenate(lines)[index], sizes
