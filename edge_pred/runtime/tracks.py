@@ -128,7 +128,10 @@ class TrackTable:
             return None
         self.newest_step, self.newest_received_ns = step, received_ns
         for obj in frame.objects:
-            self.tracks.setdefault(obj.object_id, Track()).observe(step, obj)
+            track = self.tracks.get(obj.object_id)
+            if track is None:  # not setdefault: that builds a Track for every object of every frame
+                track = self.tracks[obj.object_id] = Track()
+            track.observe(step, obj)
         self._drop_unseen(step)
         return self.history([o.object_id for o in frame.objects], step)
 
