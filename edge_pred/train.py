@@ -30,6 +30,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--extra-data", action="append", default=[], help="further data spec mixed into training only")
     parser.add_argument("--variant", default="full", help="lstm-vel, lstm-posvel, lane, full or full-speed (default full)")
     parser.add_argument("--hidden", type=int, default=64, help="hidden size (default 64)")
+    parser.add_argument("--lane-dim", type=int, default=128, help="lane feature width (default 128, the paper's)")
+    parser.add_argument(
+        "--decode-lanes",
+        type=int,
+        default=0,
+        help="lanes decoded per agent at inference and validation, most probable first (default 0: every lane)",
+    )
     parser.add_argument("--speed-hypotheses", type=int, help="trajectories per lane (default: 6 for full-speed, else 1)")
     parser.add_argument("--epochs", type=int, default=20, help="epochs (default 20)")
     parser.add_argument("--low-lr-epochs", type=int, default=4, help="final epochs at lr / 10 (default 4)")
@@ -145,7 +152,8 @@ def train(args: argparse.Namespace) -> Path:
         model, config, meta = load_checkpoint(args.resume)
         model.train()
     else:
-        config, meta = ModelConfig.for_variant(args.variant, args.hidden, args.speed_hypotheses), {}
+        config = ModelConfig.for_variant(args.variant, args.hidden, args.speed_hypotheses, args.lane_dim, args.decode_lanes)
+        meta = {}
         model = LaneAttention(config)
     objective = _objective(model, args.displacement_weight)
     step = DistributedDataParallel(objective) if world > 1 else objective

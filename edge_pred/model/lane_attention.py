@@ -45,6 +45,8 @@ class ModelConfig:
             raise ValueError(f"unknown variant {self.variant!r}; use one of {', '.join(VARIANTS)}")
         if self.speed_hypotheses < 1:
             raise ValueError("speed_hypotheses must be >= 1")
+        if self.lane_dim < 4:
+            raise ValueError("lane_dim must be >= 4 (the lane encoder's convolutions are lane_dim / 4 and / 2 wide)")
         if self.decode_lanes < 0:
             raise ValueError("decode_lanes must be >= 0 (0: every candidate lane)")
 
@@ -61,10 +63,18 @@ class ModelConfig:
         return self.variant in ("full", "full-speed")
 
     @classmethod
-    def for_variant(cls, variant: str, hidden: int = 64, speed_hypotheses: int | None = None) -> "ModelConfig":
+    def for_variant(
+        cls, variant: str, hidden: int = 64, speed_hypotheses: int | None = None, lane_dim: int = 128, decode_lanes: int = 0
+    ) -> "ModelConfig":
         """The settings each ablation row uses; `full-speed` has DEFAULT_SPEEDS speed hypotheses per lane."""
         default = DEFAULT_SPEEDS if variant == "full-speed" else 1
-        return cls(variant=variant, hidden=hidden, speed_hypotheses=speed_hypotheses or default)
+        return cls(
+            variant=variant,
+            hidden=hidden,
+            lane_dim=lane_dim,
+            speed_hypotheses=speed_hypotheses or default,
+            decode_lanes=decode_lanes,
+        )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -139,7 +149,15 @@ def speed_anchors(hist_vel: Tensor, hist_len: Tensor, accelerations: Tensor) -> 
     stop = speed.unsqueeze(-1) / (-accel).clamp(min=1e-6)  # (A, S, 1); huge when not braking
     t = torch.minimum(times.view(1, 1, -1), stop)
     distance = speed.unsqueeze(-1) * t + 0.5 * accel * t**2  # (A, S, T)
-    return (velocity / speed).view(-1, 1, 1, 2) * distance.unsqueeze(-1)
+    heading = (velocity / speed).view(-1, 2, 1, 1)  # x and y per component: no broadcast over a trailing axis of 1
+    return torch.stack([heading[:, 0] * distance, heading[:, 1] * distance], dim=-1)
+
+
+def stable_softplus(x: Tensor) -> Tensor:
+    """softplus(x) = log(1 + e^x) as max(x, 0) + log(1 + e^-|x|): the same function (no overflow), exported as
+    element-wise Relu/Abs/Exp/Log nodes; ONNX Runtime's own Softplus kernel took 681 us on the shipped decoder's
+    (128, 6, 30, 2) sigmas, against 140 us for Exp + Add + Log (one thread, measured on this machine)."""
+    return torch.relu(x) + torch.log1p(torch.exp(-x.abs()))
 
 
 def repeated_input_outputs(lstm: nn.Module, context: Tensor, steps: int) -> Tensor:
@@ -169,14 +187,19 @@ class TrajectoryEncoder(nn.Module):
 
 class LaneEncoder(nn.Module):
     """Per lane two 1-D convolutions over its points and an MLP whose hidden layer is max-pooled over the points
-    (paper fig. 2b); the input per point is its position and the direction to the next point."""
+    (paper fig. 2b); the input per point is its position and the direction to the next point. The convolutions
+    are lane_dim / 4 and lane_dim / 2 channels wide (32 and 64 at the paper's 128)."""
 
     def __init__(self, lane_dim: int) -> None:
         super().__init__()
+        narrow, wide = lane_dim // 4, lane_dim // 2
         self.convs = nn.Sequential(
-            nn.Conv1d(4, 32, kernel_size=3, padding=1), nn.ReLU(), nn.Conv1d(32, 64, kernel_size=3, padding=1), nn.ReLU()
+            nn.Conv1d(4, narrow, kernel_size=3, padding=1),
+            nn.ReLU(),
+            nn.Conv1d(narrow, wide, kernel_size=3, padding=1),
+            nn.ReLU(),
         )
-        self.point_mlp = nn.Sequential(nn.Linear(64, lane_dim), nn.ReLU())
+        self.point_mlp = nn.Sequential(nn.Linear(wide, lane_dim), nn.ReLU())
         self.out = nn.Linear(lane_dim, lane_dim)
 
     def forward(self, lanes: Tensor, lane_mask: Tensor) -> Tensor:
@@ -254,8 +277,8 @@ class GaussianDecoder(nn.Module):
         steps = repeated_input_outputs(self.lstm, context, PRED_STEPS)
         out = self.head(steps).reshape(context.shape[0], PRED_STEPS, self.hypotheses, 5).transpose(1, 2)
         mu = anchors + torch.cumsum(out[..., :2] * STEP_SCALE_M, dim=2)
-        sigma_xy = nn.functional.softplus(out[..., 2:4]) + self.sigma_floor
-        rho = 0.99 * torch.tanh(out[..., 4:5])
+        sigma_xy = stable_softplus(out[..., 2:4]) + self.sigma_floor
+        rho = (0.99 * torch.tanh(out[..., 4])).unsqueeze(-1)  # (ONNX Runtime's Mul is ~35x slower on a trailing axis of 1)
         return DecoderOutput(mu=mu, sigma=torch.cat([sigma_xy, rho], dim=-1), speed_logits=self.speed(context))
 
 
