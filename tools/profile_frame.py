@@ -3,13 +3,14 @@ with the time inside `OnnxPredictor.session.run` apart, so that what the "infere
 the model is visible.
 
     .venv/bin/python tools/profile_frame.py [--model export/lane_attention.onnx] [--frames 100]
-        [--sizes 8,32,64,128] [--no-log] [--no-freeze] [--cprofile 64] [--json FILE]
+        [--sizes 8,32,64,128] [--no-log] [--no-gc-settle] [--cprofile 64] [--json FILE]
 
 The objects are those of tools/bench_serve.py (the demo scene's vehicles, each repeated behind itself),
 fed as serve's pipeline gets them: payloads, stamped 100 ms apart, through `process_frame` with serve's
-default config (one intra-op thread), the start-up objects frozen as serve freezes them
-(`freeze_start_up_objects`; `--no-freeze`: not), the agent cap at 128 and a budget that is never overrun, so that
-every object goes through the model. The sink publishes nowhere (the publish stage is the encoding) and
+default config (one intra-op thread), the agent cap at 128 and a budget that is never overrun, so that
+every object goes through the model, and the garbage collector settled as serve settles it before its
+first frame (`settle_garbage_collector`: start-up objects frozen, young threshold raised; `--no-gc-settle`:
+left as Python starts it). The sink publishes nowhere (the publish stage is the encoding) and
 hands log records to a real MCAP writer process (`LogWriter`, in a temporary folder; `--no-log`: none).
 Per size: WARMUP frames (histories fill up), then --frames measured frames. Times are this thread's CPU
 time (`time.thread_time_ns`) per frame; "report" is the diagnostics record after the log stage, "gc" the
@@ -48,7 +49,7 @@ from edge_pred.runtime import predictor as predictor_module  # noqa: E402
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides  # noqa: E402
 from edge_pred.runtime.mapfile import load_map  # noqa: E402
 from edge_pred.runtime.messages import PerceptionFrame, encode_perception  # noqa: E402
-from edge_pred.runtime.node import ServeSink, freeze_start_up_objects, make_pipeline  # noqa: E402
+from edge_pred.runtime.node import ServeSink, make_pipeline, settle_garbage_collector  # noqa: E402
 from edge_pred.runtime.pipeline import STAGES, Received, RecordedBudget, process_frame  # noqa: E402
 from edge_pred.runtime.predictor import OnnxPredictor  # noqa: E402
 from edge_pred.runtime.sim import DEFAULT_DATA, load_scene  # noqa: E402
@@ -159,8 +160,8 @@ def profile(args) -> dict:
         pipe = make_pipeline(config, lane_map, predictor, RecordedBudget(set()), sink)
         clock = FrameClock()
         install_probes(clock, pipe)
-        if not args.no_freeze:
-            freeze_start_up_objects()  # as serve does before its first frame
+        if not args.no_gc_settle:
+            settle_garbage_collector()  # as serve does before its first frame
         results, seq = {}, 0
         for size in args.sizes:
             clock.frames.clear()
@@ -208,7 +209,7 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=100, help="measured frames per size (after the warm-up)")
     parser.add_argument("--sizes", type=lambda s: [int(v) for v in s.split(",")], default=list(SIZES))
     parser.add_argument("--no-log", action="store_true", help="no MCAP writer process (the log stage does nothing)")
-    parser.add_argument("--no-freeze", action="store_true", help="leave the start-up objects to the collector")
+    parser.add_argument("--no-gc-settle", action="store_true", help="leave the collector as Python starts it")
     parser.add_argument("--cprofile", type=int, metavar="N", help="print the cProfile of the frames at N objects")
     parser.add_argument("--json", type=Path, help="write all figures as JSON")
     args = parser.parse_args()

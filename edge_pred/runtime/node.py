@@ -23,6 +23,7 @@ log = logging.getLogger(__name__)
 
 PENDING_CAP = 1000  # payloads queued beyond this (a stalled loop) are dropped, counted as stale
 PENDING_BYTES = 64 << 20  # nor more bytes than this: the oldest queued payloads go first
+YOUNG_GC_THRESHOLD = 10_000  # net new container objects that set off a young collection (Python's default: 700)
 
 
 class Mailbox:
@@ -116,11 +117,16 @@ class ServeSink:
             self.writer.submit_diagnostics(payload, stamp, diagnostics.rx_index)
 
 
-def freeze_start_up_objects() -> None:
-    """Collect, then move every object alive now (modules, map, model session, pipeline) out of the
-    collector's reach: a full collection during a frame then scans only what was created since start-up."""
+def settle_garbage_collector() -> None:
+    """Before the first frame: collect, then move every object alive now (modules, map, model session,
+    pipeline) out of the collector's reach, so that a full collection scans only what was created since;
+    and raise the young generation's threshold to YOUNG_GC_THRESHOLD, so that the short-lived objects of a
+    frame (predicted modes, their JSON dicts: more than the default 700 alive at once) do not set off
+    collections inside it."""
     gc.collect()
     gc.freeze()
+    _, middle, old = gc.get_threshold()
+    gc.set_threshold(YOUNG_GC_THRESHOLD, middle, old)
 
 
 def make_pipeline(config, lane_map, predictor, budget, sink):
@@ -257,7 +263,7 @@ def serve(config, lane_map, predictor, session, writer, duration_s: float | None
                          session.declare_publisher(config.topics.diagnostics), writer)
         pipe = make_pipeline(config, lane_map, predictor, DeadlineBudget(config.budget.budget_ms), sink)
         subscriber = session.declare_subscriber(config.topics.perception, lambda s: mailbox.put(s.payload))
-        freeze_start_up_objects()
+        settle_garbage_collector()
         log.info("serving %s on %s with %s (map %s, %d lanes)", config.topics.perception, config.zenoh.config,
                  predictor.name, lane_map.name, len(lane_map))
         deadline = time.monotonic() + duration_s if duration_s else None
