@@ -151,10 +151,15 @@ def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, start: np.ndarra
     last = (sizes - 1)[:, None]
     j = np.clip(_count_at_most(xp, start, sizes, x) - 1, 0, last)
     lo, hi = start[:, None] + j, start[:, None] + np.minimum(j + 1, last)
-    x0, x1, f0, f1 = xp[lo], xp[hi], fp[lo], fp[hi]
-    with np.errstate(divide="ignore", invalid="ignore"):  # the slope of a zero-length step is never used
-        value = (f1 - f0) / (x1 - x0)[..., None] * (x - x0)[..., None] + f0
-    return np.where(((j == last) | (x <= x0))[..., None], f0, value)
+    x0 = xp[lo]
+    at_point = (j == last) | (x <= x0)
+    step, along = xp[hi] - x0, x - x0
+    out = []
+    for f in (fp[:, 0], fp[:, 1]):  # one coordinate at a time: 1-D gathers
+        f0 = f[lo]
+        with np.errstate(divide="ignore", invalid="ignore"):  # the slope of a zero-length step is never used
+            out.append(np.where(at_point, f0, (f[hi] - f0) / step * along + f0))
+    return np.stack(out, axis=-1)
 
 
 def resample_polylines(lines: list[np.ndarray], num: int) -> np.ndarray:
