@@ -126,14 +126,15 @@ class KalmanCvPredictor:
         state = kalman_filter(features)
         f, q = _cv_matrices(DT_S)
         mean, cov = state.mean, state.cov
-        xy, sigma = [], []
+        xy, position_cov = [], []
         for _ in range(PRED_STEPS):
             mean = mean @ f.T
             cov = f @ cov @ f.T + q
-            sx, sy = np.sqrt(cov[:, 0, 0]), np.sqrt(cov[:, 1, 1])
             xy.append(mean[:, :2])
-            sigma.append(np.stack([sx, sy, cov[:, 0, 1] / (sx * sy)], axis=1))
-        return _single_mode(np.stack(xy, axis=1), np.stack(sigma, axis=1))
+            position_cov.append(cov[:, :2, :2])
+        c = np.stack(position_cov, axis=1)  # (A, PRED_STEPS, 2, 2)
+        sx, sy = np.sqrt(c[..., 0, 0]), np.sqrt(c[..., 1, 1])
+        return _single_mode(np.stack(xy, axis=1), np.stack([sx, sy, c[..., 0, 1] / (sx * sy)], axis=-1))
 
 
 class CvFanPredictor:
