@@ -133,7 +133,8 @@ def lookup_lanes(
 
 def _neighbours(positions: np.ndarray, yaw: np.ndarray, origin: np.ndarray, max_nbrs: int):
     count = positions.shape[0]
-    dist = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+    dx, dy = positions[:, None, 0] - positions[None, :, 0], positions[:, None, 1] - positions[None, :, 1]
+    dist = np.sqrt(dx * dx + dy * dy)  # np.linalg.norm(positions[:, None] - positions[None], axis=-1), bit for bit
     np.fill_diagonal(dist, np.inf)
     m = max(1, min(max_nbrs, count - 1))
     order = np.argsort(dist, axis=1, kind="stable")[:, :m]
