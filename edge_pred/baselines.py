@@ -69,26 +69,33 @@ def kalman_filter(features: FeatureBatch) -> KalmanState:
     """Run the CV Kalman filter over each agent's hist_len valid (right-padded) positions and velocities.
 
     Measurement z = (x, y, vx, vy) with noise KF_POSITION_SIGMA_M / KF_VELOCITY_SIGMA_MPS; initialised on
-    the first observed step. Steps are taken to be DT_S apart.
+    the first observed step. Steps are taken to be DT_S apart. The covariance and the gain do not depend on
+    the measurements, only on how many updates an agent has had: they are computed once per step for all
+    agents (`filtered_covariances`), and only the means are updated per agent.
     """
     z = np.concatenate([features.hist_pos, features.hist_vel], axis=-1).astype(np.float64)  # (A, T, 4)
     length = features.hist_len
-    r = np.diag([KF_POSITION_SIGMA_M**2] * 2 + [KF_VELOCITY_SIGMA_MPS**2] * 2)
+    f, _ = _cv_matrices(DT_S)
+    covs, gains = filtered_covariances(int(length.max(initial=1)))
     mean = z[:, 0].copy()
-    cov = np.tile(r, (z.shape[0], 1, 1))
-    f, q = _cv_matrices(DT_S)
-    for t in range(1, z.shape[1]):
-        active = length > t
-        if not active.any():
-            break
+    for t, gain in enumerate(gains, start=1):
         pred_mean = mean @ f.T
-        pred_cov = f @ cov @ f.T + q
-        gain = pred_cov @ np.linalg.inv(pred_cov + r)  # (A, 4, 4)
-        new_mean = pred_mean + np.einsum("aij,aj->ai", gain, z[:, t] - pred_mean)
-        new_cov = pred_cov - gain @ pred_cov
-        mean = np.where(active[:, None], new_mean, mean)
-        cov = np.where(active[:, None, None], new_cov, cov)
-    return KalmanState(mean=mean, cov=cov)
+        mean = np.where((length > t)[:, None], pred_mean + (z[:, t] - pred_mean) @ gain.T, mean)
+    return KalmanState(mean=mean, cov=covs[np.clip(length - 1, 0, len(covs) - 1)])
+
+
+def filtered_covariances(steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """(covariance after 0 .. steps - 1 updates (steps, 4, 4), the gain of updates 1 .. steps - 1 (steps - 1, 4, 4))
+    of the filter started on one measurement, the same for every agent."""
+    r = np.diag([KF_POSITION_SIGMA_M**2] * 2 + [KF_VELOCITY_SIGMA_MPS**2] * 2)
+    f, q = _cv_matrices(DT_S)
+    covs, gains = [r], []
+    for _ in range(1, steps):
+        pred_cov = f @ covs[-1] @ f.T + q
+        gain = pred_cov @ np.linalg.inv(pred_cov + r)
+        gains.append(gain)
+        covs.append(pred_cov - gain @ pred_cov)
+    return np.stack(covs), np.array(gains).reshape(-1, 4, 4)
 
 
 def forward_speed(state: KalmanState) -> np.ndarray:
@@ -125,14 +132,17 @@ class KalmanCvPredictor:
     def predict(self, features: FeatureBatch) -> Prediction:
         state = kalman_filter(features)
         f, q = _cv_matrices(DT_S)
-        mean, cov = state.mean, state.cov
+        mean = state.mean
+        # the filtered covariances take at most OBS_STEPS distinct values: propagate each one once
+        distinct, which = np.unique(state.cov.reshape(-1, 16), axis=0, return_inverse=True)
+        cov = distinct.reshape(-1, 4, 4)
         xy, position_cov = [], []
         for _ in range(PRED_STEPS):
             mean = mean @ f.T
             cov = f @ cov @ f.T + q
             xy.append(mean[:, :2])
             position_cov.append(cov[:, :2, :2])
-        c = np.stack(position_cov, axis=1)  # (A, PRED_STEPS, 2, 2)
+        c = np.stack(position_cov, axis=1)[which.reshape(-1)]  # (A, PRED_STEPS, 2, 2)
         sx, sy = np.sqrt(c[..., 0, 0]), np.sqrt(c[..., 1, 1])
         return _single_mode(np.stack(xy, axis=1), np.stack([sx, sy, c[..., 0, 1] / (sx * sy)], axis=-1))
 

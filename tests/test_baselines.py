@@ -51,6 +51,39 @@ def test_kalman_cv_is_exact_on_a_constant_velocity_track():
     assert (np.diff(prediction.sigma[:, 0, :, 0], axis=1) > 0).all()  # uncertainty grows with time
 
 
+def _reference_kalman(features):
+    """The filter with one covariance per agent, updated step by step (what kalman_filter shares)."""
+    from edge_pred.baselines import KF_POSITION_SIGMA_M, KF_VELOCITY_SIGMA_MPS, _cv_matrices
+
+    z = np.concatenate([features.hist_pos, features.hist_vel], axis=-1).astype(np.float64)
+    r = np.diag([KF_POSITION_SIGMA_M**2] * 2 + [KF_VELOCITY_SIGMA_MPS**2] * 2)
+    mean, cov = z[:, 0].copy(), np.tile(r, (z.shape[0], 1, 1))
+    f, q = _cv_matrices(DT_S)
+    for t in range(1, z.shape[1]):
+        active = features.hist_len > t
+        pred_mean, pred_cov = mean @ f.T, f @ cov @ f.T + q
+        gain = pred_cov @ np.linalg.inv(pred_cov + r)
+        mean = np.where(active[:, None], pred_mean + np.einsum("aij,aj->ai", gain, z[:, t] - pred_mean), mean)
+        cov = np.where(active[:, None, None], pred_cov - gain @ pred_cov, cov)
+    return mean, cov
+
+
+def test_the_shared_covariance_filter_equals_one_covariance_per_agent_on_ragged_histories():
+    from edge_pred.baselines import kalman_filter
+
+    rng = np.random.default_rng(3)
+    count = 40
+    positions = np.cumsum(rng.normal(0, 1, (count, OBS_STEPS, 2)), axis=1)
+    history = _history(positions, rng.normal(0, 5, (count, OBS_STEPS, 2)))
+    history.valid[:, : OBS_STEPS // 2] = rng.random((count, OBS_STEPS // 2)) < 0.5  # ragged starts
+    features = build_features(history, [[] for _ in range(count)])
+    assert len(set(features.hist_len.tolist())) > 3
+    state = kalman_filter(features)
+    mean, cov = _reference_kalman(features)
+    np.testing.assert_allclose(state.mean, mean, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(state.cov, cov)
+
+
 def test_kalman_cv_beats_last_step_extrapolation_on_noisy_tracks():
     rng = np.random.default_rng(7)
     count = 300
