@@ -1,8 +1,8 @@
 """`edge-pred export`: a trained checkpoint -> one self-contained ONNX file + manifest, validated.
 
 The graph holds the whole inference path (trajectory and lane encoders, lane attention, interaction,
-the decoder over every candidate lane, lane probabilities) with symbolic agents (A), lanes (L) and
-neighbours (M) axes. Top-K selection and the Gaussian draws for missing modes stay out of the graph, in
+the decoder over every candidate lane or the `decode_lanes` most probable ones, lane probabilities) with
+symbolic agents (A), lanes (L) and neighbours (M) axes. Top-K selection and the Gaussian draws for missing modes stay out of the graph, in
 numpy (`edge_pred.prediction.select_modes`): they are data-dependent control flow (how many valid
 hypotheses an agent has decides how many modes are drawn, from which hypothesis, with a seeded RNG),
 which ONNX expresses poorly and ONNX Runtime would not speed up, and keeping them in one numpy function

@@ -38,7 +38,7 @@ class ModelConfig:
     speed_hypotheses: int = 1  # S: trajectories per lane (per agent for the lane-free variants), anchored on
     # the accelerations of `anchor_accelerations`
     sigma_floor_m: float = 0.05
-    decode_lanes: int = 0  # inference only: decode the D most probable lanes (0: every candidate lane)
+    decode_lanes: int = 0  # `forward` (inference, validation) decodes the D most probable lanes (0: every lane)
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -319,7 +319,8 @@ class LaneAttention(nn.Module):
         nbr_rel: Tensor,
         nbr_mask: Tensor,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """Inference over every candidate lane -> (mu, sigma, prob, lane_index, lane_prob), the ONNX contract."""
+        """Inference -> (mu, sigma, prob, lane_index, lane_prob), the ONNX contract: lane probabilities over every
+        candidate lane, paths on the decoded ones (`_decoded_lanes`)."""
         traj, agent = self._agent_context(hist_pos, hist_vel, hist_len, nbr_idx, nbr_rel, nbr_mask)
         count, width = lane_mask.shape
         hyps = self.config.speed_hypotheses
