@@ -46,15 +46,23 @@ HORIZON_S = DT_S * np.arange(1, PRED_STEPS + 1)  # (PRED_STEPS,) seconds after n
 class KalmanState:
     """Filtered constant-velocity state of A agents at their last observed step (agent frame).
 
-    mean: (A, 4) float64 (x, y, vx, vy); cov: (A, 4, 4) float64
+    mean: (A, 4) float64 (x, y, vx, vy); covs: (U, 4, 4) float64, the covariance after 0 .. U - 1 updates
+    (the same for every agent: it does not depend on the measurements); updates: (A,) int, each agent's
+    number of updates, so that its covariance is covs[updates]
     """
 
     mean: np.ndarray
-    cov: np.ndarray
+    covs: np.ndarray
+    updates: np.ndarray
 
     @property
     def velocity(self) -> np.ndarray:
         return self.mean[:, 2:]
+
+    @property
+    def cov(self) -> np.ndarray:
+        """(A, 4, 4) each agent's covariance."""
+        return self.covs[self.updates]
 
 
 def _cv_matrices(dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -81,7 +89,7 @@ def kalman_filter(features: FeatureBatch) -> KalmanState:
     for t, gain in enumerate(gains, start=1):
         pred_mean = mean @ f.T
         mean = np.where((length > t)[:, None], pred_mean + (z[:, t] - pred_mean) @ gain.T, mean)
-    return KalmanState(mean=mean, cov=covs[np.clip(length - 1, 0, len(covs) - 1)])
+    return KalmanState(mean=mean, covs=covs, updates=np.clip(length - 1, 0, len(covs) - 1))
 
 
 def filtered_covariances(steps: int) -> tuple[np.ndarray, np.ndarray]:
@@ -132,17 +140,14 @@ class KalmanCvPredictor:
     def predict(self, features: FeatureBatch) -> Prediction:
         state = kalman_filter(features)
         f, q = _cv_matrices(DT_S)
-        mean = state.mean
-        # the filtered covariances take at most OBS_STEPS distinct values: propagate each one once
-        distinct, which = np.unique(state.cov.reshape(-1, 16), axis=0, return_inverse=True)
-        cov = distinct.reshape(-1, 4, 4)
+        mean, cov = state.mean, state.covs  # each distinct filtered covariance is propagated once
         xy, position_cov = [], []
         for _ in range(PRED_STEPS):
             mean = mean @ f.T
             cov = f @ cov @ f.T + q
             xy.append(mean[:, :2])
             position_cov.append(cov[:, :2, :2])
-        c = np.stack(position_cov, axis=1)[which.reshape(-1)]  # (A, PRED_STEPS, 2, 2)
+        c = np.stack(position_cov, axis=1)[state.updates]  # (A, PRED_STEPS, 2, 2)
         sx, sy = np.sqrt(c[..., 0, 0]), np.sqrt(c[..., 1, 1])
         return _single_mode(np.stack(xy, axis=1), np.stack([sx, sy, c[..., 0, 1] / (sx * sy)], axis=-1))
 
