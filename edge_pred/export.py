@@ -2,11 +2,12 @@
 
 The graph holds the whole inference path (trajectory and lane encoders, lane attention, interaction,
 the decoder over every candidate lane or the `decode_lanes` most probable ones, lane probabilities) with
-symbolic agents (A), lanes (L) and neighbours (M) axes. Top-K selection and the Gaussian draws for missing modes stay out of the graph, in
-numpy (`edge_pred.prediction.select_modes`): they are data-dependent control flow (how many valid
-hypotheses an agent has decides how many modes are drawn, from which hypothesis, with a seeded RNG),
-which ONNX expresses poorly and ONNX Runtime would not speed up, and keeping them in one numpy function
-means torch, ONNX Runtime and the runtime select modes identically by construction.
+symbolic agents (A), lanes (L) and neighbours (M) axes. Top-K selection and the Gaussian draws for missing
+modes stay out of the graph, in numpy (`edge_pred.prediction.select_modes`): they are data-dependent
+control flow (how many valid hypotheses an agent has decides how many modes are drawn, from which
+hypothesis, with a seeded RNG), which ONNX expresses poorly and ONNX Runtime would not speed up, and
+keeping them in one numpy function means torch, ONNX Runtime and the runtime select modes identically by
+construction.
 
 `edge-pred export --check MODEL.onnx [--checkpoint C]` runs the validation alone (`edge_pred.export_check`).
 """
@@ -225,7 +226,7 @@ def export_checkpoint(
     (decode_lanes, when given, replaces the checkpoint's setting in both)."""
     from edge_pred.model.checkpoint import load_checkpoint
 
-    torch_model, config, meta = load_checkpoint(checkpoint)
+    torch_model, _, meta = load_checkpoint(checkpoint)
     if decode_lanes is not None:
         torch_model = with_decode_lanes(torch_model, decode_lanes)
     model, rewrites = to_onnx(torch_model, opset, hoist)
