@@ -3,12 +3,12 @@ with the time inside `OnnxPredictor.session.run` apart, so that what the "infere
 the model is visible.
 
     .venv/bin/python tools/profile_frame.py [--model export/lane_attention.onnx] [--frames 100]
-        [--sizes 8,32,64,128] [--no-log] [--no-gc-settle] [--cprofile 64] [--json FILE]
+        [--sizes 8,32,64,128] [--max-agents 128] [--no-log] [--no-gc-settle] [--cprofile 64] [--json FILE]
 
 The objects are those of tools/bench_serve.py (the demo scene's vehicles, each repeated behind itself),
 fed as serve's pipeline gets them: payloads, stamped 100 ms apart, through `process_frame` with serve's
-default config (one intra-op thread), the agent cap at 128 and a budget that is never overrun, so that
-every object goes through the model, and the garbage collector settled as serve settles it before its
+default config (one intra-op thread), the agent cap at 128 (`--max-agents`: lower it to put the objects
+beyond it on the fallback) and a budget that is never overrun, so that every object goes through the model, and the garbage collector settled as serve settles it before its
 first frame (`settle_garbage_collector`: start-up objects frozen, young threshold raised; `--no-gc-settle`:
 left as Python starts it). The sink publishes nowhere (the publish stage is the encoding) and
 hands log records to a real MCAP writer process (`LogWriter`, in a temporary folder; `--no-log`: none).
@@ -149,7 +149,7 @@ def summarise(frames: list[dict[str, int]]) -> dict[str, dict[str, float]]:
 
 
 def profile(args) -> dict:
-    config = with_overrides(load_config(DEFAULT_CONFIG), model=args.model, max_agents=128, budget_ms=10000.0)
+    config = with_overrides(load_config(DEFAULT_CONFIG), model=args.model, max_agents=args.max_agents, budget_ms=10000.0)
     lane_map = load_map(config.map.path)
     predictor = OnnxPredictor(config.model.path, threads=config.model.threads)
     scene = load_scene(DEFAULT_DATA, 0)
@@ -208,6 +208,7 @@ def main() -> int:
     parser.add_argument("--model", type=Path, default=REPO / "export" / "lane_attention.onnx")
     parser.add_argument("--frames", type=int, default=100, help="measured frames per size (after the warm-up)")
     parser.add_argument("--sizes", type=lambda s: [int(v) for v in s.split(",")], default=list(SIZES))
+    parser.add_argument("--max-agents", type=int, default=128, help="agent cap: objects beyond it take the fallback (default 128)")
     parser.add_argument("--no-log", action="store_true", help="no MCAP writer process (the log stage does nothing)")
     parser.add_argument("--no-gc-settle", action="store_true", help="leave the collector as Python starts it")
     parser.add_argument("--cprofile", type=int, metavar="N", help="print the cProfile of the frames at N objects")

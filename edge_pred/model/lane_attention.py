@@ -155,8 +155,8 @@ def speed_anchors(hist_vel: Tensor, hist_len: Tensor, accelerations: Tensor) -> 
 
 def stable_softplus(x: Tensor) -> Tensor:
     """softplus(x) = log(1 + e^x) as max(x, 0) + log(1 + e^-|x|): the same function (no overflow), exported as
-    element-wise Relu/Abs/Exp/Log nodes; ONNX Runtime's own Softplus kernel took 681 us on the shipped decoder's
-    (128, 6, 30, 2) sigmas, against 140 us for Exp + Add + Log (one thread, measured on this machine)."""
+    element-wise Relu/Abs/Exp/Log nodes: ONNX Runtime's own Softplus kernel is several times slower than
+    Exp + Add + Log on the decoder's sigmas (`tools/bench_onnx_ops.py`)."""
     return torch.relu(x) + torch.log1p(torch.exp(-x.abs()))
 
 
@@ -278,7 +278,7 @@ class GaussianDecoder(nn.Module):
         out = self.head(steps).reshape(context.shape[0], PRED_STEPS, self.hypotheses, 5).transpose(1, 2)
         mu = anchors + torch.cumsum(out[..., :2] * STEP_SCALE_M, dim=2)
         sigma_xy = stable_softplus(out[..., 2:4]) + self.sigma_floor
-        rho = (0.99 * torch.tanh(out[..., 4])).unsqueeze(-1)  # (ONNX Runtime's Mul is ~35x slower on a trailing axis of 1)
+        rho = (0.99 * torch.tanh(out[..., 4])).unsqueeze(-1)  # ONNX Runtime's Mul is far slower on a trailing axis of 1
         return DecoderOutput(mu=mu, sigma=torch.cat([sigma_xy, rho], dim=-1), speed_logits=self.speed(context))
 
 
