@@ -158,7 +158,7 @@ def encode_perception(frame: PerceptionFrame) -> bytes:
 
 @dataclass
 class PredictedMode:
-    """xy: (PRED_STEPS, 2) float32 map frame; sigma: (PRED_STEPS, 3) float32 (sigma_x, sigma_y, rho)."""
+    """xy: (PRED_STEPS, 2) float64 map frame; sigma: (PRED_STEPS, 3) float64 (sigma_x, sigma_y, rho)."""
 
     prob: float
     lane_id: str | None
@@ -185,7 +185,7 @@ class PredictionFrame:
 
 def encode_prediction(frame: PredictionFrame) -> bytes:
     """The JSON payload of a prediction frame (xy and sigma as given: the pipeline rounds them to
-    XY_DECIMALS once per frame, float32 prints them in their shortest form)."""
+    XY_DECIMALS once per frame, and orjson prints each float64 in its shortest form, e.g. 12.345)."""
     objects = [
         {"id": o.object_id, "fallback": o.fallback,
          "modes": [{"prob": round(float(m.prob), 6), "lane_id": m.lane_id,
@@ -210,8 +210,8 @@ def decode_prediction(raw: bytes) -> PredictionFrame:
             PredictedObject(
                 object_id=o["id"],
                 fallback=bool(o["fallback"]),
-                modes=[PredictedMode(float(m["prob"]), m["lane_id"], np.asarray(m["xy"], dtype=np.float32),
-                                     np.asarray(m["sigma"], dtype=np.float32)) for m in o["modes"]],
+                modes=[PredictedMode(float(m["prob"]), m["lane_id"], np.asarray(m["xy"], dtype=np.float64),
+                                     np.asarray(m["sigma"], dtype=np.float64)) for m in o["modes"]],
             )
             for o in top["objects"]
         ]

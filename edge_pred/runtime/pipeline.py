@@ -286,10 +286,11 @@ def rotate_sigma(sigma: np.ndarray, yaw: np.ndarray) -> np.ndarray:
 def map_frame_objects(
     ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool, rows: np.ndarray
 ) -> list[PredictedObject]:
-    """The given rows as predicted objects in the map frame, xy and sigma rounded to XY_DECIMALS."""
+    """The given rows as predicted objects in the map frame, xy and sigma rounded to XY_DECIMALS (float64, so
+    that map coordinates of millions of metres, UTM, keep their millimetres)."""
     origin, yaw = features.origin[rows], features.yaw[rows]
-    xy = np.round(from_agent_frame(prediction.xy[rows].astype(np.float64), origin, yaw), XY_DECIMALS).astype(np.float32)
-    sigma = np.round(rotate_sigma(prediction.sigma[rows], yaw), XY_DECIMALS).astype(np.float32)
+    xy = np.round(from_agent_frame(prediction.xy[rows].astype(np.float64), origin, yaw), XY_DECIMALS)
+    sigma = np.round(rotate_sigma(prediction.sigma[rows], yaw), XY_DECIMALS)
     probs, lane_index = prediction.prob[rows].tolist(), prediction.lane_index[rows].tolist()
     objects = []
     for row, row_probs, row_lanes, row_xy, row_sigma in zip(rows.tolist(), probs, lane_index, xy, sigma):

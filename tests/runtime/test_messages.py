@@ -95,7 +95,7 @@ def test_objects_beyond_the_cap_are_rejected_and_counted():
 
 
 def test_prediction_frame_round_trips_through_its_json():
-    xy = np.round(np.random.default_rng(0).normal(size=(30, 2)) * 40, 3).astype(np.float32)
+    xy = np.round(np.random.default_rng(0).normal(size=(30, 2)) * 40 + [5.0e5, 4.0e6], 3)  # UTM-sized coordinates
     sigma = np.abs(xy[:, :1]).repeat(3, axis=1) / 100
     frame = PredictionFrame(5, 9, "abc", 0.1, 3.25, [PredictedObject("17", False, [PredictedMode(0.7, "1203", xy, sigma)])])
     back = decode_prediction(encode_prediction(frame))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -11,7 +12,8 @@ import pytest
 from edge_pred.contract import DT_S, MIN_MODEL_HISTORY
 from edge_pred.data.synthetic import generate_scene
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
-from edge_pred.runtime.messages import encode_perception
+from edge_pred.maps import LaneMap
+from edge_pred.runtime.messages import encode_perception, encode_prediction
 from edge_pred.runtime.node import make_pipeline
 from edge_pred.runtime.pipeline import DeadlineBudget, Received, RecordedBudget, process_frame, rotate_sigma
 from edge_pred.runtime.predictor import OnnxPredictor
@@ -69,6 +71,33 @@ def test_model_paths_come_back_in_the_map_frame(scene, predictor):
         assert obj.modes[0].lane_id in scene.lane_map.lanes
         probs = [m.prob for m in obj.modes]
         assert probs == sorted(probs, reverse=True) and sum(probs) == pytest.approx(1.0, abs=1e-5)
+
+
+def shifted(scene, offset: np.ndarray):
+    """The scene's lane map and perception payloads moved by offset (map frame, metres)."""
+    lanes = [dataclasses.replace(lane, centerline=lane.centerline + offset,
+                                 left=None if lane.left is None else lane.left + offset,
+                                 right=None if lane.right is None else lane.right + offset)
+             for lane in scene.lane_map.lanes.values()]
+    frames = []
+    for frame, _ in zip(scene_frames(scene, T0_NS), range(25)):
+        objects = [dataclasses.replace(o, x=o.x + float(offset[0]), y=o.y + float(offset[1])) for o in frame.objects]
+        frames.append(encode_perception(dataclasses.replace(frame, objects=objects)))
+    return LaneMap(lanes, "shifted"), frames
+
+
+def test_predictions_keep_their_millimetres_at_utm_sized_coordinates(scene, predictor):
+    offset = np.array([512_345.0, 4_123_456.0])  # a UTM easting and northing: float32 steps there are 0.03 and 0.25 m
+    near = run_frames(make(predictor, scene.lane_map), scene_payloads(scene, 25))[-1].prediction
+    lane_map, payloads = shifted(scene, offset)
+    far = run_frames(make(predictor, lane_map), payloads)[-1].prediction
+    assert [o.object_id for o in far.objects] == [o.object_id for o in near.objects]
+    assert any(not o.fallback for o in far.objects)
+    for a, b in zip(near.objects, far.objects):
+        for ma, mb in zip(a.modes, b.modes):
+            np.testing.assert_allclose(mb.xy - offset, ma.xy, rtol=0, atol=2e-3)
+    published = orjson.loads(encode_prediction(far))["objects"][0]["modes"][0]["xy"][0]
+    np.testing.assert_allclose(published, far.objects[0].modes[0].xy[0], rtol=0, atol=1e-9)
 
 
 def test_objects_beyond_max_agents_get_the_fallback(scene, predictor):
