@@ -128,38 +128,34 @@ def _pad_rows(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(lines)[index], sizes
 
 
-def _count_at_most(xp: np.ndarray, start: np.ndarray, sizes: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Per row r, how many of its values xp[start[r] : start[r] + sizes[r]], nondecreasing, are <= each of
-    x[r] (R, K): one binary search of all rows at once (np.searchsorted(row, x[r], side="right") for every r).
-    xp: (M,) the rows' values, flat."""
-    n, base = sizes[:, None], start[:, None]
-    count = np.zeros(x.shape, dtype=np.int64)
-    step = 1 << (int(sizes.max()).bit_length() - 1)
+def _last_at_most(xp: np.ndarray, first: np.ndarray, last: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Per row r, the flat index of the last of its values xp[first[r] : last[r] + 1], nondecreasing, that is
+    <= each of x[r] (R, K), or first[r] - 1 where none is: one binary search of all rows at once.
+    first, last: (R, 1) flat indices into xp (M,)."""
+    pos = first - 1
+    step = 1 << (int((last - first).max() + 1).bit_length() - 1)
     while step:
-        probe = count + step
-        count += step * ((probe <= n) & (xp[base + np.minimum(probe, n) - 1] <= x))
+        probe = np.minimum(pos + step, last)  # a probe past the row's end reads its last value: right if accepted
+        pos = np.where(np.take(xp, probe) <= x, probe, pos)
         step >>= 1
-    return count
+    return pos
 
 
 def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, start: np.ndarray, sizes: np.ndarray) -> np.ndarray:
     """np.interp(x[r], xp_r, fp_r[:, k]) for every row r and k, bit-identical to it for finite x, where row r
-    is xp[start[r] : start[r] + sizes[r]] and the same rows of fp.
+    is xp[start[r] : start[r] + sizes[r]] and the same columns of fp: (R, K, 2).
 
-    x: (R, K); xp: (M,) flat, nondecreasing within each row; fp: (M, 2).
+    x: (R, K); xp: (M,) flat, nondecreasing within each row; fp: (2, M), the x and y coordinates apart.
     """
-    last = (sizes - 1)[:, None]
-    j = np.clip(_count_at_most(xp, start, sizes, x) - 1, 0, last)
-    lo, hi = start[:, None] + j, start[:, None] + np.minimum(j + 1, last)
-    x0 = xp[lo]
-    at_point = (j == last) | (x <= x0)
-    step, along = xp[hi] - x0, x - x0
-    out = []
-    for f in (fp[:, 0], fp[:, 1]):  # one coordinate at a time: 1-D gathers
-        f0 = f[lo]
-        with np.errstate(divide="ignore", invalid="ignore"):  # the slope of a zero-length step is never used
-            out.append(np.where(at_point, f0, (f[hi] - f0) / step * along + f0))
-    return np.stack(out, axis=-1)
+    first, last = start[:, None], (start + sizes - 1)[:, None]
+    lo = np.maximum(_last_at_most(xp, first, last, x), first)
+    hi = np.minimum(lo + 1, last)
+    x0 = np.take(xp, lo)
+    at_point = (lo == last) | (x <= x0)
+    f0 = np.take(fp, lo, axis=1)  # (2, R, K): each coordinate's rows contiguous
+    with np.errstate(divide="ignore", invalid="ignore"):  # the slope of a zero-length step is never used
+        out = np.where(at_point, f0, (np.take(fp, hi, axis=1) - f0) / (np.take(xp, hi) - x0) * (x - x0) + f0)
+    return np.stack((out[0], out[1]), axis=-1)
 
 
 def resample_polylines(lines: list[np.ndarray], num: int) -> np.ndarray:
@@ -170,7 +166,7 @@ def resample_polylines(lines: list[np.ndarray], num: int) -> np.ndarray:
     cumlen = np.concatenate([np.zeros((len(lines), 1)), np.cumsum(steps, axis=1)], axis=1)  # arc_lengths per row
     total = cumlen[:, -1]
     start = np.arange(len(lines)) * points.shape[1]
-    out = _interp_rows(_linspace_rows(np.zeros(len(lines)), total, num), cumlen.ravel(), points.reshape(-1, 2), start, sizes)
+    out = _interp_rows(_linspace_rows(np.zeros(len(lines)), total, num), cumlen.ravel(), points.reshape(-1, 2).T.copy(), start, sizes)
     return np.where((total <= 0.0)[:, None, None], points[:, :1], out)
 
 
@@ -248,7 +244,7 @@ class LaneMap:
         self._check_topology()
         self._ids = list(self.lanes)
         self._cumlen = {lane_id: arc_lengths(lane.centerline) for lane_id, lane in self.lanes.items()}
-        self._sequence_polyline = lru_cache(maxsize=8192)(self._join_sequence)
+        self._sequence_table = lru_cache(maxsize=8192)(self._join_sequence)
         self._tree = STRtree([shapely.LineString(self.lanes[i].centerline) for i in self._ids])
         index = {lane_id: k for k, lane_id in enumerate(self._ids)}
         self._successors = {lane_id: tuple(lane.successors) for lane_id, lane in self.lanes.items()}
@@ -346,15 +342,15 @@ class LaneMap:
                 stack.append((seq + (succ,), left - self._lane_length[succ]))
         return done
 
-    def _join_sequence(self, seq: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-        """The joined centerline (N, 2) of a lane sequence and its arc lengths (N,); cached per map."""
+    def _join_sequence(self, seq: tuple[str, ...]) -> np.ndarray:
+        """(3, N): the arc lengths, x and y of a lane sequence's joined centerline; cached per map."""
         parts = [self.lanes[seq[0]].centerline]
         for lane_id in seq[1:]:
             nxt = self.lanes[lane_id].centerline
             gap = nxt[0] - parts[-1][-1]
             parts.append(nxt[1:] if abs(gap[0]) <= 0.05 and abs(gap[1]) <= 0.05 else nxt)
         line = np.concatenate(parts, axis=0)
-        return line, arc_lengths(line)
+        return np.concatenate([arc_lengths(line)[None], line.T])
 
     def candidate_lanes(
         self, xy: np.ndarray, heading: float, speed: float, max_lanes: int = 8, horizon_s: float = 3.0
@@ -414,15 +410,15 @@ class LaneMap:
     def _sample(self, seqs: list[tuple[str, ...]], start: np.ndarray, end: np.ndarray) -> np.ndarray:
         """Each sequence's joined centerline at CANDIDATE_POINTS arc lengths equally spaced from start to end
         (C,), both clipped to the line: (C, CANDIDATE_POINTS, 2) (np.linspace and np.interp, bit for bit)."""
-        joined = [self._sequence_polyline(seq) for seq in seqs]
-        sizes = np.array([len(s) for _, s in joined])
-        first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        cumlen = np.concatenate([s for _, s in joined])
-        total = cumlen[first + sizes - 1]
+        tables = [self._sequence_table(seq) for seq in seqs]
+        sizes = np.array([table.shape[1] for table in tables])
+        first = np.cumsum(sizes) - sizes
+        joined = np.concatenate(tables, axis=1)
+        total = joined[0, first + sizes - 1]
         start = np.where(start > 0.0, start, 0.0)  # as max(0.0, start), min(total, end), max(start, end)
         end = np.where(end < total, end, total)
         target = _linspace_rows(start, np.where(end > start, end, start), CANDIDATE_POINTS)
-        return _interp_rows(target, cumlen, np.concatenate([line for line, _ in joined]), first, sizes)
+        return _interp_rows(target, joined[0], joined[1:], first, sizes)
 
 
 def _drop_duplicates(lines: np.ndarray, ranked: list[list[int]], max_lanes: int) -> list[list[int]]:

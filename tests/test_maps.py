@@ -111,10 +111,10 @@ def _reference_candidate_lanes(lane_map: LaneMap, xy: np.ndarray, heading: float
         for seq in lane_map._sequences(lane_id, remaining, 8):
             if seq not in seen:
                 seen.add(seq)
-                joined, cumlen = lane_map._sequence_polyline(seq)
+                cumlen, x, y = lane_map._sequence_table(seq)
                 start, end = max(0.0, proj.arc_length - maps.BACK_M), min(float(cumlen[-1]), proj.arc_length + ahead)
                 target = np.linspace(start, max(start, end), maps.CANDIDATE_POINTS)
-                line = np.stack([np.interp(target, cumlen, joined[:, 0]), np.interp(target, cumlen, joined[:, 1])], axis=1)
+                line = np.stack([np.interp(target, cumlen, x), np.interp(target, cumlen, y)], axis=1)
                 candidates.append(LaneCandidate(seq, line, proj.lateral_offset, heading_error, cost))
     candidates.sort(key=lambda c: c.cost)
     if len(candidates) < 2:
