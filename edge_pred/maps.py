@@ -152,10 +152,13 @@ def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, start: np.ndarra
     hi = np.minimum(lo + 1, last)
     x0 = np.take(xp, lo)
     at_point = (lo == last) | (x <= x0)
-    f0 = np.take(fp, lo, axis=1)  # (2, R, K): each coordinate's rows contiguous
-    with np.errstate(divide="ignore", invalid="ignore"):  # the slope of a zero-length step is never used
-        out = np.where(at_point, f0, (np.take(fp, hi, axis=1) - f0) / (np.take(xp, hi) - x0) * (x - x0) + f0)
-    return np.stack((out[0], out[1]), axis=-1)
+    step, along = np.take(xp, hi) - x0, x - x0
+    out = np.empty(x.shape + (2,))
+    for k, f in enumerate(fp):  # one coordinate at a time: 1-D gathers
+        f0 = np.take(f, lo)
+        with np.errstate(divide="ignore", invalid="ignore"):  # the slope of a zero-length step is never used
+            out[..., k] = np.where(at_point, f0, (np.take(f, hi) - f0) / step * along + f0)
+    return out
 
 
 def resample_polylines(lines: list[np.ndarray], num: int) -> np.ndarray:
@@ -166,7 +169,8 @@ def resample_polylines(lines: list[np.ndarray], num: int) -> np.ndarray:
     cumlen = np.concatenate([np.zeros((len(lines), 1)), np.cumsum(steps, axis=1)], axis=1)  # arc_lengths per row
     total = cumlen[:, -1]
     start = np.arange(len(lines)) * points.shape[1]
-    out = _interp_rows(_linspace_rows(np.zeros(len(lines)), total, num), cumlen.ravel(), points.reshape(-1, 2).T.copy(), start, sizes)
+    target = _linspace_rows(np.zeros(len(lines)), total, num)
+    out = _interp_rows(target, cumlen.ravel(), points.reshape(-1, 2).T.copy(), start, sizes)
     return np.where((total <= 0.0)[:, None, None], points[:, :1], out)
 
 
@@ -380,66 +384,91 @@ class LaneMap:
         heading_error = np.abs(wrap_angle(heading[starts.agent] - starts.lane_heading))
         cost = np.abs(starts.lateral_offset) / OFFSET_SCALE_M + heading_error / HEADING_SCALE_RAD
         remaining = ahead[starts.agent] - (self._length[starts.lane] - starts.arc_length)
-        owner = starts.agent.tolist()
-        pair, seqs = [], []
-        seen: set[tuple[str, ...]] = set()
-        for p, (agent, lane, left) in enumerate(zip(owner, starts.lane.tolist(), remaining.tolist())):
-            if p == 0 or agent != owner[p - 1]:
-                seen = set()  # each agent's sequences are deduplicated on their own
-            for seq in self._sequences(self._ids[lane], left, max_lanes):
-                if seq not in seen:
-                    seen.add(seq)
-                    pair.append(p)
-                    seqs.append(seq)
+        pair, seqs = self._pair_sequences(starts.lane, remaining, max_lanes)
         result: list[list[LaneCandidate]] = [[] for _ in range(len(xy))]
         if not seqs:
             return result
-        arc = starts.arc_length[pair]
-        lines = self._sample(seqs, arc - BACK_M, arc + ahead[starts.agent[pair]])
-        offsets, errors, costs = starts.lateral_offset.tolist(), heading_error.tolist(), cost.tolist()
-        ranked: list[list[int]] = [[] for _ in range(len(xy))]
-        for c, p in enumerate(pair):
-            ranked[owner[p]].append(c)
-        ranked = [sorted(cands, key=lambda c: costs[pair[c]]) for cands in ranked]
-        for agent, kept in enumerate(_drop_duplicates(lines, ranked, max_lanes)):
-            result[agent] = [
-                LaneCandidate(seqs[c], lines[c], offsets[pair[c]], errors[pair[c]], costs[pair[c]]) for c in kept
-            ]
+        arc, owner = starts.arc_length[pair], starts.agent[pair]
+        lines = self._sample(seqs, arc - BACK_M, arc + ahead[owner])
+        offsets, errors, costs = (v[pair].tolist() for v in (starts.lateral_offset, heading_error, cost))
+        ranked = np.lexsort((cost[pair], owner))  # by agent, then cost: each agent's candidates, best first
+        rows = list(lines)
+        for agent, kept in _drop_duplicates(lines, ranked, owner[ranked], max_lanes):
+            result[agent] = [LaneCandidate(seqs[c], rows[c], offsets[c], errors[c], costs[c]) for c in kept]
         return result
+
+    def _pair_sequences(
+        self, lanes: np.ndarray, remaining: np.ndarray, max_lanes: int
+    ) -> tuple[np.ndarray, list[tuple[str, ...]]]:
+        """The lane sequences of every (agent, start lane) pair and the pair of each (C,). An agent's start lanes
+        differ, so its sequences repeat only where a lane lists a successor twice: _drop_duplicates drops those."""
+        pair: list[int] = []
+        seqs: list[tuple[str, ...]] = []
+        for p, (lane, left) in enumerate(zip(lanes.tolist(), remaining.tolist())):
+            found = self._sequences(self._ids[lane], left, max_lanes)
+            pair += [p] * len(found)
+            seqs += found
+        return np.array(pair, dtype=int), seqs
 
     def _sample(self, seqs: list[tuple[str, ...]], start: np.ndarray, end: np.ndarray) -> np.ndarray:
         """Each sequence's joined centerline at CANDIDATE_POINTS arc lengths equally spaced from start to end
         (C,), both clipped to the line: (C, CANDIDATE_POINTS, 2) (np.linspace and np.interp, bit for bit)."""
-        tables = [self._sequence_table(seq) for seq in seqs]
-        sizes = np.array([table.shape[1] for table in tables])
-        first = np.cumsum(sizes) - sizes
-        joined = np.concatenate(tables, axis=1)
-        total = joined[0, first + sizes - 1]
+        index = {seq: k for k, seq in enumerate(dict.fromkeys(seqs))}  # the distinct sequences, each joined once
+        tables = [self._sequence_table(seq) for seq in index]
+        unique_sizes = np.array([t.shape[1] for t in tables])
+        ids = np.array([index[seq] for seq in seqs])
+        first, sizes = (np.cumsum(unique_sizes) - unique_sizes)[ids], unique_sizes[ids]
+        table = np.concatenate(tables, axis=1)
+        total = table[0, first + sizes - 1]
         start = np.where(start > 0.0, start, 0.0)  # as max(0.0, start), min(total, end), max(start, end)
         end = np.where(end < total, end, total)
         target = _linspace_rows(start, np.where(end > start, end, start), CANDIDATE_POINTS)
-        return _interp_rows(target, joined[0], joined[1:], first, sizes)
+        return _interp_rows(target, table[0], table[1:], first, sizes)
 
 
-def _drop_duplicates(lines: np.ndarray, ranked: list[list[int]], max_lanes: int) -> list[list[int]]:
-    """Per agent, its candidates (indices into lines (C, CANDIDATE_POINTS, 2), best first) less those whose
+def _drop_duplicates(
+    lines: np.ndarray, ranked: np.ndarray, owner: np.ndarray, max_lanes: int
+) -> list[tuple[int, list[int]]]:
+    """(agent, its candidates kept) for every agent of owner: its candidates (indices into lines
+    (C, CANDIDATE_POINTS, 2) in ranked, grouped by agent as owner (C,) is, best first) less those whose
     centerline runs within DUPLICATE_MEAN_DISTANCE_M of a better-ranked kept one; at most max_lanes.
-    Agents with the same number of candidates are compared in one call."""
-    out = [cands[:max_lanes] for cands in ranked]
-    by_count: dict[int, list[int]] = {}
-    for agent, cands in enumerate(ranked):
-        if len(cands) >= 2:
-            by_count.setdefault(len(cands), []).append(agent)
-    for count, agents in by_count.items():
-        shapes = lines[:, ::4][np.array([ranked[a] for a in agents])]  # (G, C, P, 2)
-        diff = shapes[:, :, None] - shapes[:, None]
-        far = (np.sqrt(np.einsum("gabpk,gabpk->gabp", diff, diff)).mean(axis=3) > DUPLICATE_MEAN_DISTANCE_M).tolist()
-        for agent, agent_far in zip(agents, far):
-            kept: list[int] = []
-            for i in range(count):
-                if len(kept) == max_lanes:
-                    break
-                if all(agent_far[i][j] for j in kept):
-                    kept.append(i)
-            out[agent] = [ranked[agent][i] for i in kept]
+    Every pair of an agent's candidates is compared, all agents in one call."""
+    counts = np.bincount(owner)
+    agents = np.flatnonzero(counts)
+    counts = counts[agents]
+    first = np.cumsum(counts) - counts
+    per_agent = counts * (counts - 1) // 2
+    ends = np.cumsum(per_agent)
+    group = np.repeat(np.arange(len(counts)), per_agent)
+    k = np.arange(len(group)) - np.repeat(ends - per_agent, per_agent)  # the pair's place within its agent
+    rows, cols = _lower_triangle(int(counts.max()))
+    shapes = lines[:, ::4]
+    diff = shapes[ranked[first[group] + rows[k]]] - shapes[ranked[first[group] + cols[k]]]
+    far = np.sqrt(np.einsum("cpk,cpk->cp", diff, diff)).mean(axis=1) > DUPLICATE_MEAN_DISTANCE_M
+    near_any = np.bincount(group[~far], minlength=len(counts)).tolist()
+    far_, ranked_ = far.tolist(), ranked.tolist()
+    out = []
+    for agent, start, count, end, near in zip(agents.tolist(), first.tolist(), counts.tolist(), ends.tolist(), near_any):
+        cands = ranked_[start : start + count]
+        if near:  # some two of its candidates are close: keep them greedily
+            cands = [cands[i] for i in _greedy_far(far_[end - count * (count - 1) // 2 : end], count, max_lanes)]
+        out.append((agent, cands[:max_lanes]))
     return out
+
+
+@lru_cache(maxsize=64)
+def _lower_triangle(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """np.tril_indices(n, -1): every (i, j), j < i < n, by i then j; those of any m <= n come first."""
+    return np.tril_indices(n, -1)
+
+
+def _greedy_far(far: list[bool], count: int, max_lanes: int) -> list[int]:
+    """The candidates 0..count-1 kept best first when each must be far from every kept one; far[i (i - 1) / 2 + j]:
+    whether i and j < i are far apart."""
+    kept: list[int] = []
+    for i in range(count):
+        if len(kept) == max_lanes:
+            break
+        if all(far[i * (i - 1) // 2 + j] for j in kept):
+            kept.append(i)
+    return kept

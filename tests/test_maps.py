@@ -83,7 +83,9 @@ def test_most_real_ngsim_agents_find_an_aligned_lane(lankershim_scene):
     assert found / total > 0.95
 
 
-def _reference_candidate_lanes(lane_map: LaneMap, xy: np.ndarray, heading: float, speed: float) -> list[LaneCandidate]:
+def _reference_candidate_lanes(
+    lane_map: LaneMap, xy: np.ndarray, heading: float, speed: float, max_lanes: int = 8
+) -> list[LaneCandidate]:
     """The lookup as it was before it was batched: one projection, linspace and interp per lane (the reference)."""
     if not np.isfinite(xy).all() or not math.isfinite(heading):
         return []
@@ -108,7 +110,7 @@ def _reference_candidate_lanes(lane_map: LaneMap, xy: np.ndarray, heading: float
         remaining = ahead - (float(lane_map._cumlen[lane_id][-1]) - proj.arc_length)
         heading_error = abs(float(maps.wrap_angle(heading - proj.lane_heading)))
         cost = abs(proj.lateral_offset) / maps.OFFSET_SCALE_M + heading_error / maps.HEADING_SCALE_RAD
-        for seq in lane_map._sequences(lane_id, remaining, 8):
+        for seq in lane_map._sequences(lane_id, remaining, max_lanes):
             if seq not in seen:
                 seen.add(seq)
                 cumlen, x, y = lane_map._sequence_table(seq)
@@ -126,7 +128,7 @@ def _reference_candidate_lanes(lane_map: LaneMap, xy: np.ndarray, heading: float
     for i in range(len(candidates)):
         if all(mean_dist[i, j] > maps.DUPLICATE_MEAN_DISTANCE_M for j in kept):
             kept.append(i)
-    return [candidates[i] for i in kept][:8]
+    return [candidates[i] for i in kept][:max_lanes]
 
 
 def _same_candidates(ours: list[LaneCandidate], theirs: list[LaneCandidate]) -> bool:
@@ -172,3 +174,21 @@ def test_resample_polylines_is_bit_identical_to_resampling_each_polyline():
     assert batch.shape == (len(lines), 20, 2)
     for line, ours in zip(lines, batch):
         assert ours.tobytes() == resample_polyline(line, 20).tobytes()
+
+
+def test_a_successor_listed_twice_gives_its_sequences_once_as_the_reference_does():
+    lane_map = LaneMap([
+        Lane("A", straight(0, 20, 0.0), successors=["B", "B", "C"], left_neighbour="N"),
+        Lane("N", straight(0, 20, 3.5), successors=["B"], right_neighbour="A"),
+        Lane("B", straight(20, 30, 0.0), successors=["D"]),
+        Lane("C", straight(20, 40, 1.0)),
+        Lane("D", straight(30, 60, 0.0)),
+    ])
+    xy = np.array([[15.0, 0.2], [15.0, 2.0], [5.0, 0.0]])
+    heading, speed = np.zeros(3), np.array([10.0, 20.0, 5.0])
+    for max_lanes in (1, 2, 8):
+        batch = lane_map.candidate_lanes_batch(xy, heading, speed, max_lanes)
+        assert len({c.lane_ids for c in batch[0]}) == len(batch[0])
+        for i in range(len(xy)):
+            reference = _reference_candidate_lanes(lane_map, xy[i], 0.0, float(speed[i]), max_lanes)
+            assert _same_candidates(batch[i], reference), (max_lanes, i)
