@@ -66,6 +66,8 @@ OFFSET_SCALE_M = 1.0  # ranking cost = |offset| / OFFSET_SCALE_M + heading_error
 HEADING_SCALE_RAD = 0.3
 DUPLICATE_MEAN_DISTANCE_M = 0.5  # candidates whose resampled centerlines are this close are one
 CANDIDATE_POINTS = 41  # a candidate's centerline, sampled equally along its arc length
+CHUNK_SEGMENTS = 8  # a lane's segments are screened by the bounding boxes of runs of this many
+ROUNDING_MARGIN = 1e-9  # x (1 m + coordinates + longest segment): far above the rounding of a point-lane distance
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
@@ -197,6 +199,16 @@ class _Pairs:
 _PAIR_FIELDS = ("agent", "lane", "arc_length", "lateral_offset", "lane_heading")
 
 
+def _chunk_boxes(centerlines: list[np.ndarray], size: int) -> np.ndarray:
+    """(L, most chunks, 4): the bounding box (min x, min y, max x, max y) of each run of `size` segments of each
+    centerline; a lane's missing chunks are empty boxes (+inf, +inf, -inf, -inf), farther than anything."""
+    chunks = [[c[k : k + size + 1] for k in range(0, len(c) - 1, size)] for c in centerlines]
+    boxes = np.tile([np.inf, np.inf, -np.inf, -np.inf], (len(chunks), max(map(len, chunks)), 1))
+    for row, parts in zip(boxes, chunks):
+        row[: len(parts)] = [np.concatenate([p.min(axis=0), p.max(axis=0)]) for p in parts]
+    return boxes
+
+
 class _Segments:
     """The centerline segments of every lane of a map, concatenated, for projecting many points at once."""
 
@@ -210,6 +222,17 @@ class _Segments:
         self.length = np.sqrt(self.denom)
         self.cumlen = np.concatenate([s[:-1] for s in cumlens])
         self.heading = np.array([math.atan2(y, x) for x, y in ab.tolist()])
+        self.longest = float(self.length.max())
+        self.chunk_boxes = _chunk_boxes(centerlines, CHUNK_SEGMENTS)
+
+    def nearer_than(self, agent: np.ndarray, lane: np.ndarray, xy: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """Whether some chunk of lane lane[p]'s segments has its bounding box within radius[p] of xy[agent[p]]
+        (where not, neither is the lane)."""
+        minx, miny, maxx, maxy = self.chunk_boxes[lane].transpose(2, 0, 1)  # (P, chunks) each
+        px, py = xy[agent, 0][:, None], xy[agent, 1][:, None]
+        dx = np.maximum(np.maximum(minx - px, px - maxx), 0.0)
+        dy = np.maximum(np.maximum(miny - py, py - maxy), 0.0)
+        return (dx * dx + dy * dy).min(axis=1) <= radius * radius
 
     def project(self, agent: np.ndarray, lane: np.ndarray, xy: np.ndarray) -> _Pairs:
         """project_onto_polyline of point xy[agent[p]] onto lane lane[p] for every pair p, bit-identical to it
@@ -304,8 +327,7 @@ class LaneMap:
         for radius in (SEARCH_RADIUS_M, WIDE_SEARCH_RADIUS_M):
             if len(pending) == 0:
                 break
-            which, lanes = self._tree.query(shapely.points(xy[pending]), predicate="dwithin", distance=radius)
-            pairs = self._segments.project(pending[which], lanes, xy)
+            pairs = self._within(xy, pending, radius)
             aligned = np.abs(wrap_angle(heading[pairs.agent] - pairs.lane_heading)) <= MAX_HEADING_ERROR
             found.append(pairs.take(aligned))
             done = np.zeros(len(xy), dtype=bool)
@@ -314,6 +336,30 @@ class LaneMap:
         if len(found) == 1:
             return found[0]  # the STRtree answers in the order of its queries: grouped by agent
         return _Pairs.concat(found) if found else self._segments.project(agents[:0], agents[:0], xy)
+
+    def _within(self, xy: np.ndarray, agents: np.ndarray, radius: float) -> _Pairs:
+        """The lanes within radius of each agent, projected, that STRtree's dwithin query finds, in its order: its
+        candidates (the lanes whose envelopes meet the agent's widened by radius, the same query), less those
+        whose chunk boxes are all farther, kept where the projection's distance is within radius by more than a
+        rounding margin and, for the few within that margin of it, where GEOS's dwithin says so."""
+        x, y = xy[agents, 0], xy[agents, 1]
+        which, lanes = self._tree.query(shapely.box(x - radius, y - radius, x + radius, y + radius))
+        margin = ROUNDING_MARGIN * (1.0 + np.abs(x[which]) + np.abs(y[which]) + self._segments.longest)
+        near = np.flatnonzero(self._segments.nearer_than(agents[which], lanes, xy, radius + margin))
+        pairs, margin = self._segments.project(agents[which[near]], lanes[near], xy), margin[near]
+        distance = np.abs(pairs.lateral_offset)
+        within = distance < radius - margin
+        unsure = np.flatnonzero(~within & (distance <= radius + margin))
+        if len(unsure):
+            within[unsure] = self._geos_within(xy, pairs.take(unsure), radius)
+        return pairs.take(within)
+
+    def _geos_within(self, xy: np.ndarray, pairs: _Pairs, radius: float) -> np.ndarray:
+        """Whether STRtree's dwithin query finds each pair's lane within radius of its agent."""
+        which, lanes = self._tree.query(shapely.points(xy[pairs.agent]), predicate="dwithin", distance=radius)
+        found = np.zeros(len(pairs.agent), dtype=bool)
+        found[which[pairs.lane[which] == lanes]] = True
+        return found
 
     def _with_neighbours(self, starts: _Pairs, xy: np.ndarray) -> _Pairs:
         """The start lanes followed, per agent, by the left/right neighbours of its start lanes not among them."""

@@ -192,3 +192,17 @@ def test_a_successor_listed_twice_gives_its_sequences_once_as_the_reference_does
         for i in range(len(xy)):
             reference = _reference_candidate_lanes(lane_map, xy[i], 0.0, float(speed[i]), max_lanes)
             assert _same_candidates(batch[i], reference), (max_lanes, i)
+
+
+@pytest.mark.parametrize("origin", [(0.0, 0.0), (512_345.0, 4_123_456.0)])
+def test_agents_at_the_search_radius_get_the_lanes_geos_finds_within_it(origin):
+    origin = np.array(origin)
+    lane_map = LaneMap([Lane("E", straight(0, 100, 0.0) + origin), Lane("N", straight(0, 100, 30.0) + origin)])
+    edges = [maps.SEARCH_RADIUS_M, maps.WIDE_SEARCH_RADIUS_M]
+    offsets = [r + d for r in edges for d in (-1e-9, -1e-13, 0.0, 1e-13, 1e-9)]
+    xy = np.array([[50.0, o] for o in offsets] + [[50.0, -o] for o in offsets] + [[100.0 + o, 0.0] for o in offsets]) + origin
+    heading, speed = np.zeros(len(xy)), np.full(len(xy), 10.0)
+    batch = lane_map.candidate_lanes_batch(xy, heading, speed)
+    assert sum(1 for b in batch if b) > len(xy) // 2 and sum(1 for b in batch if not b) > 0
+    for i in range(len(xy)):
+        assert _same_candidates(batch[i], _reference_candidate_lanes(lane_map, xy[i], 0.0, 10.0)), i
