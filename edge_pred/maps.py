@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 
@@ -66,6 +68,7 @@ OFFSET_SCALE_M = 1.0  # ranking cost = |offset| / OFFSET_SCALE_M + heading_error
 HEADING_SCALE_RAD = 0.3
 DUPLICATE_MEAN_DISTANCE_M = 0.5  # candidates whose resampled centerlines are this close are one
 CANDIDATE_POINTS = 41  # a candidate's centerline, sampled equally along its arc length
+REMEMBERED_RANGES = 1 << 16  # ranges of remaining metres with one lane sequence search answer, per map
 CHUNK_SEGMENTS = 8  # a lane's segments are screened by the bounding boxes of runs of this many
 ROUNDING_MARGIN = 1e-9  # x (1 m + coordinates + longest segment): far above the rounding of a point-lane distance
 
@@ -255,6 +258,50 @@ class _Segments:
         return _Pairs(agent, lane, self.cumlen[s] + t * self.length[s], np.copysign(distance, cross), self.heading[s])
 
 
+class _RememberedSequences:
+    """LaneMap._sequences(start, remaining, max_sequences) remembered exactly: per (start, max_sequences), the
+    ranges of remaining over which it gave one answer. Each of its tests, left > 0 where left is remaining less
+    the lanes added (rounded, step by step), is monotone in remaining, so two values with one answer give it for
+    every value between them. At most max_ranges ranges (past that, they are all forgotten); NaN is not kept."""
+
+    def __init__(self, search: Callable[[str, float, int], list[tuple[str, ...]]], max_ranges: int) -> None:
+        self._search = search
+        self._max_ranges = max_ranges
+        self._ranges: dict[tuple[str, int], tuple[list[float], list[float], list[list[tuple[str, ...]]]]] = {}
+        self._count = 0
+
+    def __call__(self, start: str, remaining: float, max_sequences: int) -> list[tuple[str, ...]]:
+        """The (shared, not to be changed) answer of search(start, remaining, max_sequences)."""
+        ranges = self._ranges.get((start, max_sequences))
+        if ranges is None:
+            ranges = self._ranges[start, max_sequences] = ([], [], [])
+        lows, highs, answers = ranges
+        i = bisect_right(lows, remaining) - 1  # the range starting at or below remaining, if any
+        if i >= 0 and remaining <= highs[i]:
+            return answers[i]
+        answer = self._search(start, remaining, max_sequences)
+        if remaining != remaining:
+            return answer
+        if i >= 0 and answers[i] == answer:
+            highs[i] = remaining
+            if i + 1 < len(lows) and answers[i + 1] == answer:  # the gap between two ranges closed
+                highs[i] = highs.pop(i + 1)
+                del lows[i + 1], answers[i + 1]
+            return answers[i]
+        if i + 1 < len(lows) and answers[i + 1] == answer:
+            lows[i + 1] = remaining
+            return answers[i + 1]
+        if self._count == self._max_ranges:
+            self._ranges.clear()
+            self._count = 0
+            return self(start, remaining, max_sequences)
+        lows.insert(i + 1, remaining)
+        highs.insert(i + 1, remaining)
+        answers.insert(i + 1, answer)
+        self._count += 1
+        return answer
+
+
 class LaneMap:
     """Lanes with topology, an STRtree over their centerlines and the drivable area."""
 
@@ -277,6 +324,7 @@ class LaneMap:
         self._successors = {lane_id: tuple(lane.successors) for lane_id, lane in self.lanes.items()}
         self._lane_length = {lane_id: float(cumlen[-1]) for lane_id, cumlen in self._cumlen.items()}
         self._length = np.array([self._lane_length[i] for i in self._ids])  # by index into _ids
+        self._remembered_sequences = _RememberedSequences(self._sequences, REMEMBERED_RANGES)
         self._alone = [[(i,)] for i in self._ids]  # _sequences(i, left, max_sequences >= 1) where not left > 0
         sides = [(self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) for i in self._ids]
         self._sides = [[index[n] for n in pair if n] for pair in sides]
@@ -454,7 +502,7 @@ class LaneMap:
         counts: list[int] = []
         seqs: list[tuple[str, ...]] = []
         for lane, left in zip(lanes.tolist(), remaining.tolist()):
-            found = self._sequences(self._ids[lane], left, max_lanes) if left > 0.0 else self._alone[lane]
+            found = self._remembered_sequences(self._ids[lane], left, max_lanes) if left > 0.0 else self._alone[lane]
             counts.append(len(found))
             seqs += found
         return np.repeat(np.arange(len(counts)), counts), seqs
