@@ -258,48 +258,54 @@ class _Segments:
         return _Pairs(agent, lane, self.cumlen[s] + t * self.length[s], np.copysign(distance, cross), self.heading[s])
 
 
+_Ranges = tuple[tuple[float, ...], tuple[float, ...], tuple[list[tuple[str, ...]], ...]]  # lows, highs, answers
+
+
 class _RememberedSequences:
     """LaneMap._sequences(start, remaining, max_sequences) remembered exactly: per (start, max_sequences), the
     ranges of remaining over which it gave one answer. Each of its tests, left > 0 where left is remaining less
     the lanes added (rounded, step by step), is monotone in remaining, so two values with one answer give it for
-    every value between them. At most max_ranges ranges (past that, they are all forgotten); NaN is not kept."""
+    every value between them. At most about max_ranges ranges (past that, they are all forgotten); NaN is not
+    kept. A change replaces a key's ranges whole, so that a lookup in another thread reads them as they were."""
 
     def __init__(self, search: Callable[[str, float, int], list[tuple[str, ...]]], max_ranges: int) -> None:
         self._search = search
         self._max_ranges = max_ranges
-        self._ranges: dict[tuple[str, int], tuple[list[float], list[float], list[list[tuple[str, ...]]]]] = {}
+        self._ranges: dict[tuple[str, int], _Ranges] = {}
         self._count = 0
 
     def __call__(self, start: str, remaining: float, max_sequences: int) -> list[tuple[str, ...]]:
         """The (shared, not to be changed) answer of search(start, remaining, max_sequences)."""
-        ranges = self._ranges.get((start, max_sequences))
-        if ranges is None:
-            ranges = self._ranges[start, max_sequences] = ([], [], [])
-        lows, highs, answers = ranges
-        i = bisect_right(lows, remaining) - 1  # the range starting at or below remaining, if any
-        if i >= 0 and remaining <= highs[i]:
-            return answers[i]
+        key = (start, max_sequences)
+        ranges = self._ranges.get(key, ((), (), ()))
+        i = bisect_right(ranges[0], remaining) - 1  # the range starting at or below remaining, if any
+        if i >= 0 and remaining <= ranges[1][i]:
+            return ranges[2][i]
         answer = self._search(start, remaining, max_sequences)
-        if remaining != remaining:
-            return answer
-        if i >= 0 and answers[i] == answer:
-            highs[i] = remaining
-            if i + 1 < len(lows) and answers[i + 1] == answer:  # the gap between two ranges closed
-                highs[i] = highs.pop(i + 1)
-                del lows[i + 1], answers[i + 1]
-            return answers[i]
-        if i + 1 < len(lows) and answers[i + 1] == answer:
-            lows[i + 1] = remaining
-            return answers[i + 1]
-        if self._count == self._max_ranges:
-            self._ranges.clear()
-            self._count = 0
-            return self(start, remaining, max_sequences)
-        lows.insert(i + 1, remaining)
-        highs.insert(i + 1, remaining)
-        answers.insert(i + 1, answer)
-        self._count += 1
+        if remaining == remaining:
+            if self._count >= self._max_ranges:
+                self._ranges.clear()
+                self._count, ranges, i = 0, ((), (), ()), -1
+            ranges, added = _widened(ranges, i, remaining, answer)
+            self._ranges[key] = ranges
+            self._count += added
         return answer
+
+
+def _widened(ranges: _Ranges, i: int, remaining: float, answer: list[tuple[str, ...]]) -> tuple[_Ranges, int]:
+    """The ranges with range i or i + 1 (those around remaining) widened to it where their answer is answer,
+    else with [remaining, remaining] added; and how many ranges that added (-1 where two merged)."""
+    lows, highs, answers = ranges
+    joins_low, joins_high = i >= 0 and answers[i] == answer, i + 1 < len(lows) and answers[i + 1] == answer
+    if joins_low and joins_high:  # the gap between two ranges closed
+        return (lows[: i + 1] + lows[i + 2 :], highs[:i] + highs[i + 1 :], answers[: i + 1] + answers[i + 2 :]), -1
+    if joins_low:
+        return (lows, highs[:i] + (remaining,) + highs[i + 1 :], answers), 0
+    if joins_high:
+        return (lows[: i + 1] + (remaining,) + lows[i + 2 :], highs, answers), 0
+    j = i + 1
+    lows, highs = lows[:j] + (remaining,) + lows[j:], highs[:j] + (remaining,) + highs[j:]
+    return (lows, highs, answers[:j] + (answer,) + answers[j:]), 1
 
 
 class LaneMap:
