@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 
@@ -68,9 +66,6 @@ OFFSET_SCALE_M = 1.0  # ranking cost = |offset| / OFFSET_SCALE_M + heading_error
 HEADING_SCALE_RAD = 0.3
 DUPLICATE_MEAN_DISTANCE_M = 0.5  # candidates whose resampled centerlines are this close are one
 CANDIDATE_POINTS = 41  # a candidate's centerline, sampled equally along its arc length
-REMEMBERED_RANGES = 1 << 16  # ranges of remaining metres with one lane sequence search answer, per map
-CHUNK_SEGMENTS = 8  # a lane's segments are screened by the bounding boxes of runs of this many
-ROUNDING_MARGIN = 1e-9  # x (1 m + coordinates + longest segment): far above the rounding of a point-lane distance
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
@@ -202,16 +197,6 @@ class _Pairs:
 _PAIR_FIELDS = ("agent", "lane", "arc_length", "lateral_offset", "lane_heading")
 
 
-def _chunk_boxes(centerlines: list[np.ndarray], size: int) -> np.ndarray:
-    """(L, most chunks, 4): the bounding box (min x, min y, max x, max y) of each run of `size` segments of each
-    centerline; a lane's missing chunks are empty boxes (+inf, +inf, -inf, -inf), farther than anything."""
-    chunks = [[c[k : k + size + 1] for k in range(0, len(c) - 1, size)] for c in centerlines]
-    boxes = np.tile([np.inf, np.inf, -np.inf, -np.inf], (len(chunks), max(map(len, chunks)), 1))
-    for row, parts in zip(boxes, chunks):
-        row[: len(parts)] = [np.concatenate([p.min(axis=0), p.max(axis=0)]) for p in parts]
-    return boxes
-
-
 class _Segments:
     """The centerline segments of every lane of a map, concatenated, for projecting many points at once."""
 
@@ -225,17 +210,6 @@ class _Segments:
         self.length = np.sqrt(self.denom)
         self.cumlen = np.concatenate([s[:-1] for s in cumlens])
         self.heading = np.array([math.atan2(y, x) for x, y in ab.tolist()])
-        self.longest = float(self.length.max())
-        self.chunk_boxes = _chunk_boxes(centerlines, CHUNK_SEGMENTS)
-
-    def nearer_than(self, agent: np.ndarray, lane: np.ndarray, xy: np.ndarray, radius: np.ndarray) -> np.ndarray:
-        """Whether some chunk of lane lane[p]'s segments has its bounding box within radius[p] of xy[agent[p]]
-        (where not, neither is the lane)."""
-        minx, miny, maxx, maxy = self.chunk_boxes[lane].transpose(2, 0, 1)  # (P, chunks) each
-        px, py = xy[agent, 0][:, None], xy[agent, 1][:, None]
-        dx = np.maximum(np.maximum(minx - px, px - maxx), 0.0)
-        dy = np.maximum(np.maximum(miny - py, py - maxy), 0.0)
-        return (dx * dx + dy * dy).min(axis=1) <= radius * radius
 
     def project(self, agent: np.ndarray, lane: np.ndarray, xy: np.ndarray) -> _Pairs:
         """project_onto_polyline of point xy[agent[p]] onto lane lane[p] for every pair p, bit-identical to it
@@ -256,56 +230,6 @@ class _Segments:
         cross = self.abx[s] * (py - self.ay[s]) - self.aby[s] * (px - self.ax[s])
         distance = np.sqrt(d2[rows, best])
         return _Pairs(agent, lane, self.cumlen[s] + t * self.length[s], np.copysign(distance, cross), self.heading[s])
-
-
-_Ranges = tuple[tuple[float, ...], tuple[float, ...], tuple[list[tuple[str, ...]], ...]]  # lows, highs, answers
-
-
-class _RememberedSequences:
-    """LaneMap._sequences(start, remaining, max_sequences) remembered exactly: per (start, max_sequences), the
-    ranges of remaining over which it gave one answer. Each of its tests, left > 0 where left is remaining less
-    the lanes added (rounded, step by step), is monotone in remaining, so two values with one answer give it for
-    every value between them. At most about max_ranges ranges (past that, they are all forgotten); NaN is not
-    kept. A change replaces a key's ranges whole, so that a lookup in another thread reads them as they were."""
-
-    def __init__(self, search: Callable[[str, float, int], list[tuple[str, ...]]], max_ranges: int) -> None:
-        self._search = search
-        self._max_ranges = max_ranges
-        self._ranges: dict[tuple[str, int], _Ranges] = {}
-        self._count = 0
-
-    def __call__(self, start: str, remaining: float, max_sequences: int) -> list[tuple[str, ...]]:
-        """The (shared, not to be changed) answer of search(start, remaining, max_sequences)."""
-        key = (start, max_sequences)
-        ranges = self._ranges.get(key, ((), (), ()))
-        i = bisect_right(ranges[0], remaining) - 1  # the range starting at or below remaining, if any
-        if i >= 0 and remaining <= ranges[1][i]:
-            return ranges[2][i]
-        answer = self._search(start, remaining, max_sequences)
-        if remaining == remaining:
-            if self._count >= self._max_ranges:
-                self._ranges.clear()
-                self._count, ranges, i = 0, ((), (), ()), -1
-            ranges, added = _widened(ranges, i, remaining, answer)
-            self._ranges[key] = ranges
-            self._count += added
-        return answer
-
-
-def _widened(ranges: _Ranges, i: int, remaining: float, answer: list[tuple[str, ...]]) -> tuple[_Ranges, int]:
-    """The ranges with range i or i + 1 (those around remaining) widened to it where their answer is answer,
-    else with [remaining, remaining] added; and how many ranges that added (-1 where two merged)."""
-    lows, highs, answers = ranges
-    joins_low, joins_high = i >= 0 and answers[i] == answer, i + 1 < len(lows) and answers[i + 1] == answer
-    if joins_low and joins_high:  # the gap between two ranges closed
-        return (lows[: i + 1] + lows[i + 2 :], highs[:i] + highs[i + 1 :], answers[: i + 1] + answers[i + 2 :]), -1
-    if joins_low:
-        return (lows, highs[:i] + (remaining,) + highs[i + 1 :], answers), 0
-    if joins_high:
-        return (lows[: i + 1] + (remaining,) + lows[i + 2 :], highs, answers), 0
-    j = i + 1
-    lows, highs = lows[:j] + (remaining,) + lows[j:], highs[:j] + (remaining,) + highs[j:]
-    return (lows, highs, answers[:j] + (answer,) + answers[j:]), 1
 
 
 class LaneMap:
@@ -330,7 +254,6 @@ class LaneMap:
         self._successors = {lane_id: tuple(lane.successors) for lane_id, lane in self.lanes.items()}
         self._lane_length = {lane_id: float(cumlen[-1]) for lane_id, cumlen in self._cumlen.items()}
         self._length = np.array([self._lane_length[i] for i in self._ids])  # by index into _ids
-        self._remembered_sequences = _RememberedSequences(self._sequences, REMEMBERED_RANGES)
         self._alone = [[(i,)] for i in self._ids]  # _sequences(i, left, max_sequences >= 1) where not left > 0
         sides = [(self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) for i in self._ids]
         self._sides = [[index[n] for n in pair if n] for pair in sides]
@@ -381,7 +304,8 @@ class LaneMap:
         for radius in (SEARCH_RADIUS_M, WIDE_SEARCH_RADIUS_M):
             if len(pending) == 0:
                 break
-            pairs = self._within(xy, pending, radius)
+            which, lanes = self._tree.query(shapely.points(xy[pending]), predicate="dwithin", distance=radius)
+            pairs = self._segments.project(pending[which], lanes, xy)
             aligned = np.abs(wrap_angle(heading[pairs.agent] - pairs.lane_heading)) <= MAX_HEADING_ERROR
             found.append(pairs.take(aligned))
             done = np.zeros(len(xy), dtype=bool)
@@ -390,30 +314,6 @@ class LaneMap:
         if len(found) == 1:
             return found[0]  # the STRtree answers in the order of its queries: grouped by agent
         return _Pairs.concat(found) if found else self._segments.project(agents[:0], agents[:0], xy)
-
-    def _within(self, xy: np.ndarray, agents: np.ndarray, radius: float) -> _Pairs:
-        """The lanes within radius of each agent, projected, that STRtree's dwithin query finds, in its order: its
-        candidates (the lanes whose envelopes meet the agent's widened by radius, the same query), less those
-        whose chunk boxes are all farther, kept where the projection's distance is within radius by more than a
-        rounding margin and, for the few within that margin of it, where GEOS's dwithin says so."""
-        x, y = xy[agents, 0], xy[agents, 1]
-        which, lanes = self._tree.query(shapely.box(x - radius, y - radius, x + radius, y + radius))
-        margin = ROUNDING_MARGIN * (1.0 + np.abs(x[which]) + np.abs(y[which]) + self._segments.longest)
-        near = np.flatnonzero(self._segments.nearer_than(agents[which], lanes, xy, radius + margin))
-        pairs, margin = self._segments.project(agents[which[near]], lanes[near], xy), margin[near]
-        distance = np.abs(pairs.lateral_offset)
-        within = distance < radius - margin
-        unsure = np.flatnonzero(~within & (distance <= radius + margin))
-        if len(unsure):
-            within[unsure] = self._geos_within(xy, pairs.take(unsure), radius)
-        return pairs.take(within)
-
-    def _geos_within(self, xy: np.ndarray, pairs: _Pairs, radius: float) -> np.ndarray:
-        """Whether STRtree's dwithin query finds each pair's lane within radius of its agent."""
-        which, lanes = self._tree.query(shapely.points(xy[pairs.agent]), predicate="dwithin", distance=radius)
-        found = np.zeros(len(pairs.agent), dtype=bool)
-        found[which[pairs.lane[which] == lanes]] = True
-        return found
 
     def _with_neighbours(self, starts: _Pairs, xy: np.ndarray) -> _Pairs:
         """The start lanes followed, per agent, by the left/right neighbours of its start lanes not among them."""
@@ -508,7 +408,7 @@ class LaneMap:
         counts: list[int] = []
         seqs: list[tuple[str, ...]] = []
         for lane, left in zip(lanes.tolist(), remaining.tolist()):
-            found = self._remembered_sequences(self._ids[lane], left, max_lanes) if left > 0.0 else self._alone[lane]
+            found = self._sequences(self._ids[lane], left, max_lanes) if left > 0.0 else self._alone[lane]
             counts.append(len(found))
             seqs += found
         return np.repeat(np.arange(len(counts)), counts), seqs

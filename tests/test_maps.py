@@ -192,35 +192,3 @@ def test_a_successor_listed_twice_gives_its_sequences_once_as_the_reference_does
         for i in range(len(xy)):
             reference = _reference_candidate_lanes(lane_map, xy[i], 0.0, float(speed[i]), max_lanes)
             assert _same_candidates(batch[i], reference), (max_lanes, i)
-
-
-@pytest.mark.parametrize("origin", [(0.0, 0.0), (512_345.0, 4_123_456.0)])
-def test_agents_at_the_search_radius_get_the_lanes_geos_finds_within_it(origin):
-    origin = np.array(origin)
-    lane_map = LaneMap([Lane("E", straight(0, 100, 0.0) + origin), Lane("N", straight(0, 100, 30.0) + origin)])
-    edges = [maps.SEARCH_RADIUS_M, maps.WIDE_SEARCH_RADIUS_M]
-    offsets = [r + d for r in edges for d in (-1e-9, -1e-13, 0.0, 1e-13, 1e-9)]
-    xy = np.array([[50.0, o] for o in offsets] + [[50.0, -o] for o in offsets] + [[100.0 + o, 0.0] for o in offsets]) + origin
-    heading, speed = np.zeros(len(xy)), np.full(len(xy), 10.0)
-    batch = lane_map.candidate_lanes_batch(xy, heading, speed)
-    assert sum(1 for b in batch if b) > len(xy) // 2 and sum(1 for b in batch if not b) > 0
-    for i in range(len(xy)):
-        assert _same_candidates(batch[i], _reference_candidate_lanes(lane_map, xy[i], 0.0, 10.0)), i
-
-
-def test_remembered_lane_sequences_are_the_searchs_for_every_remaining_distance():
-    lanes = [Lane(k, straight(10 * i, 10 * i + length, 0.0), successors=succ) for i, (k, length, succ) in enumerate([
-        ("A", 7.3, ["B", "C"]), ("B", 0.1, ["D", "A"]), ("C", 12.9, ["D"]), ("D", 3.3, ["A", "E", "F"]),
-        ("E", 1e-3, ["F"]), ("F", 25.0, ["A"]),
-    ])]
-    lane_map = LaneMap(lanes)
-    lengths = [lane_map._lane_length[k] for k in "ABCDEF"]
-    rng = np.random.default_rng(5)
-    edges = [sum(rng.choice(lengths, size=n)) for n in rng.integers(1, 6, 300)] + [0.0, lengths[0], np.inf]
-    remaining = [np.nextafter(e, d) for e in edges for d in (-np.inf, np.inf)] + edges + list(rng.uniform(-5, 90, 600))
-    rng.shuffle(remaining)
-    remembered = maps._RememberedSequences(lane_map._sequences, max_ranges=50)
-    for r in remaining + [np.nan]:
-        for start in "ABCD":
-            for max_sequences in (1, 3, 8):
-                assert remembered(start, r, max_sequences) == lane_map._sequences(start, r, max_sequences), (start, r)
