@@ -15,15 +15,19 @@ from __future__ import annotations
 import argparse
 import cProfile
 import pstats
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
-from edge_pred.contract import MAX_LANES, OBS_STEPS
-from edge_pred.data import LoadReport, load_scenes, scene_sources
-from edge_pred.data.windows import frame_history
-from edge_pred.features import build_features, lookup_lanes
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's edge_pred, not the installed one
+
+from edge_pred.contract import MAX_LANES, OBS_STEPS  # noqa: E402
+from edge_pred.data import LoadReport, load_scenes, scene_sources  # noqa: E402
+from edge_pred.data.windows import frame_history  # noqa: E402
+from edge_pred.features import build_features, lookup_lanes  # noqa: E402
 
 
 class Timer:
