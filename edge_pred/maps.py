@@ -118,13 +118,17 @@ def _linspace_rows(start: np.ndarray, stop: np.ndarray, num: int) -> np.ndarray:
     return rows
 
 
+def _row_starts(sizes: np.ndarray) -> np.ndarray:
+    """Where each of consecutive rows of the given sizes starts in their concatenation."""
+    return np.cumsum(sizes) - sizes
+
+
 def _pad_rows(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Stack arrays (N_r, ...) into (R, max N_r, ...) by repeating each one's last row; and the sizes (R,)."""
     sizes = np.array([len(line) for line in lines])
     if sizes.min() == sizes.max():
         return np.stack(lines), sizes
-    start = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    index = start[:, None] + np.minimum(np.arange(sizes.max()), sizes[:, None] - 1)
+    index = _row_starts(sizes)[:, None] + np.minimum(np.arange(sizes.max()), sizes[:, None] - 1)
     return np.concatenate(lines)[index], sizes
 
 
@@ -202,7 +206,7 @@ class _Segments:
 
     def __init__(self, centerlines: list[np.ndarray], cumlens: list[np.ndarray]) -> None:
         self.count = np.array([len(c) - 1 for c in centerlines])
-        self.start = np.concatenate([[0], np.cumsum(self.count)[:-1]])
+        self.start = _row_starts(self.count)
         a = np.concatenate([c[:-1] for c in centerlines])
         ab = np.concatenate([c[1:] for c in centerlines]) - a
         self.ax, self.ay, self.abx, self.aby = a[:, 0].copy(), a[:, 1].copy(), ab[:, 0].copy(), ab[:, 1].copy()
@@ -420,7 +424,7 @@ class LaneMap:
         tables = [self._sequence_table(seq) for seq in index]
         unique_sizes = np.array([t.shape[1] for t in tables])
         ids = np.array([index[seq] for seq in seqs])
-        first, sizes = (np.cumsum(unique_sizes) - unique_sizes)[ids], unique_sizes[ids]
+        first, sizes = _row_starts(unique_sizes)[ids], unique_sizes[ids]
         table = np.concatenate(tables, axis=1)
         total = table[0, first + sizes - 1]
         start = np.where(start > 0.0, start, 0.0)  # as max(0.0, start), min(total, end), max(start, end)
@@ -439,7 +443,7 @@ def _drop_duplicates(
     counts = np.bincount(owner)
     agents = np.flatnonzero(counts)
     counts = counts[agents]
-    first = np.cumsum(counts) - counts
+    first = _row_starts(counts)
     per_agent = counts * (counts - 1) // 2
     ends = np.cumsum(per_agent)
     group = np.repeat(np.arange(len(counts)), per_agent)

@@ -191,8 +191,9 @@ def check_log_dir(folder: Path) -> None:
 
 
 def load_runtime(args: argparse.Namespace):
-    """Config, map, model, zenoh config and log folder, validated; raises ConfigError / MapError /
-    ManifestError / ModelLoadError / OSError with a clear text. Nothing is started."""
+    """Config, map, model, zenoh config and log folder, validated: (config, lane map, predictor, the parsed
+    zenoh config); raises ConfigError / MapError / ManifestError / ModelLoadError / OSError with a clear
+    text. Nothing is started."""
     import zenoh
 
     from edge_pred.runtime.config import ConfigError, load_config, with_overrides
@@ -205,23 +206,24 @@ def load_runtime(args: argparse.Namespace):
         zenoh_config=args.zenoh_config, budget_ms=args.budget_ms, max_agents=args.max_agents,
     )
     try:
-        listen_config(config.zenoh.config)
+        zenoh_config = listen_config(config.zenoh.config)
     except zenoh.ZError as exc:
         raise ConfigError(f"{config.zenoh.config} is not a usable zenoh configuration: {exc}") from None
     lane_map = load_map(config.map.path)
     predictor = OnnxPredictor(config.model.path, threads=config.model.threads)
     if config.log.enabled:
         check_log_dir(config.log.dir)
-    return config, lane_map, predictor
+    return config, lane_map, predictor, zenoh_config
 
 
-def open_outputs(config, predictor, lane_map):
-    """The zenoh session (listening), then the MCAP writer; if either fails, nothing is left running."""
+def open_outputs(config, predictor, lane_map, zenoh_config):
+    """The zenoh session (listening, from the parsed zenoh_config), then the MCAP writer; if either fails,
+    nothing is left running."""
     from edge_pred.runtime.recorder import LogTopics, LogWriter, RecorderSpec, Rotation
     from edge_pred.runtime.scene_update import lane_centerlines
-    from edge_pred.runtime.zenoh_session import listen_config, open_session
+    from edge_pred.runtime.zenoh_session import open_session
 
-    session = open_session(listen_config(config.zenoh.config))
+    session = open_session(zenoh_config)
     if not config.log.enabled:
         return session, None
     t, c = config.topics, config.log
@@ -243,8 +245,8 @@ def run(args: argparse.Namespace) -> int:
     from edge_pred.runtime.config import ConfigError
 
     try:
-        config, lane_map, predictor = load_runtime(args)
-        session, writer = open_outputs(config, predictor, lane_map)
+        config, lane_map, predictor, zenoh_config = load_runtime(args)
+        session, writer = open_outputs(config, predictor, lane_map, zenoh_config)
     except (ConfigError, MapError, ManifestError, OSError, ValueError, zenoh.ZError) as exc:
         log.error("serve cannot start: %s", exc)
         return 2
