@@ -8,12 +8,20 @@ files, looked up on its own scene's map. Three measurements, wall and thread CPU
   - frame features: `features.build_features` of that frame's history and candidates, per agent.
 
     .venv/bin/python tools/bench_lanes.py --data ../shared/data/commonroad-ngsim/Lankershim [--profile]
+    .venv/bin/python tools/bench_lanes.py --against /tmp/before    # in-process A/B of the frame lookup
+
+`--against TREE`: another checkout's `edge_pred/maps.py` (e.g. `git archive REV | tar -x -C TREE`) builds a
+second LaneMap of each scene, and every frame's `candidate_lanes_batch` call runs with both maps in turn,
+in one process (in turn which goes first), so that the machine's load hits both alike; the candidates must
+be the same (bit for bit)
+and the thread CPU per object of each is printed.
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import importlib.util
 import pstats
 import sys
 import time
@@ -27,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 from edge_pred.contract import MAX_LANES, OBS_STEPS  # noqa: E402
 from edge_pred.data import LoadReport, load_scenes, scene_sources  # noqa: E402
 from edge_pred.data.windows import frame_history  # noqa: E402
-from edge_pred.features import build_features, lookup_lanes  # noqa: E402
+from edge_pred.features import agent_yaw, build_features, lookup_lanes  # noqa: E402
 
 
 class Timer:
@@ -55,14 +63,64 @@ class Timer:
                 f"thread CPU median {np.median(cpu):.3f} ms, p99 {np.percentile(cpu, 99):.3f} ms ({len(wall)} samples)")
 
 
+def other_maps_module(tree: Path):
+    """TREE/edge_pred/maps.py as a module of its own (it imports nothing else of edge_pred)."""
+    spec = importlib.util.spec_from_file_location("other_maps", tree / "edge_pred" / "maps.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["other_maps"] = module  # its dataclasses look their module up by name
+    spec.loader.exec_module(module)
+    return module
+
+
+def same_candidates(ours: list[list], theirs: list[list]) -> bool:
+    return all(
+        len(a) == len(b) and all(
+            x.lane_ids == y.lane_ids and x.polyline.tobytes() == y.polyline.tobytes()
+            and (x.lateral_offset, x.heading_error, x.cost) == (y.lateral_offset, y.heading_error, y.cost)
+            for x, y in zip(a, b))
+        for a, b in zip(ours, theirs)
+    )
+
+
+def compare_lookups(scenes: list, tree: Path, every: int, max_lanes: int) -> None:
+    """Every frame's batched lookup with this tree's maps and with TREE's, alternating; thread CPU per object."""
+    other = other_maps_module(tree)
+    times: dict[str, list[float]] = {"this tree": [], str(tree): []}
+    for scene in scenes:
+        lanes = list(scene.lane_map.lanes.values())
+        maps = {"this tree": scene.lane_map, str(tree): other.LaneMap(
+            [other.Lane(**{f: getattr(lane, f) for f in other.Lane.__dataclass_fields__}) for lane in lanes], "other")}
+        for t0 in range(OBS_STEPS - 1, scene.num_steps, every):
+            present = np.flatnonzero(scene.valid[:, t0])
+            if len(present) == 0:
+                continue
+            history = frame_history(scene, t0, present)
+            pose = (history.positions[:, -1], agent_yaw(history), np.linalg.norm(np.nan_to_num(history.velocities[:, -1]), axis=1))
+            found = {}
+            order = list(maps.items()) if t0 % 2 else list(maps.items())[::-1]  # neither always goes first
+            for name, lane_map in order:
+                start = time.thread_time_ns()
+                found[name] = lane_map.candidate_lanes_batch(*pose, max_lanes)
+                times[name].append((time.thread_time_ns() - start) / 1e6 / len(present))
+            if not same_candidates(found["this tree"], found[str(tree)]):
+                raise SystemExit(f"the candidates differ at step {t0} of {scene.scene_id}")
+    for name, ms in times.items():
+        print(f"candidate_lanes_batch per object of a frame, {name}: thread CPU median {np.median(ms):.4f} ms, "
+              f"mean {np.mean(ms):.4f} ms ({len(ms)} frames, the same candidates)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="../shared/data/commonroad-ngsim/Lankershim", help="folder of CommonRoad files")
     parser.add_argument("--every", type=int, default=5, help="use every Nth observed pose / every Nth step as a frame")
     parser.add_argument("--max-lanes", type=int, default=MAX_LANES)
     parser.add_argument("--profile", action="store_true", help="print the top functions by cumulative time")
+    parser.add_argument("--against", type=Path, help="another checkout: in-process A/B of its lane lookup")
     args = parser.parse_args()
     scenes = list(load_scenes(scene_sources(f"commonroad:{args.data}", "all"), LoadReport()))
+    if args.against:
+        compare_lookups(scenes, args.against, args.every, args.max_lanes)
+        return
     profiler = cProfile.Profile() if args.profile else None
     single, lanes, features = Timer(profiler), Timer(profiler), Timer(profiler)
     counts, frame_sizes = [], []

@@ -1,0 +1,55 @@
+"""The A/B benchmark tools: tools/ab_compare.py (its summary, and HEAD against itself) and
+tools/bench_lanes.py --against (an in-process A/B of the lane lookup, here this checkout against itself)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tools"))
+
+from ab_compare import flatten, summary_rows  # noqa: E402
+
+
+def test_flatten_names_every_leaf_by_its_path():
+    assert flatten({"a": {"b": 1, "c": [2, {"d": "x"}]}}) == {"a.b": 1, "a.c.0": 2, "a.c.1.d": "x"}
+
+
+def test_summary_gives_medians_with_ranges_and_the_distinct_texts():
+    runs = {
+        "before": [{"ms": 3.0, "digest": "aa"}, {"ms": 1.0, "digest": "aa"}, {"ms": 2.0, "digest": "aa"}],
+        "after": [{"ms": 5.0, "digest": "aa"}, {"ms": 4.0, "digest": "bb"}, {"ms": 6.0, "digest": "aa"}],
+    }
+    rows = summary_rows(runs, [])
+    assert "| ms | 2 (1 to 3) | 5 (4 to 6) |" in rows
+    assert "| digest | aa | aa, bb |" in rows
+    assert summary_rows(runs, ["ms"])[2:] == ["| ms | 2 (1 to 3) | 5 (4 to 6) |"]
+
+
+@pytest.mark.skipif(not (REPO / ".git").exists(), reason="needs the git checkout (git archive)")
+def test_head_against_itself_publishes_the_same_payloads():
+    done = subprocess.run(
+        [sys.executable, str(REPO / "tools" / "ab_compare.py"), "HEAD", "HEAD", "--runs", "1", "--keys", "outputs,total.mean",
+         "--", "profile_frame", "--sizes", "8", "--frames", "3", "--no-log"],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    (digest_row,) = [row for row in done.stdout.splitlines() if row.startswith("| outputs |")]
+    _, before, after, _ = digest_row.split("|")[1:]
+    assert before.strip() == after.strip() and len(before.strip()) == 64
+    assert any(row.startswith("| sizes.8.total.mean |") for row in done.stdout.splitlines())
+
+
+def test_bench_lanes_against_a_checkout_compares_the_same_candidates(ngsim_dir):
+    done = subprocess.run(
+        [sys.executable, str(REPO / "tools" / "bench_lanes.py"), "--data", str(ngsim_dir / "Lankershim"), "--every", "40",
+         "--against", str(REPO)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    lines = [line for line in done.stdout.splitlines() if line.startswith("candidate_lanes_batch per object")]
+    assert len(lines) == 2 and all("the same candidates" in line for line in lines)
