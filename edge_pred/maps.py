@@ -258,7 +258,6 @@ class LaneMap:
         self._successors = {lane_id: tuple(lane.successors) for lane_id, lane in self.lanes.items()}
         self._lane_length = {lane_id: float(cumlen[-1]) for lane_id, cumlen in self._cumlen.items()}
         self._length = np.array([self._lane_length[i] for i in self._ids])  # by index into _ids
-        self._alone = [[(i,)] for i in self._ids]  # _sequences(i, left, max_sequences >= 1) where not left > 0
         sides = [(self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) for i in self._ids]
         self._sides = [[index[n] for n in pair if n] for pair in sides]
         self._segments = _Segments([self.lanes[i].centerline for i in self._ids], [self._cumlen[i] for i in self._ids])
@@ -407,15 +406,8 @@ class LaneMap:
     ) -> tuple[np.ndarray, list[tuple[str, ...]]]:
         """The lane sequences of every (agent, start lane) pair and the pair of each (C,). An agent's start lanes
         differ, so its sequences repeat only where a lane lists a successor twice: _drop_duplicates drops those."""
-        if max_lanes < 1:
-            return np.zeros(0, dtype=int), []
-        counts: list[int] = []
-        seqs: list[tuple[str, ...]] = []
-        for lane, left in zip(lanes.tolist(), remaining.tolist()):
-            found = self._sequences(self._ids[lane], left, max_lanes) if left > 0.0 else self._alone[lane]
-            counts.append(len(found))
-            seqs += found
-        return np.repeat(np.arange(len(counts)), counts), seqs
+        found = [self._sequences(self._ids[lane], left, max_lanes) for lane, left in zip(lanes.tolist(), remaining.tolist())]
+        return np.repeat(np.arange(len(found)), [len(f) for f in found]), [seq for f in found for seq in f]
 
     def _sample(self, seqs: list[tuple[str, ...]], start: np.ndarray, end: np.ndarray) -> np.ndarray:
         """Each sequence's joined centerline at CANDIDATE_POINTS arc lengths equally spaced from start to end

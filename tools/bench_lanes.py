@@ -11,10 +11,9 @@ files, looked up on its own scene's map. Three measurements, wall and thread CPU
     .venv/bin/python tools/bench_lanes.py --against /tmp/before    # in-process A/B of the frame lookup
 
 `--against TREE`: another checkout's `edge_pred/maps.py` (e.g. `git archive REV | tar -x -C TREE`) builds a
-second LaneMap of each scene, and every frame's `candidate_lanes_batch` call runs with both maps in turn,
+second LaneMap of each scene, and every frame's lookup (`features.lookup_lanes`) runs with both maps in turn,
 in one process (in turn which goes first), so that the machine's load hits both alike; the candidates must
-be the same (bit for bit)
-and the thread CPU per object of each is printed.
+be the same (bit for bit), and the thread CPU per object of each is printed.
 """
 
 from __future__ import annotations
@@ -35,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 from edge_pred.contract import MAX_LANES, OBS_STEPS  # noqa: E402
 from edge_pred.data import LoadReport, load_scenes, scene_sources  # noqa: E402
 from edge_pred.data.windows import frame_history  # noqa: E402
-from edge_pred.features import agent_yaw, build_features, lookup_lanes  # noqa: E402
+from edge_pred.features import build_features, lookup_lanes  # noqa: E402
 
 
 class Timer:
@@ -95,17 +94,17 @@ def compare_lookups(scenes: list, tree: Path, every: int, max_lanes: int) -> Non
             if len(present) == 0:
                 continue
             history = frame_history(scene, t0, present)
-            pose = (history.positions[:, -1], agent_yaw(history), np.linalg.norm(np.nan_to_num(history.velocities[:, -1]), axis=1))
+            wanted = np.ones(len(present), dtype=bool)
             found = {}
             order = list(maps.items()) if t0 % 2 else list(maps.items())[::-1]  # neither always goes first
             for name, lane_map in order:
                 start = time.thread_time_ns()
-                found[name] = lane_map.candidate_lanes_batch(*pose, max_lanes)
+                found[name] = lookup_lanes(history, lane_map, wanted, max_lanes)  # the serve / train lookup
                 times[name].append((time.thread_time_ns() - start) / 1e6 / len(present))
             if not same_candidates(found["this tree"], found[str(tree)]):
                 raise SystemExit(f"the candidates differ at step {t0} of {scene.scene_id}")
     for name, ms in times.items():
-        print(f"candidate_lanes_batch per object of a frame, {name}: thread CPU median {np.median(ms):.4f} ms, "
+        print(f"lookup_lanes per object of a frame, {name}: thread CPU median {np.median(ms):.4f} ms, "
               f"mean {np.mean(ms):.4f} ms ({len(ms)} frames, the same candidates)")
 
 
