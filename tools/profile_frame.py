@@ -49,7 +49,7 @@ from edge_pred.runtime import predictor as predictor_module  # noqa: E402
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides  # noqa: E402
 from edge_pred.runtime.mapfile import load_map  # noqa: E402
 from edge_pred.runtime.messages import PerceptionFrame, encode_perception  # noqa: E402
-from edge_pred.runtime.node import ServeSink, make_pipeline, settle_garbage_collector  # noqa: E402
+from edge_pred.runtime.node import ServeSink, log_writer, make_pipeline, settle_garbage_collector  # noqa: E402
 from edge_pred.runtime.pipeline import STAGES, Received, RecordedBudget, process_frame  # noqa: E402
 from edge_pred.runtime.predictor import OnnxPredictor  # noqa: E402
 from edge_pred.runtime.sim import DEFAULT_DATA, load_scene  # noqa: E402
@@ -124,18 +124,6 @@ def add_to_digest(digest, payload: bytes | None) -> None:
         digest.update(orjson.dumps(top, option=orjson.OPT_SORT_KEYS))
 
 
-def open_writer(config, predictor, lane_map, folder: Path):
-    from edge_pred.runtime.node import log_metadata
-    from edge_pred.runtime.recorder import LogTopics, LogWriter, RecorderSpec, Rotation
-    from edge_pred.runtime.scene_update import lane_centerlines
-
-    t, c = config.topics, config.log
-    spec = RecorderSpec(folder, LogTopics(t.perception, t.prediction, t.diagnostics),
-                        log_metadata(config, predictor, lane_map), lane_centerlines(lane_map),
-                        Rotation(int(c.rotate_mb * 1e6), c.rotate_s, c.flush_s), c.scene)
-    return LogWriter(spec, c.queue)
-
-
 def summarise(frames: list[dict[str, int]]) -> dict[str, dict[str, float]]:
     names = COLUMNS + PROBES + ("total",)
     out = {}
@@ -155,7 +143,7 @@ def profile(args) -> dict:
     scene = load_scene(DEFAULT_DATA, 0)
     digest = hashlib.sha256()
     with tempfile.TemporaryDirectory() as tmp:
-        writer = None if args.no_log else open_writer(config, predictor, lane_map, Path(tmp))
+        writer = None if args.no_log else log_writer(with_overrides(config, log_dir=Path(tmp)), predictor, lane_map)
         sink = ServeSink(NullPublisher(), NullPublisher(), writer)
         pipe = make_pipeline(config, lane_map, predictor, RecordedBudget(set()), sink)
         clock = FrameClock()

@@ -216,22 +216,28 @@ def load_runtime(args: argparse.Namespace):
     return config, lane_map, predictor, zenoh_config
 
 
+def log_writer(config, predictor, lane_map):
+    """The MCAP writer process of config.log (folder, rotation, scene view, queue) with the log's metadata."""
+    from edge_pred.runtime.recorder import LogTopics, LogWriter, RecorderSpec, Rotation
+    from edge_pred.runtime.scene_update import lane_centerlines
+
+    t, c = config.topics, config.log
+    spec = RecorderSpec(c.dir, LogTopics(t.perception, t.prediction, t.diagnostics),
+                        log_metadata(config, predictor, lane_map), lane_centerlines(lane_map),
+                        Rotation(int(c.rotate_mb * 1e6), c.rotate_s, c.flush_s), c.scene)
+    return LogWriter(spec, c.queue)
+
+
 def open_outputs(config, predictor, lane_map, zenoh_config):
     """The zenoh session (listening, from the parsed zenoh_config), then the MCAP writer; if either fails,
     nothing is left running."""
-    from edge_pred.runtime.recorder import LogTopics, LogWriter, RecorderSpec, Rotation
-    from edge_pred.runtime.scene_update import lane_centerlines
     from edge_pred.runtime.zenoh_session import open_session
 
     session = open_session(zenoh_config)
     if not config.log.enabled:
         return session, None
-    t, c = config.topics, config.log
-    spec = RecorderSpec(c.dir, LogTopics(t.perception, t.prediction, t.diagnostics),
-                        log_metadata(config, predictor, lane_map), lane_centerlines(lane_map),
-                        Rotation(int(c.rotate_mb * 1e6), c.rotate_s, c.flush_s), c.scene)
     try:
-        return session, LogWriter(spec, c.queue)
+        return session, log_writer(config, predictor, lane_map)
     except BaseException:
         session.close()
         raise
