@@ -10,7 +10,8 @@ share a 10 Hz grid step with the previous one: `duplicate`, tracked but not pred
 10 Hz x 256 objects (the first 64 go to the model, the others to the constant-velocity fallback).
 Per phase, from serve's own diagnostics: every sent frame must come back with a status (predicted, stale,
 duplicate, ...) or it is `unaccounted`; `deadline_misses` = predicted frames whose receive-to-log time
-(total_ms) exceeded the budget; `over_budget` = frames the budget rule sent to the fallback. Memory:
+(total_ms) exceeded the budget, the slowest listed under `misses` with their stage times; `over_budget` =
+frames the budget rule sent to the fallback. Memory:
 serve's and its writer's RSS every second; `growth_mb` = the highest RSS after the warm-up minus the RSS
 at the end of the warm-up (WARMUP_S, or a sixth of a short steady phase).
 """
@@ -38,6 +39,8 @@ BUDGET_MS = load_config(DEFAULT_CONFIG).budget.budget_ms
 WARMUP_S = 60.0
 MEMORY_BOUND_MB = 40.0
 MAX_MISS_SHARE = 0.001
+MAX_LISTED_MISSES = 20
+BEFORE_DECISION = ("decode", "tracks", "lanes", "features")  # the stages that run before the budget rule
 
 
 class MemorySampler(threading.Thread):
@@ -68,6 +71,17 @@ def run_phase(client: Client, name: str, rate_hz: float, objects: int, seconds: 
             "sent": count, "start_ns": start_ns}
 
 
+def miss_record(diagnostics: dict) -> dict:
+    """Where a late frame's time went: waiting before its first stage, the stages before the budget
+    rule's decision, and each stage."""
+    stages = diagnostics["stages_ms"]
+    waited = diagnostics["total_ms"] - sum(stages.values())
+    return {"seq": diagnostics["source_seq"], "total_ms": diagnostics["total_ms"], "cpu_ms": diagnostics["cpu_ms"],
+            "outside_stages_ms": round(waited, 2),
+            "before_decision_ms": round(sum(stages.get(s, 0.0) for s in BEFORE_DECISION), 2),
+            "stages_ms": {k: round(v, 2) for k, v in stages.items()}}
+
+
 def summarize(phase: dict, diagnostics: list[dict]) -> dict:
     seqs = range(phase["first_seq"], phase["first_seq"] + phase["sent"])
     by_seq = {d["source_seq"]: d for d in diagnostics if d.get("source_seq") in seqs}
@@ -82,6 +96,7 @@ def summarize(phase: dict, diagnostics: list[dict]) -> dict:
         "fallback_objects_mean": round(sum(d["fallback_agents"] for d in predicted) / max(len(predicted), 1), 1),
         "total_ms": percentiles([d["total_ms"] for d in predicted]) | {"max": round(max((d["total_ms"] for d in predicted), default=0.0), 2)},
         "cpu_ms": percentiles([d["cpu_ms"] for d in predicted]),
+        "misses": [miss_record(d) for d in sorted(misses, key=lambda d: -d["total_ms"])[:MAX_LISTED_MISSES]],
     }
 
 

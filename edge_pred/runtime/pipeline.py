@@ -156,36 +156,47 @@ class Sink(Protocol):
 
 
 class BudgetPolicy(Protocol):
-    def over_budget(self, received: Received, agents: int) -> bool: ...
+    def over_budget(self, received: Received, model_agents: int, fallback_objects: int) -> bool: ...
 
-    def observe(self, agents: int, inference_ms: float, after_ms: float) -> None: ...
+    def observe(self, part: str, count: int, ms: float) -> None: ...
+
+
+MODEL_PART = "model"  # per agent given to the model: the model call and its map-frame objects
+FALLBACK_PART = "fallback"  # per object given to the fallback: its prediction and map-frame objects
+OUTPUT_PART = "output"  # per object of the frame: publish and log
 
 
 class DeadlineBudget:
-    """Serve's rule: a frame overruns when time since receipt + the expected inference time for its
-    agents + the expected publish and log time exceeds budget_ms. Expectations are running means
-    (exponential, weight EMA_WEIGHT) of the measured inference ms per agent and publish+log ms."""
+    """Serve's rule: a frame overruns when the time since receipt plus the expected rest of the frame
+    exceeds budget_ms. The rest is the model part for the model agents, the fallback part for the objects
+    that take the fallback anyway, and the output part for every object, each from a running mean
+    (exponential, weight EMA_WEIGHT) of its measured ms per agent or object."""
 
     EMA_WEIGHT = 0.2
 
     def __init__(self, budget_ms: float) -> None:
         self.budget_ms = budget_ms
-        self.ms_per_agent = 0.0
-        self.after_ms = 0.0
+        self.ms_per = {MODEL_PART: 0.0, FALLBACK_PART: 0.0, OUTPUT_PART: 0.0}
 
-    def over_budget(self, received: Received, agents: int) -> bool:
-        """Also decays the inference expectation when over, so that a past slow spell is not forever."""
+    def expected_ms(self, model_agents: int, fallback_objects: int) -> float:
+        """The rest of a frame whose model agents take the model."""
+        per = self.ms_per
+        return (per[MODEL_PART] * model_agents + per[FALLBACK_PART] * fallback_objects
+                + per[OUTPUT_PART] * (model_agents + fallback_objects))
+
+    def over_budget(self, received: Received, model_agents: int, fallback_objects: int) -> bool:
+        """Also decays the model expectation when over (an over-budget frame does not measure it), so that
+        a past slow spell is not forever."""
         elapsed_ms = (time.time_ns() - received.received_ns) / 1e6
-        over = elapsed_ms + self.ms_per_agent * agents + self.after_ms > self.budget_ms
+        over = elapsed_ms + self.expected_ms(model_agents, fallback_objects) > self.budget_ms
         if over:
-            self.ms_per_agent *= 1 - self.EMA_WEIGHT
+            self.ms_per[MODEL_PART] *= 1 - self.EMA_WEIGHT
         return over
 
-    def observe(self, agents: int, inference_ms: float, after_ms: float) -> None:
-        w = self.EMA_WEIGHT
-        if agents:
-            self.ms_per_agent = (1 - w) * self.ms_per_agent + w * inference_ms / agents
-        self.after_ms = (1 - w) * self.after_ms + w * after_ms
+    def observe(self, part: str, count: int, ms: float) -> None:
+        if count:
+            w = self.EMA_WEIGHT
+            self.ms_per[part] = (1 - w) * self.ms_per[part] + w * ms / count
 
 
 class RecordedBudget:
@@ -194,10 +205,10 @@ class RecordedBudget:
     def __init__(self, over_budget_rx: set[int]) -> None:
         self.over_budget_rx = over_budget_rx
 
-    def over_budget(self, received: Received, agents: int) -> bool:
+    def over_budget(self, received: Received, model_agents: int, fallback_objects: int) -> bool:
         return received.rx_index in self.over_budget_rx
 
-    def observe(self, agents: int, inference_ms: float, after_ms: float) -> None:
+    def observe(self, part: str, count: int, ms: float) -> None:
         return None
 
 
@@ -311,8 +322,8 @@ def predict_objects(
     Returns the objects and whether the frame was over budget.
     """
     by_row: dict[int, PredictedObject] = {}
-    over = bool(features.model_used.any()) and pipe.budget.over_budget(received, len(plan.model_rows))
     fallback_rows, fallback = features.fallback_rows, features.fallback
+    over = bool(features.model_used.any()) and pipe.budget.over_budget(received, len(plan.model_rows), len(fallback_rows))
     if over:  # every object falls back: inputs for all of them
         fallback_rows = np.arange(history.num_agents)
         fallback = fallback_features(history, fallback_rows)
@@ -321,11 +332,13 @@ def predict_objects(
         model_ids = [history.agent_ids[i] for i in plan.model_rows]
         used = np.flatnonzero(features.model_used)
         predicted = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False, used)
-        pipe.budget.observe(len(plan.model_rows), (time.perf_counter_ns() - start) / 1e6, 0.0)
+        pipe.budget.observe(MODEL_PART, len(plan.model_rows), (time.perf_counter_ns() - start) / 1e6)
         by_row.update({int(plan.model_rows[i]): obj for i, obj in zip(used, predicted)})
     if fallback is not None:
+        start = time.perf_counter_ns()
         ids = [history.agent_ids[i] for i in fallback_rows]
         cv = map_frame_objects(ids, pipe.fallback.predict(fallback), fallback, True, np.arange(len(ids)))
+        pipe.budget.observe(FALLBACK_PART, len(ids), (time.perf_counter_ns() - start) / 1e6)
         by_row.update({int(r): cv[i] for i, r in enumerate(fallback_rows)})
     return [by_row[i] for i in range(history.num_agents)], over
 
@@ -364,7 +377,8 @@ def finish(pipe: Pipeline, outcome: FrameOutcome, timer: StageTimer) -> FrameOut
     diagnostics.cpu_ms = round(timer.cpu_ms(), 4)
     diagnostics.counters = RuntimeCounters(**asdict(pipe.counters))
     if diagnostics.status == "predicted":
-        pipe.budget.observe(0, 0.0, timer.ms["publish"] + timer.ms["log"])
+        objects = diagnostics.model_agents + diagnostics.fallback_agents
+        pipe.budget.observe(OUTPUT_PART, objects, timer.ms["publish"] + timer.ms["log"])
     pipe.sink.report(diagnostics)
     return outcome
 

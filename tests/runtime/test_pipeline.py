@@ -15,7 +15,9 @@ from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
 from edge_pred.maps import LaneMap
 from edge_pred.runtime.messages import encode_perception, encode_prediction
 from edge_pred.runtime.node import make_pipeline
-from edge_pred.runtime.pipeline import DeadlineBudget, Received, RecordedBudget, process_frame, rotate_sigma
+from edge_pred.runtime.pipeline import (
+    FALLBACK_PART, MODEL_PART, OUTPUT_PART, DeadlineBudget, Received, RecordedBudget, process_frame, rotate_sigma,
+)
 from edge_pred.runtime.predictor import OnnxPredictor
 from edge_pred.runtime.replay import CollectingSink
 from edge_pred.runtime.sim import scene_frames
@@ -113,13 +115,41 @@ def test_a_frame_over_budget_is_predicted_entirely_by_the_fallback(scene, predic
     assert outcomes[24].diagnostics.over_budget and all(o.fallback for o in outcomes[24].prediction.objects)
 
 
-def test_the_deadline_budget_counts_time_already_spent_since_receipt():
+def seeded_budget() -> DeadlineBudget:
+    """0.4 ms per model agent, 0.1 per fallback object, 0.05 of publish and log per object."""
     budget = DeadlineBudget(budget_ms=50.0)
-    budget.observe(agents=10, inference_ms=20.0, after_ms=5.0)  # 0.4 ms/agent, 1 ms after
+    budget.ms_per.update({MODEL_PART: 0.4, FALLBACK_PART: 0.1, OUTPUT_PART: 0.05})
+    return budget
+
+
+def test_the_deadline_budget_counts_time_already_spent_since_receipt():
+    budget = seeded_budget()
     fresh = Received(b"", time.time_ns(), 0)
     old = Received(b"", time.time_ns() - 60_000_000, 1)  # received 60 ms ago
-    assert not budget.over_budget(fresh, agents=10)
-    assert budget.over_budget(old, agents=10)
+    assert not budget.over_budget(fresh, model_agents=10, fallback_objects=0)
+    assert budget.over_budget(old, model_agents=10, fallback_objects=0)
+
+
+def test_the_deadline_budget_counts_the_fallback_and_output_of_every_object():
+    budget = seeded_budget()
+    assert budget.expected_ms(model_agents=64, fallback_objects=192) == pytest.approx(64 * 0.4 + 192 * 0.1 + 256 * 0.05)
+    received_20ms_ago = Received(b"", time.time_ns() - 20_000_000, 0)
+    assert not budget.over_budget(received_20ms_ago, model_agents=64, fallback_objects=0)  # 20 + 25.6 + 3.2
+    assert budget.over_budget(received_20ms_ago, model_agents=64, fallback_objects=192)  # 20 + 25.6 + 19.2 + 12.8
+
+
+def test_the_deadline_budget_forgets_a_slow_spell_while_frames_fall_back():
+    budget = seeded_budget()
+    budget.ms_per[MODEL_PART] = 10.0  # a frame of 10 model agents looks 100 ms long
+    decisions = [budget.over_budget(Received(b"", time.time_ns(), rx), model_agents=10, fallback_objects=0) for rx in range(10)]
+    assert all(decisions[:3]) and not decisions[-1]
+
+
+def test_frames_teach_the_deadline_budget_each_part(scene, predictor):
+    budget = DeadlineBudget(budget_ms=1e4)
+    outcomes = run_frames(make(predictor, scene.lane_map, max_agents=5, budget=budget), scene_payloads(scene, 30))
+    assert outcomes[-1].diagnostics.fallback_agents > 0 and outcomes[-1].diagnostics.model_agents > 0
+    assert all(budget.ms_per[part] > 0 for part in (MODEL_PART, FALLBACK_PART, OUTPUT_PART))
 
 
 def test_an_object_off_the_map_gets_the_fallback(scene, predictor):
