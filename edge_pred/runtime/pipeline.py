@@ -156,41 +156,46 @@ class Sink(Protocol):
 
 
 class BudgetPolicy(Protocol):
-    def over_budget(self, received: Received, model_agents: int, fallback_objects: int) -> bool: ...
+    def over_budget(self, received: Received, plan: AgentPlan) -> bool: ...
 
     def observe(self, part: str, count: int, ms: float) -> None: ...
 
 
+# The parts of a frame after its tracks, each priced per agent or object by DeadlineBudget.
+LANES_PART = "lanes"  # per agent whose lanes are looked up
+FEATURES_PART = "features"  # per object: model and fallback inputs
 MODEL_PART = "model"  # per agent given to the model: the model call and its map-frame objects
 FALLBACK_PART = "fallback"  # per object given to the fallback: its prediction and map-frame objects
-OUTPUT_PART = "output"  # per object of the frame: publish and log
+OUTPUT_PART = "output"  # per object: publish and log
 
 
 class DeadlineBudget:
-    """Serve's rule: a frame overruns when the time since receipt plus the expected rest of the frame
-    exceeds budget_ms. The rest is the model part for the model agents, the fallback part for the objects
-    that take the fallback anyway, and the output part for every object, each from a running mean
-    (exponential, weight EMA_WEIGHT) of its measured ms per agent or object."""
+    """Serve's rule, decided once a frame is tracked and before its lane lookup: the frame overruns when the
+    time since receipt plus the expected rest of the frame exceeds budget_ms. The rest is the sum of its
+    parts, each a running mean (exponential, weight EMA_WEIGHT) of its measured wall ms per agent or object,
+    so that a machine slowed by other work raises the estimate within a few frames."""
 
     EMA_WEIGHT = 0.2
 
     def __init__(self, budget_ms: float) -> None:
         self.budget_ms = budget_ms
-        self.ms_per = {MODEL_PART: 0.0, FALLBACK_PART: 0.0, OUTPUT_PART: 0.0}
+        self.ms_per = dict.fromkeys((LANES_PART, FEATURES_PART, MODEL_PART, FALLBACK_PART, OUTPUT_PART), 0.0)
 
-    def expected_ms(self, model_agents: int, fallback_objects: int) -> float:
-        """The rest of a frame whose model agents take the model."""
-        per = self.ms_per
-        return (per[MODEL_PART] * model_agents + per[FALLBACK_PART] * fallback_objects
-                + per[OUTPUT_PART] * (model_agents + fallback_objects))
+    def expected_ms(self, plan: AgentPlan) -> float:
+        """The rest of a frame whose usable model rows take the model and whose other objects the fallback."""
+        per, usable = self.ms_per, int(plan.usable.sum())
+        objects = len(plan.model_rows) + len(plan.other_rows)
+        return (per[LANES_PART] * usable + per[MODEL_PART] * len(plan.model_rows)
+                + per[FALLBACK_PART] * (objects - usable) + (per[FEATURES_PART] + per[OUTPUT_PART]) * objects)
 
-    def over_budget(self, received: Received, model_agents: int, fallback_objects: int) -> bool:
-        """Also decays the model expectation when over (an over-budget frame does not measure it), so that
-        a past slow spell is not forever."""
+    def over_budget(self, received: Received, plan: AgentPlan) -> bool:
+        """Also decays the lookup and model expectations when over (an over-budget frame does not measure
+        them), so that a past slow spell is not forever."""
         elapsed_ms = (time.time_ns() - received.received_ns) / 1e6
-        over = elapsed_ms + self.expected_ms(model_agents, fallback_objects) > self.budget_ms
+        over = elapsed_ms + self.expected_ms(plan) > self.budget_ms
         if over:
-            self.ms_per[MODEL_PART] *= 1 - self.EMA_WEIGHT
+            for part in (LANES_PART, MODEL_PART):
+                self.ms_per[part] *= 1 - self.EMA_WEIGHT
         return over
 
     def observe(self, part: str, count: int, ms: float) -> None:
@@ -205,7 +210,7 @@ class RecordedBudget:
     def __init__(self, over_budget_rx: set[int]) -> None:
         self.over_budget_rx = over_budget_rx
 
-    def over_budget(self, received: Received, model_agents: int, fallback_objects: int) -> bool:
+    def over_budget(self, received: Received, plan: AgentPlan) -> bool:
         return received.rx_index in self.over_budget_rx
 
     def observe(self, part: str, count: int, ms: float) -> None:
@@ -263,8 +268,16 @@ def plan_agents(history: FrameHistory, max_agents: int) -> AgentPlan:
     return AgentPlan(model_rows=model_rows, other_rows=other_rows, usable=enough[model_rows])
 
 
+def fallback_plan(history: FrameHistory) -> AgentPlan:
+    """Every object to the fallback (a frame over budget)."""
+    none = np.zeros(0, dtype=np.int64)
+    return AgentPlan(model_rows=none, other_rows=np.arange(history.num_agents), usable=none.astype(bool))
+
+
 def lookup_frame_lanes(pipe: Pipeline, history: FrameHistory, plan: AgentPlan) -> list[list]:
     """Candidate lanes of the model rows that have enough history (the training lookup)."""
+    if not plan.usable.any():
+        return [[] for _ in plan.model_rows]
     return lookup_lanes(subset_history(history, plan.model_rows), pipe.lane_map, plan.usable)
 
 
@@ -314,33 +327,24 @@ def map_frame_objects(
     return objects
 
 
-def predict_objects(
-    pipe: Pipeline, received: Received, history: FrameHistory, plan: AgentPlan, features: FrameFeatures
-) -> tuple[list[PredictedObject], bool]:
-    """Model predictions where the fallback rule allows, constant velocity elsewhere; frame order.
-
-    Returns the objects and whether the frame was over budget.
-    """
+def predict_objects(pipe: Pipeline, history: FrameHistory, plan: AgentPlan, features: FrameFeatures) -> list[PredictedObject]:
+    """Model predictions where the fallback rule allows, constant velocity elsewhere; frame order."""
     by_row: dict[int, PredictedObject] = {}
-    fallback_rows, fallback = features.fallback_rows, features.fallback
-    over = bool(features.model_used.any()) and pipe.budget.over_budget(received, len(plan.model_rows), len(fallback_rows))
-    if over:  # every object falls back: inputs for all of them
-        fallback_rows = np.arange(history.num_agents)
-        fallback = fallback_features(history, fallback_rows)
-    elif features.model_used.any():
+    if features.model_used.any():
         start = time.perf_counter_ns()
         model_ids = [history.agent_ids[i] for i in plan.model_rows]
         used = np.flatnonzero(features.model_used)
         predicted = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False, used)
         pipe.budget.observe(MODEL_PART, len(plan.model_rows), (time.perf_counter_ns() - start) / 1e6)
         by_row.update({int(plan.model_rows[i]): obj for i, obj in zip(used, predicted)})
-    if fallback is not None:
+    if features.fallback is not None:
         start = time.perf_counter_ns()
-        ids = [history.agent_ids[i] for i in fallback_rows]
-        cv = map_frame_objects(ids, pipe.fallback.predict(fallback), fallback, True, np.arange(len(ids)))
+        rows = features.fallback_rows
+        ids = [history.agent_ids[i] for i in rows]
+        cv = map_frame_objects(ids, pipe.fallback.predict(features.fallback), features.fallback, True, np.arange(len(ids)))
         pipe.budget.observe(FALLBACK_PART, len(ids), (time.perf_counter_ns() - start) / 1e6)
-        by_row.update({int(r): cv[i] for i, r in enumerate(fallback_rows)})
-    return [by_row[i] for i in range(history.num_agents)], over
+        by_row.update({int(r): cv[i] for i, r in enumerate(rows)})
+    return [by_row[i] for i in range(history.num_agents)]
 
 
 def publish_prediction(pipe: Pipeline, frame: PerceptionFrame, objects: list[PredictedObject], received: Received):
@@ -377,8 +381,7 @@ def finish(pipe: Pipeline, outcome: FrameOutcome, timer: StageTimer) -> FrameOut
     diagnostics.cpu_ms = round(timer.cpu_ms(), 4)
     diagnostics.counters = RuntimeCounters(**asdict(pipe.counters))
     if diagnostics.status == "predicted":
-        objects = diagnostics.model_agents + diagnostics.fallback_agents
-        pipe.budget.observe(OUTPUT_PART, objects, timer.ms["publish"] + timer.ms["log"])
+        pipe.budget.observe(OUTPUT_PART, diagnostics.model_agents + diagnostics.fallback_agents, timer.ms["publish"] + timer.ms["log"])
     pipe.sink.report(diagnostics)
     return outcome
 
@@ -405,9 +408,14 @@ def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
         return finish(pipe, outcome, timer)
     outcome.history = history
     plan = plan_agents(history, limits.max_agents)
+    diagnostics.over_budget = bool(plan.usable.any()) and pipe.budget.over_budget(received, plan)
+    if diagnostics.over_budget:
+        plan = fallback_plan(history)
     candidates = timer.run("lanes", lookup_frame_lanes, pipe, history, plan)
+    pipe.budget.observe(LANES_PART, int(plan.usable.sum()), timer.ms["lanes"])
     features = timer.run("features", frame_features, history, plan, candidates)
-    objects, diagnostics.over_budget = timer.run("inference", predict_objects, pipe, received, history, plan, features)
+    pipe.budget.observe(FEATURES_PART, history.num_agents, timer.ms["features"])
+    objects = timer.run("inference", predict_objects, pipe, history, plan, features)
     diagnostics.status = "predicted"
     diagnostics.model_agents = sum(not o.fallback for o in objects)
     diagnostics.fallback_agents = len(objects) - diagnostics.model_agents

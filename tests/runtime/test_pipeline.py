@@ -16,7 +16,8 @@ from edge_pred.maps import LaneMap
 from edge_pred.runtime.messages import encode_perception, encode_prediction
 from edge_pred.runtime.node import make_pipeline
 from edge_pred.runtime.pipeline import (
-    FALLBACK_PART, MODEL_PART, OUTPUT_PART, DeadlineBudget, Received, RecordedBudget, process_frame, rotate_sigma,
+    FALLBACK_PART, FEATURES_PART, LANES_PART, MODEL_PART, OUTPUT_PART, AgentPlan, DeadlineBudget, Received, RecordedBudget,
+    process_frame, rotate_sigma,
 )
 from edge_pred.runtime.predictor import OnnxPredictor
 from edge_pred.runtime.replay import CollectingSink
@@ -116,32 +117,37 @@ def test_a_frame_over_budget_is_predicted_entirely_by_the_fallback(scene, predic
 
 
 def seeded_budget() -> DeadlineBudget:
-    """0.4 ms per model agent, 0.1 per fallback object, 0.05 of publish and log per object."""
+    """Per agent: 0.1 ms of lanes, 0.3 of model; per object: 0.1 of fallback, 0.02 of features, 0.03 of output."""
     budget = DeadlineBudget(budget_ms=50.0)
-    budget.ms_per.update({MODEL_PART: 0.4, FALLBACK_PART: 0.1, OUTPUT_PART: 0.05})
+    budget.ms_per.update({LANES_PART: 0.1, MODEL_PART: 0.3, FALLBACK_PART: 0.1, FEATURES_PART: 0.02, OUTPUT_PART: 0.03})
     return budget
+
+
+def agent_plan(model_agents: int, other_objects: int) -> AgentPlan:
+    rows = np.arange(model_agents + other_objects)
+    return AgentPlan(model_rows=rows[:model_agents], other_rows=rows[model_agents:], usable=np.ones(model_agents, dtype=bool))
 
 
 def test_the_deadline_budget_counts_time_already_spent_since_receipt():
     budget = seeded_budget()
     fresh = Received(b"", time.time_ns(), 0)
     old = Received(b"", time.time_ns() - 60_000_000, 1)  # received 60 ms ago
-    assert not budget.over_budget(fresh, model_agents=10, fallback_objects=0)
-    assert budget.over_budget(old, model_agents=10, fallback_objects=0)
+    assert not budget.over_budget(fresh, agent_plan(10, 0))
+    assert budget.over_budget(old, agent_plan(10, 0))
 
 
-def test_the_deadline_budget_counts_the_fallback_and_output_of_every_object():
+def test_the_deadline_budget_prices_every_part_of_the_rest_of_the_frame():
     budget = seeded_budget()
-    assert budget.expected_ms(model_agents=64, fallback_objects=192) == pytest.approx(64 * 0.4 + 192 * 0.1 + 256 * 0.05)
+    assert budget.expected_ms(agent_plan(64, 192)) == pytest.approx(64 * (0.1 + 0.3) + 192 * 0.1 + 256 * (0.02 + 0.03))
     received_20ms_ago = Received(b"", time.time_ns() - 20_000_000, 0)
-    assert not budget.over_budget(received_20ms_ago, model_agents=64, fallback_objects=0)  # 20 + 25.6 + 3.2
-    assert budget.over_budget(received_20ms_ago, model_agents=64, fallback_objects=192)  # 20 + 25.6 + 19.2 + 12.8
+    assert not budget.over_budget(received_20ms_ago, agent_plan(64, 0))  # 20 + 25.6 + 3.2
+    assert budget.over_budget(received_20ms_ago, agent_plan(64, 192))  # 20 + 25.6 + 19.2 + 12.8
 
 
 def test_the_deadline_budget_forgets_a_slow_spell_while_frames_fall_back():
     budget = seeded_budget()
     budget.ms_per[MODEL_PART] = 10.0  # a frame of 10 model agents looks 100 ms long
-    decisions = [budget.over_budget(Received(b"", time.time_ns(), rx), model_agents=10, fallback_objects=0) for rx in range(10)]
+    decisions = [budget.over_budget(Received(b"", time.time_ns(), rx), agent_plan(10, 0)) for rx in range(10)]
     assert all(decisions[:3]) and not decisions[-1]
 
 
@@ -149,7 +155,18 @@ def test_frames_teach_the_deadline_budget_each_part(scene, predictor):
     budget = DeadlineBudget(budget_ms=1e4)
     outcomes = run_frames(make(predictor, scene.lane_map, max_agents=5, budget=budget), scene_payloads(scene, 30))
     assert outcomes[-1].diagnostics.fallback_agents > 0 and outcomes[-1].diagnostics.model_agents > 0
-    assert all(budget.ms_per[part] > 0 for part in (MODEL_PART, FALLBACK_PART, OUTPUT_PART))
+    assert all(ms > 0 for ms in budget.ms_per.values())
+
+
+def test_a_frame_over_the_deadline_skips_the_lane_lookup(scene, predictor):
+    budget = DeadlineBudget(budget_ms=1e4)
+    pipe = make(predictor, scene.lane_map, budget=budget)
+    outcomes = run_frames(pipe, scene_payloads(scene, 30))
+    budget.budget_ms = 0.0
+    late = run_frames(pipe, scene_payloads(scene, 31)[30:])[0]
+    assert not outcomes[-1].diagnostics.over_budget and outcomes[-1].diagnostics.stages_ms["lanes"] > 0
+    assert late.diagnostics.over_budget and all(o.fallback for o in late.prediction.objects)
+    assert late.diagnostics.stages_ms["lanes"] < outcomes[-1].diagnostics.stages_ms["lanes"] / 5
 
 
 def test_an_object_off_the_map_gets_the_fallback(scene, predictor):
