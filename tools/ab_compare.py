@@ -36,13 +36,14 @@ def unpack(commit: str, folder: Path) -> Path:
 
 
 def run_tool(tree: Path, tool: str, args: list[str], out: Path) -> dict:
-    """One run of tree's tools/<tool>.py with --json out; its JSON."""
+    """One run of tree's tools/<tool>.py with --json out; its JSON, with `exit_code` added. A tool that
+    wrote its JSON but found its goals missed (exit code 1, as soak.py does) is a measurement like another."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     command = [sys.executable, str(tree / "tools" / f"{tool}.py"), *args, "--json", str(out)]
     done = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True)
-    if done.returncode != 0:
+    if done.returncode not in (0, 1) or not out.exists():
         raise SystemExit(f"{' '.join(command)} failed ({done.returncode}):\n{done.stdout[-2000:]}{done.stderr[-2000:]}")
-    return json.loads(out.read_text())
+    return {**json.loads(out.read_text()), "exit_code": done.returncode}
 
 
 def flatten(value, prefix: str = "") -> dict[str, object]:
