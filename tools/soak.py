@@ -40,7 +40,7 @@ WARMUP_S = 60.0
 MEMORY_BOUND_MB = 40.0
 MAX_MISS_SHARE = 0.001
 MAX_LISTED_MISSES = 20
-BEFORE_DECISION = ("decode", "tracks", "lanes", "features")  # the stages that run before the budget rule
+BEFORE_DECISION = ("decode", "tracks")  # the stages before the budget rule (pipeline.process_frame)
 
 
 class MemorySampler(threading.Thread):
