@@ -276,8 +276,6 @@ def fallback_plan(history: FrameHistory) -> AgentPlan:
 
 def lookup_frame_lanes(pipe: Pipeline, history: FrameHistory, plan: AgentPlan) -> list[list]:
     """Candidate lanes of the model rows that have enough history (the training lookup)."""
-    if not plan.usable.any():
-        return [[] for _ in plan.model_rows]
     return lookup_lanes(subset_history(history, plan.model_rows), pipe.lane_map, plan.usable)
 
 

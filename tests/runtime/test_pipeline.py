@@ -158,7 +158,7 @@ def test_frames_teach_the_deadline_budget_each_part(scene, predictor):
     assert all(ms > 0 for ms in budget.ms_per.values())
 
 
-def test_a_frame_over_the_deadline_skips_the_lane_lookup(scene, predictor):
+def test_a_frame_over_budget_skips_the_lane_lookup(scene, predictor):
     budget = DeadlineBudget(budget_ms=1e4)
     pipe = make(predictor, scene.lane_map, budget=budget)
     outcomes = run_frames(pipe, scene_payloads(scene, 30))
