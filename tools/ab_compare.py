@@ -28,11 +28,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 def unpack(commit: str, folder: Path) -> Path:
     """The tree of commit, unpacked into folder (created)."""
-    tree = folder
-    tree.mkdir()
+    folder.mkdir()
     archive = subprocess.run(["git", "-C", str(REPO), "archive", commit], check=True, capture_output=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
-    return tree
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
+    return folder
 
 
 def run_tool(tree: Path, tool: str, args: list[str], out: Path) -> dict:
