@@ -10,6 +10,8 @@ import numpy as np
 import shapely
 from shapely import STRtree
 
+from edge_pred.kernels import project_pairs, resample_rows, sample_rows
+
 
 class MapError(ValueError):
     """A lane map that cannot be used; the message names the lane and the problem."""
@@ -107,17 +109,6 @@ def project_onto_polyline(points: np.ndarray, cumlen: np.ndarray, xy: np.ndarray
     )
 
 
-def _linspace_rows(start: np.ndarray, stop: np.ndarray, num: int) -> np.ndarray:
-    """np.linspace(start[r], stop[r], num) for every row r: (R, num), bit-identical to it; num >= 2."""
-    delta = stop - start
-    step = delta / (num - 1)
-    steps = np.arange(num, dtype=float)
-    zero = (step == 0)[:, None]  # np.linspace's path for subnormal steps
-    rows = np.where(zero, steps / (num - 1) * delta[:, None], steps * step[:, None]) + start[:, None]
-    rows[:, -1] = stop
-    return rows
-
-
 def _row_starts(sizes: np.ndarray) -> np.ndarray:
     """Where each of consecutive rows of the given sizes starts in their concatenation."""
     return np.cumsum(sizes) - sizes
@@ -132,50 +123,10 @@ def _pad_rows(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(lines)[index], sizes
 
 
-def _last_at_most(xp: np.ndarray, first: np.ndarray, last: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Per row r, the flat index of the last of its values xp[first[r] : last[r] + 1], nondecreasing, that is
-    <= each of x[r] (R, K), or first[r] - 1 where none is: one binary search of all rows at once.
-    first, last: (R, 1) flat indices into xp (M,)."""
-    pos = first - 1
-    step = 1 << (int((last - first).max() + 1).bit_length() - 1)
-    while step:
-        probe = np.minimum(pos + step, last)  # a probe past the row's end reads its last value: right if accepted
-        pos = np.where(np.take(xp, probe) <= x, probe, pos)
-        step >>= 1
-    return pos
-
-
-def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, start: np.ndarray, sizes: np.ndarray) -> np.ndarray:
-    """np.interp(x[r], xp_r, fp_r[:, k]) for every row r and k, bit-identical to it for finite x, where row r
-    is xp[start[r] : start[r] + sizes[r]] and the same columns of fp: (R, K, 2).
-
-    x: (R, K); xp: (M,) flat, nondecreasing within each row; fp: (2, M), the x and y coordinates apart.
-    """
-    first, last = start[:, None], (start + sizes - 1)[:, None]
-    lo = np.maximum(_last_at_most(xp, first, last, x), first)
-    hi = np.minimum(lo + 1, last)
-    x0 = np.take(xp, lo)
-    at_point = (lo == last) | (x <= x0)
-    step, along = np.take(xp, hi) - x0, x - x0
-    out = np.empty(x.shape + (2,))
-    for k, f in enumerate(fp):  # one coordinate at a time: 1-D gathers
-        f0 = np.take(f, lo)
-        with np.errstate(divide="ignore", invalid="ignore"):  # the slope of a zero-length step is never used
-            out[..., k] = np.where(at_point, f0, (np.take(f, hi) - f0) / step * along + f0)
-    return out
-
-
 def resample_polylines(lines: list[np.ndarray], num: int) -> np.ndarray:
     """resample_polyline of each polyline (N_r, 2), N_r >= 2, at once: (R, num, 2), bit-identical to it; num >= 2."""
     points, sizes = _pad_rows([np.asarray(line, dtype=float) for line in lines])
-    d = np.diff(points, axis=1)
-    steps = np.sqrt(np.einsum("rij,rij->ri", d, d))
-    cumlen = np.concatenate([np.zeros((len(lines), 1)), np.cumsum(steps, axis=1)], axis=1)  # arc_lengths per row
-    total = cumlen[:, -1]
-    start = np.arange(len(lines)) * points.shape[1]
-    target = _linspace_rows(np.zeros(len(lines)), total, num)
-    out = _interp_rows(target, cumlen.ravel(), points.reshape(-1, 2).T.copy(), start, sizes)
-    return np.where((total <= 0.0)[:, None, None], points[:, :1], out)
+    return resample_rows(np.ascontiguousarray(points), sizes.astype(np.int64), num)
 
 
 @dataclass
@@ -218,22 +169,10 @@ class _Segments:
     def project(self, agent: np.ndarray, lane: np.ndarray, xy: np.ndarray) -> _Pairs:
         """project_onto_polyline of point xy[agent[p]] onto lane lane[p] for every pair p, bit-identical to it
         (x and y apart: a product that is -0.0 here and +0.0 there never changes a result)."""
-        if len(lane) == 0:
-            return _Pairs(agent, lane, np.zeros(0), np.zeros(0), np.zeros(0))
-        count = self.count[lane][:, None]
-        offsets = np.arange(int(count.max()))
-        seg = self.start[lane][:, None] + np.minimum(offsets, count - 1)  # (P, W), padded with the last segment
-        px, py = xy[agent, 0], xy[agent, 1]
-        ax, ay, abx, aby = self.ax[seg], self.ay[seg], self.abx[seg], self.aby[seg]
-        t = np.clip(((px[:, None] - ax) * abx + (py[:, None] - ay) * aby) / self.denom[seg], 0.0, 1.0)
-        gx, gy = px[:, None] - (ax + t * abx), py[:, None] - (ay + t * aby)
-        d2 = np.where(offsets < count, gx * gx + gy * gy, np.inf)
-        best = np.argmin(d2, axis=1)
-        rows = np.arange(len(lane))
-        s, t = seg[rows, best], t[rows, best]
-        cross = self.abx[s] * (py - self.ay[s]) - self.aby[s] * (px - self.ax[s])
-        distance = np.sqrt(d2[rows, best])
-        return _Pairs(agent, lane, self.cumlen[s] + t * self.length[s], np.copysign(distance, cross), self.heading[s])
+        agent, lane = agent.astype(np.int64), lane.astype(np.int64)
+        t, signed, seg = project_pairs(agent, lane, xy[:, 0].copy(), xy[:, 1].copy(), self.start, self.count,
+                                       self.ax, self.ay, self.abx, self.aby, self.denom)
+        return _Pairs(agent, lane, self.cumlen[seg] + t * self.length[seg], signed, self.heading[seg])
 
 
 class LaneMap:
@@ -358,7 +297,7 @@ class LaneMap:
             gap = nxt[0] - parts[-1][-1]
             parts.append(nxt[1:] if abs(gap[0]) <= 0.05 and abs(gap[1]) <= 0.05 else nxt)
         line = np.concatenate(parts, axis=0)
-        return np.concatenate([arc_lengths(line)[None], line.T])
+        return np.ascontiguousarray(np.concatenate([arc_lengths(line)[None], line.T]))
 
     def candidate_lanes(
         self, xy: np.ndarray, heading: float, speed: float, max_lanes: int = 8, horizon_s: float = 3.0
@@ -421,8 +360,7 @@ class LaneMap:
         total = table[0, first + sizes - 1]
         start = np.where(start > 0.0, start, 0.0)  # as max(0.0, start), min(total, end), max(start, end)
         end = np.where(end < total, end, total)
-        target = _linspace_rows(start, np.where(end > start, end, start), CANDIDATE_POINTS)
-        return _interp_rows(target, table[0], table[1:], first, sizes)
+        return sample_rows(start, np.where(end > start, end, start), table[0], table[1:], first, sizes, CANDIDATE_POINTS)
 
 
 def _drop_duplicates(

@@ -1,0 +1,99 @@
+"""Compiled loops (numba) of the lane lookup and the features: one pass per row instead of many numpy calls.
+
+Each kernel computes the same float64 operations in the same order as the numpy expression it replaces
+(no fast-math, so no reassociation or fused multiply-add), and so gives the same bits: the tests compare
+them with the per-lane references of `edge_pred.maps`. Signatures are explicit, so every kernel is compiled
+(or loaded from numba's on-disk cache) at import, never during a frame.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_F1, _F2, _I1 = "float64[::1]", "float64[:, ::1]", "int64[::1]"
+
+
+@njit(f"Tuple(({_F1}, {_F1}, {_I1}))({_I1}, {_I1}, {_F1}, {_F1}, {_I1}, {_I1}, {_F1}, {_F1}, {_F1}, {_F1}, {_F1})",
+      cache=True, nogil=True)
+def project_pairs(agent, lane, px, py, seg_start, seg_count, ax, ay, abx, aby, denom):
+    """Per (agent, lane) pair p: the closest segment of lane[p] to point (px, py)[agent[p]] (the first of
+    equally close ones), the clipped parameter t along it and the signed distance (left positive)."""
+    pairs = len(lane)
+    t_best, signed, seg_best = np.empty(pairs), np.empty(pairs), np.empty(pairs, dtype=np.int64)
+    for p in range(pairs):
+        x, y = px[agent[p]], py[agent[p]]
+        first = seg_start[lane[p]]
+        best_d2, best_s, best_t = np.inf, first, 0.0
+        for s in range(first, first + seg_count[lane[p]]):
+            t = min(max(((x - ax[s]) * abx[s] + (y - ay[s]) * aby[s]) / denom[s], 0.0), 1.0)
+            gx, gy = x - (ax[s] + t * abx[s]), y - (ay[s] + t * aby[s])
+            d2 = gx * gx + gy * gy
+            if d2 < best_d2:
+                best_d2, best_s, best_t = d2, s, t
+        cross = abx[best_s] * (y - ay[best_s]) - aby[best_s] * (x - ax[best_s])
+        t_best[p], seg_best[p], signed[p] = best_t, best_s, math.copysign(math.sqrt(best_d2), cross)
+    return t_best, signed, seg_best
+
+
+@njit(f"float64[:, :, ::1]({_F1}, {_F1}, {_F1}, {_F2}, {_I1}, {_I1}, int64)", cache=True, nogil=True)
+def sample_rows(start, stop, xp, fp, first, sizes, num):
+    """Per row r: `num` arc lengths np.linspace(start[r], stop[r], num) and np.interp of the x and y of
+    fp (2, M) at them over xp[first[r] : first[r] + sizes[r]] (nondecreasing): (R, num, 2)."""
+    rows = len(start)
+    out = np.empty((rows, num, 2))
+    for r in range(rows):
+        delta = stop[r] - start[r]
+        step = delta / (num - 1)
+        lo_row, last = first[r], first[r] + sizes[r] - 1
+        for k in range(num):
+            if k == num - 1:
+                x = stop[r]
+            elif step == 0.0:  # np.linspace's path for subnormal steps
+                x = k / (num - 1) * delta + start[r]
+            else:
+                x = k * step + start[r]
+            lo, hi = lo_row, last + 1  # the last index whose xp <= x, or lo_row where none is
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if xp[mid] <= x:
+                    lo = mid
+                else:
+                    hi = mid
+            x0 = xp[lo]
+            for c in range(2):
+                f0 = fp[c, lo]
+                if lo == last or x <= x0:
+                    out[r, k, c] = f0
+                else:
+                    out[r, k, c] = (fp[c, lo + 1] - f0) / (xp[lo + 1] - x0) * (x - x0) + f0
+    return out
+
+
+@njit(f"float64[:, :, ::1](float64[:, :, ::1], {_I1}, int64)", cache=True, nogil=True)
+def resample_rows(points, sizes, num):
+    """Per row r: the polyline points[r, :sizes[r]] resampled to `num` points equally spaced along its arc
+    length (np.linspace and np.interp; its first point where its length is 0): (R, num, 2)."""
+    rows, width = points.shape[0], points.shape[1]
+    cumlen = np.empty(rows * width)
+    fp = np.empty((2, rows * width))
+    total, first = np.empty(rows), np.empty(rows, dtype=np.int64)
+    for r in range(rows):
+        base = r * width
+        first[r] = base
+        length = 0.0
+        for i in range(width):
+            if i > 0:
+                dx, dy = points[r, i, 0] - points[r, i - 1, 0], points[r, i, 1] - points[r, i - 1, 1]
+                length += math.sqrt(dx * dx + dy * dy)
+            cumlen[base + i] = length
+            fp[0, base + i], fp[1, base + i] = points[r, i, 0], points[r, i, 1]
+        total[r] = length
+    out = sample_rows(np.zeros(rows), total, cumlen, fp, first, sizes, num)
+    for r in range(rows):
+        if total[r] <= 0.0:
+            for k in range(num):
+                out[r, k, 0], out[r, k, 1] = points[r, 0, 0], points[r, 0, 1]
+    return out
