@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge_pred.contract import LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, NEIGHBOUR_RADIUS_M, OBS_STEPS
+from edge_pred.kernels import agent_frame_history, nearest_others
 from edge_pred.maps import LaneCandidate, LaneMap, resample_polylines
 
 MODEL_INPUTS = ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "nbr_idx", "nbr_rel", "nbr_mask")
@@ -79,10 +80,12 @@ class FeatureBatch:
 
 def to_agent_frame(xy: np.ndarray, origin: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """Map-frame points (A, ..., 2) into each agent's frame given origin (A, 2) and yaw (A,)."""
-    c, s = np.cos(yaw), np.sin(yaw)
     shape = (-1,) + (1,) * (xy.ndim - 2)
-    d = xy - origin.reshape(shape + (2,))
-    c, s = c.reshape(shape), s.reshape(shape)
+    return _rotate(xy - origin.reshape(shape + (2,)), np.cos(yaw).reshape(shape), np.sin(yaw).reshape(shape))
+
+
+def _rotate(d: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Vectors d (..., 2) rotated by minus the angles whose cosines and sines are c and s (broadcast)."""
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
 
 
@@ -94,18 +97,6 @@ def from_agent_frame(xy: np.ndarray, origin: np.ndarray, yaw: np.ndarray) -> np.
     x = c * xy[..., 0] - s * xy[..., 1]
     y = s * xy[..., 0] + c * xy[..., 1]
     return np.stack([x, y], axis=-1) + origin.reshape(shape + (2,))
-
-
-def rotate_vectors(v: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """Map-frame vectors (A, ..., 2) into each agent's frame orientation (no translation)."""
-    return to_agent_frame(v, np.zeros((v.shape[0], 2)), yaw)
-
-
-def _right_pad(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Move the valid steps of (A, T, C) to the front in time order; zeros after."""
-    order = np.argsort(~valid, axis=1, kind="stable")
-    packed = np.take_along_axis(np.where(valid[..., None], values, 0.0), order[..., None], axis=1)
-    return packed
 
 
 def agent_yaw(history: FrameHistory) -> np.ndarray:
@@ -131,20 +122,18 @@ def lookup_lanes(
     return out
 
 
-def _neighbours(positions: np.ndarray, yaw: np.ndarray, origin: np.ndarray, max_nbrs: int):
-    count = positions.shape[0]
-    dx, dy = positions[:, None, 0] - positions[None, :, 0], positions[:, None, 1] - positions[None, :, 1]
-    dist = np.sqrt(dx * dx + dy * dy)  # np.linalg.norm(positions[:, None] - positions[None], axis=-1), bit for bit
-    np.fill_diagonal(dist, np.inf)
-    m = max(1, min(max_nbrs, count - 1))
-    order = np.argsort(dist, axis=1, kind="stable")[:, :m]
-    nbr_dist = np.take_along_axis(dist, order, axis=1)
+def _neighbours(origin: np.ndarray, yaw: np.ndarray, cos: np.ndarray, sin: np.ndarray, max_nbrs: int):
+    """Each agent's nearest others within NEIGHBOUR_RADIUS_M: indices (self where padded), (x, y, cos, sin)
+    of their poses in its frame and the mask, (A, M) with M = max(1, min(max_nbrs, A - 1)) (0 for no agent)."""
+    count = origin.shape[0]
+    m = min(max(1, min(max_nbrs, count - 1)), count)
+    order, nbr_dist = nearest_others(origin[:, 0].copy(), origin[:, 1].copy(), m)
     mask = nbr_dist <= NEIGHBOUR_RADIUS_M
-    rel_xy = to_agent_frame(positions[order], origin, yaw)
+    rel_xy = _rotate(origin[order] - origin[:, None], cos[:, None], sin[:, None])
     rel_yaw = yaw[order] - yaw[:, None]
     rel = np.concatenate([rel_xy, np.cos(rel_yaw)[..., None], np.sin(rel_yaw)[..., None]], axis=-1)
     idx = np.where(mask, order, np.arange(count)[:, None])
-    return idx.astype(np.int64), np.where(mask[..., None], rel, 0.0).astype(np.float32), mask
+    return idx, np.where(mask[..., None], rel, 0.0).astype(np.float32), mask
 
 
 def build_features(
@@ -157,9 +146,12 @@ def build_features(
     count = history.num_agents
     origin = history.positions[:, -1].astype(float)
     yaw = agent_yaw(history)
-    valid = history.valid & np.isfinite(history.positions).all(-1)
-    local_pos = to_agent_frame(np.nan_to_num(history.positions), origin, yaw)
-    local_vel = rotate_vectors(np.nan_to_num(history.velocities), yaw)
+    cos, sin = np.cos(yaw), np.sin(yaw)
+    hist_pos, hist_vel = (np.empty((count, OBS_STEPS, 2), dtype=np.float32) for _ in range(2))
+    hist_len = np.empty(count, dtype=np.int64)
+    agent_frame_history(np.ascontiguousarray(history.positions, dtype=float), np.ascontiguousarray(history.velocities, dtype=float),
+                        np.ascontiguousarray(history.valid), origin[:, 0].copy(), origin[:, 1].copy(), cos, sin,
+                        hist_pos, hist_vel, hist_len)
     width = max(1, max((len(c) for c in candidates), default=0))
     width = min(width, max_lanes)
     lanes = np.zeros((count, width, LANE_POINTS, 2), dtype=np.float32)
@@ -170,11 +162,11 @@ def build_features(
         points = resample_polylines([candidates[i][j].polyline for i, j in slots], LANE_POINTS)
         lanes[rows, cols] = to_agent_frame(points, origin[rows], yaw[rows])
         lane_mask[rows, cols] = True
-    nbr_idx, nbr_rel, nbr_mask = _neighbours(origin, yaw, origin, max_neighbours)
+    nbr_idx, nbr_rel, nbr_mask = _neighbours(origin, yaw, cos, sin, max_neighbours)
     return FeatureBatch(
-        hist_pos=_right_pad(local_pos, valid).astype(np.float32),
-        hist_vel=_right_pad(local_vel, valid).astype(np.float32),
-        hist_len=valid.sum(axis=1).astype(np.int64),
+        hist_pos=hist_pos,
+        hist_vel=hist_vel,
+        hist_len=hist_len,
         lanes=lanes,
         lane_mask=lane_mask,
         nbr_idx=nbr_idx,

@@ -97,3 +97,52 @@ def resample_rows(points, sizes, num):
             for k in range(num):
                 out[r, k, 0], out[r, k, 1] = points[r, 0, 0], points[r, 0, 1]
     return out
+
+
+_B2 = "boolean[:, ::1]"
+_F3 = "float64[:, :, ::1]"
+
+
+@njit(f"void({_F3}, {_F3}, {_B2}, {_F1}, {_F1}, {_F1}, {_F1}, float32[:, :, ::1], float32[:, :, ::1], {_I1})",
+      cache=True, nogil=True)
+def agent_frame_history(positions, velocities, valid, ox, oy, cos, sin, hist_pos, hist_vel, hist_len):
+    """Per agent a: its valid steps' positions (less origin (ox, oy)[a]) and velocities rotated by -yaw[a]
+    (cos, sin of it), first and in time order, into hist_pos and hist_vel (A, T, 2), zeros after; their
+    count into hist_len. NaN becomes 0 and +-inf the largest finite float, as np.nan_to_num does."""
+    big = np.finfo(np.float64).max
+    for a in range(positions.shape[0]):
+        c, s = cos[a], sin[a]
+        k = 0
+        for t in range(positions.shape[1]):
+            x, y = positions[a, t, 0], positions[a, t, 1]
+            if not (valid[a, t] and math.isfinite(x) and math.isfinite(y)):
+                continue
+            dx, dy = x - ox[a], y - oy[a]
+            hist_pos[a, k, 0], hist_pos[a, k, 1] = c * dx + s * dy, -s * dx + c * dy
+            vx, vy = velocities[a, t, 0], velocities[a, t, 1]
+            vx = 0.0 if vx != vx else min(max(vx, -big), big)
+            vy = 0.0 if vy != vy else min(max(vy, -big), big)
+            vx, vy = vx - 0.0, vy - 0.0  # to_agent_frame's subtraction of a zero origin
+            hist_vel[a, k, 0], hist_vel[a, k, 1] = c * vx + s * vy, -s * vx + c * vy
+            k += 1
+        hist_len[a] = k
+        for t in range(k, positions.shape[1]):
+            hist_pos[a, t, 0] = hist_pos[a, t, 1] = hist_vel[a, t, 0] = hist_vel[a, t, 1] = 0.0
+
+
+@njit(f"Tuple((int64[:, ::1], {_F2}))({_F1}, {_F1}, int64)", cache=True, nogil=True)
+def nearest_others(px, py, count):
+    """Per agent i: the `count` other agents nearest to it (stable in index order among equal distances) and
+    their distances, np.sqrt(dx * dx + dy * dy) with dx = px[i] - px[j]: (A, count) each."""
+    agents = len(px)
+    order, nearest = np.empty((agents, count), dtype=np.int64), np.empty((agents, count))
+    dist = np.empty(agents)
+    for i in range(agents):
+        for j in range(agents):
+            dx, dy = px[i] - px[j], py[i] - py[j]
+            dist[j] = math.sqrt(dx * dx + dy * dy)
+        dist[i] = np.inf
+        ranked = np.argsort(dist, kind="mergesort")
+        for k in range(count):
+            order[i, k], nearest[i, k] = ranked[k], dist[ranked[k]]
+    return order, nearest
