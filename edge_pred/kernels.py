@@ -146,3 +146,41 @@ def nearest_others(px, py, count):
         for k in range(count):
             order[i, k], nearest[i, k] = ranked[k], dist[ranked[k]]
     return order, nearest
+
+
+@njit(cache=True, inline="always")
+def _not_negative(value: float) -> float:
+    """np.maximum(value, 0.0): value where value >= 0 (-0.0 included) or value is NaN, else 0.0."""
+    return value if value >= 0.0 or value != value else 0.0
+
+
+@njit(f"Tuple((float64[:, :, :, ::1], float64[:, :, :, ::1]))(float32[:, :, :, ::1], float32[:, :, :, ::1], {_I1}, "
+      f"{_F1}, {_F1}, {_F1}, {_F1}, float64)", cache=True, nogil=True)
+def map_frame_paths(xy, sigma, rows, ox, oy, cos, sin, scale):
+    """Agent-frame paths xy (A, H, T, 2) and Gaussians sigma (A, H, T, 3: sigma_x, sigma_y, rho) of the given
+    rows, in the map frame of each row's origin (ox, oy) and heading (cos, sin), rounded as np.round to
+    1 / scale: (R, H, T, 2) and (R, H, T, 3) float64."""
+    modes, steps = xy.shape[1], xy.shape[2]
+    out_xy, out_sigma = np.empty((len(rows), modes, steps, 2)), np.empty((len(rows), modes, steps, 3))
+    for i in range(len(rows)):
+        a = rows[i]
+        c, s = cos[i], sin[i]
+        cc, ss, cs2, cs, c2s2 = c * c, s * s, 2 * c * s, c * s, c * c - s * s
+        for h in range(modes):
+            for t in range(steps):
+                x, y = np.float64(xy[a, h, t, 0]), np.float64(xy[a, h, t, 1])
+                out_xy[i, h, t, 0] = np.rint(((c * x - s * y) + ox[i]) * scale) / scale
+                out_xy[i, h, t, 1] = np.rint(((s * x + c * y) + oy[i]) * scale) / scale
+                sx, sy, rho = np.float64(sigma[a, h, t, 0]), np.float64(sigma[a, h, t, 1]), np.float64(sigma[a, h, t, 2])
+                cxx, cyy, cxy = sx * sx, sy * sy, rho * sx * sy
+                mxx = cc * cxx - cs2 * cxy + ss * cyy
+                myy = ss * cxx + cs2 * cxy + cc * cyy
+                mxy = cs * (cxx - cyy) + c2s2 * cxy
+                msx, msy = math.sqrt(_not_negative(mxx)), math.sqrt(_not_negative(myy))
+                spread = msx * msy
+                mrho = mxy / spread if spread > 1e-12 else 0.0
+                mrho = 1.0 if mrho > 1.0 else (-1.0 if mrho < -1.0 else mrho)  # np.clip, NaN kept
+                out_sigma[i, h, t, 0] = np.rint(msx * scale) / scale
+                out_sigma[i, h, t, 1] = np.rint(msy * scale) / scale
+                out_sigma[i, h, t, 2] = np.rint(mrho * scale) / scale
+    return out_xy, out_sigma

@@ -20,7 +20,8 @@ import numpy as np
 import orjson
 
 from edge_pred.contract import DT_S, MIN_MODEL_HISTORY
-from edge_pred.features import FeatureBatch, FrameHistory, build_features, from_agent_frame, lookup_lanes
+from edge_pred.features import FeatureBatch, FrameHistory, build_features, lookup_lanes
+from edge_pred.kernels import map_frame_paths
 from edge_pred.maps import LaneMap
 from edge_pred.prediction import Prediction
 from edge_pred.runtime.messages import (
@@ -291,28 +292,15 @@ def frame_features(history: FrameHistory, plan: AgentPlan, candidates: list[list
     return FrameFeatures(model=model, model_used=used, fallback_rows=rows, fallback=fallback_features(history, rows))
 
 
-def rotate_sigma(sigma: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """(sigma_x, sigma_y, rho) of (A, ..., 3) agent-frame Gaussians in the map frame (rotated by yaw (A,))."""
-    sx, sy, rho = sigma[..., 0].astype(np.float64), sigma[..., 1].astype(np.float64), sigma[..., 2].astype(np.float64)
-    shape = (-1,) + (1,) * (sigma.ndim - 2)
-    c, s = np.cos(yaw).reshape(shape), np.sin(yaw).reshape(shape)
-    cxx, cyy, cxy = sx**2, sy**2, rho * sx * sy
-    mxx = c * c * cxx - 2 * c * s * cxy + s * s * cyy
-    myy = s * s * cxx + 2 * c * s * cxy + c * c * cyy
-    mxy = c * s * (cxx - cyy) + (c * c - s * s) * cxy
-    msx, msy = np.sqrt(np.maximum(mxx, 0.0)), np.sqrt(np.maximum(myy, 0.0))
-    mrho = np.where(msx * msy > 1e-12, mxy / np.maximum(msx * msy, 1e-12), 0.0)
-    return np.stack([msx, msy, np.clip(mrho, -1.0, 1.0)], axis=-1)
-
-
 def map_frame_objects(
     ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool, rows: np.ndarray
 ) -> list[PredictedObject]:
     """The given rows as predicted objects in the map frame, xy and sigma rounded to XY_DECIMALS (float64, so
     that map coordinates of millions of metres, UTM, keep their millimetres)."""
     origin, yaw = features.origin[rows], features.yaw[rows]
-    xy = np.round(from_agent_frame(prediction.xy[rows].astype(np.float64), origin, yaw), XY_DECIMALS)
-    sigma = np.round(rotate_sigma(prediction.sigma[rows], yaw), XY_DECIMALS)
+    xy, sigma = map_frame_paths(np.ascontiguousarray(prediction.xy, dtype=np.float32),
+                                np.ascontiguousarray(prediction.sigma, dtype=np.float32), rows.astype(np.int64),
+                                origin[:, 0].copy(), origin[:, 1].copy(), np.cos(yaw), np.sin(yaw), 10.0**XY_DECIMALS)
     probs, lane_index = prediction.prob[rows].tolist(), prediction.lane_index[rows].tolist()
     objects = []
     for row, row_probs, row_lanes, row_xy, row_sigma in zip(rows.tolist(), probs, lane_index, xy, sigma):

@@ -17,7 +17,7 @@ from edge_pred.runtime.messages import encode_perception, encode_prediction
 from edge_pred.runtime.node import make_pipeline
 from edge_pred.runtime.pipeline import (
     FALLBACK_PART, FEATURES_PART, LANES_PART, MODEL_PART, OUTPUT_PART, AgentPlan, DeadlineBudget, Received, RecordedBudget,
-    process_frame, rotate_sigma,
+    process_frame,
 )
 from edge_pred.runtime.predictor import OnnxPredictor
 from edge_pred.runtime.replay import CollectingSink
@@ -208,8 +208,3 @@ def test_stale_frames_are_tracked_but_not_predicted(scene, predictor):
     assert outcomes[14].history.valid[:, -3:-1].any()  # the stale steps are in the history
     assert pipe.counters.stale == 2 and pipe.counters.predicted == 13
 
-
-def test_rotating_a_gaussian_by_a_quarter_turn_swaps_its_axes():
-    sigma = np.array([[[2.0, 0.5, 0.3]]])
-    rotated = rotate_sigma(sigma, np.array([np.pi / 2]))
-    np.testing.assert_allclose(rotated[0, 0], [0.5, 2.0, -0.3], atol=1e-9)

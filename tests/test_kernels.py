@@ -1,0 +1,94 @@
+"""The compiled loops of edge_pred.kernels against the numpy expressions they replaced, bit for bit.
+
+(The lane lookup's kernels are checked through `tests/test_maps.py`'s per-lane references.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from edge_pred.kernels import agent_frame_history, map_frame_paths, nearest_others
+
+
+def _numpy_history(positions, velocities, valid, origin, yaw):
+    """to_agent_frame of np.nan_to_num'd positions and velocities, valid steps moved first (stable argsort)."""
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+
+    def rotate(d):
+        return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+    valid = valid & np.isfinite(positions).all(-1)
+    order = np.argsort(~valid, axis=1, kind="stable")[..., None]
+    pack = lambda v: np.take_along_axis(np.where(valid[..., None], v, 0.0), order, axis=1).astype(np.float32)
+    local_pos = rotate(np.nan_to_num(positions) - origin[:, None])
+    local_vel = rotate(np.nan_to_num(velocities) - np.zeros((len(yaw), 1, 2)))
+    return pack(local_pos), pack(local_vel), valid.sum(axis=1)
+
+
+def test_agent_frame_histories_are_the_numpy_expressions_bit_for_bit():
+    rng = np.random.default_rng(1)
+    positions = rng.normal(1e5, 50.0, (12, 20, 2))
+    velocities = rng.normal(0.0, 10.0, (12, 20, 2))
+    valid = rng.random((12, 20)) > 0.3
+    valid[:, -1] = True
+    positions[3, 4] = np.nan  # a marked-valid step without a position is left out
+    velocities[2, 5:9, 0] = [np.nan, np.inf, -np.inf, 1e308]
+    origin, yaw = positions[:, -1].copy(), rng.uniform(-np.pi, np.pi, 12)
+    hist_pos, hist_vel = (np.full((12, 20, 2), 7.0, dtype=np.float32) for _ in range(2))
+    hist_len = np.zeros(12, dtype=np.int64)
+    with np.errstate(over="ignore"):
+        agent_frame_history(positions, velocities, valid, origin[:, 0].copy(), origin[:, 1].copy(), np.cos(yaw), np.sin(yaw),
+                            hist_pos, hist_vel, hist_len)
+        expected = _numpy_history(positions, velocities, valid, origin, yaw)
+    for ours, reference in zip((hist_pos, hist_vel, hist_len), expected):
+        assert ours.tobytes() == reference.tobytes()
+
+
+def test_nearest_others_are_a_stable_sort_of_the_distances():
+    rng = np.random.default_rng(2)
+    xy = np.round(rng.uniform(0.0, 30.0, (40, 2)))  # many equal distances: ties keep index order
+    dx, dy = xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1]
+    dist = np.sqrt(dx * dx + dy * dy)
+    np.fill_diagonal(dist, np.inf)
+    expected = np.argsort(dist, axis=1, kind="stable")[:, :16]
+    order, nearest = nearest_others(xy[:, 0].copy(), xy[:, 1].copy(), 16)
+    assert np.array_equal(order, expected)
+    assert nearest.tobytes() == np.take_along_axis(dist, expected, axis=1).tobytes()
+    assert not (order == np.arange(40)[:, None]).any()
+
+
+def _map_frame(xy, sigma, rows, origin, yaw):
+    return map_frame_paths(xy, sigma, rows, origin[:, 0].copy(), origin[:, 1].copy(), np.cos(yaw), np.sin(yaw), 1000.0)
+
+
+def test_rotating_a_gaussian_by_a_quarter_turn_swaps_its_axes_and_moves_the_path_to_the_origin():
+    xy, sigma = np.array([[[[1.0, 0.0]]]], dtype=np.float32), np.array([[[[2.0, 0.5, 0.3]]]], dtype=np.float32)
+    map_xy, map_sigma = _map_frame(xy, sigma, np.array([0]), np.array([[10.0, 20.0]]), np.array([np.pi / 2]))
+    np.testing.assert_allclose(map_xy[0, 0, 0], [10.0, 21.0], atol=1e-9)
+    np.testing.assert_allclose(map_sigma[0, 0, 0], [0.5, 2.0, -0.3], atol=1e-6)
+
+
+def _numpy_map_frame(xy, sigma, rows, origin, yaw):
+    """The numpy expressions the kernel replaced (from_agent_frame, the covariance rotation, np.round)."""
+    c, s = np.cos(yaw)[:, None, None], np.sin(yaw)[:, None, None]
+    x, y = xy[rows, ..., 0].astype(np.float64), xy[rows, ..., 1].astype(np.float64)
+    map_xy = np.stack([c * x - s * y, s * x + c * y], axis=-1) + origin[:, None, None]
+    sx, sy, rho = (sigma[rows, ..., k].astype(np.float64) for k in range(3))
+    cxx, cyy, cxy = sx**2, sy**2, rho * sx * sy
+    mxx = c * c * cxx - 2 * c * s * cxy + s * s * cyy
+    myy = s * s * cxx + 2 * c * s * cxy + c * c * cyy
+    mxy = c * s * (cxx - cyy) + (c * c - s * s) * cxy
+    msx, msy = np.sqrt(np.maximum(mxx, 0.0)), np.sqrt(np.maximum(myy, 0.0))
+    mrho = np.where(msx * msy > 1e-12, mxy / np.maximum(msx * msy, 1e-12), 0.0)
+    return np.round(map_xy, 3), np.round(np.stack([msx, msy, np.clip(mrho, -1.0, 1.0)], axis=-1), 3)
+
+
+def test_map_frame_paths_are_the_numpy_expressions_bit_for_bit():
+    rng = np.random.default_rng(3)
+    xy = rng.normal(0.0, 30.0, (9, 6, 30, 2)).astype(np.float32)
+    sigma = np.concatenate([rng.uniform(0.0, 3.0, (9, 6, 30, 2)), rng.uniform(-1.0, 1.0, (9, 6, 30, 1))], axis=-1).astype(np.float32)
+    sigma[0, 0, :5, :2] = 0.0  # degenerate Gaussians: rho becomes 0
+    rows = np.array([4, 0, 8, 2])
+    origin, yaw = rng.uniform(-5e5, 5e5, (4, 2)), rng.uniform(-np.pi, np.pi, 4)
+    for ours, reference in zip(_map_frame(xy, sigma, rows, origin, yaw), _numpy_map_frame(xy, sigma, rows, origin, yaw)):
+        assert ours.tobytes() == reference.tobytes()
