@@ -184,3 +184,49 @@ def map_frame_paths(xy, sigma, rows, ox, oy, cos, sin, scale):
                 out_sigma[i, h, t, 1] = np.rint(msy * scale) / scale
                 out_sigma[i, h, t, 2] = np.rint(mrho * scale) / scale
     return out_xy, out_sigma
+
+
+MAX_SEQUENCE_LANES = 12  # a lane sequence stops growing at this many lanes
+
+
+@njit(f"Tuple(({_I1}, {_I1}, {_I1}))({_I1}, {_F1}, {_I1}, {_I1}, {_F1}, int64)", cache=True, nogil=True)
+def lane_sequences(start, remaining, succ_start, succ, length, max_sequences):
+    """Per pair p, the lane sequences from lane start[p] along successors (succ[succ_start[l] :
+    succ_start[l + 1]] of lane l, in their order; none already in the sequence) until remaining[p] minus the
+    lengths of the lanes added is no longer positive, depth first, at most max_sequences: the pair of each
+    sequence (C,), where each starts in `lanes` (C + 1,), and the lanes of all of them, concatenated."""
+    degree = max(1, int(np.max(np.diff(succ_start)))) if len(succ_start) > 1 else 1
+    stack_seq = np.empty((MAX_SEQUENCE_LANES * degree + 1, MAX_SEQUENCE_LANES), dtype=np.int64)
+    stack_depth, stack_left = np.empty(len(stack_seq), dtype=np.int64), np.empty(len(stack_seq))
+    pair_of = np.empty(len(start) * max_sequences, dtype=np.int64)
+    offsets = np.zeros(len(start) * max_sequences + 1, dtype=np.int64)
+    lanes = np.empty(len(start) * max_sequences * MAX_SEQUENCE_LANES, dtype=np.int64)
+    picked = np.empty(degree, dtype=np.int64)
+    count = 0
+    for p in range(len(start)):
+        stack_seq[0, 0], stack_depth[0], stack_left[0] = start[p], 1, remaining[p]
+        top, found = 1, 0
+        while top > 0 and found < max_sequences:
+            top -= 1
+            depth, left = stack_depth[top], stack_left[top]
+            n = 0
+            if left > 0.0 and depth < MAX_SEQUENCE_LANES:
+                last = stack_seq[top, depth - 1]
+                for e in range(succ_start[last], succ_start[last + 1]):
+                    if not (stack_seq[top, :depth] == succ[e]).any():
+                        picked[n] = succ[e]
+                        n += 1
+            if n == 0:
+                pair_of[count] = p
+                lanes[offsets[count] : offsets[count] + depth] = stack_seq[top, :depth]
+                offsets[count + 1] = offsets[count] + depth
+                count += 1
+                found += 1
+                continue
+            row = stack_seq[top, :depth].copy()
+            for k in range(n - 1, -1, -1):
+                stack_seq[top, :depth] = row
+                stack_seq[top, depth] = picked[k]
+                stack_depth[top], stack_left[top] = depth + 1, left - length[picked[k]]
+                top += 1
+    return pair_of[:count].copy(), offsets[: count + 1].copy(), lanes[: offsets[count]].copy()

@@ -10,7 +10,7 @@ import numpy as np
 import shapely
 from shapely import STRtree
 
-from edge_pred.kernels import project_pairs, resample_rows, sample_rows
+from edge_pred.kernels import lane_sequences, project_pairs, resample_rows, sample_rows
 
 
 class MapError(ValueError):
@@ -194,9 +194,10 @@ class LaneMap:
         self._sequence_table = lru_cache(maxsize=8192)(self._join_sequence)
         self._tree = STRtree([shapely.LineString(self.lanes[i].centerline) for i in self._ids])
         index = {lane_id: k for k, lane_id in enumerate(self._ids)}
-        self._successors = {lane_id: tuple(lane.successors) for lane_id, lane in self.lanes.items()}
-        self._lane_length = {lane_id: float(cumlen[-1]) for lane_id, cumlen in self._cumlen.items()}
-        self._length = np.array([self._lane_length[i] for i in self._ids])  # by index into _ids
+        self._length = np.array([float(self._cumlen[i][-1]) for i in self._ids])  # by index into _ids
+        successors = [[index[s] for s in self.lanes[i].successors] for i in self._ids]  # listed order, repeats kept
+        self._succ_start = _row_starts(np.array([len(s) for s in successors] + [0], dtype=np.int64))
+        self._succ = np.array([s for row in successors for s in row], dtype=np.int64)
         sides = [(self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) for i in self._ids]
         self._sides = [[index[n] for n in pair if n] for pair in sides]
         self._segments = _Segments([self.lanes[i].centerline for i in self._ids], [self._cumlen[i] for i in self._ids])
@@ -275,20 +276,6 @@ class LaneMap:
         extra = self._segments.project(np.array(agents, dtype=int), np.array(lanes, dtype=int), xy)
         return _Pairs.concat([starts, extra])
 
-    def _sequences(self, start: str, remaining: float, max_sequences: int) -> list[tuple[str, ...]]:
-        """Lane sequences from start along successors until `remaining` metres are covered (DFS)."""
-        done: list[tuple[str, ...]] = []
-        stack: list[tuple[tuple[str, ...], float]] = [((start,), remaining)]
-        while stack and len(done) < max_sequences:
-            seq, left = stack.pop()
-            successors = [s for s in self._successors[seq[-1]] if s not in seq] if left > 0.0 and len(seq) < 12 else ()
-            if not successors:
-                done.append(seq)
-                continue
-            for succ in reversed(successors):
-                stack.append((seq + (succ,), left - self._lane_length[succ]))
-        return done
-
     def _join_sequence(self, seq: tuple[str, ...]) -> np.ndarray:
         """(3, N): the arc lengths, x and y of a lane sequence's joined centerline; cached per map."""
         parts = [self.lanes[seq[0]].centerline]
@@ -343,10 +330,14 @@ class LaneMap:
     def _pair_sequences(
         self, lanes: np.ndarray, remaining: np.ndarray, max_lanes: int
     ) -> tuple[np.ndarray, list[tuple[str, ...]]]:
-        """The lane sequences of every (agent, start lane) pair and the pair of each (C,). An agent's start lanes
-        differ, so its sequences repeat only where a lane lists a successor twice: _drop_duplicates drops those."""
-        found = [self._sequences(self._ids[lane], left, max_lanes) for lane, left in zip(lanes.tolist(), remaining.tolist())]
-        return np.repeat(np.arange(len(found)), [len(f) for f in found]), [seq for f in found for seq in f]
+        """The lane sequences of every (agent, start lane) pair (`kernels.lane_sequences`) and the pair of each
+        (C,). An agent's start lanes differ, so its sequences repeat only where a lane lists a successor twice:
+        _drop_duplicates drops those."""
+        pair, offsets, flat = lane_sequences(lanes.astype(np.int64), remaining, self._succ_start, self._succ,
+                                             self._length, max_lanes)
+        names = [self._ids[k] for k in flat.tolist()]
+        ends = offsets.tolist()
+        return pair, [tuple(names[a:b]) for a, b in zip(ends, ends[1:])]
 
     def _sample(self, seqs: list[tuple[str, ...]], start: np.ndarray, end: np.ndarray) -> np.ndarray:
         """Each sequence's joined centerline at CANDIDATE_POINTS arc lengths equally spaced from start to end

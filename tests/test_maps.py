@@ -83,6 +83,21 @@ def test_most_real_ngsim_agents_find_an_aligned_lane(lankershim_scene):
     assert found / total > 0.95
 
 
+def _reference_sequences(lane_map: LaneMap, start: str, remaining: float, max_sequences: int) -> list[tuple[str, ...]]:
+    """Lane sequences from start along successors until `remaining` metres are covered (DFS, the reference)."""
+    done: list[tuple[str, ...]] = []
+    stack: list[tuple[tuple[str, ...], float]] = [((start,), remaining)]
+    while stack and len(done) < max_sequences:
+        seq, left = stack.pop()
+        successors = [s for s in lane_map.lanes[seq[-1]].successors if s not in seq] if left > 0.0 and len(seq) < 12 else ()
+        if not successors:
+            done.append(seq)
+            continue
+        for succ in reversed(successors):
+            stack.append((seq + (succ,), left - float(lane_map._cumlen[succ][-1])))
+    return done
+
+
 def _reference_candidate_lanes(
     lane_map: LaneMap, xy: np.ndarray, heading: float, speed: float, max_lanes: int = 8
 ) -> list[LaneCandidate]:
@@ -110,7 +125,7 @@ def _reference_candidate_lanes(
         remaining = ahead - (float(lane_map._cumlen[lane_id][-1]) - proj.arc_length)
         heading_error = abs(float(maps.wrap_angle(heading - proj.lane_heading)))
         cost = abs(proj.lateral_offset) / maps.OFFSET_SCALE_M + heading_error / maps.HEADING_SCALE_RAD
-        for seq in lane_map._sequences(lane_id, remaining, max_lanes):
+        for seq in _reference_sequences(lane_map, lane_id, remaining, max_lanes):
             if seq not in seen:
                 seen.add(seq)
                 cumlen, x, y = lane_map._sequence_table(seq)
@@ -192,3 +207,15 @@ def test_a_successor_listed_twice_gives_its_sequences_once_as_the_reference_does
         for i in range(len(xy)):
             reference = _reference_candidate_lanes(lane_map, xy[i], 0.0, float(speed[i]), max_lanes)
             assert _same_candidates(batch[i], reference), (max_lanes, i)
+
+
+def test_a_ring_of_lanes_and_a_long_chain_give_the_reference_sequences():
+    ring = [Lane(f"R{k}", straight(10 * k, 10 * k + 10, 0.0), successors=[f"R{(k + 1) % 3}"]) for k in range(3)]
+    chain = [Lane(f"C{k}", straight(2 * k, 2 * k + 2, 50.0), successors=[f"C{k + 1}"] if k < 19 else []) for k in range(20)]
+    lane_map = LaneMap(ring + chain)
+    xy, heading, speed = np.array([[5.0, 0.0], [1.0, 50.0]]), np.zeros(2), np.array([30.0, 30.0])
+    batch = lane_map.candidate_lanes_batch(xy, heading, speed)
+    assert batch[0][0].lane_ids == ("R0", "R1", "R2")  # the ring is not followed twice
+    assert len(batch[1][0].lane_ids) == 12  # a sequence stops growing at 12 lanes
+    for i in range(2):
+        assert _same_candidates(batch[i], _reference_candidate_lanes(lane_map, xy[i], 0.0, 30.0))
