@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -92,9 +93,16 @@ def kalman_filter(features: FeatureBatch) -> KalmanState:
     return KalmanState(mean=mean, covs=covs, updates=np.clip(length - 1, 0, len(covs) - 1))
 
 
+def _read_only(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    for array in arrays:
+        array.setflags(write=False)
+    return arrays
+
+
+@lru_cache(maxsize=None)
 def filtered_covariances(steps: int) -> tuple[np.ndarray, np.ndarray]:
     """(covariance after 0 .. steps - 1 updates (steps, 4, 4), the gain of updates 1 .. steps - 1 (steps - 1, 4, 4))
-    of the filter started on one measurement, the same for every agent."""
+    of the filter started on one measurement, the same for every agent; computed once per `steps`, read-only."""
     r = np.diag([KF_POSITION_SIGMA_M**2] * 2 + [KF_VELOCITY_SIGMA_MPS**2] * 2)
     f, q = _cv_matrices(DT_S)
     covs, gains = [r], []
@@ -103,7 +111,19 @@ def filtered_covariances(steps: int) -> tuple[np.ndarray, np.ndarray]:
         gain = pred_cov @ np.linalg.inv(pred_cov + r)
         gains.append(gain)
         covs.append(pred_cov - gain @ pred_cov)
-    return np.stack(covs), np.array(gains).reshape(-1, 4, 4)
+    return _read_only(np.stack(covs), np.array(gains).reshape(-1, 4, 4))
+
+
+@lru_cache(maxsize=None)
+def predicted_position_covariances(steps: int) -> np.ndarray:
+    """(steps, PRED_STEPS, 2, 2): the position covariance at each future step of an agent filtered with
+    0 .. steps - 1 updates (`filtered_covariances(steps)` propagated by the CV model); read-only."""
+    f, q = _cv_matrices(DT_S)
+    cov, position_cov = filtered_covariances(steps)[0], []
+    for _ in range(PRED_STEPS):
+        cov = f @ cov @ f.T + q
+        position_cov.append(cov[:, :2, :2])
+    return _read_only(np.stack(position_cov, axis=1))[0]
 
 
 def forward_speed(state: KalmanState) -> np.ndarray:
@@ -139,15 +159,12 @@ class KalmanCvPredictor:
 
     def predict(self, features: FeatureBatch) -> Prediction:
         state = kalman_filter(features)
-        f, q = _cv_matrices(DT_S)
-        mean, cov = state.mean, state.covs  # each distinct filtered covariance is propagated once
-        xy, position_cov = [], []
+        f, _ = _cv_matrices(DT_S)
+        mean, xy = state.mean, []
         for _ in range(PRED_STEPS):
             mean = mean @ f.T
-            cov = f @ cov @ f.T + q
             xy.append(mean[:, :2])
-            position_cov.append(cov[:, :2, :2])
-        c = np.stack(position_cov, axis=1)[state.updates]  # (A, PRED_STEPS, 2, 2)
+        c = predicted_position_covariances(len(state.covs))[state.updates]  # (A, PRED_STEPS, 2, 2)
         sx, sy = np.sqrt(c[..., 0, 0]), np.sqrt(c[..., 1, 1])
         return _single_mode(np.stack(xy, axis=1), np.stack([sx, sy, c[..., 0, 1] / (sx * sy)], axis=-1))
 
