@@ -230,3 +230,58 @@ def lane_sequences(start, remaining, succ_start, succ, length, max_sequences):
                 stack_depth[top], stack_left[top] = depth + 1, left - length[picked[k]]
                 top += 1
     return pair_of[:count].copy(), offsets[: count + 1].copy(), lanes[: offsets[count]].copy()
+
+
+@njit(cache=True, inline="always")
+def _mean(values):
+    """values.mean() as numpy sums up to 128 values: in turn below 8, else in eight interleaved partial sums
+    added pairwise, then the rest in turn."""
+    n = len(values)
+    if n < 8:
+        total = 0.0
+        for v in values:
+            total += v
+        return total / n
+    r = values[:8].copy()
+    body = n - n % 8
+    for i in range(8, body, 8):
+        r += values[i : i + 8]
+    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    for i in range(body, n):
+        total += values[i]
+    return total / n
+
+
+@njit(cache=True, inline="always")
+def _mean_distance(lines, i, j, stride):
+    """np.sqrt(((lines[i, ::stride] - lines[j, ::stride]) ** 2).sum(-1)).mean() of lines (C, N, 2)."""
+    d = np.empty((lines.shape[1] - 1) // stride + 1)
+    for p in range(len(d)):
+        dx, dy = lines[i, p * stride, 0] - lines[j, p * stride, 0], lines[i, p * stride, 1] - lines[j, p * stride, 1]
+        d[p] = math.sqrt(dx * dx + dy * dy)
+    return _mean(d)
+
+
+@njit(f"Tuple(({_I1}, {_I1}))({_F3}, {_I1}, {_I1}, int64, float64)", cache=True, nogil=True)
+def drop_near_duplicates(lines, ranked, group_start, max_lanes, near_m):
+    """Per group g of ranked[group_start[g] : group_start[g + 1]] (indices into lines (C, 41, 2), best first):
+    those kept greedily, each farther than near_m on average (every 4th point) from every one kept before
+    it, at most max_lanes: all kept indices, concatenated, and where each group's start (G + 1,)."""
+    kept = np.empty(len(ranked), dtype=np.int64)
+    kept_start = np.zeros(len(group_start), dtype=np.int64)
+    count = 0
+    for g in range(len(group_start) - 1):
+        first = count
+        for r in range(group_start[g], group_start[g + 1]):
+            if count - first == max_lanes:
+                break
+            far = True
+            for k in range(first, count):
+                if not _mean_distance(lines, ranked[r], kept[k], 4) > near_m:
+                    far = False
+                    break
+            if far:
+                kept[count] = ranked[r]
+                count += 1
+        kept_start[g + 1] = count
+    return kept[:count].copy(), kept_start

@@ -10,7 +10,7 @@ import numpy as np
 import shapely
 from shapely import STRtree
 
-from edge_pred.kernels import lane_sequences, project_pairs, resample_rows, sample_rows
+from edge_pred.kernels import drop_near_duplicates, lane_sequences, project_pairs, resample_rows, sample_rows
 
 
 class MapError(ValueError):
@@ -115,18 +115,18 @@ def _row_starts(sizes: np.ndarray) -> np.ndarray:
 
 
 def _pad_rows(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Stack arrays (N_r, ...) into (R, max N_r, ...) by repeating each one's last row; and the sizes (R,)."""
+    """Stack arrays (N_r, ...) into (R, max N_r, ...) float64 by repeating each one's last row; and the sizes (R,)."""
     sizes = np.array([len(line) for line in lines])
     if sizes.min() == sizes.max():
-        return np.stack(lines), sizes
+        return np.stack(lines).astype(float, copy=False), sizes
     index = _row_starts(sizes)[:, None] + np.minimum(np.arange(sizes.max()), sizes[:, None] - 1)
-    return np.concatenate(lines)[index], sizes
+    return np.concatenate(lines).astype(float, copy=False)[index], sizes
 
 
 def resample_polylines(lines: list[np.ndarray], num: int) -> np.ndarray:
     """resample_polyline of each polyline (N_r, 2), N_r >= 2, at once: (R, num, 2), bit-identical to it; num >= 2."""
-    points, sizes = _pad_rows([np.asarray(line, dtype=float) for line in lines])
-    return resample_rows(np.ascontiguousarray(points), sizes.astype(np.int64), num)
+    points, sizes = _pad_rows(lines)
+    return resample_rows(points, sizes, num)
 
 
 @dataclass
@@ -359,44 +359,10 @@ def _drop_duplicates(
 ) -> list[tuple[int, list[int]]]:
     """(agent, its candidates kept) for every agent of owner: its candidates (indices into lines
     (C, CANDIDATE_POINTS, 2) in ranked, grouped by agent as owner (C,) is, best first) less those whose
-    centerline runs within DUPLICATE_MEAN_DISTANCE_M of a better-ranked kept one; at most max_lanes.
-    Every pair of an agent's candidates is compared, all agents in one call."""
+    centerline runs within DUPLICATE_MEAN_DISTANCE_M of a better-ranked kept one; at most max_lanes."""
     counts = np.bincount(owner)
     agents = np.flatnonzero(counts)
-    counts = counts[agents]
-    first = _row_starts(counts)
-    per_agent = counts * (counts - 1) // 2
-    ends = np.cumsum(per_agent)
-    group = np.repeat(np.arange(len(counts)), per_agent)
-    k = np.arange(len(group)) - np.repeat(ends - per_agent, per_agent)  # the pair's place within its agent
-    rows, cols = _lower_triangle(int(counts.max()))
-    shapes = lines[:, ::4]
-    diff = shapes[ranked[first[group] + rows[k]]] - shapes[ranked[first[group] + cols[k]]]
-    far = np.sqrt(np.einsum("cpk,cpk->cp", diff, diff)).mean(axis=1) > DUPLICATE_MEAN_DISTANCE_M
-    near_any = np.bincount(group[~far], minlength=len(counts)).tolist()
-    far_, ranked_ = far.tolist(), ranked.tolist()
-    out = []
-    for agent, start, count, end, near in zip(agents.tolist(), first.tolist(), counts.tolist(), ends.tolist(), near_any):
-        cands = ranked_[start : start + count]
-        if near:  # some two of its candidates are close: keep them greedily
-            cands = [cands[i] for i in _greedy_far(far_[end - count * (count - 1) // 2 : end], count, max_lanes)]
-        out.append((agent, cands[:max_lanes]))
-    return out
-
-
-@lru_cache(maxsize=64)
-def _lower_triangle(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """np.tril_indices(n, -1): every (i, j), j < i < n, by i then j; those of any m <= n come first."""
-    return np.tril_indices(n, -1)
-
-
-def _greedy_far(far: list[bool], count: int, max_lanes: int) -> list[int]:
-    """The candidates 0..count-1 kept best first when each must be far from every kept one; far[i (i - 1) / 2 + j]:
-    whether i and j < i are far apart."""
-    kept: list[int] = []
-    for i in range(count):
-        if len(kept) == max_lanes:
-            break
-        if all(far[i * (i - 1) // 2 + j] for j in kept):
-            kept.append(i)
-    return kept
+    group_start = _row_starts(np.append(counts[agents], 0))
+    kept, kept_start = drop_near_duplicates(lines, ranked.astype(np.int64), group_start, max_lanes, DUPLICATE_MEAN_DISTANCE_M)
+    kept_, bounds = kept.tolist(), kept_start.tolist()
+    return [(agent, kept_[a:b]) for agent, a, b in zip(agents.tolist(), bounds, bounds[1:])]
