@@ -156,9 +156,14 @@ def encode_perception(frame: PerceptionFrame) -> bytes:
                          "frame_id": frame.frame_id, "objects": objects})
 
 
+PROB_DECIMALS = 6  # published probabilities are rounded to this many decimals (by the pipeline)
+
+
 @dataclass
 class PredictedMode:
-    """xy: (PRED_STEPS, 2) float64 map frame; sigma: (PRED_STEPS, 3) float64 (sigma_x, sigma_y, rho)."""
+    """One mode as published: its fields, in this order, are the JSON keys of a mode (orjson serialises the
+    dataclass as it is). xy: (PRED_STEPS, 2) float64 map frame; sigma: (PRED_STEPS, 3) float64 (sigma_x,
+    sigma_y, rho)."""
 
     prob: float
     lane_id: str | None
@@ -184,14 +189,9 @@ class PredictionFrame:
 
 
 def encode_prediction(frame: PredictionFrame) -> bytes:
-    """The JSON payload of a prediction frame (xy and sigma as given: the pipeline rounds them to
-    XY_DECIMALS once per frame, and orjson prints each float64 in its shortest form, e.g. 12.345)."""
-    objects = [
-        {"id": o.object_id, "fallback": o.fallback,
-         "modes": [{"prob": round(float(m.prob), 6), "lane_id": m.lane_id,
-                    "xy": m.xy, "sigma": m.sigma} for m in o.modes]}
-        for o in frame.objects
-    ]
+    """The JSON payload of a prediction frame (modes as given: the pipeline rounds xy and sigma to XY_DECIMALS
+    and prob to PROB_DECIMALS, and orjson prints each float64 in its shortest form, e.g. 12.345)."""
+    objects = [{"id": o.object_id, "fallback": o.fallback, "modes": o.modes} for o in frame.objects]
     return orjson.dumps(
         {"schema": PREDICTION_SCHEMA, "stamp_ns": frame.stamp_ns, "source_seq": frame.source_seq,
          "model_sha256": frame.model_sha256, "dt_s": frame.dt_s, "latency_ms": round(frame.latency_ms, 3),

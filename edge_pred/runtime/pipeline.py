@@ -26,6 +26,7 @@ from edge_pred.maps import LaneMap
 from edge_pred.prediction import Prediction
 from edge_pred.runtime.messages import (
     DIAGNOSTICS_SCHEMA,
+    PROB_DECIMALS,
     XY_DECIMALS,
     MalformedFrame,
     PerceptionFrame,
@@ -296,7 +297,7 @@ def map_frame_objects(
     ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool, rows: np.ndarray
 ) -> list[PredictedObject]:
     """The given rows as predicted objects in the map frame, xy and sigma rounded to XY_DECIMALS (float64, so
-    that map coordinates of millions of metres, UTM, keep their millimetres)."""
+    that map coordinates of millions of metres, UTM, keep their millimetres), prob to PROB_DECIMALS."""
     origin, yaw = features.origin[rows], features.yaw[rows]
     xy, sigma = map_frame_paths(np.ascontiguousarray(prediction.xy, dtype=np.float32),
                                 np.ascontiguousarray(prediction.sigma, dtype=np.float32), rows.astype(np.int64),
@@ -306,7 +307,7 @@ def map_frame_objects(
     for row, row_probs, row_lanes, row_xy, row_sigma in zip(rows.tolist(), probs, lane_index, xy, sigma):
         lanes = [ids_[0] for ids_ in features.lane_ids[row]]
         modes = [
-            PredictedMode(p, lanes[j] if 0 <= j < len(lanes) else None, mode_xy, mode_sigma)
+            PredictedMode(round(p, PROB_DECIMALS), lanes[j] if 0 <= j < len(lanes) else None, mode_xy, mode_sigma)
             for p, j, mode_xy, mode_sigma in zip(row_probs, row_lanes, row_xy, row_sigma)
         ]
         objects.append(PredictedObject(ids[row], fallback, modes))
