@@ -3,7 +3,8 @@ with the time inside `OnnxPredictor.session.run` apart, so that what the "infere
 the model is visible.
 
     .venv/bin/python tools/profile_frame.py [--model export/lane_attention.onnx] [--frames 100]
-        [--sizes 8,32,64,128] [--max-agents 128] [--no-log] [--no-gc-settle] [--cprofile 64] [--json FILE]
+        [--sizes 8,32,64,128] [--max-agents 128] [--no-log] [--no-gc-settle] [--pause-ms 2] [--cprofile 64]
+        [--json FILE]
 
 The objects are those of tools/bench_serve.py (the demo scene's vehicles, each repeated behind itself),
 fed as serve's pipeline gets them: payloads, stamped 100 ms apart, through `process_frame` with serve's
@@ -12,7 +13,9 @@ beyond it on the fallback) and a budget that is never overrun, so that every obj
 first frame (`settle_garbage_collector`: start-up objects frozen, young threshold raised; `--no-gc-settle`:
 left as Python starts it). The sink publishes nowhere (the publish stage is the encoding) and
 hands log records to a real MCAP writer process (`LogWriter`, in a temporary folder; `--no-log`: none).
-Per size: WARMUP frames (histories fill up), then --frames measured frames. Times are this thread's CPU
+Per size: WARMUP frames (histories fill up), then --frames measured frames, with a sleep of --pause-ms
+between frames (serve at 10 Hz sleeps about 90 ms between frames, and on this machine a frame after such a
+sleep costs more CPU than one run nearly back to back: docs/PERFORMANCE.md). Times are this thread's CPU
 time (`time.thread_time_ns`) per frame; "report" is the diagnostics record after the log stage, "gc" the
 time the cyclic garbage collector ran during the frame (gc.callbacks). The probes (session.run,
 select_modes, map_frame_objects, fallback) are nested in "inference".
@@ -168,8 +171,7 @@ def profile(args) -> dict:
                 clock.frame_done(time.thread_time_ns() - start)
                 add_to_digest(digest, outcome.payload)
                 seq += 1
-                if writer is not None:
-                    time.sleep(0.002)  # let the writer's feeder thread move the records on, as between frames
+                time.sleep(args.pause_ms / 1e3)  # the writer's feeder thread moves the records on, as between frames
             if profiler:
                 profiler.disable()
                 text = io.StringIO()
@@ -198,6 +200,8 @@ def main() -> int:
     parser.add_argument("--sizes", type=lambda s: [int(v) for v in s.split(",")], default=list(SIZES))
     parser.add_argument("--max-agents", type=int, default=128, help="agent cap: objects beyond it take the fallback (default 128)")
     parser.add_argument("--no-log", action="store_true", help="no MCAP writer process (the log stage does nothing)")
+    parser.add_argument("--pause-ms", type=float, default=2.0,
+                        help="sleep between frames (default 2; serve at 10 Hz sleeps about 90 between frames)")
     parser.add_argument("--no-gc-settle", action="store_true", help="leave the collector as Python starts it")
     parser.add_argument("--cprofile", type=int, metavar="N", help="print the cProfile of the frames at N objects")
     parser.add_argument("--json", type=Path, help="write all figures as JSON")
