@@ -285,3 +285,31 @@ def drop_near_duplicates(lines, ranked, group_start, max_lanes, near_m):
                 count += 1
         kept_start[g + 1] = count
     return kept[:count].copy(), kept_start
+
+
+@njit(f"Tuple(({_I1}, {_I1}))({_I1}, {_I1}, {_I1}, {_I1})", cache=True, nogil=True)
+def neighbour_pairs(agent, lane, side_start, side):
+    """The (agent, lane) pairs to add to start pairs (agent nondecreasing: each agent's pairs together): for
+    each pair in order, the side neighbours of its lane (side[side_start[l] : side_start[l + 1]] of lane l,
+    in order) that are neither among its agent's start lanes nor added for it already."""
+    degree = int(np.max(np.diff(side_start))) if len(side_start) > 1 else 0
+    extra_agent, extra_lane = np.empty(degree * len(lane), dtype=np.int64), np.empty(degree * len(lane), dtype=np.int64)
+    count, first = 0, 0
+    while first < len(agent):
+        last = first
+        while last < len(agent) and agent[last] == agent[first]:
+            last += 1
+        group_extra = count
+        for p in range(first, last):
+            for e in range(side_start[lane[p]], side_start[lane[p] + 1]):
+                n = side[e]
+                known = False
+                for q in range(first, last):
+                    known = known or lane[q] == n
+                for q in range(group_extra, count):
+                    known = known or extra_lane[q] == n
+                if not known:
+                    extra_agent[count], extra_lane[count] = agent[first], n
+                    count += 1
+        first = last
+    return extra_agent[:count].copy(), extra_lane[:count].copy()

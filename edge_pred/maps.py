@@ -10,7 +10,7 @@ import numpy as np
 import shapely
 from shapely import STRtree
 
-from edge_pred.kernels import drop_near_duplicates, lane_sequences, project_pairs, resample_rows, sample_rows
+from edge_pred.kernels import drop_near_duplicates, lane_sequences, neighbour_pairs, project_pairs, resample_rows, sample_rows
 
 
 class MapError(ValueError):
@@ -198,8 +198,9 @@ class LaneMap:
         successors = [[index[s] for s in self.lanes[i].successors] for i in self._ids]  # listed order, repeats kept
         self._succ_start = _row_starts(np.array([len(s) for s in successors] + [0], dtype=np.int64))
         self._succ = np.array([s for row in successors for s in row], dtype=np.int64)
-        sides = [(self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) for i in self._ids]
-        self._sides = [[index[n] for n in pair if n] for pair in sides]
+        sides = [[index[n] for n in (self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) if n] for i in self._ids]
+        self._side_start = _row_starts(np.array([len(s) for s in sides] + [0], dtype=np.int64))
+        self._side = np.array([n for pair in sides for n in pair], dtype=np.int64)
         self._segments = _Segments([self.lanes[i].centerline for i in self._ids], [self._cumlen[i] for i in self._ids])
 
     def _check_lane(self, lane: Lane) -> None:
@@ -260,21 +261,10 @@ class LaneMap:
 
     def _with_neighbours(self, starts: _Pairs, xy: np.ndarray) -> _Pairs:
         """The start lanes followed, per agent, by the left/right neighbours of its start lanes not among them."""
-        pairs = list(zip(starts.agent.tolist(), starts.lane.tolist()))
-        known: dict[int, set[int]] = {}
-        for agent, lane in pairs:
-            known.setdefault(agent, set()).add(lane)
-        agents, lanes = [], []
-        for agent, lane in pairs:
-            for neighbour in self._sides[lane]:
-                if neighbour not in known[agent]:
-                    known[agent].add(neighbour)
-                    agents.append(agent)
-                    lanes.append(neighbour)
-        if not lanes:
+        agents, lanes = neighbour_pairs(starts.agent.astype(np.int64), starts.lane.astype(np.int64), self._side_start, self._side)
+        if not len(lanes):
             return starts
-        extra = self._segments.project(np.array(agents, dtype=int), np.array(lanes, dtype=int), xy)
-        return _Pairs.concat([starts, extra])
+        return _Pairs.concat([starts, self._segments.project(agents, lanes, xy)])
 
     def _join_sequence(self, seq: tuple[str, ...]) -> np.ndarray:
         """(3, N): the arc lengths, x and y of a lane sequence's joined centerline; cached per map."""
