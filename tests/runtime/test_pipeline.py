@@ -158,15 +158,17 @@ def test_frames_teach_the_deadline_budget_each_part(scene, predictor):
     assert all(ms > 0 for ms in budget.ms_per.values())
 
 
-def test_a_frame_over_budget_skips_the_lane_lookup(scene, predictor):
+def test_a_frame_over_budget_skips_the_lane_lookup(scene, predictor, monkeypatch):
     budget = DeadlineBudget(budget_ms=1e4)
     pipe = make(predictor, scene.lane_map, budget=budget)
+    looked_up, lookup = [], scene.lane_map.candidate_lanes_batch
+    monkeypatch.setattr(scene.lane_map, "candidate_lanes_batch", lambda xy, *rest: looked_up.append(len(xy)) or lookup(xy, *rest))
     outcomes = run_frames(pipe, scene_payloads(scene, 30))
     budget.budget_ms = 0.0
     late = run_frames(pipe, scene_payloads(scene, 31)[30:])[0]
-    assert not outcomes[-1].diagnostics.over_budget and outcomes[-1].diagnostics.stages_ms["lanes"] > 0
+    assert not outcomes[-1].diagnostics.over_budget and looked_up[-2] > 0
     assert late.diagnostics.over_budget and all(o.fallback for o in late.prediction.objects)
-    assert late.diagnostics.stages_ms["lanes"] < outcomes[-1].diagnostics.stages_ms["lanes"] / 5
+    assert looked_up[-1] == 0  # no agent's lanes were looked up
 
 
 def test_an_object_off_the_map_gets_the_fallback(scene, predictor):
