@@ -13,7 +13,7 @@ history come first, in frame order), or every object of a frame that would overr
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Callable, Protocol
 
 import numpy as np
@@ -366,7 +366,7 @@ def finish(pipe: Pipeline, outcome: FrameOutcome, timer: StageTimer) -> FrameOut
     diagnostics.stages_ms = {stage: round(timer.ms.get(stage, 0.0), 4) for stage in STAGES}
     diagnostics.total_ms = round((time.time_ns() - outcome.received.received_ns) / 1e6, 4)
     diagnostics.cpu_ms = round(timer.cpu_ms(), 4)
-    diagnostics.counters = replace(pipe.counters)  # a snapshot: the counters hold only ints
+    diagnostics.counters = RuntimeCounters(**asdict(pipe.counters))
     if diagnostics.status == "predicted":
         pipe.budget.observe(OUTPUT_PART, diagnostics.model_agents + diagnostics.fallback_agents, timer.ms["publish"] + timer.ms["log"])
     pipe.sink.report(diagnostics)
