@@ -1,9 +1,12 @@
-"""Compiled loops (numba) of the lane lookup and the features: one pass per row instead of many numpy calls.
+"""Compiled loops (numba) of the lane lookup, the features and the published paths: one pass over the rows
+instead of many small numpy calls.
 
-Each kernel computes the same float64 operations in the same order as the numpy expression it replaces
-(no fast-math, so no reassociation or fused multiply-add), and so gives the same bits: the tests compare
-them with the per-lane references of `edge_pred.maps`. Signatures are explicit, so every kernel is compiled
-(or loaded from numba's on-disk cache) at import, never during a frame.
+Each kernel computes the same float64 operations in the same order as the numpy expressions it replaced
+(no fast-math, so no reassociation or fused multiply-add), and so gives the same bits: tests/test_maps.py
+compares the lookup with its per-lane reference, tests/test_kernels.py the others with those expressions.
+Transcendental functions (cos, sin, atan2) stay in numpy, whose results numba's need not match bit for
+bit. Signatures are explicit, so every kernel is compiled (or loaded from numba's on-disk cache) at
+import, never during a frame.
 """
 
 from __future__ import annotations
@@ -13,11 +16,23 @@ import math
 import numpy as np
 from numba import njit
 
-_F1, _F2, _I1 = "float64[::1]", "float64[:, ::1]", "int64[::1]"
+_F1, _F2, _F3 = "float64[::1]", "float64[:, ::1]", "float64[:, :, ::1]"  # C-contiguous arrays, as numba spells them
+_I1, _B2 = "int64[::1]", "boolean[:, ::1]"
 
 
-@njit(f"Tuple(({_F1}, {_F1}, {_I1}))({_I1}, {_I1}, {_F1}, {_F1}, {_I1}, {_I1}, {_F1}, {_F1}, {_F1}, {_F1}, {_F1})",
-      cache=True, nogil=True)
+def _compiled(signature: str):
+    """njit for one signature, compiled at import: loaded from numba's on-disk cache where one can be written
+    (NUMBA_CACHE_DIR, next to this file, or ~/.cache), else compiled afresh at each start (all kernels: about
+    8 s of CPU on the 2-core machine) in a read-only install with no home and no NUMBA_CACHE_DIR."""
+    def compile_(fn):
+        try:
+            return njit(signature, cache=True, nogil=True)(fn)
+        except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+            return njit(signature, nogil=True)(fn)
+    return compile_
+
+
+@_compiled(f"Tuple(({_F1}, {_F1}, {_I1}))({_I1}, {_I1}, {_F1}, {_F1}, {_I1}, {_I1}, {_F1}, {_F1}, {_F1}, {_F1}, {_F1})")
 def project_pairs(agent, lane, px, py, seg_start, seg_count, ax, ay, abx, aby, denom):
     """Per (agent, lane) pair p: the closest segment of lane[p] to point (px, py)[agent[p]] (the first of
     equally close ones), the clipped parameter t along it and the signed distance (left positive)."""
@@ -38,7 +53,7 @@ def project_pairs(agent, lane, px, py, seg_start, seg_count, ax, ay, abx, aby, d
     return t_best, signed, seg_best
 
 
-@njit(f"float64[:, :, ::1]({_F1}, {_F1}, {_F1}, {_F2}, {_I1}, {_I1}, int64)", cache=True, nogil=True)
+@_compiled(f"float64[:, :, ::1]({_F1}, {_F1}, {_F1}, {_F2}, {_I1}, {_I1}, int64)")
 def sample_rows(start, stop, xp, fp, first, sizes, num):
     """Per row r: `num` arc lengths np.linspace(start[r], stop[r], num) and np.interp of the x and y of
     fp (2, M) at them over xp[first[r] : first[r] + sizes[r]] (nondecreasing): (R, num, 2)."""
@@ -72,7 +87,7 @@ def sample_rows(start, stop, xp, fp, first, sizes, num):
     return out
 
 
-@njit(f"float64[:, :, ::1](float64[:, :, ::1], {_I1}, int64)", cache=True, nogil=True)
+@_compiled(f"float64[:, :, ::1](float64[:, :, ::1], {_I1}, int64)")
 def resample_rows(points, sizes, num):
     """Per row r: the polyline points[r, :sizes[r]] resampled to `num` points equally spaced along its arc
     length (np.linspace and np.interp; its first point where its length is 0): (R, num, 2)."""
@@ -99,12 +114,7 @@ def resample_rows(points, sizes, num):
     return out
 
 
-_B2 = "boolean[:, ::1]"
-_F3 = "float64[:, :, ::1]"
-
-
-@njit(f"void({_F3}, {_F3}, {_B2}, {_F1}, {_F1}, {_F1}, {_F1}, float32[:, :, ::1], float32[:, :, ::1], {_I1})",
-      cache=True, nogil=True)
+@_compiled(f"void({_F3}, {_F3}, {_B2}, {_F1}, {_F1}, {_F1}, {_F1}, float32[:, :, ::1], float32[:, :, ::1], {_I1})")
 def agent_frame_history(positions, velocities, valid, ox, oy, cos, sin, hist_pos, hist_vel, hist_len):
     """Per agent a: its valid steps' positions (less origin (ox, oy)[a]) and velocities rotated by -yaw[a]
     (cos, sin of it), first and in time order, into hist_pos and hist_vel (A, T, 2), zeros after; their
@@ -130,7 +140,7 @@ def agent_frame_history(positions, velocities, valid, ox, oy, cos, sin, hist_pos
             hist_pos[a, t, 0] = hist_pos[a, t, 1] = hist_vel[a, t, 0] = hist_vel[a, t, 1] = 0.0
 
 
-@njit(f"Tuple((int64[:, ::1], {_F2}))({_F1}, {_F1}, int64)", cache=True, nogil=True)
+@_compiled(f"Tuple((int64[:, ::1], {_F2}))({_F1}, {_F1}, int64)")
 def nearest_others(px, py, count):
     """Per agent i: the `count` other agents nearest to it (stable in index order among equal distances) and
     their distances, np.sqrt(dx * dx + dy * dy) with dx = px[i] - px[j]: (A, count) each."""
@@ -148,14 +158,14 @@ def nearest_others(px, py, count):
     return order, nearest
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _not_negative(value: float) -> float:
     """np.maximum(value, 0.0): value where value >= 0 (-0.0 included) or value is NaN, else 0.0."""
     return value if value >= 0.0 or value != value else 0.0
 
 
-@njit(f"Tuple((float64[:, :, :, ::1], float64[:, :, :, ::1]))(float32[:, :, :, ::1], float32[:, :, :, ::1], {_I1}, "
-      f"{_F1}, {_F1}, {_F1}, {_F1}, float64)", cache=True, nogil=True)
+@_compiled(f"Tuple((float64[:, :, :, ::1], float64[:, :, :, ::1]))(float32[:, :, :, ::1], float32[:, :, :, ::1], {_I1}, "
+           f"{_F1}, {_F1}, {_F1}, {_F1}, float64)")
 def map_frame_paths(xy, sigma, rows, ox, oy, cos, sin, scale):
     """Agent-frame paths xy (A, H, T, 2) and Gaussians sigma (A, H, T, 3: sigma_x, sigma_y, rho) of the given
     rows, in the map frame of each row's origin (ox, oy) and heading (cos, sin), rounded as np.round to
@@ -189,7 +199,7 @@ def map_frame_paths(xy, sigma, rows, ox, oy, cos, sin, scale):
 MAX_SEQUENCE_LANES = 12  # a lane sequence stops growing at this many lanes
 
 
-@njit(f"Tuple(({_I1}, {_I1}, {_I1}))({_I1}, {_F1}, {_I1}, {_I1}, {_F1}, int64)", cache=True, nogil=True)
+@_compiled(f"Tuple(({_I1}, {_I1}, {_I1}))({_I1}, {_F1}, {_I1}, {_I1}, {_F1}, int64)")
 def lane_sequences(start, remaining, succ_start, succ, length, max_sequences):
     """Per pair p, the lane sequences from lane start[p] along successors (succ[succ_start[l] :
     succ_start[l + 1]] of lane l, in their order; none already in the sequence) until remaining[p] minus the
@@ -232,7 +242,7 @@ def lane_sequences(start, remaining, succ_start, succ, length, max_sequences):
     return pair_of[:count].copy(), offsets[: count + 1].copy(), lanes[: offsets[count]].copy()
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _mean(values):
     """values.mean() as numpy sums up to 128 values: in turn below 8, else in eight interleaved partial sums
     added pairwise, then the rest in turn."""
@@ -252,7 +262,7 @@ def _mean(values):
     return total / n
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always")
 def _mean_distance(lines, i, j, stride):
     """np.sqrt(((lines[i, ::stride] - lines[j, ::stride]) ** 2).sum(-1)).mean() of lines (C, N, 2)."""
     d = np.empty((lines.shape[1] - 1) // stride + 1)
@@ -262,7 +272,7 @@ def _mean_distance(lines, i, j, stride):
     return _mean(d)
 
 
-@njit(f"Tuple(({_I1}, {_I1}))({_F3}, {_I1}, {_I1}, int64, float64)", cache=True, nogil=True)
+@_compiled(f"Tuple(({_I1}, {_I1}))({_F3}, {_I1}, {_I1}, int64, float64)")
 def drop_near_duplicates(lines, ranked, group_start, max_lanes, near_m):
     """Per group g of ranked[group_start[g] : group_start[g + 1]] (indices into lines (C, 41, 2), best first):
     those kept greedily, each farther than near_m on average (every 4th point) from every one kept before
@@ -287,7 +297,7 @@ def drop_near_duplicates(lines, ranked, group_start, max_lanes, near_m):
     return kept[:count].copy(), kept_start
 
 
-@njit(f"Tuple(({_I1}, {_I1}))({_I1}, {_I1}, {_I1}, {_I1})", cache=True, nogil=True)
+@_compiled(f"Tuple(({_I1}, {_I1}))({_I1}, {_I1}, {_I1}, {_I1})")
 def neighbour_pairs(agent, lane, side_start, side):
     """The (agent, lane) pairs to add to start pairs (agent nondecreasing: each agent's pairs together): for
     each pair in order, the side neighbours of its lane (side[side_start[l] : side_start[l + 1]] of lane l,

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from edge_pred.kernels import agent_frame_history, map_frame_paths, nearest_others
+from edge_pred.kernels import _compiled, agent_frame_history, map_frame_paths, nearest_others
 
 
 def _numpy_history(positions, velocities, valid, origin, yaw):
@@ -92,3 +92,12 @@ def test_map_frame_paths_are_the_numpy_expressions_bit_for_bit():
     origin, yaw = rng.uniform(-5e5, 5e5, (4, 2)), rng.uniform(-np.pi, np.pi, 4)
     for ours, reference in zip(_map_frame(xy, sigma, rows, origin, yaw), _numpy_map_frame(xy, sigma, rows, origin, yaw)):
         assert ours.tobytes() == reference.tobytes()
+
+
+def test_a_kernel_numba_cannot_cache_is_compiled_without_the_cache():
+    """As in a read-only install with no home: numba finds nowhere to write its cache (here: a function with
+    no source file), and the kernel must still be compiled instead of failing the import."""
+    namespace: dict = {}
+    exec("def twice(x):\n    return 2.0 * x\n", namespace)
+    assert _compiled("float64(float64)")(namespace["twice"])(3.5) == 7.0
+
