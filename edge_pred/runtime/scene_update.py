@@ -9,12 +9,15 @@ probabilities. Entities live 0.3 s, so an object that disappears leaves the view
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import orjson
 
-from edge_pred.maps import LaneMap
 from edge_pred.runtime.messages import PerceptionFrame, PredictionFrame
+
+if TYPE_CHECKING:  # the MCAP writer process imports this module and needs no lane lookup (numba) loaded
+    from edge_pred.maps import LaneMap
 
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
 ENTITY_LIFETIME_NS = 300_000_000

@@ -125,3 +125,10 @@ def test_when_serve_is_killed_its_writer_process_still_finishes_the_log(tmp_path
     assert metadata[METADATA_NAME] == {"model_sha256": "abc"}
     assert [m.sequence for t, m in messages if t == "edge_pred/perception/objects"] == list(range(50))
     assert len([t for t, _ in messages if t == "edge_pred/diagnostics"]) == 50
+
+
+def test_the_writer_process_imports_no_lane_lookup():
+    """The MCAP writer child imports the recorder alone: no maps, so no numba (about 100 MB of its memory)."""
+    probe = "import sys, edge_pred.runtime.recorder; print(sorted(m for m in ('numba', 'edge_pred.maps') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
