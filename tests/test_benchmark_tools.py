@@ -1,8 +1,9 @@
-"""The A/B benchmark tools: tools/ab_compare.py (its summary, and HEAD against itself) and
-tools/bench_lanes.py --against (an in-process A/B of the lane lookup, here this checkout against itself)."""
+"""The benchmark tools: tools/ab_compare.py (its summary, and HEAD against itself), tools/bench_lanes.py
+--against (an in-process A/B of the lane lookup, here this checkout against itself) and tools/stall_probe.py."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -53,3 +54,14 @@ def test_bench_lanes_against_a_checkout_compares_the_same_candidates(ngsim_dir):
     assert done.returncode == 0, done.stdout + done.stderr
     lines = [line for line in done.stdout.splitlines() if line.startswith("lookup_lanes per object")]
     assert len(lines) == 2 and all("the same candidates" in line for line in lines)
+
+
+def test_stall_probe_lists_runs_of_the_work_over_the_factor(tmp_path):
+    report = tmp_path / "stalls.json"
+    done = subprocess.run([sys.executable, str(REPO / "tools" / "stall_probe.py"), "--seconds", "0.5", "--factor", "0",
+                           "--json", str(report)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    found = json.loads(report.read_text())
+    assert found["runs"] > 10 and found["median_wall_ms"] > 0
+    assert len(found["slow"]) == found["runs"]  # factor 0: every run is over it
+    assert all(s["wall_ms"] > 0 and s["cpu_ms"] >= 0 for s in found["slow"])
