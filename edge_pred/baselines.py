@@ -94,6 +94,7 @@ def kalman_filter(features: FeatureBatch) -> KalmanState:
 
 
 def _read_only(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The arrays, made read-only: cached results that every caller shares."""
     for array in arrays:
         array.setflags(write=False)
     return arrays

@@ -149,9 +149,9 @@ def build_features(
     cos, sin = np.cos(yaw), np.sin(yaw)
     hist_pos, hist_vel = (np.empty((count, OBS_STEPS, 2), dtype=np.float32) for _ in range(2))
     hist_len = np.empty(count, dtype=np.int64)
-    agent_frame_history(np.ascontiguousarray(history.positions, dtype=float), np.ascontiguousarray(history.velocities, dtype=float),
-                        np.ascontiguousarray(history.valid), origin[:, 0].copy(), origin[:, 1].copy(), cos, sin,
-                        hist_pos, hist_vel, hist_len)
+    positions, velocities = (np.ascontiguousarray(v, dtype=float) for v in (history.positions, history.velocities))
+    agent_frame_history(positions, velocities, np.ascontiguousarray(history.valid), origin[:, 0].copy(), origin[:, 1].copy(),
+                        cos, sin, hist_pos, hist_vel, hist_len)
     width = max(1, max((len(c) for c in candidates), default=0))
     width = min(width, max_lanes)
     lanes = np.zeros((count, width, LANE_POINTS, 2), dtype=np.float32)

@@ -10,7 +10,14 @@ import numpy as np
 import shapely
 from shapely import STRtree
 
-from edge_pred.kernels import drop_near_duplicates, lane_sequences, neighbour_pairs, project_pairs, resample_rows, sample_rows
+from edge_pred.kernels import (
+    drop_near_duplicates,
+    lane_sequences,
+    neighbour_pairs,
+    project_pairs,
+    resample_rows,
+    sample_rows,
+)
 
 
 class MapError(ValueError):
@@ -261,7 +268,8 @@ class LaneMap:
 
     def _with_neighbours(self, starts: _Pairs, xy: np.ndarray) -> _Pairs:
         """The start lanes followed, per agent, by the left/right neighbours of its start lanes not among them."""
-        agents, lanes = neighbour_pairs(starts.agent.astype(np.int64), starts.lane.astype(np.int64), self._side_start, self._side)
+        agent, lane = starts.agent.astype(np.int64), starts.lane.astype(np.int64)
+        agents, lanes = neighbour_pairs(agent, lane, self._side_start, self._side)
         if not len(lanes):
             return starts
         return _Pairs.concat([starts, self._segments.project(agents, lanes, xy)])
