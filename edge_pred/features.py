@@ -127,7 +127,7 @@ def _neighbours(origin: np.ndarray, yaw: np.ndarray, cos: np.ndarray, sin: np.nd
     of their poses in its frame and the mask, (A, M) with M = max(1, min(max_nbrs, A - 1)) (0 for no agent)."""
     count = origin.shape[0]
     m = min(max(1, min(max_nbrs, count - 1)), count)
-    order, nbr_dist = nearest_others(origin[:, 0].copy(), origin[:, 1].copy(), m)
+    order, nbr_dist = nearest_others(origin, m)
     mask = nbr_dist <= NEIGHBOUR_RADIUS_M
     rel_xy = _rotate(origin[order] - origin[:, None], cos[:, None], sin[:, None])
     rel_yaw = yaw[order] - yaw[:, None]
@@ -150,8 +150,8 @@ def build_features(
     hist_pos, hist_vel = (np.empty((count, OBS_STEPS, 2), dtype=np.float32) for _ in range(2))
     hist_len = np.empty(count, dtype=np.int64)
     positions, velocities = (np.ascontiguousarray(v, dtype=float) for v in (history.positions, history.velocities))
-    agent_frame_history(positions, velocities, np.ascontiguousarray(history.valid), origin[:, 0].copy(), origin[:, 1].copy(),
-                        cos, sin, hist_pos, hist_vel, hist_len)
+    agent_frame_history(positions, velocities, np.ascontiguousarray(history.valid), origin, cos, sin, hist_pos, hist_vel,
+                        hist_len)
     width = max(1, max((len(c) for c in candidates), default=0))
     width = min(width, max_lanes)
     lanes = np.zeros((count, width, LANE_POINTS, 2), dtype=np.float32)

@@ -32,14 +32,14 @@ def _compiled(signature: str):
     return compile_
 
 
-@_compiled(f"Tuple(({_F1}, {_F1}, {_I1}))({_I1}, {_I1}, {_F1}, {_F1}, {_I1}, {_I1}, {_F1}, {_F1}, {_F1}, {_F1}, {_F1})")
-def project_pairs(agent, lane, px, py, seg_start, seg_count, ax, ay, abx, aby, denom):
-    """Per (agent, lane) pair p: the closest segment of lane[p] to point (px, py)[agent[p]] (the first of
+@_compiled(f"Tuple(({_F1}, {_F1}, {_I1}))({_I1}, {_I1}, {_F2}, {_I1}, {_I1}, {_F1}, {_F1}, {_F1}, {_F1}, {_F1})")
+def project_pairs(agent, lane, xy, seg_start, seg_count, ax, ay, abx, aby, denom):
+    """Per (agent, lane) pair p: the closest segment of lane[p] to point xy[agent[p]] (xy: (A, 2); the first of
     equally close ones), the clipped parameter t along it and the signed distance (left positive)."""
     pairs = len(lane)
     t_best, signed, seg_best = np.empty(pairs), np.empty(pairs), np.empty(pairs, dtype=np.int64)
     for p in range(pairs):
-        x, y = px[agent[p]], py[agent[p]]
+        x, y = xy[agent[p], 0], xy[agent[p], 1]
         first = seg_start[lane[p]]
         best_d2, best_s, best_t = np.inf, first, 0.0
         for s in range(first, first + seg_count[lane[p]]):
@@ -114,9 +114,9 @@ def resample_rows(points, sizes, num):
     return out
 
 
-@_compiled(f"void({_F3}, {_F3}, {_B2}, {_F1}, {_F1}, {_F1}, {_F1}, float32[:, :, ::1], float32[:, :, ::1], {_I1})")
-def agent_frame_history(positions, velocities, valid, ox, oy, cos, sin, hist_pos, hist_vel, hist_len):
-    """Per agent a: its valid steps' positions (less origin (ox, oy)[a]) and velocities rotated by -yaw[a]
+@_compiled(f"void({_F3}, {_F3}, {_B2}, {_F2}, {_F1}, {_F1}, float32[:, :, ::1], float32[:, :, ::1], {_I1})")
+def agent_frame_history(positions, velocities, valid, origin, cos, sin, hist_pos, hist_vel, hist_len):
+    """Per agent a: its valid steps' positions (less origin[a], origin (A, 2)) and velocities rotated by -yaw[a]
     (cos, sin of it), first and in time order, into hist_pos and hist_vel (A, T, 2), zeros after; their
     count into hist_len. NaN becomes 0 and +-inf the largest finite float, as np.nan_to_num does."""
     big = np.finfo(np.float64).max
@@ -127,7 +127,7 @@ def agent_frame_history(positions, velocities, valid, ox, oy, cos, sin, hist_pos
             x, y = positions[a, t, 0], positions[a, t, 1]
             if not (valid[a, t] and math.isfinite(x) and math.isfinite(y)):
                 continue
-            dx, dy = x - ox[a], y - oy[a]
+            dx, dy = x - origin[a, 0], y - origin[a, 1]
             hist_pos[a, k, 0], hist_pos[a, k, 1] = c * dx + s * dy, -s * dx + c * dy
             vx, vy = velocities[a, t, 0], velocities[a, t, 1]
             vx = 0.0 if vx != vx else min(max(vx, -big), big)
@@ -140,16 +140,16 @@ def agent_frame_history(positions, velocities, valid, ox, oy, cos, sin, hist_pos
             hist_pos[a, t, 0] = hist_pos[a, t, 1] = hist_vel[a, t, 0] = hist_vel[a, t, 1] = 0.0
 
 
-@_compiled(f"Tuple((int64[:, ::1], {_F2}))({_F1}, {_F1}, int64)")
-def nearest_others(px, py, count):
+@_compiled(f"Tuple((int64[:, ::1], {_F2}))({_F2}, int64)")
+def nearest_others(xy, count):
     """Per agent i: the `count` other agents nearest to it (stable in index order among equal distances) and
-    their distances, np.sqrt(dx * dx + dy * dy) with dx = px[i] - px[j]: (A, count) each."""
-    agents = len(px)
+    their distances, np.sqrt(dx * dx + dy * dy) with dx = xy[i, 0] - xy[j, 0]: (A, count) each; xy: (A, 2)."""
+    agents = len(xy)
     order, nearest = np.empty((agents, count), dtype=np.int64), np.empty((agents, count))
     dist = np.empty(agents)
     for i in range(agents):
         for j in range(agents):
-            dx, dy = px[i] - px[j], py[i] - py[j]
+            dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
             dist[j] = math.sqrt(dx * dx + dy * dy)
         dist[i] = np.inf
         ranked = np.argsort(dist, kind="mergesort")
@@ -165,10 +165,10 @@ def _not_negative(value: float) -> float:
 
 
 @_compiled(f"Tuple((float64[:, :, :, ::1], float64[:, :, :, ::1]))(float32[:, :, :, ::1], float32[:, :, :, ::1], {_I1}, "
-           f"{_F1}, {_F1}, {_F1}, {_F1}, float64)")
-def map_frame_paths(xy, sigma, rows, ox, oy, cos, sin, scale):
+           f"{_F2}, {_F1}, {_F1}, float64)")
+def map_frame_paths(xy, sigma, rows, origin, cos, sin, scale):
     """Agent-frame paths xy (A, H, T, 2) and Gaussians sigma (A, H, T, 3: sigma_x, sigma_y, rho) of the given
-    rows, in the map frame of each row's origin (ox, oy) and heading (cos, sin), rounded as np.round to
+    rows, in the map frame of each row's origin (R, 2) and heading (cos, sin), rounded as np.round to
     1 / scale: (R, H, T, 2) and (R, H, T, 3) float64."""
     modes, steps = xy.shape[1], xy.shape[2]
     out_xy, out_sigma = np.empty((len(rows), modes, steps, 2)), np.empty((len(rows), modes, steps, 3))
@@ -179,8 +179,8 @@ def map_frame_paths(xy, sigma, rows, ox, oy, cos, sin, scale):
         for h in range(modes):
             for t in range(steps):
                 x, y = np.float64(xy[a, h, t, 0]), np.float64(xy[a, h, t, 1])
-                out_xy[i, h, t, 0] = np.rint(((c * x - s * y) + ox[i]) * scale) / scale
-                out_xy[i, h, t, 1] = np.rint(((s * x + c * y) + oy[i]) * scale) / scale
+                out_xy[i, h, t, 0] = np.rint(((c * x - s * y) + origin[i, 0]) * scale) / scale
+                out_xy[i, h, t, 1] = np.rint(((s * x + c * y) + origin[i, 1]) * scale) / scale
                 sx, sy, rho = np.float64(sigma[a, h, t, 0]), np.float64(sigma[a, h, t, 1]), np.float64(sigma[a, h, t, 2])
                 cxx, cyy, cxy = sx * sx, sy * sy, rho * sx * sy
                 mxx = cc * cxx - cs2 * cxy + ss * cyy

@@ -177,8 +177,8 @@ class _Segments:
         """project_onto_polyline of point xy[agent[p]] onto lane lane[p] for every pair p, bit-identical to it
         (x and y apart: a product that is -0.0 here and +0.0 there never changes a result)."""
         agent, lane = agent.astype(np.int64), lane.astype(np.int64)
-        t, signed, seg = project_pairs(agent, lane, xy[:, 0].copy(), xy[:, 1].copy(), self.start, self.count,
-                                       self.ax, self.ay, self.abx, self.aby, self.denom)
+        t, signed, seg = project_pairs(agent, lane, xy, self.start, self.count, self.ax, self.ay, self.abx, self.aby,
+                                       self.denom)
         return _Pairs(agent, lane, self.cumlen[seg] + t * self.length[seg], signed, self.heading[seg])
 
 
@@ -305,7 +305,7 @@ class LaneMap:
 
         xy: (A, 2) float64; heading, speed: (A,) float64. Agents with a non-finite pose get [].
         """
-        xy, heading, speed = (np.asarray(v, dtype=float) for v in (xy, heading, speed))
+        xy, heading, speed = (np.ascontiguousarray(v, dtype=float) for v in (xy, heading, speed))
         finite = np.flatnonzero(np.isfinite(xy).all(axis=1) & np.isfinite(heading))
         starts = self._with_neighbours(self._start_lanes(xy, heading, finite), xy)
         ahead = np.fmax(MIN_HORIZON_M, HORIZON_MARGIN * np.maximum(speed, 0.0) * horizon_s)  # fmax: max(25, nan) = 25

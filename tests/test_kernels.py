@@ -37,7 +37,7 @@ def test_agent_frame_histories_are_the_numpy_expressions_bit_for_bit():
     hist_pos, hist_vel = (np.full((12, 20, 2), 7.0, dtype=np.float32) for _ in range(2))
     hist_len = np.zeros(12, dtype=np.int64)
     with np.errstate(over="ignore"):
-        agent_frame_history(positions, velocities, valid, origin[:, 0].copy(), origin[:, 1].copy(), np.cos(yaw), np.sin(yaw),
+        agent_frame_history(positions, velocities, valid, origin, np.cos(yaw), np.sin(yaw),
                             hist_pos, hist_vel, hist_len)
         expected = _numpy_history(positions, velocities, valid, origin, yaw)
     for ours, reference in zip((hist_pos, hist_vel, hist_len), expected):
@@ -51,14 +51,14 @@ def test_nearest_others_are_a_stable_sort_of_the_distances():
     dist = np.sqrt(dx * dx + dy * dy)
     np.fill_diagonal(dist, np.inf)
     expected = np.argsort(dist, axis=1, kind="stable")[:, :16]
-    order, nearest = nearest_others(xy[:, 0].copy(), xy[:, 1].copy(), 16)
+    order, nearest = nearest_others(xy, 16)
     assert np.array_equal(order, expected)
     assert nearest.tobytes() == np.take_along_axis(dist, expected, axis=1).tobytes()
     assert not (order == np.arange(40)[:, None]).any()
 
 
 def _map_frame(xy, sigma, rows, origin, yaw):
-    return map_frame_paths(xy, sigma, rows, origin[:, 0].copy(), origin[:, 1].copy(), np.cos(yaw), np.sin(yaw), 1000.0)
+    return map_frame_paths(xy, sigma, rows, origin, np.cos(yaw), np.sin(yaw), 1000.0)
 
 
 def test_rotating_a_gaussian_by_a_quarter_turn_swaps_its_axes_and_moves_the_path_to_the_origin():

@@ -301,7 +301,7 @@ def map_frame_objects(
     origin, yaw = features.origin[rows], features.yaw[rows]
     xy, sigma = map_frame_paths(np.ascontiguousarray(prediction.xy, dtype=np.float32),
                                 np.ascontiguousarray(prediction.sigma, dtype=np.float32), rows.astype(np.int64),
-                                origin[:, 0].copy(), origin[:, 1].copy(), np.cos(yaw), np.sin(yaw), 10.0**XY_DECIMALS)
+                                origin, np.cos(yaw), np.sin(yaw), 10.0**XY_DECIMALS)
     probs, lane_index = prediction.prob[rows].tolist(), prediction.lane_index[rows].tolist()
     objects = []
     for row, row_probs, row_lanes, row_xy, row_sigma in zip(rows.tolist(), probs, lane_index, xy, sigma):
