@@ -53,7 +53,7 @@ def project_pairs(agent, lane, xy, seg_start, seg_count, ax, ay, abx, aby, denom
     return t_best, signed, seg_best
 
 
-@_compiled(f"float64[:, :, ::1]({_F1}, {_F1}, {_F1}, {_F2}, {_I1}, {_I1}, int64)")
+@_compiled(f"{_F3}({_F1}, {_F1}, {_F1}, {_F2}, {_I1}, {_I1}, int64)")
 def sample_rows(start, stop, xp, fp, first, sizes, num):
     """Per row r: `num` arc lengths np.linspace(start[r], stop[r], num) and np.interp of the x and y of
     fp (2, M) at them over xp[first[r] : first[r] + sizes[r]] (nondecreasing): (R, num, 2)."""
@@ -87,7 +87,7 @@ def sample_rows(start, stop, xp, fp, first, sizes, num):
     return out
 
 
-@_compiled(f"float64[:, :, ::1](float64[:, :, ::1], {_I1}, int64)")
+@_compiled(f"{_F3}({_F3}, {_I1}, int64)")
 def resample_rows(points, sizes, num):
     """Per row r: the polyline points[r, :sizes[r]] resampled to `num` points equally spaced along its arc
     length (np.linspace and np.interp; its first point where its length is 0): (R, num, 2)."""

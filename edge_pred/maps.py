@@ -121,6 +121,12 @@ def _row_starts(sizes: np.ndarray) -> np.ndarray:
     return np.cumsum(sizes) - sizes
 
 
+def _flat_rows(rows: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of indices as (where each row starts, with the end last (R + 1,); all of them concatenated)."""
+    start = _row_starts(np.array([len(row) for row in rows] + [0], dtype=np.int64))
+    return start, np.array([k for row in rows for k in row], dtype=np.int64)
+
+
 def _pad_rows(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Stack arrays (N_r, ...) into (R, max N_r, ...) float64 by repeating each one's last row; and the sizes (R,)."""
     sizes = np.array([len(line) for line in lines])
@@ -202,12 +208,10 @@ class LaneMap:
         self._tree = STRtree([shapely.LineString(self.lanes[i].centerline) for i in self._ids])
         index = {lane_id: k for k, lane_id in enumerate(self._ids)}
         self._length = np.array([float(self._cumlen[i][-1]) for i in self._ids])  # by index into _ids
-        successors = [[index[s] for s in self.lanes[i].successors] for i in self._ids]  # listed order, repeats kept
-        self._succ_start = _row_starts(np.array([len(s) for s in successors] + [0], dtype=np.int64))
-        self._succ = np.array([s for row in successors for s in row], dtype=np.int64)
-        sides = [[index[n] for n in (self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) if n] for i in self._ids]
-        self._side_start = _row_starts(np.array([len(s) for s in sides] + [0], dtype=np.int64))
-        self._side = np.array([n for pair in sides for n in pair], dtype=np.int64)
+        self._succ_start, self._succ = _flat_rows(  # listed order, repeats kept
+            [[index[s] for s in self.lanes[i].successors] for i in self._ids])
+        self._side_start, self._side = _flat_rows(
+            [[index[n] for n in (self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) if n] for i in self._ids])
         self._segments = _Segments([self.lanes[i].centerline for i in self._ids], [self._cumlen[i] for i in self._ids])
 
     def _check_lane(self, lane: Lane) -> None:
