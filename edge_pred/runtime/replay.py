@@ -92,13 +92,18 @@ class FrameComparison:
     max_abs_diff: float
 
 
-def compare_frames(recorded: bytes, replayed: bytes | None) -> FrameComparison:
-    """The match rule of the module docstring (inf difference when the structure differs)."""
+def compare_frames(recorded: bytes, replayed: ReplayedFrame | None) -> FrameComparison:
+    """The match rule of the module docstring (inf difference when the structure differs). Where the recorded
+    payload's objects are the same JSON text as the replayed payload's, they are the same values, and only
+    the recorded payload is decoded otherwise."""
     from edge_pred.runtime.messages import decode_prediction
 
     if replayed is None:
         return FrameComparison(False, float("inf"))
-    a, b = decode_prediction(recorded), decode_prediction(replayed)
+    text = _objects_text(recorded)
+    if text is not None and text == _objects_text(replayed.payload):
+        return FrameComparison(True, 0.0)
+    a, b = decode_prediction(recorded), replayed.prediction
     same = [o.object_id for o in a.objects] == [o.object_id for o in b.objects] and all(
         x.fallback == y.fallback and len(x.modes) == len(y.modes) for x, y in zip(a.objects, b.objects)
     )
@@ -109,6 +114,16 @@ def compare_frames(recorded: bytes, replayed: bytes | None) -> FrameComparison:
         for mx, my in zip(x.modes, y.modes):
             diff = max(diff, abs(mx.prob - my.prob), float(np.abs(mx.xy - my.xy).max()), float(np.abs(mx.sigma - my.sigma).max()))
     return FrameComparison(diff <= MATCH_TOLERANCE, diff)
+
+
+OBJECTS_KEY = b'"objects":'
+
+
+def _objects_text(payload: bytes) -> bytes | None:
+    """A prediction payload from its "objects" key on (the last top-level key encode_prediction writes; a key
+    cannot occur earlier inside a string, where quotes are escaped), or None without one."""
+    start = payload.find(OBJECTS_KEY)
+    return payload[start:] if start >= 0 else None
 
 
 @dataclass
@@ -222,7 +237,7 @@ class ReplayReport:
 
 
 def build_report(recorded: RecordedLog, run: ReplayRun, lane_map, model_sha256: str, counters: dict) -> ReplayReport:
-    replayed = {f.rx_index: f.payload for f in run.frames}
+    replayed = {f.rx_index: f for f in run.frames}
     comparisons = [compare_frames(payload, replayed.get(rx)) for rx, payload in sorted(recorded.predictions.items())]
     diffs = [c.max_abs_diff for c in comparisons]
     totals = {stage: float(np.sum(ms)) for stage, ms in run.stage_ms.items()}
@@ -260,7 +275,7 @@ def run(args: argparse.Namespace) -> int:
     from edge_pred.model_manifest import ManifestError
     from edge_pred.runtime.config import config_from_json
     from edge_pred.runtime.mapfile import load_map
-    from edge_pred.runtime.node import make_pipeline
+    from edge_pred.runtime.node import make_pipeline, settle_garbage_collector
     from edge_pred.runtime.pipeline import RecordedBudget
     from edge_pred.runtime.predictor import OnnxPredictor
 
@@ -277,6 +292,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     over_budget = {rx for rx, d in recorded.diagnostics.items() if d.get("over_budget")}
     pipe = make_pipeline(config, lane_map, predictor, RecordedBudget(over_budget), CollectingSink())
+    settle_garbage_collector()  # as serve does before its first frame
     result = replay_frames(recorded, pipe)
     report = build_report(recorded, result, lane_map, predictor.sha256, asdict(pipe.counters))
     if args.plot:

@@ -1,0 +1,49 @@
+"""Replay's match rule: recorded prediction payloads against the replayed frames."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from edge_pred.runtime.messages import PredictedMode, PredictedObject, PredictionFrame, encode_prediction
+from edge_pred.runtime.replay import FrameComparison, ReplayedFrame, compare_frames
+
+
+def prediction(latency_ms: float = 3.25, shift: float = 0.0, object_id: str = "17") -> PredictionFrame:
+    rng = np.random.default_rng(0)
+    modes = [PredictedMode(p, lane, np.round(rng.normal(size=(30, 2)) * 40 + [5.0e5, 4.0e6] + shift, 3),
+                           np.round(np.abs(rng.normal(size=(30, 3))), 3)) for p, lane in ((0.75, "1203"), (0.25, None))]
+    return PredictionFrame(5, 9, "abc", 0.1, latency_ms, [PredictedObject(object_id, False, modes)])
+
+
+def replayed(frame: PredictionFrame) -> ReplayedFrame:
+    return ReplayedFrame(rx_index=9, step=0, frame=None, history=None, prediction=frame, payload=encode_prediction(frame))
+
+
+def test_the_same_objects_at_another_latency_match_exactly():
+    assert compare_frames(encode_prediction(prediction(latency_ms=9.5)), replayed(prediction())) == FrameComparison(True, 0.0)
+
+
+def test_the_same_values_written_otherwise_are_decoded_and_match():
+    recorded = json.loads(encode_prediction(prediction()))
+    written_otherwise = json.dumps(dict(reversed(list(recorded.items()))), indent=1).encode()
+    assert compare_frames(written_otherwise, replayed(prediction())) == FrameComparison(True, 0.0)
+
+
+def test_moved_paths_do_not_match_and_give_the_difference():
+    result = compare_frames(encode_prediction(prediction(shift=0.01)), replayed(prediction()))
+    assert not result.matched and result.max_abs_diff == pytest.approx(0.01, abs=1e-6)
+
+
+def test_another_object_or_no_replayed_frame_is_an_infinite_difference():
+    assert compare_frames(encode_prediction(prediction(object_id="18")), replayed(prediction())) == FrameComparison(False, float("inf"))
+    assert compare_frames(encode_prediction(prediction()), None) == FrameComparison(False, float("inf"))
+
+
+def test_a_replayed_frame_with_fewer_modes_does_not_match():
+    fewer = prediction()
+    fewer.objects[0] = dataclasses.replace(fewer.objects[0], modes=fewer.objects[0].modes[:1])
+    assert compare_frames(encode_prediction(prediction()), replayed(fewer)).max_abs_diff == float("inf")
