@@ -11,9 +11,9 @@ j x COPY_SPACING_M behind it along its heading (so every copy sits on the same l
 per frame. Per size: WARMUP frames (histories fill up), then --frames measured frames. Latencies come from
 serve's own diagnostics: total_ms = receive time to after publish and log hand-off, cpu_ms = the serving
 thread's CPU time on the frame (the cost without waiting for a busy CPU), stages_ms per stage;
-round_trip_ms is what this client measures from put to the prediction's arrival. Then the demo itself
-(`edge-pred sim` -> serve with its default config -> MCAP) and `edge-pred replay` of that log: replay
-speed = the log's time span / replay wall time.
+round_trip_ms is what this client measures from put to the prediction's arrival (taken before it decodes
+it). Then the demo itself (`edge-pred sim` -> serve with its default config -> MCAP) and `edge-pred replay`
+of that log: replay speed = the log's time span / replay wall time.
 """
 
 from __future__ import annotations
@@ -83,6 +83,13 @@ def percentiles(values) -> dict:
             "mean": round(float(values.mean()), 2)}
 
 
+def arrived(arrivals: dict[int, int], payload: bytes) -> None:
+    """The arrival time of a prediction frame, taken before this client decodes it (a decode of 64 objects'
+    frame takes milliseconds, more while Python's garbage collector runs)."""
+    now = time.time_ns()
+    arrivals.setdefault(decode_prediction(payload).source_seq, now)
+
+
 def bench_latency(model: Path, config: Path, frames: int, folder: Path) -> list[dict]:
     zenoh_config, port = write_zenoh_config(folder)
     serve = subprocess.Popen(
@@ -96,8 +103,7 @@ def bench_latency(model: Path, config: Path, frames: int, folder: Path) -> list[
         session = open_session(connect_config(zenoh_config))
         subs = [
             session.declare_subscriber("edge_pred/diagnostics", lambda s: diagnostics.append(json.loads(s.payload.to_bytes()))),
-            session.declare_subscriber("edge_pred/prediction/objects",
-                                       lambda s: arrivals.setdefault(decode_prediction(s.payload.to_bytes()).source_seq, time.time_ns())),
+            session.declare_subscriber("edge_pred/prediction/objects", lambda s: arrived(arrivals, s.payload.to_bytes())),
         ]
         publisher = session.declare_publisher("edge_pred/perception/objects")
         if not wait_for_subscriber(publisher, 60):

@@ -9,7 +9,9 @@ diagnostics), so that with the same model the prediction frames come out identic
 - k6 minADE / minFDE / MR of the replayed predictions against the positions the objects were then
   observed at in the same log (objects observed at all 30 later steps; edge_pred.metrics definitions);
 - latency_ms p50 / p99 of the replayed pipeline per frame, recorded_latency_ms of serve's
-  receive-to-publish, speed_x = the log's time span / replay wall time (cpu_speed_x: / its CPU time);
+  receive-to-publish, speed_x = the log's time span / replay wall time (cpu_speed_x: / its CPU time;
+  overall_speed_x: / the wall time of the whole replay before the plots: reading the log, loading the map
+  and model, the pipeline, the comparison and the scoring);
 - `--plot DIR`: PNGs of `--plot-frames` evenly spaced frames; `--model PATH`: A/B on the same log.
 """
 
@@ -231,12 +233,15 @@ class ReplayReport:
     stage_share: dict
     speed_x: float | None
     cpu_speed_x: float | None  # the log's span / replay CPU time: the speed on an idle core
+    overall_speed_x: float | None  # the log's span / wall time of all of `run` before the plots
     model_sha256: str
     recorded_model_sha256: str
     counters: dict = field(default_factory=dict)
 
 
-def build_report(recorded: RecordedLog, run: ReplayRun, lane_map, model_sha256: str, counters: dict) -> ReplayReport:
+def build_report(recorded: RecordedLog, run: ReplayRun, lane_map, model_sha256: str, counters: dict,
+                 started: float) -> ReplayReport:
+    """The report; started: time.perf_counter() when the replay began (before reading the log)."""
     replayed = {f.rx_index: f for f in run.frames}
     comparisons = [compare_frames(payload, replayed.get(rx)) for rx, payload in sorted(recorded.predictions.items())]
     diffs = [c.max_abs_diff for c in comparisons]
@@ -255,6 +260,7 @@ def build_report(recorded: RecordedLog, run: ReplayRun, lane_map, model_sha256: 
         stage_share={stage: round(total / grand, 4) for stage, total in totals.items()},
         speed_x=round(recorded.span_s / run.wall_s, 1) if run.wall_s > 0 and recorded.span_s > 0 else None,
         cpu_speed_x=round(recorded.span_s / run.cpu_s, 1) if run.cpu_s > 0 and recorded.span_s > 0 else None,
+        overall_speed_x=round(recorded.span_s / (time.perf_counter() - started), 1) if recorded.span_s > 0 else None,
         model_sha256=model_sha256,
         recorded_model_sha256=recorded.metadata.get("model_sha256", ""),
         counters=counters,
@@ -279,6 +285,7 @@ def run(args: argparse.Namespace) -> int:
     from edge_pred.runtime.pipeline import RecordedBudget
     from edge_pred.runtime.predictor import OnnxPredictor
 
+    started = time.perf_counter()
     recorded = read_log(args.logs)
     if "config" not in recorded.metadata:
         log.error("%s has no edge_pred metadata record: not a serve log", args.logs[0])
@@ -294,7 +301,7 @@ def run(args: argparse.Namespace) -> int:
     pipe = make_pipeline(config, lane_map, predictor, RecordedBudget(over_budget), CollectingSink())
     settle_garbage_collector()  # as serve does before its first frame
     result = replay_frames(recorded, pipe)
-    report = build_report(recorded, result, lane_map, predictor.sha256, asdict(pipe.counters))
+    report = build_report(recorded, result, lane_map, predictor.sha256, asdict(pipe.counters), started)
     if args.plot:
         from edge_pred.runtime.plotting import plot_frames
 
@@ -309,5 +316,6 @@ def run(args: argparse.Namespace) -> int:
           f"k6 minADE {fmt(k6['minade'])} minFDE {fmt(k6['minfde'])} MR {fmt(k6['mr'])} over {k6['n']} objects; "
           f"latency p50 {report.latency_ms['p50']} ms p99 {report.latency_ms['p99']} ms "
           f"(serve: p50 {report.recorded_latency_ms['p50']} p99 {report.recorded_latency_ms['p99']}); "
-          f"{report.speed_x}x real time ({report.cpu_speed_x}x by CPU time)")
+          f"{report.speed_x}x real time ({report.cpu_speed_x}x by CPU time; {report.overall_speed_x}x with reading, "
+          f"comparing and scoring)")
     return 0

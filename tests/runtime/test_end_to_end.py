@@ -116,6 +116,7 @@ def test_replay_reproduces_the_recorded_predictions_and_scores_them(run_dir, tmp
     assert report["k6"]["n"] > 0 and report["k6"]["minfde"] >= report["k6"]["minade"] > 0.0
     assert 0.0 <= report["k6"]["mr"] <= 1.0
     assert report["latency_ms"]["p99"] >= report["latency_ms"]["p50"] > 0.0
+    assert 0.0 < report["overall_speed_x"] <= report["speed_x"]  # the whole replay includes its pipeline loop
     assert len(list(plots.glob("frame_*.png"))) == 2
 
 
