@@ -11,9 +11,9 @@ j x COPY_SPACING_M behind it along its heading (so every copy sits on the same l
 per frame. Per size: WARMUP frames (histories fill up), then --frames measured frames. Latencies come from
 serve's own diagnostics: total_ms = receive time to after publish and log hand-off, cpu_ms = the serving
 thread's CPU time on the frame (the cost without waiting for a busy CPU), stages_ms per stage;
-round_trip_ms is what this client measures from put to the prediction's arrival (taken before it decodes
-it). Then the demo itself (`edge-pred sim` -> serve with its default config -> MCAP) and `edge-pred replay`
-of that log: replay speed = the log's time span / replay wall time.
+round_trip_ms is what this client measures from put to the prediction's arrival (the payloads decoded
+after the run). Then the demo itself (`edge-pred sim` -> serve with its default config -> MCAP) and
+`edge-pred replay` of that log: replay speed = the log's time span / replay wall time.
 """
 
 from __future__ import annotations
@@ -83,11 +83,14 @@ def percentiles(values) -> dict:
             "mean": round(float(values.mean()), 2)}
 
 
-def arrived(arrivals: dict[int, int], payload: bytes) -> None:
-    """The arrival time of a prediction frame, taken before this client decodes it (a decode of 64 objects'
-    frame takes milliseconds, more while Python's garbage collector runs)."""
-    now = time.time_ns()
-    arrivals.setdefault(decode_prediction(payload).source_seq, now)
+def first_arrivals(received: list[tuple[int, bytes]]) -> dict[int, int]:
+    """source_seq -> arrival time of its first prediction frame, from (arrival ns, payload) pairs decoded
+    after the run: a decode of a 64-object frame takes milliseconds of this client's CPU, which would
+    otherwise compete with serve for the two cores and delay the next arrival's time stamp."""
+    arrivals: dict[int, int] = {}
+    for arrival_ns, payload in received:
+        arrivals.setdefault(decode_prediction(payload).source_seq, arrival_ns)
+    return arrivals
 
 
 def bench_latency(model: Path, config: Path, frames: int, folder: Path) -> list[dict]:
@@ -97,13 +100,14 @@ def bench_latency(model: Path, config: Path, frames: int, folder: Path) -> list[
          "--log-dir", str(folder / "bench-logs"), "--budget-ms", "10000", "--max-agents", "128"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
-    diagnostics, arrivals = [], {}
+    diagnostics, received = [], []
     try:
         wait_for_port(port)
         session = open_session(connect_config(zenoh_config))
         subs = [
             session.declare_subscriber("edge_pred/diagnostics", lambda s: diagnostics.append(json.loads(s.payload.to_bytes()))),
-            session.declare_subscriber("edge_pred/prediction/objects", lambda s: arrived(arrivals, s.payload.to_bytes())),
+            session.declare_subscriber("edge_pred/prediction/objects",
+                                       lambda s: received.append((time.time_ns(), s.payload.to_bytes()))),
         ]
         publisher = session.declare_publisher("edge_pred/perception/objects")
         if not wait_for_subscriber(publisher, 60):
@@ -130,6 +134,7 @@ def bench_latency(model: Path, config: Path, frames: int, folder: Path) -> list[
         serve.send_signal(signal.SIGTERM)
         serve.communicate(timeout=60)
     by_seq = {d["source_seq"]: d for d in diagnostics if d["status"] == "predicted"}
+    arrivals = first_arrivals(received)
     rows = []
     for size, lo, hi in phases:
         diag = [by_seq[s] for s in range(lo, hi) if s in by_seq]
