@@ -20,15 +20,15 @@ _F1, _F2, _F3 = "float64[::1]", "float64[:, ::1]", "float64[:, :, ::1]"  # C-con
 _I1, _B2 = "int64[::1]", "boolean[:, ::1]"
 
 
-def _compiled(signature: str):
+def _compiled(signature: str, **options):
     """njit for one signature, compiled at import: loaded from numba's on-disk cache where one can be written
     (NUMBA_CACHE_DIR, next to this file, or ~/.cache), else compiled afresh at each start (all kernels: about
     8 s of CPU on the 2-core machine) in a read-only install with no home and no NUMBA_CACHE_DIR."""
     def compile_(fn):
         try:
-            return njit(signature, cache=True, nogil=True)(fn)
+            return njit(signature, cache=True, nogil=True, **options)(fn)
         except RuntimeError:  # numba: "cannot cache function ...: no locator available"
-            return njit(signature, nogil=True)(fn)
+            return njit(signature, nogil=True, **options)(fn)
     return compile_
 
 
@@ -323,3 +323,81 @@ def neighbour_pairs(agent, lane, side_start, side):
                     count += 1
         first = last
     return extra_agent[:count].copy(), extra_lane[:count].copy()
+
+
+MAX_DECIMAL_UNITS = 1e15  # |value| * 10**decimals under this: at most 15 significant digits, printed exactly
+MAX_FIXED_DECIMALS = 5  # orjson writes magnitudes under 1e-5 with an exponent (1e-6), this writes none
+
+
+@njit(inline="always", error_model="numpy")
+def _write_decimal(out, n, value, scale, decimals):
+    """Writes value at out[n:] as orjson prints it, its shortest form ("-0.0", "12.0", "12.345", "0.05"),
+    where value is the float64 nearest to a whole number of 1 / scale = 10**-decimals, fewer than
+    MAX_DECIMAL_UNITS of them: returns the end; else -1 (NaN, +-inf, a finer or a huge value)."""
+    magnitude = abs(value)
+    units = np.rint(magnitude * scale)
+    if not (units < MAX_DECIMAL_UNITS and units / scale == magnitude):
+        return -1
+    if math.copysign(1.0, value) < 0.0:
+        out[n] = 45  # "-"
+        n += 1
+    whole = np.int64(math.floor(magnitude))  # exact: magnitude is within 1e-4 units of its decimal
+    fraction = np.int64(units) - whole * np.int64(scale)
+    width, rest = 1, whole // 10
+    while rest > 0:
+        width += 1
+        rest //= 10
+    for i in range(n + width - 1, n - 1, -1):
+        out[i] = 48 + whole % 10
+        whole //= 10
+    n += width
+    out[n] = 46  # "."
+    n += 1
+    places = max(decimals, 1)
+    while places > 1 and fraction % 10 == 0:  # the fraction's trailing zeros, one digit kept
+        fraction //= 10
+        places -= 1
+    for i in range(n + places - 1, n - 1, -1):
+        out[i] = 48 + fraction % 10
+        fraction //= 10
+    return n + places
+
+
+@_compiled(f"Tuple((uint8[::1], {_I1}))({_F3}, int64)", error_model="numpy")
+def decimal_json_lists(values, decimals):
+    """Per m, values[m] (M, R, C) as the JSON text orjson writes for it, [[v, ...], ...], where each value is
+    a whole number of 10**-decimals (_write_decimal; decimals 0 to MAX_FIXED_DECIMALS): the texts,
+    concatenated, and where each ends (M,). The text of an m with any other value, or of every m for other
+    decimals, is empty, for orjson to write that array instead."""
+    count, rows, cols = values.shape
+    if not 0 <= decimals <= MAX_FIXED_DECIMALS:
+        return np.empty(0, dtype=np.uint8), np.zeros(count, dtype=np.int64)
+    scale = 10.0**decimals
+    value_width = 19  # sign, 15 digits, point, one more digit (decimals 0: "12.0"), comma
+    out = np.empty(count * (rows * (cols * value_width + 2) + 2), dtype=np.uint8)
+    ends = np.empty(count, dtype=np.int64)
+    n = 0
+    for m in range(count):
+        start = n
+        out[n] = 91  # "["
+        n += 1
+        for r in range(rows):
+            out[n] = 91
+            n += 1
+            for c in range(cols):
+                n = _write_decimal(out, n, values[m, r, c], scale, decimals)
+                if n < 0:
+                    break
+                out[n] = 44  # ","
+                n += 1
+            if n < 0:
+                break
+            out[n - 1] = 93  # "]" over the last comma
+            out[n] = 44
+            n += 1
+        if n < 0:
+            n = start
+        else:
+            out[n - 1] = 93
+        ends[m] = n
+    return out[:n], ends

@@ -6,8 +6,10 @@
 from __future__ import annotations
 
 import numpy as np
+import orjson
+import pytest
 
-from edge_pred.kernels import _compiled, agent_frame_history, map_frame_paths, nearest_others
+from edge_pred.kernels import _compiled, agent_frame_history, decimal_json_lists, map_frame_paths, nearest_others
 
 
 def _numpy_history(positions, velocities, valid, origin, yaw):
@@ -101,3 +103,33 @@ def test_a_kernel_numba_cannot_cache_is_compiled_without_the_cache():
     exec("def twice(x):\n    return 2.0 * x\n", namespace)
     assert _compiled("float64(float64)")(namespace["twice"])(3.5) == 7.0
 
+
+
+def _texts(values: np.ndarray, decimals: int) -> list[bytes]:
+    text, ends = decimal_json_lists(values, decimals)
+    bounds = [0, *ends.tolist()]
+    return [text.tobytes()[a:b] for a, b in zip(bounds, bounds[1:])]
+
+
+@pytest.mark.parametrize("decimals", [3, 5, 0])
+def test_decimal_json_lists_are_the_text_orjson_writes(decimals):
+    rng = np.random.default_rng(decimals)
+    values = np.round(rng.normal(size=(200, 30, 3)) * 10.0 ** rng.integers(-decimals, 15 - decimals, (200, 30, 3)), decimals)
+    values[0, :4, 0] = [0.0, -0.0, 10.0**-decimals, -(10.0**-decimals)]
+    values[1, :3, 1] = [round(1.5, decimals), 12.0, 10.0 ** (15 - decimals) - 10.0**-decimals]  # the last: 15 digits, the most
+    values = values[np.abs(values).max(axis=(1, 2)) < 10.0 ** (15 - decimals)]  # under MAX_DECIMAL_UNITS
+    assert len(values) > 150
+    assert _texts(values, decimals) == [orjson.dumps(v, option=orjson.OPT_SERIALIZE_NUMPY) for v in values]
+
+
+def test_an_array_with_a_value_that_is_not_a_decimal_gets_no_text_and_the_others_still_do():
+    values = np.round(np.random.default_rng(0).normal(size=(7, 30, 2)) * 100, 3)
+    for m, bad in enumerate([np.nan, np.inf, -np.inf, 0.0001, 12.3456, 1e12], start=1):
+        values[m, 29, 1] = bad
+    texts = _texts(values, 3)
+    assert texts[1:] == [b""] * 6
+    assert texts[0] == orjson.dumps(values[0], option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def test_decimals_orjson_would_write_with_an_exponent_get_no_text():
+    assert _texts(np.full((2, 30, 2), 0.000003), 6) == [b"", b""]

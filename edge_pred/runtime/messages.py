@@ -161,14 +161,16 @@ PROB_DECIMALS = 6  # published probabilities are rounded to this many decimals (
 
 @dataclass
 class PredictedMode:
-    """One mode as published: its fields, in this order, are the JSON keys of a mode (orjson serialises the
-    dataclass as it is). xy: (PRED_STEPS, 2) float64 map frame; sigma: (PRED_STEPS, 3) float64 (sigma_x,
-    sigma_y, rho)."""
+    """One mode as published. xy: (PRED_STEPS, 2) float64 map frame; sigma: (PRED_STEPS, 3) float64 (sigma_x,
+    sigma_y, rho). xy_json, sigma_json: the same arrays as the JSON text orjson would write for them, where
+    the pipeline has written it (kernels.decimal_json_lists), else None."""
 
     prob: float
     lane_id: str | None
     xy: np.ndarray
     sigma: np.ndarray
+    xy_json: orjson.Fragment | None = field(default=None, repr=False, compare=False)
+    sigma_json: orjson.Fragment | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass
@@ -188,10 +190,18 @@ class PredictionFrame:
     objects: list[PredictedObject]
 
 
+def _mode_json(mode: PredictedMode) -> dict:
+    """A mode's JSON object: its arrays' text where the pipeline has written it, else the arrays."""
+    return {"prob": mode.prob, "lane_id": mode.lane_id,
+            "xy": mode.xy if mode.xy_json is None else mode.xy_json,
+            "sigma": mode.sigma if mode.sigma_json is None else mode.sigma_json}
+
+
 def encode_prediction(frame: PredictionFrame) -> bytes:
     """The JSON payload of a prediction frame (modes as given: the pipeline rounds xy and sigma to XY_DECIMALS
     and prob to PROB_DECIMALS, and orjson prints each float64 in its shortest form, e.g. 12.345)."""
-    objects = [{"id": o.object_id, "fallback": o.fallback, "modes": o.modes} for o in frame.objects]
+    objects = [{"id": o.object_id, "fallback": o.fallback, "modes": [_mode_json(m) for m in o.modes]}
+               for o in frame.objects]
     return orjson.dumps(
         {"schema": PREDICTION_SCHEMA, "stamp_ns": frame.stamp_ns, "source_seq": frame.source_seq,
          "model_sha256": frame.model_sha256, "dt_s": frame.dt_s, "latency_ms": round(frame.latency_ms, 3),

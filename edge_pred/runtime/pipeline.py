@@ -21,7 +21,7 @@ import orjson
 
 from edge_pred.contract import DT_S, MIN_MODEL_HISTORY
 from edge_pred.features import FeatureBatch, FrameHistory, build_features, lookup_lanes
-from edge_pred.kernels import map_frame_paths
+from edge_pred.kernels import decimal_json_lists, map_frame_paths
 from edge_pred.maps import LaneMap
 from edge_pred.prediction import Prediction
 from edge_pred.runtime.messages import (
@@ -293,9 +293,19 @@ def frame_features(history: FrameHistory, plan: AgentPlan, candidates: list[list
     return FrameFeatures(model=model, model_used=used, fallback_rows=rows, fallback=fallback_features(history, rows))
 
 
+@dataclass
+class PathBatch:
+    """Map-frame paths xy (R, H, T, 2) and Gaussians sigma (R, H, T, 3) of a batch of objects and the modes
+    made of them (R x H, in row order), whose JSON text the publish stage writes in one kernel call each."""
+
+    xy: np.ndarray
+    sigma: np.ndarray
+    modes: list[PredictedMode]
+
+
 def map_frame_objects(
     ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool, rows: np.ndarray
-) -> list[PredictedObject]:
+) -> tuple[list[PredictedObject], PathBatch]:
     """The given rows as predicted objects in the map frame, xy and sigma rounded to XY_DECIMALS (float64, so
     that map coordinates of millions of metres, UTM, keep their millimetres), prob to PROB_DECIMALS."""
     origin, yaw = features.origin[rows], features.yaw[rows]
@@ -303,7 +313,7 @@ def map_frame_objects(
                                 np.ascontiguousarray(prediction.sigma, dtype=np.float32), rows.astype(np.int64),
                                 origin, np.cos(yaw), np.sin(yaw), 10.0**XY_DECIMALS)
     probs, lane_index = prediction.prob[rows].tolist(), prediction.lane_index[rows].tolist()
-    objects = []
+    objects, all_modes = [], []
     for row, row_probs, row_lanes, row_xy, row_sigma in zip(rows.tolist(), probs, lane_index, xy, sigma):
         lanes = [ids_[0] for ids_ in features.lane_ids[row]]
         modes = [
@@ -311,31 +321,55 @@ def map_frame_objects(
             for p, j, mode_xy, mode_sigma in zip(row_probs, row_lanes, row_xy, row_sigma)
         ]
         objects.append(PredictedObject(ids[row], fallback, modes))
-    return objects
+        all_modes.extend(modes)
+    return objects, PathBatch(xy, sigma, all_modes)
 
 
-def predict_objects(pipe: Pipeline, history: FrameHistory, plan: AgentPlan, features: FrameFeatures) -> list[PredictedObject]:
-    """Model predictions where the fallback rule allows, constant velocity elsewhere; frame order."""
+def predict_objects(
+    pipe: Pipeline, history: FrameHistory, plan: AgentPlan, features: FrameFeatures
+) -> tuple[list[PredictedObject], list[PathBatch]]:
+    """Model predictions where the fallback rule allows, constant velocity elsewhere: the objects in frame
+    order, and their paths by batch."""
     by_row: dict[int, PredictedObject] = {}
+    batches = []
     if features.model_used.any():
         start = time.perf_counter_ns()
         model_ids = [history.agent_ids[i] for i in plan.model_rows]
         used = np.flatnonzero(features.model_used)
-        predicted = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False, used)
+        predicted, batch = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False, used)
         pipe.budget.observe(MODEL_PART, len(plan.model_rows), (time.perf_counter_ns() - start) / 1e6)
         by_row.update({int(plan.model_rows[i]): obj for i, obj in zip(used, predicted)})
+        batches.append(batch)
     if features.fallback is not None:
         start = time.perf_counter_ns()
         rows = features.fallback_rows
         ids = [history.agent_ids[i] for i in rows]
-        cv = map_frame_objects(ids, pipe.fallback.predict(features.fallback), features.fallback, True, np.arange(len(ids)))
+        cv, batch = map_frame_objects(ids, pipe.fallback.predict(features.fallback), features.fallback, True, np.arange(len(ids)))
         pipe.budget.observe(FALLBACK_PART, len(ids), (time.perf_counter_ns() - start) / 1e6)
         by_row.update({int(r): cv[i] for i, r in enumerate(rows)})
-    return [by_row[i] for i in range(history.num_agents)]
+        batches.append(batch)
+    return [by_row[i] for i in range(history.num_agents)], batches
 
 
-def publish_prediction(pipe: Pipeline, frame: PerceptionFrame, objects: list[PredictedObject], received: Received):
+def write_json_text(batch: PathBatch) -> None:
+    """Sets each mode's xy_json and sigma_json: the text orjson would write for its arrays (None where a
+    value is not a whole number of millimetres, e.g. NaN, and orjson has to write that array)."""
+    for mode, xy_text, sigma_text in zip(batch.modes, _json_texts(batch.xy), _json_texts(batch.sigma)):
+        mode.xy_json, mode.sigma_json = xy_text, sigma_text
+
+
+def _json_texts(values: np.ndarray) -> list[orjson.Fragment | None]:
+    """Per (row, mode) of values (R, H, T, C), in that order, its JSON text or None."""
+    text, ends = decimal_json_lists(values.reshape(-1, *values.shape[2:]), XY_DECIMALS)
+    text, bounds = text.tobytes(), [0, *ends.tolist()]
+    return [orjson.Fragment(text[a:b]) if b > a else None for a, b in zip(bounds, bounds[1:])]
+
+
+def publish_prediction(pipe: Pipeline, frame: PerceptionFrame, objects: list[PredictedObject], batches: list[PathBatch],
+                       received: Received):
     """Encode the prediction frame and hand it to the sink; returns (frame, payload)."""
+    for batch in batches:
+        write_json_text(batch)
     prediction = PredictionFrame(
         stamp_ns=frame.stamp_ns,
         source_seq=frame.seq,
@@ -402,9 +436,9 @@ def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
     pipe.budget.observe(LANES_PART, int(plan.usable.sum()), timer.ms["lanes"])
     features = timer.run("features", frame_features, history, plan, candidates)
     pipe.budget.observe(FEATURES_PART, history.num_agents, timer.ms["features"])
-    objects = timer.run("inference", predict_objects, pipe, history, plan, features)
+    objects, batches = timer.run("inference", predict_objects, pipe, history, plan, features)
     diagnostics.status = "predicted"
     diagnostics.model_agents = sum(not o.fallback for o in objects)
     diagnostics.fallback_agents = len(objects) - diagnostics.model_agents
-    outcome.prediction, outcome.payload = timer.run("publish", publish_prediction, pipe, frame, objects, received)
+    outcome.prediction, outcome.payload = timer.run("publish", publish_prediction, pipe, frame, objects, batches, received)
     return finish(pipe, outcome, timer)

@@ -15,7 +15,8 @@ def test_the_demo_map_matches_the_default_sim_scene():
     assert demo.lanes.keys() == scene_map.lanes.keys()
     for lane_id, lane in scene_map.lanes.items():
         mine = demo.lanes[lane_id]
-        np.testing.assert_array_equal(mine.centerline, lane.centerline)
+        # the scene is generated anew with numpy, whose results can move by an ulp between releases
+        np.testing.assert_allclose(mine.centerline, lane.centerline, rtol=0, atol=1e-9)
         assert (mine.successors, mine.predecessors, mine.left_neighbour, mine.right_neighbour) == (
             lane.successors, lane.predecessors, lane.left_neighbour, lane.right_neighbour)
 

@@ -16,8 +16,8 @@ from edge_pred.maps import LaneMap
 from edge_pred.runtime.messages import encode_perception, encode_prediction
 from edge_pred.runtime.node import make_pipeline
 from edge_pred.runtime.pipeline import (
-    FALLBACK_PART, FEATURES_PART, LANES_PART, MODEL_PART, OUTPUT_PART, AgentPlan, DeadlineBudget, Received, RecordedBudget,
-    process_frame,
+    FALLBACK_PART, FEATURES_PART, LANES_PART, MODEL_PART, OUTPUT_PART, AgentPlan, DeadlineBudget, PathBatch, Received,
+    RecordedBudget, process_frame, write_json_text,
 )
 from edge_pred.runtime.predictor import OnnxPredictor
 from edge_pred.runtime.replay import CollectingSink
@@ -101,6 +101,38 @@ def test_predictions_keep_their_millimetres_at_utm_sized_coordinates(scene, pred
             np.testing.assert_allclose(mb.xy - offset, ma.xy, rtol=0, atol=2e-3)
     published = orjson.loads(encode_prediction(far))["objects"][0]["modes"][0]["xy"][0]
     np.testing.assert_allclose(published, far.objects[0].modes[0].xy[0], rtol=0, atol=1e-9)
+
+
+def without_json_text(frame):
+    """The frame with every mode's arrays left for orjson to write."""
+    objects = [dataclasses.replace(o, modes=[dataclasses.replace(m, xy_json=None, sigma_json=None) for m in o.modes])
+               for o in frame.objects]
+    return dataclasses.replace(frame, objects=objects)
+
+
+def test_published_payloads_are_the_bytes_orjson_writes_for_the_arrays(scene, predictor):
+    lane_map, payloads = shifted(scene, np.array([512_345.0, 4_123_456.0]))
+    outcomes = run_frames(make(predictor, lane_map, max_agents=4), payloads)  # model and fallback objects
+    late = outcomes[-1].prediction
+    assert {o.fallback for o in late.objects} == {True, False}
+    assert all(m.xy_json is not None and m.sigma_json is not None for o in late.objects for m in o.modes)
+    for outcome in outcomes:
+        if outcome.prediction is not None:
+            assert outcome.payload == encode_prediction(without_json_text(outcome.prediction))
+
+
+def test_a_mode_with_a_value_that_is_no_millimetre_is_written_by_orjson(scene, predictor):
+    prediction = run_frames(make(predictor, scene.lane_map), scene_payloads(scene, 25))[-1].prediction
+    modes = [m for o in prediction.objects for m in o.modes]
+    xy, sigma = np.stack([m.xy for m in modes])[None], np.stack([m.sigma for m in modes])[None]
+    sigma[0, 0, 3, 2] = np.nan
+    batch = PathBatch(xy, sigma, [dataclasses.replace(m, xy=x, sigma=s) for m, x, s in zip(modes, xy[0], sigma[0])])
+    write_json_text(batch)
+    assert batch.modes[0].sigma_json is None and batch.modes[0].xy_json is not None
+    assert all(m.sigma_json is not None for m in batch.modes[1:])
+    frame = dataclasses.replace(prediction, objects=[dataclasses.replace(prediction.objects[0], modes=batch.modes)])
+    assert encode_prediction(frame) == encode_prediction(without_json_text(frame))
+    assert b"null" in encode_prediction(frame)
 
 
 def test_objects_beyond_max_agents_get_the_fallback(scene, predictor):
