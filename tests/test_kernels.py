@@ -104,7 +104,6 @@ def test_a_kernel_numba_cannot_cache_is_compiled_without_the_cache():
     assert _compiled("float64(float64)")(namespace["twice"])(3.5) == 7.0
 
 
-
 def _texts(values: np.ndarray, decimals: int) -> list[bytes]:
     text, ends = decimal_json_lists(values, decimals)
     bounds = [0, *ends.tolist()]

@@ -295,17 +295,17 @@ def frame_features(history: FrameHistory, plan: AgentPlan, candidates: list[list
 
 @dataclass
 class PathBatch:
-    """Map-frame paths xy (R, H, T, 2) and Gaussians sigma (R, H, T, 3) of a batch of objects and the modes
-    made of them (R x H, in row order), whose JSON text the publish stage writes in one kernel call each."""
+    """A batch of predicted objects (R, each with H modes) and their map-frame paths xy (R, H, T, 2) and
+    Gaussians sigma (R, H, T, 3), whose JSON text the publish stage writes in one kernel call each."""
 
+    objects: list[PredictedObject]
     xy: np.ndarray
     sigma: np.ndarray
-    modes: list[PredictedMode]
 
 
 def map_frame_objects(
     ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool, rows: np.ndarray
-) -> tuple[list[PredictedObject], PathBatch]:
+) -> PathBatch:
     """The given rows as predicted objects in the map frame, xy and sigma rounded to XY_DECIMALS (float64, so
     that map coordinates of millions of metres, UTM, keep their millimetres), prob to PROB_DECIMALS."""
     origin, yaw = features.origin[rows], features.yaw[rows]
@@ -313,7 +313,7 @@ def map_frame_objects(
                                 np.ascontiguousarray(prediction.sigma, dtype=np.float32), rows.astype(np.int64),
                                 origin, np.cos(yaw), np.sin(yaw), 10.0**XY_DECIMALS)
     probs, lane_index = prediction.prob[rows].tolist(), prediction.lane_index[rows].tolist()
-    objects, all_modes = [], []
+    objects = []
     for row, row_probs, row_lanes, row_xy, row_sigma in zip(rows.tolist(), probs, lane_index, xy, sigma):
         lanes = [ids_[0] for ids_ in features.lane_ids[row]]
         modes = [
@@ -321,8 +321,7 @@ def map_frame_objects(
             for p, j, mode_xy, mode_sigma in zip(row_probs, row_lanes, row_xy, row_sigma)
         ]
         objects.append(PredictedObject(ids[row], fallback, modes))
-        all_modes.extend(modes)
-    return objects, PathBatch(xy, sigma, all_modes)
+    return PathBatch(objects, xy, sigma)
 
 
 def predict_objects(
@@ -336,25 +335,26 @@ def predict_objects(
         start = time.perf_counter_ns()
         model_ids = [history.agent_ids[i] for i in plan.model_rows]
         used = np.flatnonzero(features.model_used)
-        predicted, batch = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False, used)
+        predicted = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False, used)
         pipe.budget.observe(MODEL_PART, len(plan.model_rows), (time.perf_counter_ns() - start) / 1e6)
-        by_row.update({int(plan.model_rows[i]): obj for i, obj in zip(used, predicted)})
-        batches.append(batch)
+        by_row.update({int(plan.model_rows[i]): obj for i, obj in zip(used, predicted.objects)})
+        batches.append(predicted)
     if features.fallback is not None:
         start = time.perf_counter_ns()
         rows = features.fallback_rows
         ids = [history.agent_ids[i] for i in rows]
-        cv, batch = map_frame_objects(ids, pipe.fallback.predict(features.fallback), features.fallback, True, np.arange(len(ids)))
+        cv = map_frame_objects(ids, pipe.fallback.predict(features.fallback), features.fallback, True, np.arange(len(ids)))
         pipe.budget.observe(FALLBACK_PART, len(ids), (time.perf_counter_ns() - start) / 1e6)
-        by_row.update({int(r): cv[i] for i, r in enumerate(rows)})
-        batches.append(batch)
+        by_row.update({int(r): cv.objects[i] for i, r in enumerate(rows)})
+        batches.append(cv)
     return [by_row[i] for i in range(history.num_agents)], batches
 
 
 def write_json_text(batch: PathBatch) -> None:
     """Sets each mode's xy_json and sigma_json: the text orjson would write for its arrays (None where a
     value is not a whole number of millimetres, e.g. NaN, and orjson has to write that array)."""
-    for mode, xy_text, sigma_text in zip(batch.modes, _json_texts(batch.xy), _json_texts(batch.sigma)):
+    modes = [mode for obj in batch.objects for mode in obj.modes]  # row-major, as the arrays
+    for mode, xy_text, sigma_text in zip(modes, _json_texts(batch.xy), _json_texts(batch.sigma)):
         mode.xy_json, mode.sigma_json = xy_text, sigma_text
 
 

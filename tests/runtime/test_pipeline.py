@@ -126,11 +126,12 @@ def test_a_mode_with_a_value_that_is_no_millimetre_is_written_by_orjson(scene, p
     modes = [m for o in prediction.objects for m in o.modes]
     xy, sigma = np.stack([m.xy for m in modes])[None], np.stack([m.sigma for m in modes])[None]
     sigma[0, 0, 3, 2] = np.nan
-    batch = PathBatch(xy, sigma, [dataclasses.replace(m, xy=x, sigma=s) for m, x, s in zip(modes, xy[0], sigma[0])])
-    write_json_text(batch)
-    assert batch.modes[0].sigma_json is None and batch.modes[0].xy_json is not None
-    assert all(m.sigma_json is not None for m in batch.modes[1:])
-    frame = dataclasses.replace(prediction, objects=[dataclasses.replace(prediction.objects[0], modes=batch.modes)])
+    one_object = dataclasses.replace(prediction.objects[0], modes=[
+        dataclasses.replace(m, xy=x, sigma=s) for m, x, s in zip(modes, xy[0], sigma[0])])
+    write_json_text(PathBatch([one_object], xy, sigma))
+    assert one_object.modes[0].sigma_json is None and one_object.modes[0].xy_json is not None
+    assert all(m.sigma_json is not None for m in one_object.modes[1:])
+    frame = dataclasses.replace(prediction, objects=[one_object])
     assert encode_prediction(frame) == encode_prediction(without_json_text(frame))
     assert b"null" in encode_prediction(frame)
 
