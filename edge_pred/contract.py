@@ -9,7 +9,11 @@ LANE_POINTS = 20  # points per candidate lane after resampling
 MAX_LANES = 8  # candidate lane sequences per agent
 MAX_NEIGHBOURS = 16  # neighbour agents per target for the interaction attention
 NEIGHBOUR_RADIUS_M = 50.0
-MIN_MODEL_HISTORY = 10  # fewer observed steps than this: constant-velocity fallback
+# What training takes as targets (edge_pred.data.windows): objects of these classes, observed at every one of
+# the OBS_STEPS history steps. A model's manifest records them (with the --max-lanes it was trained with) and
+# serve gives any other object the constant-velocity fallback; a manifest without them gets these values.
+TARGET_CLASSES = ("vehicle",)
+MIN_MODEL_HISTORY = OBS_STEPS  # fewer observed steps than this: constant-velocity fallback
 
 # Bump whenever the meaning or layout of any model input changes.
 FEATURE_CONTRACT_VERSION = 1

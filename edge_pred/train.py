@@ -6,7 +6,8 @@ batches are whole frames joined by `concat_batches`, about --batch-size targets 
 same command gives the same weights. Under `torchrun` (WORLD_SIZE > 1) the batches of an epoch are shared
 between the processes and the gradients averaged by DistributedDataParallel (gloo on CPU).
 
-Outputs: OUT/model.pt (final weights, config, meta with validation metrics and training time) and
+Outputs: OUT/model.pt (final weights, config, meta with validation metrics and training time, and what the model
+is trained for, which export copies into the manifest: max_lanes, min_history, classes) and
 OUT/last.pt (the same plus optimizer state, for --resume), rewritten after every epoch.
 """
 
@@ -20,7 +21,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from edge_pred.contract import MAX_LANES
+from edge_pred.contract import MAX_LANES, MIN_MODEL_HISTORY, TARGET_CLASSES
 
 log = logging.getLogger(__name__)
 
@@ -209,6 +210,9 @@ def train(args: argparse.Namespace) -> Path:
             "batch_size": args.batch_size,
             "lr": args.lr,
             "low_lr_epochs": args.low_lr_epochs,
+            "max_lanes": args.max_lanes,
+            "min_history": MIN_MODEL_HISTORY,
+            "classes": list(TARGET_CLASSES),
             "world_size": world,
             "train_time_s": round(spent, 1),
             "data_time_s": round(data_time, 1),

@@ -2,8 +2,10 @@
 
 A *frame* is one instant t0 of a scene (t0 = OBS_STEPS - 1, OBS_STEPS - 1 + stride, ...). Every agent
 observed at t0 is in the frame (as a neighbour at least); the *targets* are those observed over the whole
-50-step window (20 past steps ending at t0, 30 future steps) and of class "vehicle" (pedestrians, cyclists
-and static objects of AV1/AV2 stay neighbours), or only the focal ones with agents="focal".
+50-step window (20 past steps ending at t0, 30 future steps) and of a class in TARGET_CLASSES, "vehicle"
+(pedestrians, cyclists and static objects of AV1/AV2 stay neighbours), or only the focal ones with
+agents="focal". A model's manifest records both (classes, min_history = OBS_STEPS) and serve sends every
+other object to the constant-velocity fallback, so that the model only sees what it was trained on.
 
 Ground-truth lane: the candidate whose centerline is closest to the true future, by the mean distance of
 the 30 future positions to the candidate polyline; -1 when the agent has no candidate.
@@ -22,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from edge_pred.contract import MAX_LANES, OBS_STEPS, PRED_STEPS
+from edge_pred.contract import MAX_LANES, OBS_STEPS, PRED_STEPS, TARGET_CLASSES
 from edge_pred.features import FeatureBatch, FrameHistory, build_features, lookup_lanes, to_agent_frame
 from edge_pred.maps import LaneCandidate, project_onto_polyline, wrap_angle
 from edge_pred.scene import Scene
@@ -89,7 +91,7 @@ def extract_frame(scene: Scene, t0: int, agents: str = "all", max_lanes: int = M
     """The frame at t0, or None when it has no target."""
     present = np.flatnonzero(scene.valid[:, t0])
     full = scene.valid[present, t0 - OBS_STEPS + 1 : t0 + PRED_STEPS + 1].all(axis=1)
-    full &= np.asarray(scene.classes)[present] == "vehicle"
+    full &= np.isin(np.asarray(scene.classes)[present], TARGET_CLASSES)
     if agents == "focal":
         full &= np.isin(present, scene.focal)
     if not full.any():
