@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -22,7 +21,6 @@ if TYPE_CHECKING:
     from edge_pred.data.windows import Frame
     from edge_pred.metrics import EvalReport
     from edge_pred.predictors import Predictor
-    from edge_pred.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -30,40 +28,41 @@ DEFAULT_STRIDE = 5
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, help="data spec: commonroad:PATH, av2:PATH, av1:PATH or synthetic:SEED")
+    parser.add_argument(
+        "--data", required=True,
+        help="data spec: commonroad:PATH, av2:PATH, av1:PATH, interaction:PATH or synthetic:SEED, several joined by +",
+    )  # fmt: skip
     parser.add_argument("--split", default="val", choices=("train", "val", "all"), help="file split to evaluate (default val)")
     parser.add_argument("--predictor", default="cv", help="cv, cv-fan, lane-follow, checkpoint:PATH or onnx:PATH (default cv)")
     parser.add_argument("--json", type=Path, help="write the JSON report to this file")
     parser.add_argument("--agents", default="all", choices=("all", "focal"), help="targets: every complete track or focal agents only")
     parser.add_argument("--stride", type=int, default=DEFAULT_STRIDE, help=f"steps between frames (default {DEFAULT_STRIDE})")
     parser.add_argument("--map-dir", help="map folder (av1 data)")
+    parser.add_argument(
+        "--holdout-location", action="append", default=[], metavar="NAME",
+        help="evaluate on this location only (a predictor that fits, cv-fan, fits without it); repeatable",
+    )  # fmt: skip
+    parser.add_argument(
+        "--cache-dir", type=Path,
+        help="where extracted frames are cached as shards (default $XDG_CACHE_HOME/edge-pred/frames)",
+    )  # fmt: skip
     parser.add_argument("--max-lanes", type=int, default=MAX_LANES, help=f"candidate lanes per agent (default {MAX_LANES})")
 
 
-def scene_frames(
-    sources: list[SceneSource], report: LoadReport, stride: int, agents: str, max_lanes: int, desc: str
-) -> Iterator[tuple[Scene, list[Frame]]]:
-    """(scene, its frames) per loadable source, with a progress bar on stderr; bad ones go to `report`."""
-    from tqdm import tqdm
+def _cached_frames(sources: list[SceneSource], args: argparse.Namespace, report: LoadReport, desc: str):
+    """(lane map, frames) per scene of sources, through the shard cache, with the eval settings."""
+    from edge_pred.data.shards import ExtractSettings, cached_scene_frames, default_cache_dir
 
-    from edge_pred.data import load_scenes
-    from edge_pred.data.windows import extract_frames
-
-    for scene in tqdm(load_scenes(sources, report), total=len(sources), desc=desc, unit="scene", file=sys.stderr):
-        try:
-            frames = list(extract_frames(scene, stride, agents, max_lanes))
-        except ValueError as exc:
-            report.skip(f"{scene.scene_id}: no frames ({exc})")
-            continue
-        yield scene, frames
+    settings = ExtractSettings(args.stride, args.agents, args.max_lanes)
+    return cached_scene_frames(sources, settings, args.cache_dir or default_cache_dir(), report, desc)
 
 
 def _train_frames(args: argparse.Namespace) -> Iterator[Frame]:
     """Frames of the train split of the same data, for predictors that fit on it (loaded lazily)."""
     from edge_pred.data import LoadReport, scene_sources
 
-    sources = scene_sources(args.data, "train", args.map_dir)
-    for _, frames in scene_frames(sources, LoadReport(), args.stride, args.agents, args.max_lanes, "fit (train)"):
+    sources = scene_sources(args.data, "train", args.map_dir, exclude=tuple(args.holdout_location))
+    for _, frames in _cached_frames(sources, args, LoadReport(), "fit (train)"):
         yield from frames
 
 
@@ -74,9 +73,9 @@ def evaluate(predictor: Predictor, sources: list[SceneSource], args: argparse.Na
 
     report = LoadReport()
     acc = MetricAccumulator()
-    for scene, frames in scene_frames(sources, report, args.stride, args.agents, args.max_lanes, f"eval {predictor.name}"):
+    for lane_map, frames in _cached_frames(sources, args, report, f"eval {predictor.name}"):
         for frame in frames:
-            acc.add_frame(predictor.predict(frame.features), frame, scene.lane_map)
+            acc.add_frame(predictor.predict(frame.features), frame, lane_map)
     errors, ns = acc.errors()
     return EvalReport(
         predictor=args.predictor,
@@ -89,6 +88,7 @@ def evaluate(predictor: Predictor, sources: list[SceneSource], args: argparse.Na
         all=summarize(errors),
         ns=summarize(errors.subset(ns)),
         skipped=SkipCounts(files=report.skipped, no_lane=acc.no_lane, nonfinite=acc.nonfinite),
+        holdout_locations=list(args.holdout_location),
     )
 
 
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     from edge_pred.predictors import make_predictor
 
     try:
-        sources = scene_sources(args.data, args.split, args.map_dir)
+        sources = scene_sources(args.data, args.split, args.map_dir, only=tuple(args.holdout_location))
         predictor = make_predictor(args.predictor, train_frames=_train_frames(args))
     except (ValueError, OSError) as exc:
         log.error("%s", exc)

@@ -232,6 +232,13 @@ class LaneMap:
     def __len__(self) -> int:
         return len(self.lanes)
 
+    def near_any_lane(self, xy: np.ndarray, distance: float) -> np.ndarray:
+        """(N,) bool: point xy (N, 2) lies within `distance` metres of some lane centerline."""
+        which, _ = self._tree.query(shapely.points(xy), predicate="dwithin", distance=distance)
+        near = np.zeros(len(xy), dtype=bool)
+        near[which] = True
+        return near
+
     @cached_property
     def drivable_area(self) -> shapely.Geometry:
         """The given drivable polygons, or the union of the lane polygons (from the boundaries, or the

@@ -179,6 +179,7 @@ class EvalReport:
     stride: int
     agents: str
     skipped: SkipCounts
+    holdout_locations: list[str] = field(default_factory=list)  # evaluated on these locations only
 
     def to_json(self) -> dict:
         """The JSON object; JSON null for metrics of an empty subset."""

@@ -18,7 +18,7 @@ import logging
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 from edge_pred.contract import MAX_LANES, MIN_MODEL_HISTORY, TARGET_CLASSES
@@ -27,7 +27,10 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, help="data spec: commonroad:PATH, av2:PATH, av1:PATH or synthetic:SEED")
+    parser.add_argument(
+        "--data", required=True,
+        help="data spec: commonroad:PATH, av2:PATH, av1:PATH, interaction:PATH or synthetic:SEED, several joined by +",
+    )  # fmt: skip
     parser.add_argument("--extra-data", action="append", default=[], help="further data spec mixed into training only")
     parser.add_argument("--variant", default="full", help="lstm-vel, lstm-posvel, lane, full or full-speed (default full)")
     parser.add_argument("--hidden", type=int, default=64, help="hidden size (default 64)")
@@ -52,41 +55,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-stride", type=int, default=5, help="steps between validation frames (default 5, as eval)")
     parser.add_argument("--max-lanes", type=int, default=MAX_LANES, help=f"candidate lanes per agent (default {MAX_LANES})")
     parser.add_argument("--map-dir", help="map folder (av1 data)")
+    parser.add_argument(
+        "--holdout-location", action="append", default=[], metavar="NAME",
+        help="leave this location (e.g. DR_USA_Roundabout_FT, Lankershim) out of training and validation; repeatable",
+    )  # fmt: skip
+    parser.add_argument(
+        "--cache-dir", type=Path,
+        help="where extracted frames are cached as shards (default $XDG_CACHE_HOME/edge-pred/frames)",
+    )  # fmt: skip
     parser.add_argument("--threads", type=int, default=0, help="torch threads per process (default: torch's choice)")
     parser.add_argument("--out", type=Path, required=True, help="output folder for model.pt and last.pt")
     parser.add_argument("--resume", type=Path, help="continue from this last.pt")
 
 
-@dataclass
-class SceneFrames:
-    """The frames of one scene with its lane map (for DAC in validation)."""
-
-    lane_map: object
-    frames: list
-
-
-def load_frames(spec: str, split: str, stride: int, max_lanes: int, map_dir: str | None) -> list[SceneFrames]:
-    """All frames of a data spec's split, every complete track a target, held in memory."""
+def load_shards(args: argparse.Namespace, spec: str, split: str, stride: int) -> list:
+    """The frame shards (edge_pred.data.shards) of a data spec's split, the held-out locations left out."""
     from edge_pred.data import LoadReport, scene_sources
-    from edge_pred.evaluate import scene_frames
+    from edge_pred.data.shards import ExtractSettings, build_shards, default_cache_dir
 
     report = LoadReport()
-    sources = scene_sources(spec, split, map_dir)
-    loaded = [SceneFrames(s.lane_map, f) for s, f in scene_frames(sources, report, stride, "all", max_lanes, f"frames {split}")]
-    log.info("%s/%s: %d scenes, %d frames, %d skipped", spec, split, len(loaded), sum(len(s.frames) for s in loaded), len(report.skipped))
-    return loaded
+    sources = scene_sources(spec, split, args.map_dir, exclude=tuple(args.holdout_location))
+    settings = ExtractSettings(stride, "all", args.max_lanes)
+    shards = build_shards(sources, settings, args.cache_dir or default_cache_dir(), report, f"frames {split}")
+    frames, targets = sum(s.num_frames for s in shards), sum(int(s.targets.sum()) for s in shards)
+    log.info("%s/%s: %d shards, %d frames, %d targets, %d skipped", spec, split, len(shards), frames, targets, len(report.skipped))
+    return shards
 
 
-def validate(model, scenes: list[SceneFrames]):
-    """MetricSummary (edge_pred.metrics) of the model on validation frames, all targets and NS."""
+def validate(model, shards: list, lane_maps: list):
+    """MetricSummary (edge_pred.metrics) of the model on the validation shards (each with its scene's lane map),
+    all targets and NS."""
+    from edge_pred.data.shards import read_shard
     from edge_pred.metrics import MetricAccumulator, summarize
     from edge_pred.model.predictor import predict_with_model
 
     model.eval()
     acc = MetricAccumulator()
-    for scene in scenes:
-        for frame in scene.frames:
-            acc.add_frame(predict_with_model(model, frame.features), frame, scene.lane_map)
+    for shard, lane_map in zip(shards, lane_maps):
+        for frame in read_shard(shard.path):
+            acc.add_frame(predict_with_model(model, frame.features), frame, lane_map)
     model.train()
     errors, ns = acc.errors()
     return summarize(errors), summarize(errors.subset(ns))
@@ -121,14 +128,11 @@ def _distributed() -> tuple[int, int]:
     return (dist.get_rank(), world) if world > 1 else (0, 1)
 
 
-def _epoch_groups(frames: list, batch_size: int, seed: int, epoch: int, rank: int, world: int) -> list[list]:
-    """This process's batches (groups of frames) of one epoch; every process gets the same number."""
-    import numpy as np
+def _epoch_groups(shards: list, batch_size: int, seed: int, epoch: int, rank: int, world: int) -> list[list]:
+    """This process's batches ((shard, frame) pairs) of one epoch; every process gets the same number."""
+    from edge_pred.data.shards import epoch_batches
 
-    from edge_pred.model.batch import group_frames
-
-    order = np.random.default_rng([seed, epoch]).permutation(len(frames))
-    groups = group_frames(frames, batch_size, order)
+    groups = epoch_batches(shards, batch_size, seed, epoch)
     usable = len(groups) - len(groups) % world
     if usable == 0:
         raise ValueError(f"{len(groups)} batch(es) cannot be shared by {world} processes; lower --batch-size")
@@ -141,6 +145,7 @@ def train(args: argparse.Namespace) -> Path:
     from torch.nn.parallel import DistributedDataParallel
     from tqdm import tqdm
 
+    from edge_pred.data.shards import ShardReader
     from edge_pred.model.batch import collate
     from edge_pred.model.checkpoint import load_checkpoint, load_training_state, save_checkpoint
     from edge_pred.model.lane_attention import LaneAttention, ModelConfig
@@ -166,12 +171,12 @@ def train(args: argparse.Namespace) -> Path:
         start_epoch, spent = state["epoch"] + 1, state["train_time_s"]
 
     t_data = time.perf_counter()
-    train_frames = [f for s in load_frames(args.data, "train", args.stride, args.max_lanes, args.map_dir) for f in s.frames]
-    for spec in args.extra_data:
-        train_frames += [f for s in load_frames(spec, "train", args.stride, args.max_lanes, args.map_dir) for f in s.frames]
-    val_scenes = load_frames(args.data, "val", args.val_stride, args.max_lanes, args.map_dir) if rank == 0 else []
+    train_shards = [s for spec in (args.data, *args.extra_data) for s in load_shards(args, spec, "train", args.stride)]
+    val_shards = load_shards(args, args.data, "val", args.val_stride) if rank == 0 else []
+    val_maps = [s.source.load().lane_map for s in val_shards]
+    reader = ShardReader(train_shards)
     data_time = time.perf_counter() - t_data
-    train_targets = sum(int(f.is_target.sum()) for f in train_frames)
+    train_targets = sum(int(s.targets.sum()) for s in train_shards)
 
     out_model, out_last = args.out / "model.pt", args.out / "last.pt"
     for epoch in range(start_epoch, args.epochs):
@@ -179,10 +184,10 @@ def train(args: argparse.Namespace) -> Path:
         lr = args.lr * (0.1 if epoch >= args.epochs - args.low_lr_epochs else 1.0)
         for group in optimizer.param_groups:
             group["lr"] = lr
-        groups = _epoch_groups(train_frames, args.batch_size, args.seed, epoch, rank, world)
+        groups = _epoch_groups(train_shards, args.batch_size, args.seed, epoch, rank, world)
         bar = tqdm(groups, desc=f"epoch {epoch + 1}/{args.epochs}", unit="batch", file=sys.stderr, disable=rank != 0)
-        for frames in bar:
-            batch = collate(frames)
+        for pairs in bar:
+            batch = collate(reader.frames(pairs))
             total, lane, position, speed = step(batch.inputs, batch.targets, batch.target_lane, batch.future)
             optimizer.zero_grad()
             total.backward()
@@ -192,7 +197,7 @@ def train(args: argparse.Namespace) -> Path:
         spent += time.perf_counter() - t_epoch
         if rank != 0:
             continue
-        val_all, val_ns = validate(model, val_scenes)
+        val_all, val_ns = validate(model, val_shards, val_maps)
         k6, ns6 = val_all.k6, val_ns.k6
         log.info(
             "epoch %d/%d lr %.0e: val minADE6 %.3f minFDE6 %.3f MR6 %.3f | NS minFDE6 %.3f MR6 %.3f | FDE1 %.3f (%.0f s)",
@@ -202,6 +207,7 @@ def train(args: argparse.Namespace) -> Path:
             "variant": config.variant,
             "data": [args.data, *args.extra_data],
             "train_split": "train",
+            "holdout_locations": list(args.holdout_location),
             "val_split": "val",
             "stride": args.stride,
             "train_targets": train_targets,

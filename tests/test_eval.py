@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from edge_pred import evaluate
-from edge_pred.data import in_split
+from edge_pred.data import is_val_name
 from edge_pred.data.commonroad import load_commonroad
 from edge_pred.data.windows import extract_frames
 
@@ -39,7 +39,7 @@ def data_dir(ngsim_dir: Path, tmp_path: Path) -> Path:
         (folder / Path(name).name).symlink_to(ngsim_dir / name)
     text = (ngsim_dir / VAL_FILE).read_text()
     (folder / BAD_FILE).write_text(text[: len(text) // 2])
-    assert in_split(BAD_FILE, "val") and in_split(Path(VAL_FILE).name, "val") and in_split(Path(TRAIN_FILE).name, "train")
+    assert is_val_name(BAD_FILE) and is_val_name(Path(VAL_FILE).name) and not is_val_name(Path(TRAIN_FILE).name)
     return folder
 
 

@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from edge_pred.contract import MAX_LANES  # noqa: E402
 from edge_pred.data import LoadReport, scene_sources  # noqa: E402
-from edge_pred.evaluate import scene_frames  # noqa: E402
+from edge_pred.data.shards import ExtractSettings, cached_scene_frames, default_cache_dir  # noqa: E402
 from edge_pred.export import with_decode_lanes  # noqa: E402
 from edge_pred.metrics import MetricAccumulator, summarize  # noqa: E402
 from edge_pred.model.checkpoint import load_checkpoint  # noqa: E402
@@ -36,9 +36,9 @@ def sweep_row(model, data: list, decode_lanes: int) -> str:
     model = with_decode_lanes(model, decode_lanes)
     acc = MetricAccumulator()
     start = time.process_time()
-    for scene, frames in data:
+    for lane_map, frames in data:
         for frame in frames:
-            acc.add_frame(predict_with_model(model, frame.features), frame, scene.lane_map)
+            acc.add_frame(predict_with_model(model, frame.features), frame, lane_map)
     seconds = time.process_time() - start
     errors, ns = acc.errors()
     every, straight_not = summarize(errors), summarize(errors.subset(ns))
@@ -58,7 +58,8 @@ def main() -> int:
     torch.set_num_threads(1)
     model = load_checkpoint(args.checkpoint)[0]
     sources = scene_sources(args.data, args.split, None)
-    data = list(scene_frames(sources, LoadReport(), args.stride, "all", MAX_LANES, args.split))
+    settings = ExtractSettings(args.stride, "all", MAX_LANES)
+    data = list(cached_scene_frames(sources, settings, default_cache_dir(), LoadReport(), args.split))
     print(f"{args.checkpoint} on {args.data} ({args.split}, stride {args.stride})\n{HEADER}")
     for decode_lanes in map(int, args.decode_lanes.split(",")):
         print(sweep_row(model, data, decode_lanes), flush=True)

@@ -40,6 +40,7 @@ class Frame:
     future: (A, PRED_STEPS, 2) float32 agent frame, zero for non-targets
     future_world: (A, PRED_STEPS, 2) float64 map frame
     is_target: (A,) bool; target_lane: (A,) int64, -1 when none; non_straight: (A,) bool
+    candidates: each agent's lane candidates (None for a frame read back from a shard: `edge_pred.data.shards`)
     """
 
     scene_id: str
@@ -50,7 +51,7 @@ class Frame:
     is_target: np.ndarray
     target_lane: np.ndarray
     non_straight: np.ndarray
-    candidates: list[list[LaneCandidate]]
+    candidates: list[list[LaneCandidate]] | None
 
 
 def frame_history(scene: Scene, t0: int, agents: np.ndarray) -> FrameHistory:

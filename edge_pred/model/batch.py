@@ -50,16 +50,3 @@ def collate(frames: list[Frame]) -> TrainingBatch:
         future=torch.from_numpy(np.concatenate([f.future for f in frames])[targets]),
         non_straight=torch.from_numpy(np.concatenate([f.non_straight for f in frames])[targets]),
     )
-
-
-def group_frames(frames: list[Frame], batch_targets: int, order: np.ndarray) -> list[list[Frame]]:
-    """Frames in `order`, grouped so that each group holds about `batch_targets` targets (whole frames)."""
-    groups: list[list[Frame]] = [[]]
-    count = 0
-    for i in order:
-        if count >= batch_targets:
-            groups.append([])
-            count = 0
-        groups[-1].append(frames[i])
-        count += int(frames[i].is_target.sum())
-    return [g for g in groups if g]

@@ -74,7 +74,8 @@ def _train_args(tiny_ngsim, out, *extra: str) -> argparse.Namespace:
     add_arguments(parser)
     return parser.parse_args(
         ["--data", f"commonroad:{tiny_ngsim}", "--variant", "full", "--hidden", "16", "--epochs", "2", "--low-lr-epochs", "1",
-         "--batch-size", "256", "--stride", "10", "--val-stride", "10", "--out", str(out), *extra]
+         "--batch-size", "256", "--stride", "10", "--val-stride", "10", "--out", str(out),
+         "--cache-dir", str(out.parent / "frame-cache"), *extra]
     )
 
 
@@ -117,7 +118,7 @@ def test_distributed_training_on_two_gloo_processes(tiny_ngsim, tmp_path):
         "--master_port", str(_free_port()), "-m", "edge_pred.train",
         "--data", f"commonroad:{tiny_ngsim}", "--variant", "full", "--hidden", "16", "--epochs", "1",
         "--low-lr-epochs", "0", "--batch-size", "4", "--stride", "10", "--val-stride", "10", "--threads", "1",
-        "--out", str(out),
+        "--out", str(out), "--cache-dir", str(tmp_path / "frame-cache"),
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     result = subprocess.run(command, capture_output=True, text=True, timeout=240, env=env)
