@@ -10,12 +10,15 @@ from __future__ import annotations
 import sys
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
+
+if TYPE_CHECKING:
+    from edge_pred.data.lanelet2 import Projection
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = REPO_ROOT / "runtime" / "serve.toml"
@@ -25,8 +28,11 @@ class ConfigError(ValueError):
     """A serve configuration that cannot be used; the message names the field."""
 
 
-def _field(default: Any, doc: str, low: float | None = None, high: float | None = None) -> Any:
-    return field(default=default, metadata={"doc": doc, "low": low, "high": high})
+def _field(default: Any, doc: str, low: float | None = None, high: float | None = None,
+           choices: tuple[str, ...] | None = None, empty_ok: bool = False) -> Any:
+    """A documented field: numbers within [low, high], strings one of choices (when given) and non-empty
+    unless empty_ok."""
+    return field(default=default, metadata={"doc": doc, "low": low, "high": high, "choices": choices, "empty_ok": empty_ok})
 
 
 @dataclass(frozen=True)
@@ -35,9 +41,37 @@ class ModelConfig:
     threads: int = _field(1, "ONNX Runtime intra-op threads (inter-op is always 1)", 1, 64)
 
 
+MAP_PROJECTIONS = ("utm", "mgrs", "local")
+
+
 @dataclass(frozen=True)
 class MapConfig:
-    path: Path = _field(Path("demo_map.json"), "lane map: CommonRoad XML, Argoverse 2 map JSON or edge_pred.LaneMap/1 JSON")
+    path: Path = _field(Path("demo_map.json"), "lane map: CommonRoad XML, Argoverse 2 map JSON, edge_pred.LaneMap/1 JSON "
+                        "or Lanelet2 OSM (.osm)")
+    projection: str = _field("utm", "Lanelet2 maps only: lat/lon to the map frame: utm (about origin_lat, origin_lon), "
+                             "mgrs (Autoware's default) or local (the nodes' local_x/local_y tags)", choices=MAP_PROJECTIONS)
+    origin_lat: float = _field(0.0, "utm only: latitude of the map frame's origin, degrees (INTERACTION: 0)", -80.0, 84.0)
+    origin_lon: float = _field(0.0, "utm only: longitude of the map frame's origin, degrees (INTERACTION: 0)", -180.0, 180.0)
+    mgrs_grid: str = _field("", "mgrs only: the MGRS 100 km square, e.g. 54SVE; empty: the map's first node's", empty_ok=True)
+
+    def lanelet2_projection(self) -> Projection:
+        """The projection these fields name (used for .osm maps); ConfigError naming the field when unusable."""
+        from edge_pred.data.lanelet2 import projection_from_name
+        from edge_pred.maps import MapError
+
+        if self.projection not in MAP_PROJECTIONS:
+            raise ConfigError(f"map.projection = {self.projection!r} is not one of {', '.join(MAP_PROJECTIONS)}")
+        if self.mgrs_grid and self.projection != "mgrs":
+            raise ConfigError(f"map.mgrs_grid = {self.mgrs_grid!r} is set but map.projection is {self.projection!r}, not 'mgrs'")
+        if (self.origin_lat, self.origin_lon) != (0.0, 0.0) and self.projection != "utm":
+            raise ConfigError(f"map.origin_lat/origin_lon are set but map.projection is {self.projection!r}, not 'utm'")
+        params = {"utm": {"lat0": self.origin_lat, "lon0": self.origin_lon}, "mgrs": {"grid": self.mgrs_grid or None},
+                  "local": {}}[self.projection]
+        try:
+            return projection_from_name(self.projection, **params)
+        except MapError as exc:
+            field_name = "mgrs_grid" if self.projection == "mgrs" else "origin_lat/origin_lon"
+            raise ConfigError(f"map.{field_name}: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -91,7 +125,7 @@ class ServeConfig:
         return {name: {k: str(v) if isinstance(v, Path) else v for k, v in section.items()} for name, section in asdict(self).items()}
 
 
-def _coerce(where: str, kind: type, value: Any, base: Path) -> Any:
+def _coerce(where: str, kind: type, value: Any, base: Path, empty_ok: bool = False) -> Any:
     if kind is Path:
         if not isinstance(value, str) or not value:
             raise ConfigError(f"{where} must be a non-empty path string, got {value!r}")
@@ -109,8 +143,8 @@ def _coerce(where: str, kind: type, value: Any, base: Path) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} must be a number, got {value!r}")
         return float(value)
-    if not isinstance(value, str) or not value:
-        raise ConfigError(f"{where} must be a non-empty string, got {value!r}")
+    if not isinstance(value, str) or not (value or empty_ok):
+        raise ConfigError(f"{where} must be a {'' if empty_ok else 'non-empty '}string, got {value!r}")
     return value
 
 
@@ -129,20 +163,26 @@ def _section(name: str, cls: type, table: Any, base: Path) -> Any:
     for key, spec in known.items():
         kind = _TYPES[spec.type] if isinstance(spec.type, str) else spec.type
         if key in table:
-            values[key] = _coerce(f"{name}.{key}", kind, table[key], base)
+            values[key] = _coerce(f"{name}.{key}", kind, table[key], base, spec.metadata["empty_ok"])
         elif kind is Path:
             values[key] = (base / spec.default).resolve()
     return cls(**values)
 
 
 def check_bounds(config: ServeConfig) -> ServeConfig:
-    """Every numeric field within its documented bounds."""
+    """Every numeric field within its documented bounds, every string among its choices, and the [map]
+    projection fields consistent (MapConfig.lanelet2_projection)."""
     for section_field in fields(config):
         section = getattr(config, section_field.name)
         for spec in fields(section):
             value, low, high = getattr(section, spec.name), spec.metadata["low"], spec.metadata["high"]
             if low is not None and not low <= value <= high:
                 raise ConfigError(f"{section_field.name}.{spec.name} = {value} is outside [{low}, {high}]: {spec.metadata['doc']}")
+            choices = spec.metadata["choices"]
+            if choices is not None and value not in choices:
+                raise ConfigError(f"{section_field.name}.{spec.name} = {value!r} is not one of {', '.join(choices)}: "
+                                  f"{spec.metadata['doc']}")
+    config.map.lanelet2_projection()
     return config
 
 

@@ -1,5 +1,6 @@
-"""Lane map files the runtime loads once at start: CommonRoad XML, Argoverse 2 map JSON, or this project's
-own JSON format (`edge_pred.LaneMap/1`, written by `edge-pred sim --write-map`):
+"""Lane map files the runtime loads once at start: CommonRoad XML, Argoverse 2 map JSON, Lanelet2 OSM
+(`.osm`, lat/lon projected by the given projection: see edge_pred.data.lanelet2), or this project's own
+JSON format (`edge_pred.LaneMap/1`, written by `edge-pred sim --write-map`):
 
     {"schema": "edge_pred.LaneMap/1", "name": "...",
      "lanes": [{"id": "12", "centerline": [[x, y], ...], "left": [[x, y], ...] | null, "right": ... | null,
@@ -13,11 +14,15 @@ from __future__ import annotations
 import json
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from edge_pred.maps import Lane, LaneMap, MapError
 from edge_pred.scene import SceneError
+
+if TYPE_CHECKING:
+    from edge_pred.data.lanelet2 import Projection
 
 LANE_MAP_SCHEMA = "edge_pred.LaneMap/1"
 
@@ -73,11 +78,17 @@ def save_map(lane_map: LaneMap, path: Path) -> None:
     path.write_text(json.dumps(lane_map_to_json(lane_map), separators=(",", ":")) + "\n")
 
 
-def load_map(path: str | Path) -> LaneMap:
-    """The lane map in a file, by its format; MapError (or SceneError) with the file name when unusable."""
+def load_map(path: str | Path, projection: Projection | None = None) -> LaneMap:
+    """The lane map in a file, by its format; MapError (or SceneError) with the file name when unusable.
+    projection: lat/lon to the map frame for a Lanelet2 `.osm` file (default UtmProjection(0, 0), serve.toml's
+    default); the other formats are in metres already and ignore it."""
     path = Path(path)
     if not path.is_file():
         raise MapError(f"no map file {path}")
+    if path.suffix.lower() == ".osm":
+        from edge_pred.data.lanelet2 import UtmProjection, load_lanelet2_map
+
+        return load_lanelet2_map(path, UtmProjection() if projection is None else projection)
     if path.suffix.lower() == ".xml":
         from edge_pred.data.commonroad import parse_lanelets
 

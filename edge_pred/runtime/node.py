@@ -209,7 +209,7 @@ def load_runtime(args: argparse.Namespace):
         zenoh_config = listen_config(config.zenoh.config)
     except zenoh.ZError as exc:
         raise ConfigError(f"{config.zenoh.config} is not a usable zenoh configuration: {exc}") from None
-    lane_map = load_map(config.map.path)
+    lane_map = load_map(config.map.path, projection=config.map.lanelet2_projection())
     predictor = OnnxPredictor(config.model.path, threads=config.model.threads)
     if config.log.enabled:
         check_log_dir(config.log.dir)

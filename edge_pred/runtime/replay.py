@@ -292,7 +292,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     config = config_from_json(json.loads(recorded.metadata["config"]))
     try:
-        lane_map = load_map(args.map or config.map.path)
+        lane_map = load_map(args.map or config.map.path, projection=config.map.lanelet2_projection())
         predictor = OnnxPredictor(args.model or config.model.path, threads=config.model.threads)
     except (MapError, ManifestError, OSError, ValueError) as exc:
         log.error("replay cannot start: %s", exc)
