@@ -9,6 +9,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 NGSIM = REPO.parent / "shared" / "data" / "commonroad-ngsim"
+INTERACTION = REPO.parent / "shared" / "data" / "interaction"
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -28,6 +29,15 @@ def ngsim_dir() -> Path:
             pytest.fail(f"CI must have the shared NGSIM data at {NGSIM}")
         pytest.skip(f"the shared NGSIM data is not at {NGSIM}")
     return NGSIM
+
+
+@pytest.fixture(scope="session")
+def interaction_dir() -> Path:
+    if not INTERACTION.is_dir():
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must have the shared INTERACTION data at {INTERACTION}")
+        pytest.skip(f"the shared INTERACTION data is not at {INTERACTION}")
+    return INTERACTION
 
 
 @pytest.fixture(scope="session")
