@@ -5,10 +5,17 @@ CSV (one 5 s sequence per file, `<id>.csv`), columns `TIMESTAMP,TRACK_ID,OBJECT_
     of AV (the recording car), AGENT (the focal track) and OTHERS, X and Y in metres in the city frame,
     CITY_NAME (PIT or MIA). Timestamps are snapped to the 0.1 s grid from the first one; when two rows
     of a track land on the same step the later row wins. Rows with non-finite X or Y are invalid steps.
-    The CSV has no velocity, heading or size: velocities are finite differences of the positions
-    (central where both neighbours are observed, one-sided otherwise, zero for an isolated step), the
-    heading is the velocity direction, carried over from the nearest moving step (> 0.5 m/s) when the
-    track is (nearly) still, and 0 for a track that never moves. Every track is a vehicle of 4.5 x 1.9 m.
+    The CSV has no velocity, heading or size. Both are derived causally, from positions up to the step
+    itself and never a later one, as serve knows them (a position at t + 1 never changes anything at t):
+    - velocity: the backward difference v[t] = (p[t] - p[s]) / ((t - s) x DT_S), s the latest observed
+      step before t within the last OBS_STEPS - 1 steps (s = t - 1 without a gap): the rule by which
+      serve's tracks derive a velocity a perception frame leaves out (`edge_pred.runtime.tracks`). At a
+      track's first observed step (and after a longer gap) there is no such s: the velocity is NaN there,
+      which the model input reads as zero, as serve's for an object's first observation without vx / vy.
+    - heading: the velocity direction at the latest step up to t that moves (> 0.5 m/s), so a (nearly)
+      still track keeps the heading it last drove with; 0 until the track first moves (and for a track
+      that never moves).
+    Every track is a vehicle of 4.5 x 1.9 m.
 
 Vector map (`pruned_argoverse_{CITY}_{id}_vector_map.xml`, one per city), a modified OpenStreetMap file:
     <node id="0" x="..." y="..."/> ... and one <way lane_id="..."> per lane segment holding
@@ -30,7 +37,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
-from edge_pred.contract import DT_S
+from edge_pred.contract import DT_S, OBS_STEPS
 from edge_pred.data.av2 import SIZE_OF_TYPE, with_consistent_topology
 from edge_pred.maps import Lane, LaneMap
 from edge_pred.scene import Scene, SceneError
@@ -133,38 +140,34 @@ def _read_csv(path: Path) -> pa.Table:
     return table
 
 
-def finite_difference_velocities(positions: np.ndarray, valid: np.ndarray, dt: float = DT_S) -> np.ndarray:
-    """Velocities (A, T, 2) of positions (A, T, 2): central differences where both neighbours are valid,
-    one-sided where one is, zero at an isolated step, NaN where invalid."""
-    pos = np.where(valid[..., None], positions, 0.0)
-    prev_ok = np.zeros_like(valid)
-    next_ok = np.zeros_like(valid)
-    prev_ok[:, 1:] = valid[:, 1:] & valid[:, :-1]
-    next_ok[:, :-1] = valid[:, :-1] & valid[:, 1:]
-    prev_pos = np.concatenate([pos[:, :1], pos[:, :-1]], axis=1)
-    next_pos = np.concatenate([pos[:, 1:], pos[:, -1:]], axis=1)
-    ahead = np.where(next_ok[..., None], next_pos, pos)
-    behind = np.where(prev_ok[..., None], prev_pos, pos)
-    span = (next_ok.astype(float) + prev_ok.astype(float)) * dt
-    vel = (ahead - behind) / np.maximum(span, dt)[..., None]
-    return np.where(valid[..., None], vel, np.nan)
+def latest_before(valid: np.ndarray) -> np.ndarray:
+    """(A, T) int: per step, the latest step before it where valid is True, -1 where there is none."""
+    steps = np.where(valid, np.arange(valid.shape[1]), -1)
+    latest = np.maximum.accumulate(steps, axis=1)
+    return np.concatenate([np.full((valid.shape[0], 1), -1), latest[:, :-1]], axis=1)
+
+
+def backward_difference_velocities(positions: np.ndarray, valid: np.ndarray, dt: float = DT_S) -> np.ndarray:
+    """Velocities (A, T, 2) of positions (A, T, 2) by the causal rule of the module docstring: the backward
+    difference to the latest observed step within OBS_STEPS - 1 steps before, NaN where there is none or the
+    step is invalid."""
+    previous = latest_before(valid)
+    steps = np.arange(valid.shape[1])
+    has_previous = valid & (previous >= 0) & (steps - previous < OBS_STEPS)
+    rows = np.arange(valid.shape[0])[:, None]
+    behind = positions[rows, np.maximum(previous, 0)]
+    gap = np.maximum(steps - previous, 1)[..., None] * dt
+    return np.where(has_previous[..., None], (positions - behind) / gap, np.nan)
 
 
 def headings_from_velocities(velocities: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Headings (A, T): the velocity direction, carried from the nearest moving step when slower than
-    MOVING_SPEED_MPS (earlier steps first), 0 for a track that never moves; NaN where invalid."""
+    """Headings (A, T) by the causal rule of the module docstring: the direction of the velocity at the latest
+    step up to each one that is faster than MOVING_SPEED_MPS, 0 before the first such step; NaN where invalid."""
     vel = np.nan_to_num(velocities)
     moving = valid & (np.linalg.norm(vel, axis=-1) > MOVING_SPEED_MPS)
+    latest = np.maximum.accumulate(np.where(moving, np.arange(valid.shape[1]), -1), axis=1)
     direction = np.arctan2(vel[..., 1], vel[..., 0])
-    steps = np.arange(valid.shape[1])
-    headings = np.zeros(valid.shape)
-    for a in range(valid.shape[0]):
-        moving_steps = steps[moving[a]]
-        if len(moving_steps):
-            before = np.searchsorted(moving_steps, steps, side="right") - 1
-            nearest = moving_steps[np.maximum(before, 0)]
-            nearest = np.where(before < 0, moving_steps[0], nearest)
-            headings[a] = direction[a, nearest]
+    headings = np.where(latest >= 0, np.take_along_axis(direction, np.maximum(latest, 0), axis=1), 0.0)
     return np.where(valid, headings, np.nan)
 
 
@@ -207,7 +210,7 @@ def load_av1(csv_path: Path, maps: dict[str, LaneMap]) -> Scene:
         raise SceneError(f"{name}: TIMESTAMP has empty or non-finite values")
     agent_ids, row_agent, positions = _tracks_on_grid(table, np.round((times - times.min()) / DT_S).astype(int))
     valid = np.isfinite(positions).all(-1)
-    velocities = finite_difference_velocities(positions, valid)
+    velocities = backward_difference_velocities(positions, valid)
     types = table.column("OBJECT_TYPE").to_pylist()
     focal = sorted({int(row_agent[r]) for r, kind in enumerate(types) if kind == "AGENT"})
     if len(focal) != 1:

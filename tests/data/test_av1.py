@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from edge_pred.data import LoadReport, load_scenes, scene_sources
-from edge_pred.data.av1 import load_av1, load_av1_maps, parse_av1_map
-from edge_pred.data.windows import extract_frames
+from edge_pred.data.av1 import headings_from_velocities, load_av1, load_av1_maps, parse_av1_map
+from edge_pred.data.windows import extract_frame, extract_frames
+from edge_pred.features import MODEL_INPUTS
 from edge_pred.scene import SceneError
 from tests.data.conftest import AV1_T0, av1_csv_rows, av1_map_xml, write_av1_csv
 
@@ -31,21 +32,60 @@ def test_jittered_timestamps_snap_to_the_10hz_grid(scene):
     assert scene.timestamps_ns[10] - scene.timestamps_ns[0] == 1_000_000_000
 
 
-def test_velocities_are_finite_differences_and_heading_follows_them(scene):
+def test_velocities_are_backward_differences_and_none_at_a_tracks_first_step(scene):
     agent = scene.agent_ids.index(AGENT)
-    np.testing.assert_allclose(scene.velocities[agent], np.tile([10.0, 0.0], (50, 1)), atol=1e-9)
+    assert np.isnan(scene.velocities[agent, 0]).all()  # no earlier position: marked, never taken from step 1
+    np.testing.assert_allclose(scene.velocities[agent, 1:], np.tile([10.0, 0.0], (49, 1)), atol=1e-9)
     np.testing.assert_allclose(scene.headings[agent], 0.0, atol=1e-9)
     parked = scene.agent_ids.index(PARKED)
-    np.testing.assert_allclose(scene.velocities[parked], 0.0)
+    np.testing.assert_allclose(scene.velocities[parked, 1:], 0.0)
     assert (scene.headings[parked] == 0.0).all()  # never moves: heading unknown, 0 by the documented rule
+
+
+def test_heading_is_the_last_moving_direction_so_far_and_zero_before_the_first():
+    # still for 2 steps, north at 2 m/s for 2, still (0.1 m/s east: below the moving speed) for 2, then west
+    vel = np.array([[[0.0, 0.0], [0.1, 0.0], [0.0, 2.0], [0.0, 2.0], [0.1, 0.0], [0.0, 0.0], [-3.0, 0.0]]])
+    valid = np.ones(vel.shape[:2], dtype=bool)
+    valid[0, 5] = False
+    headings = headings_from_velocities(vel, valid)
+    np.testing.assert_allclose(headings[0, [0, 1, 2, 3, 4, 6]], [0.0, 0.0, np.pi / 2, np.pi / 2, np.pi / 2, np.pi])
+    assert np.isnan(headings[0, 5])
 
 
 def test_an_empty_coordinate_marks_only_that_step_invalid(scene):
     short = scene.agent_ids.index(SHORT)
     assert scene.valid[short].tolist() == [True, True, False] + [True] * 7 + [False] * 40
     assert np.isnan(scene.positions[short, 2]).all()
-    # steps next to the gap use one-sided differences; an isolated step would get zero
-    np.testing.assert_allclose(scene.velocities[short, [0, 1, 3, 5]], [[10.0, 0.0]] * 4, atol=1e-9)
+    # the step after the gap differences back over it (step 1, 0.2 s earlier); the first step has no velocity
+    np.testing.assert_allclose(scene.velocities[short, [1, 3, 4, 5]], [[10.0, 0.0]] * 4, atol=1e-9)
+    assert np.isnan(scene.velocities[short, 0]).all()
+
+
+def rows_moved_after(step: int, seed: int) -> list[tuple]:
+    """The CSV rows, every position after `step` (on the 10 Hz grid) moved by up to 10 m at random."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for stamp, track, kind, x, y, city in av1_csv_rows():
+        if round((stamp - AV1_T0) / 0.1) > step and x != "":
+            x, y = x + rng.uniform(-10, 10), y + rng.uniform(-10, 10)
+        rows.append((stamp, track, kind, x, y, city))
+    return rows
+
+
+@pytest.mark.parametrize("step", [0, 1, 3, 19, 30])
+def test_positions_after_a_step_never_change_anything_at_or_before_it(tmp_path, av1_dirs, step):
+    _, map_dir = av1_dirs
+    maps = load_av1_maps(map_dir)
+    original = load_av1(write_av1_csv(tmp_path / "a" / "2645.csv"), maps)
+    moved = load_av1(write_av1_csv(tmp_path / "b" / "2645.csv", rows_moved_after(step, seed=step)), maps)
+    assert not np.allclose(original.positions[:, step + 1], moved.positions[:, step + 1], equal_nan=True)
+    past = slice(0, step + 1)
+    for name in ("positions", "velocities", "headings", "valid"):
+        np.testing.assert_array_equal(getattr(moved, name)[:, past], getattr(original, name)[:, past], err_msg=name)
+    if step >= 19:  # the frame at t0 = 19: the model inputs of every agent in it
+        before, after = extract_frame(original, 19).features, extract_frame(moved, 19).features
+        for name in MODEL_INPUTS:
+            np.testing.assert_array_equal(getattr(after, name), getattr(before, name), err_msg=name)
 
 
 def test_vector_map_lanes_topology_and_buffered_drivable_area(av1_dirs):
