@@ -2,7 +2,9 @@
 
 Every agent of a frame goes through the predictor (the others are its neighbours); the targets of
 `edge_pred.data.windows` with at least one candidate lane are scored (`edge_pred.metrics`). Files or frames
-that cannot be read and targets without a candidate lane are counted in the report's `skipped`.
+that cannot be read and targets without a candidate lane are counted in the report's `skipped`. Lanes are
+looked up with the model's max_lanes (an `onnx:` model's manifest, a `checkpoint:`'s meta), as serve does,
+unless --max-lanes says otherwise.
 """
 
 from __future__ import annotations
@@ -46,7 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--cache-dir", type=Path,
         help="where extracted frames are cached as shards (default $XDG_CACHE_HOME/edge-pred/frames)",
     )  # fmt: skip
-    parser.add_argument("--max-lanes", type=int, default=MAX_LANES, help=f"candidate lanes per agent (default {MAX_LANES})")
+    parser.add_argument("--max-lanes", type=int,
+                        help=f"candidate lanes per agent (default: the model's, from its manifest or checkpoint; {MAX_LANES} for baselines)")
 
 
 def _cached_frames(sources: list[SceneSource], args: argparse.Namespace, report: LoadReport, desc: str):
@@ -109,12 +112,14 @@ def markdown_table(report: EvalReport) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from edge_pred.data import scene_sources
-    from edge_pred.predictors import make_predictor
+    from edge_pred.model_manifest import ManifestError
+    from edge_pred.predictors import make_predictor, max_lanes_for
 
     try:
+        args.max_lanes = max_lanes_for(args.predictor, args.max_lanes)
         sources = scene_sources(args.data, args.split, args.map_dir, only=tuple(args.holdout_location))
         predictor = make_predictor(args.predictor, train_frames=_train_frames(args))
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, ManifestError) as exc:
         log.error("%s", exc)
         return 2
     report = evaluate(predictor, sources, args)

@@ -26,6 +26,7 @@ from edge_pred.features import MODEL_INPUTS
 from edge_pred.model_manifest import (
     MODEL_OUTPUTS,
     Manifest,
+    ModelScope,
     Provenance,
     TensorSpec,
     file_sha256,
@@ -193,8 +194,9 @@ def code_version() -> str:
     return done.stdout.strip()
 
 
-def write_model(model, out: Path, source: Provenance, rewrites: list[str]) -> Manifest:
-    """Save the ModelProto as one file and its manifest beside it; return the manifest."""
+def write_model(model, out: Path, source: Provenance, rewrites: list[str], scope: ModelScope) -> Manifest:
+    """Save the ModelProto as one file and its manifest beside it (with the scope the model was trained for:
+    classes, min_history, max_lanes); return the manifest."""
     import onnx
     import torch
 
@@ -214,6 +216,9 @@ def write_model(model, out: Path, source: Provenance, rewrites: list[str]) -> Ma
         exported_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),
         rewrites=rewrites,
         code_version=code_version(),
+        classes=list(scope.classes),
+        min_history=scope.min_history,
+        max_lanes=scope.max_lanes,
     )
     manifest_path_for(out).write_text(manifest.to_json())
     return manifest
@@ -222,15 +227,16 @@ def write_model(model, out: Path, source: Provenance, rewrites: list[str]) -> Ma
 def export_checkpoint(
     checkpoint: Path, out: Path, opset: int = DEFAULT_OPSET, hoist: bool = True, decode_lanes: int | None = None
 ) -> CheckReport:
-    """Export, write the manifest, then validate the written file against the checkpoint's unmodified torch model
-    (decode_lanes, when given, replaces the checkpoint's setting in both)."""
+    """Export, write the manifest (the checkpoint meta's classes, min_history and max_lanes copied into it,
+    `edge_pred.model_manifest`'s defaults for a checkpoint without them), then validate the written file against
+    the checkpoint's unmodified torch model (decode_lanes, when given, replaces the checkpoint's setting in both)."""
     from edge_pred.model.checkpoint import load_checkpoint
 
     torch_model, _, meta = load_checkpoint(checkpoint)
     if decode_lanes is not None:
         torch_model = with_decode_lanes(torch_model, decode_lanes)
     model, rewrites = to_onnx(torch_model, opset, hoist)
-    manifest = write_model(model, out, provenance(checkpoint, meta, torch_model.config), rewrites)
+    manifest = write_model(model, out, provenance(checkpoint, meta, torch_model.config), rewrites, ModelScope.from_meta(meta))
     log.info("wrote %s (%d bytes, sha256 %s) and %s", out, manifest.size_bytes, manifest.sha256, manifest_path_for(out))
     return check_model_file(out, torch_model)
 

@@ -2,6 +2,15 @@
 
 Torch-free and onnx-free: the runtime calls `verify_manifest` before it opens a model, and refuses a model
 whose bytes do not hash to the manifest's sha256 or that was built for another feature contract.
+
+The manifest also says what the model was trained for (`ModelScope`: `classes`, `min_history`,
+`max_lanes`, copied by export from the checkpoint's meta), which the runtime enforces: objects of other
+classes or with fewer observed steps get the constant-velocity fallback, and lanes are looked up with the
+model's `max_lanes`. A manifest (or checkpoint) written before these fields existed gets the defaults
+TARGET_CLASSES ("vehicle"), MIN_MODEL_HISTORY (= OBS_STEPS, 20) and MAX_LANES (8): what every model
+trained until then saw (vehicle targets with full 20-step histories, `edge-pred train`'s default lanes).
+The fields sit beside `sha256` and do not enter it, so that adding them to an old manifest by hand leaves
+its model file, and the model's check, as they are.
 """
 
 from __future__ import annotations
@@ -11,7 +20,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from edge_pred.contract import FEATURE_CONTRACT_VERSION
+from edge_pred.contract import FEATURE_CONTRACT_VERSION, MAX_LANES, MIN_MODEL_HISTORY, OBS_STEPS, TARGET_CLASSES
 from edge_pred.features import MODEL_INPUTS
 
 MANIFEST_NAME = "manifest.json"
@@ -53,6 +62,39 @@ class Provenance:
     decode_lanes: int = 0  # lanes the graph decodes per agent, most probable first (0: every candidate lane)
 
 
+@dataclass(frozen=True)
+class ModelScope:
+    """What a model was trained for, and so what the runtime may give it (see the module docstring).
+
+    classes: object classes training took as targets; min_history: observed steps (of the OBS_STEPS window)
+    every target had; max_lanes: candidate lanes per agent in training (`--max-lanes`).
+    """
+
+    classes: tuple[str, ...] = TARGET_CLASSES
+    min_history: int = MIN_MODEL_HISTORY
+    max_lanes: int = MAX_LANES
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.classes, tuple) or not self.classes or not all(isinstance(c, str) and c for c in self.classes):
+            raise ValueError(f"classes must be a non-empty list of class names, got {list(self.classes)!r}")
+        if isinstance(self.min_history, bool) or not isinstance(self.min_history, int) or not 1 <= self.min_history <= OBS_STEPS:
+            raise ValueError(f"min_history must be an integer in [1, {OBS_STEPS}], got {self.min_history!r}")
+        if isinstance(self.max_lanes, bool) or not isinstance(self.max_lanes, int) or self.max_lanes < 1:
+            raise ValueError(f"max_lanes must be an integer >= 1, got {self.max_lanes!r}")
+
+    @classmethod
+    def from_meta(cls, meta: dict) -> "ModelScope":
+        """The scope a checkpoint's meta records (`edge-pred train`), defaults for what it lacks."""
+        default = cls()
+        return cls(classes=_tuple(meta.get("classes", default.classes)), min_history=meta.get("min_history", default.min_history),
+                   max_lanes=meta.get("max_lanes", default.max_lanes))
+
+
+def _tuple(value):
+    """A JSON list (or a tuple) as a tuple; anything else as it is, for ModelScope to refuse."""
+    return tuple(value) if isinstance(value, (list, tuple)) else value
+
+
 @dataclass
 class Manifest:
     """Everything a consumer needs to trust and feed `model_file` (a name in the manifest's folder)."""
@@ -70,6 +112,15 @@ class Manifest:
     exported_at: str  # ISO 8601, UTC
     rewrites: list[str] = field(default_factory=list)  # export-time graph rewrites (same outputs, fewer FLOPs)
     code_version: str = "unknown"  # git describe of the model code that was traced (the graph freezes it)
+    # what the model was trained for (ModelScope; the defaults for a manifest written before these fields)
+    classes: list[str] = field(default_factory=lambda: list(TARGET_CLASSES))
+    min_history: int = MIN_MODEL_HISTORY
+    max_lanes: int = MAX_LANES
+
+    @property
+    def scope(self) -> ModelScope:
+        """classes, min_history and max_lanes as a ModelScope (validated: ValueError when out of range)."""
+        return ModelScope(_tuple(self.classes), self.min_history, self.max_lanes)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2) + "\n"
@@ -105,11 +156,16 @@ def load_manifest(model_path: str | Path) -> Manifest:
     """The manifest beside model_path, parsed; ManifestError when missing or malformed."""
     path = manifest_path_for(model_path)
     try:
-        return Manifest.from_json(path.read_text())
+        manifest = Manifest.from_json(path.read_text())
     except FileNotFoundError as exc:
         raise ManifestError(f"no manifest beside {model_path}: expected {path}") from exc
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
         raise ManifestError(f"malformed manifest {path}: {exc}") from exc
+    try:
+        manifest.scope  # validates classes, min_history and max_lanes
+    except (TypeError, ValueError) as exc:
+        raise ManifestError(f"malformed manifest {path}: {exc}") from None
+    return manifest
 
 
 def verify_manifest(model_path: str | Path) -> Manifest:

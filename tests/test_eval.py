@@ -116,3 +116,27 @@ def test_eval_runs_a_checkpoint_through_the_same_path(data_dir, tmp_path, capsys
     assert report["predictor"] == f"checkpoint:{path}"
     k6 = report["all"]["k6"]
     assert k6["minfde"] <= report["all"]["k1"]["fde"] and 0.0 <= k6["dac"] <= 1.0
+
+
+def test_eval_of_an_onnx_model_looks_lanes_up_with_the_max_lanes_of_its_manifest(data_dir, tmp_path, monkeypatch, caplog):
+    from edge_pred.model_manifest import MANIFEST_NAME
+    from edge_pred.runtime.predictor import OnnxPredictor
+    from tests.runtime.conftest import cv_graph, write_model_with_manifest
+
+    widths: list[int] = []
+    predict = OnnxPredictor.predict
+    monkeypatch.setattr(OnnxPredictor, "predict", lambda self, features: widths.append(features.lanes.shape[1]) or predict(self, features))
+
+    def lane_widths(max_lanes: int, *extra: str) -> list[int]:
+        folder = tmp_path / f"model-{max_lanes}-{len(extra)}"
+        model = write_model_with_manifest(cv_graph(), folder)
+        manifest = json.loads((folder / MANIFEST_NAME).read_text())
+        (folder / MANIFEST_NAME).write_text(json.dumps({**manifest, "max_lanes": max_lanes}))
+        widths.clear()
+        assert main(["--data", f"commonroad:{data_dir}", "--predictor", f"onnx:{model}", "--cache-dir", str(tmp_path / "cache"),
+                     "--json", str(folder / "report.json"), *extra]) == 0
+        return list(widths)
+
+    assert max(lane_widths(8)) > 2  # these frames have agents with more than two candidate lanes
+    assert max(lane_widths(2)) == 2  # the model was trained with two: eval looks up two, as serve does
+    assert max(lane_widths(2, "--max-lanes", "3")) == 3 and "was trained with 2 candidate lanes" in caplog.text

@@ -158,7 +158,8 @@ def quantized_copy(model_path: Path, folder: Path) -> Path:
     out = folder / "lane_attention.onnx"
     quantize_dynamic(str(model_path), str(folder / "raw.onnx"), weight_type=QuantType.QInt8)
     source = load_manifest(model_path)
-    write_model(onnx.load(str(folder / "raw.onnx")), out, source.provenance, source.rewrites + ["int8 dynamic quantisation"])
+    write_model(onnx.load(str(folder / "raw.onnx")), out, source.provenance, source.rewrites + ["int8 dynamic quantisation"],
+                source.scope)
     (folder / "raw.onnx").unlink()
     return out
 

@@ -55,6 +55,11 @@ def load_checkpoint(path: str | Path) -> tuple[LaneAttention, ModelConfig, dict]
     return model.eval(), config, payload["meta"]
 
 
+def read_meta(path: str | Path) -> dict:
+    """The meta of a checkpoint written by save_checkpoint (e.g. the max_lanes it was trained with)."""
+    return _read(path)["meta"]
+
+
 def load_training_state(path: str | Path) -> dict:
     """The optimizer state and last finished epoch stored for --resume."""
     payload = _read(path)

@@ -130,7 +130,8 @@ def settle_garbage_collector() -> None:
 
 
 def make_pipeline(config, lane_map, predictor, budget, sink):
-    """The hot path's state for a config (serve and replay build it the same way)."""
+    """The hot path's state for a config (serve and replay build it the same way), held to what the model was
+    trained for (its manifest's ModelScope: classes, min_history, max_lanes)."""
     from edge_pred.baselines import KalmanCvPredictor
     from edge_pred.contract import DT_S
     from edge_pred.runtime.pipeline import Limits, Pipeline
@@ -146,6 +147,7 @@ def make_pipeline(config, lane_map, predictor, budget, sink):
         limits=Limits(max_agents=b.max_agents, max_objects=b.max_objects, max_frame_bytes=b.max_frame_bytes),
         budget=budget,
         sink=sink,
+        scope=predictor.manifest.scope,
     )
 
 
@@ -272,8 +274,10 @@ def serve(config, lane_map, predictor, session, writer, duration_s: float | None
         pipe = make_pipeline(config, lane_map, predictor, DeadlineBudget(config.budget.budget_ms), sink)
         subscriber = session.declare_subscriber(config.topics.perception, lambda s: mailbox.put(s.payload))
         settle_garbage_collector()
-        log.info("serving %s on %s with %s (map %s, %d lanes)", config.topics.perception, config.zenoh.config,
-                 predictor.name, lane_map.name, len(lane_map))
+        scope = pipe.scope
+        log.info("serving %s on %s with %s (map %s, %d lanes; the model for %s objects with %d+ observed steps, "
+                 "%d candidate lanes)", config.topics.perception, config.zenoh.config, predictor.name, lane_map.name,
+                 len(lane_map), "/".join(scope.classes), scope.min_history, scope.max_lanes)
         deadline = time.monotonic() + duration_s if duration_s else None
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
             for received in mailbox.take(0.1):

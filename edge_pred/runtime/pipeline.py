@@ -5,9 +5,17 @@ publish, log. Where the frame comes from and where its results go is the caller'
 frames from zenoh and a sink that publishes and logs, replay hands in recorded frames and a sink that
 collects; the stages are the same functions (tracks -> `lookup_lanes` -> `build_features`, as in training).
 
-Fallback rule (constant velocity, `fallback: true`): an object with fewer than MIN_MODEL_HISTORY observed
-steps, with no candidate lane, beyond the first `max_agents` objects of the frame (objects with enough
-history come first, in frame order), or every object of a frame that would overrun the budget.
+Fallback rule (constant velocity, `fallback: true`), so that the model only gets what it was trained on
+(the model's `ModelScope`, from its manifest): each object that goes to the fallback is counted under the
+first of these reasons that holds (`FrameDiagnostics.fallback_reasons`, `RuntimeCounters.fallback_reasons`):
+- `class`: its class is not one of the model's `classes` (a pedestrian or cyclist for a vehicle model);
+- `history`: fewer observed steps than the model's `min_history` (training's targets have all OBS_STEPS);
+- `over_budget`: every other object of a frame that would overrun the budget;
+- `agent_cap`: beyond the first `max_agents` objects of the frame (the objects fit for the model first,
+  in frame order);
+- `no_lane`: no candidate lane (looked up with the model's `max_lanes`, as in training).
+Objects unfit for the model within the agent cap stay in the model's batch as neighbours, as every agent
+present at t0 is in a training frame.
 """
 
 from __future__ import annotations
@@ -19,10 +27,13 @@ from typing import Callable, Protocol
 import numpy as np
 import orjson
 
-from edge_pred.contract import DT_S, MIN_MODEL_HISTORY
+from collections import Counter
+
+from edge_pred.contract import DT_S
 from edge_pred.features import FeatureBatch, FrameHistory, build_features, lookup_lanes
 from edge_pred.kernels import decimal_json_lists, map_frame_paths
 from edge_pred.maps import LaneMap
+from edge_pred.model_manifest import ModelScope
 from edge_pred.prediction import Prediction
 from edge_pred.runtime.messages import (
     DIAGNOSTICS_SCHEMA,
@@ -39,7 +50,11 @@ from edge_pred.runtime.messages import (
 from edge_pred.runtime.tracks import TrackTable
 
 STAGES = ("decode", "tracks", "lanes", "features", "inference", "publish", "log")
+# Why an object got the fallback, in the order of the rule in the module docstring
+CLASS_REASON, HISTORY_REASON, OVER_BUDGET_REASON, AGENT_CAP_REASON, NO_LANE_REASON = (
+    "class", "history", "over_budget", "agent_cap", "no_lane")
 MAX_REASONS = 16  # rejection reasons kept in a frame's diagnostics (all rejected objects are counted)
+REASON_DTYPE = "<U16"
 
 
 class Predictor(Protocol):
@@ -85,6 +100,7 @@ class RuntimeCounters:
     fallback_objects: int = 0
     log_dropped: int = 0
     log_errors: int = 0
+    fallback_reasons: dict[str, int] = field(default_factory=dict)  # fallback objects by reason (module docstring)
 
 
 @dataclass
@@ -99,6 +115,7 @@ class FrameDiagnostics:
     objects: int = 0
     model_agents: int = 0
     fallback_agents: int = 0
+    fallback_reasons: dict[str, int] = field(default_factory=dict)  # the fallback agents by reason (module docstring)
     rejected: list[str] = field(default_factory=list)  # the first MAX_REASONS reasons
     rejected_objects: int = 0
     over_budget: bool = False
@@ -115,12 +132,15 @@ class FrameDiagnostics:
 class AgentPlan:
     """Which rows of a frame's history go to the model (model_rows) and which do not (other_rows).
 
-    usable: (len(model_rows),) bool, the row has enough history for the model's prediction to be used.
+    usable: (len(model_rows),) bool, the row is fit for the model (its class and history), so that the model's
+    prediction is used. reason: (A,) str per row of the history, why it goes to the fallback whatever its lanes
+    (class, history, over_budget, agent_cap), "" where it may get the model.
     """
 
     model_rows: np.ndarray
     other_rows: np.ndarray
     usable: np.ndarray
+    reason: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=REASON_DTYPE))
 
 
 @dataclass
@@ -231,6 +251,7 @@ class Pipeline:
     limits: Limits
     budget: BudgetPolicy
     sink: Sink
+    scope: ModelScope = field(default_factory=ModelScope)  # what the model was trained for (its manifest)
     counters: RuntimeCounters = field(default_factory=RuntimeCounters)
 
 
@@ -262,23 +283,33 @@ def subset_history(history: FrameHistory, rows: np.ndarray) -> FrameHistory:
     )
 
 
-def plan_agents(history: FrameHistory, max_agents: int) -> AgentPlan:
-    """The fallback rule's agent cap: enough-history objects first (frame order), then the rest."""
-    enough = history.valid.sum(axis=1) >= MIN_MODEL_HISTORY
-    order = np.concatenate([np.flatnonzero(enough), np.flatnonzero(~enough)])
-    model_rows, other_rows = order[:max_agents], order[max_agents:]
-    return AgentPlan(model_rows=model_rows, other_rows=other_rows, usable=enough[model_rows])
+def plan_agents(history: FrameHistory, classes: list[str], scope: ModelScope, max_agents: int) -> AgentPlan:
+    """The fallback rule's class, history and agent-cap parts (classes: each history row's object class): the
+    model's batch takes the first max_agents objects, those fit for the model first (frame order), then the
+    rest, and keeps them in frame order, as a training frame holds its agents in the scene's order."""
+    trained_class = np.fromiter((c in scope.classes for c in classes), dtype=bool, count=len(classes))
+    enough = history.valid.sum(axis=1) >= scope.min_history
+    fit = trained_class & enough
+    reason = np.full(history.num_agents, "", dtype=REASON_DTYPE)
+    reason[~enough] = HISTORY_REASON
+    reason[~trained_class] = CLASS_REASON
+    order = np.concatenate([np.flatnonzero(fit), np.flatnonzero(~fit)])
+    model_rows, other_rows = np.sort(order[:max_agents]), order[max_agents:]
+    reason[other_rows[fit[other_rows]]] = AGENT_CAP_REASON
+    return AgentPlan(model_rows=model_rows, other_rows=other_rows, usable=fit[model_rows], reason=reason)
 
 
-def fallback_plan(history: FrameHistory) -> AgentPlan:
-    """Every object to the fallback (a frame over budget)."""
+def fallback_plan(plan: AgentPlan) -> AgentPlan:
+    """Every object of the plan to the fallback (a frame over budget): those fit for the model for that reason."""
     none = np.zeros(0, dtype=np.int64)
-    return AgentPlan(model_rows=none, other_rows=np.arange(history.num_agents), usable=none.astype(bool))
+    rows = np.arange(len(plan.reason))
+    reason = np.where(np.isin(plan.reason, (CLASS_REASON, HISTORY_REASON)), plan.reason, OVER_BUDGET_REASON)
+    return AgentPlan(model_rows=none, other_rows=rows, usable=none.astype(bool), reason=reason.astype(REASON_DTYPE))
 
 
 def lookup_frame_lanes(pipe: Pipeline, history: FrameHistory, plan: AgentPlan) -> list[list]:
-    """Candidate lanes of the model rows that have enough history (the training lookup)."""
-    return lookup_lanes(subset_history(history, plan.model_rows), pipe.lane_map, plan.usable)
+    """Candidate lanes of the model rows fit for the model (the training lookup, with the model's max_lanes)."""
+    return lookup_lanes(subset_history(history, plan.model_rows), pipe.lane_map, plan.usable, pipe.scope.max_lanes)
 
 
 def fallback_features(history: FrameHistory, rows: np.ndarray) -> FeatureBatch | None:
@@ -286,11 +317,18 @@ def fallback_features(history: FrameHistory, rows: np.ndarray) -> FeatureBatch |
     return build_features(subset_history(history, rows), [[] for _ in rows]) if len(rows) else None
 
 
-def frame_features(history: FrameHistory, plan: AgentPlan, candidates: list[list]) -> FrameFeatures:
-    model = build_features(subset_history(history, plan.model_rows), candidates) if len(plan.model_rows) else None
+def frame_features(history: FrameHistory, plan: AgentPlan, candidates: list[list], max_lanes: int) -> FrameFeatures:
+    model = build_features(subset_history(history, plan.model_rows), candidates, max_lanes) if len(plan.model_rows) else None
     used = plan.usable & np.array([bool(c) for c in candidates], dtype=bool)
     rows = np.sort(np.concatenate([plan.model_rows[~used], plan.other_rows])).astype(np.int64)
     return FrameFeatures(model=model, model_used=used, fallback_rows=rows, fallback=fallback_features(history, rows))
+
+
+def fallback_reasons(plan: AgentPlan, features: FrameFeatures) -> dict[str, int]:
+    """How many of the frame's fallback objects each reason of the fallback rule sent there."""
+    reason = plan.reason.copy()
+    reason[plan.model_rows[plan.usable & ~features.model_used]] = NO_LANE_REASON
+    return dict(Counter(reason[features.fallback_rows].tolist()))
 
 
 @dataclass
@@ -389,6 +427,8 @@ def _count(pipe: Pipeline, diagnostics: FrameDiagnostics) -> None:
     setattr(counters, diagnostics.status, getattr(counters, diagnostics.status) + 1)
     counters.rejected_objects += diagnostics.rejected_objects
     counters.fallback_objects += diagnostics.fallback_agents
+    for reason, count in diagnostics.fallback_reasons.items():
+        counters.fallback_reasons[reason] = counters.fallback_reasons.get(reason, 0) + count
     counters.over_budget_frames += int(diagnostics.over_budget)
 
 
@@ -428,17 +468,18 @@ def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
     if history is None or received.stale:
         return finish(pipe, outcome, timer)
     outcome.history = history
-    plan = plan_agents(history, limits.max_agents)
+    plan = plan_agents(history, [o.object_class for o in frame.objects], pipe.scope, limits.max_agents)
     diagnostics.over_budget = bool(plan.usable.any()) and pipe.budget.over_budget(received, plan)
     if diagnostics.over_budget:
-        plan = fallback_plan(history)
+        plan = fallback_plan(plan)
     candidates = timer.run("lanes", lookup_frame_lanes, pipe, history, plan)
     pipe.budget.observe(LANES_PART, int(plan.usable.sum()), timer.ms["lanes"])
-    features = timer.run("features", frame_features, history, plan, candidates)
+    features = timer.run("features", frame_features, history, plan, candidates, pipe.scope.max_lanes)
     pipe.budget.observe(FEATURES_PART, history.num_agents, timer.ms["features"])
     objects, batches = timer.run("inference", predict_objects, pipe, history, plan, features)
     diagnostics.status = "predicted"
     diagnostics.model_agents = sum(not o.fallback for o in objects)
     diagnostics.fallback_agents = len(objects) - diagnostics.model_agents
+    diagnostics.fallback_reasons = fallback_reasons(plan, features)
     outcome.prediction, outcome.payload = timer.run("publish", publish_prediction, pipe, frame, objects, batches, received)
     return finish(pipe, outcome, timer)

@@ -17,7 +17,8 @@ from edge_pred.export_check import (
     within_tolerance,
 )
 from edge_pred.features import concat_batches
-from edge_pred.model_manifest import file_sha256, load_manifest
+from edge_pred.model_manifest import ModelScope, file_sha256, load_manifest
+from edge_pred.runtime.predictor import OnnxPredictor
 
 
 def test_export_passes_the_checker_and_matches_torch_on_every_case(exported_tiny):
@@ -62,9 +63,12 @@ def test_manifest_records_hash_io_contract_and_the_checkpoint_provenance(exporte
     source = manifest.provenance
     assert source.training_data == "synthetic:7" and source.training_split == "train"
     assert source.val_metrics == {"k6.minfde": 4.25, "k6.mr": 0.5, "ns.k6.minfde": 6.5} and source.variant == "full-speed"
-    assert source.train_command == "edge-pred train --data synthetic:7"
+    assert source.train_command == "edge-pred train --data synthetic:7 --max-lanes 6"
     assert source.checkpoint_sha256 == file_sha256(exported_tiny.checkpoint)
     assert manifest.torch_version.startswith("2.") and manifest.onnx_version
+    # what the checkpoint's meta says the model was trained for, which serve enforces
+    assert (manifest.classes, manifest.min_history, manifest.max_lanes) == (["vehicle"], 20, 6)
+    assert OnnxPredictor(exported_tiny.model_path).manifest.scope == ModelScope(("vehicle",), 20, 6)
 
 
 def test_onnx_matches_torch_on_real_ngsim_frames(exported_tiny, lankershim_scene):
