@@ -257,7 +257,7 @@ def _read_nodes(root: ET.Element, source: str) -> OsmNodes:
     for k, node in enumerate(root.iter("node")):
         node_id = node.get("id")
         if node_id is None:
-            raise MapError(f"{source}: a node has no id (the {k + 1}th node)")
+            raise MapError(f"{source}: node number {k + 1} in the file has no id")
         try:
             lat.append(float(node.get("lat", "nan")))
             lon.append(float(node.get("lon", "nan")))
