@@ -15,7 +15,8 @@ class Scene:
 
     positions: (A, T, 2) float64 metres, map frame; NaN where invalid
     headings: (A, T) float64 rad
-    velocities: (A, T, 2) float64 m/s
+    velocities: (A, T, 2) float64 m/s, from positions up to that step only where a loader derives them
+        (never a later step's); NaN where invalid, or unknown (AV1: a track's first step)
     valid: (A, T) bool, the agent is observed at that step
     sizes: (A, 2) float64, length and width in metres
     """
