@@ -1,6 +1,8 @@
-"""Benchmark: load every scene of a data set and extract all its frames (goal: NGSIM in < 60 s on 2 cores).
+"""Benchmark: load every scene of a data set and extract all its frames (goal: NGSIM in < 60 s on 2 cores;
+INTERACTION's maps and 58 recordings loaded in < 60 s).
 
     .venv/bin/python tools/bench_loading.py --data commonroad:../shared/data/commonroad-ngsim
+    .venv/bin/python tools/bench_loading.py --data interaction:../shared/data/interaction --load-only
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ def main() -> None:
     parser.add_argument("--data", default="commonroad:../shared/data/commonroad-ngsim")
     parser.add_argument("--split", default="all")
     parser.add_argument("--stride", type=int, default=DEFAULT_STRIDE)
+    parser.add_argument("--load-only", action="store_true", help="load the scenes (maps and tracks), extract no frame")
     parser.add_argument("--profile", action="store_true", help="print the top functions by cumulative time")
     args = parser.parse_args()
     profiler = cProfile.Profile() if args.profile else None
@@ -38,7 +41,7 @@ def main() -> None:
         if scene is None:
             break
         t = time.perf_counter()
-        for frame in extract_frames(scene, args.stride):
+        for frame in () if args.load_only else extract_frames(scene, args.stride):
             frames += 1
             targets += int(frame.is_target.sum())
         extract_s += time.perf_counter() - t
