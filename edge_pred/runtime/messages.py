@@ -60,6 +60,9 @@ class PerceptionFrame:
     objects: list[PerceptionObject]
     rejected: list[str] = field(default_factory=list)  # one reason per rejected object, one for all over the cap
     rejected_count: int = 0  # rejected list items, those over the cap included
+    # per object (in objects' order), what the interface's output carries over from its input (the Autoware
+    # interface: each TrackedObject's UUID, classification, kinematics, shape); None for JSON frames
+    carried: list | None = None
 
 
 def _number(obj: dict, key: str, limit: float, default: float | None = None, positive: bool = False) -> float:

@@ -1,0 +1,414 @@
+"""CDR of Autoware's TrackedObjects (in) and PredictedObjects (out), and their mapping to the pipeline's types.
+
+Payloads are plain CDR (XCDR1), little endian, with the 4-byte encapsulation header `00 01 00 00`, as
+rmw_zenoh sends them and rosbag2 / MCAP (`cdr` encoding) store them; alignment is counted from the end of
+the header. The layouts are those of the shipped `.msg` definitions (`types.py`). The codec is written
+here, over `struct` and numpy, because rosbags' generic serialiser costs 5.5 ms to decode and 58 ms (plus
+59 ms to build the message objects) to encode at 64 objects, about 40 times the JSON path; the tests hold
+it to rosbags' serialiser byte for byte and to mcap-ros2-support's decoder.
+
+TrackedObject -> PerceptionObject (decode; every rule below is counted and reasoned like a JSON frame's):
+- `object_id`: the UUID's 16 bytes as 32 lower-case hex digits;
+- `object_class`: the label of the most probable `classification` (the first on a tie), by CLASS_OF_LABEL:
+  CAR / TRUCK / BUS / TRAILER -> "vehicle", MOTORCYCLE / BICYCLE -> "cyclist", PEDESTRIAN -> "pedestrian",
+  the others by their own name ("unknown" without any); the pipeline sends classes the model was not
+  trained for to the fallback;
+- `x`, `y`: `kinematics.pose_with_covariance.pose.position` (the map frame: `header.frame_id`);
+- `heading`: the yaw of the orientation quaternion, atan2(2(wz + xy), w^2 + x^2 - y^2 - z^2) (any scale);
+- `vx`, `vy`: `twist_with_covariance.twist.linear` x, y, which Autoware gives in the object's own frame,
+  rotated by the yaw into the map frame; a NaN twist is an unknown velocity (the tracks derive it from the
+  history, as for a JSON object without vx / vy);
+- `length`, `width`: `shape.dimensions` x, y (a CYLINDER: its diameter for both; a POLYGON whose
+  dimensions are zero: the extent of its footprint; else 4.5 x 1.8 m, a JSON object's default);
+- the frame: `stamp_ns` from `header.stamp`, `frame_id` from the header, `seq` = serve's arrival index
+  (a ROS message carries no sequence number of its own).
+An object is rejected alone (its reason kept, the frame's other objects used) when its position is not
+finite or beyond 1e7 m, its quaternion is not finite or zero, its twist is infinite or over 200 m/s, its
+size not within (0, 100] m, or its UUID is already in the frame; objects after the first `max_objects`
+are rejected unread. A payload that is not such CDR (truncated, a wrong header, counts beyond what the
+payload holds) is refused whole with MalformedFrame.
+
+Prediction -> PredictedObject (encode), in the order of the TrackedObjects:
+- `object_id`, `existence_probability`, `classification`, `shape`: the tracked object's, unchanged;
+- `kinematics.initial_pose_with_covariance`, `initial_twist_with_covariance`,
+  `initial_acceleration_with_covariance`: the tracked object's, unchanged;
+- `kinematics.predicted_paths`: one PredictedPath per mode, in the modes' order (by probability): `path`
+  = the mode's PRED_STEPS positions (t + 0.1 s ... t + 3.0 s, z = the object's z) with the orientation of
+  the path's direction (the yaw of each step's displacement, the previous yaw where a step is shorter than
+  MIN_STEP_M, the object's own yaw before the first such step), `time_step` = 0.1 s, `confidence` = the
+  mode's probability. A fallback object's path is its constant-velocity path. What a PredictedPath cannot
+  hold (the per-step Gaussians, lane ids, the fallback flag) stays in serve's MCAP log;
+- `header`: the TrackedObjects' stamp and frame_id.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge_pred.contract import DT_S
+from edge_pred.runtime.messages import (
+    MAX_ABS_COORDINATE_M,
+    MAX_ABS_SPEED_MPS,
+    MalformedFrame,
+    PerceptionFrame,
+    PerceptionObject,
+    PredictionFrame,
+)
+
+ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR, little endian, no options
+KINEMATICS_DOUBLES = 7 + 36 + 6 + 36 + 6 + 36  # pose, twist, acceleration, each with its float64[36] covariance
+KINEMATICS_BYTES = 8 * KINEMATICS_DOUBLES
+TWIST_OFFSET = 8 * (7 + 36)  # the twist's linear x within the kinematics block
+MIN_TRACKED_BYTES = 16 + 4 + 4 + KINEMATICS_BYTES + 2 + 1 + 4 + 24  # a TrackedObject without padding or lists
+MIN_STEP_M = 0.01
+MAX_SIZE_M = 100.0
+DEFAULT_SIZE_M = (4.5, 1.8)
+DEFAULT_HEIGHT_M = 1.5
+BOUNDING_BOX, CYLINDER, POLYGON = 0, 1, 2
+AVAILABLE = 2  # TrackedObjectKinematics.orientation_availability
+LABELS = ("unknown", "car", "truck", "bus", "trailer", "motorcycle", "bicycle", "pedestrian", "animal", "hazard",
+          "over_drivable", "under_drivable")  # ObjectClassification's constants, by value
+CLASS_OF_LABEL = {1: "vehicle", 2: "vehicle", 3: "vehicle", 4: "vehicle", 5: "cyclist", 6: "cyclist", 7: "pedestrian"}
+LABEL_OF_CLASS = {"vehicle": 1, "cyclist": 6, "pedestrian": 7}  # for sim: a scene's classes as labels
+ZEROS = bytes(8)
+_U32, _F32, _STAMP, _DIMS, _CLASS = (struct.Struct(f) for f in ("<I", "<f", "<iI", "<3d", "<Bxxxf"))
+
+
+def class_of_label(label: int) -> str:
+    """The pipeline's class name of an ObjectClassification label (CLASS_OF_LABEL, else the label's name)."""
+    return CLASS_OF_LABEL.get(label) or (LABELS[label] if 0 <= label < len(LABELS) else f"label_{label}")
+
+
+@dataclass
+class CarriedObject:
+    """What a PredictedObject takes over from its TrackedObject, as CDR ready to copy. head: the UUID,
+    existence probability, classification and the 127 float64 of pose / twist / acceleration with their
+    covariances, laid out for an object that starts 8-aligned; tail: the shape, laid out to follow the
+    predicted paths (which end 4 mod 8); z: the pose's z."""
+
+    head: bytes
+    tail: bytes
+    z: float
+
+    @property
+    def uuid(self) -> bytes:
+        return self.head[:16]
+
+
+def _align(pos: int, n: int) -> int:
+    return pos + (-(pos - 4)) % n
+
+
+def _need(raw: bytes, pos: int, size: int, what: str) -> None:
+    if pos + size > len(raw):
+        raise MalformedFrame(f"truncated CDR: {what} needs {size} bytes at offset {pos}, the payload has {len(raw)}")
+
+
+def _count(raw: bytes, pos: int, element_bytes: int, what: str) -> tuple[int, int]:
+    """A sequence length at pos (aligned to 4); MalformedFrame when its elements cannot fit in the payload."""
+    pos = _align(pos, 4)
+    _need(raw, pos, 4, f"the length of {what}")
+    (n,) = _U32.unpack_from(raw, pos)
+    if n * element_bytes > len(raw) - pos - 4:
+        raise MalformedFrame(f"{what}: {n} elements do not fit in the {len(raw)}-byte payload")
+    return n, pos + 4
+
+
+def _string(raw: bytes, pos: int, what: str) -> tuple[str, int]:
+    n, pos = _count(raw, pos, 1, what)
+    if n == 0 or raw[pos + n - 1] != 0:
+        raise MalformedFrame(f"{what} is not a NUL-terminated CDR string")
+    return raw[pos:pos + n - 1].decode("utf-8", "replace"), pos + n
+
+
+def _best_label(raw: bytes, pos: int, n: int) -> int:
+    """The label of the most probable of n classification elements at pos (the first on a tie; 0 for none)."""
+    if n == 1:
+        return raw[pos]
+    label, best = 0, -math.inf
+    for k in range(n):
+        lab, prob = _CLASS.unpack_from(raw, pos + 8 * k)
+        if prob > best:
+            label, best = lab, prob
+    return label
+
+
+def _size(shape_type: int, dims: tuple[float, float], footprint: bytes) -> tuple[float, float]:
+    """(length, width) by the rule of the module docstring; MalformedFrame when out of range."""
+    dx, dy = dims
+    if shape_type == CYLINDER:
+        dy = dx
+    if shape_type == POLYGON and not (dx > 0.0 and dy > 0.0) and footprint:
+        points = np.frombuffer(footprint, dtype="<f4").reshape(-1, 3)
+        dx, dy = (float(points[:, i].max() - points[:, i].min()) for i in (0, 1))
+    if dx == 0.0 and dy == 0.0:
+        return DEFAULT_SIZE_M
+    if not (0.0 < dx <= MAX_SIZE_M and 0.0 < dy <= MAX_SIZE_M):
+        raise MalformedFrame(f"shape size {dx} x {dy} m out of range")
+    return dx, dy
+
+
+def _reason(pose: tuple, twist: tuple) -> str:
+    """Why a pose / twist is unusable (the checks of the module docstring, in order)."""
+    x, y, _, qx, qy, qz, qw = pose
+    if not (math.isfinite(x) and math.isfinite(y)) or max(abs(x), abs(y)) > MAX_ABS_COORDINATE_M:
+        return f"position ({x}, {y}) out of range"
+    if not all(map(math.isfinite, (qx, qy, qz, qw))):
+        return "orientation is not finite"
+    if qx * qx + qy * qy + qz * qz + qw * qw < 1e-12:
+        return "orientation is a zero quaternion"
+    return f"twist ({twist[0]}, {twist[1]}) out of range"
+
+
+@dataclass
+class _Layout:
+    """Where the parts of each TrackedObject of a payload start (numpy int64 arrays, one row per object)."""
+
+    kinematics: np.ndarray
+    dims: np.ndarray
+
+
+def _scan(raw: bytes, pos: int, n: int) -> tuple[list, list[bytes], list[bytes], list[int], list[bytes], _Layout, int]:
+    """Walk n TrackedObjects from pos: (labels, heads, tails, shape types, footprints, layout, end).
+
+    Every object starts 4-aligned (after the objects' length or after the previous object's dimensions), so
+    its parts sit at fixed distances apart but for the kinematics (8-aligned after the classification) and
+    the dimensions (8-aligned after the footprint)."""
+    size = len(raw)
+    labels, heads, tails, types, footprints = [], [], [], [], []
+    kin_at, dims_at = [], []
+    unpack = _U32.unpack_from
+    for _ in range(n):
+        (n_class,) = unpack(raw, pos + 20)  # after the UUID and existence_probability
+        if 8 * n_class > size - pos:
+            raise MalformedFrame(f"classification: {n_class} elements do not fit in the {size}-byte payload")
+        end_class = pos + 24 + 8 * n_class
+        k = end_class + (-(end_class - 4)) % 8
+        labels.append(raw[pos + 24] if n_class == 1 else _best_label(raw, pos + 24, n_class))
+        heads.append(raw[pos:end_class] + raw[k:k + KINEMATICS_BYTES])
+        kin_at.append(k)
+        # after the kinematics: orientation_availability, is_stationary, shape.type, 1 pad, the points' length
+        (n_points,) = unpack(raw, k + KINEMATICS_BYTES + 4)
+        if 12 * n_points > size - pos:
+            raise MalformedFrame(f"shape.footprint.points: {n_points} elements do not fit in the {size}-byte payload")
+        points_at = k + KINEMATICS_BYTES + 8
+        end_points = points_at + 12 * n_points
+        pos = end_points + 4 * (n_points % 2)
+        dims_at.append(pos)
+        shape_type = raw[k + KINEMATICS_BYTES + 2]
+        # the tail as it follows the paths (4 mod 8): type, 3 pad, length, points, pad to 8, dimensions
+        tails.append(bytes((shape_type, 0, 0, 0)) + raw[points_at - 4:end_points] + ZEROS[:4 * (1 - n_points % 2)]
+                     + raw[pos:pos + 24])
+        types.append(shape_type)
+        footprints.append(raw[points_at:end_points])
+        pos += 24
+    if pos > size:
+        raise MalformedFrame(f"truncated CDR: {n} objects need {pos} bytes, the payload has {size}")
+    return labels, heads, tails, types, footprints, _Layout(np.asarray(kin_at, dtype=np.int64), np.asarray(dims_at, dtype=np.int64)), pos
+
+
+def _gather(raw: bytes, at: np.ndarray, offset: int, doubles: int) -> np.ndarray:
+    """(len(at), doubles) float64 read at at + offset."""
+    buf = np.frombuffer(raw, dtype=np.uint8)
+    return buf[(at + offset)[:, None] + np.arange(8 * doubles)].view("<f8")
+
+
+def decode_tracked_objects(raw: bytes, max_bytes: int, max_objects: int, seq: int) -> PerceptionFrame:
+    """A TrackedObjects payload as a PerceptionFrame (its `carried`: a CarriedObject per accepted object)."""
+    if len(raw) > max_bytes:
+        raise MalformedFrame(f"payload of {len(raw)} bytes is over the {max_bytes}-byte cap")
+    raw = raw if isinstance(raw, bytes) else bytes(raw)
+    if len(raw) < 12 or raw[:2] != ENCAPSULATION[:2]:
+        raise MalformedFrame(f"not little-endian CDR (encapsulation header {raw[:4].hex() or 'missing'}, expected 00010000)")
+    sec, nanosec = _STAMP.unpack_from(raw, 4)
+    if sec < 0 or nanosec >= 1_000_000_000:
+        raise MalformedFrame(f"header.stamp {sec} s {nanosec} ns out of range")
+    frame_id, pos = _string(raw, 12, "header.frame_id")
+    count, pos = _count(raw, pos, MIN_TRACKED_BYTES, "objects")
+    n = min(count, max_objects)
+    try:
+        labels, heads, tails, types, footprints, layout, _ = _scan(raw, pos, n)
+    except (struct.error, IndexError):
+        raise MalformedFrame(f"truncated CDR: the {n} objects do not fit in the {len(raw)}-byte payload") from None
+    pose, twist = _gather(raw, layout.kinematics, 0, 7), _gather(raw, layout.kinematics, TWIST_OFFSET, 2)
+    dims = _gather(raw, layout.dims, 0, 2)
+    x, y, qx, qy, qz, qw = pose[:, 0], pose[:, 1], pose[:, 3], pose[:, 4], pose[:, 5], pose[:, 6]
+    with np.errstate(invalid="ignore"):
+        yaw = np.arctan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
+        c, s = np.cos(yaw), np.sin(yaw)
+        vx, vy = c * twist[:, 0] - s * twist[:, 1], s * twist[:, 0] + c * twist[:, 1]
+        unknown = np.isnan(twist).any(axis=1)
+        ok = ((np.abs(pose[:, :2]) <= MAX_ABS_COORDINATE_M).all(axis=1) & np.isfinite(pose[:, 3:]).all(axis=1)
+              & ((pose[:, 3:] ** 2).sum(axis=1) >= 1e-12) & (unknown | (np.hypot(vx, vy) <= MAX_ABS_SPEED_MPS)))
+    vx[unknown], vy[unknown] = np.nan, np.nan
+    objects: list[PerceptionObject] = []
+    carried: list[CarriedObject] = []
+    rejected: list[str] = []
+    seen: set[bytes] = set()
+    rows = zip(ok.tolist(), labels, heads, tails, types, dims.tolist(), x.tolist(), y.tolist(), yaw.tolist(),
+               vx.tolist(), vy.tolist(), pose[:, 2].tolist())
+    for i, (good, label, head, tail, shape_type, size, xi, yi, yaw_i, vxi, vyi, zi) in enumerate(rows):
+        uuid = head[:16]
+        try:
+            if not good:
+                raise MalformedFrame(_reason(tuple(pose[i]), tuple(twist[i])))
+            if uuid in seen:
+                raise MalformedFrame("duplicate UUID in the frame")
+            if shape_type == BOUNDING_BOX and 0.0 < size[0] <= MAX_SIZE_M and 0.0 < size[1] <= MAX_SIZE_M:
+                length, width = size
+            else:
+                length, width = _size(shape_type, size, footprints[i])
+        except MalformedFrame as exc:
+            rejected.append(f"object {uuid.hex()}: {exc.reason}")
+            continue
+        seen.add(uuid)
+        objects.append(PerceptionObject(uuid.hex(), class_of_label(label), xi, yi, yaw_i, vxi, vyi, length, width))
+        carried.append(CarriedObject(head, tail, zi))
+    rejected_count = len(rejected)
+    if count > max_objects:
+        rejected.append(f"{count - max_objects} object(s) after the first {max_objects}: over the {max_objects}-object cap")
+        rejected_count += count - max_objects
+    return PerceptionFrame(sec * 1_000_000_000 + nanosec, seq, frame_id[:64], objects, rejected, rejected_count, carried)
+
+
+class _Writer:
+    """CDR pieces and the position after them (alignment counts from the end of the header)."""
+
+    def __init__(self) -> None:
+        self.parts = [ENCAPSULATION]
+        self.pos = 4
+
+    def put(self, data: bytes) -> None:
+        self.parts.append(data)
+        self.pos += len(data)
+
+    def align(self, n: int) -> None:
+        pad = (-(self.pos - 4)) % n
+        if pad:
+            self.put(ZEROS[:pad])
+
+    def u32(self, value: int) -> None:
+        self.align(4)
+        self.put(_U32.pack(value))
+
+    def header(self, stamp_ns: int, frame_id: str) -> None:
+        text = frame_id.encode()
+        self.put(_STAMP.pack(*divmod(stamp_ns, 1_000_000_000)) + _U32.pack(len(text) + 1) + text + b"\0")
+
+    def finish(self) -> bytes:
+        return b"".join(self.parts)
+
+
+def path_headings(xy: np.ndarray, start: np.ndarray, start_yaw: np.ndarray) -> np.ndarray:
+    """(..., T) yaw of each step of paths xy (..., T, 2) that start after the points start (..., 2) with the
+    yaws start_yaw (...): the direction of each step's displacement, the previous yaw where a step is
+    shorter than MIN_STEP_M (start_yaw before the first longer step)."""
+    previous = np.concatenate([start[..., None, :], xy[..., :-1, :]], axis=-2)
+    d = xy - previous
+    raw = np.arctan2(d[..., 1], d[..., 0])
+    moving = np.hypot(d[..., 0], d[..., 1]) >= MIN_STEP_M
+    if moving.all():
+        return raw
+    last = np.maximum.accumulate(np.where(moving, np.arange(xy.shape[-2]), -1), axis=-1)
+    held = np.take_along_axis(raw, np.maximum(last, 0), axis=-1)
+    return np.where(last >= 0, held, start_yaw[..., None])
+
+
+def _paths_bytes(xy: np.ndarray, probs: np.ndarray, start: np.ndarray, start_yaw: np.ndarray, z: np.ndarray) -> list[bytes]:
+    """Per object of xy (R, H, T, 2) (probs (R, H), start (R, 2), start_yaw (R,), z (R,)): its
+    `predicted_paths` sequence as CDR. After the kinematics block the sequence starts 8-aligned, so each
+    path is its length (4 bytes) + T poses of 7 float64 + time_step (8) + confidence (4) with no padding:
+    from its poses on, a path and the next path's length are 7 T + 2 float64, written as one array."""
+    rows, modes, steps = xy.shape[:3]
+    if modes == 0:
+        return [_U32.pack(0)] * rows
+    half = 0.5 * path_headings(xy, np.broadcast_to(start[:, None, :], (rows, modes, 2)),
+                               np.broadcast_to(start_yaw[:, None], (rows, modes)))
+    zeros = np.zeros((rows, modes, steps, 2))
+    poses = np.concatenate([xy, np.broadcast_to(z[:, None, None, None], (rows, modes, steps, 1)), zeros,
+                            np.sin(half)[..., None], np.cos(half)[..., None]], axis=-1, dtype="<f8")
+    trailer = np.empty((rows, modes, 4), dtype="<u4")
+    trailer[..., 0], trailer[..., 1] = 0, round(DT_S * 1e9)  # time_step: sec, nanosec
+    trailer[..., 2] = probs.astype("<f4").view("<u4")  # confidence
+    trailer[..., 3] = steps  # the next path's length
+    block = np.concatenate([poses.reshape(rows, modes, 7 * steps), trailer.view("<f8")], axis=-1)
+    first = _U32.pack(modes) + _U32.pack(steps)
+    return [first + row.tobytes()[:-4] for row in block]
+
+
+def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame, batches: list | None = None) -> bytes:
+    """The PredictedObjects payload of a prediction of `frame` (decoded by decode_tracked_objects: its objects,
+    their carried fields and the prediction's objects in the same order). batches: the pipeline's PathBatch
+    list (objects, xy (R, H, T, 2)) holding every predicted object, so that the paths are written one batch
+    at a time; None: from each object's modes."""
+    index = {o.object_id: i for i, o in enumerate(frame.objects)}
+    if batches is None:
+        batches = [_ObjectBatch(obj) for obj in prediction.objects]
+    paths: dict[str, bytes] = {}
+    for batch in batches:
+        if not batch.objects:
+            continue
+        rows = [index[o.object_id] for o in batch.objects]
+        start = np.array([(frame.objects[i].x, frame.objects[i].y) for i in rows], dtype=np.float64)
+        yaw = np.array([frame.objects[i].heading for i in rows], dtype=np.float64)
+        z = np.array([frame.carried[i].z for i in rows], dtype=np.float64)
+        probs = np.array([[m.prob for m in o.modes] for o in batch.objects], dtype=np.float64).reshape(batch.xy.shape[:2])
+        paths.update(zip((o.object_id for o in batch.objects), _paths_bytes(batch.xy, probs, start, yaw, z)))
+    w = _Writer()
+    w.header(frame.stamp_ns, frame.frame_id)
+    w.u32(len(prediction.objects))
+    parts = w.parts
+    for k, obj in enumerate(prediction.objects):
+        carried = frame.carried[index[obj.object_id]]
+        head = carried.head
+        if k == 0 and (w.pos - 4) % 8:  # the first object starts 4 mod 8: its kinematics need 4 more bytes
+            head = head[:-KINEMATICS_BYTES] + ZEROS[:4] + head[-KINEMATICS_BYTES:]
+        parts += (head, paths[obj.object_id], carried.tail)
+    return b"".join(parts)
+
+
+class _ObjectBatch:
+    """One predicted object as a batch of one (its modes' xy stacked)."""
+
+    def __init__(self, obj) -> None:
+        self.objects = [obj]
+        self.xy = np.stack([m.xy for m in obj.modes])[None] if obj.modes else np.zeros((1, 0, 0, 2))
+
+
+def uuid_of(object_id: str) -> bytes:
+    """16 UUID bytes for an object id: its own bytes when it is 32 hex digits, else a digest of it (sim)."""
+    if len(object_id) == 32:
+        try:
+            return bytes.fromhex(object_id)
+        except ValueError:
+            pass
+    return hashlib.blake2b(object_id.encode(), digest_size=16).digest()
+
+
+def encode_tracked_objects(frame: PerceptionFrame, z: float = 0.0) -> bytes:
+    """The TrackedObjects payload of a perception frame (sim): each object with one classification of
+    probability 1, its pose with the heading's quaternion, its map-frame velocity as the object-frame twist
+    (NaN stays NaN), zero covariances and acceleration, orientation available, not stationary, a bounding
+    box of its length and width."""
+    w = _Writer()
+    w.header(frame.stamp_ns, frame.frame_id)
+    w.u32(len(frame.objects))
+    for obj in frame.objects:
+        c, s = math.cos(obj.heading), math.sin(obj.heading)
+        kinematics = np.zeros(KINEMATICS_DOUBLES, dtype="<f8")
+        kinematics[:7] = (obj.x, obj.y, z, 0.0, 0.0, math.sin(0.5 * obj.heading), math.cos(0.5 * obj.heading))
+        kinematics[43:45] = (c * obj.vx + s * obj.vy, -s * obj.vx + c * obj.vy)
+        w.put(uuid_of(obj.object_id))
+        w.align(4)
+        w.put(_F32.pack(1.0) + _U32.pack(1) + _CLASS.pack(LABEL_OF_CLASS.get(obj.object_class, 0), 1.0))
+        w.align(8)
+        w.put(kinematics.tobytes() + bytes((AVAILABLE, 0, BOUNDING_BOX)))
+        w.u32(0)  # footprint points
+        w.align(8)
+        w.put(_DIMS.pack(obj.length, obj.width, DEFAULT_HEIGHT_M))
+    return w.finish()

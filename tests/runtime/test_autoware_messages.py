@@ -1,0 +1,217 @@
+"""The Autoware interface's types and CDR codec against independent implementations: REP-2011 and published
+hashes, rosbags' CDR serialiser (byte for byte), mcap-ros2-support's decoder, and the field mapping."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from edge_pred.runtime.autoware import messages as aw
+from edge_pred.runtime.autoware.types import PREDICTED_OBJECTS, TRACKED_OBJECTS, dds_type_name, message_definition, type_hash, type_store
+from edge_pred.runtime.messages import MalformedFrame, PerceptionFrame, PerceptionObject, PredictedMode, PredictedObject, PredictionFrame
+from tests.runtime import ros2_client
+
+T = type_store().types
+
+
+def test_type_hashes_of_standard_types_match_the_published_values():
+    for name, published in ros2_client.PUBLISHED_HASHES.items():
+        assert type_hash(name) == published == ros2_client.rihs01(name)
+
+
+def test_autoware_type_hashes_match_an_independent_rep2011_implementation_of_the_shared_definitions():
+    for name in (TRACKED_OBJECTS, PREDICTED_OBJECTS, "autoware_perception_msgs/msg/PredictedPath"):
+        assert type_hash(name) == ros2_client.rihs01(name)
+        assert type_hash(name).startswith("RIHS01_") and len(type_hash(name)) == 7 + 64
+    assert dds_type_name(TRACKED_OBJECTS) == "autoware_perception_msgs::msg::dds_::TrackedObjects_"
+
+
+def test_the_schema_text_names_every_dependency_once():
+    text = message_definition(PREDICTED_OBJECTS)
+    assert text.count("MSG: autoware_perception_msgs/PredictedPath\n") == 1
+    assert "MSG: geometry_msgs/Pose\n" in text and "MSG: unique_identifier_msgs/UUID\n" in text
+
+
+def rosbags_tracked(rng, n: int, frame_id: str = "map"):
+    """A rosbags TrackedObjects of n objects with varied classification lists, shapes and footprints."""
+    cov = lambda: rng.normal(size=36)
+    v3 = lambda a, b, c: T["geometry_msgs/msg/Vector3"](x=a, y=b, z=c)
+    objects = []
+    for i in range(n):
+        yaw = rng.uniform(-math.pi, math.pi)
+        labels = rng.integers(0, 12, size=rng.integers(0, 4))
+        probs = rng.uniform(0.1, 1.0, size=len(labels)).astype(np.float32)
+        points = [T["geometry_msgs/msg/Point32"](x=float(a), y=float(b), z=0.0) for a, b in rng.normal(size=(rng.integers(0, 5), 2))]
+        objects.append(T["autoware_perception_msgs/msg/TrackedObject"](
+            object_id=T["unique_identifier_msgs/msg/UUID"](uuid=rng.integers(0, 256, 16).astype(np.uint8)),
+            existence_probability=float(rng.uniform()),
+            classification=[T["autoware_perception_msgs/msg/ObjectClassification"](label=int(l), probability=float(p))
+                            for l, p in zip(labels, probs)],
+            kinematics=T["autoware_perception_msgs/msg/TrackedObjectKinematics"](
+                pose_with_covariance=T["geometry_msgs/msg/PoseWithCovariance"](
+                    pose=T["geometry_msgs/msg/Pose"](
+                        position=T["geometry_msgs/msg/Point"](x=float(rng.uniform(-1e4, 1e4)), y=float(rng.uniform(-1e4, 1e4)), z=float(rng.normal())),
+                        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))),
+                    covariance=cov()),
+                twist_with_covariance=T["geometry_msgs/msg/TwistWithCovariance"](
+                    twist=T["geometry_msgs/msg/Twist"](linear=v3(*rng.normal(size=3) * 5), angular=v3(*rng.normal(size=3))), covariance=cov()),
+                acceleration_with_covariance=T["geometry_msgs/msg/AccelWithCovariance"](
+                    accel=T["geometry_msgs/msg/Accel"](linear=v3(*rng.normal(size=3)), angular=v3(*rng.normal(size=3))), covariance=cov()),
+                orientation_availability=2, is_stationary=bool(i % 2)),
+            shape=T["autoware_perception_msgs/msg/Shape"](type=aw.BOUNDING_BOX, footprint=T["geometry_msgs/msg/Polygon"](points=points),
+                                                          dimensions=v3(float(rng.uniform(1, 10)), float(rng.uniform(1, 3)), 1.7)),
+        ))
+    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1_700_000_000, nanosec=123_456_789), frame_id=frame_id)
+    return T[TRACKED_OBJECTS](header=header, objects=objects)
+
+
+@pytest.mark.parametrize("frame_id", ["map", "", "a_longer_frame_id"])
+def test_tracked_objects_from_rosbags_decode_to_the_mapped_fields(frame_id):
+    msg = rosbags_tracked(np.random.default_rng(len(frame_id)), 12, frame_id)
+    frame = aw.decode_tracked_objects(type_store().serialize_cdr(msg, TRACKED_OBJECTS), 10**7, 1000, seq=5)
+    assert (frame.stamp_ns, frame.seq, frame.frame_id, frame.rejected_count) == (1_700_000_000_123_456_789, 5, frame_id, 0)
+    assert len(frame.objects) == len(frame.carried) == 12
+    for src, obj, carried in zip(msg.objects, frame.objects, frame.carried):
+        k = src.kinematics
+        assert obj.object_id == bytes(src.object_id.uuid).hex() and carried.uuid == bytes(src.object_id.uuid)
+        label = max(src.classification, key=lambda c: c.probability).label if src.classification else 0
+        assert obj.object_class == aw.class_of_label(label)
+        q = k.pose_with_covariance.pose.orientation
+        yaw = 2 * math.atan2(q.z, q.w)
+        assert math.isclose(math.remainder(obj.heading - yaw, 2 * math.pi), 0.0, abs_tol=1e-9)
+        t = k.twist_with_covariance.twist.linear
+        assert obj.vx == pytest.approx(math.cos(yaw) * t.x - math.sin(yaw) * t.y, abs=1e-9)
+        assert obj.vy == pytest.approx(math.sin(yaw) * t.x + math.cos(yaw) * t.y, abs=1e-9)
+        assert (obj.x, obj.y, carried.z) == (k.pose_with_covariance.pose.position.x, k.pose_with_covariance.pose.position.y,
+                                              k.pose_with_covariance.pose.position.z)
+        assert (obj.length, obj.width) == (src.shape.dimensions.x, src.shape.dimensions.y)
+
+
+def predicted_from(frame: PerceptionFrame, rng, modes: int = 3) -> PredictionFrame:
+    objects = []
+    for o in frame.objects:
+        probs = rng.dirichlet(np.ones(modes))
+        xy = np.array([o.x, o.y]) + np.cumsum(rng.normal(size=(modes, 30, 2)), axis=1)
+        objects.append(PredictedObject(o.object_id, False, [PredictedMode(round(float(p), 6), None, xy[m], np.zeros((30, 3)))
+                                                            for m, p in enumerate(probs)]))
+    return PredictionFrame(frame.stamp_ns, frame.seq, "sha", 0.1, 1.0, objects)
+
+
+def test_predicted_objects_are_byte_identical_to_rosbags_serialising_the_same_message():
+    rng = np.random.default_rng(1)
+    msg = rosbags_tracked(rng, 9)
+    frame = aw.decode_tracked_objects(type_store().serialize_cdr(msg, TRACKED_OBJECTS), 10**7, 1000, seq=0)
+    payload = aw.encode_predicted_objects(predicted_from(frame, rng), frame)
+    decoded = type_store().deserialize_cdr(payload, PREDICTED_OBJECTS)
+    assert type_store().serialize_cdr(decoded, PREDICTED_OBJECTS) == payload
+    assert decoded.header == msg.header
+    for src, out in zip(msg.objects, decoded.objects):
+        assert bytes(out.object_id.uuid) == bytes(src.object_id.uuid) and out.shape.type == src.shape.type
+        assert out.classification == src.classification or [(c.label, c.probability) for c in out.classification] == \
+            [(c.label, c.probability) for c in src.classification]
+        np.testing.assert_array_equal(out.kinematics.initial_pose_with_covariance.covariance, src.kinematics.pose_with_covariance.covariance)
+        assert out.kinematics.initial_twist_with_covariance.twist == src.kinematics.twist_with_covariance.twist
+        assert out.kinematics.initial_acceleration_with_covariance.accel == src.kinematics.acceleration_with_covariance.accel
+        assert len(out.shape.footprint.points) == len(src.shape.footprint.points)
+
+
+def test_predicted_paths_hold_the_modes_poses_with_their_headings_and_confidences():
+    rng = np.random.default_rng(2)
+    frame = aw.decode_tracked_objects(type_store().serialize_cdr(rosbags_tracked(rng, 4), TRACKED_OBJECTS), 10**7, 1000, seq=0)
+    prediction = predicted_from(frame, rng)
+    decoded = type_store().deserialize_cdr(aw.encode_predicted_objects(prediction, frame), PREDICTED_OBJECTS)
+    for obj, src, out in zip(frame.objects, prediction.objects, decoded.objects):
+        assert [p.confidence for p in out.kinematics.predicted_paths] == pytest.approx([m.prob for m in src.modes], abs=1e-7)
+        for mode, path in zip(src.modes, out.kinematics.predicted_paths):
+            assert (len(path.path), path.time_step.sec, path.time_step.nanosec) == (30, 0, 100_000_000)
+            xy = np.array([[p.position.x, p.position.y] for p in path.path])
+            np.testing.assert_array_equal(xy, mode.xy)
+            yaw = np.array([2 * math.atan2(p.orientation.z, p.orientation.w) for p in path.path])
+            d = np.diff(np.vstack([[obj.x, obj.y], xy]), axis=0)
+            np.testing.assert_allclose(np.cos(yaw), d[:, 0] / np.hypot(*d.T), atol=1e-9)
+            np.testing.assert_allclose(np.sin(yaw), d[:, 1] / np.hypot(*d.T), atol=1e-9)
+
+
+def test_a_standing_object_keeps_its_own_heading_along_its_path():
+    xy = np.tile([[10.0, 5.0]], (30, 1))
+    xy[20:] += [[0.0, 1.0]]  # it sets off northwards at step 20
+    yaw = aw.path_headings(xy, np.array([10.0, 5.0]), np.array(0.3))
+    np.testing.assert_allclose(yaw[:20], 0.3)
+    np.testing.assert_allclose(yaw[20:], math.pi / 2)
+
+
+def test_the_batched_encoding_equals_the_encoding_object_by_object():
+    from edge_pred.runtime.pipeline import PathBatch
+
+    rng = np.random.default_rng(3)
+    frame = aw.decode_tracked_objects(type_store().serialize_cdr(rosbags_tracked(rng, 6), TRACKED_OBJECTS), 10**7, 1000, seq=0)
+    prediction = predicted_from(frame, rng)
+    rows = [prediction.objects[i] for i in (4, 0, 2)], [prediction.objects[i] for i in (1, 3, 5)]
+    batches = [PathBatch(objs, np.stack([[m.xy for m in o.modes] for o in objs]), np.zeros(0)) for objs in rows]
+    assert aw.encode_predicted_objects(prediction, frame, batches) == aw.encode_predicted_objects(prediction, frame)
+
+
+def test_sims_tracked_objects_decode_in_mcap_ros2_support_and_back_to_the_same_objects():
+    objects = [PerceptionObject("17", "vehicle", 100.5, -20.25, 0.7, 5.0, 1.0, 4.6, 1.9),
+               PerceptionObject("p1", "pedestrian", 3.0, 4.0, -2.0, math.nan, math.nan, 0.6, 0.6)]
+    payload = aw.encode_tracked_objects(PerceptionFrame(1_700_000_000_500_000_000, 3, "map", objects))
+    _, decode = ros2_client.codec(TRACKED_OBJECTS)
+    msg = decode(payload)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (1_700_000_000, 500_000_000, "map")
+    assert [c.label for o in msg.objects for c in o.classification] == [1, 7]
+    assert bytes(msg.objects[0].object_id.uuid) == aw.uuid_of("17")
+    back = aw.decode_tracked_objects(payload, 10**6, 100, seq=3)
+    for a, b in zip(objects, back.objects):
+        assert (b.object_class, b.length, b.width) == (a.object_class, a.length, a.width)
+        assert (b.x, b.y) == (a.x, a.y) and b.heading == pytest.approx(a.heading, abs=1e-12)
+    assert (back.objects[0].vx, back.objects[0].vy) == pytest.approx((5.0, 1.0), abs=1e-12)
+    assert math.isnan(back.objects[1].vx) and math.isnan(back.objects[1].vy)  # an unknown velocity stays unknown
+
+
+def one_object_payload(**changes) -> bytes:
+    """Two objects, the first with the given kinematics doubles changed (k<index>: value)."""
+    objects = [PerceptionObject("a", "vehicle", 1.0, 2.0, 0.5, 1.0, 0.0, 4.5, 1.8),
+               PerceptionObject("b", "vehicle", 5.0, 5.0, 0.0, 0.0, 0.0, 4.5, 1.8)]
+    payload = bytearray(aw.encode_tracked_objects(PerceptionFrame(0, 0, "map", objects)))
+    layout = aw._scan(bytes(payload), 24, 2)[5]  # objects start after the header ("map") and their count
+    for index, value in changes.items():
+        at = int(layout.kinematics[0]) + 8 * int(index[1:])
+        payload[at:at + 8] = np.float64(value).tobytes()
+    return bytes(payload)
+
+
+@pytest.mark.parametrize(("changes", "reason"), [
+    ({"k0": math.nan}, "position (nan, 2.0) out of range"),
+    ({"k1": 2e7}, "out of range"),
+    ({"k5": 0.0, "k6": 0.0}, "zero quaternion"),
+    ({"k6": math.inf}, "orientation is not finite"),
+    ({"k43": 500.0}, "twist (500.0, "),
+])
+def test_an_unusable_object_is_rejected_alone(changes, reason):
+    frame = aw.decode_tracked_objects(one_object_payload(**changes), 10**6, 100, seq=0)
+    assert [o.object_id for o in frame.objects] == [aw.uuid_of("b").hex()] and frame.rejected_count == 1
+    assert reason in frame.rejected[0]
+
+
+def test_a_duplicated_uuid_is_rejected_and_objects_over_the_cap_are_counted():
+    objects = [PerceptionObject(str(i % 3), "vehicle", float(i), 0.0, 0.0, 0.0, 0.0, 4.5, 1.8) for i in range(6)]
+    frame = aw.decode_tracked_objects(aw.encode_tracked_objects(PerceptionFrame(0, 0, "map", objects)), 10**6, 4, seq=0)
+    assert len(frame.objects) == 3 and frame.rejected_count == 1 + 2
+    assert "duplicate UUID" in frame.rejected[0] and "over the 4-object cap" in frame.rejected[-1]
+
+
+def test_truncated_or_foreign_payloads_are_refused_whole():
+    payload = aw.encode_tracked_objects(PerceptionFrame(0, 0, "map", [PerceptionObject("a", "vehicle", 1.0, 2.0, 0.0, 1.0, 0.0, 4.5, 1.8)]))
+    for cut in (0, 3, 11, 20, 40, len(payload) - 1):
+        with pytest.raises(MalformedFrame):
+            aw.decode_tracked_objects(payload[:cut], 10**6, 100, seq=0)
+    with pytest.raises(MalformedFrame, match="not little-endian CDR"):
+        aw.decode_tracked_objects(b"\x00\x00\x00\x00" + payload[4:], 10**6, 100, seq=0)
+    huge = bytearray(payload)
+    huge[20:24] = (10**8).to_bytes(4, "little")  # the object count after "map\0"
+    with pytest.raises(MalformedFrame, match="do not fit"):
+        aw.decode_tracked_objects(bytes(huge), 10**6, 100, seq=0)
+    with pytest.raises(MalformedFrame, match="over the 100-byte cap"):
+        aw.decode_tracked_objects(payload, 100, 100, seq=0)
