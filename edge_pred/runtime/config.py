@@ -81,6 +81,23 @@ class TopicsConfig:
     diagnostics: str = _field("edge_pred/diagnostics", "zenoh key of the per-frame stage timings and counters")
 
 
+INTERFACE_KINDS = ("edge_pred", "autoware")
+
+
+@dataclass(frozen=True)
+class InterfaceConfig:
+    kind: str = _field("edge_pred", "how frames come and go: edge_pred (the JSON messages on [topics]) or autoware "
+                       "(TrackedObjects in, PredictedObjects out, CDR over rmw_zenoh)", choices=INTERFACE_KINDS)
+    domain_id: int = _field(0, "autoware: the ROS_DOMAIN_ID of its key expressions and liveliness tokens", 0, 232)
+    tracked_objects: str = _field("/perception/object_recognition/tracking/objects",
+                                  "autoware: the ROS 2 topic of the TrackedObjects taken in")
+    predicted_objects: str = _field("/perception/object_recognition/objects",
+                                    "autoware: the ROS 2 topic of the PredictedObjects published")
+    node_name: str = _field("edge_pred", "autoware: the ROS 2 node name announced (ros2 node list)")
+    namespace: str = _field("/", "autoware: the node's ROS 2 namespace")
+    depth: int = _field(1, "autoware: the keep-last depth its endpoints announce (Autoware's prediction node: 1)", 1, 10000)
+
+
 @dataclass(frozen=True)
 class ZenohConfig:
     config: Path = _field(Path("zenoh.json5"), "zenoh session configuration (endpoints, scouting)")
@@ -115,6 +132,7 @@ class ServeConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     map: MapConfig = field(default_factory=MapConfig)
     topics: TopicsConfig = field(default_factory=TopicsConfig)
+    interface: InterfaceConfig = field(default_factory=InterfaceConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     budget: BudgetConfig = field(default_factory=BudgetConfig)
     tracks: TracksConfig = field(default_factory=TracksConfig)

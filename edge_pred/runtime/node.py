@@ -40,12 +40,14 @@ class Mailbox:
         self._next_rx = 0
         self.overflow = 0
 
-    def put(self, payload) -> None:
-        """payload: bytes, or a zenoh.ZBytes (copied to bytes only when within the cap)."""
+    def put(self, payload, refused: str | None = None) -> None:
+        """payload: bytes, or a zenoh.ZBytes (copied to bytes only when within the cap and not refused);
+        refused: why the interface refused the sample at receipt (a wrong type hash, no attachment)."""
         from edge_pred.runtime.pipeline import Received
 
         size = len(payload)
-        refused = f"payload of {size} bytes is over the {self.max_bytes}-byte cap" if size > self.max_bytes else None
+        if refused is None and size > self.max_bytes:
+            refused = f"payload of {size} bytes is over the {self.max_bytes}-byte cap"
         raw = b"" if refused else payload if isinstance(payload, bytes) else payload.to_bytes()
         with self._cond:
             while self._items and (len(self._items) >= PENDING_CAP or self._bytes + len(raw) > PENDING_BYTES):
@@ -138,6 +140,14 @@ def make_pipeline(config, lane_map, predictor, budget, sink):
     from edge_pred.runtime.tracks import TrackTable
 
     b = config.budget
+    if config.interface.kind == "autoware":
+        from edge_pred.runtime.autoware.messages import AutowareCodec
+
+        codec = AutowareCodec()
+    else:
+        from edge_pred.runtime.pipeline import JsonCodec
+
+        codec = JsonCodec()
     return Pipeline(
         tracks=TrackTable(drop_after_steps=max(1, round(config.tracks.drop_after_s / DT_S))),
         lane_map=lane_map,
@@ -148,6 +158,7 @@ def make_pipeline(config, lane_map, predictor, budget, sink):
         budget=budget,
         sink=sink,
         scope=predictor.manifest.scope,
+        codec=codec,
     )
 
 
@@ -261,6 +272,22 @@ def run(args: argparse.Namespace) -> int:
     return serve(config, lane_map, predictor, session, writer, args.duration)
 
 
+def open_endpoints(config, session, mailbox: Mailbox):
+    """The interface's way in and out on the session: (the prediction publisher (put(payload)), what to
+    undeclare at the end). edge_pred: the JSON keys of [topics]; autoware: a ROS 2 node on rmw_zenoh with a
+    TrackedObjects subscription and a PredictedObjects publisher ([interface])."""
+    if config.interface.kind == "autoware":
+        from edge_pred.runtime.autoware.endpoints import RosNode
+        from edge_pred.runtime.autoware.types import PREDICTED_OBJECTS, TRACKED_OBJECTS
+
+        i = config.interface
+        node = RosNode(session, i.domain_id, i.namespace, i.node_name)
+        node.subscription(i.tracked_objects, TRACKED_OBJECTS, i.depth, mailbox.put)
+        return node.publisher(i.predicted_objects, PREDICTED_OBJECTS, i.depth), [node]
+    publisher = session.declare_publisher(config.topics.prediction)
+    return publisher, [session.declare_subscriber(config.topics.perception, lambda s: mailbox.put(s.payload))]
+
+
 def serve(config, lane_map, predictor, session, writer, duration_s: float | None) -> int:
     """Run until SIGINT / SIGTERM or duration_s; 0 on a clean stop. Closes the session and the writer."""
     from edge_pred.runtime.pipeline import DeadlineBudget, process_frame
@@ -269,14 +296,16 @@ def serve(config, lane_map, predictor, session, writer, duration_s: float | None
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     mailbox, drops = Mailbox(config.budget.max_frame_bytes), DropLog()
     try:
-        sink = ServeSink(session.declare_publisher(config.topics.prediction),
-                         session.declare_publisher(config.topics.diagnostics), writer)
+        diagnostics_pub = session.declare_publisher(config.topics.diagnostics)
+        prediction_pub, endpoints = open_endpoints(config, session, mailbox)
+        sink = ServeSink(prediction_pub, diagnostics_pub, writer)
         pipe = make_pipeline(config, lane_map, predictor, DeadlineBudget(config.budget.budget_ms), sink)
-        subscriber = session.declare_subscriber(config.topics.perception, lambda s: mailbox.put(s.payload))
         settle_garbage_collector()
         scope = pipe.scope
+        source = (f"{config.interface.tracked_objects} (autoware, domain {config.interface.domain_id})"
+                  if config.interface.kind == "autoware" else config.topics.perception)
         log.info("serving %s on %s with %s (map %s, %d lanes; the model for %s objects with %d+ observed steps, "
-                 "%d candidate lanes)", config.topics.perception, config.zenoh.config, predictor.name, lane_map.name,
+                 "%d candidate lanes)", source, config.zenoh.config, predictor.name, lane_map.name,
                  len(lane_map), "/".join(scope.classes), scope.min_history, scope.max_lanes)
         deadline = time.monotonic() + duration_s if duration_s else None
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
@@ -284,7 +313,8 @@ def serve(config, lane_map, predictor, session, writer, duration_s: float | None
                 if writer is not None:
                     pipe.counters.log_dropped, pipe.counters.log_errors = writer.dropped, writer.errors
                 drops.note(process_frame(pipe, received).diagnostics)
-        subscriber.undeclare()
+        for endpoint in endpoints:
+            endpoint.undeclare()
         pipe.counters.stale += mailbox.overflow
     finally:
         files = writer.close() if writer is not None else []

@@ -169,6 +169,14 @@ class FrameOutcome:
     payload: bytes | None = None
 
 
+class FrameCodec(Protocol):
+    """The interface's input decoding and output encoding (the only parts of the hot path that differ)."""
+
+    def decode(self, received: Received, limits: Limits) -> PerceptionFrame: ...
+
+    def encode(self, prediction: PredictionFrame, frame: PerceptionFrame, batches: list[PathBatch]) -> bytes: ...
+
+
 class Sink(Protocol):
     def publish(self, payload: bytes) -> None: ...
 
@@ -253,6 +261,7 @@ class Pipeline:
     sink: Sink
     scope: ModelScope = field(default_factory=ModelScope)  # what the model was trained for (its manifest)
     counters: RuntimeCounters = field(default_factory=RuntimeCounters)
+    codec: FrameCodec = field(default_factory=lambda: JsonCodec())  # the interface's payloads
 
 
 class StageTimer:
@@ -403,11 +412,21 @@ def _json_texts(values: np.ndarray) -> list[orjson.Fragment | None]:
     return [orjson.Fragment(text[a:b]) if b > a else None for a, b in zip(bounds, bounds[1:])]
 
 
+class JsonCodec:
+    """The `edge_pred` interface: the JSON perception and prediction frames (messages.py)."""
+
+    def decode(self, received: Received, limits: Limits) -> PerceptionFrame:
+        return decode_perception(received.raw, limits.max_frame_bytes, limits.max_objects)
+
+    def encode(self, prediction: PredictionFrame, frame: PerceptionFrame, batches: list[PathBatch]) -> bytes:
+        for batch in batches:
+            write_json_text(batch)
+        return encode_prediction(prediction)
+
+
 def publish_prediction(pipe: Pipeline, frame: PerceptionFrame, objects: list[PredictedObject], batches: list[PathBatch],
                        received: Received):
-    """Encode the prediction frame and hand it to the sink; returns (frame, payload)."""
-    for batch in batches:
-        write_json_text(batch)
+    """Encode the prediction frame (the interface's codec) and hand it to the sink; returns (frame, payload)."""
     prediction = PredictionFrame(
         stamp_ns=frame.stamp_ns,
         source_seq=frame.seq,
@@ -416,7 +435,7 @@ def publish_prediction(pipe: Pipeline, frame: PerceptionFrame, objects: list[Pre
         latency_ms=(time.time_ns() - received.received_ns) / 1e6,
         objects=objects,
     )
-    payload = encode_prediction(prediction)
+    payload = pipe.codec.encode(prediction, frame, batches)
     pipe.sink.publish(payload)
     return prediction, payload
 
@@ -456,7 +475,7 @@ def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
     try:
         if received.refused:
             raise MalformedFrame(received.refused)
-        frame = timer.run("decode", decode_perception, received.raw, limits.max_frame_bytes, limits.max_objects)
+        frame = timer.run("decode", pipe.codec.decode, received, limits)
     except MalformedFrame as exc:
         diagnostics.reason = exc.reason
         return finish(pipe, outcome, timer)

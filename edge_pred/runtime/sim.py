@@ -5,6 +5,9 @@ default sim and the default serve agree); `--data commonroad:FILE` publishes a r
 serve the same file with `--map FILE`). Each step's observed objects become one frame stamped
 start + step x 100 ms; with `--loops N` the scene repeats with ids suffixed `~k` for the k-th repeat.
 `--write-map FILE` writes the scene's lanes in the edge_pred.LaneMap/1 format and exits.
+`--interface autoware` publishes the same frames as Autoware TrackedObjects over rmw_zenoh (CDR, the topic's
+key expression with its type hash, an attachment per sample, a node and publisher liveliness token), on
+`--topic` (default /perception/object_recognition/tracking/objects) in `--domain-id`.
 """
 
 from __future__ import annotations
@@ -62,7 +65,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene-index", type=int, default=0, help="which scene of the spec (default: 0)")
     parser.add_argument("--zenoh-config", type=Path, default=REPO_ROOT / "runtime" / "zenoh.json5",
                         help="zenoh json5 of serve; sim connects to its listen endpoints")
-    parser.add_argument("--topic", default="edge_pred/perception/objects", help="perception key")
+    parser.add_argument("--interface", choices=("edge_pred", "autoware"), default="edge_pred",
+                        help="edge_pred: JSON perception frames; autoware: TrackedObjects over rmw_zenoh (default: %(default)s)")
+    parser.add_argument("--topic", help="perception key (edge_pred, default edge_pred/perception/objects) or ROS 2 topic "
+                        "(autoware, default /perception/object_recognition/tracking/objects)")
+    parser.add_argument("--domain-id", type=int, default=0, help="autoware: ROS_DOMAIN_ID (default: 0)")
     parser.add_argument("--rate-hz", type=float, default=10.0, help="frames per second (default: 10)")
     parser.add_argument("--loops", type=int, default=1, help="play the scene this many times")
     parser.add_argument("--steps", type=int, help="stop after this many frames")
@@ -71,9 +78,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--write-map", type=Path, help="write the scene's lane map (edge_pred.LaneMap/1) and exit")
 
 
+def open_publisher(session, args: argparse.Namespace):
+    """(publisher with put(payload) and matching_status, the frame encoder, the topic) of args.interface."""
+    if args.interface == "autoware":
+        from edge_pred.runtime.autoware.endpoints import RosNode
+        from edge_pred.runtime.autoware.messages import encode_tracked_objects
+        from edge_pred.runtime.autoware.types import TRACKED_OBJECTS
+
+        topic = args.topic or "/perception/object_recognition/tracking/objects"
+        node = RosNode(session, args.domain_id, "/", "edge_pred_sim")
+        return node.publisher(topic, TRACKED_OBJECTS, 1), encode_tracked_objects, topic
+    from edge_pred.runtime.messages import encode_perception
+
+    topic = args.topic or "edge_pred/perception/objects"
+    return session.declare_publisher(topic), encode_perception, topic
+
+
 def run(args: argparse.Namespace) -> int:
     from edge_pred.runtime.mapfile import save_map
-    from edge_pred.runtime.messages import encode_perception
     from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_subscriber
 
     scene = load_scene(args.data, args.scene_index)
@@ -83,9 +105,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     session = open_session(connect_config(args.zenoh_config))
     try:
-        publisher = session.declare_publisher(args.topic)
+        publisher, encode, topic = open_publisher(session, args)
         if not wait_for_subscriber(publisher, args.wait_s):
-            log.error("no subscriber on %s after %.0f s; is serve running?", args.topic, args.wait_s)
+            log.error("no subscriber on %s after %.0f s; is serve running?", topic, args.wait_s)
             return 1
         period = 1.0 / args.rate_hz
         start = time.monotonic()
@@ -94,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
             if args.steps is not None and sent >= args.steps:
                 break
             time.sleep(max(0.0, start + sent * period - time.monotonic()))
-            publisher.put(encode_perception(frame))
+            publisher.put(encode(frame))
             sent += 1
         log.info("published %d frames of %s (%d agents)", sent, scene.scene_id, scene.num_agents)
     finally:

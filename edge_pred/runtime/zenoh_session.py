@@ -19,12 +19,21 @@ def listen_config(path: Path) -> zenoh.Config:
     return zenoh.Config.from_file(str(path))
 
 
-def connect_config(path: Path) -> zenoh.Config:
-    """The same file for a client: connect to its listen endpoints, listen on none."""
-    config = zenoh.Config.from_file(str(path))
-    endpoints = json.loads(config.get_json("listen/endpoints"))
+def _endpoints(config: zenoh.Config, which: str) -> list:
+    endpoints = json.loads(config.get_json(f"{which}/endpoints"))
     if isinstance(endpoints, dict):  # per-mode form {"peer": [...], "router": [...]}
-        endpoints = endpoints.get("peer") or next(iter(endpoints.values()), [])
+        endpoints = endpoints.get("peer") or endpoints.get("client") or next(iter(endpoints.values()), [])
+    return endpoints or []
+
+
+def connect_config(path: Path) -> zenoh.Config:
+    """The same file for a client: connect to its listen endpoints, listen on none. A file that listens on
+    nothing but connects somewhere (a client of a router, e.g. runtime/zenoh-autoware.json5 and rmw_zenohd)
+    is used as it is."""
+    config = zenoh.Config.from_file(str(path))
+    endpoints = _endpoints(config, "listen")
+    if not endpoints and _endpoints(config, "connect"):
+        return config
     if not endpoints:
         raise ValueError(f"{path} has no listen endpoints to connect to")
     config.insert_json5("connect/endpoints", json.dumps(endpoints))

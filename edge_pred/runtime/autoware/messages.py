@@ -412,3 +412,14 @@ def encode_tracked_objects(frame: PerceptionFrame, z: float = 0.0) -> bytes:
         w.align(8)
         w.put(_DIMS.pack(obj.length, obj.width, DEFAULT_HEIGHT_M))
     return w.finish()
+
+
+class AutowareCodec:
+    """The pipeline's codec of the `autoware` interface (pipeline.FrameCodec): a frame's seq is serve's
+    arrival index of its TrackedObjects."""
+
+    def decode(self, received, limits) -> PerceptionFrame:
+        return decode_tracked_objects(received.raw, limits.max_frame_bytes, limits.max_objects, received.rx_index)
+
+    def encode(self, prediction: PredictionFrame, frame: PerceptionFrame, batches: list) -> bytes:
+        return encode_predicted_objects(prediction, frame, batches)
