@@ -7,5 +7,6 @@ out, every input and output into MCAP. No module of this package imports torch.
 - `pipeline`: the hot path, one function per stage, shared by `node` (serve) and `replay`.
 - `config`: `runtime/serve.toml`, typed and validated.
 - `recorder`: the MCAP audit log (chunks flushed every second, rotation), `recover`: `edge-pred log recover`.
-- `node` (`edge-pred serve`), `replay` (`edge-pred replay`), `sim` (`edge-pred sim`), `plotting`.
+- `node` (`edge-pred serve`), `replay` (`edge-pred replay`), `sim` (`edge-pred sim`).
+- `plots/`: `edge-pred replay --plot` pictures (scene, one object up close, timing, accuracy) and their index.
 """

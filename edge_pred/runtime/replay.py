@@ -12,7 +12,8 @@ diagnostics), so that with the same model the prediction frames come out identic
   receive-to-publish, speed_x = the log's time span / replay wall time (cpu_speed_x: / its CPU time;
   overall_speed_x: / the wall time of the whole replay before the plots: reading the log, loading the map
   and model, the pipeline, the comparison and the scoring);
-- `--plot DIR`: PNGs of `--plot-frames` evenly spaced frames; `--model PATH`: A/B on the same log.
+- `--plot DIR`: pictures and an index.md (`edge_pred.runtime.plots`): `--plot-frames` scenes, a close-up of
+  each `--plot-object ID`, the timing chart, accuracy over the log; `--model PATH`: A/B on the same log.
 """
 
 from __future__ import annotations
@@ -271,8 +272,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("logs", type=Path, nargs="+", help="serve MCAP log file(s), rotated files in order")
     parser.add_argument("--model", type=Path, help="replay with this ONNX model instead of the recorded one (A/B)")
     parser.add_argument("--map", type=Path, help="lane map (default: the one the log's metadata names)")
-    parser.add_argument("--plot", type=Path, help="write PNGs of chosen frames into this folder")
-    parser.add_argument("--plot-frames", type=int, default=4, help="how many frames to plot (default: 4)")
+    parser.add_argument("--plot", type=Path, help="write pictures and index.md into this folder (needs the plots extra)")
+    parser.add_argument("--plot-frames", type=int, default=4, help="how many scenes to draw (default: 4)")
+    parser.add_argument("--plot-object", action="append", default=[], metavar="ID",
+                        help="draw this object up close over a few frames (repeatable; with --plot)")
     parser.add_argument("--json", type=Path, help="write the report as JSON")
 
 
@@ -303,10 +306,12 @@ def run(args: argparse.Namespace) -> int:
     result = replay_frames(recorded, pipe)
     report = build_report(recorded, result, lane_map, predictor.sha256, asdict(pipe.counters), started)
     if args.plot:
-        from edge_pred.runtime.plotting import plot_frames
+        from edge_pred.runtime.plots import PlotSettings, write_plots
 
-        written = plot_frames(result, lane_map, args.plot, args.plot_frames)
-        log.info("wrote %d plots to %s", len(written), args.plot)
+        settings = PlotSettings(config.budget.budget_ms, pipe.scope.max_lanes, args.plot_frames, tuple(args.plot_object))
+        write_plots(args.plot, recorded, result, report, lane_map, settings)
+    elif args.plot_object:
+        log.warning("--plot-object draws nothing without --plot DIR")
     if args.json:
         args.json.write_text(json.dumps(asdict(report), indent=2) + "\n")
     k6 = report.k6

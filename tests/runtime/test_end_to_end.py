@@ -117,7 +117,7 @@ def test_replay_reproduces_the_recorded_predictions_and_scores_them(run_dir, tmp
     assert 0.0 <= report["k6"]["mr"] <= 1.0
     assert report["latency_ms"]["p99"] >= report["latency_ms"]["p50"] > 0.0
     assert 0.0 < report["overall_speed_x"] <= report["speed_x"]  # the whole replay includes its pipeline loop
-    assert len(list(plots.glob("frame_*.png"))) == 2
+    assert len(list(plots.glob("scene_*.png"))) == 2 and (plots / "index.md").is_file()
 
 
 def test_replay_with_another_model_is_an_a_b_comparison_on_the_same_log(run_dir, cv_model, tmp_path):
