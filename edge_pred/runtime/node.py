@@ -96,10 +96,11 @@ class DropLog:
 
 
 class ServeSink:
-    """Publishes on zenoh and hands log records to the MCAP writer process."""
+    """Publishes on zenoh and hands log records to the MCAP writer process (ros: the autoware interface,
+    whose CDR output the writer gets with the prediction's arrays, for the JSON frame beside it)."""
 
-    def __init__(self, prediction_pub, diagnostics_pub, writer) -> None:
-        self.prediction_pub, self.diagnostics_pub, self.writer = prediction_pub, diagnostics_pub, writer
+    def __init__(self, prediction_pub, diagnostics_pub, writer, ros: bool = False) -> None:
+        self.prediction_pub, self.diagnostics_pub, self.writer, self.ros = prediction_pub, diagnostics_pub, writer, ros
 
     def publish(self, payload: bytes) -> None:
         self.prediction_pub.put(payload)
@@ -109,7 +110,12 @@ class ServeSink:
             return
         received, prediction = outcome.received, outcome.prediction
         published_ns = received.received_ns + int(prediction.latency_ms * 1e6) if prediction else 0
-        self.writer.submit_frame(received.raw, received.received_ns, received.rx_index, outcome.payload, published_ns)
+        record = None
+        if self.ros and prediction is not None:
+            from edge_pred.runtime.recorder import prediction_record
+
+            record = prediction_record(prediction, outcome.batches)
+        self.writer.submit_frame(received.raw, received.received_ns, received.rx_index, outcome.payload, published_ns, record)
 
     def report(self, diagnostics) -> None:
         payload = diagnostics.encode()
@@ -231,11 +237,12 @@ def load_runtime(args: argparse.Namespace):
 
 def log_writer(config, predictor, lane_map):
     """The MCAP writer process of config.log (folder, rotation, scene view, queue) with the log's metadata."""
-    from edge_pred.runtime.recorder import LogTopics, LogWriter, RecorderSpec, Rotation
+    from edge_pred.runtime.recorder import LogTopics, LogWriter, RecorderSpec, RosTopics, Rotation
     from edge_pred.runtime.scene_update import lane_centerlines
 
-    t, c = config.topics, config.log
-    spec = RecorderSpec(c.dir, LogTopics(t.perception, t.prediction, t.diagnostics),
+    t, c, i = config.topics, config.log, config.interface
+    ros = RosTopics(i.tracked_objects, i.predicted_objects, i.depth) if i.kind == "autoware" else None
+    spec = RecorderSpec(c.dir, LogTopics(t.perception, t.prediction, t.diagnostics, ros),
                         log_metadata(config, predictor, lane_map), lane_centerlines(lane_map),
                         Rotation(int(c.rotate_mb * 1e6), c.rotate_s, c.flush_s), c.scene)
     return LogWriter(spec, c.queue)
@@ -298,7 +305,7 @@ def serve(config, lane_map, predictor, session, writer, duration_s: float | None
     try:
         diagnostics_pub = session.declare_publisher(config.topics.diagnostics)
         prediction_pub, endpoints = open_endpoints(config, session, mailbox)
-        sink = ServeSink(prediction_pub, diagnostics_pub, writer)
+        sink = ServeSink(prediction_pub, diagnostics_pub, writer, ros=config.interface.kind == "autoware")
         pipe = make_pipeline(config, lane_map, predictor, DeadlineBudget(config.budget.budget_ms), sink)
         settle_garbage_collector()
         scope = pipe.scope

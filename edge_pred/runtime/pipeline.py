@@ -167,6 +167,7 @@ class FrameOutcome:
     history: FrameHistory | None = None
     prediction: PredictionFrame | None = None
     payload: bytes | None = None
+    batches: list[PathBatch] = field(default_factory=list)  # the prediction's paths by batch (the log's Gaussians)
 
 
 class FrameCodec(Protocol):
@@ -496,6 +497,7 @@ def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
     features = timer.run("features", frame_features, history, plan, candidates, pipe.scope.max_lanes)
     pipe.budget.observe(FEATURES_PART, history.num_agents, timer.ms["features"])
     objects, batches = timer.run("inference", predict_objects, pipe, history, plan, features)
+    outcome.batches = batches
     diagnostics.status = "predicted"
     diagnostics.model_agents = sum(not o.fallback for o in objects)
     diagnostics.fallback_agents = len(objects) - diagnostics.model_agents

@@ -8,6 +8,12 @@ Channels (message encoding `json`, schemas `jsonschema`):
 - `/scene` (`foxglove.SceneUpdate`): boxes, predicted paths, probabilities; `/map`: the lanes, once per file.
 A metadata record `edge_pred` holds model sha256 and path, the config, the package version and the map.
 
+With the `autoware` interface the log is also a ROS 2 bag (MCAP profile `ros2`), so that Foxglove and
+`ros2 bag info/play` read it: the TrackedObjects as received and the PredictedObjects as published are CDR
+messages (`cdr` encoding) under their ROS 2 topic names, with `ros2msg` schemas named by their types and the
+channels' `offered_qos_profiles`; beside them the prediction frames (the prediction key, `json`: what a
+PredictedPath cannot hold, the per-step Gaussians, lane ids, fallback flags), the diagnostics and the scene.
+
 Durability: the open chunk is closed and flushed at least every `flush_s` (so a killed process loses at most
 that much), and a new file is started when the current one reaches `rotate_bytes` or `rotate_s`.
 A write that fails (disk full, I/O error) abandons the open file as it is (`edge-pred log recover` reads
@@ -57,10 +63,68 @@ RETRY_S = 1.0
 
 
 @dataclass(frozen=True)
+class RosTopics:
+    """The autoware interface's ROS 2 topics and the keep-last depth of their QoS."""
+
+    tracked_objects: str
+    predicted_objects: str
+    depth: int = 1
+
+
+@dataclass(frozen=True)
 class LogTopics:
     perception: str
     prediction: str
     diagnostics: str
+    ros: RosTopics | None = None  # the autoware interface: its input and output are logged as ROS 2 messages
+
+
+def offered_qos_profiles(depth: int) -> str:
+    """rosbag2's channel metadata for a reliable, volatile, keep-last `depth` endpoint (its integer form,
+    which every rosbag2 release reads): deadline, lifespan and lease infinite."""
+    infinite = "\n    sec: 2147483647\n    nsec: 4294967295"
+    return (f"- history: 1\n  depth: {depth}\n  reliability: 1\n  durability: 2\n  deadline:{infinite}\n  lifespan:{infinite}\n"
+            f"  liveliness: 1\n  liveliness_lease_duration:{infinite}\n  avoid_ros_namespace_conventions: false\n")
+
+
+@dataclass
+class PredictionRecord:
+    """A prediction frame as the writer process gets it from the autoware interface, which publishes CDR:
+    its arrays by batch (objects ids, fallback flag, probs and lane ids per object, xy (R, H, T, 2), sigma
+    (R, H, T, 3)), cheap to pickle, and the objects' ids in frame order. `prediction_json` writes the JSON
+    prediction frame the edge_pred interface would have published."""
+
+    stamp_ns: int
+    source_seq: int
+    model_sha256: str
+    dt_s: float
+    latency_ms: float
+    order: list[str]
+    batches: list[tuple[list[str], bool, list[list[float]], list[list[str | None]], np.ndarray, np.ndarray]]
+
+
+def prediction_record(prediction, batches) -> PredictionRecord:
+    """The record of a PredictionFrame and the pipeline's PathBatch list."""
+    parts = [([o.object_id for o in b.objects], bool(b.objects and b.objects[0].fallback),
+              [[m.prob for m in o.modes] for o in b.objects], [[m.lane_id for m in o.modes] for o in b.objects], b.xy, b.sigma)
+             for b in batches if b.objects]
+    return PredictionRecord(prediction.stamp_ns, prediction.source_seq, prediction.model_sha256, prediction.dt_s,
+                            prediction.latency_ms, [o.object_id for o in prediction.objects], parts)
+
+
+def prediction_json(record: PredictionRecord) -> bytes:
+    from edge_pred.runtime.messages import PredictedMode, PredictedObject, PredictionFrame, encode_prediction
+    from edge_pred.runtime.pipeline import PathBatch, write_json_text
+
+    by_id = {}
+    for ids, fallback, probs, lanes, xy, sigma in record.batches:
+        objects = [PredictedObject(object_id, fallback, [PredictedMode(p, lane, xy[r, h], sigma[r, h])
+                                                         for h, (p, lane) in enumerate(zip(probs[r], lanes[r]))])
+                   for r, object_id in enumerate(ids)]
+        write_json_text(PathBatch(objects, xy, sigma))
+        by_id.update((o.object_id, o) for o in objects)
+    return encode_prediction(PredictionFrame(record.stamp_ns, record.source_seq, record.model_sha256, record.dt_s,
+                                             record.latency_ms, [by_id[i] for i in record.order]))
 
 
 @dataclass(frozen=True)
@@ -99,9 +163,11 @@ class McapRecorder:
         path = self.log_dir / f"serve-{self._stamp}-{len(self.files):03d}.mcap"
         self._stream = open(path, "wb")
         writer = Writer(self._stream, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
-        writer.start(profile="", library="edge-pred")
-        schemas = {
-            "perception": writer.register_schema(PERCEPTION_SCHEMA, "jsonschema", _json_schema(PERCEPTION_SCHEMA, ["schema", "stamp_ns", "seq", "objects"])),
+        ros = self.topics.ros
+        writer.start(profile="ros2" if ros else "", library="edge-pred")
+        schemas = {} if ros else {
+            "perception": writer.register_schema(PERCEPTION_SCHEMA, "jsonschema", _json_schema(PERCEPTION_SCHEMA, ["schema", "stamp_ns", "seq", "objects"]))}
+        schemas |= {
             "prediction": writer.register_schema(PREDICTION_SCHEMA, "jsonschema", _json_schema(PREDICTION_SCHEMA, ["schema", "stamp_ns", "source_seq", "objects"])),
             "diagnostics": writer.register_schema(DIAGNOSTICS_SCHEMA, "jsonschema", _json_schema(DIAGNOSTICS_SCHEMA, ["schema", "rx_index", "status"])),
         }
@@ -109,6 +175,14 @@ class McapRecorder:
             kind: writer.register_channel(getattr(self.topics, kind), "json", schema_id)
             for kind, schema_id in schemas.items()
         }
+        if ros:
+            from edge_pred.runtime.autoware.types import PREDICTED_OBJECTS, TRACKED_OBJECTS, message_definition
+
+            metadata = {"offered_qos_profiles": offered_qos_profiles(ros.depth)}
+            for kind, topic, type_name in (("tracked", ros.tracked_objects, TRACKED_OBJECTS),
+                                           ("predicted", ros.predicted_objects, PREDICTED_OBJECTS)):
+                schema_id = writer.register_schema(type_name, "ros2msg", message_definition(type_name).encode())
+                self._channels[kind] = writer.register_channel(topic, "cdr", schema_id, metadata)
         if self.scene:
             scene_schema = writer.register_schema(SCENE_SCHEMA_NAME, "jsonschema", scene_json_schema())
             self._channels["scene"] = writer.register_channel(SCENE_TOPIC, "json", scene_schema)
@@ -182,14 +256,27 @@ class McapRecorder:
 
 
 def record_frame(recorder: McapRecorder, raw: bytes, received_ns: int, rx_index: int,
-                 prediction: bytes | None, published_ns: int) -> None:
-    """A received payload, and its prediction frame and scene when it was predicted."""
-    recorder.write("perception", raw, received_ns, rx_index)
+                 prediction: bytes | None, published_ns: int, record: PredictionRecord | None = None) -> None:
+    """A received payload, and its prediction frame and scene when it was predicted. With the autoware
+    interface, raw and prediction are CDR (TrackedObjects, PredictedObjects) and record is the prediction."""
+    if recorder.topics.ros is None:
+        recorder.write("perception", raw, received_ns, rx_index)
+        if prediction is not None:
+            recorder.write("prediction", prediction, published_ns, rx_index)
+            if recorder.scene:
+                perception = decode_perception(raw, len(raw), 1 << 30)
+                recorder.write("scene", prediction_scene(perception, decode_prediction(prediction)), published_ns, rx_index)
+        return
+    from edge_pred.runtime.autoware.messages import decode_tracked_objects
+
+    recorder.write("tracked", raw, received_ns, rx_index)
     if prediction is not None:
-        recorder.write("prediction", prediction, published_ns, rx_index)
+        recorder.write("predicted", prediction, published_ns, rx_index)
+        frame = prediction_json(record)
+        recorder.write("prediction", frame, published_ns, rx_index)
         if recorder.scene:
-            perception = decode_perception(raw, len(raw), 1 << 30)
-            recorder.write("scene", prediction_scene(perception, decode_prediction(prediction)), published_ns, rx_index)
+            perception = decode_tracked_objects(raw, len(raw), 1 << 30, rx_index)
+            recorder.write("scene", prediction_scene(perception, decode_prediction(frame)), published_ns, rx_index)
 
 
 @dataclass(frozen=True)
@@ -292,8 +379,9 @@ class LogWriter:
         except queue.Full:
             self.dropped += 1
 
-    def submit_frame(self, raw: bytes, received_ns: int, rx_index: int, prediction: bytes | None, published_ns: int) -> None:
-        self._submit(("frame", raw, received_ns, rx_index, prediction, published_ns))
+    def submit_frame(self, raw: bytes, received_ns: int, rx_index: int, prediction: bytes | None, published_ns: int,
+                     record: PredictionRecord | None = None) -> None:
+        self._submit(("frame", raw, received_ns, rx_index, prediction, published_ns, record))
 
     def submit_diagnostics(self, payload: bytes, log_ns: int, rx_index: int) -> None:
         self._submit(("diagnostics", payload, log_ns, rx_index))

@@ -168,3 +168,52 @@ def test_serve_announces_its_node_subscription_and_publisher_as_rmw_zenoh_does(a
     assert any(t.split("/")[5] == "MP" and f"/{PREDICTED_TOPIC.replace('/', '%')}/autoware_perception_msgs::msg::dds_::PredictedObjects_/"
                f"{ros.rihs01(PREDICTED)}/" in t for t in serve)
     assert all(t.split("/")[1] == str(DOMAIN) for t in tokens)
+
+
+def test_the_log_is_a_ros2_bag_whose_every_message_decodes(autoware_run):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    received, _, _, folder = autoware_run
+    (log_path,) = (folder / "logs").glob("serve-*.mcap")
+    with open(log_path, "rb") as stream:
+        reader = make_reader(stream)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        channels = {c.topic: c for c in summary.channels.values()}
+        schemas = summary.schemas
+    for topic, type_name in ((TRACKED_TOPIC, TRACKED), (PREDICTED_TOPIC, PREDICTED)):
+        channel = channels[topic]
+        assert (channel.message_encoding, schemas[channel.schema_id].encoding, schemas[channel.schema_id].name) == ("cdr", "ros2msg", type_name)
+        assert "reliability: 1" in channel.metadata["offered_qos_profiles"] and "depth: 1" in channel.metadata["offered_qos_profiles"]
+    decoded = {TRACKED_TOPIC: 0, PREDICTED_TOPIC: 0}
+    with open(log_path, "rb") as stream:
+        for _, channel, _, ros_msg in make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=list(decoded)):
+            decoded[channel.topic] += 1
+            assert ros_msg.header.frame_id == "map"
+    assert decoded == {TRACKED_TOPIC: STEPS, PREDICTED_TOPIC: len(received)}
+    import json
+
+    with open(log_path, "rb") as stream:
+        frames = [json.loads(m.data) for _, c, m in make_reader(stream).iter_messages() if c.message_encoding == "json"
+                  and c.topic == "edge_pred/prediction/objects"]
+    assert len(frames) == len(received)
+    assert all(len(mode["sigma"]) == 30 for frame in frames for obj in frame["objects"] for mode in obj["modes"])
+
+
+def test_replay_of_the_autoware_log_reproduces_its_predictions(autoware_run, tmp_path):
+    import json
+
+    from edge_pred.cli import main
+
+    received, _, _, folder = autoware_run
+    (log_path,) = (folder / "logs").glob("serve-*.mcap")
+    report_path = tmp_path / "replay.json"
+    assert main(["replay", str(log_path), "--json", str(report_path)]) == 0
+    report = json.loads(report_path.read_text())
+    assert report["frames"] == STEPS and report["recorded"] == len(received) == report["predicted"]
+    assert report["matched"] == report["recorded"] and report["max_abs_diff"] <= 1e-4
+    recovered = tmp_path / "recovered.mcap"
+    assert main(["log", "recover", str(log_path), "-o", str(recovered)]) == 0
+    assert main(["replay", str(recovered), "--json", str(report_path)]) == 0
+    assert json.loads(report_path.read_text())["matched"] == len(received)
