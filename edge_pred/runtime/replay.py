@@ -52,6 +52,7 @@ def read_log(paths: list[Path]) -> RecordedLog:
     """Perception payloads, prediction payloads, diagnostics and metadata of one or more (rotated) files."""
     from mcap.reader import make_reader
 
+    from edge_pred.runtime.autoware.types import TRACKED_OBJECTS
     from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PERCEPTION_SCHEMA, PREDICTION_SCHEMA
     from edge_pred.runtime.pipeline import Received
     from edge_pred.runtime.recorder import METADATA_NAME
@@ -66,7 +67,7 @@ def read_log(paths: list[Path]) -> RecordedLog:
                     metadata = dict(record.metadata)
             for schema, _, message in reader.iter_messages(log_time_order=False):
                 name = schema.name if schema is not None else ""
-                if name == PERCEPTION_SCHEMA:
+                if name in (PERCEPTION_SCHEMA, TRACKED_OBJECTS):  # the autoware interface's input: its CDR
                     perception.append(Received(raw=message.data, received_ns=message.log_time, rx_index=message.sequence))
                 elif name == PREDICTION_SCHEMA:
                     predictions[message.sequence] = message.data
