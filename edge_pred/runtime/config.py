@@ -41,7 +41,7 @@ class ModelConfig:
     threads: int = _field(1, "ONNX Runtime intra-op threads (inter-op is always 1)", 1, 64)
 
 
-MAP_PROJECTIONS = ("utm", "mgrs", "local")
+MAP_PROJECTIONS = ("utm", "mgrs", "local", "autoware")
 
 
 @dataclass(frozen=True)
@@ -49,10 +49,14 @@ class MapConfig:
     path: Path = _field(Path("demo_map.json"), "lane map: CommonRoad XML, Argoverse 2 map JSON, edge_pred.LaneMap/1 JSON "
                         "or Lanelet2 OSM (.osm)")
     projection: str = _field("utm", "Lanelet2 maps only: lat/lon to the map frame: utm (about origin_lat, origin_lon), "
-                             "mgrs (Autoware's default) or local (the nodes' local_x/local_y tags)", choices=MAP_PROJECTIONS)
+                             "mgrs (Autoware's default), local (the nodes' local_x/local_y tags) or autoware (the map's "
+                             "map_projector_info.yaml)", choices=MAP_PROJECTIONS)
     origin_lat: float = _field(0.0, "utm only: latitude of the map frame's origin, degrees (INTERACTION: 0)", -80.0, 84.0)
     origin_lon: float = _field(0.0, "utm only: longitude of the map frame's origin, degrees (INTERACTION: 0)", -180.0, 180.0)
     mgrs_grid: str = _field("", "mgrs only: the MGRS 100 km square, e.g. 54SVE; empty: the map's first node's", empty_ok=True)
+    projector_info: str = _field("", "autoware only: Autoware's map_projector_info.yaml (relative: to the map's folder); "
+                                 "empty: the one beside the map file",
+                                 empty_ok=True)
 
     def lanelet2_projection(self) -> Projection:
         """The projection these fields name (used for .osm maps); ConfigError naming the field when unusable."""
@@ -65,6 +69,18 @@ class MapConfig:
             raise ConfigError(f"map.mgrs_grid = {self.mgrs_grid!r} is set but map.projection is {self.projection!r}, not 'mgrs'")
         if (self.origin_lat, self.origin_lon) != (0.0, 0.0) and self.projection != "utm":
             raise ConfigError(f"map.origin_lat/origin_lon are set but map.projection is {self.projection!r}, not 'utm'")
+        if self.projector_info and self.projection != "autoware":
+            raise ConfigError(f"map.projector_info is set but map.projection is {self.projection!r}, not 'autoware'")
+        if self.projection == "autoware":
+            from edge_pred.runtime.projector_info import FILE_NAME, read_projector_info
+
+            info = Path(self.projector_info) if self.projector_info else Path(self.path).parent / FILE_NAME
+            if not info.is_absolute():
+                info = Path(self.path).parent / info
+            try:
+                return read_projector_info(info)
+            except MapError as exc:
+                raise ConfigError(f"map.projector_info: {exc}") from None
         params = {"utm": {"lat0": self.origin_lat, "lon0": self.origin_lon}, "mgrs": {"grid": self.mgrs_grid or None},
                   "local": {}}[self.projection]
         try:
