@@ -8,5 +8,7 @@ out, every input and output into MCAP. No module of this package imports torch.
 - `config`: `runtime/serve.toml`, typed and validated.
 - `recorder`: the MCAP audit log (chunks flushed every second, rotation), `recover`: `edge-pred log recover`.
 - `node` (`edge-pred serve`), `replay` (`edge-pred replay`), `sim` (`edge-pred sim`).
+- `autoware/`: the `autoware` interface (TrackedObjects in, PredictedObjects out over rmw_zenoh);
+  `projector_info`: Autoware's map_projector_info.yaml.
 - `plots/`: `edge-pred replay --plot` pictures (scene, one object up close, timing, accuracy) and their index.
 """

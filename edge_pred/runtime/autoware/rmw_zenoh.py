@@ -1,6 +1,6 @@
 """rmw_zenoh's wire: topic key expressions, per-sample attachments, liveliness tokens.
 
-As ros2/rmw_zenoh has them in its releases on zenoh 1.x (Jazzy 0.2.x, Kilted 0.6.x, Rolling; checked
+As ros2/rmw_zenoh has them in its releases on zenoh 1.x (for Jazzy, Kilted and Rolling; checked
 against its `liveliness_utils.cpp`, `attachment_helpers.cpp`, `rmw_publisher_data.cpp`, `qos.cpp`):
 - a topic's key expression is `<domain>/<topic without leading and trailing '/'>/<pkg>::msg::dds_::<Type>_/<hash>`
   with the REP-2011 hash `RIHS01_<sha256 hex>` (Humble's releases put `TypeHashNotSupported` there);
