@@ -52,6 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="seed of weights and batch order (default 0)")
     parser.add_argument("--stride", type=int, default=2, help="steps between training frames (default 2)")
+    parser.add_argument("--extra-stride", type=int, help="steps between the --extra-data specs' training frames (default: --stride)")
     parser.add_argument("--val-stride", type=int, default=5, help="steps between validation frames (default 5, as eval)")
     parser.add_argument("--max-lanes", type=int, default=MAX_LANES, help=f"candidate lanes per agent (default {MAX_LANES})")
     parser.add_argument("--map-dir", help="map folder (av1 data)")
@@ -171,7 +172,9 @@ def train(args: argparse.Namespace) -> Path:
         start_epoch, spent = state["epoch"] + 1, state["train_time_s"]
 
     t_data = time.perf_counter()
-    train_shards = [s for spec in (args.data, *args.extra_data) for s in load_shards(args, spec, "train", args.stride)]
+    extra_stride = args.extra_stride or args.stride
+    train_shards = load_shards(args, args.data, "train", args.stride)
+    train_shards += [s for spec in args.extra_data for s in load_shards(args, spec, "train", extra_stride)]
     val_shards = load_shards(args, args.data, "val", args.val_stride) if rank == 0 else []
     val_maps = [s.source.load().lane_map for s in val_shards]
     reader = ShardReader(train_shards)
@@ -210,6 +213,7 @@ def train(args: argparse.Namespace) -> Path:
             "holdout_locations": list(args.holdout_location),
             "val_split": "val",
             "stride": args.stride,
+            "extra_stride": extra_stride,
             "train_targets": train_targets,
             "seed": args.seed,
             "epochs": epoch + 1,
