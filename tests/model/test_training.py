@@ -100,6 +100,20 @@ def test_lane_width_and_decoded_lanes_are_training_settings_kept_in_the_checkpoi
     assert meta["val"]["k6"]["minfde"] > 0
 
 
+def test_extra_data_trains_at_its_own_stride(tiny_ngsim, tmp_path):
+    from edge_pred.data import LoadReport, scene_sources
+    from edge_pred.data.shards import ExtractSettings, build_shards
+
+    args = _train_args(tiny_ngsim, tmp_path / "run", "--extra-data", f"commonroad:{tiny_ngsim}", "--extra-stride", "5",
+                       "--epochs", "1", "--low-lr-epochs", "0")
+    _, _, meta = load_checkpoint(train(args))
+    sources = scene_sources(f"commonroad:{tiny_ngsim}", "train")
+    targets = {stride: sum(int(s.targets.sum()) for s in build_shards(
+        sources, ExtractSettings(stride, "all", 8), tmp_path / "frame-cache", LoadReport(), "test")) for stride in (10, 5)}
+    assert meta["extra_stride"] == 5 and meta["stride"] == 10
+    assert meta["train_targets"] == targets[10] + targets[5] and targets[5] > targets[10]
+
+
 def test_the_papers_lane_width_keeps_the_papers_convolutions():
     model = LaneAttention(ModelConfig.for_variant("full"))
     assert [c.out_channels for c in model.lanes.convs if isinstance(c, torch.nn.Conv1d)] == [32, 64]
