@@ -4,7 +4,8 @@ A shard is one `.npz` holding every frame of one scene: the frames' FeatureBatch
 their labels, and per frame its agent rows and its own lane and neighbour widths, so that `read_shard` gives
 back the same arrays as `extract_frames` (the lane candidates themselves are not kept: `Frame.candidates` is
 None on a frame read back). The shard's name is a hash of the source (path, size, modification time), the
-extraction settings and FEATURE_CONTRACT_VERSION: a changed file or setting gets a new shard, never a stale one.
+extraction settings, FEATURE_CONTRACT_VERSION and the source of the extraction code: a changed file, setting
+or loader gets a new shard, never a stale one.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import logging
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +30,7 @@ from edge_pred.maps import LaneMap
 log = logging.getLogger(__name__)
 
 SHARD_FORMAT = 1  # bump when the layout below changes
+EXTRACTION_MODULES = ("data/*.py", "scene.py", "maps.py", "kernels.py", "features.py", "contract.py")
 _BATCH_ARRAYS = ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "nbr_idx", "nbr_rel", "nbr_mask", "origin", "yaw")
 _LABEL_ARRAYS = ("future", "future_world", "is_target", "target_lane", "non_straight")
 
@@ -59,14 +62,26 @@ class ShardInfo:
         return len(self.targets)
 
 
+@lru_cache(maxsize=1)
+def extraction_code_digest() -> str:
+    """sha256 of the source of every module that loading and frame extraction run (EXTRACTION_MODULES): a
+    changed loader, lane lookup or label rule gets new shards even when FEATURE_CONTRACT_VERSION stays."""
+    package = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for pattern in EXTRACTION_MODULES:
+        for path in sorted(package.glob(pattern)):
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
 def shard_key(source: SceneSource, settings: ExtractSettings) -> str:
     """A hash of what determines a shard's content (see the module docstring)."""
     path = Path(source.name)
     stat = path.stat() if path.exists() else None
     fingerprint = [str(path.resolve()) if stat else source.name, stat.st_size if stat else 0,
                    stat.st_mtime_ns if stat else 0]
-    key = json.dumps([SHARD_FORMAT, FEATURE_CONTRACT_VERSION, fingerprint, settings.stride, settings.agents,
-                      settings.max_lanes])
+    key = json.dumps([SHARD_FORMAT, FEATURE_CONTRACT_VERSION, extraction_code_digest(), fingerprint, settings.stride,
+                      settings.agents, settings.max_lanes])
     return hashlib.sha256(key.encode()).hexdigest()[:24]
 
 

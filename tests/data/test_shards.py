@@ -49,6 +49,9 @@ def test_the_cache_is_read_back_and_rebuilt_when_the_file_or_a_setting_changes(s
     path = tmp_path / "USA_Lanker-2_10_T-1.xml"
     path.write_text(path.read_text() + "\n")
     assert shard_key(source, SETTINGS) != first.path.stem
+    edited = shard_key(source, SETTINGS)
+    monkeypatch.setattr("edge_pred.data.shards.extraction_code_digest", lambda: "another loader")
+    assert shard_key(source, SETTINGS) != edited
 
 
 def test_an_epoch_reads_every_frame_once_in_batches_of_about_the_asked_size(ngsim_dir, tmp_path):
