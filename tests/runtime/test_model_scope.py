@@ -149,7 +149,7 @@ def test_the_shipped_manifest_records_what_the_shipped_model_was_trained_for():
     raw = json.loads((EXPORT_MODEL.parent / MANIFEST_NAME).read_text())
     assert (raw["classes"], raw["min_history"], raw["max_lanes"]) == (["vehicle"], 20, 8)
     assert verify_manifest(EXPORT_MODEL).scope == load_manifest(EXPORT_MODEL).scope == ModelScope(("vehicle",), 20, 8)
-    assert np.isclose(raw["provenance"]["val_metrics"]["k6.minfde"], 0.5173907748089095)
+    assert "--max-lanes" not in raw["provenance"]["train_command"]  # trained with the default 8 the manifest says
 
 
 class Recording:
