@@ -175,8 +175,14 @@ def build_shards(
 def cached_scene_frames(
     sources: list[SceneSource], settings: ExtractSettings, cache_dir: Path, report: LoadReport, desc: str
 ) -> Iterator[tuple[LaneMap, list[Frame]]]:
-    """(lane map, frames) of each source with a frame, one scene at a time, through the shard cache."""
-    for shard in build_shards(sources, settings, cache_dir, report, desc):
+    """(lane map, frames) of each source with a frame, one scene at a time, through the shard cache; a progress
+    bar on stderr for the extraction (`desc: frames`) and one for the scenes as they are consumed (`desc`)."""
+    import sys
+
+    from tqdm import tqdm
+
+    shards = build_shards(sources, settings, cache_dir, report, f"{desc}: frames")
+    for shard in tqdm(shards, desc=desc, unit="scene", file=sys.stderr):
         yield shard.source.load().lane_map, read_shard(shard.path)
 
 
