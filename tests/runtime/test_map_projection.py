@@ -69,7 +69,7 @@ def test_serve_starts_on_an_autoware_map_given_by_map(autoware, tmp_path, cv_mod
     args = argparse.Namespace(config=config_path, model=cv_model, map=KASHIWANOHA, log_dir=None,
                               zenoh_config=DEFAULT_CONFIG.parent / "zenoh.json5", budget_ms=None, max_agents=None)
     config, lane_map, _, _ = load_runtime(args)
-    assert (config.map.path, lane_map.name, len(lane_map)) == (KASHIWANOHA, "kashiwanoha", 77)
+    assert (config.map.path.resolve(), lane_map.name, len(lane_map)) == (KASHIWANOHA.resolve(), "kashiwanoha", 77)
 
 
 @pytest.mark.parametrize(
