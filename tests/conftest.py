@@ -22,22 +22,23 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     )
 
 
+def _shared_data(path: Path, what: str) -> Path:
+    """The folder of ../shared data; a failure in CI when it is missing, a skip elsewhere."""
+    if not path.is_dir():
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must have the shared {what} data at {path}")
+        pytest.skip(f"the shared {what} data is not at {path}")
+    return path
+
+
 @pytest.fixture(scope="session")
 def ngsim_dir() -> Path:
-    if not NGSIM.is_dir():
-        if os.environ.get("CI"):
-            pytest.fail(f"CI must have the shared NGSIM data at {NGSIM}")
-        pytest.skip(f"the shared NGSIM data is not at {NGSIM}")
-    return NGSIM
+    return _shared_data(NGSIM, "NGSIM")
 
 
 @pytest.fixture(scope="session")
 def interaction_dir() -> Path:
-    if not INTERACTION.is_dir():
-        if os.environ.get("CI"):
-            pytest.fail(f"CI must have the shared INTERACTION data at {INTERACTION}")
-        pytest.skip(f"the shared INTERACTION data is not at {INTERACTION}")
-    return INTERACTION
+    return _shared_data(INTERACTION, "INTERACTION")
 
 
 @pytest.fixture(scope="session")
