@@ -35,9 +35,9 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.csv as pacsv
 
 from edge_pred.contract import DT_S, OBS_STEPS
+from edge_pred.data import read_csv_table
 from edge_pred.data.av2 import SIZE_OF_TYPE, with_consistent_topology
 from edge_pred.maps import Lane, LaneMap
 from edge_pred.scene import Scene, SceneError
@@ -127,17 +127,7 @@ def load_av1_maps(directory: Path) -> dict[str, LaneMap]:
 
 
 def _read_csv(path: Path) -> pa.Table:
-    name = str(path)
-    try:
-        table = pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(column_types=CSV_TYPES))
-    except (pa.ArrowException, OSError) as exc:
-        raise SceneError(f"{name}: not a readable forecasting CSV ({exc})") from None
-    missing = [c for c in CSV_COLUMNS if c not in table.column_names]
-    if missing:
-        raise SceneError(f"{name}: missing column(s) {', '.join(missing)}")
-    if table.num_rows == 0:
-        raise SceneError(f"{name}: no rows")
-    return table
+    return read_csv_table(path, CSV_COLUMNS, CSV_TYPES, "forecasting CSV")
 
 
 def latest_before(valid: np.ndarray) -> np.ndarray:

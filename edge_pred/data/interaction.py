@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.csv as pacsv
 
+from edge_pred.data import read_csv_table
 from edge_pred.maps import LaneMap
 from edge_pred.scene import Scene, SceneError
 
@@ -101,21 +101,14 @@ def location_map(map_path: Path) -> LaneMap:
 
 def read_tracks(path: Path) -> pa.Table:
     """The CSV as a typed table (SceneError naming the file on a malformed one)."""
-    name = str(path)
     try:
         header = path.open(encoding="utf-8").readline().strip().split(",")
-        unknown = [c for c in header if c not in COLUMNS]
-        if unknown:
-            raise SceneError(f"{name}: unknown column(s) {', '.join(unknown)}; expected {','.join(COLUMNS)}")
-        table = pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(column_types=COLUMN_TYPES))
-    except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:
-        raise SceneError(f"{name}: not a readable INTERACTION track file ({exc})") from None
-    missing = [c for c in COLUMNS if c not in table.column_names]
-    if missing:
-        raise SceneError(f"{name}: missing column(s) {', '.join(missing)}")
-    if table.num_rows == 0:
-        raise SceneError(f"{name}: no rows")
-    return table
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError(f"{path}: not a readable INTERACTION track file ({exc})") from None
+    unknown = [c for c in header if c not in COLUMNS]
+    if unknown:
+        raise SceneError(f"{path}: unknown column(s) {', '.join(unknown)}; expected {','.join(COLUMNS)}")
+    return read_csv_table(path, COLUMNS, COLUMN_TYPES, "INTERACTION track file")
 
 
 def _column(table: pa.Table, name: str) -> np.ndarray:
