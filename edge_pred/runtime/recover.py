@@ -2,14 +2,16 @@
 
 A killed serve leaves a file without summary or footer, possibly cut inside a record. mcap's StreamReader
 reads it record by record; every schema, channel, message and metadata record up to the first record that
-cannot be read (the cut) is written to a new, finished file with the same channel layout. Chunk CRCs are
-checked, so a damaged chunk ends the recovery there rather than passing on corrupt data.
+cannot be read (the cut) is written to a new, finished file with the same profile (`ros2` for a log of the
+autoware interface) and channel layout. Chunk CRCs are checked, so a damaged chunk ends the recovery there
+rather than passing on corrupt data.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,9 +26,21 @@ class RecoveryReport:
     stopped_at: str | None = None  # why reading stopped before a footer, None for a complete file
 
 
+def readable_records(records: Iterator, report: RecoveryReport) -> Iterator:
+    """The records up to the first that cannot be read (why reading stopped: report.stopped_at)."""
+    while True:
+        try:
+            yield next(records)
+        except StopIteration:
+            return
+        except Exception as exc:  # mcap raises many kinds (EndOfFile, CRC, struct errors) at a cut
+            report.stopped_at = f"{type(exc).__name__}: {exc}"[:200]
+            return
+
+
 def recover(broken: Path, fixed: Path) -> RecoveryReport:
     """Copy every readable record of `broken` into a finished MCAP file `fixed`."""
-    from mcap.records import Channel, Footer, Message, Metadata, Schema
+    from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
     from mcap.writer import CompressionType, Writer
 
@@ -35,16 +49,10 @@ def recover(broken: Path, fixed: Path) -> RecoveryReport:
     channel_ids: dict[int, int] = {}
     with open(broken, "rb") as source, open(fixed, "wb") as target:
         writer = Writer(target, compression=CompressionType.ZSTD)
-        writer.start(profile="", library="edge-pred log recover")
-        records = StreamReader(source, validate_crcs=True).records
-        while True:
-            try:
-                record = next(records)
-            except StopIteration:
-                break
-            except Exception as exc:  # mcap raises many kinds (EndOfFile, CRC, struct errors) at a cut
-                report.stopped_at = f"{type(exc).__name__}: {exc}"[:200]
-                break
+        records = readable_records(StreamReader(source, validate_crcs=True).records, report)
+        header = next(records, None)  # an MCAP file's first record
+        writer.start(profile=header.profile if isinstance(header, Header) else "", library="edge-pred log recover")
+        for record in records:
             if isinstance(record, Schema) and record.id not in schema_ids:
                 schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
             elif isinstance(record, Channel) and record.id not in channel_ids:
