@@ -301,6 +301,8 @@ def _writer_main(spec: RecorderSpec, jobs: mp.Queue, replies: mp.Queue, errors, 
     except OSError as exc:
         replies.put(f"cannot start the MCAP log in {spec.log_dir}: {exc}")
         return
+    if spec.topics.ros is not None:  # prediction_json's kernels: loaded now (seconds), not at the first frame
+        import edge_pred.runtime.pipeline  # noqa: F401
     replies.put(None)
     attempt = _Attempts(recorder, errors)
     while True:
