@@ -1,0 +1,109 @@
+"""Is a data set's given velocity causal, and how much does a predictor depend on it?
+
+    .venv/bin/python tools/velocity_source.py --data interaction:../shared/data/interaction --split val \
+        [--predictor onnx:export/lane_attention.onnx --predictor cv]
+
+First, over every valid step with valid neighbours, how far the loader's velocity is from the backward,
+central and forward differences of the positions (median and mean, m/s), and how far the heading is from the
+velocity's direction (moving faster than 2 m/s, degrees). A velocity that matches the forward difference
+uses the next position. Then, for each --predictor (one that fits nothing: cv, lane-follow, onnx:,
+checkpoint:), the `edge-pred eval` metrics (stride 5, every complete track) with the given velocities and
+with the causal backward differences of `edge_pred.data.av1` put in their place, one Markdown row each.
+The frames with replaced velocities are extracted into a temporary cache, never the shared one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from edge_pred.data import SceneSource, scene_sources  # noqa: E402
+from edge_pred.data.av1 import backward_difference_velocities  # noqa: E402
+from edge_pred.data.shards import default_cache_dir  # noqa: E402
+from edge_pred.evaluate import DEFAULT_STRIDE, evaluate  # noqa: E402
+from edge_pred.predictors import make_predictor, max_lanes_for  # noqa: E402
+from edge_pred.scene import Scene  # noqa: E402
+
+DT_S = 0.1
+MOVING_MPS = 2.0
+
+
+def _wrapped(angle: np.ndarray) -> np.ndarray:
+    return np.abs((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
+def velocity_gaps(scene: Scene) -> dict[str, np.ndarray]:
+    """Per interior valid step: |v - difference| (m/s) for each difference, and the heading's gap (rad) to the
+    velocity's direction at steps faster than MOVING_MPS."""
+    p, v, ok = scene.positions, scene.velocities, scene.valid
+    inner = ok[:, 1:-1] & ok[:, :-2] & ok[:, 2:]
+    back = (p[:, 1:-1] - p[:, :-2]) / DT_S
+    fwd = (p[:, 2:] - p[:, 1:-1]) / DT_S
+    vel = v[:, 1:-1]
+    gaps = {name: np.linalg.norm(vel - d, axis=-1)[inner] for name, d in
+            (("backward", back), ("central", (back + fwd) / 2), ("forward", fwd))}  # fmt: skip
+    moving = inner & (np.linalg.norm(vel, axis=-1) > MOVING_MPS)
+    gaps["heading"] = _wrapped(scene.headings[:, 1:-1] - np.arctan2(vel[..., 1], vel[..., 0]))[moving]
+    return gaps
+
+
+def print_velocity_gaps(sources: list[SceneSource]) -> None:
+    collected: dict[str, list[np.ndarray]] = {}
+    for source in sources:
+        for name, gap in velocity_gaps(source.load()).items():
+            collected.setdefault(name, []).append(gap)
+    print("| given velocity vs | steps | median | mean |\n|---|---|---|---|")
+    for name, parts in collected.items():
+        gap = np.concatenate(parts)
+        scale, unit = (np.degrees(1.0), "deg") if name == "heading" else (1.0, "m/s")
+        label = "its direction (heading)" if name == "heading" else f"{name} difference"
+        print(f"| {label} | {gap.size} | {np.median(gap) * scale:.4f} {unit} | {gap.mean() * scale:.4f} {unit} |")
+
+
+def with_causal_velocities(source: SceneSource) -> SceneSource:
+    """source whose scene has the backward-difference velocities in place of the given ones."""
+
+    def load() -> Scene:
+        scene = source.load()
+        return dataclasses.replace(scene, velocities=backward_difference_velocities(scene.positions, scene.valid))
+
+    return dataclasses.replace(source, load=load)
+
+
+def eval_row(predictor_spec: str, sources: list[SceneSource], args: argparse.Namespace, cache_dir: Path, label: str) -> str:
+    settings = argparse.Namespace(predictor=predictor_spec, data=args.data, split=args.split, stride=DEFAULT_STRIDE,
+                                  agents="all", holdout_location=[], cache_dir=cache_dir,
+                                  max_lanes=max_lanes_for(predictor_spec, None))  # fmt: skip
+    report = evaluate(make_predictor(predictor_spec, train_frames=iter(())), sources, settings)
+    m = report.all
+    return f"| {predictor_spec} | {label} | {report.n} | {m.k1.fde:.3f} | {m.k6.minfde:.3f} | {m.k6.mr:.3f} |"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", required=True, help="data spec, as for edge-pred eval")
+    parser.add_argument("--split", default="val", choices=("train", "val", "all"))
+    parser.add_argument("--predictor", action="append", default=[], help="cv, lane-follow, onnx:PATH or checkpoint:PATH; repeatable")
+    args = parser.parse_args()
+    sources = scene_sources(args.data, args.split, None)
+    print_velocity_gaps(sources)
+    if not args.predictor:
+        return 0
+    print("\n| predictor | velocities | n | FDE (K=1) | minFDE6 | MR6 |\n|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as scratch:
+        causal = [with_causal_velocities(s) for s in sources]
+        for spec in args.predictor:
+            print(eval_row(spec, sources, args, default_cache_dir(), "given"), flush=True)
+            print(eval_row(spec, causal, args, Path(scratch), "backward differences"), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
