@@ -50,6 +50,7 @@ from edge_pred.runtime.messages import (
     PREDICTION_SCHEMA,
     decode_perception,
     decode_prediction,
+    encode_prediction,
 )
 from edge_pred.runtime.scene_update import SCENE_SCHEMA_NAME, map_scene, prediction_scene, scene_json_schema
 
@@ -91,7 +92,7 @@ def offered_qos_profiles(depth: int) -> str:
 class PredictionRecord:
     """A prediction frame as the writer process gets it from the autoware interface, which publishes CDR:
     its arrays by batch (objects ids, fallback flag, probs and lane ids per object, xy (R, H, T, 2), sigma
-    (R, H, T, 3)), cheap to pickle, and the objects' ids in frame order. `prediction_json` writes the JSON
+    (R, H, T, 3)), cheap to pickle, and the objects' ids in frame order. `prediction_frame` makes the
     prediction frame the edge_pred interface would have published."""
 
     stamp_ns: int
@@ -112,8 +113,9 @@ def prediction_record(prediction, batches) -> PredictionRecord:
                             prediction.latency_ms, [o.object_id for o in prediction.objects], parts)
 
 
-def prediction_json(record: PredictionRecord) -> bytes:
-    from edge_pred.runtime.messages import PredictedMode, PredictedObject, PredictionFrame, encode_prediction
+def prediction_frame(record: PredictionRecord):
+    """The record as a PredictionFrame whose modes have their JSON text (encode_prediction writes it)."""
+    from edge_pred.runtime.messages import PredictedMode, PredictedObject, PredictionFrame
     from edge_pred.runtime.pipeline import PathBatch, write_json_text
 
     by_id = {}
@@ -123,8 +125,8 @@ def prediction_json(record: PredictionRecord) -> bytes:
                    for r, object_id in enumerate(ids)]
         write_json_text(PathBatch(objects, xy, sigma))
         by_id.update((o.object_id, o) for o in objects)
-    return encode_prediction(PredictionFrame(record.stamp_ns, record.source_seq, record.model_sha256, record.dt_s,
-                                             record.latency_ms, [by_id[i] for i in record.order]))
+    return PredictionFrame(record.stamp_ns, record.source_seq, record.model_sha256, record.dt_s, record.latency_ms,
+                           [by_id[i] for i in record.order])
 
 
 @dataclass(frozen=True)
@@ -272,11 +274,11 @@ def record_frame(recorder: McapRecorder, raw: bytes, received_ns: int, rx_index:
     recorder.write("tracked", raw, received_ns, rx_index)
     if prediction is not None:
         recorder.write("predicted", prediction, published_ns, rx_index)
-        frame = prediction_json(record)
-        recorder.write("prediction", frame, published_ns, rx_index)
-        if recorder.scene:
+        frame = prediction_frame(record)
+        recorder.write("prediction", encode_prediction(frame), published_ns, rx_index)
+        if recorder.scene:  # from the frame itself: parsing its JSON back cost the writer about half its time
             perception = decode_tracked_objects(raw, len(raw), 1 << 30, rx_index)
-            recorder.write("scene", prediction_scene(perception, decode_prediction(frame)), published_ns, rx_index)
+            recorder.write("scene", prediction_scene(perception, frame), published_ns, rx_index)
 
 
 @dataclass(frozen=True)
@@ -301,7 +303,7 @@ def _writer_main(spec: RecorderSpec, jobs: mp.Queue, replies: mp.Queue, errors, 
     except OSError as exc:
         replies.put(f"cannot start the MCAP log in {spec.log_dir}: {exc}")
         return
-    if spec.topics.ros is not None:  # prediction_json's kernels: loaded now (seconds), not at the first frame
+    if spec.topics.ros is not None:  # prediction_frame's kernels: loaded now (seconds), not at the first frame
         import edge_pred.runtime.pipeline  # noqa: F401
     replies.put(None)
     attempt = _Attempts(recorder, errors)
