@@ -1,6 +1,6 @@
 """The log disk fills up while serve runs at 10 Hz, then room returns.
 
-    .venv/bin/python tools/disk_full.py [--phase-s 10] [--model M] [--json FILE]
+    .venv/bin/python tools/disk_full.py [--phase-s 10] [--model M] [--interface autoware] [--json FILE]
     .venv/bin/python tools/disk_full.py --short   # CI: 4 s per phase
 
 The log folder is a 32 MiB tmpfs, mounted in a private user + mount namespace (`unshare -rm`: no root
@@ -10,7 +10,8 @@ tmpfs), `room-again` (the filler is deleted). Pass: every frame of every phase i
 MAX_STALE of them, superseded by a newer frame while serve was busy and counted as stale); serve's
 diagnostics count log errors during `full` only (`log_errors`); after room returns, logging resumes in a
 new file by itself, and that file, finished at SIGTERM, holds every frame sent more than RESUME_S after
-the filler went away.
+the filler went away. `--interface autoware`: serve speaks TrackedObjects / PredictedObjects over rmw_zenoh's
+wire and its log is a ROS 2 bag.
 """
 
 from __future__ import annotations
@@ -26,10 +27,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from serve_harness import (  # noqa: E402
-    Client, ServeProcess, Traffic, default_model, finish_report, finished, logged_seqs, model_label, paced,
+    WIRES, Client, ServeProcess, Traffic, default_model, finish_report, finished, logged_seqs, model_label, paced,
 )
 
-from edge_pred.runtime.messages import decode_prediction  # noqa: E402
 from edge_pred.runtime.recorder import RETRY_S  # noqa: E402
 from edge_pred.runtime.tracks import STEP_NS  # noqa: E402
 
@@ -63,7 +63,8 @@ def run_inside(args: argparse.Namespace, tmp: Path) -> dict:
     model = args.model or default_model(tmp / "model")
     traffic, stamp0, per_phase = Traffic(16), time.time_ns(), int(args.phase_s * 10)
     phases, freed_ns, filler = {}, 0, 0
-    with ServeProcess(tmp, model, "--log-dir", str(disk / "logs"), "--budget-ms", "1000") as serve, Client(serve.zenoh_config) as client:
+    with (ServeProcess(tmp, model, "--log-dir", str(disk / "logs"), "--budget-ms", "1000", wire=WIRES[args.interface]) as serve,
+          Client(serve.zenoh_config, serve.wire) as client):
         for k, name in enumerate(("room", "full", "room-again")):
             if name == "full":
                 filler = fill(disk)
@@ -76,17 +77,18 @@ def run_inside(args: argparse.Namespace, tmp: Path) -> dict:
             phases[name] = range(first, first + per_phase)
         time.sleep(1.0)
         code = serve.stop()
-        predicted = {decode_prediction(raw).source_seq for _, raw in client.heard.predictions}
+        predicted = client.predicted_seqs()
         errors = {name: last_counter(client, "log_errors", seqs) for name, seqs in phases.items()}
         stale = max(last_counter(client, "stale"), 0)
     files = sorted((disk / "logs").glob("serve-*.mcap"))
     done = [f for f in files if finished(f)]
-    logged = logged_seqs(done[-1:]) if done else set()
+    logged = logged_seqs(done[-1:], client) if done else set()
     after_room = [s for s in phases["room-again"] if client.sent[s] > freed_ns + RESUME_S * 1e9]
     subprocess.run(["umount", str(disk)], check=True)
     report = {
-        "model": model_label(model), "tmpfs": TMPFS_SIZE, "phase_s": args.phase_s, "filler_bytes": filler, "exit_code": code,
+        "model": model_label(model), "interface": args.interface, "tmpfs": TMPFS_SIZE, "phase_s": args.phase_s, "filler_bytes": filler, "exit_code": code,
         "predicted_per_phase": {name: len(predicted & set(seqs)) for name, seqs in phases.items()}, "frames_per_phase": per_phase,
+        "not_heard_predicted": sorted(set(client.sent) - predicted),
         "stale_dropped": stale,  # superseded by a newer frame while serve was busy (freshest-frame rule), counted
         "log_errors_at_end_of": errors, "files": len(files), "finished_files": len(done),
         "last_file_frames": len(logged), "sent_after_room_plus_resume": len(after_room),
@@ -107,6 +109,7 @@ def main() -> int:
     parser.add_argument("--phase-s", type=float, default=10.0, help="seconds per phase")
     parser.add_argument("--short", action="store_true", help="CI: 4 s per phase")
     parser.add_argument("--model", type=Path, help="ONNX model (default: the export, else the fixture model)")
+    parser.add_argument("--interface", choices=sorted(WIRES), default="edge_pred", help="what serve speaks (default: %(default)s)")
     parser.add_argument("--json", type=Path, help="write the figures as JSON")
     args = parser.parse_args()
     if args.short:

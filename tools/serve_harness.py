@@ -2,6 +2,13 @@
 loopback port, a zenoh client that publishes perception frames to it and collects what it says, objects
 that keep moving along the demo map's lanes, and readers for the MCAP files it leaves.
 
+Both interfaces of serve (`WIRES`): `edge_pred` (JSON frames on the edge_pred keys) and `autoware`
+(TrackedObjects in, PredictedObjects out, CDR over rmw_zenoh's wire; serve with runtime/serve-autoware.toml).
+A client's frames are told apart by their stamps, which both wires carry (in the log too). Diagnostics are
+JSON on both; their `source_seq` is the frame's seq on the edge_pred wire and serve's arrival index on the
+autoware one (a ROS message has no sequence number): for a fresh serve fed by one client from seq 0, the
+same number, since zenoh delivers one publisher's samples reliably and in order.
+
 Ports, zenoh configs and percentiles come from tools/bench_serve.py.
 """
 
@@ -11,6 +18,7 @@ import json
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -19,19 +27,85 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import zenoh
 from mcap.reader import make_reader
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_serve import REPO, percentiles, write_zenoh_config  # noqa: E402
 
 from edge_pred.maps import arc_lengths  # noqa: E402
+from edge_pred.runtime.autoware.endpoints import RosNode  # noqa: E402
+from edge_pred.runtime.autoware.messages import decode_tracked_objects, encode_tracked_objects  # noqa: E402
+from edge_pred.runtime.autoware.rmw_zenoh import topic_key  # noqa: E402
+from edge_pred.runtime.autoware.types import PREDICTED_OBJECTS, TRACKED_OBJECTS  # noqa: E402
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config  # noqa: E402
 from edge_pred.runtime.mapfile import load_map  # noqa: E402
-from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject, decode_perception, encode_perception  # noqa: E402
+from edge_pred.runtime.messages import (  # noqa: E402
+    MalformedFrame, PerceptionFrame, PerceptionObject, decode_perception, decode_prediction, encode_perception,
+)
 from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port, wait_for_subscriber  # noqa: E402
 
 PERCEPTION, PREDICTION, DIAGNOSTICS = "edge_pred/perception/objects", "edge_pred/prediction/objects", "edge_pred/diagnostics"
+AUTOWARE_CONFIG = DEFAULT_CONFIG.parent / "serve-autoware.toml"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+_CDR_STAMP = struct.Struct("<iI")  # header.stamp (sec, nanosec) after the 4-byte CDR encapsulation header
+
+
+class JsonWire:
+    """The edge_pred interface: JSON perception frames in, JSON prediction frames out (runtime/serve.toml)."""
+
+    name = "edge_pred"
+    prediction_key = PREDICTION
+    perception_topic = PERCEPTION  # where the log keeps the received payloads
+
+    def serve_args(self, folder: Path) -> list[str]:
+        return []
+
+    def publisher(self, session):
+        return session.declare_publisher(PERCEPTION)
+
+    def encode(self, frame: PerceptionFrame) -> bytes:
+        return encode_perception(frame)
+
+    def prediction_stamp(self, raw: bytes) -> int:
+        return decode_prediction(raw).stamp_ns
+
+    def frame_stamp(self, raw: bytes) -> int:
+        return decode_perception(raw, 1 << 30, 1 << 20).stamp_ns
+
+
+class AutowareWire:
+    """The autoware interface (runtime/serve-autoware.toml, its map made absolute): TrackedObjects in as a ROS 2
+    node on rmw_zenoh's wire does it (key with type hash, attachment, liveliness), PredictedObjects out."""
+
+    name = "autoware"
+
+    def __init__(self) -> None:
+        self.interface = load_config(AUTOWARE_CONFIG).interface
+        self.prediction_key = topic_key(self.interface.domain_id, self.interface.predicted_objects, PREDICTED_OBJECTS)
+        self.perception_topic = self.interface.tracked_objects
+
+    def serve_args(self, folder: Path) -> list[str]:
+        config = folder / "serve-autoware.toml"
+        config.write_text(AUTOWARE_CONFIG.read_text().replace('path = "demo_map.json"', f'path = "{AUTOWARE_CONFIG.parent / "demo_map.json"}"'))
+        return ["--config", str(config)]
+
+    def publisher(self, session):
+        node = RosNode(session, self.interface.domain_id, "/", "reliability_client")
+        return node.publisher(self.interface.tracked_objects, TRACKED_OBJECTS, self.interface.depth)
+
+    def encode(self, frame: PerceptionFrame) -> bytes:
+        return encode_tracked_objects(frame)
+
+    def prediction_stamp(self, raw: bytes) -> int:
+        sec, nanosec = _CDR_STAMP.unpack_from(raw, 4)
+        return sec * 1_000_000_000 + nanosec
+
+    def frame_stamp(self, raw: bytes) -> int:
+        return decode_tracked_objects(raw, 1 << 30, 1 << 20, 0).stamp_ns
+
+
+WIRES = {wire.name: wire for wire in (JsonWire(), AutowareWire())}
 
 
 def default_model(cv_folder: Path) -> Path:
@@ -86,28 +160,43 @@ class Traffic:
         return out
 
 
+def open_router(port: int):
+    """A zenoh router on loopback `port` with no scouting, as rmw_zenohd is to the ROS 2 nodes on rmw_zenoh."""
+    config = zenoh.Config()
+    for key, value in (("mode", "router"), ("listen/endpoints", [f"tcp/127.0.0.1:{port}"]),
+                       ("scouting/multicast/enabled", False), ("scouting/gossip/enabled", False)):
+        config.insert_json5(key, json.dumps(value))
+    return open_session(config)
+
+
 class ServeProcess:
     """`edge-pred serve` in its own process group (so that a test can kill it with its writer child).
 
-    zenoh_template: a zenoh config whose port 7447 is replaced by a free one (default: bench_serve's).
+    zenoh_template: a zenoh config whose port 7447 is replaced by a free one (default: bench_serve's);
+    wire: the interface serve speaks (its config before `extra`, so that an option there wins);
+    router: first open a zenoh router on that port, for a zenoh config of a client (runtime/zenoh-autoware.json5).
     """
 
     def __init__(self, folder: Path, model: Path, *extra: str, prefix: list[str] | None = None,
-                 zenoh_template: Path | None = None) -> None:
+                 zenoh_template: Path | None = None, wire: JsonWire | AutowareWire = WIRES["edge_pred"],
+                 router: bool = False) -> None:
+        self.wire = wire
         self.zenoh_config, self.port = write_zenoh_config(folder)
         if zenoh_template is not None:
             self.zenoh_config.write_text(zenoh_template.read_text().replace(":7447", f":{self.port}"))
+        self.router = open_router(self.port) if router else None
         self.log_dir = folder / "logs"
         self.output = folder / "serve.out"
         self._out = open(self.output, "w")
         command = [sys.executable, "-m", "edge_pred.cli", "serve", "--model", str(model), "--zenoh-config",
-                   str(self.zenoh_config), "--log-dir", str(self.log_dir), *extra]
+                   str(self.zenoh_config), "--log-dir", str(self.log_dir), *wire.serve_args(folder), *extra]
         self.process = subprocess.Popen((prefix or []) + command, stdout=self._out, stderr=subprocess.STDOUT,
                                         start_new_session=True, cwd=REPO)
         wait_for_port(self.port, 120)
 
-    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 60.0) -> int:
-        if self.process.poll() is None:
+    def stop(self, sig: int | None = signal.SIGTERM, timeout_s: float = 60.0) -> int:
+        """Send sig (None: none, the caller has sent one) unless serve has exited; its exit code."""
+        if sig is not None and self.process.poll() is None:
             self.process.send_signal(sig)
         code = self.process.wait(timeout_s)
         self._out.close()
@@ -117,11 +206,13 @@ class ServeProcess:
         return self
 
     def __exit__(self, *exc) -> None:
-        """Whatever happened, nothing of this serve (nor its writer child) is left running."""
+        """Whatever happened, nothing of this serve (nor its writer child, nor the router) is left running."""
         if self.process.poll() is None:
             os.killpg(self.process.pid, signal.SIGKILL)
             self.process.wait(30)
         self._out.close()
+        if self.router is not None:
+            self.router.close()
 
 
 @dataclass
@@ -133,21 +224,24 @@ class Heard:
 
 
 class Client:
-    """A zenoh session on serve's endpoint: a perception publisher, prediction and diagnostics listeners."""
+    """A zenoh session on serve's endpoint speaking `wire`: a perception publisher, prediction and diagnostics
+    listeners (predictions kept as the raw payloads, decoded when asked)."""
 
-    def __init__(self, zenoh_config: Path, timeout_s: float = 60.0) -> None:
+    def __init__(self, zenoh_config: Path, wire: JsonWire | AutowareWire = WIRES["edge_pred"], timeout_s: float = 60.0) -> None:
+        self.wire = wire
         self.session = open_session(connect_config(zenoh_config))
         self.heard = Heard()
         self._lock = threading.Lock()
         self._subscribers = [
-            self.session.declare_subscriber(PREDICTION, lambda s: self._keep(self.heard.predictions, s.payload.to_bytes())),
+            self.session.declare_subscriber(wire.prediction_key, lambda s: self._keep(self.heard.predictions, s.payload.to_bytes())),
             self.session.declare_subscriber(DIAGNOSTICS, lambda s: self._keep(self.heard.diagnostics, json.loads(s.payload.to_bytes()))),
         ]
-        self.publisher = self.session.declare_publisher(PERCEPTION)
+        self.publisher = wire.publisher(self.session)
         if not wait_for_subscriber(self.publisher, timeout_s):
-            raise TimeoutError("serve never subscribed to the perception key")
+            raise TimeoutError(f"serve never subscribed to the {wire.name} perception topic")
         time.sleep(0.3)  # serve's publishers match our subscribers too
         self.sent: dict[int, int] = {}  # seq -> publish time (ns)
+        self.seq_of_stamp: dict[int, int] = {}
 
     def _keep(self, into: list, item) -> None:
         with self._lock:
@@ -155,7 +249,12 @@ class Client:
 
     def send(self, seq: int, objects: list[PerceptionObject], stamp_ns: int) -> None:
         self.sent[seq] = time.time_ns()
-        self.publisher.put(encode_perception(PerceptionFrame(stamp_ns, seq, "map", objects)))
+        self.seq_of_stamp[stamp_ns] = seq
+        self.publisher.put(self.wire.encode(PerceptionFrame(stamp_ns, seq, "map", objects)))
+
+    def predicted_seqs(self) -> set[int]:
+        """The seq of every frame whose prediction was heard (by its stamp)."""
+        return {self.seq_of_stamp[self.wire.prediction_stamp(raw)] for _, raw in self.heard.predictions}
 
     def close(self) -> None:
         for sub in self._subscribers:
@@ -192,14 +291,15 @@ def logged_frames(path: Path) -> dict[str, list]:
     return by_topic
 
 
-def logged_seqs(paths: list[Path]) -> set[int]:
-    """Source seq of every perception frame in the given finished files (undecodable payloads skipped)."""
+def logged_seqs(paths: list[Path], client: Client) -> set[int]:
+    """The client's seq of every perception frame it sent that the given finished files hold (by stamp;
+    undecodable payloads skipped)."""
     seqs = set()
     for path in paths:
-        for message in logged_frames(path).get(PERCEPTION, []):
+        for message in logged_frames(path).get(client.wire.perception_topic, []):
             try:
-                seqs.add(decode_perception(message.data, 1 << 30, 1 << 20).seq)
-            except ValueError:
+                seqs.add(client.seq_of_stamp[client.wire.frame_stamp(message.data)])
+            except (MalformedFrame, KeyError):
                 continue
     return seqs
 

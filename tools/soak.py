@@ -1,7 +1,7 @@
 """Soak: a real `edge-pred serve` (shipped config: 50 ms budget, 64 model agents) fed moving objects for
 minutes, then bursts; memory, deadline misses and the fate of every frame.
 
-    .venv/bin/python tools/soak.py [--steady-s 600] [--burst-s 60] [--model M] [--json FILE]
+    .venv/bin/python tools/soak.py [--steady-s 600] [--burst-s 60] [--model M] [--interface autoware] [--json FILE]
     .venv/bin/python tools/soak.py --short     # CI: 60 s steady, 5 s per burst
 
 Phases, one serve process throughout: `steady` 10 Hz x 64 objects (tools/serve_harness.Traffic: vehicles
@@ -13,7 +13,9 @@ duplicate, ...) or it is `unaccounted`; `deadline_misses` = predicted frames who
 (total_ms) exceeded the budget, the slowest listed under `misses` with their stage times; `over_budget` =
 frames the budget rule sent to the fallback. Memory:
 serve's and its writer's RSS every second; `growth_mb` = the highest RSS after the warm-up minus the RSS
-at the end of the warm-up (WARMUP_S, or a sixth of a short steady phase).
+at the end of the warm-up (WARMUP_S, or a sixth of a short steady phase). `--interface autoware`: the
+frames are TrackedObjects over rmw_zenoh's wire (256 objects: about 277 kB of CDR a frame, JSON 49 kB),
+the answers PredictedObjects.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from serve_harness import (  # noqa: E402
-    Client, ServeProcess, Traffic, children, default_model, finish_report, model_label, paced, percentiles, rss_mb,
+    WIRES, Client, ServeProcess, Traffic, children, default_model, finish_report, model_label, paced, percentiles, rss_mb,
 )
 
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config  # noqa: E402
@@ -117,13 +119,14 @@ def main() -> int:
     parser.add_argument("--burst-s", type=float, default=60.0, help="seconds of each burst")
     parser.add_argument("--short", action="store_true", help="CI: 60 s steady, 5 s per burst")
     parser.add_argument("--model", type=Path, help="ONNX model (default: the export, else the fixture model)")
+    parser.add_argument("--interface", choices=sorted(WIRES), default="edge_pred", help="what serve speaks (default: %(default)s)")
     parser.add_argument("--json", type=Path, help="write the figures as JSON")
     args = parser.parse_args()
     steady_s, burst_s = (60.0, 5.0) if args.short else (args.steady_s, args.burst_s)
     warmup_s = min(WARMUP_S, steady_s / 6)
     with tempfile.TemporaryDirectory() as tmp:
         model = args.model or default_model(Path(tmp) / "model")
-        with ServeProcess(Path(tmp), model) as serve, Client(serve.zenoh_config) as client:
+        with ServeProcess(Path(tmp), model, wire=WIRES[args.interface]) as serve, Client(serve.zenoh_config, serve.wire) as client:
             sampler = MemorySampler(serve.process.pid)
             sampler.start()
             stamp0 = time.time_ns()
@@ -135,7 +138,7 @@ def main() -> int:
             sampler.stop.set()
             code = serve.stop()
             diagnostics = [d for _, d in client.heard.diagnostics]
-    report = {"model": model_label(model), "budget_ms": BUDGET_MS, "cpus": os.cpu_count(), "load_average": os.getloadavg(),
+    report = {"model": model_label(model), "interface": args.interface, "budget_ms": BUDGET_MS, "cpus": os.cpu_count(), "load_average": os.getloadavg(),
               "exit_code": code, "phases": [summarize(p, diagnostics) for p in phases],
               "memory": memory(sampler.samples, warmup_s, steady_end_s), "memory_bound_mb": MEMORY_BOUND_MB}
     steady = report["phases"][0]

@@ -22,14 +22,12 @@ from hypothesis import strategies as st
 from edge_pred.runtime.autoware.messages import encode_tracked_objects, uuid_of
 from edge_pred.runtime.autoware.rmw_zenoh import Attachment, topic_key
 from edge_pred.runtime.autoware.types import TRACKED_OBJECTS
-from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
+from edge_pred.runtime.config import DEFAULT_CONFIG
 from edge_pred.runtime.messages import MalformedFrame, PerceptionFrame, PerceptionObject
-from edge_pred.runtime.node import make_pipeline
-from edge_pred.runtime.pipeline import Received, RecordedBudget, process_frame
-from edge_pred.runtime.replay import CollectingSink
+from edge_pred.runtime.pipeline import Received, process_frame
 from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port
+from tests.reliability.conftest import AUTOWARE
 
-AUTOWARE = load_config(DEFAULT_CONFIG.parent / "serve-autoware.toml")
 T0_NS = 1_700_000_000_000_000_000
 TOPIC = AUTOWARE.interface.tracked_objects
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
@@ -43,8 +41,8 @@ def frame(step: int, count: int = 5, **changes) -> PerceptionFrame:
 
 
 @pytest.fixture
-def autoware_pipeline(demo_map, cv_predictor):
-    return make_pipeline(AUTOWARE, demo_map, cv_predictor, RecordedBudget(set()), CollectingSink())
+def autoware_pipeline(new_pipeline):
+    return new_pipeline("autoware")
 
 
 @FUZZ

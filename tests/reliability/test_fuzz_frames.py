@@ -4,7 +4,10 @@ Generated frames mix valid objects (on and far off the demo map) with invalid on
 fields, NaN / inf spelt as strings, huge numbers, duplicated ids, non-objects) and whole payloads that are
 not frames at all. The rules pinned: nothing but `MalformedFrame` ever comes out of the decoder, nothing
 at all out of `process_frame`; every valid object of a frame is predicted, in frame order; every rejected
-object is counted, with a reason. CI runs EXAMPLES examples per property (default 40); the long mode for
+object is counted, with a reason. The last two run on both interfaces: as TrackedObjects (CDR), the invalid
+objects are those CDR can carry (NaN, infinite or far-off positions, a NaN orientation, speeds over 200 m/s,
+sizes out of (0, 100] m, duplicated UUIDs) and the broken payloads are cut short, of another encapsulation or
+not CDR; the autoware decoder's any-payload rule is tests/reliability/test_autoware_bad_input.py's. CI runs EXAMPLES examples per property (default 40); the long mode for
 docs/RELIABILITY.md sets EDGE_PRED_FUZZ_EXAMPLES and EDGE_PRED_FUZZ_REPORT (a JSON file of frame counts).
 """
 
@@ -14,7 +17,7 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +27,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from edge_pred.contract import PRED_STEPS
+from edge_pred.runtime.autoware.messages import decode_tracked_objects, encode_tracked_objects, uuid_of
+from edge_pred.runtime.autoware.types import PREDICTED_OBJECTS, type_store
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
 from edge_pred.runtime import messages
-from edge_pred.runtime.messages import PERCEPTION_SCHEMA, MalformedFrame, decode_perception
+from edge_pred.runtime.messages import PERCEPTION_SCHEMA, MalformedFrame, PerceptionFrame, PerceptionObject, decode_perception
 from edge_pred.runtime.pipeline import MAX_REASONS, Received, process_frame
 from edge_pred.runtime.tracks import STEP_NS
 
@@ -62,6 +67,12 @@ class Agent:
         if with_velocity:
             obj.update(vx=vx, vy=vy)
         return obj
+
+    def tracked(self, k: int, with_velocity: bool) -> PerceptionObject:
+        """The object at step k as sim encodes it into a TrackedObject (no velocity: a NaN twist)."""
+        o = self.at(k, with_velocity)
+        return PerceptionObject(o["id"], o["class"], o["x"], o["y"], o["heading"], o.get("vx", math.nan), o.get("vy", math.nan),
+                                o["length"], o["width"])
 
 
 @st.composite
@@ -150,6 +161,64 @@ def frame_case(draw, k: int, crowd: list[Agent]) -> Case:
     return Case(orjson.dumps(body), accepted, len(items) - len(accepted))
 
 
+beyond = st.floats(1.0001e7, 1e300) | st.floats(-1e300, -1.0001e7) | st.sampled_from([math.nan, math.inf, -math.inf])
+too_fast = st.floats(200.01, 1e300) | st.floats(-1e300, -200.01)  # finite: the twist's rotation keeps it over the cap
+bad_size = st.floats(100.0001, 1e300) | st.floats(-1e300, 0.0) | st.just(math.nan)  # with the other side kept valid
+CDR_BREAKS = {"x": beyond, "y": beyond, "heading": st.just(math.nan), "vx": too_fast, "vy": too_fast,
+              "length": bad_size, "width": bad_size}
+
+
+def broken(obj: PerceptionObject, key: str, value: float) -> PerceptionObject:
+    """obj with field key set to value; a velocity broken alone gets a known other part (a NaN twist is an
+    unknown velocity, which is valid)."""
+    if key in ("vx", "vy"):
+        obj = replace(obj, vx=0.0 if math.isnan(obj.vx) else obj.vx, vy=0.0 if math.isnan(obj.vy) else obj.vy)
+    return replace(obj, **{key: value})
+
+
+@st.composite
+def cdr_frame_case(draw, k: int, crowd: list[Agent]) -> Case:
+    """Frame k of the crowd as TrackedObjects, objects with one field CDR_BREAKS breaks and duplicated UUIDs
+    mixed in; or sometimes a payload that is no such CDR (cut short, another encapsulation, other bytes)."""
+    top_level = draw(st.integers(0, 9))
+    items, labels = [], []  # label: the UUID hex of a valid object (its first occurrence is kept), None: invalid
+    with_velocity = draw(st.booleans())
+    for agent in crowd:
+        obj = agent.tracked(k, with_velocity)
+        for _ in range(draw(st.integers(0, 1))):
+            key = draw(st.sampled_from(sorted(CDR_BREAKS)))
+            items.append(broken(obj, key, draw(CDR_BREAKS[key])))
+            labels.append(None)
+        items.append(obj)
+        labels.append(uuid_of(agent.object_id).hex())
+        if draw(st.integers(0, 7)) == 0:  # the same UUID again, elsewhere: a duplicate
+            items.append(replace(obj, x=obj.x + 3.0))
+            labels.append(uuid_of(agent.object_id).hex())
+    order = draw(st.permutations(range(len(items))))
+    payload = encode_tracked_objects(PerceptionFrame(T0_NS + k * STEP_NS, k, "map", [items[i] for i in order]))
+    if top_level == 0:
+        how = draw(st.sampled_from(["cut", "encapsulation", "bytes"]))
+        if how == "cut":
+            return Case(payload[:draw(st.integers(0, len(payload) - 1))], None, 0)
+        if how == "encapsulation":  # big-endian CDR, XCDR2
+            return Case(draw(st.sampled_from([b"\x00\x00", b"\x00\x07"])) + payload[2:], None, 0)
+        return Case(draw(st.binary(max_size=64).filter(lambda b: b[:2] != payload[:2])), None, 0)
+    accepted = list(dict.fromkeys(labels[i] for i in order if labels[i] is not None))
+    return Case(payload, accepted, len(items) - len(accepted))
+
+
+CASES = {"edge_pred": frame_case, "autoware": cdr_frame_case}
+DECODERS = {"edge_pred": lambda payload: decode_perception(payload, CAP_BYTES, CAP_OBJECTS),
+            "autoware": lambda payload: decode_tracked_objects(payload, CAP_BYTES, CAP_OBJECTS, 0)}
+
+
+def published_ids(interface: str, payload: bytes) -> list[str]:
+    """The object ids of a published prediction payload, read by the interface's own format (for CDR: rosbags)."""
+    if interface == "autoware":
+        return [bytes(o.object_id.uuid).hex() for o in type_store().deserialize_cdr(payload, PREDICTED_OBJECTS).objects]
+    return [o.object_id for o in messages.decode_prediction(payload).objects]
+
+
 @pytest.fixture(scope="module")
 def demo_lanes(demo_map) -> list[np.ndarray]:
     return [lane.centerline for lane in demo_map.lanes.values()]
@@ -168,6 +237,7 @@ def tally():
 @FUZZ
 @given(payload=st.binary(max_size=256) | json_values.map(orjson.dumps))
 def test_the_decoder_answers_any_payload_with_a_frame_or_a_named_reason(payload, tally):
+    """JSON only: its values are JSON's; the CDR decoder's is test_autoware_bad_input.py's mutated CDR."""
     tally["decoder_frames"] += 1
     try:
         frame = decode_perception(payload, CAP_BYTES, CAP_OBJECTS)
@@ -181,15 +251,16 @@ def test_the_decoder_answers_any_payload_with_a_frame_or_a_named_reason(payload,
 
 @FUZZ
 @given(data=st.data())
-def test_the_decoder_keeps_exactly_the_valid_first_occurrences_and_names_every_rejection(data, demo_lanes, tally):
+def test_the_decoder_keeps_exactly_the_valid_first_occurrences_and_names_every_rejection(data, demo_lanes, tally, interface):
     crowd = data.draw(agents(demo_lanes))
-    case = data.draw(frame_case(0, crowd))
+    case = data.draw(CASES[interface](0, crowd))
+    decode = DECODERS[interface]
     tally["decoder_frames"] += 1
     if case.accepted is None:
         with pytest.raises(MalformedFrame):
-            decode_perception(case.payload, CAP_BYTES, CAP_OBJECTS)
+            decode(case.payload)
         return
-    frame = decode_perception(case.payload, CAP_BYTES, CAP_OBJECTS)
+    frame = decode(case.payload)
     assert [o.object_id for o in frame.objects] == case.accepted
     assert frame.rejected_count == len(frame.rejected) == case.rejected
     assert all(reason.strip() for reason in frame.rejected)
@@ -197,13 +268,13 @@ def test_the_decoder_keeps_exactly_the_valid_first_occurrences_and_names_every_r
 
 @FUZZ
 @given(data=st.data())
-def test_every_valid_object_of_every_frame_is_predicted_and_every_drop_counted(data, demo_lanes, new_pipeline, tally):
+def test_every_valid_object_of_every_frame_is_predicted_and_every_drop_counted(data, demo_lanes, new_pipeline, tally, interface):
     crowd = data.draw(agents(demo_lanes))
     frames = data.draw(st.integers(1, 14))
-    pipe = new_pipeline()
+    pipe = new_pipeline(interface)
     expected_rejected = malformed = 0
     for k in range(frames):
-        case = data.draw(frame_case(k, crowd))
+        case = data.draw(CASES[interface](k, crowd))
         start = time.perf_counter()
         outcome = process_frame(pipe, Received(case.payload, time.time_ns(), k))
         tally["max_frame_ms"] = max(tally["max_frame_ms"], (time.perf_counter() - start) * 1e3)
@@ -220,12 +291,12 @@ def test_every_valid_object_of_every_frame_is_predicted_and_every_drop_counted(d
         assert [o.object_id for o in objects] == case.accepted
         assert diagnostics.rejected_objects == case.rejected and len(diagnostics.rejected) == min(case.rejected, MAX_REASONS)
         expected_rejected += case.rejected
-        far = {a.object_id for a in crowd if a.far}
+        far = {uuid_of(a.object_id).hex() if interface == "autoware" else a.object_id for a in crowd if a.far}
         for obj in objects:
             assert obj.modes and abs(sum(m.prob for m in obj.modes) - 1.0) < 1e-4
             assert all(m.xy.shape == (PRED_STEPS, 2) and np.isfinite(m.xy).all() for m in obj.modes)
             assert obj.fallback or obj.object_id not in far
-        messages.decode_prediction(outcome.payload)  # the published bytes are a valid prediction frame
+        assert published_ids(interface, outcome.payload) == case.accepted  # the published bytes are a valid prediction
         tally["objects_predicted"] += len(objects)
         tally["fallback_objects"] += sum(o.fallback for o in objects)
     counters = pipe.counters
@@ -238,6 +309,7 @@ def test_every_valid_object_of_every_frame_is_predicted_and_every_drop_counted(d
 
 
 def test_a_50_mb_payload_is_refused_by_the_cap_without_being_parsed(monkeypatch, new_pipeline):
+    """JSON only: the JSON parser is what it must not reach (the CDR cap: test_autoware_bad_input.py)."""
     payload = b'{"schema": "%s", "objects": [' % PERCEPTION_SCHEMA.encode() + b" " * (50 << 20) + b"]}"
 
     def no_parsing(_raw):
@@ -254,6 +326,7 @@ def test_a_50_mb_payload_is_refused_by_the_cap_without_being_parsed(monkeypatch,
 
 
 def test_a_frame_of_10000_objects_predicts_the_first_max_objects_and_counts_the_rest(new_pipeline, demo_lanes):
+    """JSON only: 10,000 TrackedObjects are over the byte cap, test_autoware_bad_input.py pins both limits there."""
     line = demo_lanes[0]
     heading = math.atan2(line[1, 1] - line[0, 1], line[1, 0] - line[0, 0])
     crowd = [Agent(str(i), float(line[0, 0]) + 0.01 * i, float(line[0, 1]), heading, 10.0, False) for i in range(10_000)]

@@ -1,17 +1,19 @@
 """Load, by tools/soak.py's short mode: 60 s at 10 Hz x 64 moving objects, then 5 s bursts of 20 Hz and of
 256 objects. Pinned in CI: every frame accounted for, memory flat, the bursts degrade by rule (duplicates
-at 20 Hz, the fallback beyond 64 agents). Latency and deadline misses depend on the machine: they are
-measured by the long mode on a known machine (docs/RELIABILITY.md), not asserted on a shared CI runner."""
+at 20 Hz, the fallback beyond 64 agents), on both interfaces of serve (with `autoware`, TrackedObjects over
+rmw_zenoh's wire: 256 objects are about 277 kB of CDR a frame). Latency and deadline misses depend on the
+machine: they are measured by the long mode on a known machine (docs/RELIABILITY.md), not asserted on a
+shared CI runner."""
 
 from __future__ import annotations
 
 from tests.reliability.test_faults import run_tool
 
 
-def test_a_one_minute_soak_accounts_for_every_frame_with_flat_memory(tmp_path, cv_model):
-    report = run_tool("soak.py", tmp_path, "--model", str(cv_model), timeout_s=300)
+def test_a_one_minute_soak_accounts_for_every_frame_with_flat_memory(tmp_path, cv_model, interface):
+    report = run_tool("soak.py", tmp_path, "--model", str(cv_model), "--interface", interface, timeout_s=300)
     steady, burst20, burst256 = report["phases"]
-    assert report["exit_code"] == 0
+    assert report["exit_code"] == 0 and report["interface"] == interface
     for phase in report["phases"]:
         assert phase["unaccounted"] == 0 and sum(phase["statuses"].values()) == phase["sent"], phase
     assert steady["statuses"].get("predicted", 0) >= 0.99 * steady["sent"]

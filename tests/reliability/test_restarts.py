@@ -1,14 +1,14 @@
 """The perception publisher stops and comes back, and its zenoh peer restarts (a new session, its clock
-set back): serve keeps running, predicts again within 2 s, and publishes nothing stale in between."""
+set back): serve keeps running, predicts again within 2 s, and publishes nothing stale in between. On both
+interfaces (with `autoware`, the restarted peer is a new ROS 2 node with a new GID and sequence numbers from 1)."""
 
 from __future__ import annotations
 
 import time
 
 import pytest
-from serve_harness import Client, ServeProcess, Traffic, paced
+from serve_harness import WIRES, Client, ServeProcess, Traffic, paced
 
-from edge_pred.runtime.messages import decode_prediction
 from edge_pred.runtime.tracks import STEP_NS
 
 FRAMES, PAUSE_S, RESUME_LIMIT_S = 20, 3.0, 2.0
@@ -25,23 +25,29 @@ def send_phase(client: Client, traffic: Traffic, first_seq: int, stamp0_ns: int)
     return start_ns, stamps
 
 
-def heard_since(client: Client, since_ns: int) -> list[tuple[int, object]]:
-    return [(t, decode_prediction(raw)) for t, raw in client.heard.predictions if t >= since_ns]
+def heard_since(client: Client, since_ns: int) -> list[tuple[int, int]]:
+    """(receive time, stamp) of the predictions heard since since_ns."""
+    return [(t, client.wire.prediction_stamp(raw)) for t, raw in client.heard.predictions if t >= since_ns]
 
 
-def resume_s(phase: list[tuple[int, object]], start_ns: int) -> float:
+def first_predicted(client: Client, since_ns: int) -> dict:
+    """The diagnostics of the first frame predicted since since_ns (the fallback is not on the autoware wire)."""
+    return min((d for t, d in client.heard.diagnostics if t >= since_ns and d["status"] == "predicted"), key=lambda d: d["received_ns"])
+
+
+def resume_s(phase: list[tuple[int, int]], start_ns: int) -> float:
     return (min(t for t, _ in phase) - start_ns) / 1e9
 
 
-@pytest.fixture(scope="module")
-def serve(tmp_path_factory, cv_model):
-    with ServeProcess(tmp_path_factory.mktemp("restarts"), cv_model, "--budget-ms", "1000") as process:
+@pytest.fixture
+def serve(tmp_path, cv_model, interface):
+    with ServeProcess(tmp_path, cv_model, "--budget-ms", "1000", wire=WIRES[interface]) as process:
         yield process
 
 
 def test_serve_resumes_after_a_pause_and_a_peer_restart_without_stale_predictions(serve):
     traffic = Traffic(8)
-    first = Client(serve.zenoh_config)
+    first = Client(serve.zenoh_config, serve.wire)
     stamp0 = time.time_ns()
     start1, stamps1 = send_phase(first, traffic, 0, stamp0)
     pause_ns = time.time_ns()
@@ -54,7 +60,7 @@ def test_serve_resumes_after_a_pause_and_a_peer_restart_without_stale_prediction
     phase2 = heard_since(first, start2)
     first.close()
 
-    second = Client(serve.zenoh_config)  # a new zenoh peer, its clock a minute behind
+    second = Client(serve.zenoh_config, serve.wire)  # a new zenoh peer, its clock a minute behind
     start3, stamps3 = send_phase(second, traffic, 0, stamp0 - 60 * 10**9)
     phase3 = heard_since(second, start3)
     second.close()
@@ -63,15 +69,16 @@ def test_serve_resumes_after_a_pause_and_a_peer_restart_without_stale_prediction
     figures = {"pause": resume_s(phase2, start2), "peer restart, clock set back": resume_s(phase3, start3)}
     print(f"resume after: {', '.join(f'{k} {v * 1e3:.0f} ms' for k, v in figures.items())}")
     assert all(v < RESUME_LIMIT_S for v in figures.values()), figures
-    for phase, stamps in ((phase2, stamps2), (phase3, stamps3)):
-        assert {p.stamp_ns for _, p in phase} <= stamps  # only this phase's frames are predicted
+    for phase, stamps, client, start in ((phase2, stamps2, first, start2), (phase3, stamps3, second, start3)):
+        assert {stamp for _, stamp in phase} <= stamps  # only this phase's frames are predicted
         assert len(phase) >= FRAMES - 2
-        first_prediction = min(phase, key=lambda item: item[0])[1]
-        assert first_prediction.objects and all(o.fallback for o in first_prediction.objects)  # no history kept across
-    assert len({p.stamp_ns for _, p in heard_since(first, start1)} & stamps1) >= FRAMES - 2
+        diagnostics = first_predicted(client, start)
+        assert diagnostics["objects"] == diagnostics["fallback_agents"] == 8  # no history kept across
+    assert len({stamp for _, stamp in heard_since(first, start1)} & stamps1) >= FRAMES - 2
 
 
 def test_a_late_frame_in_a_running_stream_never_resets_the_tracks_but_a_restarted_clock_does():
+    """The track table's rule, after decoding: the same for both interfaces, so run once."""
     from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject
     from edge_pred.runtime.tracks import TrackTable
 

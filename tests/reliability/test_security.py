@@ -1,5 +1,6 @@
 """Security: serve with the shipped zenoh settings binds nothing beyond loopback and no UDP (no scouting),
-every received payload meets a size cap, only ONNX / JSON / TOML are ever loaded (no pickle), the systemd
+every received payload meets a size cap (both on both interfaces; with runtime/zenoh-autoware.json5, serve is
+a client of a loopback router, as of rmw_zenohd, and listens on nothing), only ONNX / JSON / TOML are ever loaded (no pickle), the systemd
 unit runs serve unprivileged, and the vehicle zenoh settings (mutual TLS + access control) are valid zenoh
 config that, on loopback with test certificates, admits only certified peers, each in its role."""
 
@@ -18,7 +19,7 @@ from pathlib import Path
 import orjson
 import pytest
 import zenoh
-from serve_harness import Client, ServeProcess, children
+from serve_harness import WIRES, Client, ServeProcess, children
 
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
 from tests.runtime.conftest import REPO
@@ -26,6 +27,7 @@ from tests.runtime.conftest import REPO
 SHIPPED = load_config(DEFAULT_CONFIG)
 UNIT = REPO / "runtime" / "edge-pred-serve.service"
 VEHICLE_ZENOH = REPO / "runtime" / "zenoh-vehicle.json5"
+AUTOWARE_ZENOH = REPO / "runtime" / "zenoh-autoware.json5"
 
 
 def socket_inodes(pid: int) -> set[int]:
@@ -61,20 +63,43 @@ def is_loopback(address: str) -> bool:
 
 
 @pytest.fixture(scope="module")
-def shipped_serve(tmp_path_factory, cv_model):
-    """serve with runtime/zenoh.json5 (on a free port), a client connected, both kept for the module."""
+def shipped_serve(tmp_path_factory, cv_model, interface):
+    """serve speaking the interface with runtime/zenoh.json5 (on a free port), a client connected, both kept
+    for the module."""
     folder = tmp_path_factory.mktemp("security")
-    with ServeProcess(folder, cv_model, zenoh_template=REPO / "runtime" / "zenoh.json5") as serve, Client(serve.zenoh_config) as client:
+    with (ServeProcess(folder, cv_model, zenoh_template=REPO / "runtime" / "zenoh.json5", wire=WIRES[interface]) as serve,
+          Client(serve.zenoh_config, serve.wire) as client):
         yield serve, client
+
+
+def serve_sockets(serve: ServeProcess) -> list[tuple[str, str, int, str]]:
+    """The inet sockets of serve and its writer child; asserts that none is off loopback or UDP (scouting)."""
+    sockets = [s for pid in [serve.process.pid, *children(serve.process.pid)] for s in inet_sockets(pid)]
+    assert all(is_loopback(address) for _, address, _, _ in sockets), sockets
+    assert not [s for s in sockets if s[0].startswith("udp")], f"UDP sockets (scouting?): {sockets}"
+    return sockets
+
+
+def listening(sockets: list[tuple[str, str, int, str]]) -> list[tuple[str, str, int, str]]:
+    return [s for s in sockets if s[0].startswith("tcp") and s[3] == "0A"]  # 0A: LISTEN
 
 
 def test_serve_with_the_shipped_zenoh_settings_binds_only_loopback_tcp(shipped_serve):
     serve, _ = shipped_serve
-    sockets = [s for pid in [serve.process.pid, *children(serve.process.pid)] for s in inet_sockets(pid)]
-    listening = [s for s in sockets if s[0].startswith("tcp") and s[3] == "0A"]  # 0A: LISTEN
-    assert listening and all(is_loopback(address) for _, address, _, _ in listening), sockets
-    assert all(is_loopback(address) for _, address, _, _ in sockets), sockets
-    assert not [s for s in sockets if s[0].startswith("udp")], f"UDP sockets (scouting?): {sockets}"
+    assert listening(serve_sockets(serve))
+
+
+def test_serve_as_a_client_of_a_router_listens_on_nothing_and_serves_through_it(tmp_path, cv_model):
+    """Autoware only: runtime/zenoh-autoware.json5 makes serve a client of rmw_zenohd (here a loopback router)."""
+    with (ServeProcess(tmp_path, cv_model, zenoh_template=AUTOWARE_ZENOH, wire=WIRES["autoware"], router=True) as serve,
+          Client(serve.zenoh_config, serve.wire) as client):
+        sockets = serve_sockets(serve)
+        client.send(0, [], time.time_ns())
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and not client.heard.predictions:
+            time.sleep(0.05)
+    assert sockets and not listening(sockets), sockets
+    assert [d["status"] for _, d in client.heard.diagnostics] == ["predicted"] and len(client.heard.predictions) == 1
 
 
 def test_every_received_payload_meets_a_size_cap_and_serving_goes_on(shipped_serve):
@@ -84,7 +109,7 @@ def test_every_received_payload_meets_a_size_cap_and_serving_goes_on(shipped_ser
     client.publisher.put(b"{" + b" " * (50 << 20))
     client.send(0, [], time.time_ns())  # an empty frame: predicted, with no objects
     deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and not any(d.get("source_seq") == 0 for _, d in client.heard.diagnostics):
+    while time.monotonic() < deadline and not any(d["status"] == "predicted" for _, d in client.heard.diagnostics):
         time.sleep(0.05)
     statuses = [(d["status"], d["reason"]) for _, d in client.heard.diagnostics]
     cap = SHIPPED.budget.max_frame_bytes
@@ -94,7 +119,7 @@ def test_every_received_payload_meets_a_size_cap_and_serving_goes_on(shipped_ser
 
 
 def test_shipped_zenoh_files_scout_nothing_and_cap_message_size():
-    for path in (REPO / "runtime" / "zenoh.json5", VEHICLE_ZENOH):
+    for path in (REPO / "runtime" / "zenoh.json5", AUTOWARE_ZENOH, VEHICLE_ZENOH):
         config = zenoh.Config.from_file(str(path))  # zenoh rejects unknown keys: the settings are real
         assert config.get_json("scouting/multicast/enabled") == "false" and config.get_json("scouting/gossip/enabled") == "false"
         assert SHIPPED.budget.max_frame_bytes <= int(config.get_json("transport/link/rx/max_message_size")) <= 64 << 20
@@ -171,7 +196,8 @@ def tls_client(folder: Path, port: int, name: str) -> zenoh.Session:
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl makes the test certificates")
 def test_the_vehicle_settings_admit_only_certified_peers_in_their_roles(tmp_path, cv_model):
     """runtime/zenoh-vehicle.json5 on loopback (its address and certificate paths replaced): mutual TLS, and
-    the access control lets perception only publish frames and the planner only hear predictions."""
+    the access control lets perception only publish frames and the planner only hear predictions. Once: its
+    rules name the edge_pred keys (an Autoware vehicle's network is rmw_zenohd's to secure)."""
     make_certificates(tmp_path)
     template = tmp_path / "vehicle.json5"
     template.write_text(VEHICLE_ZENOH.read_text().replace("tls/192.168.10.5:7447", "tls/localhost:7447")
