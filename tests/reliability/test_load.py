@@ -20,4 +20,4 @@ def test_a_one_minute_soak_accounts_for_every_frame_with_flat_memory(tmp_path, c
     assert burst20["statuses"].get("duplicate", 0) >= 0.4 * burst20["sent"]  # two frames per 10 Hz step
     assert burst256["fallback_objects_mean"] >= 256 - 64  # over max_agents: constant velocity
     memory = report["memory"]
-    assert memory["serve_growth_mb"] <= report["memory_bound_mb"] and memory["writer_growth_mb"] <= report["memory_bound_mb"]
+    assert memory["serve_growth_mb"] <= report["memory_bound_mb"] and memory["writer_growth_mb"] <= report["memory_bound_mb"], memory
