@@ -70,17 +70,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def load_shards(args: argparse.Namespace, spec: str, split: str, stride: int) -> list:
-    """The frame shards (edge_pred.data.shards) of a data spec's split, the held-out locations left out."""
+    """The frame shards (edge_pred.data.shards) of a data spec's split, the held-out locations left out (any spec
+    may lack them: check_holdout_locations checks that one has each)."""
     from edge_pred.data import LoadReport, scene_sources
     from edge_pred.data.shards import ExtractSettings, build_shards, default_cache_dir
 
     report = LoadReport()
-    sources = scene_sources(spec, split, args.map_dir, exclude=tuple(args.holdout_location))
+    sources = [s for s in scene_sources(spec, split, args.map_dir) if s.location not in args.holdout_location]
     settings = ExtractSettings(stride, "all", args.max_lanes)
     shards = build_shards(sources, settings, args.cache_dir or default_cache_dir(), report, f"frames {split}")
     frames, targets = sum(s.num_frames for s in shards), sum(int(s.targets.sum()) for s in shards)
     log.info("%s/%s: %d shards, %d frames, %d targets, %d skipped", spec, split, len(shards), frames, targets, len(report.skipped))
     return shards
+
+
+def check_holdout_locations(args: argparse.Namespace) -> None:
+    """ValueError when a --holdout-location is a location of neither --data nor --extra-data."""
+    from edge_pred.data import scene_sources
+
+    scene_sources("+".join([args.data, *args.extra_data]), "all", args.map_dir, exclude=tuple(args.holdout_location))
 
 
 def validate(model, shards: list, lane_maps: list):
@@ -239,6 +247,11 @@ def train(args: argparse.Namespace) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        check_holdout_locations(args)
+    except (ValueError, OSError) as exc:
+        log.error("%s", exc)
+        return 2
     path = train(args)
     log.info("wrote %s", path)
     return 0

@@ -139,3 +139,30 @@ def test_distributed_training_on_two_gloo_processes(tiny_ngsim, tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     _, _, meta = load_checkpoint(out / "model.pt")
     assert meta["world_size"] == 2 and meta["epochs"] == 1 and meta["val"]["k6"]["minfde"] > 0
+
+
+def _holdout_args(ngsim_dir, interaction_dir, location: str, tmp_path) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return parser.parse_args(["--data", f"interaction:{interaction_dir}", "--extra-data", f"commonroad:{ngsim_dir}",
+                              "--holdout-location", location, "--out", str(tmp_path)])  # fmt: skip
+
+
+def test_a_location_held_out_needs_to_be_in_one_spec_only(ngsim_dir, interaction_dir, tmp_path):
+    from edge_pred.train import check_holdout_locations, load_shards
+
+    intersection = _holdout_args(ngsim_dir, interaction_dir, "DR_USA_Intersection_MA", tmp_path)
+    check_holdout_locations(intersection)
+    intersection.cache_dir = tmp_path / "cache"
+    every = load_shards(intersection, f"commonroad:{ngsim_dir}", "val", 50)  # NGSIM has no such location
+    road = _holdout_args(ngsim_dir, interaction_dir, "Lankershim", tmp_path)
+    road.cache_dir = tmp_path / "cache"
+    kept = load_shards(road, f"commonroad:{ngsim_dir}", "val", 50)
+    assert {s.source.location for s in every} - {s.source.location for s in kept} == {"Lankershim"}
+
+
+def test_a_location_no_spec_has_is_refused_before_training(ngsim_dir, interaction_dir, tmp_path):
+    from edge_pred.train import run
+
+    assert run(_holdout_args(ngsim_dir, interaction_dir, "Nowhere", tmp_path)) == 2
+    assert not (tmp_path / "model.pt").exists()
