@@ -7,7 +7,9 @@ loaded once per location and process.
 CSV columns `track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad,length,width`: one row per (track,
 frame), frames at 10 Hz, metres in the map's frame, m/s, rad. Track ids are unique within one file only, so
 an agent id is `<track_id>` within its scene (the scene id names the file). `vx`, `vy` and `psi_rad` are taken
-as given (the dataset's own filtered values, causal enough: no future position enters a velocity here).
+as given. They are not causal: the velocity is a smoothed track's derivative (closest to the forward
+difference of the positions) and `psi_rad` its direction; `tools/velocity_source.py` measures this and what
+the model loses when fed backward differences instead (docs/RESULTS.md).
 Every agent type is kept with its class (`car` -> "vehicle", anything else as its own class, a neighbour only).
 
 Bad input, by rule (never a crash):
