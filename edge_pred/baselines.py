@@ -24,7 +24,7 @@ from functools import lru_cache
 import numpy as np
 
 from edge_pred.contract import DT_S, MAX_MODES, PRED_STEPS
-from edge_pred.data.windows import Frame
+from edge_pred.data.windows import LabelledSample
 from edge_pred.features import FeatureBatch
 from edge_pred.maps import project_onto_polyline, wrap_angle
 from edge_pred.prediction import Prediction, select_modes
@@ -190,7 +190,7 @@ class CvFanPredictor:
         return np.stack([dist, np.zeros_like(dist)], axis=-1)
 
     @classmethod
-    def fit(cls, frames: Iterable[Frame]) -> CvFanPredictor:
+    def fit(cls, frames: Iterable[LabelledSample]) -> CvFanPredictor:
         """Laplace-smoothed frequencies of the acceleration whose endpoint is nearest each target's truth."""
         counts = np.ones(len(FAN_ACCELERATIONS_MPS2))
         for frame in frames:

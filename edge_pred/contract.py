@@ -9,6 +9,8 @@ LANE_POINTS = 20  # points per candidate lane after resampling
 MAX_LANES = 8  # candidate lane sequences per agent
 MAX_NEIGHBOURS = 16  # neighbour agents per target for the interaction attention
 NEIGHBOUR_RADIUS_M = 50.0
+# The network's inputs, in the order of its signature (edge_pred.features.FeatureBatch holds them).
+MODEL_INPUTS = ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "nbr_idx", "nbr_rel", "nbr_mask")
 # What training takes as targets (edge_pred.data.windows): objects of these classes, observed at every one of
 # the OBS_STEPS history steps. A model's manifest records them (with the --max-lanes it was trained with) and
 # serve gives any other object the constant-velocity fallback; a manifest without them gets these values.

@@ -13,43 +13,17 @@ import argparse
 import json
 import logging
 from collections.abc import Iterator
-from pathlib import Path
 from typing import TYPE_CHECKING
-
-from edge_pred.contract import MAX_LANES
 
 if TYPE_CHECKING:
     from edge_pred.data import LoadReport, SceneSource
-    from edge_pred.data.windows import Frame
+    from edge_pred.data.windows import LabelledSample
     from edge_pred.metrics import EvalReport
-    from edge_pred.predictors import Predictor
+    from edge_pred.prediction import Predictor
 
 log = logging.getLogger(__name__)
 
 DEFAULT_STRIDE = 5
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--data", required=True,
-        help="data spec: commonroad:PATH, av2:PATH, av1:PATH, interaction:PATH or synthetic:SEED, several joined by +",
-    )  # fmt: skip
-    parser.add_argument("--split", default="val", choices=("train", "val", "all"), help="file split to evaluate (default val)")
-    parser.add_argument("--predictor", default="cv", help="cv, cv-fan, lane-follow, checkpoint:PATH or onnx:PATH (default cv)")
-    parser.add_argument("--json", type=Path, help="write the JSON report to this file")
-    parser.add_argument("--agents", default="all", choices=("all", "focal"), help="targets: every complete track or focal agents only")
-    parser.add_argument("--stride", type=int, default=DEFAULT_STRIDE, help=f"steps between frames (default {DEFAULT_STRIDE})")
-    parser.add_argument("--map-dir", help="map folder (av1 data)")
-    parser.add_argument(
-        "--holdout-location", action="append", default=[], metavar="NAME",
-        help="evaluate on this location only (a predictor that fits, cv-fan, fits without it); repeatable",
-    )  # fmt: skip
-    parser.add_argument(
-        "--cache-dir", type=Path,
-        help="where extracted frames are cached as shards (default $XDG_CACHE_HOME/edge-pred/frames)",
-    )  # fmt: skip
-    parser.add_argument("--max-lanes", type=int,
-                        help=f"candidate lanes per agent (default: the model's, from its manifest or checkpoint; {MAX_LANES} for baselines)")
 
 
 def _cached_frames(sources: list[SceneSource], args: argparse.Namespace, report: LoadReport, desc: str):
@@ -60,7 +34,7 @@ def _cached_frames(sources: list[SceneSource], args: argparse.Namespace, report:
     return cached_scene_frames(sources, settings, args.cache_dir or default_cache_dir(), report, desc)
 
 
-def _train_frames(args: argparse.Namespace) -> Iterator[Frame]:
+def _train_frames(args: argparse.Namespace) -> Iterator[LabelledSample]:
     """Frames of the train split of the same data, for predictors that fit on it (loaded lazily)."""
     from edge_pred.data import LoadReport, scene_sources
 
@@ -112,7 +86,7 @@ def markdown_table(report: EvalReport) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from edge_pred.data import scene_sources
-    from edge_pred.model_manifest import ManifestError
+    from edge_pred.errors import ManifestError
     from edge_pred.predictors import make_predictor, max_lanes_for
 
     try:

@@ -10,15 +10,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge_pred.contract import LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, NEIGHBOUR_RADIUS_M, OBS_STEPS
-from edge_pred.kernels import agent_frame_history, nearest_others
+from edge_pred.contract import LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, MODEL_INPUTS, NEIGHBOUR_RADIUS_M, OBS_STEPS
+from edge_pred.kernels.agents import agent_frame_history, nearest_others
 from edge_pred.maps import LaneCandidate, LaneMap, resample_polylines
-
-MODEL_INPUTS = ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "nbr_idx", "nbr_rel", "nbr_mask")
 
 
 @dataclass
-class FrameHistory:
+class AgentHistory:
     """The observed past of the A agents present at one instant, map frame, last column = now.
 
     positions: (A, OBS_STEPS, 2) float64, NaN where unobserved
@@ -35,11 +33,21 @@ class FrameHistory:
 
     def __post_init__(self) -> None:
         if self.positions.shape[1:] != (OBS_STEPS, 2) or not self.valid[:, -1].all():
-            raise ValueError("FrameHistory needs (A, OBS_STEPS, 2) positions observed at the last step")
+            raise ValueError("AgentHistory needs (A, OBS_STEPS, 2) positions observed at the last step")
 
     @property
     def num_agents(self) -> int:
         return len(self.agent_ids)
+
+    def subset(self, rows: np.ndarray) -> AgentHistory:
+        """The history of the given rows (indices into the A agents), in that order."""
+        return AgentHistory(
+            agent_ids=[self.agent_ids[i] for i in rows],
+            positions=self.positions[rows],
+            velocities=self.velocities[rows],
+            headings=self.headings[rows],
+            valid=self.valid[rows],
+        )
 
 
 @dataclass
@@ -99,7 +107,7 @@ def from_agent_frame(xy: np.ndarray, origin: np.ndarray, yaw: np.ndarray) -> np.
     return np.stack([x, y], axis=-1) + origin.reshape(shape + (2,))
 
 
-def agent_yaw(history: FrameHistory) -> np.ndarray:
+def agent_yaw(history: AgentHistory) -> np.ndarray:
     """Heading at the last step; where it is missing, the direction of the last velocity."""
     yaw = history.headings[:, -1].copy()
     missing = ~np.isfinite(yaw)
@@ -109,7 +117,7 @@ def agent_yaw(history: FrameHistory) -> np.ndarray:
 
 
 def lookup_lanes(
-    history: FrameHistory, lane_map: LaneMap, wanted: np.ndarray, max_lanes: int = MAX_LANES
+    history: AgentHistory, lane_map: LaneMap, wanted: np.ndarray, max_lanes: int = MAX_LANES
 ) -> list[list[LaneCandidate]]:
     """Candidate lanes at each wanted agent's last pose (empty lists for the others)."""
     yaw = agent_yaw(history)
@@ -137,7 +145,7 @@ def _neighbours(origin: np.ndarray, yaw: np.ndarray, cos: np.ndarray, sin: np.nd
 
 
 def build_features(
-    history: FrameHistory,
+    history: AgentHistory,
     candidates: list[list[LaneCandidate]],
     max_lanes: int = MAX_LANES,
     max_neighbours: int = MAX_NEIGHBOURS,

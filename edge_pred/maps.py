@@ -10,7 +10,8 @@ import numpy as np
 import shapely
 from shapely import STRtree
 
-from edge_pred.kernels import (
+from edge_pred.errors import MapError
+from edge_pred.kernels.lanes import (
     drop_near_duplicates,
     lane_sequences,
     neighbour_pairs,
@@ -18,10 +19,6 @@ from edge_pred.kernels import (
     resample_rows,
     sample_rows,
 )
-
-
-class MapError(ValueError):
-    """A lane map that cannot be used; the message names the lane and the problem."""
 
 
 @dataclass

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from edge_pred.data.windows import Frame
+from edge_pred.data.windows import LabelledSample
 from edge_pred.features import from_agent_frame
 from edge_pred.maps import LaneMap
 from edge_pred.prediction import Prediction
@@ -206,7 +206,7 @@ class MetricAccumulator:
         yaw: np.ndarray,
         lane_map: LaneMap,
     ) -> None:
-        """Add the targets of one batch of A agents (all arrays indexed by agent, as in a Frame).
+        """Add the targets of one batch of A agents (all arrays indexed by agent, as in a LabelledSample).
 
         Targets without any candidate lane are counted in `no_lane`, targets with a non-finite predicted
         position or probability in `nonfinite` (and logged); neither is evaluated.
@@ -224,8 +224,8 @@ class MetricAccumulator:
         self.parts.append(target_errors(rows, future[keep], origin[keep], yaw[keep], lane_map))
         self.ns_parts.append(non_straight[keep])
 
-    def add_frame(self, prediction: Prediction, frame: Frame, lane_map: LaneMap) -> None:
-        """`add` with the targets, futures, NS tags and agent frames of one extracted Frame."""
+    def add_frame(self, prediction: Prediction, frame: LabelledSample, lane_map: LaneMap) -> None:
+        """`add` with the targets, futures, NS tags and agent frames of one extracted LabelledSample."""
         feats = frame.features
         self.add(
             prediction, frame.future, frame.is_target, feats.lane_mask.any(axis=1), frame.non_straight,

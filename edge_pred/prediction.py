@@ -1,4 +1,5 @@
-"""Predictions as every predictor returns them, and the top-K mode selection shared by all of them.
+"""Predictions as every predictor returns them, the protocol they all follow, and the top-K mode selection
+shared by all of them.
 
 The network (torch or ONNX) returns H hypotheses per agent; `select_modes` keeps the K most probable and,
 when an agent has fewer than K, draws the missing modes from the predicted Gaussians of its hypotheses.
@@ -8,10 +9,14 @@ This step lives in numpy (not in the ONNX graph) so that torch, ONNX Runtime and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from edge_pred.contract import MAX_MODES
+
+if TYPE_CHECKING:
+    from edge_pred.features import FeatureBatch
 
 
 @dataclass
@@ -32,6 +37,14 @@ class Prediction:
     @property
     def num_modes(self) -> int:
         return int(self.prob.shape[1])
+
+
+class Predictor(Protocol):
+    """What eval, serve and replay call: the baselines, `TorchPredictor` and `OnnxPredictor` alike."""
+
+    name: str
+
+    def predict(self, features: FeatureBatch) -> Prediction: ...
 
 
 def _draw(mu: np.ndarray, sigma: np.ndarray, z: np.ndarray) -> np.ndarray:

@@ -4,24 +4,16 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterable
-from typing import Protocol
 
-from edge_pred.data.windows import Frame
-from edge_pred.features import FeatureBatch
-from edge_pred.prediction import Prediction
+from edge_pred.data.windows import LabelledSample
+from edge_pred.prediction import Predictor
 
 log = logging.getLogger(__name__)
 
 PREDICTOR_SPECS = ("cv", "cv-fan", "lane-follow", "checkpoint:PATH", "onnx:PATH")
 
 
-class Predictor(Protocol):
-    name: str
-
-    def predict(self, features: FeatureBatch) -> Prediction: ...
-
-
-def make_predictor(spec: str, train_frames: Iterable[Frame] | None = None) -> Predictor:
+def make_predictor(spec: str, train_frames: Iterable[LabelledSample] | None = None) -> Predictor:
     """The predictor a spec names; `cv-fan` fits its probabilities on train_frames (consumed only then)."""
     from edge_pred.baselines import CvFanPredictor, KalmanCvPredictor, LaneFollowPredictor
 
@@ -47,13 +39,13 @@ def make_predictor(spec: str, train_frames: Iterable[Frame] | None = None) -> Pr
 
 def trained_max_lanes(spec: str) -> int | None:
     """The candidate lanes per agent the model of an `onnx:` or `checkpoint:` spec was trained with (its
-    manifest's or checkpoint meta's max_lanes; `edge_pred.model_manifest`'s default for one written before
+    manifest's or checkpoint meta's max_lanes; `edge_pred.export.manifest`'s default for one written before
     the field); None for the baselines, which have no such setting."""
-    from edge_pred.model_manifest import ModelScope
+    from edge_pred.export.manifest import ModelScope
 
     kind, sep, path = spec.partition(":")
     if kind == "onnx" and sep and path:
-        from edge_pred.model_manifest import load_manifest
+        from edge_pred.export.manifest import load_manifest
 
         return load_manifest(path).scope.max_lanes
     if kind == "checkpoint" and sep and path:

@@ -40,7 +40,3 @@ class Scene:
     @property
     def num_steps(self) -> int:
         return int(self.valid.shape[1])
-
-
-class SceneError(ValueError):
-    """A scene file or frame that cannot be read; the message names the file and element."""

@@ -21,52 +21,9 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from edge_pred.contract import MAX_LANES, MIN_MODEL_HISTORY, TARGET_CLASSES
+from edge_pred.contract import MIN_MODEL_HISTORY, TARGET_CLASSES
 
 log = logging.getLogger(__name__)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--data", required=True,
-        help="data spec: commonroad:PATH, av2:PATH, av1:PATH, interaction:PATH or synthetic:SEED, several joined by +",
-    )  # fmt: skip
-    parser.add_argument("--extra-data", action="append", default=[], help="further data spec mixed into training only")
-    parser.add_argument("--variant", default="full", help="lstm-vel, lstm-posvel, lane, full or full-speed (default full)")
-    parser.add_argument("--hidden", type=int, default=64, help="hidden size (default 64)")
-    parser.add_argument("--lane-dim", type=int, default=128, help="lane feature width (default 128, the paper's)")
-    parser.add_argument(
-        "--decode-lanes",
-        type=int,
-        default=0,
-        help="lanes decoded per agent at inference and validation, most probable first (default 0: every lane)",
-    )
-    parser.add_argument("--speed-hypotheses", type=int, help="trajectories per lane (default: 6 for full-speed, else 1)")
-    parser.add_argument("--epochs", type=int, default=20, help="epochs (default 20)")
-    parser.add_argument("--low-lr-epochs", type=int, default=4, help="final epochs at lr / 10 (default 4)")
-    parser.add_argument("--batch-size", type=int, default=1024, help="targets per batch (default 1024)")
-    parser.add_argument("--lr", type=float, default=1e-2, help="initial Adam learning rate (default 1e-2)")
-    parser.add_argument(
-        "--displacement-weight", type=float, default=3.0,
-        help="weight of the winning hypothesis' mean displacement (m), added to its NLL (default 3)",
-    )  # fmt: skip
-    parser.add_argument("--seed", type=int, default=0, help="seed of weights and batch order (default 0)")
-    parser.add_argument("--stride", type=int, default=2, help="steps between training frames (default 2)")
-    parser.add_argument("--extra-stride", type=int, help="steps between the --extra-data specs' training frames (default: --stride)")
-    parser.add_argument("--val-stride", type=int, default=5, help="steps between validation frames (default 5, as eval)")
-    parser.add_argument("--max-lanes", type=int, default=MAX_LANES, help=f"candidate lanes per agent (default {MAX_LANES})")
-    parser.add_argument("--map-dir", help="map folder (av1 data)")
-    parser.add_argument(
-        "--holdout-location", action="append", default=[], metavar="NAME",
-        help="leave this location (e.g. DR_USA_Roundabout_FT, Lankershim) out of training and validation; repeatable",
-    )  # fmt: skip
-    parser.add_argument(
-        "--cache-dir", type=Path,
-        help="where extracted frames are cached as shards (default $XDG_CACHE_HOME/edge-pred/frames)",
-    )  # fmt: skip
-    parser.add_argument("--threads", type=int, default=0, help="torch threads per process (default: torch's choice)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder for model.pt and last.pt")
-    parser.add_argument("--resume", type=Path, help="continue from this last.pt")
 
 
 def load_shards(args: argparse.Namespace, spec: str, split: str, stride: int) -> list:
@@ -157,7 +114,7 @@ def train(args: argparse.Namespace) -> Path:
     from edge_pred.data.shards import ShardReader
     from edge_pred.model.batch import collate
     from edge_pred.model.checkpoint import load_checkpoint, load_training_state, save_checkpoint
-    from edge_pred.model.lane_attention import LaneAttention, ModelConfig
+    from edge_pred.model.lane_attention import LaneAttention, LaneAttentionConfig
 
     rank, world = _distributed()
     if args.threads:
@@ -167,7 +124,7 @@ def train(args: argparse.Namespace) -> Path:
         model, config, meta = load_checkpoint(args.resume)
         model.train()
     else:
-        config = ModelConfig.for_variant(args.variant, args.hidden, args.speed_hypotheses, args.lane_dim, args.decode_lanes)
+        config = LaneAttentionConfig.for_variant(args.variant, args.hidden, args.speed_hypotheses, args.lane_dim, args.decode_lanes)
         meta = {}
         model = LaneAttention(config)
     objective = _objective(model, args.displacement_weight)
@@ -259,8 +216,10 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m edge_pred.train ...`: the train command alone, e.g. under `torchrun -m edge_pred.train`."""
+    from edge_pred.cli import train_arguments
+
     parser = argparse.ArgumentParser(prog="edge-pred train", description=__doc__.splitlines()[0])
-    add_arguments(parser)
+    train_arguments(parser)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     return run(parser.parse_args(argv))
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from edge_pred.contract import OBS_STEPS
-from edge_pred.features import FrameHistory
+from edge_pred.features import AgentHistory
 from edge_pred.maps import Lane, LaneMap
 
 
@@ -37,7 +37,7 @@ def two_lane_road_with_fork() -> LaneMap:
     )
 
 
-def history_along(positions_now: np.ndarray, velocities: np.ndarray, valid: np.ndarray | None = None) -> FrameHistory:
+def history_along(positions_now: np.ndarray, velocities: np.ndarray, valid: np.ndarray | None = None) -> AgentHistory:
     """Constant-velocity histories ending at positions_now (A, 2) with velocities (A, 2)."""
     steps = np.arange(-OBS_STEPS + 1, 1) * 0.1
     pos = positions_now[:, None] + steps[None, :, None] * velocities[:, None]
@@ -45,4 +45,4 @@ def history_along(positions_now: np.ndarray, velocities: np.ndarray, valid: np.n
     heading = np.repeat(np.arctan2(velocities[:, 1], velocities[:, 0])[:, None], OBS_STEPS, axis=1)
     if valid is None:
         valid = np.ones(pos.shape[:2], dtype=bool)
-    return FrameHistory([str(i) for i in range(len(pos))], pos, vel, heading, valid)
+    return AgentHistory([str(i) for i in range(len(pos))], pos, vel, heading, valid)

@@ -14,18 +14,18 @@ from edge_pred.baselines import (
     braking_distance,
 )
 from edge_pred.contract import DT_S, OBS_STEPS, PRED_STEPS
-from edge_pred.data.windows import Frame
-from edge_pred.features import FrameHistory, build_features, to_agent_frame
+from edge_pred.data.windows import LabelledSample
+from edge_pred.features import AgentHistory, build_features, to_agent_frame
 from edge_pred.maps import LaneCandidate
 from edge_pred.predictors import make_predictor
 
 PAST_S = DT_S * np.arange(-(OBS_STEPS - 1), 1)  # (20,) seconds, 0 = now
 
 
-def _history(positions: np.ndarray, velocities: np.ndarray) -> FrameHistory:
+def _history(positions: np.ndarray, velocities: np.ndarray) -> AgentHistory:
     """positions, velocities: (A, OBS_STEPS, 2) map frame; headings from the velocities."""
     count = positions.shape[0]
-    return FrameHistory(
+    return AgentHistory(
         agent_ids=[str(i) for i in range(count)],
         positions=positions,
         velocities=velocities,
@@ -110,7 +110,7 @@ def test_fan_paths_stop_instead_of_reversing():
     assert braking_distance(np.array([10.0]), 1.5)[0, -1] == pytest.approx(10 * 3.0 + 0.5 * 1.5 * 9.0)
 
 
-def _straight_frame(speed: float, accelerations: list[float]) -> Frame:
+def _straight_frame(speed: float, accelerations: list[float]) -> LabelledSample:
     """Agents driving along +x at `speed`, then each under its own acceleration over the horizon."""
     count = len(accelerations)
     start = np.stack([np.zeros(count), 10.0 * np.arange(count)], axis=1)  # 10 m apart sideways
@@ -119,7 +119,7 @@ def _straight_frame(speed: float, accelerations: list[float]) -> Frame:
     features = build_features(history, [[] for _ in range(count)])
     ahead = np.stack([braking_distance(np.array([speed]), a)[0] for a in accelerations])  # (A, T)
     future_world = start[:, None] + np.stack([ahead, np.zeros_like(ahead)], axis=-1)
-    return Frame(
+    return LabelledSample(
         scene_id="straight",
         t0=OBS_STEPS - 1,
         features=features,

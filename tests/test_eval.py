@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from edge_pred import evaluate
+from edge_pred.cli import eval_arguments
 from edge_pred.data import is_val_name
 from edge_pred.data.commonroad import load_commonroad
 from edge_pred.data.windows import extract_frames
@@ -26,7 +27,7 @@ DESIGN_KEYS = {
 def main(argv: list[str]) -> int:
     """`edge-pred eval ARGS` through the eval module's own parser (independent of other sub-commands)."""
     parser = argparse.ArgumentParser(prog="edge-pred eval")
-    evaluate.add_arguments(parser)
+    eval_arguments(parser)
     return evaluate.run(parser.parse_args(argv))
 
 
@@ -104,10 +105,10 @@ def test_eval_names_the_problem_with_a_missing_folder_or_unknown_predictor(tmp_p
 def test_eval_runs_a_checkpoint_through_the_same_path(data_dir, tmp_path, capsys):
     torch = pytest.importorskip("torch")
     from edge_pred.model.checkpoint import save_checkpoint
-    from edge_pred.model.lane_attention import LaneAttention, ModelConfig
+    from edge_pred.model.lane_attention import LaneAttention, LaneAttentionConfig
 
     torch.manual_seed(0)
-    config = ModelConfig(hidden=16, lane_dim=16)
+    config = LaneAttentionConfig(hidden=16, lane_dim=16)
     path = tmp_path / "untrained.pt"
     save_checkpoint(path, LaneAttention(config), config, {"note": "untrained, for the eval path only"})
     cv, _ = _eval(data_dir, tmp_path, "cv", capsys)
@@ -119,7 +120,7 @@ def test_eval_runs_a_checkpoint_through_the_same_path(data_dir, tmp_path, capsys
 
 
 def test_eval_of_an_onnx_model_looks_lanes_up_with_the_max_lanes_of_its_manifest(data_dir, tmp_path, monkeypatch, caplog):
-    from edge_pred.model_manifest import MANIFEST_NAME
+    from edge_pred.export.manifest import MANIFEST_NAME
     from edge_pred.runtime.predictor import OnnxPredictor
     from tests.runtime.conftest import cv_graph, write_model_with_manifest
 

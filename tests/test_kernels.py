@@ -1,4 +1,4 @@
-"""The compiled loops of edge_pred.kernels against the numpy expressions they replaced, bit for bit.
+"""The compiled loops of edge_pred.kernels (lanes, agents, paths) against the numpy expressions they replaced, bit for bit.
 
 (The lane lookup's kernels are checked through `tests/test_maps.py`'s per-lane references.)
 """
@@ -9,7 +9,9 @@ import numpy as np
 import orjson
 import pytest
 
-from edge_pred.kernels import _compiled, agent_frame_history, decimal_json_lists, map_frame_paths, nearest_others
+from edge_pred.kernels.agents import agent_frame_history, nearest_others
+from edge_pred.kernels.compile import compiled
+from edge_pred.kernels.paths import decimal_json_lists, map_frame_paths
 
 
 def _numpy_history(positions, velocities, valid, origin, yaw):
@@ -101,7 +103,7 @@ def test_a_kernel_numba_cannot_cache_is_compiled_without_the_cache():
     no source file), and the kernel must still be compiled instead of failing the import."""
     namespace: dict = {}
     exec("def twice(x):\n    return 2.0 * x\n", namespace)
-    assert _compiled("float64(float64)")(namespace["twice"])(3.5) == 7.0
+    assert compiled("float64(float64)")(namespace["twice"])(3.5) == 7.0
 
 
 def _texts(values: np.ndarray, decimals: int) -> list[bytes]:

@@ -5,7 +5,8 @@ import pytest
 import shapely
 
 from edge_pred import maps
-from edge_pred.maps import Lane, LaneCandidate, LaneMap, MapError, project_onto_polyline, resample_polyline, resample_polylines
+from edge_pred.errors import MapError
+from edge_pred.maps import Lane, LaneCandidate, LaneMap, project_onto_polyline, resample_polyline, resample_polylines
 from tests.helpers import straight, two_lane_road_with_fork
 
 

@@ -34,8 +34,10 @@ from edge_pred.runtime.autoware.messages import encode_tracked_objects  # noqa: 
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides  # noqa: E402
 from edge_pred.runtime.mapfile import load_map  # noqa: E402
 from edge_pred.runtime.messages import PerceptionFrame, encode_perception  # noqa: E402
-from edge_pred.runtime.node import make_pipeline, settle_garbage_collector  # noqa: E402
-from edge_pred.runtime.pipeline import Received, RecordedBudget, process_frame  # noqa: E402
+from edge_pred.runtime.pipeline.budget import RecordedBudget  # noqa: E402
+from edge_pred.runtime.pipeline.build import make_pipeline, settle_garbage_collector  # noqa: E402
+from edge_pred.runtime.pipeline.records import Received  # noqa: E402
+from edge_pred.runtime.pipeline.stages import process_frame  # noqa: E402
 from edge_pred.runtime.predictor import OnnxPredictor  # noqa: E402
 from edge_pred.runtime.replay import CollectingSink  # noqa: E402
 from edge_pred.runtime.sim import DEFAULT_DATA, load_scene  # noqa: E402

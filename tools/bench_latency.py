@@ -1,6 +1,6 @@
 """Benchmark: LaneAttention inference latency, ONNX Runtime (1 and 2 intra-op threads) vs torch eager.
 
-One run measures every backend on the same inputs (`edge_pred.export_check.case_inputs`: realistic agent-
+One run measures every backend on the same inputs (`edge_pred.export.check.case_inputs`: realistic agent-
 frame histories, up to 8 candidate lanes per agent with some padded, up to 16 neighbours) for 1, 8, 32, 64
 and 128 agents; calls are interleaved in small blocks so that load from other processes on this shared
 machine hits every backend alike. Also: the model's FLOPs per agent counted from the ONNX graph (MatMul,
@@ -33,9 +33,9 @@ import onnx  # noqa: E402
 import torch  # noqa: E402
 
 from edge_pred.contract import MAX_LANES, MAX_NEIGHBOURS  # noqa: E402
-from edge_pred.export import reference_checkpoint, reference_model, write_model  # noqa: E402
-from edge_pred.export_check import ValidationCase, case_inputs, ort_session, run_torch  # noqa: E402
-from edge_pred.model_manifest import load_manifest  # noqa: E402
+from edge_pred.export.check import ValidationCase, case_inputs, ort_session, run_torch  # noqa: E402
+from edge_pred.export.exporter import reference_checkpoint, reference_model, write_model  # noqa: E402
+from edge_pred.export.manifest import load_manifest  # noqa: E402
 
 AGENT_COUNTS = (1, 8, 32, 64, 128)
 BLOCK = 5  # consecutive calls of one backend before the next takes over

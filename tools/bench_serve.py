@@ -35,7 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject, decode_prediction, encode_perception  # noqa: E402
-from edge_pred.runtime.pipeline import STAGES  # noqa: E402
+from edge_pred.runtime.pipeline.records import STAGES  # noqa: E402
 from edge_pred.runtime.sim import DEFAULT_DATA, load_scene  # noqa: E402
 from edge_pred.runtime.tracks import STEP_NS  # noqa: E402
 from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port, wait_for_subscriber  # noqa: E402

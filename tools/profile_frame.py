@@ -47,13 +47,16 @@ import orjson
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from edge_pred.runtime import pipeline as pipeline_module  # noqa: E402
 from edge_pred.runtime import predictor as predictor_module  # noqa: E402
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides  # noqa: E402
 from edge_pred.runtime.mapfile import load_map  # noqa: E402
 from edge_pred.runtime.messages import PerceptionFrame, encode_perception  # noqa: E402
-from edge_pred.runtime.node import ServeSink, log_writer, make_pipeline, settle_garbage_collector  # noqa: E402
-from edge_pred.runtime.pipeline import STAGES, Received, RecordedBudget, process_frame  # noqa: E402
+from edge_pred.runtime.node import ServeSink, log_writer  # noqa: E402
+from edge_pred.runtime.pipeline import stages as pipeline_module  # noqa: E402
+from edge_pred.runtime.pipeline.budget import RecordedBudget  # noqa: E402
+from edge_pred.runtime.pipeline.build import make_pipeline, settle_garbage_collector  # noqa: E402
+from edge_pred.runtime.pipeline.records import STAGES, Received  # noqa: E402
+from edge_pred.runtime.pipeline.stages import process_frame  # noqa: E402
 from edge_pred.runtime.predictor import OnnxPredictor  # noqa: E402
 from edge_pred.runtime.sim import DEFAULT_DATA, load_scene  # noqa: E402
 from edge_pred.runtime.tracks import STEP_NS  # noqa: E402

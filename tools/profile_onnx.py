@@ -3,7 +3,7 @@
     .venv/bin/python tools/profile_onnx.py [--model export/lane_attention.onnx] [--case agents_32] [--calls 50]
 
 The session has the runtime's options (`edge_pred.runtime.predictor.session_options`, one intra-op thread
-by default); the inputs are those of `edge_pred.export_check.case_inputs`. Prints the share of the kernel
+by default); the inputs are those of `edge_pred.export.check.case_inputs`. Prints the share of the kernel
 time per op type and the mean ms per call (profiling itself adds overhead; read the shares).
 """
 
@@ -20,7 +20,7 @@ import onnxruntime as ort
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from edge_pred.export_check import VALIDATION_CASES, case_inputs  # noqa: E402
+from edge_pred.export.check import VALIDATION_CASES, case_inputs  # noqa: E402
 from edge_pred.runtime.predictor import session_options  # noqa: E402
 
 

@@ -40,8 +40,9 @@ from edge_pred.runtime.autoware.rmw_zenoh import topic_key  # noqa: E402
 from edge_pred.runtime.autoware.types import PREDICTED_OBJECTS, TRACKED_OBJECTS  # noqa: E402
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config  # noqa: E402
 from edge_pred.runtime.mapfile import load_map  # noqa: E402
+from edge_pred.errors import MalformedFrame  # noqa: E402
 from edge_pred.runtime.messages import (  # noqa: E402
-    MalformedFrame, PerceptionFrame, PerceptionObject, decode_perception, decode_prediction, encode_perception,
+    PerceptionFrame, PerceptionObject, decode_perception, decode_prediction, encode_perception,
 )
 from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port, wait_for_subscriber  # noqa: E402
 

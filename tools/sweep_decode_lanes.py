@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from edge_pred.contract import MAX_LANES  # noqa: E402
 from edge_pred.data import LoadReport, scene_sources  # noqa: E402
 from edge_pred.data.shards import ExtractSettings, cached_scene_frames, default_cache_dir  # noqa: E402
-from edge_pred.export import with_decode_lanes  # noqa: E402
+from edge_pred.export.exporter import with_decode_lanes  # noqa: E402
 from edge_pred.metrics import MetricAccumulator, summarize  # noqa: E402
 from edge_pred.model.checkpoint import load_checkpoint  # noqa: E402
 from edge_pred.model.predictor import predict_with_model  # noqa: E402

@@ -21,7 +21,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from edge_pred.scene import Scene, SceneError
+from edge_pred.errors import SceneError
+from edge_pred.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -125,25 +126,6 @@ def _part_sources(spec: str, map_dir: str | None) -> list[SceneSource]:
             SceneSource(n, lambda i=i: generate_scene(seed, i), "synthetic", is_val_name(n)) for i, n in enumerate(names)
         ]
     raise ValueError(f"unknown data kind {kind!r} in {spec!r}; use commonroad, av2, av1, interaction or synthetic")
-
-
-def read_csv_table(path: Path, columns: tuple[str, ...], column_types: dict, what: str):
-    """A CSV file as a pyarrow Table with the given column types; SceneError naming the file when it cannot be
-    parsed (`what` says which kind of file was expected), lacks one of `columns` or has no rows."""
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
-
-    name = str(path)
-    try:
-        table = pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(column_types=column_types))
-    except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:
-        raise SceneError(f"{name}: not a readable {what} ({exc})") from None
-    missing = [c for c in columns if c not in table.column_names]
-    if missing:
-        raise SceneError(f"{name}: missing column(s) {', '.join(missing)}")
-    if table.num_rows == 0:
-        raise SceneError(f"{name}: no rows")
-    return table
 
 
 def load_scenes(sources: list[SceneSource], report: LoadReport) -> Iterator[Scene]:

@@ -37,10 +37,11 @@ import numpy as np
 import pyarrow as pa
 
 from edge_pred.contract import DT_S, OBS_STEPS
-from edge_pred.data import read_csv_table
 from edge_pred.data.av2 import SIZE_OF_TYPE, with_consistent_topology
+from edge_pred.data.csv_table import read_csv_table
+from edge_pred.errors import SceneError
 from edge_pred.maps import Lane, LaneMap
-from edge_pred.scene import Scene, SceneError
+from edge_pred.scene import Scene
 
 CSV_COLUMNS = ("TIMESTAMP", "TRACK_ID", "OBJECT_TYPE", "X", "Y", "CITY_NAME")
 CSV_TYPES = {

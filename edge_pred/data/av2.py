@@ -39,8 +39,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from edge_pred.maps import Lane, LaneMap, MapError, resample_polyline
-from edge_pred.scene import Scene, SceneError
+from edge_pred.errors import MapError, SceneError
+from edge_pred.maps import Lane, LaneMap, resample_polyline
+from edge_pred.scene import Scene
 
 TRACK_COLUMNS = (
     "observed",

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from edge_pred.maps import Lane, LaneMap, MapError
-from edge_pred.scene import Scene, SceneError
+from edge_pred.errors import MapError, SceneError
+from edge_pred.maps import Lane, LaneMap
+from edge_pred.scene import Scene
 
 VEHICLE_TYPES = {"car", "truck", "bus", "motorcycle", "priorityVehicle", "taxi"}
 

@@ -32,9 +32,10 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from edge_pred.data import read_csv_table
+from edge_pred.data.csv_table import read_csv_table
+from edge_pred.errors import SceneError
 from edge_pred.maps import LaneMap
-from edge_pred.scene import Scene, SceneError
+from edge_pred.scene import Scene
 
 log = logging.getLogger(__name__)
 

@@ -40,7 +40,8 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from edge_pred.maps import Lane, LaneMap, MapError, resample_polyline
+from edge_pred.errors import MapError
+from edge_pred.maps import Lane, LaneMap, resample_polyline
 
 log = logging.getLogger(__name__)
 

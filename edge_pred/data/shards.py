@@ -2,7 +2,7 @@
 
 A shard is one `.npz` holding every frame of one scene: the frames' FeatureBatches joined by `concat_batches`,
 their labels, and per frame its agent rows and its own lane and neighbour widths, so that `read_shard` gives
-back the same arrays as `extract_frames` (the lane candidates themselves are not kept: `Frame.candidates` is
+back the same arrays as `extract_frames` (the lane candidates themselves are not kept: `LabelledSample.candidates` is
 None on a frame read back). The shard's name is a hash of the source (path, size, modification time), the
 extraction settings, FEATURE_CONTRACT_VERSION and the source of the extraction code: a changed file, setting
 or loader gets a new shard, never a stale one.
@@ -23,14 +23,15 @@ import numpy as np
 
 from edge_pred.contract import FEATURE_CONTRACT_VERSION
 from edge_pred.data import LoadReport, SceneSource
-from edge_pred.data.windows import Frame
+from edge_pred.data.windows import LabelledSample
 from edge_pred.features import FeatureBatch, concat_batches
 from edge_pred.maps import LaneMap
 
 log = logging.getLogger(__name__)
 
 SHARD_FORMAT = 1  # bump when the layout below changes
-EXTRACTION_MODULES = ("data/*.py", "scene.py", "maps.py", "kernels.py", "features.py", "contract.py")
+EXTRACTION_MODULES = ("data/*.py", "scene.py", "maps.py", "features.py", "contract.py", "errors.py",
+                      "kernels/compile.py", "kernels/lanes.py", "kernels/agents.py")
 _BATCH_ARRAYS = ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "nbr_idx", "nbr_rel", "nbr_mask", "origin", "yaw")
 _LABEL_ARRAYS = ("future", "future_world", "is_target", "target_lane", "non_straight")
 
@@ -85,7 +86,7 @@ def shard_key(source: SceneSource, settings: ExtractSettings) -> str:
     return hashlib.sha256(key.encode()).hexdigest()[:24]
 
 
-def write_shard(path: Path, frames: list[Frame]) -> None:
+def write_shard(path: Path, frames: list[LabelledSample]) -> None:
     """The frames of one scene into one shard, written atomically (a temporary file renamed into place;
     processes that build the same shard at once, as torchrun's, never read a partial one)."""
     joined = concat_batches([f.features for f in frames])
@@ -101,7 +102,7 @@ def write_shard(path: Path, frames: list[Frame]) -> None:
     tmp.replace(path)
 
 
-def read_shard(path: Path) -> list[Frame]:
+def read_shard(path: Path) -> list[LabelledSample]:
     """The frames of a shard, array for array as `extract_frames` made them (candidates None)."""
     with np.load(path) as data:
         arrays = {name: data[name] for name in data.files}
@@ -117,7 +118,7 @@ def read_shard(path: Path) -> list[Frame]:
         feats["nbr_idx"] = feats["nbr_idx"][:, :nbrs] - starts[k]
         feats["nbr_rel"], feats["nbr_mask"] = feats["nbr_rel"][:, :nbrs], feats["nbr_mask"][:, :nbrs]
         frames.append(
-            Frame(
+            LabelledSample(
                 scene_id=meta["scene_id"],
                 t0=int(arrays["t0"][k]),
                 features=FeatureBatch(**feats, lane_ids=lane_ids[rows]),
@@ -128,7 +129,7 @@ def read_shard(path: Path) -> list[Frame]:
     return frames
 
 
-def _extract(source: SceneSource, settings: ExtractSettings, report: LoadReport) -> list[Frame]:
+def _extract(source: SceneSource, settings: ExtractSettings, report: LoadReport) -> list[LabelledSample]:
     """Every frame of one source (none when it cannot be loaded or has no target: counted in `report`)."""
     from edge_pred.data import load_scenes
     from edge_pred.data.windows import extract_frames
@@ -174,7 +175,7 @@ def build_shards(
 
 def cached_scene_frames(
     sources: list[SceneSource], settings: ExtractSettings, cache_dir: Path, report: LoadReport, desc: str
-) -> Iterator[tuple[LaneMap, list[Frame]]]:
+) -> Iterator[tuple[LaneMap, list[LabelledSample]]]:
     """(lane map, frames) of each source with a frame, one scene at a time, through the shard cache; a progress
     bar on stderr for the extraction (`desc: frames`) and one for the scenes as they are consumed (`desc`)."""
     import sys
@@ -214,12 +215,12 @@ class ShardReader:
 
     def __init__(self, shards: list[ShardInfo], keep: int = 8) -> None:
         self.shards, self.keep = shards, keep
-        self._loaded: dict[int, list[Frame]] = {}
+        self._loaded: dict[int, list[LabelledSample]] = {}
 
-    def frames(self, pairs: list[tuple[int, int]]) -> list[Frame]:
+    def frames(self, pairs: list[tuple[int, int]]) -> list[LabelledSample]:
         return [self._shard(s)[f] for s, f in pairs]
 
-    def _shard(self, index: int) -> list[Frame]:
+    def _shard(self, index: int) -> list[LabelledSample]:
         if index not in self._loaded:
             if len(self._loaded) >= self.keep:
                 self._loaded.pop(next(iter(self._loaded)))

@@ -25,7 +25,7 @@ import numpy as np
 import shapely
 
 from edge_pred.contract import MAX_LANES, OBS_STEPS, PRED_STEPS, TARGET_CLASSES
-from edge_pred.features import FeatureBatch, FrameHistory, build_features, lookup_lanes, to_agent_frame
+from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes, to_agent_frame
 from edge_pred.maps import LaneCandidate, project_onto_polyline, wrap_angle
 from edge_pred.scene import Scene
 
@@ -34,7 +34,7 @@ LANE_CHANGE_THRESHOLD_M = 1.5
 
 
 @dataclass
-class Frame:
+class LabelledSample:
     """One training/evaluation sample: model inputs for all agents at t0 and labels for the targets.
 
     future: (A, PRED_STEPS, 2) float32 agent frame, zero for non-targets
@@ -54,10 +54,10 @@ class Frame:
     candidates: list[list[LaneCandidate]] | None
 
 
-def frame_history(scene: Scene, t0: int, agents: np.ndarray) -> FrameHistory:
+def frame_history(scene: Scene, t0: int, agents: np.ndarray) -> AgentHistory:
     """The OBS_STEPS history ending at t0 of the given agent indices."""
     window = slice(t0 - OBS_STEPS + 1, t0 + 1)
-    return FrameHistory(
+    return AgentHistory(
         agent_ids=[scene.agent_ids[i] for i in agents],
         positions=scene.positions[agents, window],
         velocities=scene.velocities[agents, window],
@@ -88,7 +88,7 @@ def is_non_straight(candidates: list[LaneCandidate], positions: np.ndarray, head
     return abs(end - start) > LANE_CHANGE_THRESHOLD_M
 
 
-def extract_frame(scene: Scene, t0: int, agents: str = "all", max_lanes: int = MAX_LANES) -> Frame | None:
+def extract_frame(scene: Scene, t0: int, agents: str = "all", max_lanes: int = MAX_LANES) -> LabelledSample | None:
     """The frame at t0, or None when it has no target."""
     present = np.flatnonzero(scene.valid[:, t0])
     full = scene.valid[present, t0 - OBS_STEPS + 1 : t0 + PRED_STEPS + 1].all(axis=1)
@@ -110,7 +110,7 @@ def extract_frame(scene: Scene, t0: int, agents: str = "all", max_lanes: int = M
             candidates[i], scene.positions[present[i], track], scene.headings[present[i], track]
         )
     future = np.where(full[:, None, None], to_agent_frame(future_world, features.origin, features.yaw), 0.0)
-    return Frame(
+    return LabelledSample(
         scene_id=scene.scene_id,
         t0=t0,
         features=features,
@@ -123,7 +123,7 @@ def extract_frame(scene: Scene, t0: int, agents: str = "all", max_lanes: int = M
     )
 
 
-def extract_frames(scene: Scene, stride: int = 5, agents: str = "all", max_lanes: int = MAX_LANES) -> Iterator[Frame]:
+def extract_frames(scene: Scene, stride: int = 5, agents: str = "all", max_lanes: int = MAX_LANES) -> Iterator[LabelledSample]:
     """Every frame of a scene with at least one target, t0 advancing by `stride` steps."""
     if agents not in ("all", "focal"):
         raise ValueError(f"agents must be 'all' or 'focal', got {agents!r}")

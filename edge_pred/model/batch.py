@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from edge_pred.data.windows import Frame
+from edge_pred.data.windows import LabelledSample
 from edge_pred.features import FeatureBatch, concat_batches
 
 
@@ -37,7 +37,7 @@ class TrainingBatch:
         return int(self.targets.shape[0])
 
 
-def collate(frames: list[Frame]) -> TrainingBatch:
+def collate(frames: list[LabelledSample]) -> TrainingBatch:
     """Concatenate frames (concat_batches keeps neighbour indices pointing into the joined batch)."""
     features = concat_batches([f.features for f in frames])
     is_target = np.concatenate([f.is_target for f in frames])

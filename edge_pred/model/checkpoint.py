@@ -1,4 +1,4 @@
-"""Checkpoints: weights, the ModelConfig as a dict and plain-typed metadata, loadable with weights_only=True."""
+"""Checkpoints: weights, the LaneAttentionConfig as a dict and plain-typed metadata, loadable with weights_only=True."""
 
 from __future__ import annotations
 
@@ -7,17 +7,14 @@ from pathlib import Path
 import torch
 
 from edge_pred.contract import FEATURE_CONTRACT_VERSION
-from edge_pred.model.lane_attention import LaneAttention, ModelConfig
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be used with this code (wrong feature contract, missing fields)."""
+from edge_pred.errors import CheckpointError
+from edge_pred.model.lane_attention import LaneAttention, LaneAttentionConfig
 
 
 def save_checkpoint(
     path: str | Path,
     model: LaneAttention,
-    config: ModelConfig,
+    config: LaneAttentionConfig,
     meta: dict,
     training_state: dict | None = None,
 ) -> None:
@@ -46,10 +43,10 @@ def _read(path: str | Path) -> dict:
     return payload
 
 
-def load_checkpoint(path: str | Path) -> tuple[LaneAttention, ModelConfig, dict]:
+def load_checkpoint(path: str | Path) -> tuple[LaneAttention, LaneAttentionConfig, dict]:
     """(model in eval mode, its config, its meta) from a checkpoint written by save_checkpoint."""
     payload = _read(path)
-    config = ModelConfig(**payload["config"])
+    config = LaneAttentionConfig(**payload["config"])
     model = LaneAttention(config)
     model.load_state_dict(payload["state_dict"])
     return model.eval(), config, payload["meta"]

@@ -29,7 +29,7 @@ STEP_SCALE_M = 0.1  # the decoder emits per-step corrections of the prior in uni
 
 
 @dataclass
-class ModelConfig:
+class LaneAttentionConfig:
     """Hyper-parameters of one network; stored as a plain dict in every checkpoint."""
 
     variant: str = "full"
@@ -65,7 +65,7 @@ class ModelConfig:
     @classmethod
     def for_variant(
         cls, variant: str, hidden: int = 64, speed_hypotheses: int | None = None, lane_dim: int = 128, decode_lanes: int = 0
-    ) -> "ModelConfig":
+    ) -> "LaneAttentionConfig":
         """The settings each ablation row uses; `full-speed` has DEFAULT_SPEEDS speed hypotheses per lane."""
         default = DEFAULT_SPEEDS if variant == "full-speed" else 1
         return cls(
@@ -285,7 +285,7 @@ class GaussianDecoder(nn.Module):
 class LaneAttention(nn.Module):
     """The whole network; `config.variant` switches the ablation components off."""
 
-    def __init__(self, config: ModelConfig) -> None:
+    def __init__(self, config: LaneAttentionConfig) -> None:
         super().__init__()
         self.config = config
         self.trajectory = TrajectoryEncoder(config.hidden, config.uses_position)

@@ -12,6 +12,8 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from edge_pred.errors import ConfigError
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -22,10 +24,6 @@ if TYPE_CHECKING:
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = REPO_ROOT / "runtime" / "serve.toml"
-
-
-class ConfigError(ValueError):
-    """A serve configuration that cannot be used; the message names the field."""
 
 
 def _field(default: Any, doc: str, low: float | None = None, high: float | None = None,
@@ -61,7 +59,7 @@ class MapConfig:
     def lanelet2_projection(self) -> Projection:
         """The projection these fields name (used for .osm maps); ConfigError naming the field when unusable."""
         from edge_pred.data.lanelet2 import projection_from_name
-        from edge_pred.maps import MapError
+        from edge_pred.errors import MapError
 
         if self.projection not in MAP_PROJECTIONS:
             raise ConfigError(f"map.projection = {self.projection!r} is not one of {', '.join(MAP_PROJECTIONS)}")

@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from edge_pred.maps import Lane, LaneMap, MapError
-from edge_pred.scene import SceneError
+from edge_pred.errors import MapError, SceneError
+from edge_pred.maps import Lane, LaneMap
 
 if TYPE_CHECKING:
     from edge_pred.data.lanelet2 import Projection

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import orjson
 
+from edge_pred.errors import MalformedFrame
+
 PERCEPTION_SCHEMA = "edge_pred.PerceptionFrame/1"
 PREDICTION_SCHEMA = "edge_pred.PredictionFrame/1"
 DIAGNOSTICS_SCHEMA = "edge_pred.Diagnostics/1"
@@ -27,14 +29,6 @@ MAX_ABS_COORDINATE_M = 1.0e7
 MAX_ABS_SPEED_MPS = 200.0
 MAX_ID_CHARS = 128
 XY_DECIMALS = 3  # published positions and sigmas are rounded to the millimetre (by the pipeline)
-
-
-class MalformedFrame(ValueError):
-    """A received payload that is not a usable frame; `reason` says why (counted, logged, dropped)."""
-
-    def __init__(self, reason: str) -> None:
-        super().__init__(reason)
-        self.reason = reason
 
 
 @dataclass

@@ -10,7 +10,6 @@ readable.
 from __future__ import annotations
 
 import argparse
-import gc
 import logging
 import os
 import signal
@@ -23,7 +22,6 @@ log = logging.getLogger(__name__)
 
 PENDING_CAP = 1000  # payloads queued beyond this (a stalled loop) are dropped, counted as stale
 PENDING_BYTES = 64 << 20  # nor more bytes than this: the oldest queued payloads go first
-YOUNG_GC_THRESHOLD = 10_000  # net new container objects that set off a young collection (Python's default: 700)
 
 
 class Mailbox:
@@ -43,7 +41,7 @@ class Mailbox:
     def put(self, payload, refused: str | None = None) -> None:
         """payload: bytes, or a zenoh.ZBytes (copied to bytes only when within the cap and not refused);
         refused: why the interface refused the sample at receipt (a wrong type hash, no attachment)."""
-        from edge_pred.runtime.pipeline import Received
+        from edge_pred.runtime.pipeline.records import Received
 
         size = len(payload)
         if refused is None and size > self.max_bytes:
@@ -125,49 +123,6 @@ class ServeSink:
             self.writer.submit_diagnostics(payload, stamp, diagnostics.rx_index)
 
 
-def settle_garbage_collector() -> None:
-    """Before the first frame: collect, then move every object alive now (modules, map, model session,
-    pipeline) out of the collector's reach, so that a full collection scans only what was created since;
-    and raise the young generation's threshold to YOUNG_GC_THRESHOLD, so that the short-lived objects of a
-    frame (predicted modes, their JSON dicts: more than the default 700 alive at once) do not set off
-    collections inside it."""
-    gc.collect()
-    gc.freeze()
-    _, middle, old = gc.get_threshold()
-    gc.set_threshold(YOUNG_GC_THRESHOLD, middle, old)
-
-
-def make_pipeline(config, lane_map, predictor, budget, sink):
-    """The hot path's state for a config (serve and replay build it the same way), held to what the model was
-    trained for (its manifest's ModelScope: classes, min_history, max_lanes)."""
-    from edge_pred.baselines import KalmanCvPredictor
-    from edge_pred.contract import DT_S
-    from edge_pred.runtime.pipeline import Limits, Pipeline
-    from edge_pred.runtime.tracks import TrackTable
-
-    b = config.budget
-    if config.interface.kind == "autoware":
-        from edge_pred.runtime.autoware.messages import AutowareCodec
-
-        codec = AutowareCodec()
-    else:
-        from edge_pred.runtime.pipeline import JsonCodec
-
-        codec = JsonCodec()
-    return Pipeline(
-        tracks=TrackTable(drop_after_steps=max(1, round(config.tracks.drop_after_s / DT_S))),
-        lane_map=lane_map,
-        predictor=predictor,
-        fallback=KalmanCvPredictor(),
-        model_sha256=predictor.sha256,
-        limits=Limits(max_agents=b.max_agents, max_objects=b.max_objects, max_frame_bytes=b.max_frame_bytes),
-        budget=budget,
-        sink=sink,
-        scope=predictor.manifest.scope,
-        codec=codec,
-    )
-
-
 def log_metadata(config, predictor, lane_map) -> dict[str, str]:
     import json
     from importlib.metadata import PackageNotFoundError, version
@@ -186,19 +141,6 @@ def log_metadata(config, predictor, lane_map) -> dict[str, str]:
     }
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from edge_pred.runtime.config import DEFAULT_CONFIG
-
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="serve.toml (default: %(default)s)")
-    parser.add_argument("--model", type=Path, help="ONNX model (overrides model.path)")
-    parser.add_argument("--map", type=Path, help="lane map file (overrides map.path)")
-    parser.add_argument("--log-dir", type=Path, help="MCAP log folder (overrides log.dir)")
-    parser.add_argument("--zenoh-config", type=Path, help="zenoh json5 (overrides zenoh.config)")
-    parser.add_argument("--budget-ms", type=float, help="latency budget per frame (overrides budget.budget_ms)")
-    parser.add_argument("--max-agents", type=int, help="objects given to the model (overrides budget.max_agents)")
-    parser.add_argument("--duration", type=float, help="stop after this many seconds")
-
-
 def check_log_dir(folder: Path) -> None:
     """The log folder exists (created if need be) and this process may write in it; OSError otherwise."""
     try:
@@ -215,7 +157,8 @@ def load_runtime(args: argparse.Namespace):
     text. Nothing is started."""
     import zenoh
 
-    from edge_pred.runtime.config import ConfigError, load_config, with_overrides
+    from edge_pred.errors import ConfigError
+    from edge_pred.runtime.config import load_config, with_overrides
     from edge_pred.runtime.mapfile import load_map
     from edge_pred.runtime.predictor import OnnxPredictor
     from edge_pred.runtime.zenoh_session import listen_config
@@ -266,9 +209,7 @@ def open_outputs(config, predictor, lane_map, zenoh_config):
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from edge_pred.maps import MapError
-    from edge_pred.model_manifest import ManifestError
-    from edge_pred.runtime.config import ConfigError
+    from edge_pred.errors import ConfigError, ManifestError, MapError
 
     try:
         config, lane_map, predictor, zenoh_config = load_runtime(args)
@@ -297,7 +238,9 @@ def open_endpoints(config, session, mailbox: Mailbox):
 
 def serve(config, lane_map, predictor, session, writer, duration_s: float | None) -> int:
     """Run until SIGINT / SIGTERM or duration_s; 0 on a clean stop. Closes the session and the writer."""
-    from edge_pred.runtime.pipeline import DeadlineBudget, process_frame
+    from edge_pred.runtime.pipeline.budget import DeadlineBudget
+    from edge_pred.runtime.pipeline.build import make_pipeline, settle_garbage_collector
+    from edge_pred.runtime.pipeline.stages import process_frame
 
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}

@@ -1,6 +1,6 @@
 """`OnnxPredictor`: the exported LaneAttention graph in one ONNX Runtime session, verified, warmed up.
 
-The model file is checked against its manifest (`edge_pred.model_manifest.verify_manifest`: sha256,
+The model file is checked against its manifest (`edge_pred.export.manifest.verify_manifest`: sha256,
 feature contract, input/output names) before the session is opened; a mismatch raises and nothing runs.
 The thread count is pinned (intra-op from the config, inter-op 1) and the session is warmed up at load
 on a few batch shapes, so that the first real frame does not pay for allocation.
@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from edge_pred.contract import LANE_POINTS, MAX_MODES, OBS_STEPS
-from edge_pred.features import MODEL_INPUTS, FeatureBatch
-from edge_pred.model_manifest import verify_manifest
+from edge_pred.contract import LANE_POINTS, MAX_MODES, MODEL_INPUTS, OBS_STEPS
+from edge_pred.errors import ModelLoadError
+from edge_pred.export.manifest import verify_manifest
+from edge_pred.features import FeatureBatch
 from edge_pred.prediction import Prediction, select_modes
 
 WARMUP_SHAPES = ((1, 1, 1), (16, 4, 8), (64, 8, 16))  # (agents, lanes, neighbours)
@@ -53,10 +54,6 @@ def dummy_features(agents: int, lanes: int, neighbours: int) -> FeatureBatch:
         yaw=np.zeros(agents),
         lane_ids=[[("0",)] * lanes for _ in range(agents)],
     )
-
-
-class ModelLoadError(ValueError):
-    """ONNX Runtime cannot open the model file (truncated, not ONNX, unsupported operators)."""
 
 
 class OnnxPredictor:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from edge_pred.data.lanelet2 import LocalProjection, MgrsProjection, OsmNodes, Projection, UtmProjection, _check_lat_lon
-from edge_pred.maps import MapError
+from edge_pred.errors import MapError
 
 FILE_NAME = "map_projector_info.yaml"
 UTM_SCALE = 0.9996

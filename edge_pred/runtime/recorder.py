@@ -115,8 +115,9 @@ def prediction_record(prediction, batches) -> PredictionRecord:
 
 def prediction_frame(record: PredictionRecord):
     """The record as a PredictionFrame whose modes have their JSON text (encode_prediction writes it)."""
+    from edge_pred.runtime.json_codec import write_json_text
     from edge_pred.runtime.messages import PredictedMode, PredictedObject, PredictionFrame
-    from edge_pred.runtime.pipeline import PathBatch, write_json_text
+    from edge_pred.runtime.pipeline.records import PathBatch
 
     by_id = {}
     for ids, fallback, probs, lanes, xy, sigma in record.batches:
@@ -303,8 +304,8 @@ def _writer_main(spec: RecorderSpec, jobs: mp.Queue, replies: mp.Queue, errors, 
     except OSError as exc:
         replies.put(f"cannot start the MCAP log in {spec.log_dir}: {exc}")
         return
-    if spec.topics.ros is not None:  # prediction_frame's kernels: loaded now (seconds), not at the first frame
-        import edge_pred.runtime.pipeline  # noqa: F401
+    if spec.topics.ros is not None:  # prediction_frame's kernel (kernels.paths): loaded now, not at the first frame
+        import edge_pred.runtime.json_codec  # noqa: F401
     replies.put(None)
     attempt = _Attempts(recorder, errors)
     while True:

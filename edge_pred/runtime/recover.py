@@ -73,13 +73,6 @@ def recover(broken: Path, fixed: Path) -> RecoveryReport:
     return report
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="log_command", required=True)
-    rec = sub.add_parser("recover", help="rewrite what is readable of an MCAP file whose writer died")
-    rec.add_argument("broken", type=Path, help="the damaged MCAP file")
-    rec.add_argument("-o", "--output", type=Path, required=True, help="the recovered, finished MCAP file")
-
-
 def run(args: argparse.Namespace) -> int:
     if args.output.resolve() == args.broken.resolve():
         log.error("the output must be another file than %s", args.broken)

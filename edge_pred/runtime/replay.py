@@ -54,7 +54,7 @@ def read_log(paths: list[Path]) -> RecordedLog:
 
     from edge_pred.runtime.autoware.types import TRACKED_OBJECTS
     from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PERCEPTION_SCHEMA, PREDICTION_SCHEMA
-    from edge_pred.runtime.pipeline import Received
+    from edge_pred.runtime.pipeline.records import Received
     from edge_pred.runtime.recorder import METADATA_NAME
 
     metadata: dict[str, str] = {}
@@ -91,33 +91,33 @@ class CollectingSink:
 
 
 @dataclass
-class FrameComparison:
+class PayloadMatch:
     matched: bool
     max_abs_diff: float
 
 
-def compare_frames(recorded: bytes, replayed: ReplayedFrame | None) -> FrameComparison:
+def compare_frames(recorded: bytes, replayed: ReplayedFrame | None) -> PayloadMatch:
     """The match rule of the module docstring (inf difference when the structure differs). Where the recorded
     payload's objects are the same JSON text as the replayed payload's, they are the same values, and only
     the recorded payload is decoded otherwise."""
     from edge_pred.runtime.messages import decode_prediction
 
     if replayed is None:
-        return FrameComparison(False, float("inf"))
+        return PayloadMatch(False, float("inf"))
     text = _objects_text(recorded)
     if text is not None and text == _objects_text(replayed.payload):
-        return FrameComparison(True, 0.0)
+        return PayloadMatch(True, 0.0)
     a, b = decode_prediction(recorded), replayed.prediction
     same = [o.object_id for o in a.objects] == [o.object_id for o in b.objects] and all(
         x.fallback == y.fallback and len(x.modes) == len(y.modes) for x, y in zip(a.objects, b.objects)
     )
     if not same:
-        return FrameComparison(False, float("inf"))
+        return PayloadMatch(False, float("inf"))
     diff = 0.0
     for x, y in zip(a.objects, b.objects):
         for mx, my in zip(x.modes, y.modes):
             diff = max(diff, abs(mx.prob - my.prob), float(np.abs(mx.xy - my.xy).max()), float(np.abs(mx.sigma - my.sigma).max()))
-    return FrameComparison(diff <= MATCH_TOLERANCE, diff)
+    return PayloadMatch(diff <= MATCH_TOLERANCE, diff)
 
 
 OBJECTS_KEY = b'"objects":'
@@ -135,7 +135,7 @@ class ReplayedFrame:
     rx_index: int
     step: int
     frame: object  # PerceptionFrame
-    history: object  # FrameHistory
+    history: object  # AgentHistory
     prediction: object  # PredictionFrame
     payload: bytes
 
@@ -149,10 +149,19 @@ class ReplayRun:
     cpu_s: float  # process CPU time of the replay loop
     truth: dict[str, dict[int, tuple[float, float]]]  # object id -> grid step -> observed (x, y)
 
+    def future(self, object_id: str, step: int) -> np.ndarray | None:
+        """(PRED_STEPS, 2) observed positions of an object after `step`, or None unless all 30 were observed."""
+        from edge_pred.contract import PRED_STEPS
+
+        track = self.truth.get(object_id, {})
+        points = [track.get(step + k) for k in range(1, PRED_STEPS + 1)]
+        return None if any(p is None for p in points) else np.asarray(points, dtype=np.float64)
+
 
 def replay_frames(recorded: RecordedLog, pipe) -> ReplayRun:
     """Every recorded payload through `process_frame`, with serve's stale decisions."""
-    from edge_pred.runtime.pipeline import Received, process_frame
+    from edge_pred.runtime.pipeline.records import Received
+    from edge_pred.runtime.pipeline.stages import process_frame
     from edge_pred.runtime.tracks import grid_step
 
     stale = {rx for rx, d in recorded.diagnostics.items() if d.get("status") == "stale"}
@@ -178,15 +187,6 @@ def replay_frames(recorded: RecordedLog, pipe) -> ReplayRun:
     return ReplayRun(frames, frame_ms, stage_ms, time.perf_counter() - start, time.process_time() - cpu_start, truth)
 
 
-def true_future(truth: dict[str, dict[int, tuple[float, float]]], object_id: str, step: int) -> np.ndarray | None:
-    """(PRED_STEPS, 2) observed positions after `step`, or None unless all 30 were observed."""
-    from edge_pred.contract import PRED_STEPS
-
-    track = truth.get(object_id, {})
-    points = [track.get(step + k) for k in range(1, PRED_STEPS + 1)]
-    return None if any(p is None for p in points) else np.asarray(points, dtype=np.float64)
-
-
 def accuracy(run: ReplayRun, lane_map) -> dict:
     """k6 minADE / minFDE / MR (and n) of the replayed predictions against the log's later positions."""
     from edge_pred.contract import PRED_STEPS
@@ -196,7 +196,7 @@ def accuracy(run: ReplayRun, lane_map) -> dict:
     by_modes: dict[int, list[tuple[np.ndarray, list[float], np.ndarray]]] = {}  # mode count -> targets
     for replayed in run.frames:
         for obj in replayed.prediction.objects:
-            future = true_future(run.truth, obj.object_id, replayed.step)
+            future = run.future(obj.object_id, replayed.step)
             if future is not None:
                 target = (np.stack([m.xy for m in obj.modes]), [m.prob for m in obj.modes], future)
                 by_modes.setdefault(len(obj.modes), []).append(target)
@@ -269,24 +269,12 @@ def build_report(recorded: RecordedLog, run: ReplayRun, lane_map, model_sha256: 
     )
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("logs", type=Path, nargs="+", help="serve MCAP log file(s), rotated files in order")
-    parser.add_argument("--model", type=Path, help="replay with this ONNX model instead of the recorded one (A/B)")
-    parser.add_argument("--map", type=Path, help="lane map (default: the one the log's metadata names)")
-    parser.add_argument("--plot", type=Path, help="write pictures and index.md into this folder (needs the plots extra)")
-    parser.add_argument("--plot-frames", type=int, default=4, help="how many scenes to draw (default: 4)")
-    parser.add_argument("--plot-object", action="append", default=[], metavar="ID",
-                        help="draw this object up close over a few frames (repeatable; with --plot)")
-    parser.add_argument("--json", type=Path, help="write the report as JSON")
-
-
 def run(args: argparse.Namespace) -> int:
-    from edge_pred.maps import MapError
-    from edge_pred.model_manifest import ManifestError
+    from edge_pred.errors import ManifestError, MapError
     from edge_pred.runtime.config import config_from_json
     from edge_pred.runtime.mapfile import load_map
-    from edge_pred.runtime.node import make_pipeline, settle_garbage_collector
-    from edge_pred.runtime.pipeline import RecordedBudget
+    from edge_pred.runtime.pipeline.budget import RecordedBudget
+    from edge_pred.runtime.pipeline.build import make_pipeline, settle_garbage_collector
     from edge_pred.runtime.predictor import OnnxPredictor
 
     started = time.perf_counter()

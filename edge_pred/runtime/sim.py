@@ -17,7 +17,6 @@ import logging
 import math
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 log = logging.getLogger(__name__)
 
@@ -56,26 +55,6 @@ def scene_frames(scene, start_ns: int, loops: int = 1, drop_velocity: bool = Fal
                 ))
             yield PerceptionFrame(stamp_ns=start_ns + seq * STEP_NS, seq=seq, frame_id="map", objects=objects)
             seq += 1
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from edge_pred.runtime.config import REPO_ROOT
-
-    parser.add_argument("--data", default=DEFAULT_DATA, help="data spec of the scene (default: %(default)s)")
-    parser.add_argument("--scene-index", type=int, default=0, help="which scene of the spec (default: 0)")
-    parser.add_argument("--zenoh-config", type=Path, default=REPO_ROOT / "runtime" / "zenoh.json5",
-                        help="zenoh json5 of serve; sim connects to its listen endpoints")
-    parser.add_argument("--interface", choices=("edge_pred", "autoware"), default="edge_pred",
-                        help="edge_pred: JSON perception frames; autoware: TrackedObjects over rmw_zenoh (default: %(default)s)")
-    parser.add_argument("--topic", help="perception key (edge_pred, default edge_pred/perception/objects) or ROS 2 topic "
-                        "(autoware, default /perception/object_recognition/tracking/objects)")
-    parser.add_argument("--domain-id", type=int, default=0, help="autoware: ROS_DOMAIN_ID (default: 0)")
-    parser.add_argument("--rate-hz", type=float, default=10.0, help="frames per second (default: 10)")
-    parser.add_argument("--loops", type=int, default=1, help="play the scene this many times")
-    parser.add_argument("--steps", type=int, help="stop after this many frames")
-    parser.add_argument("--wait-s", type=float, default=20.0, help="wait this long for serve's subscriber")
-    parser.add_argument("--no-velocity", action="store_true", help="leave vx/vy out (serve derives them)")
-    parser.add_argument("--write-map", type=Path, help="write the scene's lane map (edge_pred.LaneMap/1) and exit")
 
 
 def open_publisher(session, args: argparse.Namespace):

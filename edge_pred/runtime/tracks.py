@@ -1,4 +1,4 @@
-"""Per-object history buffers on the 10 Hz grid, producing the `FrameHistory` that training also uses.
+"""Per-object history buffers on the 10 Hz grid, producing the `AgentHistory` that training also uses.
 
 Rules (the grid step of a frame is round(stamp_ns / 100 ms)):
 - A frame newer than every frame seen so far is *new*: its objects are stored at its step, objects unseen
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge_pred.contract import DT_S, OBS_STEPS
-from edge_pred.features import FrameHistory
+from edge_pred.features import AgentHistory
 from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject
 
 STEP_NS = round(DT_S * 1e9)
@@ -110,7 +110,7 @@ class TrackTable:
             return "new"
         return "duplicate" if step == self.newest_step else "late"
 
-    def update(self, frame: PerceptionFrame, received_ns: int | None = None) -> FrameHistory | None:
+    def update(self, frame: PerceptionFrame, received_ns: int | None = None) -> AgentHistory | None:
         """Store the frame; the history of its objects when it is new, else None."""
         if self.restarted(frame, received_ns):
             self.counters.dropped_tracks += len(self.tracks)
@@ -141,7 +141,7 @@ class TrackTable:
             del self.tracks[object_id]
         self.counters.dropped_tracks += len(stale)
 
-    def history(self, object_ids: list[str], step: int) -> FrameHistory:
+    def history(self, object_ids: list[str], step: int) -> AgentHistory:
         """The OBS_STEPS window ending at `step` of the given objects (each observed at `step`)."""
         wanted = np.arange(step - OBS_STEPS + 1, step + 1)
         slots = wanted % OBS_STEPS
@@ -149,7 +149,7 @@ class TrackTable:
         state = np.array([t.state for t in tracks]).reshape(len(tracks), OBS_STEPS, 5)[:, slots]
         valid = np.array([t.steps for t in tracks], dtype=np.int64).reshape(len(tracks), OBS_STEPS)[:, slots] == wanted
         state = np.where(valid[..., None], state, np.nan)
-        return FrameHistory(
+        return AgentHistory(
             agent_ids=list(object_ids),
             positions=state[..., 0:2],
             velocities=state[..., 3:5],

@@ -3,11 +3,11 @@ import re
 import numpy as np
 import pytest
 
+from edge_pred.contract import MODEL_INPUTS
 from edge_pred.data import LoadReport, load_scenes, scene_sources
 from edge_pred.data.av1 import headings_from_velocities, load_av1, load_av1_maps, parse_av1_map
 from edge_pred.data.windows import extract_frame, extract_frames
-from edge_pred.features import MODEL_INPUTS
-from edge_pred.scene import SceneError
+from edge_pred.errors import SceneError
 from tests.data.conftest import AV1_T0, av1_csv_rows, av1_map_xml, write_av1_csv
 
 AGENT = "00000000-0000-0000-0000-00000000a9e1"

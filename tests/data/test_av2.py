@@ -8,9 +8,9 @@ import shapely
 
 from edge_pred.data import LoadReport, load_scenes, scene_sources
 from edge_pred.data.av2 import find_av2_scenarios, load_av2, parse_av2_map
-from edge_pred.data.windows import extract_frames
-from edge_pred.scene import SceneError
 from edge_pred.data.synthetic import generate_scene
+from edge_pred.data.windows import extract_frames
+from edge_pred.errors import SceneError
 from tests.data.conftest import AV2_ID, AV2_START_NS, av2_map, av2_tracks, scene_to_av2, write_av2_scenario
 
 

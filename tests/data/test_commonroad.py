@@ -6,7 +6,7 @@ import pytest
 from edge_pred.data import LoadReport, load_scenes, scene_sources
 from edge_pred.data.commonroad import load_commonroad
 from edge_pred.data.windows import extract_frames
-from edge_pred.scene import SceneError
+from edge_pred.errors import SceneError
 
 SMALL = "US101/USA_US101-1_1_T-1.xml"  # 6 lanelets, 2 tracks (SOURCE.md)
 

@@ -11,7 +11,7 @@ import pytest
 from edge_pred.data import LoadReport, load_scenes, scene_sources
 from edge_pred.data.interaction import COLUMNS, OFFICIAL_VAL, load_interaction, location_map, map_path_of
 from edge_pred.data.windows import extract_frames
-from edge_pred.scene import SceneError
+from edge_pred.errors import SceneError
 
 LOCATION = "DR_USA_Intersection_EP0"
 

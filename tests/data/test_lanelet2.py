@@ -20,7 +20,7 @@ from edge_pred.data.lanelet2 import (
     projection_from_name,
     read_lanelet2,
 )
-from edge_pred.maps import MapError
+from edge_pred.errors import MapError
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 INTERACTION = SHARED / "interaction"

@@ -8,10 +8,10 @@ import shutil
 import numpy as np
 import pytest
 
+from edge_pred.contract import MODEL_INPUTS
 from edge_pred.data import LoadReport, scene_sources
 from edge_pred.data.shards import ExtractSettings, ShardReader, build_shards, epoch_batches, read_shard, shard_key
 from edge_pred.data.windows import extract_frames
-from edge_pred.features import MODEL_INPUTS
 
 FILE = "Lankershim/USA_Lanker-2_10_T-1.xml"
 SETTINGS = ExtractSettings(stride=10, agents="all", max_lanes=8)

@@ -49,13 +49,13 @@ def trained_a_few_steps(model, steps: int = 5):
 def exported_tiny(tmp_path_factory) -> ExportedTiny:
     import torch
 
-    from edge_pred.export import export_checkpoint
+    from edge_pred.export.exporter import export_checkpoint
     from edge_pred.model.checkpoint import load_checkpoint, save_checkpoint
-    from edge_pred.model.lane_attention import LaneAttention, ModelConfig
+    from edge_pred.model.lane_attention import LaneAttention, LaneAttentionConfig
 
     folder = tmp_path_factory.mktemp("tiny_export")
     torch.manual_seed(7)
-    config = ModelConfig(variant="full-speed", hidden=16, lane_dim=32, speed_hypotheses=3)
+    config = LaneAttentionConfig(variant="full-speed", hidden=16, lane_dim=32, speed_hypotheses=3)
     meta = {"data": ["synthetic:7"], "train_split": "train", "val": {"k6": {"minfde": 4.25, "mr": 0.5}},
             "val_ns": {"k6": {"minfde": 6.5}}, "command": "edge-pred train --data synthetic:7 --max-lanes 6",
             "max_lanes": 6, "min_history": 20, "classes": ["vehicle"]}  # fmt: skip
@@ -77,8 +77,8 @@ def model_under_test(request) -> Path:
 @pytest.fixture(scope="session")
 def reference_torch_model(model_under_test):
     """The torch model behind model_under_test, or skip when its checkpoint is not on this machine."""
-    from edge_pred.export import reference_checkpoint, reference_model
-    from edge_pred.model_manifest import ManifestError
+    from edge_pred.errors import ManifestError
+    from edge_pred.export.exporter import reference_checkpoint, reference_model
 
     try:
         checkpoint = reference_checkpoint(model_under_test, None)

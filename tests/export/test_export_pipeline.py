@@ -6,9 +6,9 @@ import numpy as np
 import onnx
 import pytest
 
-from edge_pred.export_check import (
+from edge_pred.errors import InvalidModelError
+from edge_pred.export.check import (
     TOLERANCE,
-    InvalidModelError,
     assert_symbolic_axes,
     graph_axes,
     ort_session,
@@ -16,8 +16,8 @@ from edge_pred.export_check import (
     run_torch,
     within_tolerance,
 )
+from edge_pred.export.manifest import ModelScope, file_sha256, load_manifest
 from edge_pred.features import concat_batches
-from edge_pred.model_manifest import ModelScope, file_sha256, load_manifest
 from edge_pred.runtime.predictor import OnnxPredictor
 
 
@@ -84,7 +84,7 @@ def test_onnx_matches_torch_on_real_ngsim_frames(exported_tiny, lankershim_scene
 
 
 def test_export_decoding_the_two_most_probable_lanes_is_checked_against_the_same_setting(exported_tiny, tmp_path):
-    from edge_pred.export import check_only, export_checkpoint
+    from edge_pred.export.exporter import check_only, export_checkpoint
 
     out = tmp_path / "lane_attention.onnx"
     report = export_checkpoint(exported_tiny.checkpoint, out, decode_lanes=2)

@@ -8,9 +8,11 @@ import shutil
 
 import pytest
 
-from edge_pred import export
-from edge_pred.export_check import InvalidModelError, load_onnx, run_checker
-from edge_pred.model_manifest import FeatureContractMismatch, ManifestError, ModelIntegrityError, verify_manifest
+from edge_pred.cli import export_arguments
+from edge_pred.errors import FeatureContractMismatch, InvalidModelError, ManifestError, ModelIntegrityError
+from edge_pred.export import exporter as export
+from edge_pred.export.check import load_onnx, run_checker
+from edge_pred.export.manifest import verify_manifest
 
 
 @pytest.fixture
@@ -23,7 +25,7 @@ def model_copy(exported_tiny, tmp_path):
 
 def _check_command(model_path, checkpoint=None) -> int:
     parser = argparse.ArgumentParser()
-    export.add_arguments(parser)
+    export_arguments(parser)
     argv = ["--check", str(model_path)] + (["--checkpoint", str(checkpoint)] if checkpoint else [])
     return export.run(parser.parse_args(argv))
 

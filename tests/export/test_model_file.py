@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from edge_pred.export_check import (
+from edge_pred.export.check import (
     TOLERANCE,
     VALIDATION_CASES,
     assert_symbolic_axes,
@@ -15,7 +15,7 @@ from edge_pred.export_check import (
     ort_session,
     run_checker,
 )
-from edge_pred.model_manifest import file_sha256, verify_manifest
+from edge_pred.export.manifest import file_sha256, verify_manifest
 
 
 @pytest.fixture(scope="module")

@@ -6,9 +6,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from edge_pred.export_check import VALIDATION_CASES, case_inputs, run_torch
-from edge_pred.export_rewrite import RepeatedInputLSTM, hoist_decoder_input_projection
-from edge_pred.model_manifest import load_manifest
+from edge_pred.export.check import VALIDATION_CASES, case_inputs, run_torch
+from edge_pred.export.manifest import load_manifest
+from edge_pred.export.rewrite import RepeatedInputLSTM, hoist_decoder_input_projection
 
 
 def test_repeated_input_lstm_equals_nn_lstm_on_a_repeated_input():

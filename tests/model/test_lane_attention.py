@@ -8,12 +8,12 @@ import torch
 
 from edge_pred.contract import PRED_STEPS
 from edge_pred.model.batch import model_tensors
-from edge_pred.model.lane_attention import VARIANTS, LaneAttention, ModelConfig
+from edge_pred.model.lane_attention import VARIANTS, LaneAttention, LaneAttentionConfig
 
 
 def _model(variant: str) -> LaneAttention:
     torch.manual_seed(0)
-    return LaneAttention(ModelConfig.for_variant(variant, hidden=16)).eval()
+    return LaneAttention(LaneAttentionConfig.for_variant(variant, hidden=16)).eval()
 
 
 def _run(model: LaneAttention, inputs: dict[str, np.ndarray]):
@@ -112,7 +112,7 @@ def test_no_valid_lane_gives_lane_slot_zero_all_the_probability_and_no_nan(busy_
     for variant in ("lane", "full", "full-speed"):
         mu, sigma, prob, lane_index, lane_prob = _run(_model(variant), inputs)
         assert np.isfinite(mu).all() and np.isfinite(sigma).all() and np.isfinite(prob).all()
-        speeds = ModelConfig.for_variant(variant).speed_hypotheses
+        speeds = LaneAttentionConfig.for_variant(variant).speed_hypotheses
         np.testing.assert_allclose(prob[first, :speeds].sum(), 1.0, atol=1e-6)
         assert (prob[first, speeds:] == 0).all() and (lane_index[first] == -1).all() and (lane_prob[first] == 0).all()
         assert lane_prob[second, 0] == 1.0 and (lane_index[second, :speeds] == 0).all()
@@ -168,4 +168,4 @@ def test_lane_encoder_encodes_only_real_lanes_and_gives_padding_zeros(busy_frame
 
 def test_decode_lanes_must_not_be_negative():
     with pytest.raises(ValueError, match="decode_lanes"):
-        ModelConfig(variant="full-speed", decode_lanes=-1)
+        LaneAttentionConfig(variant="full-speed", decode_lanes=-1)

@@ -12,13 +12,15 @@ import numpy as np
 import pytest
 import torch
 
+from edge_pred.cli import train_arguments
 from edge_pred.contract import FEATURE_CONTRACT_VERSION
+from edge_pred.errors import CheckpointError
 from edge_pred.model.batch import collate
-from edge_pred.model.checkpoint import CheckpointError, load_checkpoint, load_training_state, save_checkpoint
-from edge_pred.model.lane_attention import LaneAttention, ModelConfig
+from edge_pred.model.checkpoint import load_checkpoint, load_training_state, save_checkpoint
+from edge_pred.model.lane_attention import LaneAttention, LaneAttentionConfig
 from edge_pred.model.losses import lane_attention_loss
 from edge_pred.model.predictor import TorchPredictor
-from edge_pred.train import add_arguments, train
+from edge_pred.train import train
 
 
 def _loss(model, batch):
@@ -30,7 +32,7 @@ def _loss(model, batch):
 def test_a_short_training_run_lowers_the_loss(variant, lankershim_frames):
     torch.manual_seed(0)
     batch = collate(lankershim_frames[:2])
-    model = LaneAttention(ModelConfig.for_variant(variant, hidden=32))
+    model = LaneAttention(LaneAttentionConfig.for_variant(variant, hidden=32))
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
     losses = []
     for _ in range(15):
@@ -45,7 +47,7 @@ def test_a_short_training_run_lowers_the_loss(variant, lankershim_frames):
 
 def test_checkpoint_round_trip_gives_the_same_predictions(tmp_path, busy_frame):
     torch.manual_seed(3)
-    config = ModelConfig.for_variant("full-speed", hidden=16)
+    config = LaneAttentionConfig.for_variant("full-speed", hidden=16)
     model = LaneAttention(config).eval()
     path = tmp_path / "model.pt"
     save_checkpoint(path, model, config, {"seed": 3, "val": {"k6": {"minfde": 1.0}}})
@@ -62,7 +64,7 @@ def test_checkpoint_round_trip_gives_the_same_predictions(tmp_path, busy_frame):
 
 
 def test_a_checkpoint_of_another_feature_contract_is_refused(tmp_path):
-    config = ModelConfig.for_variant("lane", hidden=8)
+    config = LaneAttentionConfig.for_variant("lane", hidden=8)
     path = tmp_path / "old.pt"
     save_checkpoint(path, LaneAttention(config), config, {"feature_contract_version": FEATURE_CONTRACT_VERSION + 1})
     with pytest.raises(CheckpointError, match="feature contract"):
@@ -71,7 +73,7 @@ def test_a_checkpoint_of_another_feature_contract_is_refused(tmp_path):
 
 def _train_args(tiny_ngsim, out, *extra: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    train_arguments(parser)
     return parser.parse_args(
         ["--data", f"commonroad:{tiny_ngsim}", "--variant", "full", "--hidden", "16", "--epochs", "2", "--low-lr-epochs", "1",
          "--batch-size", "256", "--stride", "10", "--val-stride", "10", "--out", str(out),
@@ -115,7 +117,7 @@ def test_extra_data_trains_at_its_own_stride(tiny_ngsim, tmp_path):
 
 
 def test_the_papers_lane_width_keeps_the_papers_convolutions():
-    model = LaneAttention(ModelConfig.for_variant("full"))
+    model = LaneAttention(LaneAttentionConfig.for_variant("full"))
     assert [c.out_channels for c in model.lanes.convs if isinstance(c, torch.nn.Conv1d)] == [32, 64]
 
 
@@ -143,7 +145,7 @@ def test_distributed_training_on_two_gloo_processes(tiny_ngsim, tmp_path):
 
 def _holdout_args(ngsim_dir, interaction_dir, location: str, tmp_path) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    train_arguments(parser)
     return parser.parse_args(["--data", f"interaction:{interaction_dir}", "--extra-data", f"commonroad:{ngsim_dir}",
                               "--holdout-location", location, "--out", str(tmp_path)])  # fmt: skip
 

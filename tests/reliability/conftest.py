@@ -9,8 +9,8 @@ import pytest
 
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
 from edge_pred.runtime.mapfile import load_map
-from edge_pred.runtime.node import make_pipeline
-from edge_pred.runtime.pipeline import RecordedBudget
+from edge_pred.runtime.pipeline.budget import RecordedBudget
+from edge_pred.runtime.pipeline.build import make_pipeline
 from edge_pred.runtime.predictor import OnnxPredictor
 from edge_pred.runtime.replay import CollectingSink
 from tests.runtime.conftest import REPO, cv_model, free_port, loopback_zenoh, served_model, write_zenoh_config  # noqa: F401

@@ -19,12 +19,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from edge_pred.errors import MalformedFrame
 from edge_pred.runtime.autoware.messages import encode_tracked_objects, uuid_of
 from edge_pred.runtime.autoware.rmw_zenoh import Attachment, topic_key
 from edge_pred.runtime.autoware.types import TRACKED_OBJECTS
 from edge_pred.runtime.config import DEFAULT_CONFIG
-from edge_pred.runtime.messages import MalformedFrame, PerceptionFrame, PerceptionObject
-from edge_pred.runtime.pipeline import Received, process_frame
+from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject
+from edge_pred.runtime.pipeline.records import Received
+from edge_pred.runtime.pipeline.stages import process_frame
 from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port
 from tests.reliability.conftest import AUTOWARE
 

@@ -27,12 +27,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from edge_pred.contract import PRED_STEPS
+from edge_pred.errors import MalformedFrame
+from edge_pred.runtime import messages
 from edge_pred.runtime.autoware.messages import decode_tracked_objects, encode_tracked_objects, uuid_of
 from edge_pred.runtime.autoware.types import PREDICTED_OBJECTS, type_store
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
-from edge_pred.runtime import messages
-from edge_pred.runtime.messages import PERCEPTION_SCHEMA, MalformedFrame, PerceptionFrame, PerceptionObject, decode_perception
-from edge_pred.runtime.pipeline import MAX_REASONS, Received, process_frame
+from edge_pred.runtime.messages import PERCEPTION_SCHEMA, PerceptionFrame, PerceptionObject, decode_perception
+from edge_pred.runtime.pipeline.records import MAX_REASONS, Received
+from edge_pred.runtime.pipeline.stages import process_frame
 from edge_pred.runtime.tracks import STEP_NS
 
 EXAMPLES = int(os.environ.get("EDGE_PRED_FUZZ_EXAMPLES", "40"))

@@ -17,7 +17,7 @@ import pytest
 from serve_harness import WIRES
 
 from edge_pred.cli import main
-from edge_pred.model_manifest import MANIFEST_NAME
+from edge_pred.export.manifest import MANIFEST_NAME
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
 
 

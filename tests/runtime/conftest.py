@@ -17,7 +17,7 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from edge_pred.contract import DT_S, FEATURE_CONTRACT_VERSION, LANE_POINTS, OBS_STEPS, PRED_STEPS
-from edge_pred.model_manifest import MANIFEST_NAME, Manifest, Provenance, TensorSpec, file_sha256
+from edge_pred.export.manifest import MANIFEST_NAME, Manifest, Provenance, TensorSpec, file_sha256
 
 REPO = Path(__file__).resolve().parents[2]
 EXPORT_MODEL = REPO / "export" / "lane_attention.onnx"

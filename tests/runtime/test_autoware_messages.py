@@ -8,9 +8,23 @@ import math
 import numpy as np
 import pytest
 
+from edge_pred.errors import MalformedFrame
 from edge_pred.runtime.autoware import messages as aw
-from edge_pred.runtime.autoware.types import PREDICTED_OBJECTS, TRACKED_OBJECTS, dds_type_name, message_definition, type_hash, type_store
-from edge_pred.runtime.messages import MalformedFrame, PerceptionFrame, PerceptionObject, PredictedMode, PredictedObject, PredictionFrame
+from edge_pred.runtime.autoware.types import (
+    PREDICTED_OBJECTS,
+    TRACKED_OBJECTS,
+    dds_type_name,
+    message_definition,
+    type_hash,
+    type_store,
+)
+from edge_pred.runtime.messages import (
+    PerceptionFrame,
+    PerceptionObject,
+    PredictedMode,
+    PredictedObject,
+    PredictionFrame,
+)
 from tests.runtime import ros2_client
 
 T = type_store().types
@@ -143,7 +157,7 @@ def test_a_standing_object_keeps_its_own_heading_along_its_path():
 
 
 def test_the_batched_encoding_equals_the_encoding_object_by_object():
-    from edge_pred.runtime.pipeline import PathBatch
+    from edge_pred.runtime.pipeline.records import PathBatch
 
     rng = np.random.default_rng(3)
     frame = aw.decode_tracked_objects(type_store().serialize_cdr(rosbags_tracked(rng, 6), TRACKED_OBJECTS), 10**7, 1000, seq=0)

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from edge_pred.runtime.config import DEFAULT_CONFIG, REPO_ROOT, ConfigError, config_from_json, load_config, with_overrides
+from edge_pred.errors import ConfigError
+from edge_pred.runtime.config import DEFAULT_CONFIG, REPO_ROOT, config_from_json, load_config, with_overrides
 
 
 def write(tmp_path: Path, text: str) -> Path:

@@ -12,7 +12,7 @@ import pytest
 from mcap.reader import make_reader
 
 from edge_pred.cli import main
-from edge_pred.model_manifest import file_sha256
+from edge_pred.export.manifest import file_sha256
 from edge_pred.runtime.messages import decode_perception, decode_prediction
 from edge_pred.runtime.recorder import METADATA_NAME
 from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port

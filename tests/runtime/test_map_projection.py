@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from edge_pred.data.lanelet2 import LocalProjection, MgrsProjection, UtmProjection
-from edge_pred.runtime.config import DEFAULT_CONFIG, ConfigError, config_from_json, load_config
+from edge_pred.errors import ConfigError
+from edge_pred.runtime.config import DEFAULT_CONFIG, config_from_json, load_config
 from edge_pred.runtime.mapfile import load_map
 
 AUTOWARE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "maps-autoware"

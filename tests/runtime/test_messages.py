@@ -8,9 +8,9 @@ import numpy as np
 import orjson
 import pytest
 
+from edge_pred.errors import MalformedFrame
 from edge_pred.runtime.messages import (
     PERCEPTION_SCHEMA,
-    MalformedFrame,
     PredictedMode,
     PredictedObject,
     PredictionFrame,

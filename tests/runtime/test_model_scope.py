@@ -16,11 +16,14 @@ import pytest
 
 from edge_pred.contract import MAX_LANES, OBS_STEPS
 from edge_pred.data.synthetic import generate_scene
-from edge_pred.model_manifest import MANIFEST_NAME, ManifestError, ModelScope, load_manifest, verify_manifest
+from edge_pred.errors import ManifestError
+from edge_pred.export.manifest import MANIFEST_NAME, ModelScope, load_manifest, verify_manifest
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
 from edge_pred.runtime.messages import encode_perception
-from edge_pred.runtime.node import make_pipeline
-from edge_pred.runtime.pipeline import Received, RecordedBudget, process_frame
+from edge_pred.runtime.pipeline.budget import RecordedBudget
+from edge_pred.runtime.pipeline.build import make_pipeline
+from edge_pred.runtime.pipeline.records import Received
+from edge_pred.runtime.pipeline.stages import process_frame
 from edge_pred.runtime.predictor import OnnxPredictor
 from edge_pred.runtime.replay import CollectingSink
 from edge_pred.runtime.sim import scene_frames

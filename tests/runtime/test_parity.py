@@ -29,8 +29,10 @@ from edge_pred.data.windows import extract_frames
 from edge_pred.features import FeatureBatch
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
 from edge_pred.runtime.messages import encode_perception
-from edge_pred.runtime.node import make_pipeline
-from edge_pred.runtime.pipeline import Received, RecordedBudget, process_frame
+from edge_pred.runtime.pipeline.budget import RecordedBudget
+from edge_pred.runtime.pipeline.build import make_pipeline
+from edge_pred.runtime.pipeline.records import Received
+from edge_pred.runtime.pipeline.stages import process_frame
 from edge_pred.runtime.predictor import OnnxPredictor
 from edge_pred.runtime.replay import CollectingSink
 from edge_pred.runtime.sim import scene_frames

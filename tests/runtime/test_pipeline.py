@@ -11,14 +11,22 @@ import pytest
 
 from edge_pred.contract import DT_S, MIN_MODEL_HISTORY
 from edge_pred.data.synthetic import generate_scene
-from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
 from edge_pred.maps import LaneMap
+from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
+from edge_pred.runtime.json_codec import write_json_text
 from edge_pred.runtime.messages import encode_perception, encode_prediction
-from edge_pred.runtime.node import make_pipeline
-from edge_pred.runtime.pipeline import (
-    FALLBACK_PART, FEATURES_PART, LANES_PART, MODEL_PART, OUTPUT_PART, AgentPlan, DeadlineBudget, PathBatch, Received,
-    RecordedBudget, process_frame, write_json_text,
+from edge_pred.runtime.pipeline.budget import (
+    FALLBACK_PART,
+    FEATURES_PART,
+    LANES_PART,
+    MODEL_PART,
+    OUTPUT_PART,
+    DeadlineBudget,
+    RecordedBudget,
 )
+from edge_pred.runtime.pipeline.build import make_pipeline
+from edge_pred.runtime.pipeline.records import AgentPlan, PathBatch, Received
+from edge_pred.runtime.pipeline.stages import process_frame
 from edge_pred.runtime.predictor import OnnxPredictor
 from edge_pred.runtime.replay import CollectingSink
 from edge_pred.runtime.sim import scene_frames

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from edge_pred.cli import main
-from edge_pred.model_manifest import ModelIntegrityError
+from edge_pred.errors import ModelIntegrityError
 from edge_pred.runtime.predictor import OnnxPredictor, dummy_features
 
 
@@ -54,13 +54,15 @@ def test_no_runtime_module_imports_torch(cv_model):
         import sys, time, pkgutil, importlib
         sys.modules["torch"] = None  # any `import torch` now raises ImportError
         import edge_pred.runtime as runtime
-        for info in pkgutil.iter_modules(runtime.__path__):
-            importlib.import_module("edge_pred.runtime." + info.name)
+        for info in pkgutil.walk_packages(runtime.__path__, "edge_pred.runtime."):
+            importlib.import_module(info.name)
         from edge_pred.data.synthetic import generate_scene
         from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
         from edge_pred.runtime.messages import encode_perception
-        from edge_pred.runtime.node import make_pipeline
-        from edge_pred.runtime.pipeline import Received, RecordedBudget, process_frame
+        from edge_pred.runtime.pipeline.budget import RecordedBudget
+        from edge_pred.runtime.pipeline.build import make_pipeline
+        from edge_pred.runtime.pipeline.records import Received
+        from edge_pred.runtime.pipeline.stages import process_frame
         from edge_pred.runtime.predictor import OnnxPredictor
         from edge_pred.runtime.replay import CollectingSink
         from edge_pred.runtime.sim import scene_frames

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from edge_pred.data.lanelet2 import LocalProjection, MgrsProjection, UtmProjection
-from edge_pred.runtime.config import ConfigError, load_config
+from edge_pred.errors import ConfigError
+from edge_pred.runtime.config import load_config
 from edge_pred.runtime.mapfile import load_map
 from edge_pred.runtime.projector_info import TransverseMercatorProjection, read_projector_info
 from tests.runtime.test_map_projection import KASHIWANOHA, SIMPLE_CROSS, autoware  # noqa: F401

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from edge_pred.runtime.messages import PredictedMode, PredictedObject, PredictionFrame, encode_prediction
-from edge_pred.runtime.replay import FrameComparison, ReplayedFrame, compare_frames
+from edge_pred.runtime.replay import PayloadMatch, ReplayedFrame, compare_frames
 
 
 def prediction(latency_ms: float = 3.25, shift: float = 0.0, object_id: str = "17") -> PredictionFrame:
@@ -24,13 +24,13 @@ def replayed(frame: PredictionFrame) -> ReplayedFrame:
 
 
 def test_the_same_objects_at_another_latency_match_exactly():
-    assert compare_frames(encode_prediction(prediction(latency_ms=9.5)), replayed(prediction())) == FrameComparison(True, 0.0)
+    assert compare_frames(encode_prediction(prediction(latency_ms=9.5)), replayed(prediction())) == PayloadMatch(True, 0.0)
 
 
 def test_the_same_values_written_otherwise_are_decoded_and_match():
     recorded = json.loads(encode_prediction(prediction()))
     written_otherwise = json.dumps(dict(reversed(list(recorded.items()))), indent=1).encode()
-    assert compare_frames(written_otherwise, replayed(prediction())) == FrameComparison(True, 0.0)
+    assert compare_frames(written_otherwise, replayed(prediction())) == PayloadMatch(True, 0.0)
 
 
 def test_moved_paths_do_not_match_and_give_the_difference():
@@ -39,8 +39,8 @@ def test_moved_paths_do_not_match_and_give_the_difference():
 
 
 def test_another_object_or_no_replayed_frame_is_an_infinite_difference():
-    assert compare_frames(encode_prediction(prediction(object_id="18")), replayed(prediction())) == FrameComparison(False, float("inf"))
-    assert compare_frames(encode_prediction(prediction()), None) == FrameComparison(False, float("inf"))
+    assert compare_frames(encode_prediction(prediction(object_id="18")), replayed(prediction())) == PayloadMatch(False, float("inf"))
+    assert compare_frames(encode_prediction(prediction()), None) == PayloadMatch(False, float("inf"))
 
 
 def test_a_replayed_frame_with_fewer_modes_does_not_match():

@@ -117,8 +117,8 @@ def replayed(ngsim_log):
     """The log replayed in-process as `edge-pred replay` does: (recorded, run, report)."""
     from edge_pred.runtime.config import config_from_json
     from edge_pred.runtime.mapfile import load_map
-    from edge_pred.runtime.node import make_pipeline
-    from edge_pred.runtime.pipeline import RecordedBudget
+    from edge_pred.runtime.pipeline.budget import RecordedBudget
+    from edge_pred.runtime.pipeline.build import make_pipeline
     from edge_pred.runtime.predictor import OnnxPredictor
     from edge_pred.runtime.replay import CollectingSink, build_report, read_log, replay_frames
 
@@ -151,7 +151,7 @@ def test_the_per_frame_scores_are_the_replay_reports_k6_over_the_log(replayed):
 
 
 def test_the_timing_rows_are_serves_diagnostics_of_every_received_frame(replayed):
-    from edge_pred.runtime.pipeline import STAGES
+    from edge_pred.runtime.pipeline.records import STAGES
     from edge_pred.runtime.plots.timeline import OTHER, frame_times, latency_buckets
 
     recorded, run, report = replayed
@@ -179,14 +179,12 @@ def test_without_matplotlib_the_replay_runs_reports_and_says_how_to_install_it(n
 def test_the_close_up_shows_the_objects_worst_model_frame_and_the_scenes_have_model_predictions_and_truth(replayed):
     from edge_pred.runtime.plots import close_up, scene
     from edge_pred.runtime.plots.scores import mode_errors
-    from edge_pred.runtime.replay import true_future
-
     _, run, _ = replayed
     object_id = Counter(o.object_id for f in run.frames for o in f.prediction.objects if not o.fallback).most_common(1)[0][0]
     errors = {}  # frame index -> minFDE6 of the object where the model predicted it and the truth is known
     for i, f in enumerate(run.frames):
         for o in f.prediction.objects:
-            future = true_future(run.truth, o.object_id, f.step)
+            future = run.future(o.object_id, f.step)
             if o.object_id == object_id and not o.fallback and future is not None:
                 errors[i] = mode_errors(o, future)[:6, -1].min()
     chosen = [i for i, _, _ in close_up.pick_frames(run, object_id)]
@@ -196,4 +194,4 @@ def test_the_close_up_shows_the_objects_worst_model_frame_and_the_scenes_have_mo
     for i in scene.pick_frames(run, 3):
         f = run.frames[i]
         assert any(not o.fallback for o in f.prediction.objects)
-        assert any(true_future(run.truth, o.object_id, f.step) is not None for o in f.prediction.objects)
+        assert any(run.future(o.object_id, f.step) is not None for o in f.prediction.objects)

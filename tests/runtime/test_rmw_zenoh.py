@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-from edge_pred.runtime.autoware.rmw_zenoh import Attachment, NodeName, check_sample_key, decode_attachment, qos_key, topic_key
+from edge_pred.runtime.autoware.rmw_zenoh import (
+    Attachment,
+    NodeName,
+    check_sample_key,
+    decode_attachment,
+    qos_key,
+    topic_key,
+)
 from edge_pred.runtime.autoware.types import TRACKED_OBJECTS
 from tests.runtime import ros2_client
 

@@ -51,10 +51,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge_pred.contract import DT_S
+from edge_pred.errors import MalformedFrame
 from edge_pred.runtime.messages import (
     MAX_ABS_COORDINATE_M,
     MAX_ABS_SPEED_MPS,
-    MalformedFrame,
     PerceptionFrame,
     PerceptionObject,
     PredictionFrame,
@@ -415,7 +415,7 @@ def encode_tracked_objects(frame: PerceptionFrame, z: float = 0.0) -> bytes:
 
 
 class AutowareCodec:
-    """The pipeline's codec of the `autoware` interface (pipeline.FrameCodec): a frame's seq is serve's
+    """The pipeline's codec of the `autoware` interface (pipeline.InterfaceCodec): a frame's seq is serve's
     arrival index of its TrackedObjects."""
 
     def decode(self, received, limits) -> PerceptionFrame:

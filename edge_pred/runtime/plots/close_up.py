@@ -13,16 +13,18 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from edge_pred.contract import DT_S, OBS_STEPS, PRED_STEPS
 from edge_pred.features import agent_yaw, lookup_lanes
 from edge_pred.metrics import MISS_THRESHOLD_M
-from edge_pred.runtime.pipeline import subset_history
 from edge_pred.runtime.plots import figure
 from edge_pred.runtime.plots.scores import K, mode_errors
-from edge_pred.runtime.replay import ReplayRun, true_future
+
+if TYPE_CHECKING:
+    from edge_pred.runtime.replay import ReplayRun
 
 SIZE_PX = (1400, 1200)
 OBJECT_FRAMES = 3
@@ -45,7 +47,7 @@ def pick_frames(run: ReplayRun, object_id: str) -> list[tuple[int, int, np.ndarr
     for i, replayed in enumerate(run.frames):
         rows = [r for r, o in enumerate(replayed.prediction.objects) if o.object_id == object_id]
         if rows:
-            seen.append((i, rows[0], true_future(run.truth, object_id, replayed.step)))
+            seen.append((i, rows[0], run.future(object_id, replayed.step)))
     scored = [s for s in seen if s[2] is not None]
     by_model = [s for s in scored if not run.frames[s[0]].prediction.objects[s[1]].fallback]
     spread = by_model or scored or seen
@@ -109,7 +111,7 @@ def _zoom(ax, box_px, lane_map, replayed, row: int, future: np.ndarray | None, m
     """The map around the object, turned so that it drives to the right (origin: where it is now):
     candidate lanes, neighbours, history, modes by rank colour, truth."""
     obj, history = replayed.prediction.objects[row], replayed.history
-    one = subset_history(history, np.array([row]))
+    one = history.subset(np.array([row]))
     turn = figure.Turn(tuple(history.positions[row, -1]), float(agent_yaw(one)[0]))
     past = turn(history.positions[row][history.valid[row]])
     modes = [turn(m.xy) for m in obj.modes]

@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import textwrap
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from edge_pred.metrics import MISS_THRESHOLD_M
 from edge_pred.runtime.plots import figure
 from edge_pred.runtime.plots.scores import K, mode_errors
-from edge_pred.runtime.replay import ReplayedFrame, ReplayRun, true_future
+
+if TYPE_CHECKING:
+    from edge_pred.runtime.replay import ReplayedFrame, ReplayRun
 
 SIZE_PX = (1400, 1000)
 MAP_RECT = (0.04, 0.05, 0.66, 0.89)  # left, bottom, width, height (figure fractions)
@@ -35,7 +38,7 @@ def pick_frames(run: ReplayRun, count: int) -> list[int]:
     the model predicted and an object the log saw for the next 3 s (failing that, with an object the model
     predicted; failing that, with any object)."""
     def scored(f: ReplayedFrame) -> bool:
-        return any(true_future(run.truth, o.object_id, f.step) is not None for o in f.prediction.objects)
+        return any(run.future(o.object_id, f.step) is not None for o in f.prediction.objects)
 
     model = [i for i, f in enumerate(run.frames) if any(not o.fallback for o in f.prediction.objects)]
     candidates = [i for i in model if scored(run.frames[i])] or model or [i for i, f in enumerate(run.frames) if f.prediction.objects]
@@ -65,7 +68,7 @@ def _mode_lines(objects: list, now: np.ndarray, top: bool) -> tuple[list[np.ndar
 def frame_minfde6(replayed: ReplayedFrame, run: ReplayRun) -> dict[str, float]:
     """minFDE6 of each object of the frame that the log saw for the next 3 s, by id."""
     return {o.object_id: float(mode_errors(o, f)[:K, -1].min()) for o in replayed.prediction.objects
-            if (f := true_future(run.truth, o.object_id, replayed.step)) is not None}
+            if (f := run.future(o.object_id, replayed.step)) is not None}
 
 
 def frame_facts(replayed: ReplayedFrame, scored: dict[str, float], t_s: float, diagnostics: dict | None,
@@ -130,7 +133,7 @@ def draw_scene(path: Path, lane_map, replayed: ReplayedFrame, run: ReplayRun, t_
     low, high = figure.fit_limits(np.concatenate([now, ends]), VIEW_MARGIN_M, box_px)
     figure.draw_lanes(ax, lane_map, low, high)
 
-    futures = [f for o in objects if (f := true_future(run.truth, o.object_id, replayed.step)) is not None]
+    futures = [f for o in objects if (f := run.future(o.object_id, replayed.step)) is not None]
     pasts = [history.positions[a][history.valid[a]] for a in range(history.num_agents)]
     ax.add_collection(LineCollection(futures, colors=figure.TRUTH_COLOUR, linewidths=1.3, linestyles=(0, (3, 2)), zorder=5.5))
     ax.add_collection(LineCollection(pasts, colors=figure.HISTORY_COLOUR, linewidths=1.0, alpha=0.8, zorder=4))

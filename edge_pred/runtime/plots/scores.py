@@ -1,6 +1,6 @@
 """Each replayed prediction against the log's later positions, per object and per frame (no matplotlib).
 
-The targets and the definitions are replay's (`replay.true_future`, `edge_pred.metrics`): an object is
+The targets and the definitions are replay's (`ReplayRun.future`, `edge_pred.metrics`): an object is
 scored in a frame when it was observed at all 30 later steps; minFDE6 is the smallest final displacement of
 its (at most six) most probable modes, a miss a minFDE6 over MISS_THRESHOLD_M. The mean of `minfde6` over
 all targets is the replay report's k6 minFDE.
@@ -9,11 +9,14 @@ all targets is the replay report's k6 minFDE.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from edge_pred.metrics import MISS_THRESHOLD_M
-from edge_pred.runtime.replay import ReplayRun, true_future
+
+if TYPE_CHECKING:
+    from edge_pred.runtime.replay import ReplayRun
 
 K = 6
 
@@ -45,7 +48,7 @@ def score_targets(run: ReplayRun) -> TargetScores:
     frames, fallback, minfde = [], [], []
     for i, replayed in enumerate(run.frames):
         for obj in replayed.prediction.objects:
-            future = true_future(run.truth, obj.object_id, replayed.step)
+            future = run.future(obj.object_id, replayed.step)
             if future is None:
                 continue
             frames.append(i)

@@ -8,12 +8,21 @@ a log without them gets the replay's own stage times of its predicted frames.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from edge_pred.runtime.pipeline import (AGENT_CAP_REASON, CLASS_REASON, HISTORY_REASON, NO_LANE_REASON, OVER_BUDGET_REASON,
-                                        STAGES)
-from edge_pred.runtime.replay import RecordedLog, ReplayRun
+from edge_pred.runtime.pipeline.records import (
+    AGENT_CAP_REASON,
+    CLASS_REASON,
+    HISTORY_REASON,
+    NO_LANE_REASON,
+    OVER_BUDGET_REASON,
+    STAGES,
+)
+
+if TYPE_CHECKING:
+    from edge_pred.runtime.replay import RecordedLog, ReplayRun
 
 OTHER = "other"  # latency not in any stage: waiting to be taken from the queue, the garbage collector, ...
 REASONS = (HISTORY_REASON, CLASS_REASON, NO_LANE_REASON, AGENT_CAP_REASON, OVER_BUDGET_REASON)  # why objects got the fallback

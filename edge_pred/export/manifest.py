@@ -20,23 +20,18 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from edge_pred.contract import FEATURE_CONTRACT_VERSION, MAX_LANES, MIN_MODEL_HISTORY, OBS_STEPS, TARGET_CLASSES
-from edge_pred.features import MODEL_INPUTS
+from edge_pred.contract import (
+    FEATURE_CONTRACT_VERSION,
+    MAX_LANES,
+    MIN_MODEL_HISTORY,
+    MODEL_INPUTS,
+    OBS_STEPS,
+    TARGET_CLASSES,
+)
+from edge_pred.errors import FeatureContractMismatch, ManifestError, ModelIntegrityError
 
 MANIFEST_NAME = "manifest.json"
 MODEL_OUTPUTS = ("mu", "sigma", "prob", "lane_index", "lane_prob")
-
-
-class ManifestError(Exception):
-    """The manifest is missing, unreadable, or does not describe the model beside it."""
-
-
-class ModelIntegrityError(ManifestError):
-    """The model file's sha256 differs from its manifest's: the file was changed, truncated or replaced."""
-
-
-class FeatureContractMismatch(ManifestError):
-    """The model was exported for another FEATURE_CONTRACT_VERSION than this code builds."""
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""The hot path, perception payload -> published prediction, shared by `serve` (node) and `replay`.
+"""The stages of the hot path, perception payload -> published prediction (serve and replay).
 
 `process_frame` calls one function per stage and times each: decode, tracks, lanes, features, inference,
 publish, log. Where the frame comes from and where its results go is the caller's business: serve hands in
@@ -21,231 +21,50 @@ present at t0 is in a training frame.
 from __future__ import annotations
 
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass, field
-from typing import Callable, Protocol
+from typing import Callable
 
 import numpy as np
-import orjson
-
-from collections import Counter
 
 from edge_pred.contract import DT_S
-from edge_pred.features import FeatureBatch, FrameHistory, build_features, lookup_lanes
-from edge_pred.kernels import decimal_json_lists, map_frame_paths
+from edge_pred.errors import MalformedFrame
+from edge_pred.export.manifest import ModelScope
+from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes
+from edge_pred.kernels.paths import map_frame_paths
 from edge_pred.maps import LaneMap
-from edge_pred.model_manifest import ModelScope
-from edge_pred.prediction import Prediction
+from edge_pred.prediction import Prediction, Predictor
 from edge_pred.runtime.messages import (
-    DIAGNOSTICS_SCHEMA,
     PROB_DECIMALS,
     XY_DECIMALS,
-    MalformedFrame,
     PerceptionFrame,
     PredictedMode,
     PredictedObject,
     PredictionFrame,
-    decode_perception,
-    encode_prediction,
+)
+from edge_pred.runtime.pipeline.budget import FALLBACK_PART, FEATURES_PART, LANES_PART, MODEL_PART, OUTPUT_PART
+from edge_pred.runtime.pipeline.records import (
+    AGENT_CAP_REASON,
+    CLASS_REASON,
+    HISTORY_REASON,
+    MAX_REASONS,
+    NO_LANE_REASON,
+    OVER_BUDGET_REASON,
+    REASON_DTYPE,
+    STAGES,
+    AgentPlan,
+    BudgetPolicy,
+    FrameDiagnostics,
+    FrameOutcome,
+    InterfaceCodec,
+    Limits,
+    PathBatch,
+    Received,
+    RoutedFeatures,
+    RuntimeCounters,
+    Sink,
 )
 from edge_pred.runtime.tracks import TrackTable
-
-STAGES = ("decode", "tracks", "lanes", "features", "inference", "publish", "log")
-# Why an object got the fallback, in the order of the rule in the module docstring
-CLASS_REASON, HISTORY_REASON, OVER_BUDGET_REASON, AGENT_CAP_REASON, NO_LANE_REASON = (
-    "class", "history", "over_budget", "agent_cap", "no_lane")
-MAX_REASONS = 16  # rejection reasons kept in a frame's diagnostics (all rejected objects are counted)
-REASON_DTYPE = "<U16"
-
-
-class Predictor(Protocol):
-    name: str
-
-    def predict(self, features: FeatureBatch) -> Prediction: ...
-
-
-@dataclass
-class Received:
-    """One perception payload as it arrived: bytes, wall-clock receive time, arrival index.
-
-    stale: a newer frame arrived before this one could be processed (serve), or was recorded so (replay).
-    refused: why the payload was refused at receipt (raw is then empty), e.g. over the size cap.
-    """
-
-    raw: bytes
-    received_ns: int
-    rx_index: int
-    stale: bool = False
-    refused: str | None = None
-
-
-@dataclass
-class Limits:
-    max_agents: int
-    max_objects: int
-    max_frame_bytes: int
-
-
-@dataclass
-class RuntimeCounters:
-    """Cumulative counts since start: every received frame ends in exactly one of the status counters."""
-
-    received: int = 0
-    predicted: int = 0
-    stale: int = 0
-    duplicate: int = 0
-    late: int = 0
-    malformed: int = 0
-    rejected_objects: int = 0
-    over_budget_frames: int = 0
-    fallback_objects: int = 0
-    log_dropped: int = 0
-    log_errors: int = 0
-    fallback_reasons: dict[str, int] = field(default_factory=dict)  # fallback objects by reason (module docstring)
-
-
-@dataclass
-class FrameDiagnostics:
-    """What happened to one received frame (`edge_pred/diagnostics`, and the log)."""
-
-    rx_index: int
-    received_ns: int
-    status: str  # predicted | stale | duplicate | late | malformed
-    source_seq: int | None = None
-    reason: str | None = None
-    objects: int = 0
-    model_agents: int = 0
-    fallback_agents: int = 0
-    fallback_reasons: dict[str, int] = field(default_factory=dict)  # the fallback agents by reason (module docstring)
-    rejected: list[str] = field(default_factory=list)  # the first MAX_REASONS reasons
-    rejected_objects: int = 0
-    over_budget: bool = False
-    stages_ms: dict[str, float] = field(default_factory=dict)
-    total_ms: float = 0.0  # receive time to the end of the log stage (wall clock)
-    cpu_ms: float = 0.0  # CPU time of this thread on the frame (what the frame cost, without waiting)
-    counters: RuntimeCounters = field(default_factory=RuntimeCounters)
-
-    def encode(self) -> bytes:
-        return orjson.dumps({"schema": DIAGNOSTICS_SCHEMA, **asdict(self)})
-
-
-@dataclass
-class AgentPlan:
-    """Which rows of a frame's history go to the model (model_rows) and which do not (other_rows).
-
-    usable: (len(model_rows),) bool, the row is fit for the model (its class and history), so that the model's
-    prediction is used. reason: (A,) str per row of the history, why it goes to the fallback whatever its lanes
-    (class, history, over_budget, agent_cap), "" where it may get the model.
-    """
-
-    model_rows: np.ndarray
-    other_rows: np.ndarray
-    usable: np.ndarray
-    reason: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=REASON_DTYPE))
-
-
-@dataclass
-class FrameFeatures:
-    """Model inputs of the model rows; fallback inputs (no lanes) of the rows that cannot use the model.
-
-    model_used: (len(model_rows),) bool, the row has enough history and a candidate lane.
-    fallback_rows: indices into the frame's history of every other row; fallback: their inputs (or None).
-    """
-
-    model: FeatureBatch | None
-    model_used: np.ndarray
-    fallback_rows: np.ndarray
-    fallback: FeatureBatch | None
-
-
-@dataclass
-class FrameOutcome:
-    """Everything one frame produced, for the sink (publish, log) and for replay's comparisons."""
-
-    received: Received
-    diagnostics: FrameDiagnostics
-    frame: PerceptionFrame | None = None
-    history: FrameHistory | None = None
-    prediction: PredictionFrame | None = None
-    payload: bytes | None = None
-    batches: list[PathBatch] = field(default_factory=list)  # the prediction's paths by batch (the log's Gaussians)
-
-
-class FrameCodec(Protocol):
-    """The interface's input decoding and output encoding (the only parts of the hot path that differ)."""
-
-    def decode(self, received: Received, limits: Limits) -> PerceptionFrame: ...
-
-    def encode(self, prediction: PredictionFrame, frame: PerceptionFrame, batches: list[PathBatch]) -> bytes: ...
-
-
-class Sink(Protocol):
-    def publish(self, payload: bytes) -> None: ...
-
-    def log(self, outcome: FrameOutcome) -> None: ...
-
-    def report(self, diagnostics: FrameDiagnostics) -> None: ...
-
-
-class BudgetPolicy(Protocol):
-    def over_budget(self, received: Received, plan: AgentPlan) -> bool: ...
-
-    def observe(self, part: str, count: int, ms: float) -> None: ...
-
-
-# The parts of a frame after its tracks, each priced per agent or object by DeadlineBudget.
-LANES_PART = "lanes"  # per agent whose lanes are looked up
-FEATURES_PART = "features"  # per object: model and fallback inputs
-MODEL_PART = "model"  # per agent given to the model: the model call and its map-frame objects
-FALLBACK_PART = "fallback"  # per object given to the fallback: its prediction and map-frame objects
-OUTPUT_PART = "output"  # per object: publish and log
-
-
-class DeadlineBudget:
-    """Serve's rule, decided once a frame is tracked and before its lane lookup: the frame overruns when the
-    time since receipt plus the expected rest of the frame exceeds budget_ms. The rest is the sum of its
-    parts, each a running mean (exponential, weight EMA_WEIGHT) of its measured wall ms per agent or object,
-    so that a machine slowed by other work raises the estimate within a few frames."""
-
-    EMA_WEIGHT = 0.2
-
-    def __init__(self, budget_ms: float) -> None:
-        self.budget_ms = budget_ms
-        self.ms_per = dict.fromkeys((LANES_PART, FEATURES_PART, MODEL_PART, FALLBACK_PART, OUTPUT_PART), 0.0)
-
-    def expected_ms(self, plan: AgentPlan) -> float:
-        """The rest of a frame whose usable model rows take the model and whose other objects the fallback."""
-        per, usable = self.ms_per, int(plan.usable.sum())
-        objects = len(plan.model_rows) + len(plan.other_rows)
-        return (per[LANES_PART] * usable + per[MODEL_PART] * len(plan.model_rows)
-                + per[FALLBACK_PART] * (objects - usable) + (per[FEATURES_PART] + per[OUTPUT_PART]) * objects)
-
-    def over_budget(self, received: Received, plan: AgentPlan) -> bool:
-        """Also decays the lookup and model expectations when over (an over-budget frame does not measure
-        them), so that a past slow spell is not forever."""
-        elapsed_ms = (time.time_ns() - received.received_ns) / 1e6
-        over = elapsed_ms + self.expected_ms(plan) > self.budget_ms
-        if over:
-            for part in (LANES_PART, MODEL_PART):
-                self.ms_per[part] *= 1 - self.EMA_WEIGHT
-        return over
-
-    def observe(self, part: str, count: int, ms: float) -> None:
-        if count:
-            w = self.EMA_WEIGHT
-            self.ms_per[part] = (1 - w) * self.ms_per[part] + w * ms / count
-
-
-class RecordedBudget:
-    """Replay's rule: the frames serve found over budget (by arrival index), as its diagnostics recorded."""
-
-    def __init__(self, over_budget_rx: set[int]) -> None:
-        self.over_budget_rx = over_budget_rx
-
-    def over_budget(self, received: Received, plan: AgentPlan) -> bool:
-        return received.rx_index in self.over_budget_rx
-
-    def observe(self, part: str, count: int, ms: float) -> None:
-        return None
 
 
 @dataclass
@@ -260,9 +79,9 @@ class Pipeline:
     limits: Limits
     budget: BudgetPolicy
     sink: Sink
+    codec: InterfaceCodec  # the interface's payloads
     scope: ModelScope = field(default_factory=ModelScope)  # what the model was trained for (its manifest)
     counters: RuntimeCounters = field(default_factory=RuntimeCounters)
-    codec: FrameCodec = field(default_factory=lambda: JsonCodec())  # the interface's payloads
 
 
 class StageTimer:
@@ -283,17 +102,7 @@ class StageTimer:
             self.ms[stage] = (time.perf_counter_ns() - start) / 1e6
 
 
-def subset_history(history: FrameHistory, rows: np.ndarray) -> FrameHistory:
-    return FrameHistory(
-        agent_ids=[history.agent_ids[i] for i in rows],
-        positions=history.positions[rows],
-        velocities=history.velocities[rows],
-        headings=history.headings[rows],
-        valid=history.valid[rows],
-    )
-
-
-def plan_agents(history: FrameHistory, classes: list[str], scope: ModelScope, max_agents: int) -> AgentPlan:
+def plan_agents(history: AgentHistory, classes: list[str], scope: ModelScope, max_agents: int) -> AgentPlan:
     """The fallback rule's class, history and agent-cap parts (classes: each history row's object class): the
     model's batch takes the first max_agents objects, those fit for the model first (frame order), then the
     rest, and keeps them in frame order, as a training frame holds its agents in the scene's order."""
@@ -317,38 +126,28 @@ def fallback_plan(plan: AgentPlan) -> AgentPlan:
     return AgentPlan(model_rows=none, other_rows=rows, usable=none.astype(bool), reason=reason.astype(REASON_DTYPE))
 
 
-def lookup_frame_lanes(pipe: Pipeline, history: FrameHistory, plan: AgentPlan) -> list[list]:
+def lookup_frame_lanes(pipe: Pipeline, history: AgentHistory, plan: AgentPlan) -> list[list]:
     """Candidate lanes of the model rows fit for the model (the training lookup, with the model's max_lanes)."""
-    return lookup_lanes(subset_history(history, plan.model_rows), pipe.lane_map, plan.usable, pipe.scope.max_lanes)
+    return lookup_lanes(history.subset(plan.model_rows), pipe.lane_map, plan.usable, pipe.scope.max_lanes)
 
 
-def fallback_features(history: FrameHistory, rows: np.ndarray) -> FeatureBatch | None:
+def fallback_features(history: AgentHistory, rows: np.ndarray) -> FeatureBatch | None:
     """Inputs of the constant-velocity fallback (own history only, no lanes) for the given rows."""
-    return build_features(subset_history(history, rows), [[] for _ in rows]) if len(rows) else None
+    return build_features(history.subset(rows), [[] for _ in rows]) if len(rows) else None
 
 
-def frame_features(history: FrameHistory, plan: AgentPlan, candidates: list[list], max_lanes: int) -> FrameFeatures:
-    model = build_features(subset_history(history, plan.model_rows), candidates, max_lanes) if len(plan.model_rows) else None
+def frame_features(history: AgentHistory, plan: AgentPlan, candidates: list[list], max_lanes: int) -> RoutedFeatures:
+    model = build_features(history.subset(plan.model_rows), candidates, max_lanes) if len(plan.model_rows) else None
     used = plan.usable & np.array([bool(c) for c in candidates], dtype=bool)
     rows = np.sort(np.concatenate([plan.model_rows[~used], plan.other_rows])).astype(np.int64)
-    return FrameFeatures(model=model, model_used=used, fallback_rows=rows, fallback=fallback_features(history, rows))
+    return RoutedFeatures(model=model, model_used=used, fallback_rows=rows, fallback=fallback_features(history, rows))
 
 
-def fallback_reasons(plan: AgentPlan, features: FrameFeatures) -> dict[str, int]:
+def fallback_reasons(plan: AgentPlan, features: RoutedFeatures) -> dict[str, int]:
     """How many of the frame's fallback objects each reason of the fallback rule sent there."""
     reason = plan.reason.copy()
     reason[plan.model_rows[plan.usable & ~features.model_used]] = NO_LANE_REASON
     return dict(Counter(reason[features.fallback_rows].tolist()))
-
-
-@dataclass
-class PathBatch:
-    """A batch of predicted objects (R, each with H modes) and their map-frame paths xy (R, H, T, 2) and
-    Gaussians sigma (R, H, T, 3), whose JSON text the publish stage writes in one kernel call each."""
-
-    objects: list[PredictedObject]
-    xy: np.ndarray
-    sigma: np.ndarray
 
 
 def map_frame_objects(
@@ -373,7 +172,7 @@ def map_frame_objects(
 
 
 def predict_objects(
-    pipe: Pipeline, history: FrameHistory, plan: AgentPlan, features: FrameFeatures
+    pipe: Pipeline, history: AgentHistory, plan: AgentPlan, features: RoutedFeatures
 ) -> tuple[list[PredictedObject], list[PathBatch]]:
     """Model predictions where the fallback rule allows, constant velocity elsewhere: the objects in frame
     order, and their paths by batch."""
@@ -396,33 +195,6 @@ def predict_objects(
         by_row.update({int(r): cv.objects[i] for i, r in enumerate(rows)})
         batches.append(cv)
     return [by_row[i] for i in range(history.num_agents)], batches
-
-
-def write_json_text(batch: PathBatch) -> None:
-    """Sets each mode's xy_json and sigma_json: the text orjson would write for its arrays (None where a
-    value is not a whole number of millimetres, e.g. NaN, and orjson has to write that array)."""
-    modes = [mode for obj in batch.objects for mode in obj.modes]  # row-major, as the arrays
-    for mode, xy_text, sigma_text in zip(modes, _json_texts(batch.xy), _json_texts(batch.sigma)):
-        mode.xy_json, mode.sigma_json = xy_text, sigma_text
-
-
-def _json_texts(values: np.ndarray) -> list[orjson.Fragment | None]:
-    """Per (row, mode) of values (R, H, T, C), in that order, its JSON text or None."""
-    text, ends = decimal_json_lists(values.reshape(-1, *values.shape[2:]), XY_DECIMALS)
-    text, bounds = text.tobytes(), [0, *ends.tolist()]
-    return [orjson.Fragment(text[a:b]) if b > a else None for a, b in zip(bounds, bounds[1:])]
-
-
-class JsonCodec:
-    """The `edge_pred` interface: the JSON perception and prediction frames (messages.py)."""
-
-    def decode(self, received: Received, limits: Limits) -> PerceptionFrame:
-        return decode_perception(received.raw, limits.max_frame_bytes, limits.max_objects)
-
-    def encode(self, prediction: PredictionFrame, frame: PerceptionFrame, batches: list[PathBatch]) -> bytes:
-        for batch in batches:
-            write_json_text(batch)
-        return encode_prediction(prediction)
 
 
 def publish_prediction(pipe: Pipeline, frame: PerceptionFrame, objects: list[PredictedObject], batches: list[PathBatch],

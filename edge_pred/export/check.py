@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from edge_pred.contract import LANE_POINTS, NEIGHBOUR_RADIUS_M, OBS_STEPS, PRED_STEPS
-from edge_pred.features import MODEL_INPUTS
-from edge_pred.model_manifest import MODEL_OUTPUTS
+from edge_pred.contract import LANE_POINTS, MODEL_INPUTS, NEIGHBOUR_RADIUS_M, OBS_STEPS, PRED_STEPS
+from edge_pred.errors import InvalidModelError
+from edge_pred.export.manifest import MODEL_OUTPUTS
 
 TOLERANCE = 2e-4  # max abs difference between ONNX Runtime and torch, on every output ...
 MU_RELATIVE_TOLERANCE = 1e-5  # ... plus this x |mu| on positions: 30 recurrent decoder steps accumulate float32
@@ -54,10 +54,6 @@ INPUT_AXES: dict[str, tuple[int | str, ...]] = {
 }
 OUTPUT_RANKS = {"mu": 4, "sigma": 4, "prob": 2, "lane_index": 2, "lane_prob": 2}
 OUTPUT_FIXED_TAIL = {"mu": (PRED_STEPS, 2), "sigma": (PRED_STEPS, 3)}
-
-
-class InvalidModelError(Exception):
-    """The file is not a usable model: unreadable or truncated ONNX, failed checker, wrong axes."""
 
 
 @dataclass(frozen=True)
@@ -338,7 +334,8 @@ def check_model_file(model_path: str | Path, torch_model=None, cases=VALIDATION_
     A manifest failure is recorded (sha256_ok False) and the file is still checked, so that one run says
     everything that is wrong. Raises InvalidModelError only when the file cannot be read at all.
     """
-    from edge_pred.model_manifest import ManifestError, verify_manifest
+    from edge_pred.errors import ManifestError
+    from edge_pred.export.manifest import verify_manifest
 
     model_path = Path(model_path)
     problems, skipped = [], []

@@ -9,7 +9,7 @@ hypothesis, with a seeded RNG), which ONNX expresses poorly and ONNX Runtime wou
 keeping them in one numpy function means torch, ONNX Runtime and the runtime select modes identically by
 construction.
 
-`edge-pred export --check MODEL.onnx [--checkpoint C]` runs the validation alone (`edge_pred.export_check`).
+`edge-pred export --check MODEL.onnx [--checkpoint C]` runs the validation alone (`edge_pred.export.check`).
 """
 
 from __future__ import annotations
@@ -20,10 +20,10 @@ import warnings
 from datetime import datetime, timezone
 from pathlib import Path
 
-from edge_pred.contract import FEATURE_CONTRACT_VERSION
-from edge_pred.export_check import INPUT_AXES, CheckReport, assert_symbolic_axes, check_model_file, graph_axes
-from edge_pred.features import MODEL_INPUTS
-from edge_pred.model_manifest import (
+from edge_pred.contract import FEATURE_CONTRACT_VERSION, MODEL_INPUTS
+from edge_pred.export import DEFAULT_OPSET
+from edge_pred.export.check import INPUT_AXES, CheckReport, assert_symbolic_axes, check_model_file, graph_axes
+from edge_pred.export.manifest import (
     MODEL_OUTPUTS,
     Manifest,
     ModelScope,
@@ -36,41 +36,16 @@ from edge_pred.model_manifest import (
 
 log = logging.getLogger(__name__)
 
-DEFAULT_OUT = Path("export/lane_attention.onnx")
-DEFAULT_OPSET = 18
 # Example sizes for tracing: distinct and >= 2, so no axis is specialised to 1 or merged with another.
 EXAMPLE_SIZES = {"A": 3, "L": 4, "M": 5}
-HOIST_REWRITE = "decoder LSTM input projection computed once (edge_pred.export_rewrite.RepeatedInputLSTM)"
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", type=Path, help="checkpoint written by `edge-pred train` (the torch reference)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"ONNX file to write (default {DEFAULT_OUT})")
-    parser.add_argument("--opset", type=int, default=DEFAULT_OPSET, help=f"ONNX opset, >= 18 (default {DEFAULT_OPSET})")
-    parser.add_argument(
-        "--check",
-        type=Path,
-        metavar="MODEL",
-        help="only validate MODEL against its manifest and torch (the checkpoint from --checkpoint or the manifest)",
-    )
-    parser.add_argument(
-        "--decode-lanes",
-        type=int,
-        help="decode only the N most probable lanes per agent (H = N x speed hypotheses; 0: every candidate lane; "
-        "default: the checkpoint's setting)",
-    )
-    parser.add_argument(
-        "--plain",
-        action="store_true",
-        help="export the decoder as trained, without hoisting its loop-invariant input projection (slower; for comparison)",
-    )
+HOIST_REWRITE = "decoder LSTM input projection computed once (edge_pred.export.rewrite.RepeatedInputLSTM)"
 
 
 def example_inputs():
     """Torch tensors shaped by EXAMPLE_SIZES, in MODEL_INPUTS order, with valid masks and indices."""
     import torch
 
-    from edge_pred.export_check import ValidationCase, case_inputs
+    from edge_pred.export.check import ValidationCase, case_inputs
 
     case = ValidationCase("trace", EXAMPLE_SIZES["A"], EXAMPLE_SIZES["L"], EXAMPLE_SIZES["M"], lane_counts="ragged")
     inputs = case_inputs(case)
@@ -107,10 +82,10 @@ def strip_debug_metadata(model) -> None:
 def to_onnx(torch_model, opset: int = DEFAULT_OPSET, hoist: bool = True):
     """(onnx.ModelProto of the model's inference path with symbolic A, L, M (asserted) and no debug
     metadata, the rewrites applied). hoist: compute the decoder's input projection once
-    (`edge_pred.export_rewrite`) when the decoder has a plain nn.LSTM."""
+    (`edge_pred.export.rewrite`) when the decoder has a plain nn.LSTM."""
     import torch
 
-    from edge_pred.export_rewrite import hoist_decoder_input_projection
+    from edge_pred.export.rewrite import hoist_decoder_input_projection
 
     if opset < 18:
         raise ValueError(f"opset {opset} < 18: the dynamo exporter and this contract need opset 18 or newer")
@@ -168,7 +143,7 @@ def flat_metrics(metrics: dict, prefix: str = "") -> dict[str, float]:
 
 def provenance(checkpoint: Path, meta: dict, config) -> Provenance:
     """Training data, split and validation metrics ("k6.minfde", "ns.k6.minfde", ...) from a checkpoint's meta,
-    the variant and the decoded lanes from its (export-time) ModelConfig."""
+    the variant and the decoded lanes from its (export-time) LaneAttentionConfig."""
     data = meta.get("data", "unknown")
     return Provenance(
         checkpoint=str(checkpoint),
@@ -228,7 +203,7 @@ def export_checkpoint(
     checkpoint: Path, out: Path, opset: int = DEFAULT_OPSET, hoist: bool = True, decode_lanes: int | None = None
 ) -> CheckReport:
     """Export, write the manifest (the checkpoint meta's classes, min_history and max_lanes copied into it,
-    `edge_pred.model_manifest`'s defaults for a checkpoint without them), then validate the written file against
+    `edge_pred.export.manifest`'s defaults for a checkpoint without them), then validate the written file against
     the checkpoint's unmodified torch model (decode_lanes, when given, replaces the checkpoint's setting in both)."""
     from edge_pred.model.checkpoint import load_checkpoint
 
@@ -267,7 +242,7 @@ def reference_model(model_path: Path, checkpoint: Path):
 
 def check_only(model_path: Path, checkpoint: Path | None) -> CheckReport:
     """Validate an existing model file; compare with torch when torch and a checkpoint are available."""
-    from edge_pred.model_manifest import ManifestError
+    from edge_pred.errors import ManifestError
 
     try:
         checkpoint = reference_checkpoint(model_path, checkpoint)
@@ -296,7 +271,7 @@ def print_report(report: CheckReport) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from edge_pred.export_check import InvalidModelError
+    from edge_pred.errors import InvalidModelError
 
     if args.check is None and args.checkpoint is None:
         raise SystemExit("edge-pred export: give --checkpoint PATH (to export) or --check MODEL.onnx")

@@ -1,0 +1,14 @@
+"""Compiled loops (numba): one pass over the rows instead of many small numpy calls, one module per consumer,
+so that importing one compiles only its own kernels.
+
+- `compile`: the shared `compiled` decorator (explicit signatures: compiled, or loaded from numba's on-disk
+  cache, at import, never during a frame) and the signature spellings;
+- `lanes`: the lane lookup and lane resampling (`edge_pred.maps`);
+- `agents`: agent-frame histories and nearest neighbours (`edge_pred.features`);
+- `paths`: predicted paths to the map frame and their JSON text (the runtime's output stage).
+
+Each kernel computes the same float64 operations in the same order as the numpy expressions it replaced
+(no fast-math, so no reassociation or fused multiply-add): tests/test_maps.py compares the lookup with its
+per-lane reference, tests/test_kernels.py the others with those expressions. Transcendental functions
+(cos, sin, atan2) stay in numpy.
+"""

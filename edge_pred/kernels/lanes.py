@@ -1,0 +1,222 @@
+"""The lane lookup's loops (`edge_pred.maps`): closest segments, arc-length resampling, lane sequences
+along successors, near-duplicate candidates and side neighbours."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from edge_pred.kernels.compile import F1, F2, F3, I1, compiled
+
+
+@compiled(f"Tuple(({F1}, {F1}, {I1}))({I1}, {I1}, {F2}, {I1}, {I1}, {F1}, {F1}, {F1}, {F1}, {F1})")
+def project_pairs(agent, lane, xy, seg_start, seg_count, ax, ay, abx, aby, denom):
+    """Per (agent, lane) pair p: the closest segment of lane[p] to point xy[agent[p]] (xy: (A, 2); the first of
+    equally close ones), the clipped parameter t along it and the signed distance (left positive)."""
+    pairs = len(lane)
+    t_best, signed, seg_best = np.empty(pairs), np.empty(pairs), np.empty(pairs, dtype=np.int64)
+    for p in range(pairs):
+        x, y = xy[agent[p], 0], xy[agent[p], 1]
+        first = seg_start[lane[p]]
+        best_d2, best_s, best_t = np.inf, first, 0.0
+        for s in range(first, first + seg_count[lane[p]]):
+            t = min(max(((x - ax[s]) * abx[s] + (y - ay[s]) * aby[s]) / denom[s], 0.0), 1.0)
+            gx, gy = x - (ax[s] + t * abx[s]), y - (ay[s] + t * aby[s])
+            d2 = gx * gx + gy * gy
+            if d2 < best_d2:
+                best_d2, best_s, best_t = d2, s, t
+        cross = abx[best_s] * (y - ay[best_s]) - aby[best_s] * (x - ax[best_s])
+        t_best[p], seg_best[p], signed[p] = best_t, best_s, math.copysign(math.sqrt(best_d2), cross)
+    return t_best, signed, seg_best
+
+
+@compiled(f"{F3}({F1}, {F1}, {F1}, {F2}, {I1}, {I1}, int64)")
+def sample_rows(start, stop, xp, fp, first, sizes, num):
+    """Per row r: `num` arc lengths np.linspace(start[r], stop[r], num) and np.interp of the x and y of
+    fp (2, M) at them over xp[first[r] : first[r] + sizes[r]] (nondecreasing): (R, num, 2)."""
+    rows = len(start)
+    out = np.empty((rows, num, 2))
+    for r in range(rows):
+        delta = stop[r] - start[r]
+        step = delta / (num - 1)
+        lo_row, last = first[r], first[r] + sizes[r] - 1
+        for k in range(num):
+            if k == num - 1:
+                x = stop[r]
+            elif step == 0.0:  # np.linspace's path for subnormal steps
+                x = k / (num - 1) * delta + start[r]
+            else:
+                x = k * step + start[r]
+            lo, hi = lo_row, last + 1  # the last index whose xp <= x, or lo_row where none is
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if xp[mid] <= x:
+                    lo = mid
+                else:
+                    hi = mid
+            x0 = xp[lo]
+            for c in range(2):
+                f0 = fp[c, lo]
+                if lo == last or x <= x0:
+                    out[r, k, c] = f0
+                else:
+                    out[r, k, c] = (fp[c, lo + 1] - f0) / (xp[lo + 1] - x0) * (x - x0) + f0
+    return out
+
+
+@compiled(f"{F3}({F3}, {I1}, int64)")
+def resample_rows(points, sizes, num):
+    """Per row r: the polyline points[r, :sizes[r]] resampled to `num` points equally spaced along its arc
+    length (np.linspace and np.interp; its first point where its length is 0): (R, num, 2)."""
+    rows, width = points.shape[0], points.shape[1]
+    cumlen = np.empty(rows * width)
+    fp = np.empty((2, rows * width))
+    total, first = np.empty(rows), np.empty(rows, dtype=np.int64)
+    for r in range(rows):
+        base = r * width
+        first[r] = base
+        length = 0.0
+        for i in range(width):
+            if i > 0:
+                dx, dy = points[r, i, 0] - points[r, i - 1, 0], points[r, i, 1] - points[r, i - 1, 1]
+                length += math.sqrt(dx * dx + dy * dy)
+            cumlen[base + i] = length
+            fp[0, base + i], fp[1, base + i] = points[r, i, 0], points[r, i, 1]
+        total[r] = length
+    out = sample_rows(np.zeros(rows), total, cumlen, fp, first, sizes, num)
+    for r in range(rows):
+        if total[r] <= 0.0:
+            for k in range(num):
+                out[r, k, 0], out[r, k, 1] = points[r, 0, 0], points[r, 0, 1]
+    return out
+
+
+MAX_SEQUENCE_LANES = 12  # a lane sequence stops growing at this many lanes
+
+
+@compiled(f"Tuple(({I1}, {I1}, {I1}))({I1}, {F1}, {I1}, {I1}, {F1}, int64)")
+def lane_sequences(start, remaining, succ_start, succ, length, max_sequences):
+    """Per pair p, the lane sequences from lane start[p] along successors (succ[succ_start[l] :
+    succ_start[l + 1]] of lane l, in their order; none already in the sequence) until remaining[p] minus the
+    lengths of the lanes added is no longer positive, depth first, at most max_sequences: the pair of each
+    sequence (C,), where each starts in `lanes` (C + 1,), and the lanes of all of them, concatenated."""
+    degree = max(1, int(np.max(np.diff(succ_start)))) if len(succ_start) > 1 else 1
+    stack_seq = np.empty((MAX_SEQUENCE_LANES * degree + 1, MAX_SEQUENCE_LANES), dtype=np.int64)
+    stack_depth, stack_left = np.empty(len(stack_seq), dtype=np.int64), np.empty(len(stack_seq))
+    pair_of = np.empty(len(start) * max_sequences, dtype=np.int64)
+    offsets = np.zeros(len(start) * max_sequences + 1, dtype=np.int64)
+    lanes = np.empty(len(start) * max_sequences * MAX_SEQUENCE_LANES, dtype=np.int64)
+    picked = np.empty(degree, dtype=np.int64)
+    count = 0
+    for p in range(len(start)):
+        stack_seq[0, 0], stack_depth[0], stack_left[0] = start[p], 1, remaining[p]
+        top, found = 1, 0
+        while top > 0 and found < max_sequences:
+            top -= 1
+            depth, left = stack_depth[top], stack_left[top]
+            n = 0
+            if left > 0.0 and depth < MAX_SEQUENCE_LANES:
+                last = stack_seq[top, depth - 1]
+                for e in range(succ_start[last], succ_start[last + 1]):
+                    if not (stack_seq[top, :depth] == succ[e]).any():
+                        picked[n] = succ[e]
+                        n += 1
+            if n == 0:
+                pair_of[count] = p
+                lanes[offsets[count] : offsets[count] + depth] = stack_seq[top, :depth]
+                offsets[count + 1] = offsets[count] + depth
+                count += 1
+                found += 1
+                continue
+            row = stack_seq[top, :depth].copy()
+            for k in range(n - 1, -1, -1):
+                stack_seq[top, :depth] = row
+                stack_seq[top, depth] = picked[k]
+                stack_depth[top], stack_left[top] = depth + 1, left - length[picked[k]]
+                top += 1
+    return pair_of[:count].copy(), offsets[: count + 1].copy(), lanes[: offsets[count]].copy()
+
+
+@njit(inline="always")
+def _mean(values):
+    """values.mean() as numpy sums up to 128 values: in turn below 8, else in eight interleaved partial sums
+    added pairwise, then the rest in turn."""
+    n = len(values)
+    if n < 8:
+        total = 0.0
+        for v in values:
+            total += v
+        return total / n
+    r = values[:8].copy()
+    body = n - n % 8
+    for i in range(8, body, 8):
+        r += values[i : i + 8]
+    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    for i in range(body, n):
+        total += values[i]
+    return total / n
+
+
+@njit(inline="always")
+def _mean_distance(lines, i, j, stride):
+    """np.sqrt(((lines[i, ::stride] - lines[j, ::stride]) ** 2).sum(-1)).mean() of lines (C, N, 2)."""
+    d = np.empty((lines.shape[1] - 1) // stride + 1)
+    for p in range(len(d)):
+        dx, dy = lines[i, p * stride, 0] - lines[j, p * stride, 0], lines[i, p * stride, 1] - lines[j, p * stride, 1]
+        d[p] = math.sqrt(dx * dx + dy * dy)
+    return _mean(d)
+
+
+@compiled(f"Tuple(({I1}, {I1}))({F3}, {I1}, {I1}, int64, float64)")
+def drop_near_duplicates(lines, ranked, group_start, max_lanes, near_m):
+    """Per group g of ranked[group_start[g] : group_start[g + 1]] (indices into lines (C, 41, 2), best first):
+    those kept greedily, each farther than near_m on average (every 4th point) from every one kept before
+    it, at most max_lanes: all kept indices, concatenated, and where each group's start (G + 1,)."""
+    kept = np.empty(len(ranked), dtype=np.int64)
+    kept_start = np.zeros(len(group_start), dtype=np.int64)
+    count = 0
+    for g in range(len(group_start) - 1):
+        first = count
+        for r in range(group_start[g], group_start[g + 1]):
+            if count - first == max_lanes:
+                break
+            far = True
+            for k in range(first, count):
+                if not _mean_distance(lines, ranked[r], kept[k], 4) > near_m:
+                    far = False
+                    break
+            if far:
+                kept[count] = ranked[r]
+                count += 1
+        kept_start[g + 1] = count
+    return kept[:count].copy(), kept_start
+
+
+@compiled(f"Tuple(({I1}, {I1}))({I1}, {I1}, {I1}, {I1})")
+def neighbour_pairs(agent, lane, side_start, side):
+    """The (agent, lane) pairs to add to start pairs (agent nondecreasing: each agent's pairs together): for
+    each pair in order, the side neighbours of its lane (side[side_start[l] : side_start[l + 1]] of lane l,
+    in order) that are neither among its agent's start lanes nor added for it already."""
+    degree = int(np.max(np.diff(side_start))) if len(side_start) > 1 else 0
+    extra_agent, extra_lane = np.empty(degree * len(lane), dtype=np.int64), np.empty(degree * len(lane), dtype=np.int64)
+    count, first = 0, 0
+    while first < len(agent):
+        last = first
+        while last < len(agent) and agent[last] == agent[first]:
+            last += 1
+        group_extra = count
+        for p in range(first, last):
+            for e in range(side_start[lane[p]], side_start[lane[p] + 1]):
+                n = side[e]
+                known = False
+                for q in range(first, last):
+                    known = known or lane[q] == n
+                for q in range(group_extra, count):
+                    known = known or extra_lane[q] == n
+                if not known:
+                    extra_agent[count], extra_lane[count] = agent[first], n
+                    count += 1
+        first = last
+    return extra_agent[:count].copy(), extra_lane[:count].copy()

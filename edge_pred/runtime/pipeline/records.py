@@ -1,0 +1,165 @@
+"""The records of the hot path: what the stages hand each other, the sink and the diagnostics, and the
+protocols of the pipeline's collaborators (interface codec, sink, budget policy).
+
+Fallback reasons, in the order of the fallback rule (`edge_pred.runtime.pipeline.stages`): CLASS_REASON,
+HISTORY_REASON, OVER_BUDGET_REASON, AGENT_CAP_REASON, NO_LANE_REASON.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+import orjson
+
+from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PerceptionFrame, PredictedObject, PredictionFrame
+
+if TYPE_CHECKING:
+    from edge_pred.features import AgentHistory, FeatureBatch
+
+STAGES = ("decode", "tracks", "lanes", "features", "inference", "publish", "log")
+# Why an object got the fallback, in the order of the fallback rule
+CLASS_REASON, HISTORY_REASON, OVER_BUDGET_REASON, AGENT_CAP_REASON, NO_LANE_REASON = (
+    "class", "history", "over_budget", "agent_cap", "no_lane")
+MAX_REASONS = 16  # rejection reasons kept in a frame's diagnostics (all rejected objects are counted)
+REASON_DTYPE = "<U16"
+
+
+@dataclass
+class Received:
+    """One perception payload as it arrived: bytes, wall-clock receive time, arrival index.
+
+    stale: a newer frame arrived before this one could be processed (serve), or was recorded so (replay).
+    refused: why the payload was refused at receipt (raw is then empty), e.g. over the size cap.
+    """
+
+    raw: bytes
+    received_ns: int
+    rx_index: int
+    stale: bool = False
+    refused: str | None = None
+
+
+@dataclass
+class Limits:
+    max_agents: int
+    max_objects: int
+    max_frame_bytes: int
+
+
+@dataclass
+class RuntimeCounters:
+    """Cumulative counts since start: every received frame ends in exactly one of the status counters."""
+
+    received: int = 0
+    predicted: int = 0
+    stale: int = 0
+    duplicate: int = 0
+    late: int = 0
+    malformed: int = 0
+    rejected_objects: int = 0
+    over_budget_frames: int = 0
+    fallback_objects: int = 0
+    log_dropped: int = 0
+    log_errors: int = 0
+    fallback_reasons: dict[str, int] = field(default_factory=dict)  # fallback objects by reason (the fallback rule)
+
+
+@dataclass
+class FrameDiagnostics:
+    """What happened to one received frame (`edge_pred/diagnostics`, and the log)."""
+
+    rx_index: int
+    received_ns: int
+    status: str  # predicted | stale | duplicate | late | malformed
+    source_seq: int | None = None
+    reason: str | None = None
+    objects: int = 0
+    model_agents: int = 0
+    fallback_agents: int = 0
+    fallback_reasons: dict[str, int] = field(default_factory=dict)  # the fallback agents by reason (the fallback rule)
+    rejected: list[str] = field(default_factory=list)  # the first MAX_REASONS reasons
+    rejected_objects: int = 0
+    over_budget: bool = False
+    stages_ms: dict[str, float] = field(default_factory=dict)
+    total_ms: float = 0.0  # receive time to the end of the log stage (wall clock)
+    cpu_ms: float = 0.0  # CPU time of this thread on the frame (what the frame cost, without waiting)
+    counters: RuntimeCounters = field(default_factory=RuntimeCounters)
+
+    def encode(self) -> bytes:
+        return orjson.dumps({"schema": DIAGNOSTICS_SCHEMA, **asdict(self)})
+
+
+@dataclass
+class AgentPlan:
+    """Which rows of a frame's history go to the model (model_rows) and which do not (other_rows).
+
+    usable: (len(model_rows),) bool, the row is fit for the model (its class and history), so that the model's
+    prediction is used. reason: (A,) str per row of the history, why it goes to the fallback whatever its lanes
+    (class, history, over_budget, agent_cap), "" where it may get the model.
+    """
+
+    model_rows: np.ndarray
+    other_rows: np.ndarray
+    usable: np.ndarray
+    reason: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=REASON_DTYPE))
+
+
+@dataclass
+class RoutedFeatures:
+    """Model inputs of the model rows; fallback inputs (no lanes) of the rows that cannot use the model.
+
+    model_used: (len(model_rows),) bool, the row has enough history and a candidate lane.
+    fallback_rows: indices into the frame's history of every other row; fallback: their inputs (or None).
+    """
+
+    model: FeatureBatch | None
+    model_used: np.ndarray
+    fallback_rows: np.ndarray
+    fallback: FeatureBatch | None
+
+
+@dataclass
+class FrameOutcome:
+    """Everything one frame produced, for the sink (publish, log) and for replay's comparisons."""
+
+    received: Received
+    diagnostics: FrameDiagnostics
+    frame: PerceptionFrame | None = None
+    history: AgentHistory | None = None
+    prediction: PredictionFrame | None = None
+    payload: bytes | None = None
+    batches: list[PathBatch] = field(default_factory=list)  # the prediction's paths by batch (the log's Gaussians)
+
+
+@dataclass
+class PathBatch:
+    """A batch of predicted objects (R, each with H modes) and their map-frame paths xy (R, H, T, 2) and
+    Gaussians sigma (R, H, T, 3), whose JSON text the publish stage writes in one kernel call each."""
+
+    objects: list[PredictedObject]
+    xy: np.ndarray
+    sigma: np.ndarray
+
+
+class InterfaceCodec(Protocol):
+    """The interface's input decoding and output encoding (the only parts of the hot path that differ)."""
+
+    def decode(self, received: Received, limits: Limits) -> PerceptionFrame: ...
+
+    def encode(self, prediction: PredictionFrame, frame: PerceptionFrame, batches: list[PathBatch]) -> bytes: ...
+
+
+class Sink(Protocol):
+    def publish(self, payload: bytes) -> None: ...
+
+    def log(self, outcome: FrameOutcome) -> None: ...
+
+    def report(self, diagnostics: FrameDiagnostics) -> None: ...
+
+
+class BudgetPolicy(Protocol):
+    def over_budget(self, received: Received, plan: AgentPlan) -> bool: ...
+
+    def observe(self, part: str, count: int, ms: float) -> None: ...
