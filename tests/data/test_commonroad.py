@@ -23,10 +23,15 @@ def test_lankershim_file_matches_the_source_table(lankershim_scene):
 
 
 def test_real_velocities_agree_with_the_positions(lankershim_scene):
+    """The recorded speed along the recorded orientation against a central difference of the positions: within
+    5 cm/s at half the steps and 0.5 m/s at nine in ten (the rest: accelerations over 0.2 s, NGSIM's noise);
+    the median speed is about 2 m/s, so a velocity of the wrong size or direction would miss both."""
     scene = lankershim_scene
     fd = (scene.positions[:, 2:] - scene.positions[:, :-2]) / 0.2
     err = np.linalg.norm(fd - scene.velocities[:, 1:-1], axis=-1)
-    assert np.nanmedian(err) < 1.0
+    assert np.isfinite(err).sum() > 5000
+    assert np.nanmedian(err) < 0.05
+    assert np.nanpercentile(err, 90) < 0.5
 
 
 def test_real_scene_gives_frames_whose_targets_have_candidate_lanes(lankershim_scene):

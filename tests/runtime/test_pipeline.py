@@ -145,9 +145,14 @@ def test_a_mode_with_a_value_that_is_no_millimetre_is_written_by_orjson(scene, p
 
 
 def test_objects_beyond_max_agents_get_the_fallback(scene, predictor):
+    """The model takes the first max_agents objects fit for it (frame order); the other fit ones fall back
+    as over the cap, those with too short a history as such."""
     outcome = run_frames(make(predictor, scene.lane_map, max_agents=3), scene_payloads(scene, 25))[-1]
-    flags = [o.fallback for o in outcome.prediction.objects]
-    assert len(flags) > 3 and sum(not f for f in flags) <= 3 and flags.count(True) >= len(flags) - 3
+    model_rows = [i for i, o in enumerate(outcome.prediction.objects) if not o.fallback]
+    fit = outcome.history.valid.sum(axis=1) >= MIN_MODEL_HISTORY
+    assert fit.sum() > 3 and (~fit).sum() > 0
+    assert model_rows == np.flatnonzero(fit)[:3].tolist()
+    assert outcome.diagnostics.fallback_reasons == {"agent_cap": int(fit.sum()) - 3, "history": int((~fit).sum())}
 
 
 def test_a_frame_over_budget_is_predicted_entirely_by_the_fallback(scene, predictor):
@@ -251,3 +256,20 @@ def test_stale_frames_are_tracked_but_not_predicted(scene, predictor):
     assert outcomes[14].history.valid[:, -3:-1].any()  # the stale steps are in the history
     assert pipe.counters.stale == 2 and pipe.counters.predicted == 13
 
+
+
+def test_the_diagnostics_count_track_restarts_and_dropped_tracks(scene, predictor):
+    """A source that starts again with its clock set back (after more than drop_after_s without a new frame)
+    restarts the tracks: every track it had is dropped, and the frame's diagnostics say so."""
+    pipe = make(predictor, scene.lane_map)
+    payloads = scene_payloads(scene, 5)
+    now = time.time_ns()
+    for rx, raw in enumerate(payloads):
+        outcome = process_frame(pipe, Received(raw, now + rx * 100_000_000, rx))
+    tracked = len(pipe.tracks.tracks)
+    assert tracked > 0 and outcome.diagnostics.counters.track_restarts == 0
+    late_start = now + 4 * 100_000_000 + int(load_config(DEFAULT_CONFIG).tracks.drop_after_s * 1e9) + 200_000_000
+    again = process_frame(pipe, Received(payloads[0], late_start, len(payloads)))
+    assert again.diagnostics.status == "predicted"
+    assert again.diagnostics.counters.track_restarts == 1 and again.diagnostics.counters.dropped_tracks == tracked
+    assert orjson.loads(again.diagnostics.encode())["counters"]["dropped_tracks"] == tracked

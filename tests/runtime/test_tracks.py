@@ -32,8 +32,9 @@ def test_a_late_frame_fills_its_gap_without_being_predicted():
     assert table.update(frame_at(1, obj("a", 1.0))) is None  # late: repairs, not predicted
     assert table.counters.late == 1
     history = table.update(frame_at(3, obj("a", 3.0)))
-    assert history.valid[0, -4:].all()
+    assert history.valid[0].tolist() == [False] * (OBS_STEPS - 4) + [True] * 4
     np.testing.assert_allclose(history.positions[0, -4:, 0], [0.0, 1.0, 2.0, 3.0])
+    assert table.counters.new == 3 and table.counters.late == 1
 
 
 def test_a_duplicate_frame_never_overwrites_the_first_observation():
@@ -68,9 +69,12 @@ def test_objects_unseen_for_longer_than_drop_after_are_forgotten_and_start_afres
 def test_the_history_window_holds_only_the_last_obs_steps():
     table = TrackTable(drop_after_steps=10)
     for step in range(OBS_STEPS + 7):
-        history = table.update(frame_at(step, obj("a", float(step))))
-    assert history.valid.all()
-    np.testing.assert_allclose(history.positions[0, :, 0], np.arange(7, OBS_STEPS + 7))
+        history = table.update(frame_at(step, obj("a", float(step), y=0.5 * step, vx=float(step))))
+    assert history.agent_ids == ["a"] and history.valid.shape == (1, OBS_STEPS) and history.valid.all()
+    steps = np.arange(7, OBS_STEPS + 7)
+    np.testing.assert_allclose(history.positions[0], np.stack([steps, 0.5 * steps], axis=-1))
+    np.testing.assert_allclose(history.velocities[0], np.stack([steps, np.zeros(OBS_STEPS)], axis=-1))
+    np.testing.assert_allclose(history.headings[0], 0.0)
 
 
 def test_missing_velocity_is_derived_from_the_previous_observation():
@@ -107,3 +111,15 @@ def test_tracks_from_perception_frames_equal_the_training_history(lankershim_sce
             np.testing.assert_array_equal(value, getattr(theirs, name), err_msg=name)
         checked += 1
     assert checked >= 5
+
+
+def test_a_source_restarting_with_its_clock_set_back_drops_every_track():
+    table = TrackTable(drop_after_steps=3)
+    for step in range(5):
+        table.update(frame_at(step, obj("a", float(step)), obj("b", 50.0)), received_ns=step * STEP_NS)
+    restart_ns = 4 * STEP_NS + 4 * STEP_NS  # 4 steps of receive time without a new frame: more than 3
+    history = table.update(frame_at(0, obj("c", 7.0)), received_ns=restart_ns)
+    assert history is not None and history.agent_ids == ["c"] and history.valid[0].sum() == 1
+    assert set(table.tracks) == {"c"}
+    assert (table.counters.restarts, table.counters.dropped_tracks) == (1, 2)
+    assert table.update(frame_at(0, obj("c", 7.0)), received_ns=restart_ns + STEP_NS) is None  # then a duplicate

@@ -50,7 +50,10 @@ class Limits:
 
 @dataclass
 class RuntimeCounters:
-    """Cumulative counts since start: every received frame ends in exactly one of the status counters."""
+    """Cumulative counts since start: every received frame ends in exactly one of the status counters
+    (predicted, stale, duplicate, late, malformed); track_restarts and dropped_tracks are the track table's
+    (`edge_pred.runtime.tracks`: sources that restarted with their clock set back, and tracks forgotten,
+    unseen for longer than [tracks] drop_after_s or at such a restart)."""
 
     received: int = 0
     predicted: int = 0
@@ -63,6 +66,8 @@ class RuntimeCounters:
     fallback_objects: int = 0
     log_dropped: int = 0
     log_errors: int = 0
+    track_restarts: int = 0
+    dropped_tracks: int = 0
     fallback_reasons: dict[str, int] = field(default_factory=dict)  # fallback objects by reason (the fallback rule)
 
 

@@ -222,6 +222,7 @@ def _count(pipe: Pipeline, diagnostics: FrameDiagnostics) -> None:
     for reason, count in diagnostics.fallback_reasons.items():
         counters.fallback_reasons[reason] = counters.fallback_reasons.get(reason, 0) + count
     counters.over_budget_frames += int(diagnostics.over_budget)
+    counters.track_restarts, counters.dropped_tracks = pipe.tracks.counters.restarts, pipe.tracks.counters.dropped_tracks
 
 
 def finish(pipe: Pipeline, outcome: FrameOutcome, timer: StageTimer) -> FrameOutcome:
