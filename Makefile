@@ -6,9 +6,10 @@ DATA ?= ../shared/data/commonroad-ngsim
 
 .PHONY: demo test install
 
-$(BIN)/edge-pred: pyproject.toml
+# constraints.txt: the exact versions of what the runtime's results depend on (numpy, numba, orjson, ...)
+$(BIN)/edge-pred: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q -e '.[train,dev]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[train,dev]'
 	touch $(BIN)/edge-pred
 
 install: $(BIN)/edge-pred

@@ -134,3 +134,15 @@ def test_an_array_with_a_value_that_is_not_a_decimal_gets_no_text_and_the_others
 
 def test_decimals_orjson_would_write_with_an_exponent_get_no_text():
     assert _texts(np.full((2, 30, 2), 0.000003), 6) == [b"", b""]
+
+
+def test_the_near_duplicate_mean_distance_is_numpys_mean_within_a_few_ulp():
+    """The lane lookup's mean distance between two candidates (every 4th of 41 points) sums in turn where
+    numpy sums pairwise: equal to numpy's mean at 1e-14 relative, not bit for bit."""
+    from edge_pred.kernels.lanes import _mean_distance
+
+    rng = np.random.default_rng(5)
+    lines = np.cumsum(rng.normal(0.0, 2.0, (30, 41, 2)), axis=1) + rng.uniform(-1e5, 1e5, (30, 1, 2))
+    for i, j in rng.integers(0, 30, (200, 2)):
+        reference = np.sqrt(((lines[i, ::4] - lines[j, ::4]) ** 2).sum(-1)).mean()
+        assert _mean_distance(lines, i, j, 4) == pytest.approx(reference, rel=1e-14, abs=1e-12)

@@ -7,8 +7,10 @@ so that importing one compiles only its own kernels.
 - `agents`: agent-frame histories and nearest neighbours (`edge_pred.features`);
 - `paths`: predicted paths to the map frame and their JSON text (the runtime's output stage).
 
-Each kernel computes the same float64 operations in the same order as the numpy expressions it replaced
-(no fast-math, so no reassociation or fused multiply-add): tests/test_maps.py compares the lookup with its
+Each kernel computes the float64 operations of the numpy expressions it replaced (no fast-math, so no
+reassociation or fused multiply-add), without copying numpy's internals: where numpy sums in another order
+(its pairwise mean) the result differs by a few ulp. tests/test_maps.py compares the lookup with its
 per-lane reference, tests/test_kernels.py the others with those expressions. Transcendental functions
-(cos, sin, atan2) stay in numpy.
+(cos, sin, atan2) stay in numpy. `paths.decimal_json_lists` writes floats as orjson does, for speed (the
+publish stage: 41% less CPU at 64 objects, docs/PERFORMANCE.md), and tests compare it with orjson.
 """

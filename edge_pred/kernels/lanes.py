@@ -34,8 +34,9 @@ def project_pairs(agent, lane, xy, seg_start, seg_count, ax, ay, abx, aby, denom
 
 @compiled(f"{F3}({F1}, {F1}, {F1}, {F2}, {I1}, {I1}, int64)")
 def sample_rows(start, stop, xp, fp, first, sizes, num):
-    """Per row r: `num` arc lengths np.linspace(start[r], stop[r], num) and np.interp of the x and y of
-    fp (2, M) at them over xp[first[r] : first[r] + sizes[r]] (nondecreasing): (R, num, 2)."""
+    """Per row r: `num` arc lengths equally spaced from start[r] to stop[r] (as np.linspace computes them,
+    but for steps too small for a normal float) and np.interp of the x and y of fp (2, M) at them over
+    xp[first[r] : first[r] + sizes[r]] (nondecreasing): (R, num, 2)."""
     rows = len(start)
     out = np.empty((rows, num, 2))
     for r in range(rows):
@@ -43,12 +44,7 @@ def sample_rows(start, stop, xp, fp, first, sizes, num):
         step = delta / (num - 1)
         lo_row, last = first[r], first[r] + sizes[r] - 1
         for k in range(num):
-            if k == num - 1:
-                x = stop[r]
-            elif step == 0.0:  # np.linspace's path for subnormal steps
-                x = k / (num - 1) * delta + start[r]
-            else:
-                x = k * step + start[r]
+            x = stop[r] if k == num - 1 else k * step + start[r]
             lo, hi = lo_row, last + 1  # the last index whose xp <= x, or lo_row where none is
             while hi - lo > 1:
                 mid = (lo + hi) // 2
@@ -140,33 +136,15 @@ def lane_sequences(start, remaining, succ_start, succ, length, max_sequences):
 
 
 @njit(inline="always")
-def _mean(values):
-    """values.mean() as numpy sums up to 128 values: in turn below 8, else in eight interleaved partial sums
-    added pairwise, then the rest in turn."""
-    n = len(values)
-    if n < 8:
-        total = 0.0
-        for v in values:
-            total += v
-        return total / n
-    r = values[:8].copy()
-    body = n - n % 8
-    for i in range(8, body, 8):
-        r += values[i : i + 8]
-    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
-    for i in range(body, n):
-        total += values[i]
-    return total / n
-
-
-@njit(inline="always")
 def _mean_distance(lines, i, j, stride):
-    """np.sqrt(((lines[i, ::stride] - lines[j, ::stride]) ** 2).sum(-1)).mean() of lines (C, N, 2)."""
-    d = np.empty((lines.shape[1] - 1) // stride + 1)
-    for p in range(len(d)):
+    """The mean distance between lines[i] and lines[j] (C, N, 2) over every stride-th point, summed in turn
+    (numpy's mean sums in another order: the same value within a few ulp, tests/test_maps.py)."""
+    count = (lines.shape[1] - 1) // stride + 1
+    total = 0.0
+    for p in range(count):
         dx, dy = lines[i, p * stride, 0] - lines[j, p * stride, 0], lines[i, p * stride, 1] - lines[j, p * stride, 1]
-        d[p] = math.sqrt(dx * dx + dy * dy)
-    return _mean(d)
+        total += math.sqrt(dx * dx + dy * dy)
+    return total / count
 
 
 @compiled(f"Tuple(({I1}, {I1}))({F3}, {I1}, {I1}, int64, float64)")
