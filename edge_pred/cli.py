@@ -17,7 +17,6 @@ from pathlib import Path
 from edge_pred.contract import MAX_LANES
 from edge_pred.evaluate import DEFAULT_STRIDE
 from edge_pred.export import DEFAULT_MODEL, DEFAULT_OPSET
-from edge_pred.runtime.config import DEFAULT_CONFIG, REPO_ROOT
 from edge_pred.runtime.sim import DEFAULT_DATA
 
 DATA_HELP = "data spec: commonroad:PATH, av2:PATH, av1:PATH, interaction:PATH or synthetic:SEED, several joined by +"
@@ -32,7 +31,7 @@ def data_source_arguments(parser: argparse.ArgumentParser, holdout_help: str) ->
 
 
 def serve_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="serve.toml (default: %(default)s)")
+    parser.add_argument("--config", type=Path, help="serve.toml (default: the shipped one, runtime/serve.toml)")
     parser.add_argument("--model", type=Path, help="ONNX model (overrides model.path)")
     parser.add_argument("--map", type=Path, help="lane map file (overrides map.path)")
     parser.add_argument("--log-dir", type=Path, help="MCAP log folder (overrides log.dir)")
@@ -56,8 +55,8 @@ def replay_arguments(parser: argparse.ArgumentParser) -> None:
 def sim_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", default=DEFAULT_DATA, help="data spec of the scene (default: %(default)s)")
     parser.add_argument("--scene-index", type=int, default=0, help="which scene of the spec (default: 0)")
-    parser.add_argument("--zenoh-config", type=Path, default=REPO_ROOT / "runtime" / "zenoh.json5",
-                        help="zenoh json5 of serve; sim connects to its listen endpoints")
+    parser.add_argument("--zenoh-config", type=Path,
+                        help="zenoh json5 of serve; sim connects to its listen endpoints (default: the shipped runtime/zenoh.json5)")
     parser.add_argument("--interface", choices=("edge_pred", "autoware"), default="edge_pred",
                         help="edge_pred: JSON perception frames; autoware: TrackedObjects over rmw_zenoh (default: %(default)s)")
     parser.add_argument("--topic", help="perception key (edge_pred, default edge_pred/perception/objects) or ROS 2 topic "

@@ -1,7 +1,9 @@
 """`runtime/serve.toml`: the serve configuration, every field typed, bounded and documented here.
 
-Relative paths in the file are relative to the file's own folder; paths given on the command line are
-relative to the working directory. Unknown sections or keys are errors (a typo never goes unnoticed).
+Relative paths in the file are relative to the file's own folder, but for `[log] dir`, relative to the
+working directory (so that the shipped config, inside an installed package, logs where serve is started);
+paths given on the command line are relative to the working directory. `DEFAULT_CONFIG` is the shipped
+serve.toml (`edge_pred.defaults`: the package's copy in a wheel, `runtime/serve.toml` in a checkout). Unknown sections or keys are errors (a typo never goes unnoticed).
 `ConfigError` names the field and what is wrong with it.
 """
 
@@ -12,6 +14,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from edge_pred.defaults import shipped_path
 from edge_pred.errors import ConfigError
 
 if sys.version_info >= (3, 11):
@@ -22,15 +25,15 @@ else:  # pragma: no cover
 if TYPE_CHECKING:
     from edge_pred.data.lanelet2 import Projection
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_CONFIG = REPO_ROOT / "runtime" / "serve.toml"
+DEFAULT_CONFIG = shipped_path("runtime/serve.toml")
 
 
 def _field(default: Any, doc: str, low: float | None = None, high: float | None = None,
-           choices: tuple[str, ...] | None = None, empty_ok: bool = False) -> Any:
+           choices: tuple[str, ...] | None = None, empty_ok: bool = False, from_cwd: bool = False) -> Any:
     """A documented field: numbers within [low, high], strings one of choices (when given) and non-empty
-    unless empty_ok."""
-    return field(default=default, metadata={"doc": doc, "low": low, "high": high, "choices": choices, "empty_ok": empty_ok})
+    unless empty_ok; a relative path relative to the working directory where from_cwd, else to the file's."""
+    return field(default=default, metadata={"doc": doc, "low": low, "high": high, "choices": choices, "empty_ok": empty_ok,
+                                            "from_cwd": from_cwd})
 
 
 @dataclass(frozen=True)
@@ -133,7 +136,7 @@ class TracksConfig:
 @dataclass(frozen=True)
 class LogConfig:
     enabled: bool = _field(True, "write the MCAP audit log")
-    dir: Path = _field(Path("../logs"), "folder of the MCAP files")
+    dir: Path = _field(Path("logs"), "folder of the MCAP files (relative: to the working directory)", from_cwd=True)
     flush_s: float = _field(0.5, "a chunk is closed and flushed to disk at least this often", 0.05, 10.0)
     rotate_mb: float = _field(512.0, "start a new file when the current one reaches this size", 1.0, 1.0e6)
     rotate_s: float = _field(3600.0, "start a new file when the current one is this old", 1.0, 1.0e7)
@@ -194,10 +197,11 @@ def _section(name: str, cls: type, table: Any, base: Path) -> Any:
     values = {}
     for key, spec in known.items():
         kind = _TYPES[spec.type] if isinstance(spec.type, str) else spec.type
+        folder = Path.cwd() if spec.metadata["from_cwd"] else base
         if key in table:
-            values[key] = _coerce(f"{name}.{key}", kind, table[key], base, spec.metadata["empty_ok"])
+            values[key] = _coerce(f"{name}.{key}", kind, table[key], folder, spec.metadata["empty_ok"])
         elif kind is Path:
-            values[key] = (base / spec.default).resolve()
+            values[key] = (folder / spec.default).resolve()
     return cls(**values)
 
 

@@ -158,13 +158,13 @@ def load_runtime(args: argparse.Namespace):
     import zenoh
 
     from edge_pred.errors import ConfigError
-    from edge_pred.runtime.config import load_config, with_overrides
+    from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
     from edge_pred.runtime.mapfile import load_map
     from edge_pred.runtime.predictor import OnnxPredictor
     from edge_pred.runtime.zenoh_session import listen_config
 
     config = with_overrides(
-        load_config(args.config), model=args.model, map=args.map, log_dir=args.log_dir,
+        load_config(args.config or DEFAULT_CONFIG), model=args.model, map=args.map, log_dir=args.log_dir,
         zenoh_config=args.zenoh_config, budget_ms=args.budget_ms, max_agents=args.max_agents,
     )
     try:

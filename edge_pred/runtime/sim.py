@@ -74,6 +74,7 @@ def open_publisher(session, args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from edge_pred.defaults import shipped_path
     from edge_pred.runtime.mapfile import save_map
     from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_subscriber
 
@@ -82,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         save_map(scene.lane_map, args.write_map)
         log.info("wrote %d lanes of %s to %s", len(scene.lane_map), scene.scene_id, args.write_map)
         return 0
-    session = open_session(connect_config(args.zenoh_config))
+    session = open_session(connect_config(args.zenoh_config or shipped_path("runtime/zenoh.json5")))
     try:
         publisher, encode, topic = open_publisher(session, args)
         if not wait_for_subscriber(publisher, args.wait_s):

@@ -85,7 +85,7 @@ def autoware_run(tmp_path_factory, served_model, loopback_zenoh, scene):
     repo = Path(__file__).resolve().parents[2]
     text = (repo / "runtime" / "serve-autoware.toml").read_text().replace("domain_id = 0 ", f"domain_id = {DOMAIN} ")
     config.write_text(text.replace('path = "../export/lane_attention.onnx"', f'path = "{served_model}"')
-                      .replace('path = "demo_map.json"', f'path = "{SCENE}"').replace('dir = "../logs"', f'dir = "{folder / "logs"}"'))
+                      .replace('path = "demo_map.json"', f'path = "{SCENE}"').replace('dir = "logs"', f'dir = "{folder / "logs"}"'))
     serve = subprocess.Popen(cli("serve", "--config", str(config), "--zenoh-config", str(zenoh_config), "--budget-ms", "1000",
                                  "--duration", "120"), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     encode, _ = ros.codec(TRACKED)

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
+from edge_pred.defaults import REPO_ROOT
 from edge_pred.errors import ConfigError
-from edge_pred.runtime.config import DEFAULT_CONFIG, REPO_ROOT, config_from_json, load_config, with_overrides
+from edge_pred.runtime.config import DEFAULT_CONFIG, config_from_json, load_config, with_overrides
 
 
 def write(tmp_path: Path, text: str) -> Path:
@@ -16,12 +17,13 @@ def write(tmp_path: Path, text: str) -> Path:
     return path
 
 
-def test_the_shipped_config_points_at_the_embedded_model_demo_map_and_loopback_zenoh():
+def test_the_shipped_config_points_at_the_embedded_model_demo_map_and_loopback_zenoh(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the log folder is relative to where serve starts, the rest to the config file
     config = load_config(DEFAULT_CONFIG)
     assert config.model.path == REPO_ROOT / "export" / "lane_attention.onnx"
     assert config.map.path == REPO_ROOT / "runtime" / "demo_map.json" and config.map.path.is_file()
     assert config.zenoh.config.is_file() and "tcp/127.0.0.1:" in config.zenoh.config.read_text()
-    assert config.log.dir == REPO_ROOT / "logs"
+    assert config.log.dir == tmp_path / "logs"
     assert (config.budget.budget_ms, config.budget.max_agents, config.model.threads) == (50.0, 64, 1)
 
 
