@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import signal
-import subprocess
 import sys
 import time
 from dataclasses import replace
@@ -29,6 +27,7 @@ from edge_pred.runtime.pipeline.records import Received
 from edge_pred.runtime.pipeline.stages import process_frame
 from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port
 from tests.reliability.conftest import AUTOWARE
+from tests.runtime.conftest import serve_process, stop_serve
 
 T0_NS = 1_700_000_000_000_000_000
 TOPIC = AUTOWARE.interface.tracked_objects
@@ -94,11 +93,9 @@ def test_over_the_wire_a_wrong_hash_a_missing_attachment_and_truncated_cdr_are_c
                       .replace('path = "demo_map.json"', f'path = "{DEFAULT_CONFIG.parent / "demo_map.json"}"')
                       .replace('path = "../export/lane_attention.onnx"', f'path = "{cv_model}"')
                       .replace("enabled = true", "enabled = false"))
-    serve = subprocess.Popen([sys.executable, "-m", "edge_pred.cli", "serve", "--config", str(config), "--zenoh-config",
-                              str(zenoh_config), "--budget-ms", "1000", "--duration", "90"],
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     diagnostics: list[dict] = []
-    try:
+    with serve_process([sys.executable, "-m", "edge_pred.cli", "serve", "--config", str(config), "--zenoh-config",
+                        str(zenoh_config), "--budget-ms", "1000", "--duration", "90"]) as serve:
         wait_for_port(port, 60)
         session = open_session(connect_config(zenoh_config))
         session.declare_subscriber(AUTOWARE.topics.diagnostics, lambda s: diagnostics.append(json.loads(s.payload.to_bytes())))
@@ -119,11 +116,7 @@ def test_over_the_wire_a_wrong_hash_a_missing_attachment_and_truncated_cdr_are_c
             time.sleep(0.2)
         time.sleep(1.0)
         session.close()
-        serve.send_signal(signal.SIGINT)
-        output, _ = serve.communicate(timeout=60)
-    finally:
-        if serve.poll() is None:
-            serve.kill()
+        output = stop_serve(serve)
     assert serve.returncode == 0, output
     statuses = [d["status"] for d in diagnostics]
     assert statuses[:3] == ["malformed"] * 3 and statuses[3:] == ["predicted"] * 5, statuses

@@ -7,7 +7,11 @@ unit tests do not depend on the trained export; the end-to-end test uses export/
 
 from __future__ import annotations
 
+import signal
 import socket
+import subprocess
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -152,3 +156,21 @@ def write_zenoh_config(path: Path, port: int) -> Path:
         "  scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }\n" % port
     )
     return path
+
+
+@contextmanager
+def serve_process(args: list[str], **popen) -> Iterator[subprocess.Popen]:
+    """`edge-pred serve` started with args (stdout and stderr together, as text), killed on the way out if it
+    has not exited by then."""
+    serve = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
+    try:
+        yield serve
+    finally:
+        if serve.poll() is None:
+            serve.kill()
+
+
+def stop_serve(serve: subprocess.Popen) -> str:
+    """SIGINT to serve, and its output once it has exited (within 60 s)."""
+    serve.send_signal(signal.SIGINT)
+    return serve.communicate(timeout=60)[0]

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -19,6 +17,7 @@ import pytest
 from edge_pred.data.commonroad import load_commonroad
 from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port
 from tests.runtime import ros2_client as ros
+from tests.runtime.conftest import serve_process, stop_serve
 
 NGSIM = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "commonroad-ngsim"
 SCENE = NGSIM / "Lankershim" / "USA_Lanker-2_16_T-1.xml"
@@ -86,12 +85,11 @@ def autoware_run(tmp_path_factory, served_model, loopback_zenoh, scene):
     text = (repo / "runtime" / "serve-autoware.toml").read_text().replace("domain_id = 0 ", f"domain_id = {DOMAIN} ")
     config.write_text(text.replace('path = "../export/lane_attention.onnx"', f'path = "{served_model}"')
                       .replace('path = "demo_map.json"', f'path = "{SCENE}"').replace('dir = "logs"', f'dir = "{folder / "logs"}"'))
-    serve = subprocess.Popen(cli("serve", "--config", str(config), "--zenoh-config", str(zenoh_config), "--budget-ms", "1000",
-                                 "--duration", "120"), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     encode, _ = ros.codec(TRACKED)
     received: list[tuple[bytes, bytes | None]] = []
     sent: dict[int, dict] = {}
-    try:
+    with serve_process(cli("serve", "--config", str(config), "--zenoh-config", str(zenoh_config), "--budget-ms", "1000",
+                           "--duration", "120")) as serve:
         wait_for_port(port, 60)
         session = open_session(connect_config(zenoh_config))
         zid = str(session.zid())
@@ -116,11 +114,7 @@ def autoware_run(tmp_path_factory, served_model, loopback_zenoh, scene):
         for entity in (subscriber, publisher, node, sub_token, pub_token):
             entity.undeclare()
         session.close()
-        serve.send_signal(signal.SIGINT)
-        output, _ = serve.communicate(timeout=60)
-    finally:
-        if serve.poll() is None:
-            serve.kill()
+        output = stop_serve(serve)
     (folder / "serve.out").write_text(output)
     assert serve.returncode == 0, output
     return received, sent, tokens, folder

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import time
@@ -16,6 +15,7 @@ from edge_pred.export.manifest import file_sha256
 from edge_pred.runtime.messages import decode_perception, decode_prediction
 from edge_pred.runtime.recorder import METADATA_NAME
 from edge_pred.runtime.zenoh_session import connect_config, open_session, wait_for_port
+from tests.runtime.conftest import serve_process, stop_serve
 
 STEPS = 40
 KEYS = ("edge_pred/prediction/objects", "edge_pred/diagnostics")
@@ -31,13 +31,11 @@ def run_dir(tmp_path_factory, served_model, loopback_zenoh):
     folder = tmp_path_factory.mktemp("e2e")
     model = served_model
     zenoh_config, port = loopback_zenoh
-    serve = subprocess.Popen(
+    received: dict[str, list[bytes]] = {key: [] for key in KEYS}  # list.append is atomic
+    with serve_process(
         cli("serve", "--model", str(model), "--zenoh-config", str(zenoh_config), "--log-dir", str(folder / "logs"),
             "--budget-ms", "1000", "--duration", "120"),  # a loaded CI machine must not push every frame to the fallback
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    received: dict[str, list[bytes]] = {key: [] for key in KEYS}  # list.append is atomic
-    try:
+    ) as serve:
         wait_for_port(port, 60)
         session = open_session(connect_config(zenoh_config))
         subscribers = [
@@ -49,14 +47,10 @@ def run_dir(tmp_path_factory, served_model, loopback_zenoh):
                              capture_output=True, text=True, timeout=120)
         assert sim.returncode == 0, sim.stderr
         time.sleep(1.5)
-        serve.send_signal(signal.SIGINT)
-        output, _ = serve.communicate(timeout=60)
+        output = stop_serve(serve)
         for sub in subscribers:
             sub.undeclare()
         session.close()
-    finally:
-        if serve.poll() is None:
-            serve.kill()
     (folder / "serve.out").write_text(output)
     assert serve.returncode == 0, output
     return folder, model, received

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import re
-import signal
 import struct
 import subprocess
 import sys
@@ -21,6 +20,7 @@ import pytest
 from edge_pred.cli import main
 from edge_pred.runtime.messages import decode_prediction
 from edge_pred.runtime.zenoh_session import wait_for_port
+from tests.runtime.conftest import serve_process, stop_serve
 
 SCENE_FILE = "Lankershim/USA_Lanker-1_2_T-1.xml"  # 42 vehicles, 5.6 s: frames 19-25 are scored
 
@@ -35,22 +35,16 @@ def ngsim_log(tmp_path_factory, ngsim_dir, served_model, loopback_zenoh) -> Path
     folder = tmp_path_factory.mktemp("ngsim_log")
     scene = ngsim_dir / SCENE_FILE
     zenoh_config, port = loopback_zenoh
-    serve = subprocess.Popen(
+    with serve_process(
         cli("serve", "--model", str(served_model), "--map", str(scene), "--zenoh-config", str(zenoh_config),
             "--log-dir", str(folder), "--budget-ms", "1000", "--duration", "120"),  # a loaded machine keeps the model
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    try:
+    ) as serve:
         wait_for_port(port, 60)
         sim = subprocess.run(cli("sim", "--data", f"commonroad:{scene}", "--zenoh-config", str(zenoh_config), "--wait-s", "60"),
                              capture_output=True, text=True, timeout=180)
         assert sim.returncode == 0, sim.stderr
         time.sleep(1.5)
-        serve.send_signal(signal.SIGINT)
-        output, _ = serve.communicate(timeout=60)
-    finally:
-        if serve.poll() is None:
-            serve.kill()
+        output = stop_serve(serve)
     assert serve.returncode == 0, output
     (log_path,) = folder.glob("serve-*.mcap")
     return log_path

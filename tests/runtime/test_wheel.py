@@ -5,13 +5,14 @@
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import zipfile
 from pathlib import Path
 
 import pytest
+
+from tests.runtime.conftest import serve_process, stop_serve
 
 REPO = Path(__file__).resolve().parents[2]
 STEPS = 40
@@ -50,17 +51,12 @@ def test_serve_sim_and_replay_run_from_another_folder_on_the_packaged_defaults(i
     _, bin_dir = installed
     zenoh_config, _ = loopback_zenoh
     edge_pred = str(bin_dir / "edge-pred")
-    serve = subprocess.Popen([edge_pred, "serve", "--zenoh-config", str(zenoh_config), "--budget-ms", "1000", "--duration", "300"],
-                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
+    with serve_process([edge_pred, "serve", "--zenoh-config", str(zenoh_config), "--budget-ms", "1000", "--duration", "300"],
+                       cwd=tmp_path) as serve:
         sim = subprocess.run([edge_pred, "sim", "--zenoh-config", str(zenoh_config), "--steps", str(STEPS), "--wait-s", "240"],
                              cwd=tmp_path, capture_output=True, text=True, timeout=300)
         assert sim.returncode == 0, sim.stderr
-        serve.send_signal(signal.SIGINT)
-        output, _ = serve.communicate(timeout=60)
-    finally:
-        if serve.poll() is None:
-            serve.kill()
+        output = stop_serve(serve)
     assert serve.returncode == 0, output
     assert str(bin_dir.parent) in output  # the model and map it served with are the package's
     logs = sorted((tmp_path / "logs").glob("serve-*.mcap"))  # [log] dir: relative to where serve started
