@@ -62,15 +62,21 @@ class MemorySampler(threading.Thread):
                 return
 
 
-def run_phase(client: Client, name: str, rate_hz: float, objects: int, seconds: float, first_seq: int, stamp0: int) -> dict:
+def run_phase(client: Client, name: str, rate_hz: float, objects: int, seconds: float, first_seq: int, stamp0: int,
+              not_before_ns: int = 0) -> dict:
+    """Send the phase's frames; its first stamp is at or after not_before_ns (the previous phase's last
+    stamp plus one grid step, so no phase begins with a duplicate of the one before)."""
     traffic = Traffic(objects, seed=objects)
     count = int(rate_hz * seconds)
+    time.sleep(max(0, not_before_ns - time.time_ns()) / 1e9)
     start_ns = time.time_ns()
     for i in paced(rate_hz, count):
-        now = time.time_ns()  # stamps follow the clock; the traffic moves on the 10 Hz grid
-        client.send(first_seq + i, traffic.objects((now - stamp0) // STEP_NS, f"/{name}"), now)
+        # Stamped at its scheduled instant, not the send time: a sender catching up after a stall of this
+        # machine would otherwise put two 10 Hz frames on one grid step (a `duplicate` that serve did not cause).
+        stamp = start_ns + round(i * 1e9 / rate_hz)
+        client.send(first_seq + i, traffic.objects((stamp - stamp0) // STEP_NS, f"/{name}"), stamp)
     return {"name": name, "rate_hz": rate_hz, "objects": objects, "seconds": seconds, "first_seq": first_seq,
-            "sent": count, "start_ns": start_ns}
+            "sent": count, "next_ns": start_ns + round((count - 1) * 1e9 / rate_hz) + STEP_NS}
 
 
 def miss_record(diagnostics: dict) -> dict:
@@ -91,7 +97,7 @@ def summarize(phase: dict, diagnostics: list[dict]) -> dict:
     predicted = [d for d in by_seq.values() if d["status"] == "predicted"]
     misses = [d for d in predicted if d["total_ms"] > BUDGET_MS]
     return {
-        **{k: v for k, v in phase.items() if k != "start_ns"},
+        **{k: v for k, v in phase.items() if k != "next_ns"},
         "statuses": dict(statuses), "unaccounted": phase["sent"] - len(by_seq),
         "deadline_misses": len(misses), "miss_share": round(len(misses) / max(len(predicted), 1), 5),
         "over_budget": sum(d["over_budget"] for d in predicted),
@@ -132,8 +138,10 @@ def main() -> int:
             stamp0 = time.time_ns()
             phases = [run_phase(client, "steady", 10.0, 64, steady_s, 0, stamp0)]
             steady_end_s = time.monotonic() - sampler.start_s
-            phases.append(run_phase(client, "burst-20hz", 20.0, 64, burst_s, phases[-1]["first_seq"] + phases[-1]["sent"], stamp0))
-            phases.append(run_phase(client, "burst-256", 10.0, 256, burst_s, phases[-1]["first_seq"] + phases[-1]["sent"], stamp0))
+            phases.append(run_phase(client, "burst-20hz", 20.0, 64, burst_s, phases[-1]["first_seq"] + phases[-1]["sent"], stamp0,
+                                    phases[-1]["next_ns"]))
+            phases.append(run_phase(client, "burst-256", 10.0, 256, burst_s, phases[-1]["first_seq"] + phases[-1]["sent"], stamp0,
+                                    phases[-1]["next_ns"]))
             time.sleep(2.0)
             sampler.stop.set()
             code = serve.stop()
