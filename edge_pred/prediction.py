@@ -27,12 +27,14 @@ class Prediction:
     sigma: (A, K, PRED_STEPS, 3) float32 (sigma_x, sigma_y, rho); zeros for predictors without spread
     prob: (A, K) float32, each row sums to 1
     lane_index: (A, K) int64 candidate lane each mode follows, -1 for none
+    model_cpu_ms: this thread's CPU time in the exported graph's `session.run` (0.0 where no such call made it)
     """
 
     xy: np.ndarray
     sigma: np.ndarray
     prob: np.ndarray
     lane_index: np.ndarray
+    model_cpu_ms: float = 0.0
 
     @property
     def num_modes(self) -> int:

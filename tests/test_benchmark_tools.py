@@ -1,5 +1,6 @@
 """The benchmark tools: tools/ab_compare.py (its summary, and HEAD against itself), tools/bench_lanes.py
---against (an in-process A/B of the lane lookup, here this checkout against itself) and tools/stall_probe.py."""
+--against (an in-process A/B of the lane lookup, here this checkout against itself), tools/stall_probe.py and
+tools/model_cost.py's FLOP count."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tools"))
 
 from ab_compare import flatten, summary_rows  # noqa: E402
+from model_cost import graph_flops  # noqa: E402
 
 
 def test_flatten_names_every_leaf_by_its_path():
@@ -65,3 +67,23 @@ def test_stall_probe_lists_runs_of_the_work_over_the_factor(tmp_path):
     assert found["runs"] > 10 and found["median_wall_ms"] > 0
     assert len(found["slow"]) == found["runs"]  # factor 0: every run is over it
     assert all(s["wall_ms"] > 0 and s["cpu_ms"] >= 0 for s in found["slow"])
+
+
+def test_the_flop_count_is_twice_the_multiply_adds_of_matmul_and_lstm(tmp_path):
+    import numpy as np
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    batch, features, out, hidden, steps = 3, 5, 7, 4, 6
+    weights = [numpy_helper.from_array(np.ones(shape, np.float32), name) for name, shape in
+               (("w", (features, out)), ("lw", (1, 4 * hidden, out)), ("lr", (1, 4 * hidden, hidden)))]
+    nodes = [helper.make_node("MatMul", ["x", "w"], ["y"]),
+             helper.make_node("LSTM", ["y", "lw", "lr"], ["h"], hidden_size=hidden)]  # y read as (seq=steps, batch, out)
+    graph = helper.make_graph(nodes, "g", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [steps, batch, features])],
+                              [helper.make_tensor_value_info("h", TensorProto.FLOAT, None)], weights)
+    path = tmp_path / "tiny.onnx"
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)]), str(path))
+    inputs = {"x": np.zeros((steps, batch, features), np.float32)}
+    matmul = 2 * steps * batch * out * features
+    lstm = 2 * steps * batch * 4 * hidden * (out + hidden)
+    assert graph_flops(path, inputs) == matmul + lstm

@@ -31,9 +31,10 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import onnx  # noqa: E402
 import torch  # noqa: E402
+from model_cost import bench_inputs, gemm_gflops, graph_flops  # noqa: E402
 
 from edge_pred.contract import MAX_LANES, MAX_NEIGHBOURS  # noqa: E402
-from edge_pred.export.check import ValidationCase, case_inputs, ort_session, run_torch  # noqa: E402
+from edge_pred.export.check import ort_session, run_torch  # noqa: E402
 from edge_pred.export.exporter import reference_checkpoint, reference_model, write_model  # noqa: E402
 from edge_pred.export.manifest import load_manifest  # noqa: E402
 
@@ -50,14 +51,6 @@ class Latency:
     median_ms: float
     p99_ms: float
     runs: int
-
-
-def bench_inputs(agents: int) -> dict[str, np.ndarray]:
-    """Up to MAX_LANES lanes (ragged, padded to 8) and up to MAX_NEIGHBOURS neighbours per agent."""
-    neighbours = max(1, min(MAX_NEIGHBOURS, agents - 1))
-    case = ValidationCase(f"bench_{agents}", agents, MAX_LANES, neighbours, lane_counts="ragged",
-                          nbr_counts="ragged" if agents > 1 else "none", hist="ragged")  # fmt: skip
-    return case_inputs(case, seed=agents)
 
 
 def torch_call(model, threads: int):
@@ -86,69 +79,6 @@ def measure(backends: dict, inputs: dict[str, np.ndarray], runs: int) -> dict[st
                 call(inputs)
                 times[name].append((time.perf_counter() - start) * 1e3)
     return times
-
-
-FLOP_OPS = ("MatMul", "Gemm", "Conv", "LSTM")
-
-
-def value_shapes(path: Path, inputs: dict[str, np.ndarray]) -> dict[str, tuple[int, ...]]:
-    """Shapes of the inputs and outputs of every FLOP_OPS node, from one ONNX Runtime call on `inputs`."""
-    model = onnx.load(str(path))
-    shapes = {t.name: tuple(t.dims) for t in model.graph.initializer}
-    shapes.update({name: value.shape for name, value in inputs.items()})
-    wanted = {name for n in model.graph.node if n.op_type in FLOP_OPS for name in list(n.input) + list(n.output)}
-    wanted -= set(shapes) | {o.name for o in model.graph.output} | {""}
-    model.graph.output.extend(onnx.helper.make_empty_tensor_value_info(name) for name in sorted(wanted))
-    session = ort_session_from_bytes(model.SerializeToString())
-    names = [o.name for o in session.get_outputs()]
-    shapes.update({name: value.shape for name, value in zip(names, session.run(names, inputs))})
-    return shapes
-
-
-def ort_session_from_bytes(model_bytes: bytes):
-    import onnxruntime as ort
-
-    return ort.InferenceSession(model_bytes, providers=["CPUExecutionProvider"])
-
-
-def graph_flops(path: Path, inputs: dict[str, np.ndarray]) -> float:
-    """2 x multiply-adds of the MatMul, Gemm, Conv and LSTM nodes of one call on `inputs`."""
-    model = onnx.load(str(path))
-    shape = value_shapes(path, inputs)
-    total = 0.0
-    for node in model.graph.node:
-        if node.op_type == "MatMul":
-            total += 2.0 * np.prod(shape[node.output[0]]) * shape[node.input[0]][-1]
-        elif node.op_type == "Gemm":
-            trans_a = next((a.i for a in node.attribute if a.name == "transA"), 0)
-            a = shape[node.input[0]]
-            total += 2.0 * np.prod(shape[node.output[0]]) * (a[0] if trans_a else a[1])
-        elif node.op_type == "Conv":
-            total += 2.0 * np.prod(shape[node.output[0]]) * np.prod(shape[node.input[1]][1:])
-        elif node.op_type == "LSTM":
-            layout = next((a.i for a in node.attribute if a.name == "layout"), 0)
-            x, w, r = shape[node.input[0]], shape[node.input[1]], shape[node.input[2]]
-            seq, batch = (x[1], x[0]) if layout else (x[0], x[1])
-            total += 2.0 * seq * batch * w[0] * w[1] * (w[2] + r[2])
-    return total
-
-
-def gemm_gflops(size: int = 512, repeats: int = 30) -> dict[str, float]:
-    """Single-core float32 GEMM throughput (median) of numpy/OpenBLAS and torch, GFLOP/s."""
-    a = np.random.default_rng(0).standard_normal((size, size)).astype(np.float32)
-    b = a.T.copy()
-    ta, tb = torch.from_numpy(a), torch.from_numpy(b)
-    torch.set_num_threads(1)
-    result = {}
-    for name, call in (("numpy", lambda: a @ b), ("torch", lambda: ta @ tb)):
-        call()
-        samples = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            call()
-            samples.append(time.perf_counter() - start)
-        result[name] = 2.0 * size**3 / float(np.median(samples)) / 1e9
-    return result
 
 
 def quantized_copy(model_path: Path, folder: Path) -> Path:

@@ -8,6 +8,7 @@ on a few batch shapes, so that the first real frame does not pay for allocation.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -82,5 +83,9 @@ class OnnxPredictor:
         return self.session.run(list(SELECT_OUTPUTS), features.model_inputs())
 
     def predict(self, features: FeatureBatch) -> Prediction:
+        start = time.thread_time_ns()
         mu, sigma, prob, lane_index = self.raw_outputs(features)
-        return select_modes(mu, sigma, prob, lane_index, k=MAX_MODES, seed=self.seed)
+        model_cpu_ms = (time.thread_time_ns() - start) / 1e6
+        prediction = select_modes(mu, sigma, prob, lane_index, k=MAX_MODES, seed=self.seed)
+        prediction.model_cpu_ms = model_cpu_ms
+        return prediction

@@ -162,6 +162,15 @@ def test_a_frame_over_budget_is_predicted_entirely_by_the_fallback(scene, predic
     assert outcomes[24].diagnostics.over_budget and all(o.fallback for o in outcomes[24].prediction.objects)
 
 
+def test_the_diagnostics_give_the_model_call_s_share_of_the_frame_cpu(scene, predictor):
+    payloads = scene_payloads(scene, 25)
+    outcomes = run_frames(make(predictor, scene.lane_map, budget=RecordedBudget({24})), payloads)
+    modelled, over_budget = outcomes[23].diagnostics, outcomes[24].diagnostics
+    assert modelled.model_agents > 0 and 0.0 < modelled.model_cpu_ms < modelled.cpu_ms
+    assert modelled.model_cpu_ms <= modelled.stages_ms["inference"] + 1.0  # CPU inside that stage's wall time
+    assert over_budget.model_agents == 0 and over_budget.model_cpu_ms == 0.0  # no model call, no model time
+
+
 def seeded_budget() -> DeadlineBudget:
     """Per agent: 0.1 ms of lanes, 0.3 of model; per object: 0.1 of fallback, 0.02 of features, 0.03 of output."""
     budget = DeadlineBudget(budget_ms=50.0)

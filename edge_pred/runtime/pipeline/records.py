@@ -90,6 +90,7 @@ class FrameDiagnostics:
     stages_ms: dict[str, float] = field(default_factory=dict)
     total_ms: float = 0.0  # receive time to the end of the log stage (wall clock)
     cpu_ms: float = 0.0  # CPU time of this thread on the frame (what the frame cost, without waiting)
+    model_cpu_ms: float = 0.0  # of cpu_ms, the part inside the exported model's session.run (the inference stage's core)
     counters: RuntimeCounters = field(default_factory=RuntimeCounters)
 
     def encode(self) -> bytes:

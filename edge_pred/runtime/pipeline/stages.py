@@ -173,16 +173,18 @@ def map_frame_objects(
 
 def predict_objects(
     pipe: Pipeline, history: AgentHistory, plan: AgentPlan, features: RoutedFeatures
-) -> tuple[list[PredictedObject], list[PathBatch]]:
+) -> tuple[list[PredictedObject], list[PathBatch], float]:
     """Model predictions where the fallback rule allows, constant velocity elsewhere: the objects in frame
-    order, and their paths by batch."""
+    order, their paths by batch, and the CPU ms of the model's own call (`Prediction.model_cpu_ms`)."""
     by_row: dict[int, PredictedObject] = {}
-    batches = []
+    batches, model_cpu_ms = [], 0.0
     if features.model_used.any():
         start = time.perf_counter_ns()
         model_ids = [history.agent_ids[i] for i in plan.model_rows]
         used = np.flatnonzero(features.model_used)
-        predicted = map_frame_objects(model_ids, pipe.predictor.predict(features.model), features.model, False, used)
+        prediction = pipe.predictor.predict(features.model)
+        model_cpu_ms = prediction.model_cpu_ms
+        predicted = map_frame_objects(model_ids, prediction, features.model, False, used)
         pipe.budget.observe(MODEL_PART, len(plan.model_rows), (time.perf_counter_ns() - start) / 1e6)
         by_row.update({int(plan.model_rows[i]): obj for i, obj in zip(used, predicted.objects)})
         batches.append(predicted)
@@ -194,7 +196,7 @@ def predict_objects(
         pipe.budget.observe(FALLBACK_PART, len(ids), (time.perf_counter_ns() - start) / 1e6)
         by_row.update({int(r): cv.objects[i] for i, r in enumerate(rows)})
         batches.append(cv)
-    return [by_row[i] for i in range(history.num_agents)], batches
+    return [by_row[i] for i in range(history.num_agents)], batches, model_cpu_ms
 
 
 def publish_prediction(pipe: Pipeline, frame: PerceptionFrame, objects: list[PredictedObject], batches: list[PathBatch],
@@ -269,7 +271,8 @@ def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
     pipe.budget.observe(LANES_PART, int(plan.usable.sum()), timer.ms["lanes"])
     features = timer.run("features", frame_features, history, plan, candidates, pipe.scope.max_lanes)
     pipe.budget.observe(FEATURES_PART, history.num_agents, timer.ms["features"])
-    objects, batches = timer.run("inference", predict_objects, pipe, history, plan, features)
+    objects, batches, model_cpu_ms = timer.run("inference", predict_objects, pipe, history, plan, features)
+    diagnostics.model_cpu_ms = round(model_cpu_ms, 4)
     outcome.batches = batches
     diagnostics.status = "predicted"
     diagnostics.model_agents = sum(not o.fallback for o in objects)
