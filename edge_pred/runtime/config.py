@@ -5,6 +5,8 @@ working directory (so that the shipped config, inside an installed package, logs
 paths given on the command line are relative to the working directory. `DEFAULT_CONFIG` is the shipped
 serve.toml (`edge_pred.defaults`: the package's copy in a wheel, `runtime/serve.toml` in a checkout). Unknown sections or keys are errors (a typo never goes unnoticed).
 `ConfigError` names the field and what is wrong with it.
+Each `_field`'s doc (with its range) is also the field's comment in runtime/serve.toml and its row in the
+README's table: tests/runtime/test_config_docs.py fails when they disagree.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def _field(default: Any, doc: str, low: float | None = None, high: float | None 
 
 @dataclass(frozen=True)
 class ModelConfig:
-    path: Path = _field(Path("../export/lane_attention.onnx"), "ONNX model; its manifest.json must sit beside it")
+    path: Path = _field(Path("../export/lane_attention.onnx"), "ONNX model; the manifest.json beside it must match its sha256")
     threads: int = _field(1, "ONNX Runtime intra-op threads (inter-op is always 1)", 1, 64)
 
 
@@ -48,16 +50,17 @@ MAP_PROJECTIONS = ("utm", "mgrs", "local", "autoware")
 @dataclass(frozen=True)
 class MapConfig:
     path: Path = _field(Path("demo_map.json"), "lane map: CommonRoad XML, Argoverse 2 map JSON, edge_pred.LaneMap/1 JSON "
-                        "or Lanelet2 OSM (.osm)")
+                        "or Lanelet2 .osm")
     projection: str = _field("utm", "Lanelet2 maps only: lat/lon to the map frame: utm (about origin_lat, origin_lon), "
                              "mgrs (Autoware's default), local (the nodes' local_x/local_y tags) or autoware (the map's "
                              "map_projector_info.yaml)", choices=MAP_PROJECTIONS)
     origin_lat: float = _field(0.0, "utm only: latitude of the map frame's origin, degrees (INTERACTION: 0)", -80.0, 84.0)
     origin_lon: float = _field(0.0, "utm only: longitude of the map frame's origin, degrees (INTERACTION: 0)", -180.0, 180.0)
-    mgrs_grid: str = _field("", "mgrs only: the MGRS 100 km square, e.g. 54SVE; empty: the map's first node's", empty_ok=True)
-    projector_info: str = _field("", "autoware only: Autoware's map_projector_info.yaml (relative: to the map's folder); "
-                                 "empty: the one beside the map file",
-                                 empty_ok=True)
+    mgrs_grid: str = _field("", "mgrs only: the MGRS 100 km square, e.g. 54SVE; empty: the square "
+                            "of the map's first node (its mgrs_code tag, else its lat/lon)", empty_ok=True)
+    projector_info: str = _field("", "autoware only: Autoware's map_projector_info.yaml (MGRS, LocalCartesianUTM, "
+                                 "TransverseMercator or Local; relative: to the map's folder); empty: the one beside the "
+                                 "map file", empty_ok=True)
 
     def lanelet2_projection(self) -> Projection:
         """The projection these fields name (used for .osm maps); ConfigError naming the field when unusable."""
@@ -122,26 +125,26 @@ class ZenohConfig:
 
 @dataclass(frozen=True)
 class BudgetConfig:
-    budget_ms: float = _field(50.0, "receive-to-publish budget per frame; a frame that would overrun it gets the fallback", 1.0, 10000.0)
+    budget_ms: float = _field(50.0, "receive-to-publish budget per frame, ms; a frame that would overrun it gets the fallback", 1.0, 10000.0)
     max_agents: int = _field(64, "objects per frame given to the model; the others get the fallback", 1, 4096)
     max_objects: int = _field(512, "objects accepted per frame; the others are rejected and counted", 1, 100000)
-    max_frame_bytes: int = _field(4_000_000, "perception payloads larger than this are refused before parsing", 1024, 1 << 30)
+    max_frame_bytes: int = _field(4_000_000, "perception payloads over this many bytes are refused before parsing", 1024, 1 << 30)
 
 
 @dataclass(frozen=True)
 class TracksConfig:
-    drop_after_s: float = _field(1.0, "an object unseen for longer than this is forgotten", 0.1, 60.0)
+    drop_after_s: float = _field(1.0, "seconds an object may go unseen before it is forgotten", 0.1, 60.0)
 
 
 @dataclass(frozen=True)
 class LogConfig:
     enabled: bool = _field(True, "write the MCAP audit log")
     dir: Path = _field(Path("logs"), "folder of the MCAP files (relative: to the working directory)", from_cwd=True)
-    flush_s: float = _field(0.5, "a chunk is closed and flushed to disk at least this often", 0.05, 10.0)
-    rotate_mb: float = _field(512.0, "start a new file when the current one reaches this size", 1.0, 1.0e6)
-    rotate_s: float = _field(3600.0, "start a new file when the current one is this old", 1.0, 1.0e7)
-    scene: bool = _field(True, "also write a foxglove.SceneUpdate of lanes and predicted paths")
-    queue: int = _field(256, "log records waiting for the writer thread; beyond, records are dropped and counted", 1, 100000)
+    flush_s: float = _field(0.5, "seconds at most between two flushes of the open chunk to disk", 0.05, 10.0)
+    rotate_mb: float = _field(512.0, "size in MB at which the current file is closed and a new one started", 1.0, 1.0e6)
+    rotate_s: float = _field(3600.0, "age in seconds at which the current file is closed and a new one started", 1.0, 1.0e7)
+    scene: bool = _field(True, "also write foxglove.SceneUpdate (/scene: boxes and predicted paths, /map: lanes)")
+    queue: int = _field(256, "log records waiting for the writer process; beyond, records are dropped and counted", 1, 100000)
 
 
 @dataclass(frozen=True)
