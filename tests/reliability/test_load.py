@@ -1,4 +1,4 @@
-"""Load, by tools/soak.py's short mode: 60 s at 10 Hz x 64 moving objects, then 5 s bursts of 20 Hz and of
+"""Load, by tools/soak.py's short mode: 30 s at 10 Hz x 64 moving objects, then 5 s bursts of 20 Hz and of
 256 objects. Pinned in CI: every frame accounted for, memory flat, the bursts degrade by rule (duplicates
 at 20 Hz, the fallback beyond 64 agents), on both interfaces of serve (with `autoware`, TrackedObjects over
 rmw_zenoh's wire: 256 objects are about 277 kB of CDR a frame). Latency and deadline misses depend on the
@@ -10,7 +10,7 @@ from __future__ import annotations
 from tests.reliability.test_faults import run_tool
 
 
-def test_a_one_minute_soak_accounts_for_every_frame_with_flat_memory(tmp_path, cv_model, interface):
+def test_a_short_soak_accounts_for_every_frame_with_flat_memory(tmp_path, cv_model, interface):
     report = run_tool("soak.py", tmp_path, "--model", str(cv_model), "--interface", interface, timeout_s=300)
     steady, burst20, burst256 = report["phases"]
     assert report["exit_code"] == 0 and report["interface"] == interface
