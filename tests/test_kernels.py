@@ -11,7 +11,7 @@ import pytest
 
 from edge_pred.kernels.agents import agent_frame_history, nearest_others
 from edge_pred.kernels.compile import compiled
-from edge_pred.kernels.paths import decimal_json_lists, map_frame_paths
+from edge_pred.kernels.paths import map_frame_paths, objects_json
 
 
 def _numpy_history(positions, velocities, valid, origin, yaw):
@@ -106,30 +106,59 @@ def test_a_kernel_numba_cannot_cache_is_compiled_without_the_cache():
     assert compiled("float64(float64)")(namespace["twice"])(3.5) == 7.0
 
 
-def _texts(values: np.ndarray, decimals: int) -> list[bytes]:
-    text, ends = decimal_json_lists(values, decimals)
+def _texts(values: np.ndarray, decimals: int, prob: np.ndarray | None = None) -> list[bytes]:
+    """objects_json of one object per row of values (M, T, C), its one mode's xy and sigma both values[m]
+    (C = 2) or xy zeros and sigma values[m] (C = 3), ids "0", "1", ..., lane "L"; one text per object."""
+    count, steps, cols = values.shape
+    xy = values[:, None] if cols == 2 else np.zeros((count, 1, steps, 2))
+    sigma = values[:, None] if cols == 3 else np.ascontiguousarray(np.concatenate([values, values[..., :1]], axis=-1)[:, None])
+    ids = b"".join(orjson.dumps(str(m)) for m in range(count))
+    id_ends = np.cumsum([len(orjson.dumps(str(m))) for m in range(count)], dtype=np.int64)
+    lanes = np.frombuffer(bytearray(b'"L"' * count), dtype=np.uint8)
+    prob = np.ones((count, 1)) if prob is None else prob
+    text, ends = objects_json(np.frombuffer(bytearray(ids), dtype=np.uint8), id_ends, False, prob, lanes,
+                              np.arange(1, count + 1, dtype=np.int64) * 3, np.ascontiguousarray(xy), sigma, decimals, 6)
     bounds = [0, *ends.tolist()]
     return [text.tobytes()[a:b] for a, b in zip(bounds, bounds[1:])]
 
 
+def _orjson_texts(values: np.ndarray, prob: np.ndarray | None = None) -> list[bytes]:
+    count, steps, cols = values.shape
+    prob = np.ones((count, 1)) if prob is None else prob
+    texts = []
+    for m in range(count):
+        xy = values[m] if cols == 2 else np.zeros((steps, 2))
+        sigma = values[m] if cols == 3 else np.concatenate([values[m], values[m, :, :1]], axis=-1)
+        mode = {"prob": float(prob[m, 0]), "lane_id": "L", "xy": xy, "sigma": sigma}
+        texts.append(orjson.dumps({"id": str(m), "fallback": False, "modes": [mode]}, option=orjson.OPT_SERIALIZE_NUMPY))
+    return texts
+
+
 @pytest.mark.parametrize("decimals", [3, 5, 0])
-def test_decimal_json_lists_are_the_text_orjson_writes(decimals):
+def test_objects_json_is_the_text_orjson_writes(decimals):
     rng = np.random.default_rng(decimals)
-    values = np.round(rng.normal(size=(200, 30, 3)) * 10.0 ** rng.integers(-decimals, 15 - decimals, (200, 30, 3)), decimals)
+    values = np.round(rng.normal(size=(200, 30, 2)) * 10.0 ** rng.integers(-decimals, 15 - decimals, (200, 30, 2)), decimals)
     values[0, :4, 0] = [0.0, -0.0, 10.0**-decimals, -(10.0**-decimals)]
     values[1, :3, 1] = [round(1.5, decimals), 12.0, 10.0 ** (15 - decimals) - 10.0**-decimals]  # the last: 15 digits, the most
     values = values[np.abs(values).max(axis=(1, 2)) < 10.0 ** (15 - decimals)]  # under MAX_DECIMAL_UNITS
     assert len(values) > 150
-    assert _texts(values, decimals) == [orjson.dumps(v, option=orjson.OPT_SERIALIZE_NUMPY) for v in values]
+    assert _texts(values, decimals) == _orjson_texts(values)
 
 
-def test_an_array_with_a_value_that_is_not_a_decimal_gets_no_text_and_the_others_still_do():
+def test_probabilities_are_written_as_orjson_writes_them_exponents_included():
+    prob = np.array([[0.0], [1.0], [0.5], [0.000001], [0.000009], [0.00001], [0.123456], [0.999999]])
+    values = np.round(np.random.default_rng(0).normal(size=(len(prob), 30, 3)), 3)
+    assert _texts(values, 3, prob) == _orjson_texts(values, prob)
+
+
+def test_an_object_with_a_value_that_is_not_a_decimal_gets_no_text_and_the_others_still_do():
     values = np.round(np.random.default_rng(0).normal(size=(7, 30, 2)) * 100, 3)
     for m, bad in enumerate([np.nan, np.inf, -np.inf, 0.0001, 12.3456, 1e12], start=1):
         values[m, 29, 1] = bad
     texts = _texts(values, 3)
     assert texts[1:] == [b""] * 6
-    assert texts[0] == orjson.dumps(values[0], option=orjson.OPT_SERIALIZE_NUMPY)
+    assert texts[0] == _orjson_texts(values[:1])[0]
+    assert _texts(values[:1], 3, np.array([[0.0000025]])) == [b""]  # orjson: 2.5e-6
 
 
 def test_decimals_orjson_would_write_with_an_exponent_get_no_text():

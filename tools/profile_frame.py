@@ -18,7 +18,7 @@ between frames (serve at 10 Hz sleeps about 90 ms between frames, and on this ma
 sleep costs more CPU than one run nearly back to back: docs/PERFORMANCE.md). Times are this thread's CPU
 time (`time.thread_time_ns`) per frame; "report" is the diagnostics record after the log stage, "gc" the
 time the cyclic garbage collector ran during the frame (gc.callbacks). The probes (session.run,
-select_modes, map_frame_objects, fallback) are nested in "inference".
+select_modes, map_frame_batch, fallback) are nested in "inference".
 
 `outputs` is a sha256 of every published payload with its `latency_ms` left out: equal digests mean the
 same predictions, bit for bit, as another commit's run of the same command and model.
@@ -62,7 +62,7 @@ from edge_pred.runtime.sim import DEFAULT_DATA, load_scene  # noqa: E402
 from edge_pred.runtime.tracks import STEP_NS  # noqa: E402
 from tools.bench_serve import SIZES, START_STEP, WARMUP, crowded_objects  # noqa: E402
 
-PROBES = ("session.run", "select_modes", "map_frame_objects", "fallback")
+PROBES = ("session.run", "select_modes", "map_frame_batch", "fallback")
 COLUMNS = STAGES + ("report", "gc")
 T0_NS = 1_700_000_000_000_000_000
 
@@ -105,7 +105,7 @@ def install_probes(clock: FrameClock, pipe) -> None:
         return clock.timed(stage, lambda: original_run(self, stage, fn, *args))()
 
     pipeline_module.StageTimer.run = run
-    pipeline_module.map_frame_objects = clock.timed("map_frame_objects", pipeline_module.map_frame_objects)
+    pipeline_module.map_frame_batch = clock.timed("map_frame_batch", pipeline_module.map_frame_batch)
     predictor_module.select_modes = clock.timed("select_modes", predictor_module.select_modes)
     session = pipe.predictor.session
 

@@ -1,35 +1,66 @@
 """The `edge_pred` interface's codec: the JSON perception and prediction frames of DESIGN.md (`messages`),
-with each mode's paths written as JSON text by one kernel call per batch."""
+the prediction written from the pipeline's arrays (`PathBatch`) by one kernel call per batch
+(`kernels.paths.objects_json`), byte for byte what orjson writes for the same frame (`encode_prediction`)."""
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 import orjson
 
-from edge_pred.kernels.paths import decimal_json_lists
+from edge_pred.kernels.paths import objects_json
 from edge_pred.runtime.messages import (
+    PROB_DECIMALS,
     XY_DECIMALS,
     PerceptionFrame,
+    PredictedMode,
     PredictionFrame,
     decode_perception,
     encode_prediction,
+    object_json,
 )
 from edge_pred.runtime.pipeline.records import Limits, PathBatch, Received
 
-
-def write_json_text(batch: PathBatch) -> None:
-    """Sets each mode's xy_json and sigma_json: the text orjson would write for its arrays (None where a
-    value is not a whole number of millimetres, e.g. NaN, and orjson has to write that array)."""
-    modes = [mode for obj in batch.objects for mode in obj.modes]  # row-major, as the arrays
-    for mode, xy_text, sigma_text in zip(modes, _json_texts(batch.xy), _json_texts(batch.sigma)):
-        mode.xy_json, mode.sigma_json = xy_text, sigma_text
+LANE_TEXTS_CACHED = 65536  # distinct lane ids whose JSON text is kept (a map's lanes)
 
 
-def _json_texts(values: np.ndarray) -> list[orjson.Fragment | None]:
-    """Per (row, mode) of values (R, H, T, C), in that order, its JSON text or None."""
-    text, ends = decimal_json_lists(values.reshape(-1, *values.shape[2:]), XY_DECIMALS)
-    text, bounds = text.tobytes(), [0, *ends.tolist()]
-    return [orjson.Fragment(text[a:b]) if b > a else None for a, b in zip(bounds, bounds[1:])]
+@lru_cache(maxsize=LANE_TEXTS_CACHED)
+def _lane_text(lane_id: str | None) -> bytes:
+    return orjson.dumps(lane_id)
+
+
+def _texts_buffer(texts: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """The texts concatenated (writable uint8) and where each ends."""
+    ends = np.cumsum([len(t) for t in texts], dtype=np.int64) if texts else np.zeros(0, dtype=np.int64)
+    return np.frombuffer(bytearray(b"".join(texts)), dtype=np.uint8), ends
+
+
+def object_texts(batch: PathBatch) -> list[bytes]:
+    """Each object's JSON text: the kernel's, or orjson's for an object with a value the kernel does not write
+    (NaN, a value finer than XY_DECIMALS)."""
+    ids, id_ends = _texts_buffer([orjson.dumps(i) for i in batch.object_ids])
+    lanes, lane_ends = _texts_buffer([_lane_text(lane) for row in batch.lane_ids for lane in row])
+    text, ends = objects_json(ids, id_ends, batch.fallback, np.ascontiguousarray(batch.prob, dtype=np.float64), lanes, lane_ends,
+                              batch.xy, batch.sigma, XY_DECIMALS, PROB_DECIMALS)
+    data, bounds = text.tobytes(), [0, *ends.tolist()]
+    return [data[a:b] if b > a else _orjson_object(batch, r) for r, (a, b) in enumerate(zip(bounds, bounds[1:]))]
+
+
+def _orjson_object(batch: PathBatch, row: int) -> bytes:
+    modes = [PredictedMode(*mode) for mode in zip(batch.prob[row].tolist(), batch.lane_ids[row], batch.xy[row], batch.sigma[row])]
+    return orjson.dumps(object_json(batch.object_ids[row], batch.fallback, modes), option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def encode_prediction_batches(prediction: PredictionFrame, batches: list[PathBatch]) -> bytes:
+    """The prediction frame's JSON payload, its objects written from the batches in frame order: the bytes
+    `encode_prediction(prediction)` writes when prediction.objects are the batches' objects."""
+    by_row: dict[int, bytes] = {}
+    for batch in batches:
+        by_row.update(zip(batch.frame_rows.tolist(), object_texts(batch)))
+    head = encode_prediction(PredictionFrame(prediction.stamp_ns, prediction.source_seq, prediction.model_sha256,
+                                             prediction.dt_s, prediction.latency_ms, []))  # ... "objects":[]}
+    return head[:-2] + b",".join(by_row[row] for row in sorted(by_row)) + b"]}"
 
 
 class JsonCodec:
@@ -39,6 +70,4 @@ class JsonCodec:
         return decode_perception(received.raw, limits.max_frame_bytes, limits.max_objects)
 
     def encode(self, prediction: PredictionFrame, frame: PerceptionFrame, batches: list[PathBatch]) -> bytes:
-        for batch in batches:
-            write_json_text(batch)
-        return encode_prediction(prediction)
+        return encode_prediction_batches(prediction, batches)

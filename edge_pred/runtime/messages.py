@@ -159,15 +159,12 @@ PROB_DECIMALS = 6  # published probabilities are rounded to this many decimals (
 @dataclass
 class PredictedMode:
     """One mode as published. xy: (PRED_STEPS, 2) float64 map frame; sigma: (PRED_STEPS, 3) float64 (sigma_x,
-    sigma_y, rho). xy_json, sigma_json: the same arrays as the JSON text orjson would write for them, where
-    the pipeline has written it (kernels.decimal_json_lists), else None."""
+    sigma_y, rho)."""
 
     prob: float
     lane_id: str | None
     xy: np.ndarray
     sigma: np.ndarray
-    xy_json: orjson.Fragment | None = field(default=None, repr=False, compare=False)
-    sigma_json: orjson.Fragment | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass
@@ -187,18 +184,17 @@ class PredictionFrame:
     objects: list[PredictedObject]
 
 
-def _mode_json(mode: PredictedMode) -> dict:
-    """A mode's JSON object: its arrays' text where the pipeline has written it, else the arrays."""
-    return {"prob": mode.prob, "lane_id": mode.lane_id,
-            "xy": mode.xy if mode.xy_json is None else mode.xy_json,
-            "sigma": mode.sigma if mode.sigma_json is None else mode.sigma_json}
+def object_json(object_id: str, fallback: bool, modes: list[PredictedMode]) -> dict:
+    """A predicted object as the prediction frame's JSON has it (orjson writes the arrays)."""
+    return {"id": object_id, "fallback": fallback,
+            "modes": [{"prob": m.prob, "lane_id": m.lane_id, "xy": m.xy, "sigma": m.sigma} for m in modes]}
 
 
 def encode_prediction(frame: PredictionFrame) -> bytes:
     """The JSON payload of a prediction frame (modes as given: the pipeline rounds xy and sigma to XY_DECIMALS
-    and prob to PROB_DECIMALS, and orjson prints each float64 in its shortest form, e.g. 12.345)."""
-    objects = [{"id": o.object_id, "fallback": o.fallback, "modes": [_mode_json(m) for m in o.modes]}
-               for o in frame.objects]
+    and prob to PROB_DECIMALS, and orjson prints each float64 in its shortest form, e.g. 12.345). The
+    pipeline's codec (`json_codec`) writes the same bytes from its arrays."""
+    objects = [object_json(o.object_id, o.fallback, o.modes) for o in frame.objects]
     return orjson.dumps(
         {"schema": PREDICTION_SCHEMA, "stamp_ns": frame.stamp_ns, "source_seq": frame.source_seq,
          "model_sha256": frame.model_sha256, "dt_s": frame.dt_s, "latency_ms": round(frame.latency_ms, 3),

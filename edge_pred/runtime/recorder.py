@@ -50,7 +50,6 @@ from edge_pred.runtime.messages import (
     PREDICTION_SCHEMA,
     decode_perception,
     decode_prediction,
-    encode_prediction,
 )
 from edge_pred.runtime.scene_update import SCENE_SCHEMA_NAME, map_scene, prediction_scene, scene_json_schema
 
@@ -90,9 +89,8 @@ def offered_qos_profiles(depth: int) -> str:
 
 @dataclass
 class PredictionRecord:
-    """A prediction frame as the writer process gets it from the autoware interface, which publishes CDR:
-    its arrays by batch (objects ids, fallback flag, probs and lane ids per object, xy (R, H, T, 2), sigma
-    (R, H, T, 3)), cheap to pickle, and the objects' ids in frame order. `prediction_frame` makes the
+    """A prediction frame as the writer process gets it from the autoware interface, which publishes CDR: the
+    frame's fields and the pipeline's PathBatch list (arrays, cheap to pickle). `prediction_frame` makes the
     prediction frame the edge_pred interface would have published."""
 
     stamp_ns: int
@@ -100,34 +98,22 @@ class PredictionRecord:
     model_sha256: str
     dt_s: float
     latency_ms: float
-    order: list[str]
-    batches: list[tuple[list[str], bool, list[list[float]], list[list[str | None]], np.ndarray, np.ndarray]]
+    batches: list  # list[PathBatch]
 
 
 def prediction_record(prediction, batches) -> PredictionRecord:
     """The record of a PredictionFrame and the pipeline's PathBatch list."""
-    parts = [([o.object_id for o in b.objects], bool(b.objects and b.objects[0].fallback),
-              [[m.prob for m in o.modes] for o in b.objects], [[m.lane_id for m in o.modes] for o in b.objects], b.xy, b.sigma)
-             for b in batches if b.objects]
     return PredictionRecord(prediction.stamp_ns, prediction.source_seq, prediction.model_sha256, prediction.dt_s,
-                            prediction.latency_ms, [o.object_id for o in prediction.objects], parts)
+                            prediction.latency_ms, [b for b in batches if b.object_ids])
 
 
 def prediction_frame(record: PredictionRecord):
-    """The record as a PredictionFrame whose modes have their JSON text (encode_prediction writes it)."""
-    from edge_pred.runtime.json_codec import write_json_text
-    from edge_pred.runtime.messages import PredictedMode, PredictedObject, PredictionFrame
-    from edge_pred.runtime.pipeline.records import PathBatch
+    """The record as a PredictionFrame, its objects in frame order."""
+    from edge_pred.runtime.messages import PredictionFrame
+    from edge_pred.runtime.pipeline.records import objects_in_frame_order
 
-    by_id = {}
-    for ids, fallback, probs, lanes, xy, sigma in record.batches:
-        objects = [PredictedObject(object_id, fallback, [PredictedMode(p, lane, xy[r, h], sigma[r, h])
-                                                         for h, (p, lane) in enumerate(zip(probs[r], lanes[r]))])
-                   for r, object_id in enumerate(ids)]
-        write_json_text(PathBatch(objects, xy, sigma))
-        by_id.update((o.object_id, o) for o in objects)
     return PredictionFrame(record.stamp_ns, record.source_seq, record.model_sha256, record.dt_s, record.latency_ms,
-                           [by_id[i] for i in record.order])
+                           objects_in_frame_order(record.batches))
 
 
 @dataclass(frozen=True)
@@ -275,8 +261,10 @@ def record_frame(recorder: McapRecorder, raw: bytes, received_ns: int, rx_index:
     recorder.write("tracked", raw, received_ns, rx_index)
     if prediction is not None:
         recorder.write("predicted", prediction, published_ns, rx_index)
+        from edge_pred.runtime.json_codec import encode_prediction_batches
+
         frame = prediction_frame(record)
-        recorder.write("prediction", encode_prediction(frame), published_ns, rx_index)
+        recorder.write("prediction", encode_prediction_batches(frame, record.batches), published_ns, rx_index)
         if recorder.scene:  # from the frame itself: parsing its JSON back cost the writer about half its time
             perception = decode_tracked_objects(raw, len(raw), 1 << 30, rx_index)
             recorder.write("scene", prediction_scene(perception, frame), published_ns, rx_index)
@@ -304,7 +292,7 @@ def _writer_main(spec: RecorderSpec, jobs: mp.Queue, replies: mp.Queue, errors, 
     except OSError as exc:
         replies.put(f"cannot start the MCAP log in {spec.log_dir}: {exc}")
         return
-    if spec.topics.ros is not None:  # prediction_frame's kernel (kernels.paths): loaded now, not at the first frame
+    if spec.topics.ros is not None:  # the prediction JSON's kernel (kernels.paths): loaded now, not at the first frame
         import edge_pred.runtime.json_codec  # noqa: F401
     replies.put(None)
     attempt = _Attempts(recorder, errors)

@@ -162,8 +162,12 @@ def test_the_batched_encoding_equals_the_encoding_object_by_object():
     rng = np.random.default_rng(3)
     frame = aw.decode_tracked_objects(type_store().serialize_cdr(rosbags_tracked(rng, 6), TRACKED_OBJECTS), 10**7, 1000, seq=0)
     prediction = predicted_from(frame, rng)
-    rows = [prediction.objects[i] for i in (4, 0, 2)], [prediction.objects[i] for i in (1, 3, 5)]
-    batches = [PathBatch(objs, np.stack([[m.xy for m in o.modes] for o in objs]), np.zeros(0)) for objs in rows]
+    batches = []
+    for rows in ((4, 0, 2), (1, 3, 5)):
+        objs = [prediction.objects[i] for i in rows]
+        batches.append(PathBatch([o.object_id for o in objs], False, np.array([[m.prob for m in o.modes] for o in objs]),
+                                 [[m.lane_id for m in o.modes] for o in objs], np.stack([[m.xy for m in o.modes] for o in objs]),
+                                 np.zeros(0), np.array(rows)))
     assert aw.encode_predicted_objects(prediction, frame, batches) == aw.encode_predicted_objects(prediction, frame)
 
 

@@ -13,8 +13,8 @@ from edge_pred.contract import DT_S, MIN_MODEL_HISTORY
 from edge_pred.data.synthetic import generate_scene
 from edge_pred.maps import LaneMap
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
-from edge_pred.runtime.json_codec import write_json_text
-from edge_pred.runtime.messages import encode_perception, encode_prediction
+from edge_pred.runtime.json_codec import encode_prediction_batches, object_texts
+from edge_pred.runtime.messages import PredictionFrame, encode_perception, encode_prediction, object_json
 from edge_pred.runtime.pipeline.budget import (
     FALLBACK_PART,
     FEATURES_PART,
@@ -25,7 +25,7 @@ from edge_pred.runtime.pipeline.budget import (
     RecordedBudget,
 )
 from edge_pred.runtime.pipeline.build import make_pipeline
-from edge_pred.runtime.pipeline.records import AgentPlan, PathBatch, Received
+from edge_pred.runtime.pipeline.records import AgentPlan, PathBatch, Received, objects_in_frame_order
 from edge_pred.runtime.pipeline.stages import process_frame
 from edge_pred.runtime.predictor import OnnxPredictor
 from edge_pred.runtime.replay import CollectingSink
@@ -111,37 +111,37 @@ def test_predictions_keep_their_millimetres_at_utm_sized_coordinates(scene, pred
     np.testing.assert_allclose(published, far.objects[0].modes[0].xy[0], rtol=0, atol=1e-9)
 
 
-def without_json_text(frame):
-    """The frame with every mode's arrays left for orjson to write."""
-    objects = [dataclasses.replace(o, modes=[dataclasses.replace(m, xy_json=None, sigma_json=None) for m in o.modes])
-               for o in frame.objects]
-    return dataclasses.replace(frame, objects=objects)
-
-
 def test_published_payloads_are_the_bytes_orjson_writes_for_the_arrays(scene, predictor):
     lane_map, payloads = shifted(scene, np.array([512_345.0, 4_123_456.0]))
     outcomes = run_frames(make(predictor, lane_map, max_agents=4), payloads)  # model and fallback objects
-    late = outcomes[-1].prediction
-    assert {o.fallback for o in late.objects} == {True, False}
-    assert all(m.xy_json is not None and m.sigma_json is not None for o in late.objects for m in o.modes)
+    assert {o.fallback for o in outcomes[-1].prediction.objects} == {True, False}
+    assert len(outcomes[-1].batches) == 2
     for outcome in outcomes:
         if outcome.prediction is not None:
-            assert outcome.payload == encode_prediction(without_json_text(outcome.prediction))
+            assert outcome.payload == encode_prediction(outcome.prediction)
 
 
-def test_a_mode_with_a_value_that_is_no_millimetre_is_written_by_orjson(scene, predictor):
-    prediction = run_frames(make(predictor, scene.lane_map), scene_payloads(scene, 25))[-1].prediction
-    modes = [m for o in prediction.objects for m in o.modes]
-    xy, sigma = np.stack([m.xy for m in modes])[None], np.stack([m.sigma for m in modes])[None]
+def test_an_object_with_a_value_that_is_no_millimetre_is_written_by_orjson(scene, predictor):
+    outcome = run_frames(make(predictor, scene.lane_map), scene_payloads(scene, 25))[-1]
+    batch = next(b for b in outcome.batches if not b.fallback and len(b.object_ids) > 1)
+    sigma = batch.sigma.copy()
     sigma[0, 0, 3, 2] = np.nan
-    one_object = dataclasses.replace(prediction.objects[0], modes=[
-        dataclasses.replace(m, xy=x, sigma=s) for m, x, s in zip(modes, xy[0], sigma[0])])
-    write_json_text(PathBatch([one_object], xy, sigma))
-    assert one_object.modes[0].sigma_json is None and one_object.modes[0].xy_json is not None
-    assert all(m.sigma_json is not None for m in one_object.modes[1:])
-    frame = dataclasses.replace(prediction, objects=[one_object])
-    assert encode_prediction(frame) == encode_prediction(without_json_text(frame))
-    assert b"null" in encode_prediction(frame)
+    xy = batch.xy.copy()
+    xy[-1, -1, -1, 0] += 0.0001  # finer than a millimetre
+    broken = dataclasses.replace(batch, xy=xy, sigma=sigma)
+    texts = object_texts(broken)
+    assert texts[0] == orjson.dumps(object_json(*_object_fields(broken, 0)), option=orjson.OPT_SERIALIZE_NUMPY)
+    assert b"null" in texts[0] and b"NaN" not in texts[0]
+    assert orjson.loads(texts[-1])["modes"][-1]["xy"][-1][0] == xy[-1, -1, -1, 0]
+    assert texts[1:-1] == object_texts(batch)[1:-1]
+    header = outcome.prediction
+    frame = PredictionFrame(header.stamp_ns, header.source_seq, header.model_sha256, header.dt_s, header.latency_ms,
+                            objects_in_frame_order([broken]))
+    assert encode_prediction_batches(frame, [broken]) == encode_prediction(frame)
+
+
+def _object_fields(batch: PathBatch, row: int):
+    return batch.object_ids[row], batch.fallback, batch.predicted_objects()[row].modes
 
 
 def test_objects_beyond_max_agents_get_the_fallback(scene, predictor):

@@ -344,21 +344,21 @@ def _paths_bytes(xy: np.ndarray, probs: np.ndarray, start: np.ndarray, start_yaw
 def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame, batches: list | None = None) -> bytes:
     """The PredictedObjects payload of a prediction of `frame` (decoded by decode_tracked_objects: its objects,
     their carried fields and the prediction's objects in the same order). batches: the pipeline's PathBatch
-    list (objects, xy (R, H, T, 2)) holding every predicted object, so that the paths are written one batch
+    list (object_ids, prob (R, H), xy (R, H, T, 2)) holding every predicted object, so that the paths are written one batch
     at a time; None: from each object's modes."""
     index = {o.object_id: i for i, o in enumerate(frame.objects)}
     if batches is None:
         batches = [_ObjectBatch(obj) for obj in prediction.objects]
     paths: dict[str, bytes] = {}
     for batch in batches:
-        if not batch.objects:
+        if not batch.object_ids:
             continue
-        rows = [index[o.object_id] for o in batch.objects]
+        rows = [index[object_id] for object_id in batch.object_ids]
         start = np.array([(frame.objects[i].x, frame.objects[i].y) for i in rows], dtype=np.float64)
         yaw = np.array([frame.objects[i].heading for i in rows], dtype=np.float64)
         z = np.array([frame.carried[i].z for i in rows], dtype=np.float64)
-        probs = np.array([[m.prob for m in o.modes] for o in batch.objects], dtype=np.float64).reshape(batch.xy.shape[:2])
-        paths.update(zip((o.object_id for o in batch.objects), _paths_bytes(batch.xy, probs, start, yaw, z)))
+        probs = np.asarray(batch.prob, dtype=np.float64).reshape(batch.xy.shape[:2])
+        paths.update(zip(batch.object_ids, _paths_bytes(batch.xy, probs, start, yaw, z)))
     w = _Writer()
     w.header(frame.stamp_ns, frame.frame_id)
     w.u32(len(prediction.objects))
@@ -373,10 +373,11 @@ def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame
 
 
 class _ObjectBatch:
-    """One predicted object as a batch of one (its modes' xy stacked)."""
+    """One predicted object as a batch of one (its modes' probabilities and xy stacked)."""
 
     def __init__(self, obj) -> None:
-        self.objects = [obj]
+        self.object_ids = [obj.object_id]
+        self.prob = np.array([[m.prob for m in obj.modes]], dtype=np.float64)
         self.xy = np.stack([m.xy for m in obj.modes])[None] if obj.modes else np.zeros((1, 0, 0, 2))
 
 

@@ -8,12 +8,13 @@ HISTORY_REASON, OVER_BUDGET_REASON, AGENT_CAP_REASON, NO_LANE_REASON.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import orjson
 
-from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PerceptionFrame, PredictedObject, PredictionFrame
+from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PerceptionFrame, PredictedMode, PredictedObject, PredictionFrame
 
 if TYPE_CHECKING:
     from edge_pred.features import AgentHistory, FeatureBatch
@@ -141,12 +142,49 @@ class FrameOutcome:
 
 @dataclass
 class PathBatch:
-    """A batch of predicted objects (R, each with H modes) and their map-frame paths xy (R, H, T, 2) and
-    Gaussians sigma (R, H, T, 3), whose JSON text the publish stage writes in one kernel call each."""
+    """R objects of one predictor (model or fallback), H modes each, as arrays, so that the output stage
+    writes them in one pass: object_ids (R), fallback (the batch's), prob (R, H) float64 rounded to
+    PROB_DECIMALS, lane_ids (R lists of H lane ids, None for none), map-frame paths xy (R, H, T, 2) and
+    Gaussians sigma (R, H, T, 3) float64 rounded to XY_DECIMALS, frame_rows (R,) int64: each object's row
+    in its frame (the published order)."""
 
-    objects: list[PredictedObject]
+    object_ids: list[str]
+    fallback: bool
+    prob: np.ndarray
+    lane_ids: list[list[str | None]]
     xy: np.ndarray
     sigma: np.ndarray
+    frame_rows: np.ndarray
+
+    def predicted_objects(self) -> list[PredictedObject]:
+        """The batch's objects, each mode's arrays a view into xy and sigma."""
+        return [PredictedObject(object_id, self.fallback, [PredictedMode(p, lane, xy, sigma) for p, lane, xy, sigma
+                                                           in zip(probs, lanes, row_xy, row_sigma)])
+                for object_id, probs, lanes, row_xy, row_sigma
+                in zip(self.object_ids, self.prob.tolist(), self.lane_ids, self.xy, self.sigma)]
+
+
+def objects_in_frame_order(batches: list[PathBatch]) -> list[PredictedObject]:
+    """Every batch's objects, in the order of their frame rows."""
+    by_row = {}
+    for batch in batches:
+        by_row.update(zip(batch.frame_rows.tolist(), batch.predicted_objects()))
+    return [by_row[row] for row in sorted(by_row)]
+
+
+class BatchedPrediction(PredictionFrame):
+    """The pipeline's prediction frame: its objects are made from its batches when first read. Serve's codecs
+    write from the batches and never read them; replay and the tests do."""
+
+    def __init__(self, stamp_ns: int, source_seq: int, model_sha256: str, dt_s: float, latency_ms: float,
+                 batches: list[PathBatch]) -> None:
+        self.stamp_ns, self.source_seq, self.model_sha256, self.dt_s, self.latency_ms = (
+            stamp_ns, source_seq, model_sha256, dt_s, latency_ms)
+        self.batches = batches
+
+    @cached_property
+    def objects(self) -> list[PredictedObject]:
+        return objects_in_frame_order(self.batches)
 
 
 class InterfaceCodec(Protocol):

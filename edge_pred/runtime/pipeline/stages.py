@@ -38,9 +38,6 @@ from edge_pred.runtime.messages import (
     PROB_DECIMALS,
     XY_DECIMALS,
     PerceptionFrame,
-    PredictedMode,
-    PredictedObject,
-    PredictionFrame,
 )
 from edge_pred.runtime.pipeline.budget import FALLBACK_PART, FEATURES_PART, LANES_PART, MODEL_PART, OUTPUT_PART
 from edge_pred.runtime.pipeline.records import (
@@ -62,6 +59,7 @@ from edge_pred.runtime.pipeline.records import (
     Received,
     RoutedFeatures,
     RuntimeCounters,
+    BatchedPrediction,
     Sink,
 )
 from edge_pred.runtime.tracks import TrackTable
@@ -150,66 +148,48 @@ def fallback_reasons(plan: AgentPlan, features: RoutedFeatures) -> dict[str, int
     return dict(Counter(reason[features.fallback_rows].tolist()))
 
 
-def map_frame_objects(
-    ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool, rows: np.ndarray
+def map_frame_batch(
+    agent_ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool, rows: np.ndarray, frame_rows: np.ndarray
 ) -> PathBatch:
-    """The given rows as predicted objects in the map frame, xy and sigma rounded to XY_DECIMALS (float64, so
-    that map coordinates of millions of metres, UTM, keep their millimetres), prob to PROB_DECIMALS."""
+    """The predictions of the given rows of features (frame_rows: their rows in the frame) as a PathBatch in
+    the map frame, xy and sigma rounded to XY_DECIMALS (float64, so that map coordinates of millions of
+    metres, UTM, keep their millimetres), prob to PROB_DECIMALS."""
     origin, yaw = features.origin[rows], features.yaw[rows]
     xy, sigma = map_frame_paths(np.ascontiguousarray(prediction.xy, dtype=np.float32),
                                 np.ascontiguousarray(prediction.sigma, dtype=np.float32), rows.astype(np.int64),
                                 origin, np.cos(yaw), np.sin(yaw), 10.0**XY_DECIMALS)
-    probs, lane_index = prediction.prob[rows].tolist(), prediction.lane_index[rows].tolist()
-    objects = []
-    for row, row_probs, row_lanes, row_xy, row_sigma in zip(rows.tolist(), probs, lane_index, xy, sigma):
-        lanes = [ids_[0] for ids_ in features.lane_ids[row]]
-        modes = [
-            PredictedMode(round(p, PROB_DECIMALS), lanes[j] if 0 <= j < len(lanes) else None, mode_xy, mode_sigma)
-            for p, j, mode_xy, mode_sigma in zip(row_probs, row_lanes, row_xy, row_sigma)
-        ]
-        objects.append(PredictedObject(ids[row], fallback, modes))
-    return PathBatch(objects, xy, sigma)
+    lanes = [[ids[0] for ids in features.lane_ids[row]] for row in rows.tolist()]
+    lane_ids = [[row_lanes[j] if 0 <= j < len(row_lanes) else None for j in modes]
+                for row_lanes, modes in zip(lanes, prediction.lane_index[rows].tolist())]
+    prob = np.array([[round(p, PROB_DECIMALS) for p in row] for row in prediction.prob[rows].tolist()], dtype=np.float64)
+    return PathBatch([agent_ids[r] for r in frame_rows.tolist()], fallback, prob.reshape(len(rows), -1), lane_ids, xy, sigma,
+                     frame_rows.astype(np.int64))
 
 
-def predict_objects(
-    pipe: Pipeline, history: AgentHistory, plan: AgentPlan, features: RoutedFeatures
-) -> tuple[list[PredictedObject], list[PathBatch], float]:
-    """Model predictions where the fallback rule allows, constant velocity elsewhere: the objects in frame
-    order, their paths by batch, and the CPU ms of the model's own call (`Prediction.model_cpu_ms`)."""
-    by_row: dict[int, PredictedObject] = {}
+def predict_batches(pipe: Pipeline, history: AgentHistory, plan: AgentPlan, features: RoutedFeatures) -> tuple[list[PathBatch], float]:
+    """Model predictions where the fallback rule allows, constant velocity elsewhere: one PathBatch each, and
+    the CPU ms of the model's own call (`Prediction.model_cpu_ms`)."""
     batches, model_cpu_ms = [], 0.0
     if features.model_used.any():
         start = time.perf_counter_ns()
-        model_ids = [history.agent_ids[i] for i in plan.model_rows]
         used = np.flatnonzero(features.model_used)
         prediction = pipe.predictor.predict(features.model)
         model_cpu_ms = prediction.model_cpu_ms
-        predicted = map_frame_objects(model_ids, prediction, features.model, False, used)
+        batches.append(map_frame_batch(history.agent_ids, prediction, features.model, False, used, plan.model_rows[used]))
         pipe.budget.observe(MODEL_PART, len(plan.model_rows), (time.perf_counter_ns() - start) / 1e6)
-        by_row.update({int(plan.model_rows[i]): obj for i, obj in zip(used, predicted.objects)})
-        batches.append(predicted)
     if features.fallback is not None:
         start = time.perf_counter_ns()
         rows = features.fallback_rows
-        ids = [history.agent_ids[i] for i in rows]
-        cv = map_frame_objects(ids, pipe.fallback.predict(features.fallback), features.fallback, True, np.arange(len(ids)))
-        pipe.budget.observe(FALLBACK_PART, len(ids), (time.perf_counter_ns() - start) / 1e6)
-        by_row.update({int(r): cv.objects[i] for i, r in enumerate(rows)})
-        batches.append(cv)
-    return [by_row[i] for i in range(history.num_agents)], batches, model_cpu_ms
+        cv = pipe.fallback.predict(features.fallback)
+        batches.append(map_frame_batch(history.agent_ids, cv, features.fallback, True, np.arange(len(rows)), rows))
+        pipe.budget.observe(FALLBACK_PART, len(rows), (time.perf_counter_ns() - start) / 1e6)
+    return batches, model_cpu_ms
 
 
-def publish_prediction(pipe: Pipeline, frame: PerceptionFrame, objects: list[PredictedObject], batches: list[PathBatch],
-                       received: Received):
+def publish_prediction(pipe: Pipeline, frame: PerceptionFrame, batches: list[PathBatch], received: Received):
     """Encode the prediction frame (the interface's codec) and hand it to the sink; returns (frame, payload)."""
-    prediction = PredictionFrame(
-        stamp_ns=frame.stamp_ns,
-        source_seq=frame.seq,
-        model_sha256=pipe.model_sha256,
-        dt_s=DT_S,
-        latency_ms=(time.time_ns() - received.received_ns) / 1e6,
-        objects=objects,
-    )
+    prediction = BatchedPrediction(frame.stamp_ns, frame.seq, pipe.model_sha256, DT_S,
+                                   (time.time_ns() - received.received_ns) / 1e6, batches)
     payload = pipe.codec.encode(prediction, frame, batches)
     pipe.sink.publish(payload)
     return prediction, payload
@@ -271,12 +251,12 @@ def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
     pipe.budget.observe(LANES_PART, int(plan.usable.sum()), timer.ms["lanes"])
     features = timer.run("features", frame_features, history, plan, candidates, pipe.scope.max_lanes)
     pipe.budget.observe(FEATURES_PART, history.num_agents, timer.ms["features"])
-    objects, batches, model_cpu_ms = timer.run("inference", predict_objects, pipe, history, plan, features)
+    batches, model_cpu_ms = timer.run("inference", predict_batches, pipe, history, plan, features)
     diagnostics.model_cpu_ms = round(model_cpu_ms, 4)
     outcome.batches = batches
     diagnostics.status = "predicted"
-    diagnostics.model_agents = sum(not o.fallback for o in objects)
-    diagnostics.fallback_agents = len(objects) - diagnostics.model_agents
+    diagnostics.model_agents = sum(len(b.object_ids) for b in batches if not b.fallback)
+    diagnostics.fallback_agents = history.num_agents - diagnostics.model_agents
     diagnostics.fallback_reasons = fallback_reasons(plan, features)
-    outcome.prediction, outcome.payload = timer.run("publish", publish_prediction, pipe, frame, objects, batches, received)
+    outcome.prediction, outcome.payload = timer.run("publish", publish_prediction, pipe, frame, batches, received)
     return finish(pipe, outcome, timer)
