@@ -72,6 +72,24 @@ def _number(obj: dict, key: str, limit: float, default: float | None = None, pos
 
 
 def _decode_object(obj: object) -> PerceptionObject:
+    """The object, by the fast path where every field is a float in range (what a sender writes), else by
+    `_checked_object`, which accepts the same values (and integers) and names what is wrong."""
+    if type(obj) is dict:
+        get = obj.get
+        object_id, x, y, heading = get("id"), get("x"), get("y"), get("heading")
+        vx, vy, length, width = get("vx"), get("vy"), get("length", 4.5), get("width", 1.8)
+        if (type(object_id) is str and 0 < len(object_id) <= MAX_ID_CHARS
+                and type(x) is float and type(y) is float and type(heading) is float
+                and abs(x) <= MAX_ABS_COORDINATE_M and abs(y) <= MAX_ABS_COORDINATE_M and abs(heading) <= 100.0
+                and type(length) is float and type(width) is float and 0.0 < length <= 100.0 and 0.0 < width <= 100.0):
+            if vx is None and vy is None and "vx" not in obj and "vy" not in obj:
+                return PerceptionObject(object_id, str(get("class", "vehicle"))[:32], x, y, heading, math.nan, math.nan, length, width)
+            if type(vx) is float and type(vy) is float and abs(vx) <= MAX_ABS_SPEED_MPS and abs(vy) <= MAX_ABS_SPEED_MPS:
+                return PerceptionObject(object_id, str(get("class", "vehicle"))[:32], x, y, heading, vx, vy, length, width)
+    return _checked_object(obj)
+
+
+def _checked_object(obj: object) -> PerceptionObject:
     if not isinstance(obj, dict):
         raise MalformedFrame("object is not a JSON object")
     object_id = obj.get("id")
