@@ -11,7 +11,7 @@ import pytest
 
 from edge_pred.kernels.agents import agent_frame_history, nearest_others
 from edge_pred.kernels.compile import compiled
-from edge_pred.kernels.paths import map_frame_paths, objects_json
+from edge_pred.kernels.paths import decimal_json_lists, map_frame_paths, objects_json
 
 
 def _numpy_history(positions, velocities, valid, origin, yaw):
@@ -106,63 +106,79 @@ def test_a_kernel_numba_cannot_cache_is_compiled_without_the_cache():
     assert compiled("float64(float64)")(namespace["twice"])(3.5) == 7.0
 
 
-def _texts(values: np.ndarray, decimals: int, prob: np.ndarray | None = None) -> list[bytes]:
-    """objects_json of one object per row of values (M, T, C), its one mode's xy and sigma both values[m]
-    (C = 2) or xy zeros and sigma values[m] (C = 3), ids "0", "1", ..., lane "L"; one text per object."""
-    count, steps, cols = values.shape
-    xy = values[:, None] if cols == 2 else np.zeros((count, 1, steps, 2))
-    sigma = values[:, None] if cols == 3 else np.ascontiguousarray(np.concatenate([values, values[..., :1]], axis=-1)[:, None])
-    ids = b"".join(orjson.dumps(str(m)) for m in range(count))
-    id_ends = np.cumsum([len(orjson.dumps(str(m))) for m in range(count)], dtype=np.int64)
-    lanes = np.frombuffer(bytearray(b'"L"' * count), dtype=np.uint8)
-    prob = np.ones((count, 1)) if prob is None else prob
-    text, ends = objects_json(np.frombuffer(bytearray(ids), dtype=np.uint8), id_ends, False, prob, lanes,
-                              np.arange(1, count + 1, dtype=np.int64) * 3, np.ascontiguousarray(xy), sigma, decimals, 6)
+def _texts(values: np.ndarray, decimals: int) -> list[bytes]:
+    text, ends = decimal_json_lists(values, decimals)
     bounds = [0, *ends.tolist()]
     return [text.tobytes()[a:b] for a, b in zip(bounds, bounds[1:])]
 
 
-def _orjson_texts(values: np.ndarray, prob: np.ndarray | None = None) -> list[bytes]:
-    count, steps, cols = values.shape
-    prob = np.ones((count, 1)) if prob is None else prob
-    texts = []
-    for m in range(count):
-        xy = values[m] if cols == 2 else np.zeros((steps, 2))
-        sigma = values[m] if cols == 3 else np.concatenate([values[m], values[m, :, :1]], axis=-1)
-        mode = {"prob": float(prob[m, 0]), "lane_id": "L", "xy": xy, "sigma": sigma}
-        texts.append(orjson.dumps({"id": str(m), "fallback": False, "modes": [mode]}, option=orjson.OPT_SERIALIZE_NUMPY))
-    return texts
-
-
 @pytest.mark.parametrize("decimals", [3, 5, 0])
-def test_objects_json_is_the_text_orjson_writes(decimals):
+def test_decimal_json_lists_are_the_text_orjson_writes(decimals):
     rng = np.random.default_rng(decimals)
-    values = np.round(rng.normal(size=(200, 30, 2)) * 10.0 ** rng.integers(-decimals, 15 - decimals, (200, 30, 2)), decimals)
+    values = np.round(rng.normal(size=(200, 30, 3)) * 10.0 ** rng.integers(-decimals, 15 - decimals, (200, 30, 3)), decimals)
     values[0, :4, 0] = [0.0, -0.0, 10.0**-decimals, -(10.0**-decimals)]
     values[1, :3, 1] = [round(1.5, decimals), 12.0, 10.0 ** (15 - decimals) - 10.0**-decimals]  # the last: 15 digits, the most
     values = values[np.abs(values).max(axis=(1, 2)) < 10.0 ** (15 - decimals)]  # under MAX_DECIMAL_UNITS
     assert len(values) > 150
-    assert _texts(values, decimals) == _orjson_texts(values)
+    assert _texts(values, decimals) == [orjson.dumps(v, option=orjson.OPT_SERIALIZE_NUMPY) for v in values]
 
 
-def test_probabilities_are_written_as_orjson_writes_them_exponents_included():
-    prob = np.array([[0.0], [1.0], [0.5], [0.000001], [0.000009], [0.00001], [0.123456], [0.999999]])
-    values = np.round(np.random.default_rng(0).normal(size=(len(prob), 30, 3)), 3)
-    assert _texts(values, 3, prob) == _orjson_texts(values, prob)
-
-
-def test_an_object_with_a_value_that_is_not_a_decimal_gets_no_text_and_the_others_still_do():
+def test_an_array_with_a_value_that_is_not_a_decimal_gets_no_text_and_the_others_still_do():
     values = np.round(np.random.default_rng(0).normal(size=(7, 30, 2)) * 100, 3)
     for m, bad in enumerate([np.nan, np.inf, -np.inf, 0.0001, 12.3456, 1e12], start=1):
         values[m, 29, 1] = bad
     texts = _texts(values, 3)
     assert texts[1:] == [b""] * 6
-    assert texts[0] == _orjson_texts(values[:1])[0]
-    assert _texts(values[:1], 3, np.array([[0.0000025]])) == [b""]  # orjson: 2.5e-6
+    assert texts[0] == orjson.dumps(values[0], option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def test_decimals_orjson_would_write_with_an_exponent_get_no_text():
     assert _texts(np.full((2, 30, 2), 0.000003), 6) == [b"", b""]
+
+
+def _buffer(texts: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    return np.frombuffer(bytearray(b"".join(texts)), dtype=np.uint8), np.cumsum([len(t) for t in texts], dtype=np.int64)
+
+
+def _object_texts(ids: list[str], fallback: bool, prob: np.ndarray, lanes: list[list[str | None]], xy: np.ndarray,
+                  sigma: np.ndarray) -> list[bytes]:
+    """objects_json of objects given as arrays (xy (R, H, T, 2), sigma (R, H, T, 3)), one text per object."""
+    xy_text, xy_ends = decimal_json_lists(xy.reshape(-1, *xy.shape[2:]), 3)
+    sigma_text, sigma_ends = decimal_json_lists(sigma.reshape(-1, *sigma.shape[2:]), 3)
+    text, ends = objects_json(*_buffer([orjson.dumps(i) for i in ids]), fallback, prob, 6,
+                              *_buffer([orjson.dumps(lane) for row in lanes for lane in row]), xy_text, xy_ends, sigma_text, sigma_ends)
+    bounds = [0, *ends.tolist()]
+    return [text.tobytes()[a:b] for a, b in zip(bounds, bounds[1:])]
+
+
+def _orjson_object(object_id, fallback, probs, lanes, xy, sigma) -> bytes:
+    modes = [{"prob": p, "lane_id": lane, "xy": x, "sigma": s} for p, lane, x, s in zip(probs, lanes, xy, sigma)]
+    return orjson.dumps({"id": object_id, "fallback": fallback, "modes": modes}, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def test_objects_json_is_the_text_orjson_writes_ids_lanes_and_tiny_probabilities_included():
+    rng = np.random.default_rng(4)
+    count, modes = 9, 6
+    prob = np.array([[round(float(p), 6) for p in row] for row in rng.dirichlet(np.ones(modes), count)])
+    prob[0, :5] = [0.0, 1.0, 0.000001, 0.000009, 0.00001]  # orjson: 0.0, 1.0, 1e-6, 9e-6, 0.00001
+    ids = ["17", 'a "quoted" id', "é", *map(str, range(count - 3))]
+    lanes = [[None if (r + h) % 3 == 0 else f"lane {r}.{h}" for h in range(modes)] for r in range(count)]
+    xy = np.round(rng.normal(size=(count, modes, 30, 2)) * 1e3 + 5e5, 3)
+    sigma = np.round(np.abs(rng.normal(size=(count, modes, 30, 3))), 3)
+    for fallback in (False, True):
+        expected = [_orjson_object(i, fallback, p, lane, x, s) for i, p, lane, x, s in zip(ids, prob.tolist(), lanes, xy, sigma)]
+        assert _object_texts(ids, fallback, prob, lanes, xy, sigma) == expected
+
+
+def test_an_object_objects_json_cannot_write_gets_no_text_and_the_others_still_do():
+    rng = np.random.default_rng(5)
+    xy, sigma = np.round(rng.normal(size=(4, 2, 30, 2)) * 100, 3), np.round(np.abs(rng.normal(size=(4, 2, 30, 3))), 3)
+    prob = np.full((4, 2), 0.5)
+    xy[1, 1, 7, 0], sigma[2, 0, 0, 2], prob[3, 1] = np.nan, 0.0001, 0.0000025  # NaN, finer than 1 mm, orjson's 2.5e-6
+    lanes = [["a", None]] * 4
+    texts = _object_texts(list("wxyz"), False, prob, lanes, xy, sigma)
+    assert texts[1:] == [b""] * 3
+    assert texts[0] == _orjson_object("w", False, prob[0].tolist(), lanes[0], xy[0], sigma[0])
 
 
 def test_the_near_duplicate_mean_distance_is_numpys_mean_within_a_few_ulp():

@@ -2,7 +2,8 @@
 
     .venv/bin/python tools/ab_compare.py BEFORE AFTER [--runs 6] [--keys lanes,total] -- profile_frame [tool args]
 
-Each commit is unpacked with `git archive` into a temporary folder and the tool (`tools/<name>.py` of that
+Each commit is unpacked with `git archive` into a temporary folder (one folder when both name the same
+commit) and the tool (`tools/<name>.py` of that
 tree) is run from there with this Python, `--json FILE` added, `runs` times per commit, BEFORE then AFTER
 in turn, so that the machine's load hits both alike. A tool started from its tree imports that tree's
 `edge_pred`, and so do the processes it starts with `python -m edge_pred.cli` (the tree is their working
@@ -32,6 +33,11 @@ def unpack(commit: str, folder: Path) -> Path:
     archive = subprocess.run(["git", "-C", str(REPO), "archive", commit], check=True, capture_output=True).stdout
     subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
     return folder
+
+
+def resolve(commit: str) -> str:
+    """The commit's full hash."""
+    return subprocess.run(["git", "-C", str(REPO), "rev-parse", commit], check=True, capture_output=True, text=True).stdout.strip()
 
 
 def run_tool(tree: Path, tool: str, args: list[str], out: Path) -> dict:
@@ -88,7 +94,9 @@ def main() -> None:
     tool_args = args.tool_args[1:] if args.tool_args[:1] == ["--"] else args.tool_args
     runs: dict[str, list[dict]] = {"before": [], "after": []}
     with tempfile.TemporaryDirectory(prefix="ab_") as tmp:
-        trees = {side: unpack(getattr(args, side), Path(tmp) / side) for side in runs}
+        before = unpack(args.before, Path(tmp) / "before")
+        same = resolve(args.before) == resolve(args.after)  # one tree: the second run reuses numba's cache
+        trees = {"before": before, "after": before if same else unpack(args.after, Path(tmp) / "after")}
         for i in range(args.runs):
             for side, tree in trees.items():
                 load = ", ".join(f"{v:.2f}" for v in os.getloadavg())

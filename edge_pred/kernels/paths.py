@@ -87,6 +87,46 @@ def _write_decimal(out, n, value, scale, decimals):
     return n + places
 
 
+@compiled(f"Tuple((uint8[::1], {I1}))({F3}, int64)", error_model="numpy")
+def decimal_json_lists(values, decimals):
+    """Per m, values[m] (M, R, C) as the JSON text orjson writes for it, [[v, ...], ...], where each value is
+    a whole number of 10**-decimals (_write_decimal; decimals 0 to MAX_FIXED_DECIMALS): the texts,
+    concatenated, and where each ends (M,). The text of an m with any other value, or of every m for other
+    decimals, is empty, for orjson to write that array instead."""
+    count, rows, cols = values.shape
+    if not 0 <= decimals <= MAX_FIXED_DECIMALS:
+        return np.empty(0, dtype=np.uint8), np.zeros(count, dtype=np.int64)
+    scale = 10.0**decimals
+    value_width = 19  # sign, 15 digits, point, one more digit (decimals 0: "12.0"), comma
+    out = np.empty(count * (rows * (cols * value_width + 2) + 2), dtype=np.uint8)
+    ends = np.empty(count, dtype=np.int64)
+    n = 0
+    for m in range(count):
+        start = n
+        out[n] = 91  # "["
+        n += 1
+        for r in range(rows):
+            out[n] = 91
+            n += 1
+            for c in range(cols):
+                n = _write_decimal(out, n, values[m, r, c], scale, decimals)
+                if n < 0:
+                    break
+                out[n] = 44  # ","
+                n += 1
+            if n < 0:
+                break
+            out[n - 1] = 93  # "]" over the last comma
+            out[n] = 44
+            n += 1
+        if n < 0:
+            n = start
+        else:
+            out[n - 1] = 93
+        ends[m] = n
+    return out[:n], ends
+
+
 def _literal(text: bytes) -> np.ndarray:
     """A byte string as a read-only uint8 array (numba freezes it into the kernel as a constant)."""
     array = np.frombuffer(text, dtype=np.uint8).copy()
@@ -101,98 +141,69 @@ _ID, _FALLBACK, _TRUE, _FALSE, _MODES, _PROB, _LANE, _XY, _SIGMA = (_literal(t) 
 @njit(inline="always")
 def _put(out, n, source, start, stop):
     """Copies source[start:stop] to out[n:]; returns the end."""
-    for i in range(start, stop):
-        out[n + i - start] = source[i]
+    out[n:n + stop - start] = source[start:stop]
     return n + stop - start
 
 
-@njit(inline="always", error_model="numpy")
-def _write_rows(out, n, values, scale, decimals):
-    """values (R, C) as orjson writes them, [[v, ...], ...] (each value by _write_decimal): the end, or -1."""
-    out[n] = 91  # "["
-    n += 1
-    for r in range(values.shape[0]):
-        out[n] = 91
-        n += 1
-        for c in range(values.shape[1]):
-            n = _write_decimal(out, n, values[r, c], scale, decimals)
-            if n < 0:
-                return -1
-            out[n] = 44  # ","
-            n += 1
-        out[n - 1] = 93  # "]" over the last comma
-        out[n] = 44
-        n += 1
-    if values.shape[0] == 0:
-        n += 1
-    out[n - 1] = 93
-    return n
-
-
-@njit(inline="always", error_model="numpy")
+@njit(error_model="numpy")
 def _write_probability(out, n, value, scale, decimals):
     """A probability rounded to `decimals` as orjson prints it: _write_decimal, but 1 to 9 units of
     10**-decimals where decimals > MAX_FIXED_DECIMALS with orjson's exponent ("5e-6"). The end, or -1."""
     units = np.rint(abs(value) * scale)
-    if decimals > MAX_FIXED_DECIMALS and 1.0 <= units <= 9.0 and value > 0.0 and units / scale == value:
-        out[n] = 48 + np.int64(units)
-        out[n + 1], out[n + 2], out[n + 3] = 101, 45, 48 + decimals  # "e-" and one exponent digit
-        return n + 4 if decimals <= 9 else -1
     if decimals > MAX_FIXED_DECIMALS and 0.0 < units < 10.0 ** (decimals - MAX_FIXED_DECIMALS):
-        return -1  # orjson's exponent form of more than one digit: left to orjson
+        if 1.0 <= units <= 9.0 and value > 0.0 and units / scale == value and decimals <= 9:
+            out[n] = 48 + np.int64(units)
+            out[n + 1], out[n + 2], out[n + 3] = 101, 45, 48 + decimals  # "e-" and one exponent digit
+            return n + 4
+        return -1  # an exponent form of more digits: left to orjson
     return _write_decimal(out, n, value, scale, decimals)
 
 
-@compiled(f"Tuple((uint8[::1], {I1}))(uint8[::1], {I1}, boolean, {F2}, uint8[::1], {I1}, float64[:, :, :, ::1], "
-          f"float64[:, :, :, ::1], int64, int64)", error_model="numpy")
-def objects_json(id_text, id_ends, fallback, prob, lane_text, lane_ends, xy, sigma, decimals, prob_decimals):
-    """Per object r of a batch, the JSON text orjson writes for
-    {"id": ID, "fallback": F, "modes": [{"prob": P, "lane_id": L, "xy": XY, "sigma": SIGMA}, ...]}:
-    ID the JSON text id_text[id_ends[r - 1]:id_ends[r]], L the JSON text of mode (r, h) in lane_text (ends
-    lane_ends (R * H,)), P prob (R, H) rounded to prob_decimals, XY xy[r, h] (T, 2) and SIGMA sigma[r, h]
-    (T, 3) whole numbers of 10**-decimals (0 to MAX_FIXED_DECIMALS). The texts, concatenated, and where each
-    ends (R,); the text of an object with any other value (NaN, a finer or a huge value) is empty, for
-    orjson to write that object instead."""
-    count, modes, steps = xy.shape[0], xy.shape[1], xy.shape[2]
-    if not 0 <= decimals <= MAX_FIXED_DECIMALS:
-        return np.empty(0, dtype=np.uint8), np.zeros(count, dtype=np.int64)
-    scale, prob_scale = 10.0**decimals, 10.0**prob_decimals
-    value_width = 19  # sign, 15 digits, point, one more digit (decimals 0: "12.0"), comma
-    per_mode = len(_PROB) + len(_LANE) + len(_XY) + len(_SIGMA) + 24 + 2 * 2 + steps * (5 * value_width + 4)
-    out = np.empty(len(id_text) + len(lane_text) + count * (64 + modes * per_mode), dtype=np.uint8)
+@compiled(f"Tuple((uint8[::1], {I1}))(uint8[::1], {I1}, boolean, {F2}, int64, uint8[::1], {I1}, uint8[::1], {I1}, uint8[::1], {I1})",
+          error_model="numpy")
+def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lane_ends, xy_text, xy_ends, sigma_text, sigma_ends):
+    """Per object r of a batch (R objects, H modes), the JSON text orjson writes for
+    {"id": ID, "fallback": F, "modes": [{"prob": P, "lane_id": L, "xy": XY, "sigma": SIGMA}, ...]}, from
+    the texts of its parts, each concatenated with where each ends: ID of object r (id_ends (R,)), L, XY and
+    SIGMA of mode (r, h) (lane_ends, xy_ends, sigma_ends (R * H,); XY and SIGMA as decimal_json_lists writes
+    them), P prob (R, H) rounded to prob_decimals. The texts, concatenated, and where each ends (R,); the
+    text of an object with an empty XY or SIGMA (a value decimal_json_lists leaves to orjson) or a
+    probability written with a longer exponent is empty, for orjson to write that object instead."""
+    count, modes = prob.shape
+    prob_scale = 10.0**prob_decimals
+    fixed = len(_ID) + len(_FALLBACK) + len(_FALSE) + len(_MODES) + 2
+    per_mode = len(_PROB) + 24 + len(_LANE) + len(_XY) + len(_SIGMA) + 2
+    out = np.empty(len(id_text) + len(lane_text) + len(xy_text) + len(sigma_text) + count * (fixed + modes * per_mode),
+                   dtype=np.uint8)
     ends = np.empty(count, dtype=np.int64)
-    n, id_start, lane_start = 0, 0, 0
+    n = 0
     for r in range(count):
         start = n
         n = _put(out, n, _ID, 0, len(_ID))
-        n = _put(out, n, id_text, id_start, id_ends[r])
-        id_start = id_ends[r]
+        n = _put(out, n, id_text, id_ends[r - 1] if r else 0, id_ends[r])
         n = _put(out, n, _FALLBACK, 0, len(_FALLBACK))
         n = _put(out, n, _TRUE, 0, len(_TRUE)) if fallback else _put(out, n, _FALSE, 0, len(_FALSE))
         n = _put(out, n, _MODES, 0, len(_MODES))
         for h in range(modes):
+            k = r * modes + h
+            xy_start, sigma_start = xy_ends[k - 1] if k else 0, sigma_ends[k - 1] if k else 0
+            if xy_ends[k] == xy_start or sigma_ends[k] == sigma_start:
+                n = -1
+                break
             n = _put(out, n, _PROB, 0, len(_PROB))
             n = _write_probability(out, n, prob[r, h], prob_scale, prob_decimals)
             if n < 0:
                 break
             n = _put(out, n, _LANE, 0, len(_LANE))
-            lane_stop = lane_ends[r * modes + h]
-            n = _put(out, n, lane_text, lane_start, lane_stop)
-            lane_start = lane_stop
+            n = _put(out, n, lane_text, lane_ends[k - 1] if k else 0, lane_ends[k])
             n = _put(out, n, _XY, 0, len(_XY))
-            n = _write_rows(out, n, xy[r, h], scale, decimals)
-            if n < 0:
-                break
+            n = _put(out, n, xy_text, xy_start, xy_ends[k])
             n = _put(out, n, _SIGMA, 0, len(_SIGMA))
-            n = _write_rows(out, n, sigma[r, h], scale, decimals)
-            if n < 0:
-                break
-            out[n] = 125  # "}"
-            out[n + 1] = 44  # ","
+            n = _put(out, n, sigma_text, sigma_start, sigma_ends[k])
+            out[n], out[n + 1] = 125, 44  # "},"
             n += 2
         if n < 0:
             n = start
-            lane_start = lane_ends[r * modes + modes - 1] if modes else lane_start
         else:
             if modes:
                 n -= 1  # the last comma

@@ -1,6 +1,7 @@
 """The `edge_pred` interface's codec: the JSON perception and prediction frames of DESIGN.md (`messages`),
-the prediction written from the pipeline's arrays (`PathBatch`) by one kernel call per batch
-(`kernels.paths.objects_json`), byte for byte what orjson writes for the same frame (`encode_prediction`)."""
+the prediction written from the pipeline's arrays (`PathBatch`) by three kernel calls per batch (the paths'
+and the Gaussians' text, `kernels.paths.decimal_json_lists`, then each object's, `objects_json`), byte for
+byte what orjson writes for the same frame (`encode_prediction`)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from functools import lru_cache
 import numpy as np
 import orjson
 
-from edge_pred.kernels.paths import objects_json
+from edge_pred.kernels.paths import decimal_json_lists, objects_json
 from edge_pred.runtime.messages import (
     PROB_DECIMALS,
     XY_DECIMALS,
@@ -41,8 +42,10 @@ def object_texts(batch: PathBatch) -> list[bytes]:
     (NaN, a value finer than XY_DECIMALS)."""
     ids, id_ends = _texts_buffer([orjson.dumps(i) for i in batch.object_ids])
     lanes, lane_ends = _texts_buffer([_lane_text(lane) for row in batch.lane_ids for lane in row])
-    text, ends = objects_json(ids, id_ends, batch.fallback, np.ascontiguousarray(batch.prob, dtype=np.float64), lanes, lane_ends,
-                              batch.xy, batch.sigma, XY_DECIMALS, PROB_DECIMALS)
+    xy, xy_ends = decimal_json_lists(batch.xy.reshape(-1, *batch.xy.shape[2:]), XY_DECIMALS)
+    sigma, sigma_ends = decimal_json_lists(batch.sigma.reshape(-1, *batch.sigma.shape[2:]), XY_DECIMALS)
+    text, ends = objects_json(ids, id_ends, batch.fallback, np.ascontiguousarray(batch.prob, dtype=np.float64), PROB_DECIMALS,
+                              lanes, lane_ends, xy, xy_ends, sigma, sigma_ends)
     data, bounds = text.tobytes(), [0, *ends.tolist()]
     return [data[a:b] if b > a else _orjson_object(batch, r) for r, (a, b) in enumerate(zip(bounds, bounds[1:]))]
 
