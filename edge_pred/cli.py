@@ -21,13 +21,17 @@ from edge_pred.runtime.sim import DEFAULT_DATA
 
 DATA_HELP = "data spec: commonroad:PATH, av2:PATH, av1:PATH, interaction:PATH or synthetic:SEED, several joined by +"
 CACHE_HELP = "where extracted frames are cached as shards (default $XDG_CACHE_HOME/edge-pred/frames)"
+VELOCITIES_HELP = ("given: the data's own velocities (INTERACTION's are a smoothed track's derivative, not causal); "
+                   "backward: the causal backward differences of the positions, as serve derives them (default given)")
 
 
 def data_source_arguments(parser: argparse.ArgumentParser, holdout_help: str) -> None:
-    """What eval and train share beside --data: the AV1 map folder, held-out locations, the frame cache."""
+    """What eval and train share beside --data: the AV1 map folder, held-out locations, the frame cache, the
+    velocity rule (the choices are edge_pred.data.shards.VELOCITY_RULES, not imported here: it pulls numpy)."""
     parser.add_argument("--map-dir", help="map folder (av1 data)")
     parser.add_argument("--holdout-location", action="append", default=[], metavar="NAME", help=holdout_help)
     parser.add_argument("--cache-dir", type=Path, help=CACHE_HELP)
+    parser.add_argument("--velocities", choices=("given", "backward"), default="given", help=VELOCITIES_HELP)
 
 
 def serve_arguments(parser: argparse.ArgumentParser) -> None:

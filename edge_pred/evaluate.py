@@ -4,7 +4,9 @@ Every agent of a frame goes through the predictor (the others are its neighbours
 `edge_pred.data.windows` with at least one candidate lane are scored (`edge_pred.metrics`). Files or frames
 that cannot be read and targets without a candidate lane are counted in the report's `skipped`. Lanes are
 looked up with the model's max_lanes (an `onnx:` model's manifest, a `checkpoint:`'s meta), as serve does,
-unless --max-lanes says otherwise.
+unless --max-lanes says otherwise. --velocities backward puts the causal backward differences of the positions in
+place of the data's velocities (edge_pred.data.shards), for the frames scored and those a predictor fits on;
+the report's `data` then says so.
 """
 
 from __future__ import annotations
@@ -26,11 +28,22 @@ log = logging.getLogger(__name__)
 DEFAULT_STRIDE = 5
 
 
+def velocities_of(args: argparse.Namespace) -> str:
+    """The --velocities rule of the eval settings (`given` for settings made without one, as by tools/)."""
+    return getattr(args, "velocities", None) or "given"
+
+
+def data_label(args: argparse.Namespace) -> str:
+    """The report's `data`: the spec, and the velocity rule where it is not the data's own (`given`)."""
+    rule = velocities_of(args)
+    return args.data if rule == "given" else f"{args.data} (velocities: {rule})"
+
+
 def _cached_frames(sources: list[SceneSource], args: argparse.Namespace, report: LoadReport, desc: str):
     """(lane map, frames) per scene of sources, through the shard cache, with the eval settings."""
     from edge_pred.data.shards import ExtractSettings, cached_scene_frames, default_cache_dir
 
-    settings = ExtractSettings(args.stride, args.agents, args.max_lanes)
+    settings = ExtractSettings(args.stride, args.agents, args.max_lanes, velocities_of(args))
     return cached_scene_frames(sources, settings, args.cache_dir or default_cache_dir(), report, desc)
 
 
@@ -56,7 +69,7 @@ def evaluate(predictor: Predictor, sources: list[SceneSource], args: argparse.Na
     errors, ns = acc.errors()
     return EvalReport(
         predictor=args.predictor,
-        data=args.data,
+        data=data_label(args),
         split=args.split,
         stride=args.stride,
         agents=args.agents,

@@ -6,6 +6,9 @@ batches are whole frames joined by `concat_batches`, about --batch-size targets 
 same command gives the same weights. Under `torchrun` (WORLD_SIZE > 1) the batches of an epoch are shared
 between the processes and the gradients averaged by DistributedDataParallel (gloo on CPU).
 
+--velocities backward trains (and validates) on the causal backward differences of the positions in place of
+the data's given velocities (edge_pred.data.shards), as serve derives them; the meta records the choice.
+
 Outputs: OUT/model.pt (final weights, config, meta with validation metrics and training time, and what the model
 is trained for, which export copies into the manifest: max_lanes, min_history, classes) and
 OUT/last.pt (the same plus optimizer state, for --resume), rewritten after every epoch.
@@ -34,7 +37,7 @@ def load_shards(args: argparse.Namespace, spec: str, split: str, stride: int) ->
 
     report = LoadReport()
     sources = [s for s in scene_sources(spec, split, args.map_dir) if s.location not in args.holdout_location]
-    settings = ExtractSettings(stride, "all", args.max_lanes)
+    settings = ExtractSettings(stride, "all", args.max_lanes, args.velocities)
     shards = build_shards(sources, settings, args.cache_dir or default_cache_dir(), report, f"frames {split}")
     frames, targets = sum(s.num_frames for s in shards), sum(int(s.targets.sum()) for s in shards)
     log.info("%s/%s: %d shards, %d frames, %d targets, %d skipped", spec, split, len(shards), frames, targets, len(report.skipped))
@@ -186,6 +189,7 @@ def train(args: argparse.Namespace) -> Path:
             "lr": args.lr,
             "low_lr_epochs": args.low_lr_epochs,
             "max_lanes": args.max_lanes,
+            "velocities": args.velocities,
             "min_history": MIN_MODEL_HISTORY,
             "classes": list(TARGET_CLASSES),
             "world_size": world,

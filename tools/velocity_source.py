@@ -8,16 +8,14 @@ central and forward differences of the positions (median and mean, m/s), and how
 velocity's direction (moving faster than 2 m/s, degrees). A velocity that matches the forward difference
 uses the next position. Then, for each --predictor (one that fits nothing: cv, lane-follow, onnx:,
 checkpoint:), the `edge-pred eval` metrics (stride 5, every complete track) with the given velocities and
-with the causal backward differences of `edge_pred.data.av1` put in their place, one Markdown row each.
-The frames with replaced velocities are extracted into a temporary cache, never the shared one.
+with the causal backward differences of `edge_pred.data.av1` put in their place (`edge-pred eval --velocities
+backward`: the same settings, in shards of their own), one Markdown row each.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +23,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from edge_pred.data import SceneSource, scene_sources  # noqa: E402
-from edge_pred.data.av1 import backward_difference_velocities  # noqa: E402
-from edge_pred.data.shards import default_cache_dir  # noqa: E402
 from edge_pred.evaluate import DEFAULT_STRIDE, evaluate  # noqa: E402
 from edge_pred.predictors import make_predictor, max_lanes_for  # noqa: E402
 from edge_pred.scene import Scene  # noqa: E402
@@ -67,22 +63,13 @@ def print_velocity_gaps(sources: list[SceneSource]) -> None:
         print(f"| {label} | {gap.size} | {np.median(gap) * scale:.4f} {unit} | {gap.mean() * scale:.4f} {unit} |")
 
 
-def with_causal_velocities(source: SceneSource) -> SceneSource:
-    """source whose scene has the backward-difference velocities in place of the given ones."""
-
-    def load() -> Scene:
-        scene = source.load()
-        return dataclasses.replace(scene, velocities=backward_difference_velocities(scene.positions, scene.valid))
-
-    return dataclasses.replace(source, load=load)
-
-
-def eval_row(predictor_spec: str, sources: list[SceneSource], args: argparse.Namespace, cache_dir: Path, label: str) -> str:
+def eval_row(predictor_spec: str, sources: list[SceneSource], args: argparse.Namespace, velocities: str) -> str:
     settings = argparse.Namespace(predictor=predictor_spec, data=args.data, split=args.split, stride=DEFAULT_STRIDE,
-                                  agents="all", holdout_location=[], cache_dir=cache_dir,
+                                  agents="all", holdout_location=[], cache_dir=None, velocities=velocities,
                                   max_lanes=max_lanes_for(predictor_spec, None))  # fmt: skip
     report = evaluate(make_predictor(predictor_spec, train_frames=iter(())), sources, settings)
     m = report.all
+    label = "given" if velocities == "given" else "backward differences"
     return f"| {predictor_spec} | {label} | {report.n} | {m.k1.fde:.3f} | {m.k6.minfde:.3f} | {m.k6.mr:.3f} |"
 
 
@@ -97,11 +84,9 @@ def main() -> int:
     if not args.predictor:
         return 0
     print("\n| predictor | velocities | n | FDE (K=1) | minFDE6 | MR6 |\n|---|---|---|---|---|---|")
-    with tempfile.TemporaryDirectory() as scratch:
-        causal = [with_causal_velocities(s) for s in sources]
-        for spec in args.predictor:
-            print(eval_row(spec, sources, args, default_cache_dir(), "given"), flush=True)
-            print(eval_row(spec, causal, args, Path(scratch), "backward differences"), flush=True)
+    for spec in args.predictor:
+        for velocities in ("given", "backward"):
+            print(eval_row(spec, sources, args, velocities), flush=True)
     return 0
 
 

@@ -6,10 +6,17 @@ back the same arrays as `extract_frames` (the lane candidates themselves are not
 None on a frame read back). The shard's name is a hash of the source (path, size, modification time), the
 extraction settings, FEATURE_CONTRACT_VERSION and the source of the extraction code: a changed file, setting
 or loader gets a new shard, never a stale one.
+
+The settings include which velocities the frames are made from (`--velocities`): `given`, the loader's (for
+INTERACTION a smoothed track's derivative, closest to the forward difference: not causal), or `backward`, the
+causal backward differences of the positions (`edge_pred.data.av1.backward_difference_velocities`, the rule of
+serve's track table when a frame has no vx/vy) put in their place before any feature is extracted, for every
+data kind alike.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -26,6 +33,7 @@ from edge_pred.data import LoadReport, SceneSource
 from edge_pred.data.windows import LabelledSample
 from edge_pred.features import FeatureBatch, concat_batches
 from edge_pred.maps import LaneMap
+from edge_pred.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -34,6 +42,7 @@ EXTRACTION_MODULES = ("data/*.py", "scene.py", "maps.py", "features.py", "contra
                       "kernels/compile.py", "kernels/lanes.py", "kernels/agents.py")
 _BATCH_ARRAYS = ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "nbr_idx", "nbr_rel", "nbr_mask", "origin", "yaw")
 _LABEL_ARRAYS = ("future", "future_world", "is_target", "target_lane", "non_straight")
+VELOCITY_RULES = ("given", "backward")
 
 
 def default_cache_dir() -> Path:
@@ -48,6 +57,11 @@ class ExtractSettings:
     stride: int
     agents: str
     max_lanes: int
+    velocities: str = "given"  # one of VELOCITY_RULES
+
+    def __post_init__(self) -> None:
+        if self.velocities not in VELOCITY_RULES:
+            raise ValueError(f"unknown velocities {self.velocities!r}; use one of {', '.join(VELOCITY_RULES)}")
 
 
 @dataclass
@@ -82,7 +96,7 @@ def shard_key(source: SceneSource, settings: ExtractSettings) -> str:
     fingerprint = [str(path.resolve()) if stat else source.name, stat.st_size if stat else 0,
                    stat.st_mtime_ns if stat else 0]
     key = json.dumps([SHARD_FORMAT, FEATURE_CONTRACT_VERSION, extraction_code_digest(), fingerprint, settings.stride,
-                      settings.agents, settings.max_lanes])
+                      settings.agents, settings.max_lanes, settings.velocities])
     return hashlib.sha256(key.encode()).hexdigest()[:24]
 
 
@@ -129,12 +143,25 @@ def read_shard(path: Path) -> list[LabelledSample]:
     return frames
 
 
+def with_velocities(scene: Scene, rule: str) -> Scene:
+    """scene with the velocities of a rule of VELOCITY_RULES (module docstring): itself for `given`."""
+    if rule == "given":
+        return scene
+    if rule == "backward":
+        from edge_pred.data.av1 import backward_difference_velocities
+
+        return dataclasses.replace(scene, velocities=backward_difference_velocities(scene.positions, scene.valid))
+    raise ValueError(f"unknown velocities {rule!r}; use one of {', '.join(VELOCITY_RULES)}")
+
+
 def _extract(source: SceneSource, settings: ExtractSettings, report: LoadReport) -> list[LabelledSample]:
-    """Every frame of one source (none when it cannot be loaded or has no target: counted in `report`)."""
+    """Every frame of one source with the settings' velocities (none when it cannot be loaded or has no target:
+    counted in `report`)."""
     from edge_pred.data import load_scenes
     from edge_pred.data.windows import extract_frames
 
-    for scene in load_scenes([source], report):
+    for loaded in load_scenes([source], report):
+        scene = with_velocities(loaded, settings.velocities)
         try:
             frames = list(extract_frames(scene, settings.stride, settings.agents, settings.max_lanes))
         except ValueError as exc:

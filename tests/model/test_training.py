@@ -89,6 +89,7 @@ def test_training_is_reproducible_and_resumes_where_it_stopped(tiny_ngsim, tmp_p
     _, _, meta = load_checkpoint(resumed)
     assert meta["epochs"] == 2 and load_training_state(resumed.parent / "last.pt")["epoch"] == 1
     assert meta["val"]["k6"]["minfde"] > 0 and meta["seed"] == 0 and meta["world_size"] == 1
+    assert meta["velocities"] == "given"
     a = torch.load(resumed, weights_only=True)["state_dict"]
     b = torch.load(straight, weights_only=True)["state_dict"]
     assert first.exists() and all(torch.equal(a[k], b[k]) for k in a)
@@ -114,6 +115,21 @@ def test_extra_data_trains_at_its_own_stride(tiny_ngsim, tmp_path):
         sources, ExtractSettings(stride, "all", 8), tmp_path / "frame-cache", LoadReport(), "test")) for stride in (10, 5)}
     assert meta["extra_stride"] == 5 and meta["stride"] == 10
     assert meta["train_targets"] == targets[10] + targets[5] and targets[5] > targets[10]
+
+
+def test_causal_velocities_are_a_training_setting_kept_in_the_meta(tiny_ngsim, tmp_path):
+    from edge_pred.data import LoadReport, scene_sources
+    from edge_pred.data.shards import ExtractSettings, build_shards
+
+    args = _train_args(tiny_ngsim, tmp_path / "run", "--velocities", "backward", "--epochs", "1", "--low-lr-epochs", "0")
+    _, _, meta = load_checkpoint(train(args))
+    assert meta["velocities"] == "backward" and meta["val"]["k6"]["minfde"] > 0
+    # its cache holds the backward-velocity shards of train and val (both at stride 10) and nothing else
+    backward = ExtractSettings(10, "all", 8, "backward")
+    cache = tmp_path / "frame-cache"
+    shards = [s for split in ("train", "val") for s in build_shards(
+        scene_sources(f"commonroad:{tiny_ngsim}", split), backward, cache, LoadReport(), "test")]
+    assert shards and sorted(p.name for p in cache.glob("*.npz")) == sorted(s.path.name for s in shards)
 
 
 def test_the_papers_lane_width_keeps_the_papers_convolutions():
