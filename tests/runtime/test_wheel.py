@@ -25,10 +25,12 @@ def installed(tmp_path_factory) -> tuple[Path, Path]:
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(folder / "dist"), str(REPO)],
                    check=True, timeout=600, capture_output=True)
     wheel = next((folder / "dist").glob("edge_pred-*.whl"))
-    subprocess.run([sys.executable, "-m", "venv", str(folder / "venv")], check=True, timeout=300)
+    # pip from this environment installs into the new one (`--python`, pip >= 22.3): the venv needs no pip of
+    # its own; --no-compile leaves the bytecode to the first import (half of pip's time here)
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(folder / "venv")], check=True, timeout=300)
     bin_dir = folder / "venv" / "bin"
-    subprocess.run([str(bin_dir / "pip"), "install", "-q", "-c", str(REPO / "constraints.txt"), str(wheel)],
-                   check=True, timeout=1500, capture_output=True)
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(bin_dir / "python"), "install", "-q", "--no-compile",
+                    "-c", str(REPO / "constraints.txt"), str(wheel)], check=True, timeout=1500, capture_output=True)
     return wheel, bin_dir
 
 
