@@ -94,12 +94,17 @@ def test_serve_as_a_client_of_a_router_listens_on_nothing_and_serves_through_it(
     with (ServeProcess(tmp_path, cv_model, zenoh_template=AUTOWARE_ZENOH, wire=WIRES["autoware"], router=True) as serve,
           Client(serve.zenoh_config, serve.wire) as client):
         sockets = serve_sockets(serve)
-        client.send(0, [], time.time_ns())
-        deadline = time.monotonic() + 20
+        # One frame every 0.5 s until an answer comes back: through a router, serve may publish its first answer
+        # before our subscribers' declarations have reached it (zenoh drops a sample nobody is known to want).
+        deadline, seq = time.monotonic() + 20, 0
         while time.monotonic() < deadline and not client.heard.predictions:
-            time.sleep(0.05)
+            client.send(seq, [], time.time_ns())
+            seq += 1
+            time.sleep(0.5)
+        time.sleep(1.0)
     assert sockets and not listening(sockets), sockets
-    assert [d["status"] for _, d in client.heard.diagnostics] == ["predicted"] and len(client.heard.predictions) == 1
+    statuses = [d["status"] for _, d in client.heard.diagnostics]
+    assert client.heard.predictions and set(statuses) == {"predicted"} and len(statuses) <= seq, statuses
 
 
 def test_every_received_payload_meets_a_size_cap_and_serving_goes_on(shipped_serve):
