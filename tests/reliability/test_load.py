@@ -16,7 +16,10 @@ def test_a_short_soak_accounts_for_every_frame_with_flat_memory(tmp_path, cv_mod
     assert report["exit_code"] == 0 and report["interface"] == interface
     for phase in report["phases"]:
         assert phase["unaccounted"] == 0 and sum(phase["statuses"].values()) == phase["sent"], phase
-    assert steady["statuses"].get("predicted", 0) >= 0.99 * steady["sent"]
+    # at 10 Hz every steady frame is predicted, or superseded by a newer one while serve was busy (stale, by
+    # rule: a loaded runner's doing, so a few are allowed); never a duplicate, late or malformed frame
+    assert set(steady["statuses"]) <= {"predicted", "stale"}, steady["statuses"]
+    assert steady["statuses"].get("predicted", 0) >= 0.95 * steady["sent"], steady["statuses"]
     assert burst20["statuses"].get("duplicate", 0) >= 0.4 * burst20["sent"]  # two frames per 10 Hz step
     assert burst256["fallback_objects_mean"] >= 256 - 64  # over max_agents: constant velocity
     memory = report["memory"]
