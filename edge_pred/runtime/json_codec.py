@@ -15,7 +15,6 @@ from edge_pred.runtime.messages import (
     PROB_DECIMALS,
     XY_DECIMALS,
     PerceptionFrame,
-    PredictedMode,
     PredictionFrame,
     decode_perception,
     encode_prediction,
@@ -51,8 +50,8 @@ def object_texts(batch: PathBatch) -> list[bytes]:
 
 
 def _orjson_object(batch: PathBatch, row: int) -> bytes:
-    modes = [PredictedMode(*mode) for mode in zip(batch.prob[row].tolist(), batch.lane_ids[row], batch.xy[row], batch.sigma[row])]
-    return orjson.dumps(object_json(batch.object_ids[row], batch.fallback, modes), option=orjson.OPT_SERIALIZE_NUMPY)
+    obj = batch.predicted_object(row)
+    return orjson.dumps(object_json(obj.object_id, obj.fallback, obj.modes), option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def encode_prediction_batches(prediction: PredictionFrame, batches: list[PathBatch]) -> bytes:

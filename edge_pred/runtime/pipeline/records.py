@@ -156,12 +156,13 @@ class PathBatch:
     sigma: np.ndarray
     frame_rows: np.ndarray
 
+    def predicted_object(self, row: int) -> PredictedObject:
+        """The batch's object of that row, each mode's arrays a view into xy and sigma."""
+        modes = [PredictedMode(*mode) for mode in zip(self.prob[row].tolist(), self.lane_ids[row], self.xy[row], self.sigma[row])]
+        return PredictedObject(self.object_ids[row], self.fallback, modes)
+
     def predicted_objects(self) -> list[PredictedObject]:
-        """The batch's objects, each mode's arrays a view into xy and sigma."""
-        return [PredictedObject(object_id, self.fallback, [PredictedMode(p, lane, xy, sigma) for p, lane, xy, sigma
-                                                           in zip(probs, lanes, row_xy, row_sigma)])
-                for object_id, probs, lanes, row_xy, row_sigma
-                in zip(self.object_ids, self.prob.tolist(), self.lane_ids, self.xy, self.sigma)]
+        return [self.predicted_object(row) for row in range(len(self.object_ids))]
 
 
 def objects_in_frame_order(batches: list[PathBatch]) -> list[PredictedObject]:
