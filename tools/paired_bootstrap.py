@@ -1,0 +1,104 @@
+"""How far apart two predictors really are on one data set: the difference of their K=1 FDE, minFDE6 and
+MR6 on the same targets, with a 95% interval from a block bootstrap, beside each one's own interval.
+
+    .venv/bin/python tools/paired_bootstrap.py --data commonroad:../shared/data/commonroad-ngsim --split val \
+        --baseline onnx:runs/before/lane_attention.onnx --predictor onnx:export/lane_attention.onnx \
+        [--block-s 30] [--resamples 2000] [--velocities given|backward] [--seed 0]
+
+The targets and frames are `edge-pred eval`'s (stride 5, every agent, the shard cache, lanes looked up with
+the models' max_lanes, which must agree). A vehicle is a target in many consecutive frames, so targets are
+not independent: the bootstrap resamples whole blocks, the targets of one scene whose t0 falls in the same
+--block-s seconds, with replacement, and recomputes every metric of both predictors on the same draw. The
+interval of the difference is the evaluation's noise for this comparison (which targets happen to be in
+the split), not a training seed's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from edge_pred.contract import DT_S  # noqa: E402
+from edge_pred.data import LoadReport, scene_sources  # noqa: E402
+from edge_pred.data.shards import ExtractSettings, cached_scene_frames, default_cache_dir  # noqa: E402
+from edge_pred.metrics import MISS_THRESHOLD_M, MetricAccumulator  # noqa: E402
+from edge_pred.predictors import make_predictor, max_lanes_for  # noqa: E402
+
+STRIDE = 5  # edge-pred eval's default
+METRICS = ("FDE (K=1)", "minFDE6", "MR6")
+
+
+def per_target(errors) -> np.ndarray:
+    """(N, 3): each target's K=1 FDE, minFDE6 and miss of the best of 6 (0/1)."""
+    return np.stack([errors.fde, errors.minfde6, (errors.minfde6 > MISS_THRESHOLD_M).astype(float)], axis=1)
+
+
+def collect(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per scored target: the baseline's and the predictor's metric values (N, 3) and its block (N,)."""
+    max_lanes = {max_lanes_for(p, None) for p in (args.baseline, args.predictor)}
+    if len(max_lanes) != 1:
+        raise SystemExit(f"the two predictors look up lanes differently (max_lanes {sorted(max_lanes)}): no common targets")
+    settings = ExtractSettings(STRIDE, "all", max_lanes.pop(), args.velocities)
+    predictors = [make_predictor(p) for p in (args.baseline, args.predictor)]
+    sources = scene_sources(args.data, args.split)
+    accumulators = [MetricAccumulator(), MetricAccumulator()]
+    blocks: list[str] = []
+    block_steps = max(1, round(args.block_s / DT_S))
+    for lane_map, frames in cached_scene_frames(sources, settings, default_cache_dir(), LoadReport(), "predict"):
+        for frame in frames:
+            for predictor, acc in zip(predictors, accumulators):
+                acc.add_frame(predictor.predict(frame.features), frame, lane_map)
+            counts = {len(acc.parts[-1].fde) for acc in accumulators}
+            if len(counts) != 1:
+                raise SystemExit(f"{frame.scene_id} t0 {frame.t0}: the predictors scored different targets "
+                                 "(a non-finite prediction on one side): no paired comparison")
+            blocks += [f"{frame.scene_id}:{frame.t0 // block_steps}"] * counts.pop()
+    a, b = (per_target(acc.errors()[0]) for acc in accumulators)
+    return a, b, np.unique(np.array(blocks), return_inverse=True)[1]
+
+
+def bootstrap_means(values: np.ndarray, block: np.ndarray, resamples: int, seed: int) -> np.ndarray:
+    """(resamples, 3) metric means over draws of whole blocks with replacement (targets weighted by count)."""
+    count = block.max() + 1
+    sums = np.zeros((count, values.shape[1]))
+    np.add.at(sums, block, values)
+    sizes = np.bincount(block, minlength=count)
+    draws = np.random.default_rng(seed).multinomial(count, np.full(count, 1.0 / count), size=resamples)
+    return (draws @ sums) / (draws @ sizes)[:, None]
+
+
+def interval(samples: np.ndarray, signed: bool = False) -> str:
+    low, high = np.percentile(samples, [2.5, 97.5])
+    return f"[{low:+.3f}, {high:+.3f}]" if signed else f"[{low:.3f}, {high:.3f}]"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", required=True)
+    parser.add_argument("--split", default="val", choices=("train", "val", "all"))
+    parser.add_argument("--baseline", required=True, help="predictor A (as edge-pred eval's --predictor)")
+    parser.add_argument("--predictor", required=True, help="predictor B, compared with A")
+    parser.add_argument("--velocities", default="given", choices=("given", "backward"))
+    parser.add_argument("--block-s", type=float, default=30.0, help="seconds of t0 per bootstrap block")
+    parser.add_argument("--resamples", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    a, b, block = collect(args)
+    draws_a, draws_b = (bootstrap_means(v, block, args.resamples, args.seed) for v in (a, b))
+    print(f"A = {args.baseline}, B = {args.predictor} on {args.data} ({args.split}, velocities {args.velocities}): "
+          f"{len(a)} targets in {block.max() + 1} blocks of {args.block_s:g} s, {args.resamples} resamples")
+    print("| metric | A | A's 95% interval | B | B's 95% interval | B - A | its 95% interval |\n|---|---|---|---|---|---|---|")
+    for k, name in enumerate(METRICS):
+        mean_a, mean_b = a[:, k].mean(), b[:, k].mean()
+        print(f"| {name} | {mean_a:.3f} | {interval(draws_a[:, k])} | {mean_b:.3f} | "
+              f"{interval(draws_b[:, k])} | {mean_b - mean_a:+.3f} | {interval(draws_b[:, k] - draws_a[:, k], signed=True)} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
