@@ -3,7 +3,8 @@ shared by all of them.
 
 The network (torch or ONNX) returns H hypotheses per agent; `select_modes` keeps the K most probable and,
 when an agent has fewer than K, draws the missing modes from the predicted Gaussians of its hypotheses.
-This step lives in numpy (not in the ONNX graph) so that torch, ONNX Runtime and the runtime share it.
+This step lives outside the ONNX graph (a compiled plan, `plan_modes`, and numpy gathers) so that torch,
+ONNX Runtime and the runtime share it.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from edge_pred.contract import MAX_MODES
+from edge_pred.kernels.modes import MAX_PLAN_MODES, mode_plan
 
 if TYPE_CHECKING:
     from edge_pred.features import FeatureBatch
@@ -59,6 +61,31 @@ def _draw(mu: np.ndarray, sigma: np.ndarray, z: np.ndarray) -> np.ndarray:
     return mu + np.stack([dx, dy], axis=-1)
 
 
+@dataclass
+class ModeSelection:
+    """The top-k rule's choice for A agents (`plan_modes`), modes in their final order (probability, descending).
+
+    source: (A, k) int64 the hypothesis each mode repeats
+    prob: (A, k) float32, each row sums to 1
+    draw: (A, k) int64 for a drawn mode its row of z, -1 for a mode that keeps its hypothesis's mean
+    z: (D, 2) float64 the normal pair of each drawn mode
+    """
+
+    source: np.ndarray
+    prob: np.ndarray
+    draw: np.ndarray
+    z: np.ndarray
+
+
+def plan_modes(prob: np.ndarray, k: int = MAX_MODES, seed: int = 0) -> ModeSelection:
+    """The selection rule of `select_modes` on hypothesis probabilities prob (A, H), H >= 1."""
+    if not 1 <= k <= MAX_PLAN_MODES:
+        raise ValueError(f"k must be 1 to {MAX_PLAN_MODES}, got {k}")
+    source, out_prob, draw, drawn = mode_plan(np.ascontiguousarray(prob, dtype=np.float64), k)
+    z = np.random.default_rng(seed).standard_normal((drawn, 2)) if drawn else np.zeros((0, 2))
+    return ModeSelection(source=source, prob=out_prob, draw=draw, z=z)
+
+
 def select_modes(
     mu: np.ndarray,
     sigma: np.ndarray,
@@ -73,28 +100,19 @@ def select_modes(
     The n = min(k, hypotheses with prob > 0) most probable (at least one) are kept; modes n..k-1 repeat
     them in turn, each drawn from the Gaussians of the hypothesis it repeats (one normal pair per drawn
     mode, in agent then mode order, from a generator seeded with `seed`). A hypothesis's probability is
-    split evenly between its modes (floored at 1e-6); each agent's probabilities are renormalised to sum to 1.
+    split evenly between its modes (floored at 1e-6); each agent's probabilities are renormalised to sum to 1
+    and the modes sorted by them (stable). The rule itself is `plan_modes`.
     """
-    order = np.argsort(-prob, axis=1, kind="stable")  # hypotheses with prob > 0 first: they are a prefix
-    kept = np.clip((prob > 0.0).sum(axis=1), 1, k)[:, None]  # (A, 1)
-    mode = np.arange(k)[None]
-    slot = mode % kept  # (A, k) position in `order` of the hypothesis each mode repeats
-    source = np.take_along_axis(order, slot, axis=1)
-    shares = (k - slot + kept - 1) // kept  # modes that repeat the same hypothesis
+    plan = plan_modes(prob, k, seed)
     rows = np.arange(prob.shape[0])[:, None]
-    xy = mu[rows, source].astype(np.float32)
-    drawn = mode >= kept
-    if drawn.any():
-        z = np.random.default_rng(seed).standard_normal((int(drawn.sum()), 2))
-        rows_drawn, hyps_drawn = np.broadcast_to(rows, drawn.shape)[drawn], source[drawn]
-        xy[drawn] = _draw(mu[rows_drawn, hyps_drawn], sigma[rows_drawn, hyps_drawn], z)
-    out_prob = (np.maximum(prob[rows, source].astype(np.float64), 1e-6) / shares).astype(np.float32)
-    out_prob /= out_prob.sum(axis=1, keepdims=True)
-    resort = np.argsort(-out_prob, axis=1, kind="stable")
-    final = source[rows, resort]  # the hypothesis of each mode in the final order
+    xy = mu[rows, plan.source].astype(np.float32)
+    if len(plan.z):
+        drawn = plan.draw >= 0
+        rows_drawn, hyps_drawn = np.broadcast_to(rows, drawn.shape)[drawn], plan.source[drawn]
+        xy[drawn] = _draw(mu[rows_drawn, hyps_drawn], sigma[rows_drawn, hyps_drawn], plan.z[plan.draw[drawn]])
     return Prediction(
-        xy=xy[rows, resort],
-        sigma=sigma[rows, final].astype(np.float32),
-        prob=out_prob[rows, resort],
-        lane_index=lane_index[rows, final].astype(np.int64),
+        xy=xy,
+        sigma=sigma[rows, plan.source].astype(np.float32),
+        prob=plan.prob,
+        lane_index=lane_index[rows, plan.source].astype(np.int64),
     )

@@ -1,6 +1,7 @@
 import numpy as np
 
-from edge_pred.prediction import select_modes
+from edge_pred.kernels.modes import MAX_PLAN_MODES, mode_plan
+from edge_pred.prediction import plan_modes, select_modes
 
 
 def _hypotheses(probs: list[float]):
@@ -85,3 +86,44 @@ def test_select_modes_equals_its_per_agent_reference_bit_for_bit():
         for got, want in zip((out.xy, out.sigma, out.prob, out.lane_index), expected):
             assert got.dtype == want.dtype and got.shape == want.shape
             assert np.array_equal(got, want), f"trial {trial}: agents {agents}, hypotheses {hyps}, k {k}"
+
+
+def _numpy_plan(prob, k):
+    """The vectorised index plan that `edge_pred.kernels.modes.mode_plan` replaced: (source, prob, drawn order)."""
+    order = np.argsort(-prob, axis=1, kind="stable")
+    kept = np.clip((prob > 0.0).sum(axis=1), 1, k)[:, None]
+    mode = np.arange(k)[None]
+    slot = mode % kept
+    source = np.take_along_axis(order, slot, axis=1)
+    shares = (k - slot + kept - 1) // kept
+    rows = np.arange(prob.shape[0])[:, None]
+    draw = np.full(source.shape, -1, dtype=np.int64)
+    draw[mode >= kept] = np.arange(int((mode >= kept).sum()))
+    out_prob = (np.maximum(prob[rows, source].astype(np.float64), 1e-6) / shares).astype(np.float32)
+    out_prob /= out_prob.sum(axis=1, keepdims=True)
+    resort = np.argsort(-out_prob, axis=1, kind="stable")
+    return source[rows, resort], out_prob[rows, resort], draw[rows, resort]
+
+
+def test_the_compiled_mode_plan_is_the_numpy_plan_bit_for_bit():
+    """Drawn modes, agents with fewer hypotheses than k, ties, NaN and the pairwise float32 sum (k >= 8)."""
+    rng = np.random.default_rng(5)
+    for trial in range(80):
+        agents, hyps = int(rng.integers(0, 30)), int(rng.integers(1, 20))
+        k = int(rng.choice([1, 2, 3, 5, 6, 7, 8, 9, 16, 17, 40, MAX_PLAN_MODES]))
+        prob = _random_hypotheses(rng, agents, hyps, np.float32)[2]
+        if trial % 4 == 0 and agents:
+            prob[0, 0] = np.nan
+        source, out_prob, draw, drawn = mode_plan(prob.astype(np.float64), k)
+        expected = _numpy_plan(prob, k)
+        for got, want in zip((source, out_prob, draw), expected):
+            assert got.dtype == want.dtype and got.tobytes() == want.tobytes(), f"trial {trial}: k {k}, hypotheses {hyps}"
+        assert drawn == int((draw >= 0).sum())
+
+
+def test_plan_modes_draws_only_where_an_agent_has_fewer_hypotheses_than_k():
+    prob = np.array([[0.5, 0.3, 0.2], [0.6, 0.4, 0.0]], dtype=np.float32)
+    plan = plan_modes(prob, k=3, seed=1)
+    assert plan.draw[0].tolist() == [-1, -1, -1] and sorted(plan.draw[1].tolist()) == [-1, -1, 0]
+    assert np.array_equal(plan.z, np.random.default_rng(1).standard_normal((1, 2)))
+    assert len(plan_modes(prob[:1], k=3).z) == 0

@@ -1,0 +1,89 @@
+"""The top-K mode selection's loop (`edge_pred.prediction.plan_modes`): which hypothesis each mode takes,
+with what probability, and which modes are drawn, for every agent in one compiled pass."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from edge_pred.kernels.compile import F2, compiled
+
+MAX_PLAN_MODES = 128  # numpy's PW_BLOCKSIZE: up to it, numpy's pairwise sum of a row is the one below
+
+
+@njit(inline="always")
+def _before(p: float, q: float) -> bool:
+    """Whether p sorts before q in np.argsort(-prob, kind="stable"): larger first, NaN last, ties in order."""
+    return p > q or (q != q and p == p)
+
+
+@njit
+def _row_sum(values: np.ndarray) -> np.float32:
+    """np.sum of float32 values (n <= MAX_PLAN_MODES) as numpy adds a row: its pairwise summation, in float32."""
+    n = len(values)
+    if n < 8:
+        total = np.float32(0.0)
+        for i in range(n):
+            total += values[i]
+        return total
+    r = values[:8].copy()
+    i = 8
+    while i < n - n % 8:
+        for j in range(8):
+            r[j] += values[i + j]
+        i += 8
+    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        total += values[i]
+        i += 1
+    return total
+
+
+@njit(inline="always")
+def _insert(order: np.ndarray, n: int, index: int, keys: np.ndarray) -> None:
+    """Puts index at order[n], then moves it up past the entries it sorts before (_before of keys)."""
+    j = n
+    while j > 0 and _before(keys[index], keys[order[j - 1]]):
+        order[j] = order[j - 1]
+        j -= 1
+    order[j] = index
+
+
+@compiled(f"Tuple((int64[:, ::1], float32[:, ::1], int64[:, ::1], int64))({F2}, int64)")
+def mode_plan(prob, k):
+    """Per agent of prob (A, H), H >= 1, the k <= MAX_PLAN_MODES modes of `edge_pred.prediction.select_modes` in their final
+    order: the hypothesis each takes (A, k), its probability (A, k) float32, and for a drawn mode the index of
+    its normal pair among the drawn modes (agent then mode order, before the final sort), -1 for a kept one
+    (A, k); and the number of drawn modes."""
+    count, hyps = prob.shape
+    source, out_prob = np.empty((count, k), dtype=np.int64), np.empty((count, k), dtype=np.float32)
+    draw = np.empty((count, k), dtype=np.int64)
+    top, resort = np.empty(k, dtype=np.int64), np.empty(k, dtype=np.int64)
+    mode_prob, mode_source, mode_draw = np.empty(k, dtype=np.float32), np.empty(k, dtype=np.int64), np.empty(k, dtype=np.int64)
+    drawn = 0
+    for a in range(count):
+        keys = prob[a]
+        n, positive = 0, 0
+        for h in range(hyps):
+            positive += 1 if keys[h] > 0.0 else 0
+            if n < k:
+                _insert(top, n, h, keys)
+                n += 1
+            elif _before(keys[h], keys[top[k - 1]]):
+                _insert(top, k - 1, h, keys)
+        kept = min(max(positive, 1), k)
+        for m in range(k):
+            slot = m % kept
+            p = keys[top[slot]]
+            p = p if p >= 1e-6 or p != p else 1e-6  # np.maximum(p, 1e-6)
+            mode_source[m] = top[slot]
+            mode_prob[m] = np.float32(p / np.float64((k - slot + kept - 1) // kept))
+            mode_draw[m] = -1 if m < kept else drawn + m - kept
+        drawn += k - kept
+        total = _row_sum(mode_prob)
+        for m in range(k):
+            mode_prob[m] = mode_prob[m] / total
+            _insert(resort, m, m, mode_prob)
+        for j in range(k):
+            source[a, j], out_prob[a, j], draw[a, j] = mode_source[resort[j]], mode_prob[resort[j]], mode_draw[resort[j]]
+    return source, out_prob, draw, drawn
