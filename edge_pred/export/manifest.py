@@ -4,11 +4,13 @@ Torch-free and onnx-free: the runtime calls `verify_manifest` before it opens a 
 whose bytes do not hash to the manifest's sha256 or that was built for another feature contract.
 
 The manifest also says what the model was trained for (`ModelScope`: `classes`, `min_history`,
-`max_lanes`, copied by export from the checkpoint's meta), which the runtime enforces: objects of other
-classes or with fewer observed steps get the constant-velocity fallback, and lanes are looked up with the
-model's `max_lanes`. A manifest (or checkpoint) written before these fields existed gets the defaults
-TARGET_CLASSES ("vehicle"), MIN_MODEL_HISTORY (= OBS_STEPS, 20) and MAX_LANES (8): what every model
-trained until then saw (vehicle targets with full 20-step histories, `edge-pred train`'s default lanes).
+`max_lanes`, `velocities`, copied by export from the checkpoint's meta), which the runtime enforces: objects
+of other classes or with fewer observed steps get the constant-velocity fallback, lanes are looked up with
+the model's `max_lanes`, and a model trained on `backward` velocities gets the backward differences of the
+tracked positions in place of the frames' `vx`/`vy` (`edge_pred.runtime.tracks`). A manifest (or checkpoint)
+written before these fields existed gets the defaults TARGET_CLASSES ("vehicle"), MIN_MODEL_HISTORY
+(= OBS_STEPS, 20), MAX_LANES (8) and `given`: what every model trained until then saw (vehicle targets with
+full 20-step histories, `edge-pred train`'s default lanes, the data's own velocities).
 The fields sit beside `sha256` and do not enter it, so that adding them to an old manifest by hand leaves
 its model file, and the model's check, as they are.
 """
@@ -31,6 +33,7 @@ from edge_pred.contract import (
 from edge_pred.errors import FeatureContractMismatch, ManifestError, ModelIntegrityError
 
 MANIFEST_NAME = "manifest.json"
+VELOCITY_RULES = ("given", "backward")  # `edge-pred train --velocities`: the data's own, or causal backward differences
 MODEL_OUTPUTS = ("mu", "sigma", "prob", "lane_index", "lane_prob")
 
 
@@ -62,12 +65,14 @@ class ModelScope:
     """What a model was trained for, and so what the runtime may give it (see the module docstring).
 
     classes: object classes training took as targets; min_history: observed steps (of the OBS_STEPS window)
-    every target had; max_lanes: candidate lanes per agent in training (`--max-lanes`).
+    every target had; max_lanes: candidate lanes per agent in training (`--max-lanes`); velocities: the rule
+    of VELOCITY_RULES its inputs' velocities followed (`--velocities`).
     """
 
     classes: tuple[str, ...] = TARGET_CLASSES
     min_history: int = MIN_MODEL_HISTORY
     max_lanes: int = MAX_LANES
+    velocities: str = "given"
 
     def __post_init__(self) -> None:
         if not isinstance(self.classes, tuple) or not self.classes or not all(isinstance(c, str) and c for c in self.classes):
@@ -76,13 +81,17 @@ class ModelScope:
             raise ValueError(f"min_history must be an integer in [1, {OBS_STEPS}], got {self.min_history!r}")
         if isinstance(self.max_lanes, bool) or not isinstance(self.max_lanes, int) or self.max_lanes < 1:
             raise ValueError(f"max_lanes must be an integer >= 1, got {self.max_lanes!r}")
+        if self.velocities not in VELOCITY_RULES:
+            raise ValueError(f"velocities must be one of {', '.join(VELOCITY_RULES)}, got {self.velocities!r}")
 
     @classmethod
     def from_meta(cls, meta: dict) -> "ModelScope":
         """The scope a checkpoint's meta records (`edge-pred train`), defaults for what it lacks."""
         default = cls()
-        return cls(classes=_tuple(meta.get("classes", default.classes)), min_history=meta.get("min_history", default.min_history),
-                   max_lanes=meta.get("max_lanes", default.max_lanes))
+        return cls(classes=_tuple(meta.get("classes", default.classes)),
+                   min_history=meta.get("min_history", default.min_history),
+                   max_lanes=meta.get("max_lanes", default.max_lanes),
+                   velocities=meta.get("velocities", default.velocities))
 
 
 def _tuple(value):
@@ -111,11 +120,13 @@ class Manifest:
     classes: list[str] = field(default_factory=lambda: list(TARGET_CLASSES))
     min_history: int = MIN_MODEL_HISTORY
     max_lanes: int = MAX_LANES
+    velocities: str = "given"
 
     @property
     def scope(self) -> ModelScope:
-        """classes, min_history and max_lanes as a ModelScope (validated: ValueError when out of range)."""
-        return ModelScope(_tuple(self.classes), self.min_history, self.max_lanes)
+        """classes, min_history, max_lanes and velocities as a ModelScope (validated: ValueError when out of
+        range)."""
+        return ModelScope(_tuple(self.classes), self.min_history, self.max_lanes, self.velocities)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2) + "\n"
@@ -157,7 +168,7 @@ def load_manifest(model_path: str | Path) -> Manifest:
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
         raise ManifestError(f"malformed manifest {path}: {exc}") from exc
     try:
-        manifest.scope  # validates classes, min_history and max_lanes
+        manifest.scope  # validates classes, min_history, max_lanes and velocities
     except (TypeError, ValueError) as exc:
         raise ManifestError(f"malformed manifest {path}: {exc}") from None
     return manifest

@@ -14,9 +14,10 @@ Rules (the grid step of a frame is round(stamp_ns / 100 ms)):
   make every later frame late: so a frame at an older step, received after more than `drop_after_steps`
   steps of receive time without a new frame, means a restart: every track is forgotten and the frame is new.
   (A late frame within a running stream never resets anything.)
-- When a frame has no `vx` / `vy` for an object, its velocity is derived from the object's previous
-  observation in the window: (p_now - p_prev) / (steps between them x DT_S); NaN (zero in the model input)
-  when there is none.
+- When a frame has no `vx` / `vy` for an object, or always for a model trained on backward differences
+  (`derive_velocities`: its manifest's `velocities` is `backward`), its velocity is derived from the
+  object's previous observation in the window: (p_now - p_prev) / (steps between them x DT_S); NaN (zero
+  in the model input) when there is none. This is training's rule (`backward_difference_velocities`).
 """
 
 from __future__ import annotations
@@ -57,13 +58,14 @@ class Track:
         slot = int(np.argmax(held))
         return slot if held[slot] >= 0 else -1
 
-    def observe(self, step: int, obj: PerceptionObject) -> bool:
-        """Store an observation at `step` unless that step is already held or out of the window."""
+    def observe(self, step: int, obj: PerceptionObject, derive_velocity: bool = False) -> bool:
+        """Store an observation at `step` unless that step is already held or out of the window; its velocity
+        derived from positions when derive_velocity or the object has none."""
         slot = step % OBS_STEPS
         if self.steps[slot] == step or step <= self.last_step - OBS_STEPS:
             return False
         vx, vy = obj.vx, obj.vy
-        if not (math.isfinite(vx) and math.isfinite(vy)):
+        if derive_velocity or not (math.isfinite(vx) and math.isfinite(vy)):
             vx = vy = math.nan
             prev = self.previous(step)
             if prev >= 0:
@@ -88,10 +90,12 @@ class TrackCounters:
 class TrackTable:
     """All tracked objects by id; `update` applies the rules of this module's docstring."""
 
-    def __init__(self, drop_after_steps: int) -> None:
+    def __init__(self, drop_after_steps: int, derive_velocities: bool = False) -> None:
+        """derive_velocities: every velocity from the positions, the frames' vx / vy ignored (module docstring)."""
         if drop_after_steps < 1:
             raise ValueError(f"drop_after_steps must be >= 1, got {drop_after_steps}")
         self.drop_after_steps = drop_after_steps
+        self.derive_velocities = derive_velocities
         self.tracks: dict[str, Track] = {}
         self.newest_step: int | None = None
         self.newest_received_ns: int | None = None  # receive time of the newest new frame
@@ -124,14 +128,14 @@ class TrackTable:
             for obj in frame.objects:
                 track = self.tracks.get(obj.object_id)
                 if track is not None:
-                    track.observe(step, obj)
+                    track.observe(step, obj, self.derive_velocities)
             return None
         self.newest_step, self.newest_received_ns = step, received_ns
         for obj in frame.objects:
             track = self.tracks.get(obj.object_id)
             if track is None:  # not setdefault: that builds a Track for every object of every frame
                 track = self.tracks[obj.object_id] = Track()
-            track.observe(step, obj)
+            track.observe(step, obj, self.derive_velocities)
         self._drop_unseen(step)
         return self.history([o.object_id for o in frame.objects], step)
 

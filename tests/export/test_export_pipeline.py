@@ -67,8 +67,8 @@ def test_manifest_records_hash_io_contract_and_the_checkpoint_provenance(exporte
     assert source.checkpoint_sha256 == file_sha256(exported_tiny.checkpoint)
     assert manifest.torch_version.startswith("2.") and manifest.onnx_version
     # what the checkpoint's meta says the model was trained for, which serve enforces
-    assert (manifest.classes, manifest.min_history, manifest.max_lanes) == (["vehicle"], 20, 6)
-    assert OnnxPredictor(exported_tiny.model_path).manifest.scope == ModelScope(("vehicle",), 20, 6)
+    assert (manifest.classes, manifest.min_history, manifest.max_lanes, manifest.velocities) == (["vehicle"], 20, 6, "backward")
+    assert OnnxPredictor(exported_tiny.model_path).manifest.scope == ModelScope(("vehicle",), 20, 6, "backward")
 
 
 def test_onnx_matches_torch_on_real_ngsim_frames(exported_tiny, lankershim_scene):

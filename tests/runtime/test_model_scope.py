@@ -1,4 +1,5 @@
-"""Serve holds the model to what it was trained for (its manifest's ModelScope): classes, min_history, max_lanes.
+"""Serve holds the model to what it was trained for (its manifest's ModelScope): classes, min_history, max_lanes,
+velocities.
 
 The models are the fixture's constant-velocity graph (one mode per valid lane slot) with the scope fields of
 their manifest set per test; the frames are the synthetic demo scene's, as sim sends them.
@@ -41,7 +42,7 @@ def scoped_model(folder: Path, **fields) -> Path:
     """The fixture model with its manifest's scope fields set (the sha256 is the model file's: unchanged)."""
     path = write_model_with_manifest(cv_graph(), folder)
     manifest = json.loads((folder / MANIFEST_NAME).read_text())
-    for name in ("classes", "min_history", "max_lanes"):
+    for name in ("classes", "min_history", "max_lanes", "velocities"):
         manifest.pop(name, None)
     (folder / MANIFEST_NAME).write_text(json.dumps({**manifest, **fields}))
     return path
@@ -135,13 +136,16 @@ def test_every_fallback_object_is_counted_under_one_reason(scene, tmp_path):
 def test_a_manifest_without_the_scope_fields_gets_the_documented_defaults(tmp_path):
     model = scoped_model(tmp_path)
     assert "max_lanes" not in json.loads((tmp_path / MANIFEST_NAME).read_text())
-    assert verify_manifest(model).scope == ModelScope(classes=("vehicle",), min_history=OBS_STEPS, max_lanes=MAX_LANES)
-    assert ModelScope.from_meta({"note": "a checkpoint from before the fields"}) == ModelScope(("vehicle",), 20, 8)
+    assert verify_manifest(model).scope == ModelScope(classes=("vehicle",), min_history=OBS_STEPS, max_lanes=MAX_LANES,
+                                                      velocities="given")
+    assert ModelScope.from_meta({"note": "a checkpoint from before the fields"}) == ModelScope(("vehicle",), 20, 8, "given")
     assert ModelScope.from_meta({"classes": ["vehicle"], "min_history": 20, "max_lanes": 5}).max_lanes == 5
+    assert ModelScope.from_meta({"velocities": "backward"}).velocities == "backward"
 
 
 @pytest.mark.parametrize("fields", [{"max_lanes": 0}, {"min_history": OBS_STEPS + 1}, {"min_history": 0},
-                                    {"classes": "vehicle"}, {"classes": []}, {"max_lanes": 2.5}])
+                                    {"classes": "vehicle"}, {"classes": []}, {"max_lanes": 2.5},
+                                    {"velocities": "central"}, {"velocities": None}])
 def test_a_manifest_with_an_impossible_scope_is_refused(tmp_path, fields):
     model = scoped_model(tmp_path, **fields)
     with pytest.raises(ManifestError, match="malformed manifest"):
@@ -151,7 +155,8 @@ def test_a_manifest_with_an_impossible_scope_is_refused(tmp_path, fields):
 def test_the_shipped_manifest_records_what_the_shipped_model_was_trained_for():
     raw = json.loads((EXPORT_MODEL.parent / MANIFEST_NAME).read_text())
     assert (raw["classes"], raw["min_history"], raw["max_lanes"]) == (["vehicle"], 20, 8)
-    assert verify_manifest(EXPORT_MODEL).scope == load_manifest(EXPORT_MODEL).scope == ModelScope(("vehicle",), 20, 8)
+    assert verify_manifest(EXPORT_MODEL).scope == load_manifest(EXPORT_MODEL).scope
+    assert load_manifest(EXPORT_MODEL).scope == ModelScope(("vehicle",), 20, 8, raw.get("velocities", "given"))
     assert "--max-lanes" not in raw["provenance"]["train_command"]  # trained with the default 8 the manifest says
 
 
@@ -165,6 +170,24 @@ class Recording:
     def predict(self, features):
         self.last = features
         return self.model.predict(features)
+
+
+def test_a_backward_velocity_model_gets_velocities_from_positions_not_the_frames(scene, tmp_path):
+    payloads = [encode_perception(f) for f in scene_frames(scene, T0_NS)][:30]
+    inputs = {}
+    for rule in ("given", "backward"):
+        model = Recording(OnnxPredictor(scoped_model(tmp_path / rule, velocities=rule)))
+        pipe = make_pipeline(load_config(DEFAULT_CONFIG), scene.lane_map, model, RecordedBudget(set()), CollectingSink())
+        for seq, raw in enumerate(payloads):
+            process_frame(pipe, Received(raw, time.time_ns(), seq))
+        inputs[rule] = model.last
+    given, backward = inputs["given"], inputs["backward"]
+    full = backward.hist_len == OBS_STEPS  # the model's agents (the demo scene's vehicles observe every step)
+    assert np.array_equal(given.hist_pos, backward.hist_pos) and full.sum() >= 10
+    # every step after the first: the backward difference of the positions (agent frame, 10 Hz, no gap)
+    differences = np.diff(backward.hist_pos[full], axis=1) / 0.1
+    np.testing.assert_allclose(backward.hist_vel[full, 1:], differences, atol=1e-3)
+    assert np.abs(given.hist_vel[full, 1:] - differences).max() > 0.01  # the frames' own vx / vy differ from them
 
 
 def test_the_models_batch_keeps_the_frames_order_with_a_new_object_first(scene, tmp_path):

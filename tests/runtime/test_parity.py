@@ -8,7 +8,10 @@ The scene goes through serve's pipeline as sim publishes it (one perception payl
 `process_frame` with serve's default config and the shipped model's scope, never over budget), and through
 training's `extract_frames`. At every instant t0 training takes, the batch the model is given in serve and the
 training frame's FeatureBatch hold the same agents in the same order with the same histories, neighbours and
-agent frames, and every target has the same candidate lanes, within FLOAT_TOL.
+agent frames, and every target has the same candidate lanes, within FLOAT_TOL. The NGSIM scene runs twice:
+with the shipped model's scope, and as for a model trained on `--velocities backward` (its manifest says so),
+where serve must derive every velocity from the tracked positions, ignoring the frames' `vx`/`vy`, as
+training's `with_velocities(scene, "backward")` does.
 
 The one difference by design: lanes are looked up in serve for every object fit for the model (a vehicle
 observed at all 20 history steps) and in training for the targets only (those that also have 30 future
@@ -18,12 +21,14 @@ agent's lanes into another's prediction (the interaction attention reads the nei
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 import pytest
 
 from edge_pred.data.commonroad import load_commonroad
+from edge_pred.data.shards import with_velocities
 from edge_pred.data.synthetic import generate_scene
 from edge_pred.data.windows import extract_frames
 from edge_pred.features import FeatureBatch
@@ -47,9 +52,10 @@ AGENT_ARRAYS = ("hist_pos", "hist_vel", "hist_len", "nbr_idx", "nbr_rel", "nbr_m
 class RecordingPredictor:
     """The shipped model, keeping the FeatureBatch of each call by the grid step of the frame being served."""
 
-    def __init__(self, model) -> None:
+    def __init__(self, model, velocities: str) -> None:
         self.model = model
-        self.name, self.sha256, self.manifest = model.name, model.sha256, model.manifest
+        self.name, self.sha256 = model.name, model.sha256
+        self.manifest = dataclasses.replace(model.manifest, velocities=velocities)
         self.step: int | None = None
         self.inputs: dict[int, FeatureBatch] = {}
 
@@ -59,23 +65,26 @@ class RecordingPredictor:
         return self.model.predict(features)
 
 
-@pytest.fixture(scope="module", params=["ngsim", "synthetic"])
+@pytest.fixture(scope="module", params=[("ngsim", "given"), ("ngsim", "backward"), ("synthetic", "given")],
+                ids=["ngsim", "ngsim-backward-velocities", "synthetic"])
 def served(request):
-    """The scene, the model inputs serve built at each step, and serve's prediction objects by id per step."""
-    if request.param == "ngsim":
+    """The scene as training sees it (with the velocities of the model's rule), the model inputs serve built at
+    each step, and serve's prediction objects by id per step."""
+    source, velocities = request.param
+    if source == "ngsim":
         scene = load_commonroad(request.getfixturevalue("ngsim_dir") / SCENE)
     else:
         scene = generate_scene(0, 0)
     config = load_config(DEFAULT_CONFIG)
     assert scene.valid.sum(axis=0).max() <= config.budget.max_agents  # no object beyond the agent cap
-    recorder = RecordingPredictor(OnnxPredictor(EXPORT_MODEL))
+    recorder = RecordingPredictor(OnnxPredictor(EXPORT_MODEL), velocities)
     pipe = make_pipeline(config, scene.lane_map, recorder, RecordedBudget(set()), CollectingSink())
     objects = {}
     for step, frame in enumerate(scene_frames(scene, T0_NS)):
         recorder.step = step
         outcome = process_frame(pipe, Received(encode_perception(frame), time.time_ns(), step))
         objects[step] = {o.object_id: o for o in outcome.prediction.objects}
-    return scene, recorder.inputs, objects
+    return with_velocities(scene, velocities), recorder.inputs, objects
 
 
 def test_serve_gives_the_model_the_inputs_training_extracts_for_the_same_targets(served):

@@ -16,8 +16,10 @@ YOUNG_GC_THRESHOLD = 10_000  # net new container objects that set off a young co
 
 def make_pipeline(config, lane_map, predictor, budget: BudgetPolicy, sink: Sink) -> Pipeline:
     """The hot path's state for a config (a ServeConfig), held to what the model was trained for (its
-    manifest's ModelScope: classes, min_history, max_lanes), with the codec of the config's interface."""
+    manifest's ModelScope: classes, min_history, max_lanes, velocities), with the codec of the config's
+    interface."""
     b = config.budget
+    scope = predictor.manifest.scope
     if config.interface.kind == "autoware":
         from edge_pred.runtime.autoware.messages import AutowareCodec
 
@@ -27,7 +29,7 @@ def make_pipeline(config, lane_map, predictor, budget: BudgetPolicy, sink: Sink)
 
         codec = JsonCodec()
     return Pipeline(
-        tracks=TrackTable(drop_after_steps=max(1, round(config.tracks.drop_after_s / DT_S))),
+        tracks=TrackTable(max(1, round(config.tracks.drop_after_s / DT_S)), derive_velocities=scope.velocities == "backward"),
         lane_map=lane_map,
         predictor=predictor,
         fallback=KalmanCvPredictor(),
@@ -36,7 +38,7 @@ def make_pipeline(config, lane_map, predictor, budget: BudgetPolicy, sink: Sink)
         budget=budget,
         sink=sink,
         codec=codec,
-        scope=predictor.manifest.scope,
+        scope=scope,
     )
 
 
