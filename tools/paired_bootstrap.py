@@ -3,10 +3,11 @@ MR6 on the same targets, with a 95% interval from a block bootstrap, beside each
 
     .venv/bin/python tools/paired_bootstrap.py --data commonroad:../shared/data/commonroad-ngsim --split val \
         --baseline onnx:runs/before/lane_attention.onnx --predictor onnx:export/lane_attention.onnx \
-        [--block-s 30] [--resamples 2000] [--velocities given|backward] [--seed 0]
+        [--block-s 30] [--resamples 2000] [--baseline-velocities given|backward] [--velocities given|backward]
 
 The targets and frames are `edge-pred eval`'s (stride 5, every agent, the shard cache, lanes looked up with
-the models' max_lanes, which must agree). A vehicle is a target in many consecutive frames, so targets are
+the models' max_lanes, which must agree), each side's frames with its own velocity rule (the rule its model
+was trained on, say), scored where both sides score a target (it has a candidate lane on both). A vehicle is a target in many consecutive frames, so targets are
 not independent: the bootstrap resamples whole blocks, the targets of one scene whose t0 falls in the same
 --block-s seconds, with replacement, and recomputes every metric of both predictors on the same draw. The
 interval of the difference is the evaluation's noise for this comparison (which targets happen to be in
@@ -26,39 +27,58 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from edge_pred.contract import DT_S  # noqa: E402
 from edge_pred.data import LoadReport, scene_sources  # noqa: E402
 from edge_pred.data.shards import ExtractSettings, cached_scene_frames, default_cache_dir  # noqa: E402
-from edge_pred.metrics import MISS_THRESHOLD_M, MetricAccumulator  # noqa: E402
+from edge_pred.export.manifest import VELOCITY_RULES  # noqa: E402
+from edge_pred.data.windows import LabelledSample  # noqa: E402
+from edge_pred.metrics import MISS_THRESHOLD_M, target_errors  # noqa: E402
+from edge_pred.prediction import Prediction  # noqa: E402
 from edge_pred.predictors import make_predictor, max_lanes_for  # noqa: E402
 
 STRIDE = 5  # edge-pred eval's default
 METRICS = ("FDE (K=1)", "minFDE6", "MR6")
 
 
-def per_target(errors) -> np.ndarray:
-    """(N, 3): each target's K=1 FDE, minFDE6 and miss of the best of 6 (0/1)."""
+def per_target(prediction: Prediction, frame: LabelledSample, keep: np.ndarray, lane_map) -> np.ndarray:
+    """(N, 3): K=1 FDE, minFDE6 and the miss of the best of 6 (0/1) of the kept targets of a frame."""
+    feats = frame.features
+    rows = Prediction(xy=prediction.xy[keep], sigma=prediction.sigma[keep], prob=prediction.prob[keep],
+                      lane_index=prediction.lane_index[keep])
+    errors = target_errors(rows, frame.future[keep], feats.origin[keep], feats.yaw[keep], lane_map)
     return np.stack([errors.fde, errors.minfde6, (errors.minfde6 > MISS_THRESHOLD_M).astype(float)], axis=1)
 
 
+def frames_of(args: argparse.Namespace, predictor: str, velocities: str, max_lanes: int):
+    """(lane map, frame) of every frame of the split, extracted with a side's velocity rule."""
+    settings = ExtractSettings(STRIDE, "all", max_lanes, velocities)
+    sources = scene_sources(args.data, args.split)
+    for lane_map, frames in cached_scene_frames(sources, settings, default_cache_dir(), LoadReport(), predictor):
+        for frame in frames:
+            yield lane_map, frame
+
+
 def collect(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per scored target: the baseline's and the predictor's metric values (N, 3) and its block (N,)."""
+    """Per target scored on both sides (a target, with a candidate lane and finite predictions on both): the
+    baseline's and the predictor's metric values (N, 3) and its block (N,)."""
     max_lanes = {max_lanes_for(p, None) for p in (args.baseline, args.predictor)}
     if len(max_lanes) != 1:
         raise SystemExit(f"the two predictors look up lanes differently (max_lanes {sorted(max_lanes)}): no common targets")
-    settings = ExtractSettings(STRIDE, "all", max_lanes.pop(), args.velocities)
-    predictors = [make_predictor(p) for p in (args.baseline, args.predictor)]
-    sources = scene_sources(args.data, args.split)
-    accumulators = [MetricAccumulator(), MetricAccumulator()]
+    lanes = max_lanes.pop()
+    sides = [(make_predictor(p), frames_of(args, p, v, lanes))
+             for p, v in ((args.baseline, args.baseline_velocities), (args.predictor, args.velocities))]
+    values: tuple[list, list] = ([], [])
     blocks: list[str] = []
     block_steps = max(1, round(args.block_s / DT_S))
-    for lane_map, frames in cached_scene_frames(sources, settings, default_cache_dir(), LoadReport(), "predict"):
-        for frame in frames:
-            for predictor, acc in zip(predictors, accumulators):
-                acc.add_frame(predictor.predict(frame.features), frame, lane_map)
-            counts = {len(acc.parts[-1].fde) for acc in accumulators}
-            if len(counts) != 1:
-                raise SystemExit(f"{frame.scene_id} t0 {frame.t0}: the predictors scored different targets "
-                                 "(a non-finite prediction on one side): no paired comparison")
-            blocks += [f"{frame.scene_id}:{frame.t0 // block_steps}"] * counts.pop()
-    a, b = (per_target(acc.errors()[0]) for acc in accumulators)
+    for (lane_map, frame_a), (_, frame_b) in zip(*(frames for _, frames in sides), strict=True):
+        if (frame_a.scene_id, frame_a.t0) != (frame_b.scene_id, frame_b.t0):
+            raise SystemExit(f"the two sides' frames differ: {frame_a.scene_id}@{frame_a.t0} vs {frame_b.scene_id}@{frame_b.t0}")
+        predictions = [predictor.predict(f.features) for (predictor, _), f in zip(sides, (frame_a, frame_b))]
+        keep = frame_a.is_target & frame_b.is_target
+        for prediction, frame in zip(predictions, (frame_a, frame_b)):
+            finite = np.isfinite(prediction.xy).all(axis=(1, 2, 3)) & np.isfinite(prediction.prob).all(axis=1)
+            keep &= frame.features.lane_mask.any(axis=1) & finite
+        for side, prediction, frame in zip(values, predictions, (frame_a, frame_b)):
+            side.append(per_target(prediction, frame, keep, lane_map))
+        blocks += [f"{frame_a.scene_id}:{frame_a.t0 // block_steps}"] * int(keep.sum())
+    a, b = (np.concatenate(side) for side in values)
     return a, b, np.unique(np.array(blocks), return_inverse=True)[1]
 
 
@@ -83,14 +103,16 @@ def main() -> int:
     parser.add_argument("--split", default="val", choices=("train", "val", "all"))
     parser.add_argument("--baseline", required=True, help="predictor A (as edge-pred eval's --predictor)")
     parser.add_argument("--predictor", required=True, help="predictor B, compared with A")
-    parser.add_argument("--velocities", default="given", choices=("given", "backward"))
+    parser.add_argument("--velocities", default="given", choices=VELOCITY_RULES, help="the predictor's frames' velocities")
+    parser.add_argument("--baseline-velocities", default="given", choices=VELOCITY_RULES, help="the baseline's")
     parser.add_argument("--block-s", type=float, default=30.0, help="seconds of t0 per bootstrap block")
     parser.add_argument("--resamples", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     a, b, block = collect(args)
     draws_a, draws_b = (bootstrap_means(v, block, args.resamples, args.seed) for v in (a, b))
-    print(f"A = {args.baseline}, B = {args.predictor} on {args.data} ({args.split}, velocities {args.velocities}): "
+    print(f"A = {args.baseline} (velocities {args.baseline_velocities}), B = {args.predictor} (velocities "
+          f"{args.velocities}) on {args.data} ({args.split}): "
           f"{len(a)} targets in {block.max() + 1} blocks of {args.block_s:g} s, {args.resamples} resamples")
     print("| metric | A | A's 95% interval | B | B's 95% interval | B - A | its 95% interval |\n|---|---|---|---|---|---|---|")
     for k, name in enumerate(METRICS):
