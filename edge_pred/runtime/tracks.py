@@ -54,6 +54,9 @@ class Track:
 
     def previous(self, step: int) -> int:
         """Slot of the latest observation before `step` within the window, -1 when none."""
+        last = (step - 1) % OBS_STEPS
+        if self.steps[last] == step - 1:  # the usual case, a track observed at the step before: no search
+            return last
         held = np.where((self.steps < step) & (self.steps > step - OBS_STEPS), self.steps, -1)
         slot = int(np.argmax(held))
         return slot if held[slot] >= 0 else -1
