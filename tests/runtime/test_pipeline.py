@@ -14,7 +14,7 @@ from edge_pred.data.synthetic import generate_scene
 from edge_pred.maps import LaneMap
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
 from edge_pred.runtime.json_codec import encode_prediction_batches, object_texts
-from edge_pred.runtime.messages import PredictionFrame, encode_perception, encode_prediction, object_json
+from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PredictionFrame, encode_perception, encode_prediction, object_json
 from edge_pred.runtime.pipeline.budget import (
     FALLBACK_PART,
     FEATURES_PART,
@@ -282,3 +282,14 @@ def test_the_diagnostics_count_track_restarts_and_dropped_tracks(scene, predicto
     assert again.diagnostics.status == "predicted"
     assert again.diagnostics.counters.track_restarts == 1 and again.diagnostics.counters.dropped_tracks == tracked
     assert orjson.loads(again.diagnostics.encode())["counters"]["dropped_tracks"] == tracked
+
+
+def test_the_diagnostics_record_is_the_schema_then_every_field_in_order(scene, predictor):
+    pipe = make(predictor, scene.lane_map)
+    now = time.time_ns()
+    for rx, raw in enumerate(scene_payloads(scene, 3)):
+        diagnostics = process_frame(pipe, Received(raw, now + rx * 100_000_000, rx)).diagnostics
+    record = orjson.loads(diagnostics.encode())
+    assert record == {"schema": DIAGNOSTICS_SCHEMA, **dataclasses.asdict(diagnostics)}
+    assert list(record) == ["schema", *(f.name for f in dataclasses.fields(diagnostics))]
+    assert record["counters"]["received"] == 3 and record["stages_ms"]["lanes"] > 0
