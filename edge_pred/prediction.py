@@ -104,15 +104,20 @@ def select_modes(
     and the modes sorted by them (stable). The rule itself is `plan_modes`.
     """
     plan = plan_modes(prob, k, seed)
-    rows = np.arange(prob.shape[0])[:, None]
-    xy = mu[rows, plan.source].astype(np.float32)
+    flat = (plan.source + np.arange(prob.shape[0])[:, None] * prob.shape[1]).ravel()  # rows of (A * H, ...)
+    xy = gather_rows(mu, flat).astype(np.float32, copy=False)
     if len(plan.z):
-        drawn = plan.draw >= 0
-        rows_drawn, hyps_drawn = np.broadcast_to(rows, drawn.shape)[drawn], plan.source[drawn]
-        xy[drawn] = _draw(mu[rows_drawn, hyps_drawn], sigma[rows_drawn, hyps_drawn], plan.z[plan.draw[drawn]])
+        drawn = plan.draw.ravel() >= 0
+        xy[drawn] = _draw(gather_rows(mu, flat[drawn]), gather_rows(sigma, flat[drawn]), plan.z[plan.draw.ravel()[drawn]])
+    shape = plan.source.shape
     return Prediction(
-        xy=xy,
-        sigma=sigma[rows, plan.source].astype(np.float32),
+        xy=xy.reshape(shape + xy.shape[1:]),
+        sigma=gather_rows(sigma, flat).astype(np.float32, copy=False).reshape(shape + sigma.shape[2:]),
         prob=plan.prob,
-        lane_index=lane_index[rows, plan.source].astype(np.int64),
+        lane_index=gather_rows(lane_index, flat).astype(np.int64, copy=False).reshape(shape),
     )
+
+
+def gather_rows(values: np.ndarray, flat: np.ndarray) -> np.ndarray:
+    """Rows flat of values (A, H, ...) seen as (A * H, ...) rows: a new (len(flat), ...) array."""
+    return np.take(values.reshape((-1,) + values.shape[2:]), flat, axis=0)

@@ -148,6 +148,11 @@ def fallback_reasons(plan: AgentPlan, features: RoutedFeatures) -> dict[str, int
     return dict(Counter(reason[features.fallback_rows].tolist()))
 
 
+def mode_lane_ids(row_lanes: list[tuple[str, ...]], modes: list[int]) -> list[str | None]:
+    """The lane id (the first of its ids) of each mode's candidate lane index, None for none (-1)."""
+    return [row_lanes[j][0] if 0 <= j < len(row_lanes) else None for j in modes]
+
+
 def map_frame_batch(
     agent_ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool, rows: np.ndarray, frame_rows: np.ndarray
 ) -> PathBatch:
@@ -158,9 +163,7 @@ def map_frame_batch(
     xy, sigma = map_frame_paths(np.ascontiguousarray(prediction.xy, dtype=np.float32),
                                 np.ascontiguousarray(prediction.sigma, dtype=np.float32), rows.astype(np.int64),
                                 origin, np.cos(yaw), np.sin(yaw), 10.0**XY_DECIMALS)
-    lanes = [[ids[0] for ids in features.lane_ids[row]] for row in rows.tolist()]
-    lane_ids = [[row_lanes[j] if 0 <= j < len(row_lanes) else None for j in modes]
-                for row_lanes, modes in zip(lanes, prediction.lane_index[rows].tolist())]
+    lane_ids = [mode_lane_ids(features.lane_ids[row], modes) for row, modes in zip(rows.tolist(), prediction.lane_index[rows].tolist())]
     prob = np.round(prediction.prob[rows].astype(np.float64), PROB_DECIMALS)  # within 1e-6 of Python's round, 20x faster
     return PathBatch([agent_ids[r] for r in frame_rows.tolist()], fallback, prob, lane_ids, xy, sigma, frame_rows.astype(np.int64))
 
