@@ -66,12 +66,13 @@ class KalmanState:
         return self.covs[self.updates]
 
 
+@lru_cache(maxsize=None)
 def _cv_matrices(dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Transition F (4, 4) and process noise Q (4, 4) of the white-acceleration CV model."""
+    """Transition F (4, 4) and process noise Q (4, 4) of the white-acceleration CV model; read-only."""
     f = np.eye(4)
     f[0, 2] = f[1, 3] = dt
     g = np.array([[dt**2 / 2, 0.0], [0.0, dt**2 / 2], [dt, 0.0], [0.0, dt]])
-    return f, KF_ACCEL_SIGMA_MPS2**2 * g @ g.T
+    return _read_only(f, KF_ACCEL_SIGMA_MPS2**2 * g @ g.T)
 
 
 def kalman_filter(features: FeatureBatch) -> KalmanState:
@@ -127,6 +128,14 @@ def predicted_position_covariances(steps: int) -> np.ndarray:
     return _read_only(np.stack(position_cov, axis=1))[0]
 
 
+@lru_cache(maxsize=None)
+def predicted_sigmas(steps: int) -> np.ndarray:
+    """(steps, PRED_STEPS, 3) float32 (sigma_x, sigma_y, rho) of `predicted_position_covariances(steps)`; read-only."""
+    c = predicted_position_covariances(steps)
+    sx, sy = np.sqrt(c[..., 0, 0]), np.sqrt(c[..., 1, 1])
+    return _read_only(np.stack([sx, sy, c[..., 0, 1] / (sx * sy)], axis=-1).astype(np.float32))[0]
+
+
 def forward_speed(state: KalmanState) -> np.ndarray:
     """(A,) filtered speed along the agent's heading (the agent frame's x axis), clipped at 0."""
     return np.maximum(state.velocity[:, 0], 0.0)
@@ -146,8 +155,8 @@ def braking_distance(speed: np.ndarray, accel: float, times: np.ndarray = HORIZO
 def _single_mode(xy: np.ndarray, sigma: np.ndarray) -> Prediction:
     count = xy.shape[0]
     return Prediction(
-        xy=xy[:, None].astype(np.float32),
-        sigma=sigma[:, None].astype(np.float32),
+        xy=xy[:, None].astype(np.float32, copy=False),
+        sigma=sigma[:, None].astype(np.float32, copy=False),
         prob=np.ones((count, 1), dtype=np.float32),
         lane_index=np.full((count, 1), -1, dtype=np.int64),
     )
@@ -161,13 +170,11 @@ class KalmanCvPredictor:
     def predict(self, features: FeatureBatch) -> Prediction:
         state = kalman_filter(features)
         f, _ = _cv_matrices(DT_S)
-        mean, xy = state.mean, []
-        for _ in range(PRED_STEPS):
+        mean, xy = state.mean, np.empty((features.num_agents, PRED_STEPS, 2), dtype=np.float32)
+        for t in range(PRED_STEPS):
             mean = mean @ f.T
-            xy.append(mean[:, :2])
-        c = predicted_position_covariances(len(state.covs))[state.updates]  # (A, PRED_STEPS, 2, 2)
-        sx, sy = np.sqrt(c[..., 0, 0]), np.sqrt(c[..., 1, 1])
-        return _single_mode(np.stack(xy, axis=1), np.stack([sx, sy, c[..., 0, 1] / (sx * sy)], axis=-1))
+            xy[:, t] = mean[:, :2]
+        return _single_mode(xy, predicted_sigmas(len(state.covs))[state.updates])
 
 
 class CvFanPredictor:
