@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property, lru_cache
+from functools import cached_property
 
 import numpy as np
 import shapely
@@ -17,7 +17,7 @@ from edge_pred.kernels.lanes import (
     neighbour_pairs,
     project_pairs,
     resample_rows,
-    sample_rows,
+    sample_sequences,
 )
 
 
@@ -39,7 +39,7 @@ class Lane:
     right_neighbour: str | None = None
 
 
-@dataclass
+@dataclass(slots=True)
 class LaneCandidate:
     """A lane sequence an agent may follow over the horizon.
 
@@ -201,7 +201,6 @@ class LaneMap:
         self._check_topology()
         self._ids = list(self.lanes)
         self._cumlen = {lane_id: arc_lengths(lane.centerline) for lane_id, lane in self.lanes.items()}
-        self._sequence_table = lru_cache(maxsize=8192)(self._join_sequence)
         self._tree = STRtree([shapely.LineString(self.lanes[i].centerline) for i in self._ids])
         index = {lane_id: k for k, lane_id in enumerate(self._ids)}
         self._length = np.array([float(self._cumlen[i][-1]) for i in self._ids])  # by index into _ids
@@ -210,6 +209,8 @@ class LaneMap:
         self._side_start, self._side = _flat_rows(
             [[index[n] for n in (self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) if n] for i in self._ids])
         self._segments = _Segments([self.lanes[i].centerline for i in self._ids], [self._cumlen[i] for i in self._ids])
+        self._points = np.concatenate([self.lanes[i].centerline for i in self._ids])  # every centerline, in _ids order
+        self._point_start = _row_starts(np.array([len(self.lanes[i].centerline) for i in self._ids] + [0], dtype=np.int64))
 
     def _check_lane(self, lane: Lane) -> None:
         c = np.asarray(lane.centerline, dtype=float)
@@ -282,16 +283,6 @@ class LaneMap:
             return starts
         return _Pairs.concat([starts, self._segments.project(agents, lanes, xy)])
 
-    def _join_sequence(self, seq: tuple[str, ...]) -> np.ndarray:
-        """(3, N): the arc lengths, x and y of a lane sequence's joined centerline; cached per map."""
-        parts = [self.lanes[seq[0]].centerline]
-        for lane_id in seq[1:]:
-            nxt = self.lanes[lane_id].centerline
-            gap = nxt[0] - parts[-1][-1]
-            parts.append(nxt[1:] if abs(gap[0]) <= 0.05 and abs(gap[1]) <= 0.05 else nxt)
-        line = np.concatenate(parts, axis=0)
-        return np.ascontiguousarray(np.concatenate([arc_lengths(line)[None], line.T]))
-
     def candidate_lanes(
         self, xy: np.ndarray, heading: float, speed: float, max_lanes: int = 8, horizon_s: float = 3.0
     ) -> list[LaneCandidate]:
@@ -320,44 +311,23 @@ class LaneMap:
         heading_error = np.abs(wrap_angle(heading[starts.agent] - starts.lane_heading))
         cost = np.abs(starts.lateral_offset) / OFFSET_SCALE_M + heading_error / HEADING_SCALE_RAD
         remaining = ahead[starts.agent] - (self._length[starts.lane] - starts.arc_length)
-        pair, seqs = self._pair_sequences(starts.lane, remaining, max_lanes)
+        # every (agent, start lane) pair's lane sequences; an agent's start lanes differ, so its sequences repeat
+        # only where a lane lists a successor twice: _drop_duplicates drops those
+        pair, seq_start, seq_lanes = lane_sequences(starts.lane.astype(np.int64), remaining, self._succ_start, self._succ,
+                                                    self._length, max_lanes)
         result: list[list[LaneCandidate]] = [[] for _ in range(len(xy))]
-        if not seqs:
+        if not len(pair):
             return result
         arc, owner = starts.arc_length[pair], starts.agent[pair]
-        lines = self._sample(seqs, arc - BACK_M, arc + ahead[owner])
+        lines = sample_sequences(seq_start, seq_lanes, arc - BACK_M, arc + ahead[owner], self._points, self._point_start,
+                                 CANDIDATE_POINTS)
         offsets, errors, costs = (v[pair].tolist() for v in (starts.lateral_offset, heading_error, cost))
         ranked = np.lexsort((cost[pair], owner))  # by agent, then cost: each agent's candidates, best first
-        rows = list(lines)
+        rows, bounds, names = list(lines), seq_start.tolist(), [self._ids[k] for k in seq_lanes.tolist()]
         for agent, kept in _drop_duplicates(lines, ranked, owner[ranked], max_lanes):
-            result[agent] = [LaneCandidate(seqs[c], rows[c], offsets[c], errors[c], costs[c]) for c in kept]
+            result[agent] = [LaneCandidate(tuple(names[bounds[c]:bounds[c + 1]]), rows[c], offsets[c], errors[c], costs[c])
+                             for c in kept]
         return result
-
-    def _pair_sequences(
-        self, lanes: np.ndarray, remaining: np.ndarray, max_lanes: int
-    ) -> tuple[np.ndarray, list[tuple[str, ...]]]:
-        """The lane sequences of every (agent, start lane) pair (`kernels.lane_sequences`) and the pair of each
-        (C,). An agent's start lanes differ, so its sequences repeat only where a lane lists a successor twice:
-        _drop_duplicates drops those."""
-        pair, offsets, flat = lane_sequences(lanes.astype(np.int64), remaining, self._succ_start, self._succ,
-                                             self._length, max_lanes)
-        names = [self._ids[k] for k in flat.tolist()]
-        ends = offsets.tolist()
-        return pair, [tuple(names[a:b]) for a, b in zip(ends, ends[1:])]
-
-    def _sample(self, seqs: list[tuple[str, ...]], start: np.ndarray, end: np.ndarray) -> np.ndarray:
-        """Each sequence's joined centerline at CANDIDATE_POINTS arc lengths equally spaced from start to end
-        (C,), both clipped to the line: (C, CANDIDATE_POINTS, 2) (np.linspace and np.interp, bit for bit)."""
-        index = {seq: k for k, seq in enumerate(dict.fromkeys(seqs))}  # the distinct sequences, each joined once
-        tables = [self._sequence_table(seq) for seq in index]
-        unique_sizes = np.array([t.shape[1] for t in tables])
-        ids = np.array([index[seq] for seq in seqs])
-        first, sizes = _row_starts(unique_sizes)[ids], unique_sizes[ids]
-        table = np.concatenate(tables, axis=1)
-        total = table[0, first + sizes - 1]
-        start = np.where(start > 0.0, start, 0.0)  # as max(0.0, start), min(total, end), max(start, end)
-        end = np.where(end < total, end, total)
-        return sample_rows(start, np.where(end > start, end, start), table[0], table[1:], first, sizes, CANDIDATE_POINTS)
 
 
 def _drop_duplicates(

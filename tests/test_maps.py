@@ -84,6 +84,18 @@ def test_most_real_ngsim_agents_find_an_aligned_lane(lankershim_scene):
     assert found / total > 0.95
 
 
+def _joined_centerline(lane_map: LaneMap, seq: tuple[str, ...]) -> np.ndarray:
+    """(3, N): the arc lengths, x and y of a lane sequence's centerlines joined (a next lane's first point left
+    out where it lies within 0.05 m, in x and in y, of the previous lane's last point)."""
+    parts = [lane_map.lanes[seq[0]].centerline]
+    for lane_id in seq[1:]:
+        nxt = lane_map.lanes[lane_id].centerline
+        gap = nxt[0] - parts[-1][-1]
+        parts.append(nxt[1:] if abs(gap[0]) <= 0.05 and abs(gap[1]) <= 0.05 else nxt)
+    line = np.concatenate(parts, axis=0)
+    return np.concatenate([maps.arc_lengths(line)[None], line.T])
+
+
 def _reference_sequences(lane_map: LaneMap, start: str, remaining: float, max_sequences: int) -> list[tuple[str, ...]]:
     """Lane sequences from start along successors until `remaining` metres are covered (DFS, the reference)."""
     done: list[tuple[str, ...]] = []
@@ -129,7 +141,7 @@ def _reference_candidate_lanes(
         for seq in _reference_sequences(lane_map, lane_id, remaining, max_lanes):
             if seq not in seen:
                 seen.add(seq)
-                cumlen, x, y = lane_map._sequence_table(seq)
+                cumlen, x, y = _joined_centerline(lane_map, seq)
                 start, end = max(0.0, proj.arc_length - maps.BACK_M), min(float(cumlen[-1]), proj.arc_length + ahead)
                 target = np.linspace(start, max(start, end), maps.CANDIDATE_POINTS)
                 line = np.stack([np.interp(target, cumlen, x), np.interp(target, cumlen, y)], axis=1)
@@ -220,3 +232,25 @@ def test_a_ring_of_lanes_and_a_long_chain_give_the_reference_sequences():
     assert len(batch[1][0].lane_ids) == 12  # a sequence stops growing at 12 lanes
     for i in range(2):
         assert _same_candidates(batch[i], _reference_candidate_lanes(lane_map, xy[i], 0.0, 30.0))
+
+
+def test_sampled_sequences_are_the_joined_centerlines_interpolated_bit_for_bit():
+    """A shared end point (within 0.05 m) is kept once, a gap becomes a segment; starts and ends are clipped."""
+    from edge_pred.kernels.lanes import sample_sequences
+
+    lanes = [Lane("a", np.array([[0.0, 0.0], [10.0, 0.0]]), successors=["b", "c"]),
+             Lane("b", np.array([[10.04, 0.03], [20.0, 0.0], [30.0, 5.0]])),
+             Lane("c", np.array([[11.0, 1.0], [15.0, 9.0]]))]
+    lane_map = LaneMap(lanes)
+    seqs = [("a", "b"), ("a", "c"), ("b",), ("a", "b")]
+    start, end = np.array([-3.0, 2.5, 1.0, 12.0]), np.array([40.0, 9.0, 1e3, 11.0])
+    index = {lane_id: k for k, lane_id in enumerate(lane_map._ids)}
+    seq_start = np.cumsum([0] + [len(s) for s in seqs]).astype(np.int64)
+    seq_lanes = np.array([index[lane_id] for s in seqs for lane_id in s], dtype=np.int64)
+    lines = sample_sequences(seq_start, seq_lanes, start, end, lane_map._points, lane_map._point_start, 41)
+    for line, seq, lo, hi in zip(lines, seqs, start, end):
+        cumlen, x, y = _joined_centerline(lane_map, seq)
+        lo, hi = max(0.0, lo), min(float(cumlen[-1]), hi)
+        target = np.linspace(lo, max(lo, hi), 41)
+        np.testing.assert_array_equal(line, np.stack([np.interp(target, cumlen, x), np.interp(target, cumlen, y)], axis=1))
+    assert _joined_centerline(lane_map, ("a", "b")).shape[1] == 4 and _joined_centerline(lane_map, ("a", "c")).shape[1] == 4

@@ -32,33 +32,77 @@ def project_pairs(agent, lane, xy, seg_start, seg_count, ax, ay, abx, aby, denom
     return t_best, signed, seg_best
 
 
+@njit(inline="always")
+def _sample_row(out, r, start, stop, xp, fp, lo_row, last, num):
+    """out[r]: `num` arc lengths equally spaced from start to stop (as np.linspace computes them, but for steps
+    too small for a normal float) and np.interp of the x and y of fp (2, M) at them over xp[lo_row : last + 1]
+    (nondecreasing)."""
+    step = (stop - start) / (num - 1)
+    for k in range(num):
+        x = stop if k == num - 1 else k * step + start
+        lo, hi = lo_row, last + 1  # the last index whose xp <= x, or lo_row where none is
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if xp[mid] <= x:
+                lo = mid
+            else:
+                hi = mid
+        x0 = xp[lo]
+        for c in range(2):
+            f0 = fp[c, lo]
+            if lo == last or x <= x0:
+                out[r, k, c] = f0
+            else:
+                out[r, k, c] = (fp[c, lo + 1] - f0) / (xp[lo + 1] - x0) * (x - x0) + f0
+
+
 @compiled(f"{F3}({F1}, {F1}, {F1}, {F2}, {I1}, {I1}, int64)")
 def sample_rows(start, stop, xp, fp, first, sizes, num):
-    """Per row r: `num` arc lengths equally spaced from start[r] to stop[r] (as np.linspace computes them,
-    but for steps too small for a normal float) and np.interp of the x and y of fp (2, M) at them over
-    xp[first[r] : first[r] + sizes[r]] (nondecreasing): (R, num, 2)."""
-    rows = len(start)
-    out = np.empty((rows, num, 2))
-    for r in range(rows):
-        delta = stop[r] - start[r]
-        step = delta / (num - 1)
-        lo_row, last = first[r], first[r] + sizes[r] - 1
-        for k in range(num):
-            x = stop[r] if k == num - 1 else k * step + start[r]
-            lo, hi = lo_row, last + 1  # the last index whose xp <= x, or lo_row where none is
-            while hi - lo > 1:
-                mid = (lo + hi) // 2
-                if xp[mid] <= x:
-                    lo = mid
+    """Per row r: `num` arc lengths equally spaced from start[r] to stop[r] and np.interp of the x and y of fp
+    (2, M) at them over xp[first[r] : first[r] + sizes[r]] (nondecreasing): (R, num, 2)."""
+    out = np.empty((len(start), num, 2))
+    for r in range(len(start)):
+        _sample_row(out, r, start[r], stop[r], xp, fp, first[r], first[r] + sizes[r] - 1, num)
+    return out
+
+
+JOIN_GAP_M = 0.05  # a lane that starts within this of where the previous one ends (in x and in y) shares its point
+
+
+@compiled(f"{F3}({I1}, {I1}, {F1}, {F1}, {F2}, {I1}, int64)")
+def sample_sequences(seq_start, seq_lanes, start, end, points, lane_start, num):
+    """Per lane sequence c (the lanes seq_lanes[seq_start[c] : seq_start[c + 1]], indices into the lanes whose
+    centerlines are points[lane_start[l] : lane_start[l + 1]] (P, 2)): its joined centerline (each next
+    lane's first point left out where it lies within JOIN_GAP_M of the previous lane's last point, in x and
+    in y), sampled at `num` arc lengths equally spaced from max(0, start[c]) to min(its length, end[c]) (no
+    less than the start), as np.linspace and np.interp over np.cumsum of the segment lengths: (C, num, 2)."""
+    count = len(seq_start) - 1
+    width = 0
+    for c in range(count):
+        size = 0
+        for e in range(seq_start[c], seq_start[c + 1]):
+            size += lane_start[seq_lanes[e] + 1] - lane_start[seq_lanes[e]]
+        width = max(width, size)
+    xp, fp = np.empty(width), np.empty((2, width))
+    out = np.empty((count, num, 2))
+    for c in range(count):
+        n = 0
+        for e in range(seq_start[c], seq_start[c + 1]):
+            lane = seq_lanes[e]
+            first = lane_start[lane]
+            if n > 0 and abs(points[first, 0] - fp[0, n - 1]) <= JOIN_GAP_M and abs(points[first, 1] - fp[1, n - 1]) <= JOIN_GAP_M:
+                first += 1
+            for i in range(first, lane_start[lane + 1]):
+                fp[0, n], fp[1, n] = points[i, 0], points[i, 1]
+                if n == 0:
+                    xp[n] = 0.0
                 else:
-                    hi = mid
-            x0 = xp[lo]
-            for c in range(2):
-                f0 = fp[c, lo]
-                if lo == last or x <= x0:
-                    out[r, k, c] = f0
-                else:
-                    out[r, k, c] = (fp[c, lo + 1] - f0) / (xp[lo + 1] - x0) * (x - x0) + f0
+                    dx, dy = fp[0, n] - fp[0, n - 1], fp[1, n] - fp[1, n - 1]
+                    xp[n] = xp[n - 1] + math.sqrt(dx * dx + dy * dy)
+                n += 1
+        lo = start[c] if start[c] > 0.0 else 0.0
+        hi = end[c] if end[c] < xp[n - 1] else xp[n - 1]
+        _sample_row(out, c, lo, hi if hi > lo else lo, xp, fp, 0, n - 1, num)
     return out
 
 
