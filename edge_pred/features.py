@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge_pred.contract import LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, MODEL_INPUTS, NEIGHBOUR_RADIUS_M, OBS_STEPS
-from edge_pred.kernels.agents import agent_frame_history, nearest_others
+from edge_pred.kernels.agents import agent_frame_history, nearest_others, neighbour_poses
 from edge_pred.maps import LaneCandidate, LaneMap, resample_polylines
 
 
@@ -136,12 +136,8 @@ def _neighbours(origin: np.ndarray, yaw: np.ndarray, cos: np.ndarray, sin: np.nd
     count = origin.shape[0]
     m = min(max(1, min(max_nbrs, count - 1)), count)
     order, nbr_dist = nearest_others(origin, m)
-    mask = nbr_dist <= NEIGHBOUR_RADIUS_M
-    rel_xy = _rotate(origin[order] - origin[:, None], cos[:, None], sin[:, None])
     rel_yaw = yaw[order] - yaw[:, None]
-    rel = np.concatenate([rel_xy, np.cos(rel_yaw)[..., None], np.sin(rel_yaw)[..., None]], axis=-1)
-    idx = np.where(mask, order, np.arange(count)[:, None])
-    return idx, np.where(mask[..., None], rel, 0.0).astype(np.float32), mask
+    return neighbour_poses(origin, cos, sin, order, nbr_dist, np.cos(rel_yaw), np.sin(rel_yaw), NEIGHBOUR_RADIUS_M)
 
 
 def build_features(

@@ -9,7 +9,7 @@ import numpy as np
 import orjson
 import pytest
 
-from edge_pred.kernels.agents import agent_frame_history, nearest_others
+from edge_pred.kernels.agents import agent_frame_history, nearest_others, neighbour_poses
 from edge_pred.kernels.compile import compiled
 from edge_pred.kernels.paths import decimal_json_lists, map_frame_paths, objects_json
 
@@ -191,3 +191,19 @@ def test_the_near_duplicate_mean_distance_is_numpys_mean_within_a_few_ulp():
     for i, j in rng.integers(0, 30, (200, 2)):
         reference = np.sqrt(((lines[i, ::4] - lines[j, ::4]) ** 2).sum(-1)).mean()
         assert _mean_distance(lines, i, j, 4) == pytest.approx(reference, rel=1e-14, abs=1e-12)
+
+
+def test_neighbour_poses_are_the_numpy_expressions_bit_for_bit():
+    rng = np.random.default_rng(3)
+    origin, yaw = rng.normal(1e5, 40.0, (30, 2)), rng.uniform(-np.pi, np.pi, 30)
+    order, dist = nearest_others(origin, 12)
+    rel_yaw = yaw[order] - yaw[:, None]
+    idx, rel, mask = neighbour_poses(origin, np.cos(yaw), np.sin(yaw), order, dist, np.cos(rel_yaw), np.sin(rel_yaw), 50.0)
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    d = origin[order] - origin[:, None]
+    reference = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], np.cos(rel_yaw), np.sin(rel_yaw)], axis=-1)
+    expected_mask = dist <= 50.0
+    assert 0 < expected_mask.sum() < expected_mask.size  # some neighbours beyond the radius
+    assert np.array_equal(mask, expected_mask)
+    assert np.array_equal(idx, np.where(expected_mask, order, np.arange(30)[:, None]))
+    assert rel.tobytes() == np.where(expected_mask[..., None], reference, 0.0).astype(np.float32).tobytes()

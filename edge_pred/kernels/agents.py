@@ -51,3 +51,26 @@ def nearest_others(xy, count):
         for k in range(count):
             order[i, k], nearest[i, k] = ranked[k], dist[ranked[k]]
     return order, nearest
+
+
+@compiled(f"Tuple((int64[:, ::1], float32[:, :, ::1], {B2}))({F2}, {F1}, {F1}, int64[:, ::1], {F2}, {F2}, {F2}, float64)")
+def neighbour_poses(origin, cos, sin, order, dist, rel_cos, rel_sin, radius):
+    """Per agent a and neighbour slot k (order, dist (A, M): `nearest_others`): whether the other agent j =
+    order[a, k] is within radius; then j (else a itself), and (x, y) of origin[j] - origin[a] rotated by -yaw[a]
+    (cos, sin of it) with the cosine and sine of their heading difference (rel_cos, rel_sin (A, M)), as float32
+    (else zeros): idx (A, M), rel (A, M, 4), mask (A, M)."""
+    agents, slots = order.shape
+    idx = np.empty((agents, slots), dtype=np.int64)
+    rel = np.zeros((agents, slots, 4), dtype=np.float32)
+    mask = np.empty((agents, slots), dtype=np.bool_)
+    for a in range(agents):
+        c, s = cos[a], sin[a]
+        for k in range(slots):
+            j = order[a, k]
+            mask[a, k] = dist[a, k] <= radius
+            idx[a, k] = j if mask[a, k] else a
+            if mask[a, k]:
+                dx, dy = origin[j, 0] - origin[a, 0], origin[j, 1] - origin[a, 1]
+                rel[a, k, 0], rel[a, k, 1] = c * dx + s * dy, -s * dx + c * dy
+                rel[a, k, 2], rel[a, k, 3] = rel_cos[a, k], rel_sin[a, k]
+    return idx, rel, mask
