@@ -84,6 +84,27 @@ def test_the_shared_covariance_filter_equals_one_covariance_per_agent_on_ragged_
     np.testing.assert_array_equal(state.cov, cov)
 
 
+def test_kalman_cv_extrapolates_the_filtered_state_and_its_covariance_step_by_step():
+    """The fallback's paths and Gaussians: F applied to the filtered mean, P <- F P F' + Q from the filtered
+    covariance, per agent of ragged histories (the 30 steps and the sigmas' table are written in place)."""
+    from edge_pred.baselines import _cv_matrices, kalman_filter
+
+    rng = np.random.default_rng(5)
+    count = 30
+    history = _history(np.cumsum(rng.normal(0, 1, (count, OBS_STEPS, 2)), axis=1), rng.normal(0, 5, (count, OBS_STEPS, 2)))
+    history.valid[:, : OBS_STEPS - 2] = rng.random((count, OBS_STEPS - 2)) < 0.6
+    features = build_features(history, [[] for _ in range(count)])
+    out = KalmanCvPredictor().predict(features)
+    state, (f, q) = kalman_filter(features), _cv_matrices(DT_S)
+    assert out.xy.shape == (count, 1, PRED_STEPS, 2) and out.xy.dtype == out.sigma.dtype == np.float32
+    mean, cov = state.mean.copy(), state.cov.copy()
+    for t in range(PRED_STEPS):
+        mean, cov = mean @ f.T, f @ cov @ f.T + q
+        sx, sy = np.sqrt(cov[:, 0, 0]), np.sqrt(cov[:, 1, 1])
+        np.testing.assert_array_equal(out.xy[:, 0, t], mean[:, :2].astype(np.float32))
+        np.testing.assert_allclose(out.sigma[:, 0, t], np.stack([sx, sy, cov[:, 0, 1] / (sx * sy)], axis=-1), rtol=1e-5)
+
+
 def test_kalman_cv_beats_last_step_extrapolation_on_noisy_tracks():
     rng = np.random.default_rng(7)
     count = 300

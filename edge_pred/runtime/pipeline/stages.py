@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -217,7 +217,7 @@ def finish(pipe: Pipeline, outcome: FrameOutcome, timer: StageTimer) -> FrameOut
     diagnostics.stages_ms = {stage: round(timer.ms.get(stage, 0.0), 4) for stage in STAGES}
     diagnostics.total_ms = round((time.time_ns() - outcome.received.received_ns) / 1e6, 4)
     diagnostics.cpu_ms = round(timer.cpu_ms(), 4)
-    diagnostics.counters = RuntimeCounters(**asdict(pipe.counters))
+    diagnostics.counters = replace(pipe.counters, fallback_reasons=dict(pipe.counters.fallback_reasons))  # a snapshot
     if diagnostics.status == "predicted":
         pipe.budget.observe(OUTPUT_PART, diagnostics.model_agents + diagnostics.fallback_agents, timer.ms["publish"] + timer.ms["log"])
     pipe.sink.report(diagnostics)
