@@ -27,7 +27,7 @@ VELOCITIES_HELP = ("given: the data's own velocities (INTERACTION's are a smooth
 
 def data_source_arguments(parser: argparse.ArgumentParser, holdout_help: str) -> None:
     """What eval and train share beside --data: the AV1 map folder, held-out locations, the frame cache, the
-    velocity rule (the choices are edge_pred.data.shards.VELOCITY_RULES, not imported here: it pulls numpy)."""
+    velocity rule (the choices are edge_pred.export.manifest.VELOCITY_RULES, not imported here: it pulls numpy)."""
     parser.add_argument("--map-dir", help="map folder (av1 data)")
     parser.add_argument("--holdout-location", action="append", default=[], metavar="NAME", help=holdout_help)
     parser.add_argument("--cache-dir", type=Path, help=CACHE_HELP)

@@ -31,6 +31,7 @@ import numpy as np
 from edge_pred.contract import FEATURE_CONTRACT_VERSION
 from edge_pred.data import LoadReport, SceneSource
 from edge_pred.data.windows import LabelledSample
+from edge_pred.export.manifest import VELOCITY_RULES
 from edge_pred.features import FeatureBatch, concat_batches
 from edge_pred.maps import LaneMap
 from edge_pred.scene import Scene
@@ -42,7 +43,6 @@ EXTRACTION_MODULES = ("data/*.py", "scene.py", "maps.py", "features.py", "contra
                       "kernels/compile.py", "kernels/lanes.py", "kernels/agents.py")
 _BATCH_ARRAYS = ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "nbr_idx", "nbr_rel", "nbr_mask", "origin", "yaw")
 _LABEL_ARRAYS = ("future", "future_world", "is_target", "target_lane", "non_straight")
-VELOCITY_RULES = ("given", "backward")
 
 
 def default_cache_dir() -> Path:
