@@ -23,6 +23,8 @@ class AgentHistory:
     velocities: (A, OBS_STEPS, 2) float64
     headings: (A, OBS_STEPS) float64
     valid: (A, OBS_STEPS) bool; valid[:, -1] must be True
+    fallback_velocities: (A, OBS_STEPS, 2) float64 the constant-velocity fallback's, where they differ from
+        the model's (serve, for a model trained on derived velocities: `edge_pred.runtime.tracks`); else None
     """
 
     agent_ids: list[str]
@@ -30,6 +32,7 @@ class AgentHistory:
     velocities: np.ndarray
     headings: np.ndarray
     valid: np.ndarray
+    fallback_velocities: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.positions.shape[1:] != (OBS_STEPS, 2) or not self.valid[:, -1].all():
@@ -47,6 +50,7 @@ class AgentHistory:
             velocities=self.velocities[rows],
             headings=self.headings[rows],
             valid=self.valid[rows],
+            fallback_velocities=None if self.fallback_velocities is None else self.fallback_velocities[rows],
         )
 
 

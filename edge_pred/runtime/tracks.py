@@ -18,6 +18,8 @@ Rules (the grid step of a frame is round(stamp_ns / 100 ms)):
   (`derive_velocities`: its manifest's `velocities` is `backward`), its velocity is derived from the
   object's previous observation in the window: (p_now - p_prev) / (steps between them x DT_S); NaN (zero
   in the model input) when there is none. This is training's rule (`backward_difference_velocities`).
+  With `derive_velocities` the frame's own velocity is kept beside it for the constant-velocity fallback
+  (`AgentHistory.fallback_velocities`): an object seen once has no derived velocity, but its tracker's.
 """
 
 from __future__ import annotations
@@ -43,12 +45,12 @@ def grid_step(stamp_ns: int) -> int:
 class Track:
     """The last OBS_STEPS grid steps of one object, in a ring indexed by step % OBS_STEPS.
 
-    state: (OBS_STEPS, 5) float64 rows (x, y, heading, vx, vy); steps: (OBS_STEPS,) int64 step held by each
-    slot, EMPTY_STEP when empty.
+    state: (OBS_STEPS, 7) float64 rows (x, y, heading, vx, vy, the fallback's vx, vy); steps: (OBS_STEPS,)
+    int64 step held by each slot, EMPTY_STEP when empty.
     """
 
     def __init__(self) -> None:
-        self.state = np.full((OBS_STEPS, 5), np.nan)
+        self.state = np.full((OBS_STEPS, 7), np.nan)
         self.steps = np.full(OBS_STEPS, EMPTY_STEP, dtype=np.int64)
         self.last_step = -1
 
@@ -67,15 +69,18 @@ class Track:
         slot = step % OBS_STEPS
         if self.steps[slot] == step or step <= self.last_step - OBS_STEPS:
             return False
-        vx, vy = obj.vx, obj.vy
-        if derive_velocity or not (math.isfinite(vx) and math.isfinite(vy)):
-            vx = vy = math.nan
+        reported = math.isfinite(obj.vx) and math.isfinite(obj.vy)
+        vx = vy = math.nan
+        if derive_velocity or not reported:
             prev = self.previous(step)
             if prev >= 0:
                 gap = (step - int(self.steps[prev])) * DT_S
                 vx = (obj.x - self.state[prev, 0]) / gap
                 vy = (obj.y - self.state[prev, 1]) / gap
-        self.state[slot] = (obj.x, obj.y, obj.heading, vx, vy)
+        fallback_vx, fallback_vy = (obj.vx, obj.vy) if reported else (vx, vy)
+        if not derive_velocity:
+            vx, vy = fallback_vx, fallback_vy
+        self.state[slot] = (obj.x, obj.y, obj.heading, vx, vy, fallback_vx, fallback_vy)
         self.steps[slot] = step
         self.last_step = max(self.last_step, step)
         return True
@@ -153,7 +158,7 @@ class TrackTable:
         wanted = np.arange(step - OBS_STEPS + 1, step + 1)
         slots = wanted % OBS_STEPS
         tracks = [self.tracks[i] for i in object_ids]
-        state = np.array([t.state for t in tracks]).reshape(len(tracks), OBS_STEPS, 5)[:, slots]
+        state = np.array([t.state for t in tracks]).reshape(len(tracks), OBS_STEPS, 7)[:, slots]
         valid = np.array([t.steps for t in tracks], dtype=np.int64).reshape(len(tracks), OBS_STEPS)[:, slots] == wanted
         state = np.where(valid[..., None], state, np.nan)
         return AgentHistory(
@@ -162,4 +167,5 @@ class TrackTable:
             velocities=state[..., 3:5],
             headings=state[..., 2],
             valid=valid,
+            fallback_velocities=state[..., 5:7] if self.derive_velocities else None,
         )

@@ -123,3 +123,16 @@ def test_a_source_restarting_with_its_clock_set_back_drops_every_track():
     assert set(table.tracks) == {"c"}
     assert (table.counters.restarts, table.counters.dropped_tracks) == (1, 2)
     assert table.update(frame_at(0, obj("c", 7.0)), received_ns=restart_ns + STEP_NS) is None  # then a duplicate
+
+
+def test_derived_velocities_leave_the_frames_own_to_the_fallback():
+    """A model trained on backward differences gets them; the fallback keeps the tracker's velocity, so that an
+    object seen once (nothing to derive from) is not predicted standing still."""
+    table = TrackTable(drop_after_steps=10, derive_velocities=True)
+    first = table.update(frame_at(0, PerceptionObject("a", "vehicle", 0.0, 0.0, 0.0, 9.0, 1.0, 4.5, 1.8)))
+    assert np.isnan(first.velocities[0, -1]).all()
+    np.testing.assert_array_equal(first.fallback_velocities[0, -1], [9.0, 1.0])
+    second = table.update(frame_at(1, PerceptionObject("a", "vehicle", 1.0, 0.0, 0.0, 9.0, 1.0, 4.5, 1.8)))
+    np.testing.assert_allclose(second.velocities[0, -1], [10.0, 0.0])  # 1 m in 0.1 s, not the frame's (9, 1)
+    np.testing.assert_array_equal(second.fallback_velocities[0, -1], [9.0, 1.0])
+    assert TrackTable(drop_after_steps=10).update(frame_at(0, obj("a", 0.0))).fallback_velocities is None
