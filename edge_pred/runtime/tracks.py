@@ -99,7 +99,8 @@ class TrackTable:
     """All tracked objects by id; `update` applies the rules of this module's docstring."""
 
     def __init__(self, drop_after_steps: int, derive_velocities: bool = False) -> None:
-        """derive_velocities: every velocity from the positions, the frames' vx / vy ignored (module docstring)."""
+        """derive_velocities: the model's velocities from the positions, the frames' vx / vy kept for the fallback
+        (module docstring)."""
         if drop_after_steps < 1:
             raise ValueError(f"drop_after_steps must be >= 1, got {drop_after_steps}")
         self.drop_after_steps = drop_after_steps
