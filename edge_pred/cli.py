@@ -136,6 +136,10 @@ def train_arguments(parser: argparse.ArgumentParser) -> None:
         help="lanes decoded per agent at inference and validation, most probable first (default 0: every lane)",
     )
     parser.add_argument("--speed-hypotheses", type=int, help="trajectories per lane (default: 6 for full-speed, else 1)")
+    parser.add_argument(
+        "--decoder", choices=("lstm", "mlp"), default="lstm",
+        help="lstm: the paper's recurrent decoder; mlp: one MLP emitting every step at once (default lstm)",
+    )  # fmt: skip
     parser.add_argument("--epochs", type=int, default=20, help="epochs (default 20)")
     parser.add_argument("--low-lr-epochs", type=int, default=4, help="final epochs at lr / 10 (default 4)")
     parser.add_argument("--batch-size", type=int, default=1024, help="targets per batch (default 1024)")

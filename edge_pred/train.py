@@ -127,7 +127,9 @@ def train(args: argparse.Namespace) -> Path:
         model, config, meta = load_checkpoint(args.resume)
         model.train()
     else:
-        config = LaneAttentionConfig.for_variant(args.variant, args.hidden, args.speed_hypotheses, args.lane_dim, args.decode_lanes)
+        config = LaneAttentionConfig.for_variant(
+            args.variant, args.hidden, args.speed_hypotheses, args.lane_dim, args.decode_lanes, args.decoder
+        )
         meta = {}
         model = LaneAttention(config)
     objective = _objective(model, args.displacement_weight)

@@ -1,5 +1,5 @@
 """LaneAttention (paper section "Proposed Algorithm"): trajectory, lane and interaction encoders, lane attention
-and a Gaussian LSTM decoder.
+and a Gaussian decoder: the paper's LSTM, or one MLP emitting every step (`LaneAttentionConfig.decoder`).
 
 `LaneAttention.forward` is the inference path and is exactly the ONNX output contract: mu (A, H, 30, 2),
 sigma (A, H, 30, 3), prob (A, H), lane_index (A, H) int64, lane_prob (A, L) over every candidate lane, with
@@ -21,6 +21,7 @@ from edge_pred.baselines import FAN_ACCELERATIONS_MPS2
 from edge_pred.contract import DT_S, PRED_STEPS
 
 VARIANTS = ("lstm-vel", "lstm-posvel", "lane", "full", "full-speed")
+DECODERS = ("lstm", "mlp")  # the paper's LSTM decoder, or one MLP emitting every step at once (LaneGCN, HiVT)
 DEFAULT_SPEEDS = 6  # speed hypotheses per lane of `full-speed`
 NEG_LARGE = -1.0e9  # masked logit: exp underflows to exactly 0, never NaN
 POS_SCALE_M = 10.0  # inputs are divided by this to keep them O(1)
@@ -39,10 +40,13 @@ class LaneAttentionConfig:
     # the accelerations of `anchor_accelerations`
     sigma_floor_m: float = 0.05
     decode_lanes: int = 0  # `forward` (inference, validation) decodes the D most probable lanes (0: every lane)
+    decoder: str = "lstm"  # one of DECODERS
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; use one of {', '.join(VARIANTS)}")
+        if self.decoder not in DECODERS:
+            raise ValueError(f"unknown decoder {self.decoder!r}; use one of {', '.join(DECODERS)}")
         if self.speed_hypotheses < 1:
             raise ValueError("speed_hypotheses must be >= 1")
         if self.lane_dim < 4:
@@ -64,7 +68,13 @@ class LaneAttentionConfig:
 
     @classmethod
     def for_variant(
-        cls, variant: str, hidden: int = 64, speed_hypotheses: int | None = None, lane_dim: int = 128, decode_lanes: int = 0
+        cls,
+        variant: str,
+        hidden: int = 64,
+        speed_hypotheses: int | None = None,
+        lane_dim: int = 128,
+        decode_lanes: int = 0,
+        decoder: str = "lstm",
     ) -> "LaneAttentionConfig":
         """The settings each ablation row uses; `full-speed` has DEFAULT_SPEEDS speed hypotheses per lane."""
         default = DEFAULT_SPEEDS if variant == "full-speed" else 1
@@ -74,6 +84,7 @@ class LaneAttentionConfig:
             lane_dim=lane_dim,
             speed_hypotheses=speed_hypotheses or default,
             decode_lanes=decode_lanes,
+            decoder=decoder,
         )
 
     def to_dict(self) -> dict:
@@ -253,33 +264,73 @@ class InteractionAttention(nn.Module):
         return (weights.unsqueeze(-1) * self.value(nbr)).sum(1)
 
 
-class GaussianDecoder(nn.Module):
-    """An LSTM fed the same context at every step, emitting S bivariate Gaussians per step.
+class GaussianHead(nn.Module):
+    """Per-step outputs (N, S, PRED_STEPS, 5) -> S bivariate Gaussians per step.
 
-    Means are the hypotheses' anchor paths (`speed_anchors`) plus cumulative sums of learned per-step
-    corrections; sigma = softplus + floor; rho = 0.99 tanh.
+    Means are the hypotheses' anchor paths (`speed_anchors`) plus cumulative sums of the per-step corrections;
+    sigma = softplus + floor; rho = 0.99 tanh.
     """
+
+    def __init__(self, sigma_floor: float) -> None:
+        super().__init__()
+        self.sigma_floor = sigma_floor
+
+    def forward(self, out: Tensor, anchors: Tensor, speed_logits: Tensor) -> DecoderOutput:
+        mu = anchors + torch.cumsum(out[..., :2] * STEP_SCALE_M, dim=2)
+        sigma_xy = stable_softplus(out[..., 2:4]) + self.sigma_floor
+        rho = (0.99 * torch.tanh(out[..., 4])).unsqueeze(-1)  # ONNX Runtime's Mul is far slower on a trailing axis of 1
+        return DecoderOutput(mu=mu, sigma=torch.cat([sigma_xy, rho], dim=-1), speed_logits=speed_logits)
+
+
+def speed_classifier(in_dim: int, hidden: int, hypotheses: int) -> nn.Module:
+    """Logits (N, S) of the speed hypotheses from the decoder's context."""
+    return nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hypotheses))
+
+
+def zero_mean_rows(head: nn.Linear, rows: int) -> None:
+    """Start exactly on the anchors: the output layer's mean corrections (the first 2 of every 5) are zero."""
+    with torch.no_grad():
+        head.weight.view(rows, 5, -1)[:, :2].zero_()
+        head.bias.view(rows, 5)[:, :2].zero_()
+
+
+class GaussianDecoder(nn.Module):
+    """An LSTM fed the same context at every step, emitting S bivariate Gaussians per step (`GaussianHead`)."""
 
     def __init__(self, in_dim: int, hidden: int, hypotheses: int, sigma_floor: float) -> None:
         super().__init__()
         self.hypotheses = hypotheses
-        self.sigma_floor = sigma_floor
         self.lstm = nn.LSTM(in_dim, hidden, batch_first=True)
         self.head = nn.Linear(hidden, hypotheses * 5)
-        with torch.no_grad():  # start exactly on the anchors: zero corrections of the means
-            mean_rows = self.head.weight.view(hypotheses, 5, hidden)[:, :2]
-            mean_rows.zero_()
-            self.head.bias.view(hypotheses, 5)[:, :2].zero_()
-        self.speed = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hypotheses))
+        zero_mean_rows(self.head, hypotheses)
+        self.speed = speed_classifier(in_dim, hidden, hypotheses)
+        self.gaussian = GaussianHead(sigma_floor)
 
     def forward(self, context: Tensor, anchors: Tensor) -> DecoderOutput:
         """context (N, in_dim), anchors (N, S, PRED_STEPS, 2) -> DecoderOutput of N entries."""
         steps = repeated_input_outputs(self.lstm, context, PRED_STEPS)
         out = self.head(steps).reshape(context.shape[0], PRED_STEPS, self.hypotheses, 5).transpose(1, 2)
-        mu = anchors + torch.cumsum(out[..., :2] * STEP_SCALE_M, dim=2)
-        sigma_xy = stable_softplus(out[..., 2:4]) + self.sigma_floor
-        rho = (0.99 * torch.tanh(out[..., 4])).unsqueeze(-1)  # ONNX Runtime's Mul is far slower on a trailing axis of 1
-        return DecoderOutput(mu=mu, sigma=torch.cat([sigma_xy, rho], dim=-1), speed_logits=self.speed(context))
+        return self.gaussian(out, anchors, self.speed(context))
+
+
+class MLPDecoder(nn.Module):
+    """One MLP emitting all PRED_STEPS steps of S Gaussians at once (as LaneGCN's and HiVT's decoders do): three
+    GEMMs per decoded lane instead of PRED_STEPS recurrent steps. Its hidden layers are 4 x hidden wide."""
+
+    def __init__(self, in_dim: int, hidden: int, hypotheses: int, sigma_floor: float) -> None:
+        super().__init__()
+        self.hypotheses = hypotheses
+        width = 4 * hidden
+        self.body = nn.Sequential(nn.Linear(in_dim, width), nn.ReLU(), nn.Linear(width, width), nn.ReLU())
+        self.head = nn.Linear(width, hypotheses * PRED_STEPS * 5)
+        zero_mean_rows(self.head, hypotheses * PRED_STEPS)
+        self.speed = speed_classifier(in_dim, hidden, hypotheses)
+        self.gaussian = GaussianHead(sigma_floor)
+
+    def forward(self, context: Tensor, anchors: Tensor) -> DecoderOutput:
+        """context (N, in_dim), anchors (N, S, PRED_STEPS, 2) -> DecoderOutput of N entries."""
+        out = self.head(self.body(context)).reshape(context.shape[0], self.hypotheses, PRED_STEPS, 5)
+        return self.gaussian(out, anchors, self.speed(context))
 
 
 class LaneAttention(nn.Module):
@@ -297,7 +348,8 @@ class LaneAttention(nn.Module):
         self.interaction = InteractionAttention(self.trajectory.out_dim, config.hidden) if config.uses_interaction else None
         context_dim += config.lane_dim if config.uses_lanes else 0
         context_dim += config.hidden if config.uses_interaction else 0
-        self.decoder = GaussianDecoder(context_dim, config.hidden, config.speed_hypotheses, config.sigma_floor_m)
+        decoder = MLPDecoder if config.decoder == "mlp" else GaussianDecoder
+        self.decoder = decoder(context_dim, config.hidden, config.speed_hypotheses, config.sigma_floor_m)
         accelerations = torch.tensor(anchor_accelerations(config.speed_hypotheses), dtype=torch.float32)
         self.register_buffer("accelerations", accelerations, persistent=False)
 

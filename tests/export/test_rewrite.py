@@ -32,3 +32,20 @@ def test_hoisted_model_matches_the_model_as_trained_and_leaves_it_untouched(expo
 
 def test_manifest_names_the_rewrite_the_shipped_graph_went_through(exported_tiny):
     assert any("RepeatedInputLSTM" in r for r in load_manifest(exported_tiny.model_path).rewrites)
+
+
+def test_an_mlp_decoder_exports_as_trained_and_passes_the_check(tmp_path):
+    from edge_pred.export.exporter import export_checkpoint
+    from edge_pred.model.checkpoint import save_checkpoint
+    from edge_pred.model.lane_attention import LaneAttention, LaneAttentionConfig
+    from tests.export.conftest import trained_a_few_steps
+
+    torch.manual_seed(11)
+    config = LaneAttentionConfig(variant="full-speed", hidden=8, lane_dim=16, speed_hypotheses=2, decode_lanes=2, decoder="mlp")
+    meta = {"data": ["synthetic:7"], "train_split": "train", "command": "edge-pred train --decoder mlp", "max_lanes": 6,
+            "min_history": 20, "classes": ["vehicle"], "velocities": "backward"}  # fmt: skip
+    save_checkpoint(tmp_path / "mlp.pt", trained_a_few_steps(LaneAttention(config)), config, meta)
+    report = export_checkpoint(tmp_path / "mlp.pt", tmp_path / "lane_attention.onnx")
+    assert report.passed, report.table() + "\n" + "\n".join(report.problems)
+    manifest = load_manifest(tmp_path / "lane_attention.onnx")
+    assert not any("RepeatedInputLSTM" in r for r in manifest.rewrites)

@@ -8,12 +8,12 @@ import torch
 
 from edge_pred.contract import PRED_STEPS
 from edge_pred.model.batch import model_tensors
-from edge_pred.model.lane_attention import VARIANTS, LaneAttention, LaneAttentionConfig
+from edge_pred.model.lane_attention import DECODERS, VARIANTS, LaneAttention, LaneAttentionConfig, speed_anchors
 
 
-def _model(variant: str) -> LaneAttention:
+def _model(variant: str, decoder: str = "lstm") -> LaneAttention:
     torch.manual_seed(0)
-    return LaneAttention(LaneAttentionConfig.for_variant(variant, hidden=16)).eval()
+    return LaneAttention(LaneAttentionConfig.for_variant(variant, hidden=16, decoder=decoder)).eval()
 
 
 def _run(model: LaneAttention, inputs: dict[str, np.ndarray]):
@@ -21,10 +21,11 @@ def _run(model: LaneAttention, inputs: dict[str, np.ndarray]):
         return [t.numpy() for t in model(**{k: torch.from_numpy(v) for k, v in inputs.items()})]
 
 
+@pytest.mark.parametrize("decoder", DECODERS)
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_outputs_follow_the_onnx_contract_for_many_agents_and_lanes(variant, busy_frame):
+def test_outputs_follow_the_onnx_contract_for_many_agents_and_lanes(variant, decoder, busy_frame):
     feats = busy_frame.features
-    model = _model(variant)
+    model = _model(variant, decoder)
     mu, sigma, prob, lane_index, lane_prob = _run(model, feats.model_inputs())
     count, width = feats.lane_mask.shape
     assert count > 10 and width > 1
@@ -81,11 +82,13 @@ def _padded(inputs: dict[str, np.ndarray], extra_lanes: int, extra_nbrs: int, ex
     return out
 
 
-@pytest.mark.parametrize("variant", ["lstm-vel", "lane", "full", "full-speed"])
-def test_padding_never_changes_a_prediction(variant, busy_frame):
+@pytest.mark.parametrize(
+    ("variant", "decoder"), [("lstm-vel", "lstm"), ("lane", "lstm"), ("full", "lstm"), ("full-speed", "lstm"), ("full-speed", "mlp")]
+)
+def test_padding_never_changes_a_prediction(variant, decoder, busy_frame):
     inputs = busy_frame.features.model_inputs()
     count, width = inputs["lane_mask"].shape
-    model = _model(variant)
+    model = _model(variant, decoder)
     plain = _run(model, inputs)
     padded = _run(model, _padded(inputs, extra_lanes=3, extra_nbrs=5, extra_agents=4))
     hyps = plain[0].shape[1]
@@ -164,6 +167,22 @@ def test_lane_encoder_encodes_only_real_lanes_and_gives_padding_zeros(busy_frame
     assert (~mask).any() and mask.any()
     np.testing.assert_allclose(got[mask].numpy(), every[mask].numpy(), atol=1e-6)
     assert (got[~mask] == 0).all() and (every[~mask] != 0).any()
+
+
+@pytest.mark.parametrize("decoder", DECODERS)
+def test_an_untrained_decoder_starts_exactly_on_its_speed_anchors(decoder, busy_frame):
+    inputs = busy_frame.features.model_inputs()
+    model = _model("full-speed", decoder)
+    mu = _run(model, inputs)[0]
+    tensors = {k: torch.from_numpy(v) for k, v in inputs.items()}
+    anchors = speed_anchors(tensors["hist_vel"], tensors["hist_len"], model.accelerations).numpy()
+    speeds, lanes = model.config.speed_hypotheses, inputs["lane_mask"].shape[1]
+    np.testing.assert_array_equal(mu.reshape(-1, lanes, speeds, PRED_STEPS, 2), np.broadcast_to(anchors[:, None], mu.reshape(-1, lanes, speeds, PRED_STEPS, 2).shape))
+
+
+def test_an_unknown_decoder_is_refused():
+    with pytest.raises(ValueError, match="decoder"):
+        LaneAttentionConfig(variant="full-speed", decoder="transformer")
 
 
 def test_decode_lanes_must_not_be_negative():

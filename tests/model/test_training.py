@@ -95,10 +95,12 @@ def test_training_is_reproducible_and_resumes_where_it_stopped(tiny_ngsim, tmp_p
     assert first.exists() and all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_lane_width_and_decoded_lanes_are_training_settings_kept_in_the_checkpoint(tiny_ngsim, tmp_path):
-    args = _train_args(tiny_ngsim, tmp_path, "--variant", "full-speed", "--lane-dim", "16", "--decode-lanes", "2", "--epochs", "1", "--low-lr-epochs", "0")
+def test_lane_width_decoded_lanes_and_decoder_are_training_settings_kept_in_the_checkpoint(tiny_ngsim, tmp_path):
+    args = _train_args(tiny_ngsim, tmp_path, "--variant", "full-speed", "--lane-dim", "16", "--decode-lanes", "2", "--decoder", "mlp",
+                       "--epochs", "1", "--low-lr-epochs", "0")  # fmt: skip
     model, config, meta = load_checkpoint(train(args))
     assert config.lane_dim == 16 and config.decode_lanes == 2 and config.speed_hypotheses == 6
+    assert config.decoder == "mlp" and not hasattr(model.decoder, "lstm")
     assert [c.out_channels for c in model.lanes.convs if isinstance(c, torch.nn.Conv1d)] == [4, 8]
     assert meta["val"]["k6"]["minfde"] > 0
 
