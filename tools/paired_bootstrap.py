@@ -3,7 +3,8 @@ MR6 on the same targets, with a 95% interval from a block bootstrap, beside each
 
     .venv/bin/python tools/paired_bootstrap.py --data commonroad:../shared/data/commonroad-ngsim --split val \
         --baseline onnx:runs/before/lane_attention.onnx --predictor onnx:export/lane_attention.onnx \
-        [--block-s 30] [--resamples 2000] [--baseline-velocities given|backward] [--velocities given|backward]
+        [--block-s 30] [--resamples 2000] [--baseline-velocities given|backward] [--velocities given|backward] \
+        [--holdout-location NAME ...]
 
 The targets and frames are `edge-pred eval`'s (stride 5, every agent, the shard cache, lanes looked up with
 the models' max_lanes, which must agree), each side's frames with its own velocity rule (the rule its model
@@ -11,7 +12,8 @@ was trained on, say), scored where both sides score a target (it has a candidate
 not independent: the bootstrap resamples whole blocks, the targets of one scene whose t0 falls in the same
 --block-s seconds, with replacement, and recomputes every metric of both predictors on the same draw. The
 interval of the difference is the evaluation's noise for this comparison (which targets happen to be in
-the split), not a training seed's.
+the split), not a training seed's. `--holdout-location NAME` (repeatable) scores that location's files alone,
+as `edge-pred eval` does: compare two models each trained without it with `--split all`.
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ def per_target(prediction: Prediction, frame: LabelledSample, keep: np.ndarray, 
 def frames_of(args: argparse.Namespace, predictor: str, velocities: str, max_lanes: int):
     """(lane map, frame) of every frame of the split, extracted with a side's velocity rule."""
     settings = ExtractSettings(STRIDE, "all", max_lanes, velocities)
-    sources = scene_sources(args.data, args.split)
+    sources = scene_sources(args.data, args.split, only=tuple(args.holdout_location))
     for lane_map, frames in cached_scene_frames(sources, settings, default_cache_dir(), LoadReport(), predictor):
         for frame in frames:
             yield lane_map, frame
@@ -106,13 +108,15 @@ def main() -> int:
     parser.add_argument("--velocities", default="given", choices=VELOCITY_RULES, help="the predictor's frames' velocities")
     parser.add_argument("--baseline-velocities", default="given", choices=VELOCITY_RULES, help="the baseline's")
     parser.add_argument("--block-s", type=float, default=30.0, help="seconds of t0 per bootstrap block")
+    parser.add_argument("--holdout-location", action="append", default=[], metavar="NAME", help="only this location's files")
     parser.add_argument("--resamples", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     a, b, block = collect(args)
     draws_a, draws_b = (bootstrap_means(v, block, args.resamples, args.seed) for v in (a, b))
+    where = ", ".join([args.split, *args.holdout_location])
     print(f"A = {args.baseline} (velocities {args.baseline_velocities}), B = {args.predictor} (velocities "
-          f"{args.velocities}) on {args.data} ({args.split}): "
+          f"{args.velocities}) on {args.data} ({where}): "
           f"{len(a)} targets in {block.max() + 1} blocks of {args.block_s:g} s, {args.resamples} resamples")
     print("| metric | A | A's 95% interval | B | B's 95% interval | B - A | its 95% interval |\n|---|---|---|---|---|---|---|")
     for k, name in enumerate(METRICS):
