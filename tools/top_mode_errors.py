@@ -2,7 +2,7 @@
 vehicle actually drove in the 3 s, beside the share of overshooting paths.
 
     .venv/bin/python tools/top_mode_errors.py --data interaction:../shared/data/interaction --split val \
-        --predictor onnx:export/lane_attention.onnx [--holdout-location NAME]
+        --predictor onnx:export/lane_attention.onnx [--holdout-location NAME] [--velocities given|backward]
 
 Prints one Markdown row per bucket of driven distance (the targets and frames of `edge-pred eval`, stride 5):
 targets, top-mode FDE, mean (predicted - driven) path length, the share of top-mode paths longer than
@@ -21,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from edge_pred.data import LoadReport, scene_sources  # noqa: E402
 from edge_pred.data.shards import ExtractSettings, cached_scene_frames, default_cache_dir  # noqa: E402
+from edge_pred.export.manifest import VELOCITY_RULES  # noqa: E402
 from edge_pred.predictors import make_predictor  # noqa: E402
 
 BUCKETS_M = ((0.0, 1.0), (1.0, 10.0), (10.0, float("inf")))
@@ -37,7 +38,7 @@ def path_length(xy: np.ndarray) -> np.ndarray:
 def collect(args: argparse.Namespace) -> dict[str, np.ndarray]:
     """Per scored target: driven and predicted path length, top-mode FDE, whether its lane is the true one."""
     train = scene_sources(args.data, "train", exclude=tuple(args.holdout_location))
-    settings = ExtractSettings(5, "all", 8)
+    settings = ExtractSettings(5, "all", 8, args.velocities)
     fit = (f for _, frames in cached_scene_frames(train, settings, default_cache_dir(), LoadReport(), "fit") for f in frames)
     predictor = make_predictor(args.predictor, train_frames=fit)
     sources = scene_sources(args.data, args.split, only=tuple(args.holdout_location))
@@ -62,9 +63,11 @@ def main() -> int:
     parser.add_argument("--split", default="val", choices=("train", "val", "all"))
     parser.add_argument("--predictor", required=True)
     parser.add_argument("--holdout-location", action="append", default=[])
+    parser.add_argument("--velocities", default="given", choices=VELOCITY_RULES, help="the frames' velocities (the model's rule)")
     args = parser.parse_args()
     values = collect(args)
-    print(f"{args.predictor} on {args.data} ({args.split}{', ' + ', '.join(args.holdout_location) if args.holdout_location else ''})")
+    where = ", ".join([args.split, *args.holdout_location])
+    print(f"{args.predictor} on {args.data} ({where}), velocities {args.velocities}")
     print(HEADER)
     for low, high in BUCKETS_M:
         rows = (values["driven"] > low) & (values["driven"] <= high)
