@@ -12,7 +12,8 @@ import numpy as np
 
 from edge_pred.contract import LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, MODEL_INPUTS, NEIGHBOUR_RADIUS_M, OBS_STEPS
 from edge_pred.kernels.agents import agent_frame_history, nearest_others, neighbour_poses
-from edge_pred.maps import LaneCandidate, LaneMap, resample_polylines
+from edge_pred.kernels.lanes import agent_frame_lanes
+from edge_pred.maps import FrameLanes, LaneMap
 
 
 @dataclass
@@ -122,16 +123,13 @@ def agent_yaw(history: AgentHistory) -> np.ndarray:
 
 def lookup_lanes(
     history: AgentHistory, lane_map: LaneMap, wanted: np.ndarray, max_lanes: int = MAX_LANES
-) -> list[list[LaneCandidate]]:
-    """Candidate lanes at each wanted agent's last pose (empty lists for the others)."""
+) -> FrameLanes:
+    """Candidate lanes at each wanted agent's last pose (none for the others), agents as history's rows."""
     yaw = agent_yaw(history)
     speed = np.linalg.norm(np.nan_to_num(history.velocities[:, -1]), axis=1)
     rows = np.flatnonzero(wanted)
     found = lane_map.candidate_lanes_batch(history.positions[rows, -1], yaw[rows], speed[rows], max_lanes)
-    out: list[list[LaneCandidate]] = [[] for _ in range(history.num_agents)]
-    for row, candidates in zip(rows.tolist(), found):
-        out[row] = candidates
-    return out
+    return found.on_rows(rows, history.num_agents)
 
 
 def _neighbours(origin: np.ndarray, yaw: np.ndarray, cos: np.ndarray, sin: np.ndarray, max_nbrs: int):
@@ -146,11 +144,12 @@ def _neighbours(origin: np.ndarray, yaw: np.ndarray, cos: np.ndarray, sin: np.nd
 
 def build_features(
     history: AgentHistory,
-    candidates: list[list[LaneCandidate]],
+    candidates: FrameLanes | None,
     max_lanes: int = MAX_LANES,
     max_neighbours: int = MAX_NEIGHBOURS,
 ) -> FeatureBatch:
-    """Model inputs for one frame from its history and each agent's candidate lanes."""
+    """Model inputs for one frame from its history and its agents' candidate lanes (None: no lanes), the first
+    max_lanes of each agent."""
     count = history.num_agents
     origin = history.positions[:, -1].astype(float)
     yaw = agent_yaw(history)
@@ -160,16 +159,7 @@ def build_features(
     positions, velocities = (np.ascontiguousarray(v, dtype=float) for v in (history.positions, history.velocities))
     agent_frame_history(positions, velocities, np.ascontiguousarray(history.valid), origin, cos, sin, hist_pos, hist_vel,
                         hist_len)
-    width = max(1, max((len(c) for c in candidates), default=0))
-    width = min(width, max_lanes)
-    lanes = np.zeros((count, width, LANE_POINTS, 2), dtype=np.float32)
-    lane_mask = np.zeros((count, width), dtype=bool)
-    slots = [(i, j) for i, agent_candidates in enumerate(candidates) for j in range(min(width, len(agent_candidates)))]
-    if slots:
-        rows, cols = np.asarray(slots).T
-        points = resample_polylines([candidates[i][j].polyline for i, j in slots], LANE_POINTS)
-        lanes[rows, cols] = to_agent_frame(points, origin[rows], yaw[rows])
-        lane_mask[rows, cols] = True
+    lanes, lane_mask, lane_ids = _agent_frame_lanes(candidates, count, origin, yaw, max_lanes)
     nbr_idx, nbr_rel, nbr_mask = _neighbours(origin, yaw, cos, sin, max_neighbours)
     return FeatureBatch(
         hist_pos=hist_pos,
@@ -182,8 +172,26 @@ def build_features(
         nbr_mask=nbr_mask,
         origin=origin,
         yaw=yaw,
-        lane_ids=[[c.lane_ids for c in agent_candidates[:width]] for agent_candidates in candidates],
+        lane_ids=lane_ids,
     )
+
+
+def _agent_frame_lanes(candidates: FrameLanes | None, count: int, origin: np.ndarray, yaw: np.ndarray, max_lanes: int):
+    """The first max_lanes candidates of each of `count` agents resampled to LANE_POINTS in its frame: lanes
+    (A, L, LANE_POINTS, 2) float32 and lane_mask (A, L), L = min(max_lanes, max(1, the most any agent has)),
+    and their lane ids."""
+    most = 0 if candidates is None else int(candidates.counts().max(initial=0))
+    width = min(max(1, most), max_lanes)
+    lanes = np.zeros((count, width, LANE_POINTS, 2), dtype=np.float32)
+    lane_mask = np.zeros((count, width), dtype=bool)
+    if candidates is None:
+        return lanes, lane_mask, [[] for _ in range(count)]
+    rows = np.flatnonzero(candidates.slot < width)
+    agent = candidates.agent[rows]
+    their_yaw = yaw[agent]
+    agent_frame_lanes(candidates.polyline, rows, agent, candidates.slot[rows], origin, np.cos(their_yaw), np.sin(their_yaw),
+                      lanes, lane_mask)
+    return lanes, lane_mask, candidates.lane_ids(width)
 
 
 def _pad_axis1(arr: np.ndarray, width: int) -> np.ndarray:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -16,7 +16,6 @@ from edge_pred.kernels.lanes import (
     lane_sequences,
     neighbour_pairs,
     project_pairs,
-    resample_rows,
     sample_sequences,
 )
 
@@ -52,6 +51,72 @@ class LaneCandidate:
     lateral_offset: float  # signed distance of the agent from the start lane, left positive
     heading_error: float  # |agent heading - lane heading| at the projection, rad
     cost: float
+
+
+@dataclass(slots=True)
+class FrameLanes:
+    """The candidate lanes of a batch of agents as arrays, one row per candidate, grouped by agent, each
+    agent's best first (row k is candidate slot[k] of agent agent[k], as `LaneCandidate` describes it).
+
+    agent, slot: (C,) int64, agent nondecreasing, slot 0, 1, ... within each agent
+    polyline: (C, CANDIDATE_POINTS, 2) float64
+    lateral_offset, heading_error, cost: (C,) float64
+    lane_index: (N,) int64 indices into lane_names (the map's lane ids): the lanes of every sequence followed
+    lane_start, lane_stop: (C,) int64, row k's lanes are lane_names[i] for i in lane_index[lane_start[k] : lane_stop[k]]
+    """
+
+    num_agents: int
+    agent: np.ndarray
+    slot: np.ndarray
+    polyline: np.ndarray
+    lateral_offset: np.ndarray
+    heading_error: np.ndarray
+    cost: np.ndarray
+    lane_start: np.ndarray
+    lane_stop: np.ndarray
+    lane_index: np.ndarray
+    lane_names: list[str]
+
+    @staticmethod
+    def empty(num_agents: int, lane_names: list[str]) -> FrameLanes:
+        """No candidate for any of num_agents agents."""
+        none, no_index = np.zeros(0), np.zeros(0, dtype=np.int64)
+        return FrameLanes(num_agents, no_index, no_index, np.zeros((0, CANDIDATE_POINTS, 2)), none, none, none, no_index,
+                          no_index, no_index, lane_names)
+
+    def counts(self) -> np.ndarray:
+        """(A,) int64: the candidates of each agent."""
+        return np.bincount(self.agent, minlength=self.num_agents)
+
+    def agent_start(self) -> np.ndarray:
+        """(A + 1,) int64: where each agent's rows start, with the end last."""
+        return _row_starts(np.append(self.counts(), 0))
+
+    def on_rows(self, rows: np.ndarray, num_agents: int) -> FrameLanes:
+        """The same candidates for agent k renumbered rows[k] (increasing) of num_agents agents."""
+        return replace(self, num_agents=num_agents, agent=rows.astype(np.int64)[self.agent])
+
+    def lane_ids(self, width: int) -> list[list[tuple[str, ...]]]:
+        """Per agent, the lane-id tuple of each of its first `width` candidates."""
+        ids = self._lane_tuples(0, len(self.agent))
+        start = self.agent_start()
+        return [ids[a:b] for a, b in zip(start[:-1].tolist(), np.minimum(start[1:], start[:-1] + width).tolist())]
+
+    def of_agent(self, agent: int) -> list[LaneCandidate]:
+        """The candidates of one agent as records, best first (tests, plots, one-agent lookups)."""
+        first, stop = (int(k) for k in np.searchsorted(self.agent, [agent, agent + 1]))
+        ids = self._lane_tuples(first, stop)
+        return [LaneCandidate(ids[k - first], self.polyline[k], float(self.lateral_offset[k]), float(self.heading_error[k]),
+                              float(self.cost[k])) for k in range(first, stop)]
+
+    def _lane_tuples(self, first: int, stop: int) -> list[tuple[str, ...]]:
+        """The lane-id tuples of rows first to stop - 1 (the names of only the lanes between theirs)."""
+        starts, stops = self.lane_start[first:stop], self.lane_stop[first:stop]
+        if not len(starts):
+            return []
+        base = int(starts.min())
+        named = [self.lane_names[i] for i in self.lane_index[base : int(stops.max())].tolist()]
+        return list(map(tuple, map(named.__getitem__, map(slice, (starts - base).tolist(), (stops - base).tolist()))))
 
 
 @dataclass
@@ -122,21 +187,6 @@ def _flat_rows(rows: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
     """Rows of indices as (where each row starts, with the end last (R + 1,); all of them concatenated)."""
     start = _row_starts(np.array([len(row) for row in rows] + [0], dtype=np.int64))
     return start, np.array([k for row in rows for k in row], dtype=np.int64)
-
-
-def _pad_rows(lines: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Stack arrays (N_r, ...) into (R, max N_r, ...) float64 by repeating each one's last row; and the sizes (R,)."""
-    sizes = np.array([len(line) for line in lines])
-    if sizes.min() == sizes.max():
-        return np.stack(lines).astype(float, copy=False), sizes
-    index = _row_starts(sizes)[:, None] + np.minimum(np.arange(sizes.max()), sizes[:, None] - 1)
-    return np.concatenate(lines).astype(float, copy=False)[index], sizes
-
-
-def resample_polylines(lines: list[np.ndarray], num: int) -> np.ndarray:
-    """resample_polyline of each polyline (N_r, 2), N_r >= 2, at once: (R, num, 2), bit-identical to it; num >= 2."""
-    points, sizes = _pad_rows(lines)
-    return resample_rows(points, sizes, num)
 
 
 @dataclass
@@ -295,14 +345,14 @@ class LaneMap:
         """
         xy = np.asarray(xy, dtype=float).reshape(1, 2)
         heading_, speed_ = np.array([heading], dtype=float), np.array([speed], dtype=float)
-        return self.candidate_lanes_batch(xy, heading_, speed_, max_lanes, horizon_s)[0]
+        return self.candidate_lanes_batch(xy, heading_, speed_, max_lanes, horizon_s).of_agent(0)
 
     def candidate_lanes_batch(
         self, xy: np.ndarray, heading: np.ndarray, speed: np.ndarray, max_lanes: int = 8, horizon_s: float = 3.0
-    ) -> list[list[LaneCandidate]]:
-        """candidate_lanes of A agents at once (the same result per agent, in far fewer numpy calls).
+    ) -> FrameLanes:
+        """candidate_lanes of A agents at once, as arrays (the same candidates per agent, in far fewer numpy calls).
 
-        xy: (A, 2) float64; heading, speed: (A,) float64. Agents with a non-finite pose get [].
+        xy: (A, 2) float64; heading, speed: (A,) float64. Agents with a non-finite pose get none.
         """
         xy, heading, speed = (np.ascontiguousarray(v, dtype=float) for v in (xy, heading, speed))
         finite = np.flatnonzero(np.isfinite(xy).all(axis=1) & np.isfinite(heading))
@@ -315,30 +365,24 @@ class LaneMap:
         # only where a lane lists a successor twice: _drop_duplicates drops those
         pair, seq_start, seq_lanes = lane_sequences(starts.lane.astype(np.int64), remaining, self._succ_start, self._succ,
                                                     self._length, max_lanes)
-        result: list[list[LaneCandidate]] = [[] for _ in range(len(xy))]
         if not len(pair):
-            return result
-        arc, owner = starts.arc_length[pair], starts.agent[pair]
+            return FrameLanes.empty(len(xy), self._ids)
+        arc, owner = starts.arc_length[pair], starts.agent[pair].astype(np.int64)
         lines = sample_sequences(seq_start, seq_lanes, arc - BACK_M, arc + ahead[owner], self._points, self._point_start,
                                  CANDIDATE_POINTS)
-        offsets, errors, costs = (v[pair].tolist() for v in (starts.lateral_offset, heading_error, cost))
         ranked = np.lexsort((cost[pair], owner))  # by agent, then cost: each agent's candidates, best first
-        rows, bounds, names = list(lines), seq_start.tolist(), [self._ids[k] for k in seq_lanes.tolist()]
-        for agent, kept in _drop_duplicates(lines, ranked, owner[ranked], max_lanes):
-            result[agent] = [LaneCandidate(tuple(names[bounds[c]:bounds[c + 1]]), rows[c], offsets[c], errors[c], costs[c])
-                             for c in kept]
-        return result
+        kept, slot = _drop_duplicates(lines, ranked, owner[ranked], max_lanes)
+        chosen = pair[kept]
+        return FrameLanes(len(xy), owner[kept], slot, lines[kept], starts.lateral_offset[chosen], heading_error[chosen],
+                          cost[chosen], seq_start[kept], seq_start[kept + 1], seq_lanes, self._ids)
 
 
-def _drop_duplicates(
-    lines: np.ndarray, ranked: np.ndarray, owner: np.ndarray, max_lanes: int
-) -> list[tuple[int, list[int]]]:
-    """(agent, its candidates kept) for every agent of owner: its candidates (indices into lines
-    (C, CANDIDATE_POINTS, 2) in ranked, grouped by agent as owner (C,) is, best first) less those whose
-    centerline runs within DUPLICATE_MEAN_DISTANCE_M of a better-ranked kept one; at most max_lanes."""
+def _drop_duplicates(lines: np.ndarray, ranked: np.ndarray, owner: np.ndarray, max_lanes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The candidates kept (indices into lines (C, CANDIDATE_POINTS, 2)) and the rank of each among its agent's:
+    per agent of owner, its candidates in ranked (grouped by agent as owner (C,) is, best first) less those
+    whose centerline runs within DUPLICATE_MEAN_DISTANCE_M of a better-ranked kept one; at most max_lanes."""
     counts = np.bincount(owner)
-    agents = np.flatnonzero(counts)
-    group_start = _row_starts(np.append(counts[agents], 0))
+    group_start = _row_starts(np.append(counts[counts > 0], 0))
     kept, kept_start = drop_near_duplicates(lines, ranked.astype(np.int64), group_start, max_lanes, DUPLICATE_MEAN_DISTANCE_M)
-    kept_, bounds = kept.tolist(), kept_start.tolist()
-    return [(agent, kept_[a:b]) for agent, a, b in zip(agents.tolist(), bounds, bounds[1:])]
+    sizes = np.diff(kept_start)
+    return kept, np.arange(len(kept)) - np.repeat(kept_start[:-1], sizes)

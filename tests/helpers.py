@@ -6,11 +6,22 @@ import numpy as np
 
 from edge_pred.contract import OBS_STEPS
 from edge_pred.features import AgentHistory
-from edge_pred.maps import Lane, LaneMap
+from edge_pred.maps import FrameLanes, Lane, LaneMap
 
 
 def straight(x0: float, x1: float, y: float, n: int = 11) -> np.ndarray:
     return np.stack([np.linspace(x0, x1, n), np.full(n, y)], axis=1)
+
+
+def hand_made_lanes(polylines: list[list[np.ndarray]], lane_ids: list[list[str]]) -> FrameLanes:
+    """Candidate lanes given by hand: per agent, its centerlines (P, 2) float64 (one P for all), best first,
+    and the one lane id of each (offsets, heading errors and costs 0)."""
+    agent = np.array([a for a, lines in enumerate(polylines) for _ in lines], dtype=np.int64)
+    slot = np.array([j for lines in polylines for j in range(len(lines))], dtype=np.int64)
+    names = [lane_id for ids in lane_ids for lane_id in ids]
+    index, zero = np.arange(len(names), dtype=np.int64), np.zeros(len(names))
+    lines = np.array([line for lines in polylines for line in lines], dtype=float)
+    return FrameLanes(len(polylines), agent, slot, lines, zero, zero, zero, index, index + 1, index, names)
 
 
 def bounded_lane(lane_id: str, centre: np.ndarray, **topology) -> Lane:

@@ -16,8 +16,8 @@ from edge_pred.baselines import (
 from edge_pred.contract import DT_S, OBS_STEPS, PRED_STEPS
 from edge_pred.data.windows import LabelledSample
 from edge_pred.features import AgentHistory, build_features, to_agent_frame
-from edge_pred.maps import LaneCandidate
 from edge_pred.predictors import make_predictor
+from tests.helpers import hand_made_lanes
 
 PAST_S = DT_S * np.arange(-(OBS_STEPS - 1), 1)  # (20,) seconds, 0 = now
 
@@ -43,7 +43,7 @@ def test_kalman_cv_is_exact_on_a_constant_velocity_track():
     start = np.array([[100.0, -20.0], [3.0, 4.0]])
     velocity = np.array([[8.0, 3.0], [-2.0, 0.5]])
     history = _history(_constant_velocity(start, velocity, PAST_S), np.repeat(velocity[:, None], OBS_STEPS, axis=1))
-    features = build_features(history, [[], []])
+    features = build_features(history, None)
     prediction = KalmanCvPredictor().predict(features)
     truth = to_agent_frame(_constant_velocity(start, velocity, HORIZON_S), features.origin, features.yaw)
     assert prediction.xy.shape == (2, 1, PRED_STEPS, 2)
@@ -76,7 +76,7 @@ def test_the_shared_covariance_filter_equals_one_covariance_per_agent_on_ragged_
     positions = np.cumsum(rng.normal(0, 1, (count, OBS_STEPS, 2)), axis=1)
     history = _history(positions, rng.normal(0, 5, (count, OBS_STEPS, 2)))
     history.valid[:, : OBS_STEPS // 2] = rng.random((count, OBS_STEPS // 2)) < 0.5  # ragged starts
-    features = build_features(history, [[] for _ in range(count)])
+    features = build_features(history, None)
     assert len(set(features.hist_len.tolist())) > 3
     state = kalman_filter(features)
     mean, cov = _reference_kalman(features)
@@ -93,7 +93,7 @@ def test_kalman_cv_extrapolates_the_filtered_state_and_its_covariance_step_by_st
     count = 30
     history = _history(np.cumsum(rng.normal(0, 1, (count, OBS_STEPS, 2)), axis=1), rng.normal(0, 5, (count, OBS_STEPS, 2)))
     history.valid[:, : OBS_STEPS - 2] = rng.random((count, OBS_STEPS - 2)) < 0.6
-    features = build_features(history, [[] for _ in range(count)])
+    features = build_features(history, None)
     out = KalmanCvPredictor().predict(features)
     state, (f, q) = kalman_filter(features), _cv_matrices(DT_S)
     assert out.xy.shape == (count, 1, PRED_STEPS, 2) and out.xy.dtype == out.sigma.dtype == np.float32
@@ -114,7 +114,7 @@ def test_kalman_cv_beats_last_step_extrapolation_on_noisy_tracks():
     clean = _constant_velocity(start, velocity, PAST_S)
     positions = clean + rng.normal(0.0, 0.3, clean.shape)
     velocities = velocity[:, None] + rng.normal(0.0, 0.3, clean.shape)
-    features = build_features(_history(positions, velocities), [[] for _ in range(count)])
+    features = build_features(_history(positions, velocities), None)
     truth = to_agent_frame(_constant_velocity(start, velocity, HORIZON_S), features.origin, features.yaw)
     kalman = KalmanCvPredictor().predict(features).xy[:, 0]
     last = features.hist_pos[:, -1]
@@ -137,7 +137,7 @@ def _straight_frame(speed: float, accelerations: list[float]) -> LabelledSample:
     start = np.stack([np.zeros(count), 10.0 * np.arange(count)], axis=1)  # 10 m apart sideways
     velocity = np.tile([speed, 0.0], (count, 1))
     history = _history(_constant_velocity(start, velocity, PAST_S), np.repeat(velocity[:, None], OBS_STEPS, axis=1))
-    features = build_features(history, [[] for _ in range(count)])
+    features = build_features(history, None)
     ahead = np.stack([braking_distance(np.array([speed]), a)[0] for a in accelerations])  # (A, T)
     future_world = start[:, None] + np.stack([ahead, np.zeros_like(ahead)], axis=-1)
     return LabelledSample(
@@ -149,7 +149,7 @@ def _straight_frame(speed: float, accelerations: list[float]) -> LabelledSample:
         is_target=np.ones(count, dtype=bool),
         target_lane=np.full(count, -1),
         non_straight=np.zeros(count, dtype=bool),
-        candidates=[[] for _ in range(count)],
+        candidates=None,
     )
 
 
@@ -182,10 +182,6 @@ def _arc(s: np.ndarray, radius: float = RADIUS_M) -> np.ndarray:
     return np.stack([radius * np.sin(s / RADIUS_M), RADIUS_M - radius * np.cos(s / RADIUS_M)], axis=-1)
 
 
-def _candidate(polyline: np.ndarray, lane_id: str) -> LaneCandidate:
-    return LaneCandidate((lane_id,), polyline, lateral_offset=0.0, heading_error=0.0, cost=0.0)
-
-
 def test_lane_follow_drives_along_a_curved_lane_and_prefers_the_lane_it_is_on():
     speed = 10.0
     s_past = speed * PAST_S
@@ -194,8 +190,8 @@ def test_lane_follow_drives_along_a_curved_lane_and_prefers_the_lane_it_is_on():
     velocities = speed * np.stack([np.cos(headings), np.sin(headings)], axis=-1)[None]
     history = _history(positions, velocities)
     curve = _arc(np.linspace(-5.0, 60.0, 200))
-    straight = np.stack([np.linspace(-5.0, 60.0, 50), np.full(50, -3.5)], axis=1)  # 3.5 m to the right
-    features = build_features(history, [[_candidate(straight, "straight"), _candidate(curve, "curve")]])
+    straight = np.stack([np.linspace(-5.0, 60.0, 200), np.full(200, -3.5)], axis=1)  # 3.5 m to the right
+    features = build_features(history, hand_made_lanes([[straight, curve]], [["straight", "curve"]]))
     prediction = LaneFollowPredictor().predict(features)
     assert prediction.lane_index[0, 0] == 1  # the curve it is on
     assert prediction.prob[0, prediction.lane_index[0] == 1].sum() > 0.99
@@ -215,7 +211,7 @@ def test_lane_follow_keeps_the_agents_offset_within_its_lane():
     history = _history(_constant_velocity(start, velocity, PAST_S), np.repeat(velocity[:, None], OBS_STEPS, axis=1))
     lane = np.stack([np.linspace(-10.0, 60.0, 30), np.zeros(30)], axis=1)
     left = lane + [0.0, 3.6]
-    features = build_features(history, [[_candidate(lane, "own"), _candidate(left, "left")]])
+    features = build_features(history, hand_made_lanes([[lane, left]], [["own", "left"]]))
     prediction = LaneFollowPredictor().predict(features)
     own = prediction.lane_index[0] == 0
     np.testing.assert_allclose(prediction.xy[0, own][0, :, 1], 0.0, atol=1e-4)  # stays 0.6 m left of own

@@ -54,7 +54,7 @@ def test_bench_lanes_against_a_checkout_compares_the_same_candidates(ngsim_dir):
         capture_output=True, text=True, timeout=600,
     )
     assert done.returncode == 0, done.stdout + done.stderr
-    lines = [line for line in done.stdout.splitlines() if line.startswith("lookup_lanes per object")]
+    lines = [line for line in done.stdout.splitlines() if line.startswith("candidate_lanes_batch per object")]
     assert len(lines) == 2 and all("the same candidates" in line for line in lines)
 
 

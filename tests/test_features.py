@@ -20,7 +20,7 @@ def test_agent_frame_round_trip_is_exact():
 
 def test_agent_frame_puts_the_agent_at_the_origin_heading_along_x():
     history = history_along(np.array([[10.0, 5.0]]), np.array([[0.0, 8.0]]))  # driving north at 8 m/s
-    batch = build_features(history, [[]])
+    batch = build_features(history, None)
     assert np.allclose(batch.hist_pos[0, -1], 0.0, atol=1e-6)
     assert np.allclose(batch.hist_pos[0, 0], [-(OBS_STEPS - 1) * 0.8, 0.0], atol=1e-5)
     assert np.allclose(batch.hist_vel[0], [8.0, 0.0], atol=1e-5)
@@ -32,7 +32,7 @@ def test_history_with_gaps_is_right_padded_in_time_order():
     valid[0, 10] = False
     history = history_along(np.array([[0.0, 0.0]]), np.array([[10.0, 0.0]]), valid)
     history.positions[~valid] = np.nan
-    batch = build_features(history, [[]])
+    batch = build_features(history, None)
     n = OBS_STEPS - 6
     assert batch.hist_len[0] == n
     xs = batch.hist_pos[0, :n, 0]
@@ -46,14 +46,15 @@ def test_lanes_are_resampled_into_the_agent_frame_and_masked():
     cands = lookup_lanes(history, lane_map, np.array([True, False]))
     batch = build_features(history, cands)
     assert batch.lanes.shape[2:] == (LANE_POINTS, 2)
-    assert batch.lane_mask[0].sum() == len(cands[0]) and not batch.lane_mask[1].any()
+    assert batch.lane_mask[0].sum() == cands.counts()[0] > 1 and not batch.lane_mask[1].any()
+    assert batch.lane_ids[0] == [c.lane_ids for c in cands.of_agent(0)] and batch.lane_ids[1] == []
     own = batch.lanes[0, 0]
     assert np.allclose(own[:, 1], 0.0, atol=1e-5) and own[0, 0] < 0 < own[-1, 0]
 
 
 def test_neighbours_are_nearest_first_with_relative_pose():
     history = history_along(np.array([[0.0, 0.0], [10.0, 0.0], [0.0, -3.0], [500.0, 0.0]]), np.tile([[5.0, 0.0]], (4, 1)))
-    batch = build_features(history, [[]] * 4)
+    batch = build_features(history, None)
     assert batch.nbr_idx[0, 0] == 2 and batch.nbr_idx[0, 1] == 1
     assert np.allclose(batch.nbr_rel[0, 0], [0.0, -3.0, 1.0, 0.0], atol=1e-6)
     far = batch.nbr_idx[0] == 3
@@ -62,8 +63,8 @@ def test_neighbours_are_nearest_first_with_relative_pose():
 
 
 def test_concatenated_frames_keep_neighbours_within_their_frame():
-    a = build_features(history_along(np.array([[0.0, 0.0], [5.0, 0.0]]), np.tile([[5.0, 0.0]], (2, 1))), [[]] * 2)
-    b = build_features(history_along(np.array([[0.0, 0.0], [5.0, 0.0], [9.0, 0.0]]), np.tile([[5.0, 0.0]], (3, 1))), [[]] * 3)
+    a = build_features(history_along(np.array([[0.0, 0.0], [5.0, 0.0]]), np.tile([[5.0, 0.0]], (2, 1))), None)
+    b = build_features(history_along(np.array([[0.0, 0.0], [5.0, 0.0], [9.0, 0.0]]), np.tile([[5.0, 0.0]], (3, 1))), None)
     joined = concat_batches([a, b])
     assert joined.num_agents == 5
     assert joined.nbr_idx[0, 0] == 1 and joined.nbr_idx[2, 0] == 3
@@ -80,11 +81,13 @@ def test_frame_lanes_are_the_per_agent_lookups_resampled_one_by_one(lankershim_s
     wanted = np.arange(len(present)) % 3 != 0
     cands = lookup_lanes(history, scene.lane_map, wanted)
     batch = build_features(history, cands)
-    assert len(present) > 20 and all(bool(c) == w for c, w in zip(cands, wanted))
+    assert len(present) > 20 and np.array_equal(cands.counts() > 0, wanted)
     speed = np.linalg.norm(history.velocities[:, -1], axis=1)
-    for i, agent_cands in enumerate(cands):
+    for i in range(len(present)):
+        agent_cands = cands.of_agent(i)
         one = scene.lane_map.candidate_lanes(history.positions[i, -1], float(batch.yaw[i]), float(speed[i]))
-        assert [c.lane_ids for c in agent_cands] == ([c.lane_ids for c in one] if wanted[i] else [])
+        assert [c.lane_ids for c in agent_cands] == ([c.lane_ids for c in one] if wanted[i] else []) == batch.lane_ids[i]
+        assert batch.lane_mask[i].sum() == len(agent_cands)
         for j, c in enumerate(agent_cands):
             assert c.polyline.tobytes() == one[j].polyline.tobytes()
             own = to_agent_frame(resample_polyline(c.polyline, LANE_POINTS)[None], batch.origin[i : i + 1], batch.yaw[i : i + 1])

@@ -207,3 +207,28 @@ def test_neighbour_poses_are_the_numpy_expressions_bit_for_bit():
     assert np.array_equal(mask, expected_mask)
     assert np.array_equal(idx, np.where(expected_mask, order, np.arange(30)[:, None]))
     assert rel.tobytes() == np.where(expected_mask[..., None], reference, 0.0).astype(np.float32).tobytes()
+
+
+def test_agent_frame_lanes_are_each_line_resampled_and_turned_as_numpy_does_bit_for_bit():
+    """Each chosen line (zero-length steps and a line of one repeated point among them) resampled as
+    `maps.resample_polyline` (np.linspace, np.interp) and moved into its agent's frame as
+    `features.to_agent_frame`, in float32, in its agent's slot; the other slots left as they were."""
+    from edge_pred.features import to_agent_frame
+    from edge_pred.kernels.lanes import agent_frame_lanes
+    from edge_pred.maps import resample_polyline
+
+    rng = np.random.default_rng(6)
+    lines = np.cumsum(rng.normal(0.0, 2.0, (40, 41, 2)), axis=1) + rng.uniform(-1e5, 1e5, (40, 1, 2))
+    lines[3, 5] = lines[3, 4]  # a zero-length step
+    lines[7] = lines[7, :1]  # no length at all
+    origin, yaw = rng.uniform(-1e5, 1e5, (6, 2)), rng.uniform(-np.pi, np.pi, 6)
+    rows = np.array([0, 3, 7, 12, 30, 39], dtype=np.int64)
+    agent, slot = np.array([0, 0, 2, 2, 2, 5], dtype=np.int64), np.array([0, 1, 0, 1, 3, 0], dtype=np.int64)
+    lanes, mask = np.full((6, 4, 20, 2), 7.0, dtype=np.float32), np.zeros((6, 4), dtype=bool)
+    agent_frame_lanes(lines, rows, agent, slot, origin, np.cos(yaw[agent]), np.sin(yaw[agent]), lanes, mask)
+    for c, a, j in zip(rows, agent, slot):
+        expected = to_agent_frame(resample_polyline(lines[c], 20)[None], origin[a : a + 1], yaw[a : a + 1])[0]
+        assert lanes[a, j].tobytes() == expected.astype(np.float32).tobytes(), c
+    expected_mask = np.zeros((6, 4), dtype=bool)
+    expected_mask[agent, slot] = True
+    assert np.array_equal(mask, expected_mask) and (lanes[~expected_mask] == 7.0).all()

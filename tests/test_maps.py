@@ -6,7 +6,7 @@ import shapely
 
 from edge_pred import maps
 from edge_pred.errors import MapError
-from edge_pred.maps import Lane, LaneCandidate, LaneMap, project_onto_polyline, resample_polyline, resample_polylines
+from edge_pred.maps import Lane, LaneCandidate, LaneMap, project_onto_polyline, resample_polyline
 from tests.helpers import straight, two_lane_road_with_fork
 
 
@@ -172,10 +172,10 @@ def test_batched_lookup_is_bit_identical_to_the_per_lane_reference_on_real_ngsim
     xy, heading = scene.positions[agent, step], scene.headings[agent, step]
     speed = np.linalg.norm(scene.velocities[agent, step], axis=1)
     batch = scene.lane_map.candidate_lanes_batch(xy, heading, speed)
-    assert sum(map(len, batch)) > 3 * len(batch)
+    assert len(batch.agent) > 3 * batch.num_agents and batch.num_agents == len(xy)
     for i in range(len(xy)):
         reference = _reference_candidate_lanes(scene.lane_map, xy[i], float(heading[i]), float(speed[i]))
-        assert _same_candidates(batch[i], reference), i
+        assert _same_candidates(batch.of_agent(i), reference), i
         assert _same_candidates(scene.lane_map.candidate_lanes(xy[i], float(heading[i]), float(speed[i])), reference), i
 
 
@@ -186,22 +186,33 @@ def test_batched_lookup_matches_the_reference_off_road_and_for_bad_poses():
     heading = np.concatenate([rng.uniform(-np.pi, np.pi, 300), [0.0, np.inf, 0.1]])
     speed = np.concatenate([rng.uniform(-5, 40, 300), [10.0, 10.0, np.nan]])
     batch = lane_map.candidate_lanes_batch(xy, heading, speed)
-    assert batch[300] == [] and batch[301] == [] and batch[302]
-    assert sum(1 for b in batch if b) > 50 and sum(1 for b in batch if not b) > 50
+    counts = batch.counts()
+    assert batch.of_agent(300) == [] and batch.of_agent(301) == [] and batch.of_agent(302)
+    assert (counts > 0).sum() > 50 and (counts == 0).sum() > 50
     for i in range(len(xy)):
-        assert _same_candidates(batch[i], _reference_candidate_lanes(lane_map, xy[i], float(heading[i]), float(speed[i]))), i
-    assert lane_map.candidate_lanes_batch(np.zeros((0, 2)), np.zeros(0), np.zeros(0)) == []
+        assert _same_candidates(batch.of_agent(i), _reference_candidate_lanes(lane_map, xy[i], float(heading[i]), float(speed[i]))), i
+    none = lane_map.candidate_lanes_batch(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+    assert none.num_agents == 0 and none.lane_ids(8) == []
+    lost = lane_map.candidate_lanes_batch(np.array([[50.0, 80.0]]), np.zeros(1), np.ones(1))
+    assert lost.counts().tolist() == [0] and lost.lane_ids(8) == [[]] and lost.polyline.shape == (0, maps.CANDIDATE_POINTS, 2)
 
 
-def test_resample_polylines_is_bit_identical_to_resampling_each_polyline():
-    rng = np.random.default_rng(4)
-    lines = [np.cumsum(rng.normal(size=(int(rng.integers(2, 60)), 2)) * rng.uniform(0.01, 30), axis=0) for _ in range(200)]
-    lines[3][5] = lines[3][4]  # a zero-length step
-    lines += [np.zeros((4, 2)), np.array([[1.0, 2.0], [1.0, 2.0]]), np.array([[0.0, 0.0], [3.0, 4.0]])]
-    batch = resample_polylines(lines, 20)
-    assert batch.shape == (len(lines), 20, 2)
-    for line, ours in zip(lines, batch):
-        assert ours.tobytes() == resample_polyline(line, 20).tobytes()
+def test_the_frame_arrays_are_each_agents_candidates_best_first_and_their_lane_ids_cut_to_a_width(lankershim_scene):
+    scene = lankershim_scene
+    present = np.flatnonzero(scene.valid[:, 60])
+    xy, heading = scene.positions[present, 60], scene.headings[present, 60]
+    batch = scene.lane_map.candidate_lanes_batch(xy, heading, np.linalg.norm(scene.velocities[present, 60], axis=1))
+    start = batch.agent_start()
+    assert np.array_equal(np.diff(start), batch.counts()) and (np.diff(batch.agent) >= 0).all()
+    assert np.array_equal(batch.slot, np.arange(len(batch.agent)) - start[batch.agent])
+    for i in range(batch.num_agents):
+        costs = batch.cost[start[i] : start[i + 1]]
+        assert (np.diff(costs) >= 0).all()
+        assert [c.cost for c in batch.of_agent(i)] == costs.tolist()
+    wide, two = batch.lane_ids(8), batch.lane_ids(2)
+    assert max(map(len, wide)) > 2 and [ids[:2] for ids in wide] == two
+    assert wide == [[c.lane_ids for c in batch.of_agent(i)] for i in range(batch.num_agents)]
+    assert batch.on_rows(np.arange(3, 3 + batch.num_agents), batch.num_agents + 5).lane_ids(8) == [[]] * 3 + wide + [[]] * 2
 
 
 def test_a_successor_listed_twice_gives_its_sequences_once_as_the_reference_does():
@@ -216,10 +227,10 @@ def test_a_successor_listed_twice_gives_its_sequences_once_as_the_reference_does
     heading, speed = np.zeros(3), np.array([10.0, 20.0, 5.0])
     for max_lanes in (1, 2, 8):
         batch = lane_map.candidate_lanes_batch(xy, heading, speed, max_lanes)
-        assert len({c.lane_ids for c in batch[0]}) == len(batch[0])
+        assert len({c.lane_ids for c in batch.of_agent(0)}) == batch.counts()[0]
         for i in range(len(xy)):
             reference = _reference_candidate_lanes(lane_map, xy[i], 0.0, float(speed[i]), max_lanes)
-            assert _same_candidates(batch[i], reference), (max_lanes, i)
+            assert _same_candidates(batch.of_agent(i), reference), (max_lanes, i)
 
 
 def test_a_ring_of_lanes_and_a_long_chain_give_the_reference_sequences():
@@ -228,10 +239,10 @@ def test_a_ring_of_lanes_and_a_long_chain_give_the_reference_sequences():
     lane_map = LaneMap(ring + chain)
     xy, heading, speed = np.array([[5.0, 0.0], [1.0, 50.0]]), np.zeros(2), np.array([30.0, 30.0])
     batch = lane_map.candidate_lanes_batch(xy, heading, speed)
-    assert batch[0][0].lane_ids == ("R0", "R1", "R2")  # the ring is not followed twice
-    assert len(batch[1][0].lane_ids) == 12  # a sequence stops growing at 12 lanes
+    assert batch.of_agent(0)[0].lane_ids == ("R0", "R1", "R2")  # the ring is not followed twice
+    assert len(batch.of_agent(1)[0].lane_ids) == 12  # a sequence stops growing at 12 lanes
     for i in range(2):
-        assert _same_candidates(batch[i], _reference_candidate_lanes(lane_map, xy[i], 0.0, 30.0))
+        assert _same_candidates(batch.of_agent(i), _reference_candidate_lanes(lane_map, xy[i], 0.0, 30.0))
 
 
 def test_sampled_sequences_are_the_joined_centerlines_interpolated_bit_for_bit():

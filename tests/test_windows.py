@@ -17,19 +17,19 @@ def test_the_target_lane_is_the_one_the_future_ends_up_on():
     lane_map = two_lane_road_with_fork()
     cands = lane_map.candidate_lanes(np.array([40.0, 0.0]), 0.0, 10.0)
     track, _ = _lane_change_track()
-    best = target_lane_index(cands, track[1:])
+    best = target_lane_index(np.stack([c.polyline for c in cands]), track[1:])
     assert cands[best].lane_ids[0] == "L"
 
 
 def test_a_lane_change_is_non_straight_and_keeping_lane_is_not():
     lane_map = two_lane_road_with_fork()
-    cands = lane_map.candidate_lanes(np.array([40.0, 0.0]), 0.0, 10.0)
+    lines = np.stack([c.polyline for c in lane_map.candidate_lanes(np.array([40.0, 0.0]), 0.0, 10.0)])
     track, heading = _lane_change_track()
-    assert is_non_straight(cands, track, heading)
+    assert is_non_straight(lines, track, heading)
     keep = track.copy()
     keep[:, 1] = 0.2
-    assert not is_non_straight(cands, keep, heading)
-    assert is_non_straight([], keep, np.linspace(0, 0.6, PRED_STEPS + 1))  # a 34 degree turn
+    assert not is_non_straight(lines, keep, heading)
+    assert is_non_straight(lines[:0], keep, np.linspace(0, 0.6, PRED_STEPS + 1))  # a 34 degree turn
 
 
 def test_real_frames_have_targets_with_full_windows_and_consistent_futures(lankershim_scene):

@@ -10,10 +10,11 @@ files, looked up on its own scene's map. Three measurements, wall and thread CPU
     .venv/bin/python tools/bench_lanes.py --data ../shared/data/commonroad-ngsim/Lankershim [--profile]
     .venv/bin/python tools/bench_lanes.py --against /tmp/before    # in-process A/B of the frame lookup
 
-`--against TREE`: another checkout's `edge_pred/maps.py` (e.g. `git archive REV | tar -x -C TREE`) builds a
-second LaneMap of each scene, and every frame's lookup (`features.lookup_lanes`) runs with both maps in turn,
-in one process (in turn which goes first), so that the machine's load hits both alike; the candidates must
-be the same (bit for bit), and the thread CPU per object of each is printed.
+`--against TREE`: another checkout's `edge_pred/maps.py` and lane kernels (e.g. `git archive REV | tar -x -C
+TREE`) build a second LaneMap of each scene, and every frame's lookup (`LaneMap.candidate_lanes_batch` of all
+agents present, as `features.lookup_lanes` calls it) runs with both maps in turn, in one process (in turn
+which goes first), so that the machine's load hits both alike; the candidates must be the same (bit for
+bit), and the thread CPU per object of each is printed.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 from edge_pred.contract import MAX_LANES, OBS_STEPS  # noqa: E402
 from edge_pred.data import LoadReport, load_scenes, scene_sources  # noqa: E402
 from edge_pred.data.windows import frame_history  # noqa: E402
-from edge_pred.features import build_features, lookup_lanes  # noqa: E402
+from edge_pred.features import agent_yaw, build_features, lookup_lanes  # noqa: E402
 
 
 class Timer:
@@ -62,13 +63,29 @@ class Timer:
                 f"thread CPU median {np.median(cpu):.3f} ms, p99 {np.percentile(cpu, 99):.3f} ms ({len(wall)} samples)")
 
 
-def other_maps_module(tree: Path):
-    """TREE/edge_pred/maps.py as a module of its own (it imports nothing else of edge_pred)."""
-    spec = importlib.util.spec_from_file_location("other_maps", tree / "edge_pred" / "maps.py")
+def _module(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
-    sys.modules["other_maps"] = module  # its dataclasses look their module up by name
+    sys.modules[name] = module  # its dataclasses look their module up by name
     spec.loader.exec_module(module)
     return module
+
+
+def other_maps_module(tree: Path):
+    """TREE/edge_pred/maps.py as a module of its own, with TREE's lane kernels (what else of edge_pred they
+    import, the errors and the kernels' compile decorator, is this tree's)."""
+    ours = sys.modules["edge_pred.kernels.lanes"]
+    sys.modules["edge_pred.kernels.lanes"] = _module("other_lane_kernels", tree / "edge_pred" / "kernels" / "lanes.py")
+    try:
+        return _module("other_maps", tree / "edge_pred" / "maps.py")
+    finally:
+        sys.modules["edge_pred.kernels.lanes"] = ours
+
+
+def per_agent(found) -> list[list]:
+    """A batched lookup's candidates as records per agent, from a tree that returns arrays (`FrameLanes`) or one
+    that returns the lists."""
+    return [found.of_agent(i) for i in range(found.num_agents)] if hasattr(found, "of_agent") else found
 
 
 def same_candidates(ours: list[list], theirs: list[list]) -> bool:
@@ -94,17 +111,17 @@ def compare_lookups(scenes: list, tree: Path, every: int, max_lanes: int) -> Non
             if len(present) == 0:
                 continue
             history = frame_history(scene, t0, present)
-            wanted = np.ones(len(present), dtype=bool)
+            pose = (history.positions[:, -1], agent_yaw(history), np.linalg.norm(np.nan_to_num(history.velocities[:, -1]), axis=1))
             found = {}
             order = list(maps.items()) if t0 % 2 else list(maps.items())[::-1]  # neither always goes first
             for name, lane_map in order:
                 start = time.thread_time_ns()
-                found[name] = lookup_lanes(history, lane_map, wanted, max_lanes)  # the serve / train lookup
+                found[name] = lane_map.candidate_lanes_batch(*pose, max_lanes)  # the serve / train lookup
                 times[name].append((time.thread_time_ns() - start) / 1e6 / len(present))
-            if not same_candidates(found["this tree"], found[str(tree)]):
+            if not same_candidates(per_agent(found["this tree"]), per_agent(found[str(tree)])):
                 raise SystemExit(f"the candidates differ at step {t0} of {scene.scene_id}")
     for name, ms in times.items():
-        print(f"lookup_lanes per object of a frame, {name}: thread CPU median {np.median(ms):.4f} ms, "
+        print(f"candidate_lanes_batch per object of a frame, {name}: thread CPU median {np.median(ms):.4f} ms, "
               f"mean {np.mean(ms):.4f} ms ({len(ms)} frames, the same candidates)")
 
 

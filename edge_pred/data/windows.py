@@ -26,7 +26,7 @@ import shapely
 
 from edge_pred.contract import MAX_LANES, OBS_STEPS, PRED_STEPS, TARGET_CLASSES
 from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes, to_agent_frame
-from edge_pred.maps import LaneCandidate, project_onto_polyline, wrap_angle
+from edge_pred.maps import FrameLanes, project_onto_polyline, wrap_angle
 from edge_pred.scene import Scene
 
 TURN_THRESHOLD_RAD = math.radians(25.0)
@@ -40,7 +40,7 @@ class LabelledSample:
     future: (A, PRED_STEPS, 2) float32 agent frame, zero for non-targets
     future_world: (A, PRED_STEPS, 2) float64 map frame
     is_target: (A,) bool; target_lane: (A,) int64, -1 when none; non_straight: (A,) bool
-    candidates: each agent's lane candidates (None for a frame read back from a shard: `edge_pred.data.shards`)
+    candidates: the agents' lane candidates (None for a frame read back from a shard: `edge_pred.data.shards`)
     """
 
     scene_id: str
@@ -51,7 +51,7 @@ class LabelledSample:
     is_target: np.ndarray
     target_lane: np.ndarray
     non_straight: np.ndarray
-    candidates: list[list[LaneCandidate]] | None
+    candidates: FrameLanes | None
 
 
 def frame_history(scene: Scene, t0: int, agents: np.ndarray) -> AgentHistory:
@@ -66,22 +66,24 @@ def frame_history(scene: Scene, t0: int, agents: np.ndarray) -> AgentHistory:
     )
 
 
-def target_lane_index(candidates: list[LaneCandidate], future_world: np.ndarray) -> int:
-    """Index of the candidate nearest the true future (mean point-to-centerline distance), -1 if none."""
-    if not candidates:
+def target_lane_index(polylines: np.ndarray, future_world: np.ndarray) -> int:
+    """Index of the candidate nearest the true future (mean point-to-centerline distance) among an agent's
+    candidate centerlines (C, P, 2), best-ranked first; -1 if none."""
+    if not len(polylines):
         return -1
-    lines = shapely.linestrings(np.stack([c.polyline for c in candidates]))
+    lines = shapely.linestrings(polylines)
     distances = shapely.distance(lines[:, None], shapely.points(future_world)[None, :])  # (C, PRED_STEPS)
     return int(np.argmin(distances.mean(axis=1)))
 
 
-def is_non_straight(candidates: list[LaneCandidate], positions: np.ndarray, headings: np.ndarray) -> bool:
-    """The NS rule of this module's docstring; positions (1 + PRED_STEPS, 2) and headings from t0 on."""
+def is_non_straight(polylines: np.ndarray, positions: np.ndarray, headings: np.ndarray) -> bool:
+    """The NS rule of this module's docstring, for an agent's candidate centerlines (C, P, 2), best-ranked
+    first; positions (1 + PRED_STEPS, 2) and headings from t0 on."""
     if abs(float(wrap_angle(headings[-1] - headings[0]))) > TURN_THRESHOLD_RAD:
         return True
-    if not candidates:
+    if not len(polylines):
         return False
-    line = candidates[0].polyline
+    line = polylines[0]
     cumlen = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
     start = project_onto_polyline(line, cumlen, positions[0]).lateral_offset
     end = project_onto_polyline(line, cumlen, positions[-1]).lateral_offset
@@ -103,12 +105,12 @@ def extract_frame(scene: Scene, t0: int, agents: str = "all", max_lanes: int = M
     future_world = np.nan_to_num(scene.positions[present, t0 + 1 : t0 + PRED_STEPS + 1])
     target_lane = np.full(len(present), -1, dtype=np.int64)
     non_straight = np.zeros(len(present), dtype=bool)
+    bounds = candidates.agent_start()
     for i in np.flatnonzero(full):
-        target_lane[i] = target_lane_index(candidates[i], future_world[i])
+        lines = candidates.polyline[bounds[i] : bounds[i + 1]]
+        target_lane[i] = target_lane_index(lines, future_world[i])
         track = slice(t0, t0 + PRED_STEPS + 1)
-        non_straight[i] = is_non_straight(
-            candidates[i], scene.positions[present[i], track], scene.headings[present[i], track]
-        )
+        non_straight[i] = is_non_straight(lines, scene.positions[present[i], track], scene.headings[present[i], track])
     future = np.where(full[:, None, None], to_agent_frame(future_world, features.origin, features.yaw), 0.0)
     return LabelledSample(
         scene_id=scene.scene_id,

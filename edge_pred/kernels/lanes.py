@@ -1,5 +1,6 @@
 """The lane lookup's loops (`edge_pred.maps`): closest segments, arc-length resampling, lane sequences
-along successors, near-duplicate candidates and side neighbours."""
+along successors, near-duplicate candidates and side neighbours; and the candidates' lanes in each agent's
+frame (`edge_pred.features`)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import math
 import numpy as np
 from numba import njit
 
-from edge_pred.kernels.compile import F1, F2, F3, I1, compiled
+from edge_pred.kernels.compile import B2, F1, F2, F3, I1, compiled
 
 
 @compiled(f"Tuple(({F1}, {F1}, {I1}))({I1}, {I1}, {F2}, {I1}, {I1}, {F1}, {F1}, {F1}, {F1}, {F1})")
@@ -56,16 +57,6 @@ def _sample_row(out, r, start, stop, xp, fp, lo_row, last, num):
                 out[r, k, c] = (fp[c, lo + 1] - f0) / (xp[lo + 1] - x0) * (x - x0) + f0
 
 
-@compiled(f"{F3}({F1}, {F1}, {F1}, {F2}, {I1}, {I1}, int64)")
-def sample_rows(start, stop, xp, fp, first, sizes, num):
-    """Per row r: `num` arc lengths equally spaced from start[r] to stop[r] and np.interp of the x and y of fp
-    (2, M) at them over xp[first[r] : first[r] + sizes[r]] (nondecreasing): (R, num, 2)."""
-    out = np.empty((len(start), num, 2))
-    for r in range(len(start)):
-        _sample_row(out, r, start[r], stop[r], xp, fp, first[r], first[r] + sizes[r] - 1, num)
-    return out
-
-
 JOIN_GAP_M = 0.05  # a lane that starts within this of where the previous one ends (in x and in y) shares its point
 
 
@@ -106,31 +97,31 @@ def sample_sequences(seq_start, seq_lanes, start, end, points, lane_start, num):
     return out
 
 
-@compiled(f"{F3}({F3}, {I1}, int64)")
-def resample_rows(points, sizes, num):
-    """Per row r: the polyline points[r, :sizes[r]] resampled to `num` points equally spaced along its arc
-    length (np.linspace and np.interp; its first point where its length is 0): (R, num, 2)."""
-    rows, width = points.shape[0], points.shape[1]
-    cumlen = np.empty(rows * width)
-    fp = np.empty((2, rows * width))
-    total, first = np.empty(rows), np.empty(rows, dtype=np.int64)
-    for r in range(rows):
-        base = r * width
-        first[r] = base
+@compiled(f"void({F3}, {I1}, {I1}, {I1}, {F2}, {F1}, {F1}, float32[:, :, :, ::1], {B2})")
+def agent_frame_lanes(lines, rows, agent, slot, origin, cos, sin, lanes, mask):
+    """Per k: the polyline lines[rows[k]] (C, P, 2) resampled to N = lanes.shape[2] points equally spaced along
+    its arc length (np.linspace and np.interp over the running sum of its segment lengths; its first point
+    where its length is 0), in the frame of agent a = agent[k] (moved by -origin[a], turned by the angle whose
+    cosine and sine are cos[k] and sin[k], as `features.to_agent_frame` does), into lanes[a, slot[k]]
+    (A, L, N, 2) float32; mask[a, slot[k]] = True."""
+    points, num = lines.shape[1], lanes.shape[2]
+    xp, fp, line = np.empty(points), np.empty((2, points)), np.empty((1, num, 2))
+    for k in range(len(rows)):
+        c = rows[k]
         length = 0.0
-        for i in range(width):
+        for i in range(points):
             if i > 0:
-                dx, dy = points[r, i, 0] - points[r, i - 1, 0], points[r, i, 1] - points[r, i - 1, 1]
+                dx, dy = lines[c, i, 0] - lines[c, i - 1, 0], lines[c, i, 1] - lines[c, i - 1, 1]
                 length += math.sqrt(dx * dx + dy * dy)
-            cumlen[base + i] = length
-            fp[0, base + i], fp[1, base + i] = points[r, i, 0], points[r, i, 1]
-        total[r] = length
-    out = sample_rows(np.zeros(rows), total, cumlen, fp, first, sizes, num)
-    for r in range(rows):
-        if total[r] <= 0.0:
-            for k in range(num):
-                out[r, k, 0], out[r, k, 1] = points[r, 0, 0], points[r, 0, 1]
-    return out
+            xp[i], fp[0, i], fp[1, i] = length, lines[c, i, 0], lines[c, i, 1]
+        _sample_row(line, 0, 0.0, length, xp, fp, 0, points - 1, num)
+        a, j = agent[k], slot[k]
+        for n in range(num):
+            x, y = (line[0, n, 0], line[0, n, 1]) if length > 0.0 else (lines[c, 0, 0], lines[c, 0, 1])
+            dx, dy = x - origin[a, 0], y - origin[a, 1]
+            lanes[a, j, n, 0] = cos[k] * dx + sin[k] * dy
+            lanes[a, j, n, 1] = -sin[k] * dx + cos[k] * dy
+        mask[a, j] = True
 
 
 MAX_SEQUENCE_LANES = 12  # a lane sequence stops growing at this many lanes

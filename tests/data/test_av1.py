@@ -111,7 +111,7 @@ def test_av1_spec_gives_a_frame_with_candidate_lanes_for_the_agent(av1_dirs):
     assert [f.t0 for f in frames] == [19]
     row = np.flatnonzero(scene.valid[:, 19]).tolist().index(scene.focal[0])
     assert frames[0].is_target[row]
-    assert frames[0].candidates[row][0].lane_ids[:2] == ("100", "101")
+    assert frames[0].candidates.of_agent(row)[0].lane_ids[:2] == ("100", "101")
     assert frames[0].target_lane[row] == 0
 
 

@@ -79,7 +79,7 @@ def test_av2_spec_gives_frames_with_candidate_lanes(av2_root):
     for frame in frames:
         focal = np.flatnonzero(scene.valid[:, frame.t0]).tolist().index(scene.focal[0])
         assert frame.is_target[focal]
-        assert frame.candidates[focal] and frame.candidates[focal][0].lane_ids[0] in ("1", "2")
+        assert frame.candidates.of_agent(focal)[0].lane_ids[0] in ("1", "2")
         assert frame.target_lane[focal] >= 0
 
 

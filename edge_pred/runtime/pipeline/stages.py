@@ -32,7 +32,7 @@ from edge_pred.errors import MalformedFrame
 from edge_pred.export.manifest import ModelScope
 from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes
 from edge_pred.kernels.paths import map_frame_paths
-from edge_pred.maps import LaneMap
+from edge_pred.maps import FrameLanes, LaneMap
 from edge_pred.prediction import Prediction, Predictor
 from edge_pred.runtime.messages import (
     PROB_DECIMALS,
@@ -124,7 +124,7 @@ def fallback_plan(plan: AgentPlan) -> AgentPlan:
     return AgentPlan(model_rows=none, other_rows=rows, usable=none.astype(bool), reason=reason.astype(REASON_DTYPE))
 
 
-def lookup_frame_lanes(pipe: Pipeline, history: AgentHistory, plan: AgentPlan) -> list[list]:
+def lookup_frame_lanes(pipe: Pipeline, history: AgentHistory, plan: AgentPlan) -> FrameLanes:
     """Candidate lanes of the model rows fit for the model (the training lookup, with the model's max_lanes)."""
     return lookup_lanes(history.subset(plan.model_rows), pipe.lane_map, plan.usable, pipe.scope.max_lanes)
 
@@ -137,12 +137,12 @@ def fallback_features(history: AgentHistory, rows: np.ndarray) -> FeatureBatch |
     own = history.subset(rows)
     if own.fallback_velocities is not None:
         own = replace(own, velocities=own.fallback_velocities)
-    return build_features(own, [[] for _ in rows])
+    return build_features(own, None)
 
 
-def frame_features(history: AgentHistory, plan: AgentPlan, candidates: list[list], max_lanes: int) -> RoutedFeatures:
+def frame_features(history: AgentHistory, plan: AgentPlan, candidates: FrameLanes, max_lanes: int) -> RoutedFeatures:
     model = build_features(history.subset(plan.model_rows), candidates, max_lanes) if len(plan.model_rows) else None
-    used = plan.usable & np.array([bool(c) for c in candidates], dtype=bool)
+    used = plan.usable & (candidates.counts() > 0)
     rows = np.sort(np.concatenate([plan.model_rows[~used], plan.other_rows])).astype(np.int64)
     return RoutedFeatures(model=model, model_used=used, fallback_rows=rows, fallback=fallback_features(history, rows))
 

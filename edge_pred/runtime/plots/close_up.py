@@ -119,9 +119,9 @@ def _zoom(ax, box_px, lane_map, replayed, row: int, future: np.ndarray | None, m
     low, high = figure.fit_limits(np.concatenate([past, *modes] + ([truth] if truth is not None else [])), VIEW_MARGIN_M,
                                   box_px, MIN_WIDTH_M)
     figure.draw_lanes(ax, lane_map, low, high, turn)
-    candidates = lookup_lanes(one, lane_map, np.array([True]), max_lanes)[0]
-    for c in candidates:
-        line = turn(c.polyline)
+    candidates = lookup_lanes(one, lane_map, np.array([True]), max_lanes).polyline
+    for polyline in candidates:
+        line = turn(polyline)
         ax.plot(line[:, 0], line[:, 1], color=LANE_COLOUR, lw=5, alpha=0.35, solid_capstyle="round", zorder=2)
     others = [o for o in replayed.frame.objects if o.object_id != obj.object_id]
     figure.draw_vehicles(ax, others, NEIGHBOUR_BOX, zorder=3, turn=turn)
