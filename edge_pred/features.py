@@ -44,9 +44,12 @@ class AgentHistory:
         return len(self.agent_ids)
 
     def subset(self, rows: np.ndarray) -> AgentHistory:
-        """The history of the given rows (indices into the A agents), in that order."""
+        """The history of the given rows (indices into the A agents), in that order; itself, not a copy, when
+        they are all of its rows in order (serve's model rows whenever a frame is within the agent cap)."""
+        if len(rows) == self.num_agents and np.array_equal(rows, np.arange(self.num_agents)):
+            return self
         return AgentHistory(
-            agent_ids=[self.agent_ids[i] for i in rows],
+            agent_ids=[self.agent_ids[i] for i in np.asarray(rows).tolist()],
             positions=self.positions[rows],
             velocities=self.velocities[rows],
             headings=self.headings[rows],

@@ -92,3 +92,12 @@ def test_frame_lanes_are_the_per_agent_lookups_resampled_one_by_one(lankershim_s
             assert c.polyline.tobytes() == one[j].polyline.tobytes()
             own = to_agent_frame(resample_polyline(c.polyline, LANE_POINTS)[None], batch.origin[i : i + 1], batch.yaw[i : i + 1])
             assert batch.lanes[i, j].tobytes() == own[0].astype(np.float32).tobytes()
+
+
+def test_a_subset_of_every_row_in_order_is_the_history_itself_and_any_other_is_those_rows():
+    history = history_along(np.array([[0.0, 0.0], [10.0, 0.0], [0.0, -3.0]]), np.tile([[5.0, 0.0]], (3, 1)))
+    assert history.subset(np.arange(3)) is history
+    other = history.subset(np.array([2, 0]))
+    assert other.agent_ids == [history.agent_ids[2], history.agent_ids[0]]
+    assert np.array_equal(other.positions, history.positions[[2, 0]]) and np.array_equal(other.valid, history.valid[[2, 0]])
+    assert history.subset(np.array([0, 1])).num_agents == 2 and history.subset(np.array([1, 0, 2])).agent_ids[0] == history.agent_ids[1]
