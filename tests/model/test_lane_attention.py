@@ -177,7 +177,8 @@ def test_an_untrained_decoder_starts_exactly_on_its_speed_anchors(decoder, busy_
     tensors = {k: torch.from_numpy(v) for k, v in inputs.items()}
     anchors = speed_anchors(tensors["hist_vel"], tensors["hist_len"], model.accelerations).numpy()
     speeds, lanes = model.config.speed_hypotheses, inputs["lane_mask"].shape[1]
-    np.testing.assert_array_equal(mu.reshape(-1, lanes, speeds, PRED_STEPS, 2), np.broadcast_to(anchors[:, None], mu.reshape(-1, lanes, speeds, PRED_STEPS, 2).shape))
+    by_lane = mu.reshape(-1, lanes, speeds, PRED_STEPS, 2)  # hypotheses are lane-major
+    np.testing.assert_array_equal(by_lane, np.broadcast_to(anchors[:, None], by_lane.shape))
 
 
 def test_an_unknown_decoder_is_refused():
