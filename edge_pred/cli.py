@@ -14,7 +14,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from edge_pred.contract import MAX_LANES
+from edge_pred.contract import LANE_HORIZON_S, MAX_LANES
 from edge_pred.evaluate import DEFAULT_STRIDE
 from edge_pred.export import DEFAULT_MODEL, DEFAULT_OPSET
 from edge_pred.runtime.sim import DEFAULT_DATA
@@ -23,6 +23,14 @@ DATA_HELP = "data spec: commonroad:PATH, av2:PATH, av1:PATH, interaction:PATH or
 CACHE_HELP = "where extracted frames are cached as shards (default $XDG_CACHE_HOME/edge-pred/frames)"
 VELOCITIES_HELP = ("given: the data's own velocities (INTERACTION's are a smoothed track's derivative, not causal); "
                    "backward: the causal backward differences of the positions, as serve derives them (default given)")
+
+
+def positive_seconds(text: str) -> float:
+    """An argparse type: a number of seconds > 0."""
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds > 0")
+    return value
 
 
 def data_source_arguments(parser: argparse.ArgumentParser, holdout_help: str) -> None:
@@ -153,6 +161,9 @@ def train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--extra-stride", type=int, help="steps between the --extra-data specs' training frames (default: --stride)")
     parser.add_argument("--val-stride", type=int, default=5, help="steps between validation frames (default 5, as eval)")
     parser.add_argument("--max-lanes", type=int, default=MAX_LANES, help=f"candidate lanes per agent (default {MAX_LANES})")
+    parser.add_argument("--lane-horizon", type=positive_seconds, default=LANE_HORIZON_S, metavar="SECONDS",
+                        help=f"candidate lanes reach this long ahead at the agent's speed (default {LANE_HORIZON_S:g}; "
+                        "the model's manifest keeps it for serve and eval)")
     data_source_arguments(parser, "leave this location (e.g. DR_USA_Roundabout_FT, Lankershim) out of training and "
                           "validation; repeatable")
     parser.add_argument("--threads", type=int, default=0, help="torch threads per process (default: torch's choice)")

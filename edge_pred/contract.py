@@ -7,6 +7,7 @@ WINDOW_STEPS = OBS_STEPS + PRED_STEPS
 MAX_MODES = 6
 LANE_POINTS = 20  # points per candidate lane after resampling
 MAX_LANES = 8  # candidate lane sequences per agent
+LANE_HORIZON_S = 3.0  # candidate lanes reach ahead HORIZON_MARGIN (edge_pred.maps) x the distance driven in this time
 MAX_NEIGHBOURS = 16  # neighbour agents per target for the interaction attention
 NEIGHBOUR_RADIUS_M = 50.0
 # The network's inputs, in the order of its signature (edge_pred.features.FeatureBatch holds them).

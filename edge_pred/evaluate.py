@@ -33,6 +33,14 @@ def velocities_of(args: argparse.Namespace) -> str:
     return getattr(args, "velocities", None) or "given"
 
 
+def lane_horizon_of(args: argparse.Namespace) -> float:
+    """The lane horizon of the eval settings: the model's (`run` sets it), LANE_HORIZON_S for settings made
+    without one."""
+    from edge_pred.contract import LANE_HORIZON_S
+
+    return getattr(args, "lane_horizon_s", None) or LANE_HORIZON_S
+
+
 def data_label(args: argparse.Namespace) -> str:
     """The report's `data`: the spec, and the velocity rule where it is not the data's own (`given`)."""
     rule = velocities_of(args)
@@ -43,7 +51,7 @@ def _cached_frames(sources: list[SceneSource], args: argparse.Namespace, report:
     """(lane map, frames) per scene of sources, through the shard cache, with the eval settings."""
     from edge_pred.data.shards import ExtractSettings, cached_scene_frames, default_cache_dir
 
-    settings = ExtractSettings(args.stride, args.agents, args.max_lanes, velocities_of(args))
+    settings = ExtractSettings(args.stride, args.agents, args.max_lanes, velocities_of(args), lane_horizon_of(args))
     return cached_scene_frames(sources, settings, args.cache_dir or default_cache_dir(), report, desc)
 
 
@@ -100,10 +108,11 @@ def markdown_table(report: EvalReport) -> str:
 def run(args: argparse.Namespace) -> int:
     from edge_pred.data import scene_sources
     from edge_pred.errors import ManifestError
-    from edge_pred.predictors import make_predictor, max_lanes_for
+    from edge_pred.predictors import lane_horizon_for, make_predictor, max_lanes_for
 
     try:
         args.max_lanes = max_lanes_for(args.predictor, args.max_lanes)
+        args.lane_horizon_s = lane_horizon_for(args.predictor)
         sources = scene_sources(args.data, args.split, args.map_dir, only=tuple(args.holdout_location))
         predictor = make_predictor(args.predictor, train_frames=_train_frames(args))
     except (ValueError, OSError, ManifestError) as exc:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge_pred.contract import LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, MODEL_INPUTS, NEIGHBOUR_RADIUS_M, OBS_STEPS
+from edge_pred.contract import LANE_HORIZON_S, LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, MODEL_INPUTS, NEIGHBOUR_RADIUS_M, OBS_STEPS
 from edge_pred.kernels.agents import agent_frame_history, nearest_others, neighbour_poses
 from edge_pred.kernels.lanes import agent_frame_lanes
 from edge_pred.maps import FrameLanes, LaneMap
@@ -125,13 +125,15 @@ def agent_yaw(history: AgentHistory) -> np.ndarray:
 
 
 def lookup_lanes(
-    history: AgentHistory, lane_map: LaneMap, wanted: np.ndarray, max_lanes: int = MAX_LANES
+    history: AgentHistory, lane_map: LaneMap, wanted: np.ndarray, max_lanes: int = MAX_LANES,
+    horizon_s: float = LANE_HORIZON_S,
 ) -> FrameLanes:
-    """Candidate lanes at each wanted agent's last pose (none for the others), agents as history's rows."""
+    """Candidate lanes at each wanted agent's last pose (none for the others), agents as history's rows, each
+    reaching ahead over horizon_s at the agent's speed (`LaneMap.candidate_lanes_batch`)."""
     yaw = agent_yaw(history)
     speed = np.linalg.norm(np.nan_to_num(history.velocities[:, -1]), axis=1)
     rows = np.flatnonzero(wanted)
-    found = lane_map.candidate_lanes_batch(history.positions[rows, -1], yaw[rows], speed[rows], max_lanes)
+    found = lane_map.candidate_lanes_batch(history.positions[rows, -1], yaw[rows], speed[rows], max_lanes, horizon_s)
     return found.on_rows(rows, history.num_agents)
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import shapely
 from shapely import STRtree
 
+from edge_pred.contract import LANE_HORIZON_S, MAX_LANES
 from edge_pred.errors import MapError
 from edge_pred.kernels.lanes import (
     drop_near_duplicates,
@@ -334,7 +335,7 @@ class LaneMap:
         return _Pairs.concat([starts, self._segments.project(agents, lanes, xy)])
 
     def candidate_lanes(
-        self, xy: np.ndarray, heading: float, speed: float, max_lanes: int = 8, horizon_s: float = 3.0
+        self, xy: np.ndarray, heading: float, speed: float, max_lanes: int = MAX_LANES, horizon_s: float = LANE_HORIZON_S
     ) -> list[LaneCandidate]:
         """Ranked, deduplicated lane sequences an agent at pose (xy, heading) may follow for horizon_s.
 
@@ -348,7 +349,7 @@ class LaneMap:
         return self.candidate_lanes_batch(xy, heading_, speed_, max_lanes, horizon_s).of_agent(0)
 
     def candidate_lanes_batch(
-        self, xy: np.ndarray, heading: np.ndarray, speed: np.ndarray, max_lanes: int = 8, horizon_s: float = 3.0
+        self, xy: np.ndarray, heading: np.ndarray, speed: np.ndarray, max_lanes: int = MAX_LANES, horizon_s: float = LANE_HORIZON_S
     ) -> FrameLanes:
         """candidate_lanes of A agents at once, as arrays (the same candidates per agent, in far fewer numpy calls).
 

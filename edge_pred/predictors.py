@@ -6,6 +6,7 @@ import logging
 from collections.abc import Iterable
 
 from edge_pred.data.windows import LabelledSample
+from edge_pred.export.manifest import ModelScope
 from edge_pred.prediction import Predictor
 
 log = logging.getLogger(__name__)
@@ -37,30 +38,38 @@ def make_predictor(spec: str, train_frames: Iterable[LabelledSample] | None = No
     raise ValueError(f"unknown predictor {spec!r}; use one of {', '.join(PREDICTOR_SPECS)}")
 
 
-def trained_max_lanes(spec: str) -> int | None:
-    """The candidate lanes per agent the model of an `onnx:` or `checkpoint:` spec was trained with (its
-    manifest's or checkpoint meta's max_lanes; `edge_pred.export.manifest`'s default for one written before
-    the field); None for the baselines, which have no such setting."""
-    from edge_pred.export.manifest import ModelScope
+def trained_scope(spec: str) -> ModelScope | None:
+    """What the model of an `onnx:` or `checkpoint:` spec was trained for (its manifest's or checkpoint meta's
+    ModelScope; `edge_pred.export.manifest`'s defaults for one written before a field); None for the baselines,
+    which have no such settings."""
 
     kind, sep, path = spec.partition(":")
     if kind == "onnx" and sep and path:
         from edge_pred.export.manifest import load_manifest
 
-        return load_manifest(path).scope.max_lanes
+        return load_manifest(path).scope
     if kind == "checkpoint" and sep and path:
         from edge_pred.model.checkpoint import read_meta
 
-        return ModelScope.from_meta(read_meta(path)).max_lanes
+        return ModelScope.from_meta(read_meta(path))
     return None
 
 
 def max_lanes_for(spec: str, given: int | None) -> int:
     """The lane lookup's max_lanes for a predictor: `given` (--max-lanes) when set, with a warning where the
-    model was trained with another; else the model's (trained_max_lanes); else the contract's MAX_LANES."""
+    model was trained with another; else the model's (trained_scope); else the contract's MAX_LANES."""
     from edge_pred.contract import MAX_LANES
 
-    trained = trained_max_lanes(spec)
+    scope = trained_scope(spec)
+    trained = scope.max_lanes if scope else None
     if given is not None and trained is not None and given != trained:
         log.warning("--max-lanes %d: %s was trained with %d candidate lanes per agent", given, spec, trained)
     return given if given is not None else trained if trained is not None else MAX_LANES
+
+
+def lane_horizon_for(spec: str) -> float:
+    """The lane lookup's horizon for a predictor: the model's (trained_scope), else the contract's LANE_HORIZON_S."""
+    from edge_pred.contract import LANE_HORIZON_S
+
+    scope = trained_scope(spec)
+    return scope.lane_horizon_s if scope else LANE_HORIZON_S

@@ -8,9 +8,11 @@ between the processes and the gradients averaged by DistributedDataParallel (glo
 
 --velocities backward trains (and validates) on the causal backward differences of the positions in place of
 the data's given velocities (edge_pred.data.shards), as serve derives them; the meta records the choice.
+--lane-horizon sets how far ahead the candidate lanes reach (that many seconds at the agent's speed, x
+edge_pred.maps.HORIZON_MARGIN); the meta records it, and serve and eval look lanes up with the model's.
 
 Outputs: OUT/model.pt (final weights, config, meta with validation metrics and training time, and what the model
-is trained for, which export copies into the manifest: max_lanes, min_history, classes) and
+is trained for, which export copies into the manifest: max_lanes, lane_horizon_s, min_history, classes) and
 OUT/last.pt (the same plus optimizer state, for --resume), rewritten after every epoch.
 """
 
@@ -37,7 +39,7 @@ def load_shards(args: argparse.Namespace, spec: str, split: str, stride: int) ->
 
     report = LoadReport()
     sources = [s for s in scene_sources(spec, split, args.map_dir) if s.location not in args.holdout_location]
-    settings = ExtractSettings(stride, "all", args.max_lanes, args.velocities)
+    settings = ExtractSettings(stride, "all", args.max_lanes, args.velocities, args.lane_horizon)
     shards = build_shards(sources, settings, args.cache_dir or default_cache_dir(), report, f"frames {split}")
     frames, targets = sum(s.num_frames for s in shards), sum(int(s.targets.sum()) for s in shards)
     log.info("%s/%s: %d shards, %d frames, %d targets, %d skipped", spec, split, len(shards), frames, targets, len(report.skipped))
@@ -192,6 +194,7 @@ def train(args: argparse.Namespace) -> Path:
             "low_lr_epochs": args.low_lr_epochs,
             "max_lanes": args.max_lanes,
             "velocities": args.velocities,
+            "lane_horizon_s": args.lane_horizon,
             "min_history": MIN_MODEL_HISTORY,
             "classes": list(TARGET_CLASSES),
             "world_size": world,

@@ -10,6 +10,7 @@ import pytest
 
 from edge_pred import evaluate
 from edge_pred.cli import eval_arguments
+from edge_pred.contract import LANE_HORIZON_S
 from edge_pred.data import is_val_name
 from edge_pred.data.commonroad import load_commonroad
 from edge_pred.data.windows import extract_frames
@@ -141,3 +142,24 @@ def test_eval_of_an_onnx_model_looks_lanes_up_with_the_max_lanes_of_its_manifest
     assert max(lane_widths(8)) > 2  # these frames have agents with more than two candidate lanes
     assert max(lane_widths(2)) == 2  # the model was trained with two: eval looks up two, as serve does
     assert max(lane_widths(2, "--max-lanes", "3")) == 3 and "was trained with 2 candidate lanes" in caplog.text
+
+
+def test_eval_of_an_onnx_model_looks_lanes_up_over_the_lane_horizon_of_its_manifest(data_dir, tmp_path, monkeypatch):
+    from edge_pred.export.manifest import MANIFEST_NAME
+    from edge_pred.maps import LaneMap
+    from tests.runtime.conftest import cv_graph, write_model_with_manifest
+
+    asked: set[float] = set()
+    lookup = LaneMap.candidate_lanes_batch
+    monkeypatch.setattr(LaneMap, "candidate_lanes_batch",
+                        lambda self, *args: asked.add(args[4]) or lookup(self, *args))  # fmt: skip
+    for horizon in (None, 6.0):
+        folder = tmp_path / f"model-{horizon}"
+        model = write_model_with_manifest(cv_graph(), folder)
+        manifest = json.loads((folder / MANIFEST_NAME).read_text())
+        manifest.pop("lane_horizon_s", None)
+        (folder / MANIFEST_NAME).write_text(json.dumps({**manifest, **({"lane_horizon_s": horizon} if horizon else {})}))
+        asked.clear()
+        assert main(["--data", f"commonroad:{data_dir}", "--predictor", f"onnx:{model}", "--cache-dir", str(tmp_path / "cache"),
+                     "--json", str(folder / "report.json")]) == 0
+        assert asked == {horizon or LANE_HORIZON_S}

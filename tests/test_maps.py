@@ -33,6 +33,15 @@ def test_candidates_cover_the_horizon_at_the_agents_speed():
     assert straight_on.polyline[0, 0] == pytest.approx(15.0)  # 5 m kept behind
 
 
+@pytest.mark.parametrize("horizon_s", [0.5, 1.0, 2.0, 3.0])
+def test_candidates_reach_the_margin_times_the_distance_driven_over_the_lane_horizon(horizon_s):
+    speed = 20.0
+    cands = two_lane_road_with_fork().candidate_lanes(np.array([20.0, 0.0]), 0.0, speed, horizon_s=horizon_s)
+    straight_on = next(c for c in cands if c.lane_ids[0] == "R")
+    ahead = max(maps.MIN_HORIZON_M, maps.HORIZON_MARGIN * speed * horizon_s)
+    assert straight_on.polyline[-1, 0] - 20.0 == pytest.approx(ahead)
+
+
 def test_opposite_lanes_and_far_agents_get_no_candidate():
     lane_map = two_lane_road_with_fork()
     westbound = lane_map.candidate_lanes(np.array([50.0, -3.5]), 0.0, 10.0)
@@ -112,7 +121,7 @@ def _reference_sequences(lane_map: LaneMap, start: str, remaining: float, max_se
 
 
 def _reference_candidate_lanes(
-    lane_map: LaneMap, xy: np.ndarray, heading: float, speed: float, max_lanes: int = 8
+    lane_map: LaneMap, xy: np.ndarray, heading: float, speed: float, max_lanes: int = 8, horizon_s: float = 3.0
 ) -> list[LaneCandidate]:
     """The lookup as it was before it was batched: one projection, linspace and interp per lane (the reference)."""
     if not np.isfinite(xy).all() or not math.isfinite(heading):
@@ -132,7 +141,7 @@ def _reference_candidate_lanes(
             if neighbour and neighbour not in known:
                 known.add(neighbour)
                 starts.append((neighbour, project_onto_polyline(lane_map.lanes[neighbour].centerline, lane_map._cumlen[neighbour], xy)))
-    ahead = max(maps.MIN_HORIZON_M, maps.HORIZON_MARGIN * max(speed, 0.0) * 3.0)
+    ahead = max(maps.MIN_HORIZON_M, maps.HORIZON_MARGIN * max(speed, 0.0) * horizon_s)
     candidates, seen = [], set()
     for lane_id, proj in starts:
         remaining = ahead - (float(lane_map._cumlen[lane_id][-1]) - proj.arc_length)
@@ -177,6 +186,20 @@ def test_batched_lookup_is_bit_identical_to_the_per_lane_reference_on_real_ngsim
         reference = _reference_candidate_lanes(scene.lane_map, xy[i], float(heading[i]), float(speed[i]))
         assert _same_candidates(batch.of_agent(i), reference), i
         assert _same_candidates(scene.lane_map.candidate_lanes(xy[i], float(heading[i]), float(speed[i])), reference), i
+
+
+def test_a_longer_lane_horizon_reaches_further_along_the_same_sequences_as_the_reference(lankershim_scene):
+    scene = lankershim_scene
+    agent, step = np.nonzero(scene.valid)
+    agent, step = agent[::7], step[::7]
+    xy, heading = scene.positions[agent, step], scene.headings[agent, step]
+    speed = np.linalg.norm(scene.velocities[agent, step], axis=1)
+    short, long = (scene.lane_map.candidate_lanes_batch(xy, heading, speed, horizon_s=h) for h in (3.0, 6.0))
+    for i in range(len(xy)):
+        assert _same_candidates(long.of_agent(i), _reference_candidate_lanes(scene.lane_map, xy[i], float(heading[i]),
+                                                                             float(speed[i]), horizon_s=6.0)), i
+    reach = [np.linalg.norm(np.diff(f.polyline, axis=1), axis=2).sum(axis=1) for f in (short, long)]
+    assert reach[1].sum() > 1.2 * reach[0].sum()  # the moving agents' candidates run on past the 3 s horizon
 
 
 def test_batched_lookup_matches_the_reference_off_road_and_for_bad_poses():

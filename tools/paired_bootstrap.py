@@ -33,7 +33,7 @@ from edge_pred.export.manifest import VELOCITY_RULES  # noqa: E402
 from edge_pred.data.windows import LabelledSample  # noqa: E402
 from edge_pred.metrics import MISS_THRESHOLD_M, target_errors  # noqa: E402
 from edge_pred.prediction import Prediction  # noqa: E402
-from edge_pred.predictors import make_predictor, max_lanes_for  # noqa: E402
+from edge_pred.predictors import lane_horizon_for, make_predictor, max_lanes_for  # noqa: E402
 
 STRIDE = 5  # edge-pred eval's default
 METRICS = ("FDE (K=1)", "minFDE6", "MR6")
@@ -49,8 +49,9 @@ def per_target(prediction: Prediction, frame: LabelledSample, keep: np.ndarray, 
 
 
 def frames_of(args: argparse.Namespace, predictor: str, velocities: str, max_lanes: int):
-    """(lane map, frame) of every frame of the split, extracted with a side's velocity rule."""
-    settings = ExtractSettings(STRIDE, "all", max_lanes, velocities)
+    """(lane map, frame) of every frame of the split, extracted with a side's velocity rule and its model's lane
+    horizon."""
+    settings = ExtractSettings(STRIDE, "all", max_lanes, velocities, lane_horizon_for(predictor))
     sources = scene_sources(args.data, args.split, only=tuple(args.holdout_location))
     for lane_map, frames in cached_scene_frames(sources, settings, default_cache_dir(), LoadReport(), predictor):
         for frame in frames:

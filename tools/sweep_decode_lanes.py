@@ -19,13 +19,13 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from edge_pred.contract import MAX_LANES  # noqa: E402
 from edge_pred.data import LoadReport, scene_sources  # noqa: E402
 from edge_pred.data.shards import ExtractSettings, cached_scene_frames, default_cache_dir  # noqa: E402
 from edge_pred.export.exporter import with_decode_lanes  # noqa: E402
 from edge_pred.metrics import MetricAccumulator, summarize  # noqa: E402
 from edge_pred.model.checkpoint import load_checkpoint  # noqa: E402
 from edge_pred.model.predictor import predict_with_model  # noqa: E402
+from edge_pred.predictors import trained_scope  # noqa: E402
 
 HEADER = ("| decode_lanes | n | minFDE6 | MR6 | minADE6 | FDE1 | minFDE3 | brier-minFDE6 | NS n | NS minFDE6 | NS FDE1 "
           "| CPU s |\n|---|---|---|---|---|---|---|---|---|---|---|---|")  # fmt: skip
@@ -58,7 +58,8 @@ def main() -> int:
     torch.set_num_threads(1)
     model = load_checkpoint(args.checkpoint)[0]
     sources = scene_sources(args.data, args.split, None)
-    settings = ExtractSettings(args.stride, "all", MAX_LANES)
+    scope = trained_scope(f"checkpoint:{args.checkpoint}")
+    settings = ExtractSettings(args.stride, "all", scope.max_lanes, scope.velocities, scope.lane_horizon_s)
     data = list(cached_scene_frames(sources, settings, default_cache_dir(), LoadReport(), args.split))
     print(f"{args.checkpoint} on {args.data} ({args.split}, stride {args.stride})\n{HEADER}")
     for decode_lanes in map(int, args.decode_lanes.split(",")):

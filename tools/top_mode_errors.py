@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from edge_pred.data import LoadReport, scene_sources  # noqa: E402
 from edge_pred.data.shards import ExtractSettings, cached_scene_frames, default_cache_dir  # noqa: E402
 from edge_pred.export.manifest import VELOCITY_RULES  # noqa: E402
-from edge_pred.predictors import make_predictor  # noqa: E402
+from edge_pred.predictors import lane_horizon_for, make_predictor, max_lanes_for  # noqa: E402
 
 BUCKETS_M = ((0.0, 1.0), (1.0, 10.0), (10.0, float("inf")))
 HEADER = ("| driven in 3 s | targets | top-mode FDE | length error (m) | overshoot share | top lane = true lane |\n"
@@ -38,7 +38,7 @@ def path_length(xy: np.ndarray) -> np.ndarray:
 def collect(args: argparse.Namespace) -> dict[str, np.ndarray]:
     """Per scored target: driven and predicted path length, top-mode FDE, whether its lane is the true one."""
     train = scene_sources(args.data, "train", exclude=tuple(args.holdout_location))
-    settings = ExtractSettings(5, "all", 8, args.velocities)
+    settings = ExtractSettings(5, "all", max_lanes_for(args.predictor, None), args.velocities, lane_horizon_for(args.predictor))
     fit = (f for _, frames in cached_scene_frames(train, settings, default_cache_dir(), LoadReport(), "fit") for f in frames)
     predictor = make_predictor(args.predictor, train_frames=fit)
     sources = scene_sources(args.data, args.split, only=tuple(args.holdout_location))

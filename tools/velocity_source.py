@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from edge_pred.data import SceneSource, scene_sources  # noqa: E402
 from edge_pred.evaluate import DEFAULT_STRIDE, evaluate  # noqa: E402
-from edge_pred.predictors import make_predictor, max_lanes_for  # noqa: E402
+from edge_pred.predictors import lane_horizon_for, make_predictor, max_lanes_for  # noqa: E402
 from edge_pred.scene import Scene  # noqa: E402
 
 DT_S = 0.1
@@ -66,7 +66,8 @@ def print_velocity_gaps(sources: list[SceneSource]) -> None:
 def eval_row(predictor_spec: str, sources: list[SceneSource], args: argparse.Namespace, velocities: str) -> str:
     settings = argparse.Namespace(predictor=predictor_spec, data=args.data, split=args.split, stride=DEFAULT_STRIDE,
                                   agents="all", holdout_location=[], cache_dir=None, velocities=velocities,
-                                  max_lanes=max_lanes_for(predictor_spec, None))  # fmt: skip
+                                  max_lanes=max_lanes_for(predictor_spec, None),
+                                  lane_horizon_s=lane_horizon_for(predictor_spec))  # fmt: skip
     report = evaluate(make_predictor(predictor_spec, train_frames=iter(())), sources, settings)
     m = report.all
     label = "given" if velocities == "given" else "backward differences"

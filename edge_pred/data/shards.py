@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge_pred.contract import FEATURE_CONTRACT_VERSION
+from edge_pred.contract import FEATURE_CONTRACT_VERSION, LANE_HORIZON_S
 from edge_pred.data import LoadReport, SceneSource
 from edge_pred.data.windows import LabelledSample
 from edge_pred.export.manifest import VELOCITY_RULES
@@ -58,10 +58,13 @@ class ExtractSettings:
     agents: str
     max_lanes: int
     velocities: str = "given"  # one of VELOCITY_RULES
+    lane_horizon_s: float = LANE_HORIZON_S
 
     def __post_init__(self) -> None:
         if self.velocities not in VELOCITY_RULES:
             raise ValueError(f"unknown velocities {self.velocities!r}; use one of {', '.join(VELOCITY_RULES)}")
+        if not self.lane_horizon_s > 0:
+            raise ValueError(f"lane_horizon_s must be > 0 s, got {self.lane_horizon_s!r}")
 
 
 @dataclass
@@ -96,7 +99,7 @@ def shard_key(source: SceneSource, settings: ExtractSettings) -> str:
     fingerprint = [str(path.resolve()) if stat else source.name, stat.st_size if stat else 0,
                    stat.st_mtime_ns if stat else 0]
     key = json.dumps([SHARD_FORMAT, FEATURE_CONTRACT_VERSION, extraction_code_digest(), fingerprint, settings.stride,
-                      settings.agents, settings.max_lanes, settings.velocities])
+                      settings.agents, settings.max_lanes, settings.velocities, settings.lane_horizon_s])
     return hashlib.sha256(key.encode()).hexdigest()[:24]
 
 
@@ -163,7 +166,7 @@ def _extract(source: SceneSource, settings: ExtractSettings, report: LoadReport)
     for loaded in load_scenes([source], report):
         scene = with_velocities(loaded, settings.velocities)
         try:
-            frames = list(extract_frames(scene, settings.stride, settings.agents, settings.max_lanes))
+            frames = list(extract_frames(scene, settings.stride, settings.agents, settings.max_lanes, settings.lane_horizon_s))
         except ValueError as exc:
             report.skip(f"{source.name}: no frames ({exc})")
             return []

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from edge_pred.contract import MAX_LANES, OBS_STEPS, PRED_STEPS, TARGET_CLASSES
+from edge_pred.contract import LANE_HORIZON_S, MAX_LANES, OBS_STEPS, PRED_STEPS, TARGET_CLASSES
 from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes, to_agent_frame
 from edge_pred.maps import FrameLanes, project_onto_polyline, wrap_angle
 from edge_pred.scene import Scene
@@ -90,8 +90,10 @@ def is_non_straight(polylines: np.ndarray, positions: np.ndarray, headings: np.n
     return abs(end - start) > LANE_CHANGE_THRESHOLD_M
 
 
-def extract_frame(scene: Scene, t0: int, agents: str = "all", max_lanes: int = MAX_LANES) -> LabelledSample | None:
-    """The frame at t0, or None when it has no target."""
+def extract_frame(
+    scene: Scene, t0: int, agents: str = "all", max_lanes: int = MAX_LANES, lane_horizon_s: float = LANE_HORIZON_S
+) -> LabelledSample | None:
+    """The frame at t0, or None when it has no target; candidate lanes as `lookup_lanes` finds them."""
     present = np.flatnonzero(scene.valid[:, t0])
     full = scene.valid[present, t0 - OBS_STEPS + 1 : t0 + PRED_STEPS + 1].all(axis=1)
     full &= np.isin(np.asarray(scene.classes)[present], TARGET_CLASSES)
@@ -100,7 +102,7 @@ def extract_frame(scene: Scene, t0: int, agents: str = "all", max_lanes: int = M
     if not full.any():
         return None
     history = frame_history(scene, t0, present)
-    candidates = lookup_lanes(history, scene.lane_map, full, max_lanes)
+    candidates = lookup_lanes(history, scene.lane_map, full, max_lanes, lane_horizon_s)
     features = build_features(history, candidates, max_lanes)
     future_world = np.nan_to_num(scene.positions[present, t0 + 1 : t0 + PRED_STEPS + 1])
     target_lane = np.full(len(present), -1, dtype=np.int64)
@@ -125,12 +127,14 @@ def extract_frame(scene: Scene, t0: int, agents: str = "all", max_lanes: int = M
     )
 
 
-def extract_frames(scene: Scene, stride: int = 5, agents: str = "all", max_lanes: int = MAX_LANES) -> Iterator[LabelledSample]:
+def extract_frames(
+    scene: Scene, stride: int = 5, agents: str = "all", max_lanes: int = MAX_LANES, lane_horizon_s: float = LANE_HORIZON_S
+) -> Iterator[LabelledSample]:
     """Every frame of a scene with at least one target, t0 advancing by `stride` steps."""
     if agents not in ("all", "focal"):
         raise ValueError(f"agents must be 'all' or 'focal', got {agents!r}")
     for t0 in range(OBS_STEPS - 1, scene.num_steps - PRED_STEPS, stride):
-        frame = extract_frame(scene, t0, agents, max_lanes)
+        frame = extract_frame(scene, t0, agents, max_lanes, lane_horizon_s)
         if frame is not None:
             yield frame
 

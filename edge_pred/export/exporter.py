@@ -171,7 +171,7 @@ def code_version() -> str:
 
 def write_model(model, out: Path, source: Provenance, rewrites: list[str], scope: ModelScope) -> Manifest:
     """Save the ModelProto as one file and its manifest beside it (with the scope the model was trained for:
-    classes, min_history, max_lanes, velocities); return the manifest."""
+    classes, min_history, max_lanes, velocities, lane_horizon_s); return the manifest."""
     import onnx
     import torch
 
@@ -195,6 +195,7 @@ def write_model(model, out: Path, source: Provenance, rewrites: list[str], scope
         min_history=scope.min_history,
         max_lanes=scope.max_lanes,
         velocities=scope.velocities,
+        lane_horizon_s=scope.lane_horizon_s,
     )
     manifest_path_for(out).write_text(manifest.to_json())
     return manifest
@@ -203,8 +204,8 @@ def write_model(model, out: Path, source: Provenance, rewrites: list[str], scope
 def export_checkpoint(
     checkpoint: Path, out: Path, opset: int = DEFAULT_OPSET, hoist: bool = True, decode_lanes: int | None = None
 ) -> CheckReport:
-    """Export, write the manifest (the checkpoint meta's classes, min_history, max_lanes and velocities copied
-    into it, `edge_pred.export.manifest`'s defaults for a checkpoint without them), then validate the written
+    """Export, write the manifest (the checkpoint meta's classes, min_history, max_lanes, velocities and
+    lane_horizon_s copied into it, `edge_pred.export.manifest`'s defaults for a checkpoint without them), then validate the written
     file against the checkpoint's unmodified torch model (decode_lanes, when given, replaces the checkpoint's
     setting in both)."""
     from edge_pred.model.checkpoint import load_checkpoint

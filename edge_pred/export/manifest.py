@@ -4,13 +4,14 @@ Torch-free and onnx-free: the runtime calls `verify_manifest` before it opens a 
 whose bytes do not hash to the manifest's sha256 or that was built for another feature contract.
 
 The manifest also says what the model was trained for (`ModelScope`: `classes`, `min_history`,
-`max_lanes`, `velocities`, copied by export from the checkpoint's meta), which the runtime enforces: objects
-of other classes or with fewer observed steps get the constant-velocity fallback, lanes are looked up with
-the model's `max_lanes`, and a model trained on `backward` velocities gets the backward differences of the
-tracked positions in place of the frames' `vx`/`vy` (`edge_pred.runtime.tracks`). A manifest (or checkpoint)
-written before these fields existed gets the defaults TARGET_CLASSES ("vehicle"), MIN_MODEL_HISTORY
-(= OBS_STEPS, 20), MAX_LANES (8) and `given`: what every model trained until then saw (vehicle targets with
-full 20-step histories, `edge-pred train`'s default lanes, the data's own velocities).
+`max_lanes`, `velocities`, `lane_horizon_s`, copied by export from the checkpoint's meta), which the runtime
+enforces: objects of other classes or with fewer observed steps get the constant-velocity fallback, lanes are
+looked up with the model's `max_lanes` and `lane_horizon_s`, and a model trained on `backward` velocities gets
+the backward differences of the tracked positions in place of the frames' `vx`/`vy`
+(`edge_pred.runtime.tracks`). A manifest (or checkpoint) written before these fields existed gets the defaults
+TARGET_CLASSES ("vehicle"), MIN_MODEL_HISTORY (= OBS_STEPS, 20), MAX_LANES (8), `given` and LANE_HORIZON_S
+(3 s): what every model trained until then saw (vehicle targets with full 20-step histories, `edge-pred
+train`'s default lanes, the data's own velocities).
 The fields sit beside `sha256` and do not enter it, so that adding them to an old manifest by hand leaves
 its model file, and the model's check, as they are.
 """
@@ -24,6 +25,7 @@ from pathlib import Path
 
 from edge_pred.contract import (
     FEATURE_CONTRACT_VERSION,
+    LANE_HORIZON_S,
     MAX_LANES,
     MIN_MODEL_HISTORY,
     MODEL_INPUTS,
@@ -66,13 +68,15 @@ class ModelScope:
 
     classes: object classes training took as targets; min_history: observed steps (of the OBS_STEPS window)
     every target had; max_lanes: candidate lanes per agent in training (`--max-lanes`); velocities: the rule
-    of VELOCITY_RULES its inputs' velocities followed (`--velocities`).
+    of VELOCITY_RULES its inputs' velocities followed (`--velocities`); lane_horizon_s: the time at the agent's
+    speed its candidate lanes covered ahead (`--lane-horizon`).
     """
 
     classes: tuple[str, ...] = TARGET_CLASSES
     min_history: int = MIN_MODEL_HISTORY
     max_lanes: int = MAX_LANES
     velocities: str = "given"
+    lane_horizon_s: float = LANE_HORIZON_S
 
     def __post_init__(self) -> None:
         if not isinstance(self.classes, tuple) or not self.classes or not all(isinstance(c, str) and c for c in self.classes):
@@ -83,6 +87,8 @@ class ModelScope:
             raise ValueError(f"max_lanes must be an integer >= 1, got {self.max_lanes!r}")
         if self.velocities not in VELOCITY_RULES:
             raise ValueError(f"velocities must be one of {', '.join(VELOCITY_RULES)}, got {self.velocities!r}")
+        if isinstance(self.lane_horizon_s, bool) or not isinstance(self.lane_horizon_s, (int, float)) or not self.lane_horizon_s > 0:
+            raise ValueError(f"lane_horizon_s must be a number of seconds > 0, got {self.lane_horizon_s!r}")
 
     @classmethod
     def from_meta(cls, meta: dict) -> "ModelScope":
@@ -91,7 +97,8 @@ class ModelScope:
         return cls(classes=_tuple(meta.get("classes", default.classes)),
                    min_history=meta.get("min_history", default.min_history),
                    max_lanes=meta.get("max_lanes", default.max_lanes),
-                   velocities=meta.get("velocities", default.velocities))
+                   velocities=meta.get("velocities", default.velocities),
+                   lane_horizon_s=meta.get("lane_horizon_s", default.lane_horizon_s))
 
 
 def _tuple(value):
@@ -121,12 +128,13 @@ class Manifest:
     min_history: int = MIN_MODEL_HISTORY
     max_lanes: int = MAX_LANES
     velocities: str = "given"
+    lane_horizon_s: float = LANE_HORIZON_S
 
     @property
     def scope(self) -> ModelScope:
-        """classes, min_history, max_lanes and velocities as a ModelScope (validated: ValueError when out of
-        range)."""
-        return ModelScope(_tuple(self.classes), self.min_history, self.max_lanes, self.velocities)
+        """classes, min_history, max_lanes, velocities and lane_horizon_s as a ModelScope (validated: ValueError
+        when out of range)."""
+        return ModelScope(_tuple(self.classes), self.min_history, self.max_lanes, self.velocities, self.lane_horizon_s)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2) + "\n"

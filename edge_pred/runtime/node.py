@@ -255,8 +255,8 @@ def serve(config, lane_map, predictor, session, writer, duration_s: float | None
         source = (f"{config.interface.tracked_objects} (autoware, domain {config.interface.domain_id})"
                   if config.interface.kind == "autoware" else config.topics.perception)
         log.info("serving %s on %s with %s (map %s, %d lanes; the model for %s objects with %d+ observed steps, "
-                 "%d candidate lanes)", source, config.zenoh.config, predictor.name, lane_map.name,
-                 len(lane_map), "/".join(scope.classes), scope.min_history, scope.max_lanes)
+                 "%d candidate lanes over %g s)", source, config.zenoh.config, predictor.name, lane_map.name,
+                 len(lane_map), "/".join(scope.classes), scope.min_history, scope.max_lanes, scope.lane_horizon_s)
         deadline = time.monotonic() + duration_s if duration_s else None
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
             for received in mailbox.take(0.1):

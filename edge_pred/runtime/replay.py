@@ -297,7 +297,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from edge_pred.runtime.plots import PlotSettings, write_plots
 
-        settings = PlotSettings(config.budget.budget_ms, pipe.scope.max_lanes, args.plot_frames, tuple(args.plot_object))
+        settings = PlotSettings(config.budget.budget_ms, pipe.scope, args.plot_frames, tuple(args.plot_object))
         write_plots(args.plot, recorded, result, report, lane_map, settings)
     elif args.plot_object:
         log.warning("--plot-object draws nothing without --plot DIR")

@@ -58,7 +58,8 @@ def exported_tiny(tmp_path_factory) -> ExportedTiny:
     config = LaneAttentionConfig(variant="full-speed", hidden=16, lane_dim=32, speed_hypotheses=3)
     meta = {"data": ["synthetic:7"], "train_split": "train", "val": {"k6": {"minfde": 4.25, "mr": 0.5}},
             "val_ns": {"k6": {"minfde": 6.5}}, "command": "edge-pred train --data synthetic:7 --max-lanes 6",
-            "max_lanes": 6, "min_history": 20, "classes": ["vehicle"], "velocities": "backward"}  # fmt: skip
+            "max_lanes": 6, "min_history": 20, "classes": ["vehicle"], "velocities": "backward",
+            "lane_horizon_s": 4.5}  # fmt: skip
     save_checkpoint(folder / "tiny.pt", trained_a_few_steps(LaneAttention(config)), config, meta)
     report = export_checkpoint(folder / "tiny.pt", folder / "lane_attention.onnx")
     return ExportedTiny(folder / "tiny.pt", folder / "lane_attention.onnx", load_checkpoint(folder / "tiny.pt")[0], report)

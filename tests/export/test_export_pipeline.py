@@ -68,7 +68,8 @@ def test_manifest_records_hash_io_contract_and_the_checkpoint_provenance(exporte
     assert manifest.torch_version.startswith("2.") and manifest.onnx_version
     # what the checkpoint's meta says the model was trained for, which serve enforces
     assert (manifest.classes, manifest.min_history, manifest.max_lanes, manifest.velocities) == (["vehicle"], 20, 6, "backward")
-    assert OnnxPredictor(exported_tiny.model_path).manifest.scope == ModelScope(("vehicle",), 20, 6, "backward")
+    assert manifest.lane_horizon_s == 4.5
+    assert OnnxPredictor(exported_tiny.model_path).manifest.scope == ModelScope(("vehicle",), 20, 6, "backward", 4.5)
 
 
 def test_onnx_matches_torch_on_real_ngsim_frames(exported_tiny, lankershim_scene):

@@ -134,6 +134,22 @@ def test_causal_velocities_are_a_training_setting_kept_in_the_meta(tiny_ngsim, t
     assert shards and sorted(p.name for p in cache.glob("*.npz")) == sorted(s.path.name for s in shards)
 
 
+def test_the_lane_horizon_is_a_training_setting_kept_in_the_meta(tiny_ngsim, tmp_path):
+    from edge_pred.data import LoadReport, scene_sources
+    from edge_pred.data.shards import ExtractSettings, build_shards
+
+    args = _train_args(tiny_ngsim, tmp_path / "run", "--lane-horizon", "6", "--epochs", "1", "--low-lr-epochs", "0")
+    _, _, meta = load_checkpoint(train(args))
+    assert meta["lane_horizon_s"] == 6.0 and meta["val"]["k6"]["minfde"] > 0
+    six = ExtractSettings(10, "all", 8, "given", 6.0)
+    cache = tmp_path / "frame-cache"
+    shards = [s for split in ("train", "val") for s in build_shards(
+        scene_sources(f"commonroad:{tiny_ngsim}", split), six, cache, LoadReport(), "test")]
+    assert shards and sorted(p.name for p in cache.glob("*.npz")) == sorted(s.path.name for s in shards)
+    with pytest.raises(SystemExit):
+        _train_args(tiny_ngsim, tmp_path / "bad", "--lane-horizon", "0")
+
+
 def test_the_papers_lane_width_keeps_the_papers_convolutions():
     model = LaneAttention(LaneAttentionConfig.for_variant("full"))
     assert [c.out_channels for c in model.lanes.convs if isinstance(c, torch.nn.Conv1d)] == [32, 64]

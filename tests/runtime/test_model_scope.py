@@ -1,5 +1,5 @@
 """Serve holds the model to what it was trained for (its manifest's ModelScope): classes, min_history, max_lanes,
-velocities.
+velocities, lane_horizon_s.
 
 The models are the fixture's constant-velocity graph (one mode per valid lane slot) with the scope fields of
 their manifest set per test; the frames are the synthetic demo scene's, as sim sends them.
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from edge_pred.contract import MAX_LANES, OBS_STEPS
+from edge_pred.contract import LANE_HORIZON_S, MAX_LANES, OBS_STEPS
 from edge_pred.data.synthetic import generate_scene
 from edge_pred.errors import ManifestError
 from edge_pred.export.manifest import MANIFEST_NAME, ModelScope, load_manifest, verify_manifest
@@ -42,7 +42,7 @@ def scoped_model(folder: Path, **fields) -> Path:
     """The fixture model with its manifest's scope fields set (the sha256 is the model file's: unchanged)."""
     path = write_model_with_manifest(cv_graph(), folder)
     manifest = json.loads((folder / MANIFEST_NAME).read_text())
-    for name in ("classes", "min_history", "max_lanes", "velocities"):
+    for name in ("classes", "min_history", "max_lanes", "velocities", "lane_horizon_s"):
         manifest.pop(name, None)
     (folder / MANIFEST_NAME).write_text(json.dumps({**manifest, **fields}))
     return path
@@ -120,6 +120,27 @@ def test_lanes_are_looked_up_with_the_manifests_max_lanes(scene, tmp_path, monke
     assert model_objects and max(len({m.lane_id for m in o.modes}) for o in model_objects) == 2
 
 
+def test_lanes_reach_as_far_ahead_as_the_manifests_lane_horizon(scene, tmp_path, monkeypatch):
+    asked, reach = [], []
+    lookup = scene.lane_map.candidate_lanes_batch
+
+    def recorded(xy, heading, speed, max_lanes, horizon_s):
+        found = lookup(xy, heading, speed, max_lanes, horizon_s)
+        asked.append(horizon_s)
+        reach.append(np.linalg.norm(np.diff(found.polyline, axis=1), axis=2).sum())
+        return found
+
+    monkeypatch.setattr(scene.lane_map, "candidate_lanes_batch", recorded)
+    frames = payloads(scene, 30)
+    run(scoped_model(tmp_path / "old"), scene.lane_map, frames)
+    assert set(asked) == {LANE_HORIZON_S}
+    default_reach = sum(reach)
+    asked.clear()
+    reach.clear()
+    run(scoped_model(tmp_path / "six", lane_horizon_s=6.0), scene.lane_map, frames)
+    assert set(asked) == {6.0} and sum(reach) > 1.3 * default_reach
+
+
 def test_every_fallback_object_is_counted_under_one_reason(scene, tmp_path):
     model = scoped_model(tmp_path / "m")
     _, outcomes = run(model, scene.lane_map, payloads(scene, 30), max_agents=3, over_budget={28})
@@ -137,15 +158,17 @@ def test_a_manifest_without_the_scope_fields_gets_the_documented_defaults(tmp_pa
     model = scoped_model(tmp_path)
     assert "max_lanes" not in json.loads((tmp_path / MANIFEST_NAME).read_text())
     assert verify_manifest(model).scope == ModelScope(classes=("vehicle",), min_history=OBS_STEPS, max_lanes=MAX_LANES,
-                                                      velocities="given")
-    assert ModelScope.from_meta({"note": "a checkpoint from before the fields"}) == ModelScope(("vehicle",), 20, 8, "given")
+                                                      velocities="given", lane_horizon_s=LANE_HORIZON_S)
+    assert ModelScope.from_meta({"note": "a checkpoint from before the fields"}) == ModelScope(("vehicle",), 20, 8, "given", 3.0)
+    assert ModelScope.from_meta({"lane_horizon_s": 6.0}).lane_horizon_s == 6.0
     assert ModelScope.from_meta({"classes": ["vehicle"], "min_history": 20, "max_lanes": 5}).max_lanes == 5
     assert ModelScope.from_meta({"velocities": "backward"}).velocities == "backward"
 
 
 @pytest.mark.parametrize("fields", [{"max_lanes": 0}, {"min_history": OBS_STEPS + 1}, {"min_history": 0},
                                     {"classes": "vehicle"}, {"classes": []}, {"max_lanes": 2.5},
-                                    {"velocities": "central"}, {"velocities": None}])
+                                    {"velocities": "central"}, {"velocities": None}, {"lane_horizon_s": 0},
+                                    {"lane_horizon_s": -3.0}, {"lane_horizon_s": "6"}, {"lane_horizon_s": True}])
 def test_a_manifest_with_an_impossible_scope_is_refused(tmp_path, fields):
     model = scoped_model(tmp_path, **fields)
     with pytest.raises(ManifestError, match="malformed manifest"):

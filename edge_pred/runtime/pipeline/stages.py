@@ -13,7 +13,7 @@ first of these reasons that holds (`FrameDiagnostics.fallback_reasons`, `Runtime
 - `over_budget`: every other object of a frame that would overrun the budget;
 - `agent_cap`: beyond the first `max_agents` objects of the frame (the objects fit for the model first,
   in frame order);
-- `no_lane`: no candidate lane (looked up with the model's `max_lanes`, as in training).
+- `no_lane`: no candidate lane (looked up with the model's `max_lanes` and lane horizon, as in training).
 Objects unfit for the model within the agent cap stay in the model's batch as neighbours, as every agent
 present at t0 is in a training frame.
 """
@@ -125,8 +125,10 @@ def fallback_plan(plan: AgentPlan) -> AgentPlan:
 
 
 def lookup_frame_lanes(pipe: Pipeline, history: AgentHistory, plan: AgentPlan) -> FrameLanes:
-    """Candidate lanes of the model rows fit for the model (the training lookup, with the model's max_lanes)."""
-    return lookup_lanes(history.subset(plan.model_rows), pipe.lane_map, plan.usable, pipe.scope.max_lanes)
+    """Candidate lanes of the model rows fit for the model (the training lookup, with the model's max_lanes and
+    lane horizon)."""
+    return lookup_lanes(history.subset(plan.model_rows), pipe.lane_map, plan.usable, pipe.scope.max_lanes,
+                        pipe.scope.lane_horizon_s)
 
 
 def fallback_features(history: AgentHistory, rows: np.ndarray) -> FeatureBatch | None:

@@ -17,6 +17,8 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from edge_pred.export.manifest import ModelScope
+
 log = logging.getLogger(__name__)
 
 INSTALL_HINT = "pip install 'edge-pred[plots]'"
@@ -25,7 +27,7 @@ INSTALL_HINT = "pip install 'edge-pred[plots]'"
 @dataclass(frozen=True)
 class PlotSettings:
     budget_ms: float  # serve's budget, drawn on the timing chart
-    max_lanes: int  # the model's candidate lanes, for the close-ups' lane lookup
+    scope: ModelScope  # what the model was trained for: the close-ups look lanes up with its max_lanes and horizon
     scene_frames: int = 4
     objects: tuple[str, ...] = field(default_factory=tuple)
 
@@ -61,7 +63,7 @@ def write_plots(folder: Path, recorded, run, report, lane_map, settings: PlotSet
     over_budget = {rx for rx, d in recorded.diagnostics.items() if d.get("over_budget")}
     for object_id in settings.objects:
         path = folder / f"object_{close_up.file_name(object_id)}.png"
-        objects[object_id] = close_up.draw_object(path, lane_map, run, object_id, frame_s, settings.max_lanes, over_budget)
+        objects[object_id] = close_up.draw_object(path, lane_map, run, object_id, frame_s, settings.scope, over_budget)
         if objects[object_id] is None:
             log.warning("--plot-object %s: no prediction of that object in the log", object_id)
     times = frame_times(recorded, run)

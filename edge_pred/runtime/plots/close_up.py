@@ -24,6 +24,7 @@ from edge_pred.runtime.plots import figure
 from edge_pred.runtime.plots.scores import K, mode_errors
 
 if TYPE_CHECKING:
+    from edge_pred.export.manifest import ModelScope
     from edge_pred.runtime.replay import ReplayRun
 
 SIZE_PX = (1400, 1200)
@@ -107,7 +108,7 @@ def _error_curves(ax, obj, errors: np.ndarray | None) -> None:
     ax.grid(alpha=0.3)
 
 
-def _zoom(ax, box_px, lane_map, replayed, row: int, future: np.ndarray | None, max_lanes: int) -> None:
+def _zoom(ax, box_px, lane_map, replayed, row: int, future: np.ndarray | None, scope: ModelScope) -> None:
     """The map around the object, turned so that it drives to the right (origin: where it is now):
     candidate lanes, neighbours, history, modes by rank colour, truth."""
     obj, history = replayed.prediction.objects[row], replayed.history
@@ -119,7 +120,7 @@ def _zoom(ax, box_px, lane_map, replayed, row: int, future: np.ndarray | None, m
     low, high = figure.fit_limits(np.concatenate([past, *modes] + ([truth] if truth is not None else [])), VIEW_MARGIN_M,
                                   box_px, MIN_WIDTH_M)
     figure.draw_lanes(ax, lane_map, low, high, turn)
-    candidates = lookup_lanes(one, lane_map, np.array([True]), max_lanes).polyline
+    candidates = lookup_lanes(one, lane_map, np.array([True]), scope.max_lanes, scope.lane_horizon_s).polyline
     for polyline in candidates:
         line = turn(polyline)
         ax.plot(line[:, 0], line[:, 1], color=LANE_COLOUR, lw=5, alpha=0.35, solid_capstyle="round", zorder=2)
@@ -160,7 +161,7 @@ def _row_title(replayed, obj, observed: int, t_s: float, errors: np.ndarray | No
     return text
 
 
-def draw_object(path: Path, lane_map, run: ReplayRun, object_id: str, frame_s: list[float], max_lanes: int,
+def draw_object(path: Path, lane_map, run: ReplayRun, object_id: str, frame_s: list[float], scope: ModelScope,
                 over_budget: set[int]) -> Path | None:
     """The close-up of object_id, or None where no frame of the log predicted it. frame_s: each replayed
     frame's time (s since the log's start); over_budget: arrival indices of the frames serve found over budget."""
@@ -180,7 +181,7 @@ def draw_object(path: Path, lane_map, run: ReplayRun, object_id: str, frame_s: l
         bottom = 1 - title_px / SIZE_PX[1] - (n + 1) * row_h
         map_rect = (0.04, bottom + 0.03 * row_h, 0.40, row_h * 0.84)
         ax = fig.add_axes(map_rect)
-        _zoom(ax, (SIZE_PX[0] * map_rect[2], SIZE_PX[1] * map_rect[3]), lane_map, replayed, row, future, max_lanes)
+        _zoom(ax, (SIZE_PX[0] * map_rect[2], SIZE_PX[1] * map_rect[3]), lane_map, replayed, row, future, scope)
         fig.text(0.04, bottom + row_h * 0.9, _row_title(replayed, obj, int(replayed.history.valid[row].sum()), frame_s[i], errors,
                                                                replayed.rx_index in over_budget), fontsize=10, va="bottom")
         _mode_table(fig.add_axes((0.47, bottom + 0.08 * row_h, 0.25, row_h * 0.76)), obj, errors)
