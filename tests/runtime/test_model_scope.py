@@ -178,9 +178,10 @@ def test_a_manifest_with_an_impossible_scope_is_refused(tmp_path, fields):
 def test_the_shipped_manifest_records_what_the_shipped_model_was_trained_for():
     raw = json.loads((EXPORT_MODEL.parent / MANIFEST_NAME).read_text())
     assert (raw["classes"], raw["min_history"], raw["max_lanes"]) == (["vehicle"], 20, 8)
-    assert verify_manifest(EXPORT_MODEL).scope == load_manifest(EXPORT_MODEL).scope == ModelScope(("vehicle",), 20, 8, "backward")
+    assert verify_manifest(EXPORT_MODEL).scope == load_manifest(EXPORT_MODEL).scope == ModelScope(("vehicle",), 20, 8, "backward", 6.0)
     assert "--velocities backward" in raw["provenance"]["train_command"]  # trained on causal velocities, as served
     assert "--max-lanes" not in raw["provenance"]["train_command"]  # trained with the default 8 the manifest says
+    assert "--lane-horizon 6" in raw["provenance"]["train_command"]
 
 
 class Recording:
