@@ -174,12 +174,16 @@ def _same_candidates(ours: list[LaneCandidate], theirs: list[LaneCandidate]) -> 
     ]
 
 
+def _sampled_poses(scene, every: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, heading and speed of every `every`-th valid (agent, step) of a scene."""
+    agent, step = np.nonzero(scene.valid)
+    agent, step = agent[::every], step[::every]
+    return scene.positions[agent, step], scene.headings[agent, step], np.linalg.norm(scene.velocities[agent, step], axis=1)
+
+
 def test_batched_lookup_is_bit_identical_to_the_per_lane_reference_on_real_ngsim(lankershim_scene):
     scene = lankershim_scene
-    agent, step = np.nonzero(scene.valid)
-    agent, step = agent[::3], step[::3]
-    xy, heading = scene.positions[agent, step], scene.headings[agent, step]
-    speed = np.linalg.norm(scene.velocities[agent, step], axis=1)
+    xy, heading, speed = _sampled_poses(scene, 3)
     batch = scene.lane_map.candidate_lanes_batch(xy, heading, speed)
     assert len(batch.agent) > 3 * batch.num_agents and batch.num_agents == len(xy)
     for i in range(len(xy)):
@@ -190,10 +194,7 @@ def test_batched_lookup_is_bit_identical_to_the_per_lane_reference_on_real_ngsim
 
 def test_a_longer_lane_horizon_reaches_further_along_the_same_sequences_as_the_reference(lankershim_scene):
     scene = lankershim_scene
-    agent, step = np.nonzero(scene.valid)
-    agent, step = agent[::7], step[::7]
-    xy, heading = scene.positions[agent, step], scene.headings[agent, step]
-    speed = np.linalg.norm(scene.velocities[agent, step], axis=1)
+    xy, heading, speed = _sampled_poses(scene, 7)
     short, long = (scene.lane_map.candidate_lanes_batch(xy, heading, speed, horizon_s=h) for h in (3.0, 6.0))
     for i in range(len(xy)):
         assert _same_candidates(long.of_agent(i), _reference_candidate_lanes(scene.lane_map, xy[i], float(heading[i]),
