@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge_pred.contract import LANE_HORIZON_S, LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, MODEL_INPUTS, NEIGHBOUR_RADIUS_M, OBS_STEPS
-from edge_pred.kernels.agents import agent_frame_history, nearest_others, neighbour_poses
+from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses
 from edge_pred.kernels.lanes import agent_frame_lanes
 from edge_pred.maps import FrameLanes, LaneMap
 
@@ -142,9 +142,9 @@ def _neighbours(origin: np.ndarray, yaw: np.ndarray, cos: np.ndarray, sin: np.nd
     of their poses in its frame and the mask, (A, M) with M = max(1, min(max_nbrs, A - 1)) (0 for no agent)."""
     count = origin.shape[0]
     m = min(max(1, min(max_nbrs, count - 1)), count)
-    order, nbr_dist = nearest_others(origin, m)
-    rel_yaw = yaw[order] - yaw[:, None]
-    return neighbour_poses(origin, cos, sin, order, nbr_dist, np.cos(rel_yaw), np.sin(rel_yaw), NEIGHBOUR_RADIUS_M)
+    idx, mask = nearest_within(origin, m, NEIGHBOUR_RADIUS_M)
+    rel_yaw = yaw[idx] - yaw[:, None]
+    return idx, neighbour_poses(origin, cos, sin, idx, mask, np.cos(rel_yaw), np.sin(rel_yaw)), mask
 
 
 def build_features(

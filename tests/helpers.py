@@ -57,3 +57,27 @@ def history_along(positions_now: np.ndarray, velocities: np.ndarray, valid: np.n
     if valid is None:
         valid = np.ones(pos.shape[:2], dtype=bool)
     return AgentHistory([str(i) for i in range(len(pos))], pos, vel, heading, valid)
+
+
+def brute_force_nearest(xy: np.ndarray, count: int, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The neighbour search that `kernels.agents.nearest_within` replaced: every distance, a stable sort of
+    each row (the agent itself last), its first count: order (A, count) (agents beyond radius included), idx
+    (those beyond radius replaced by the agent itself) and mask (A, count), True within radius."""
+    with np.errstate(invalid="ignore"):
+        dx, dy = xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1]
+        dist = np.sqrt(dx * dx + dy * dy)
+    np.fill_diagonal(dist, np.inf)
+    order = np.argsort(dist, axis=1, kind="stable")[:, :count]
+    mask = np.take_along_axis(dist, order, axis=1) <= radius
+    return order, np.where(mask, order, np.arange(len(xy))[:, None]), mask
+
+
+def brute_force_neighbours(origin: np.ndarray, yaw: np.ndarray, max_nbrs: int, radius: float):
+    """nbr_idx, nbr_rel, nbr_mask as `build_features` made them before the search became a kernel: the
+    brute-force search and the numpy expressions of the neighbours' poses in each agent's frame."""
+    count = min(max(1, min(max_nbrs, len(origin) - 1)), len(origin))
+    order, idx, mask = brute_force_nearest(origin, count, radius)
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    d, rel_yaw = origin[order] - origin[:, None], yaw[order] - yaw[:, None]
+    rel = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], np.cos(rel_yaw), np.sin(rel_yaw)], axis=-1)
+    return idx, np.where(mask[..., None], rel, 0.0).astype(np.float32), mask

@@ -1,6 +1,7 @@
 import numpy as np
+import pytest
 
-from edge_pred.contract import LANE_POINTS, OBS_STEPS
+from edge_pred.contract import LANE_POINTS, MAX_NEIGHBOURS, NEIGHBOUR_RADIUS_M, OBS_STEPS
 from edge_pred.features import (
     build_features,
     concat_batches,
@@ -8,7 +9,7 @@ from edge_pred.features import (
     lookup_lanes,
     to_agent_frame,
 )
-from tests.helpers import history_along, two_lane_road_with_fork
+from tests.helpers import brute_force_neighbours, history_along, two_lane_road_with_fork
 
 
 def test_agent_frame_round_trip_is_exact():
@@ -60,6 +61,42 @@ def test_neighbours_are_nearest_first_with_relative_pose():
     far = batch.nbr_idx[0] == 3
     assert not batch.nbr_mask[0][far].any()  # 500 m away: beyond the neighbour radius
     assert not batch.nbr_mask[3].any() and (batch.nbr_idx[3] == 3).all()
+
+
+def _assert_brute_force_neighbours(batch) -> None:
+    expected = brute_force_neighbours(batch.origin, batch.yaw, MAX_NEIGHBOURS, NEIGHBOUR_RADIUS_M)
+    for name, reference in zip(("nbr_idx", "nbr_rel", "nbr_mask"), expected):
+        ours = getattr(batch, name)
+        assert ours.dtype == reference.dtype and ours.shape == reference.shape and ours.tobytes() == reference.tobytes(), name
+
+
+@pytest.mark.parametrize("agents", [0, 1, 2, 3, 10, 17, 64, 256])
+def test_neighbours_are_the_brute_force_nearest_within_the_radius_bit_for_bit(agents):
+    """Ties (a 2 m grid, two agents at one place), agents far beyond the radius, fewer others than slots."""
+    rng = np.random.default_rng(100 + agents)
+    xy = np.round(rng.uniform(-80.0, 80.0, (agents, 2)) / 2.0) * 2.0 + [3e5, 4e6]
+    xy[agents // 2 : agents // 2 + agents // 8] += [500.0, 0.0]
+    if agents > 2:
+        xy[2] = xy[1]
+    history = history_along(xy, rng.normal(0.0, 8.0, (agents, 2)))
+    batch = build_features(history, None)
+    _assert_brute_force_neighbours(batch)
+    assert batch.nbr_idx.shape == (agents, min(max(1, min(MAX_NEIGHBOURS, agents - 1)), agents))
+
+
+def test_the_neighbours_of_real_frames_are_the_brute_force_ones_bit_for_bit(ngsim_dir, interaction_dir):
+    """Every frame that training extracts from a freeway, an arterial and an intersection recording."""
+    from edge_pred.data import scene_sources
+    from edge_pred.data.windows import extract_frames
+
+    specs = [f"commonroad:{ngsim_dir / 'US101' / 'USA_US101-20_1_T-1.xml'}",
+             f"commonroad:{ngsim_dir / 'Lankershim' / 'USA_Lanker-2_6_T-1.xml'}",
+             f"interaction:{interaction_dir / 'tracks' / 'DR_USA_Intersection_MA' / 'vehicle_tracks_000.csv'}"]
+    frames = [f for spec in specs for f in extract_frames(scene_sources(spec)[0].load(), stride=5)]
+    assert len(frames) > 40 and max(f.features.num_agents for f in frames) > 40
+    assert any(f.features.nbr_mask.all(axis=1).any() and not f.features.nbr_mask.all() for f in frames)
+    for frame in frames:
+        _assert_brute_force_neighbours(frame.features)
 
 
 def test_concatenated_frames_keep_neighbours_within_their_frame():

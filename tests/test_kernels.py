@@ -9,9 +9,10 @@ import numpy as np
 import orjson
 import pytest
 
-from edge_pred.kernels.agents import agent_frame_history, nearest_others, neighbour_poses
+from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses
 from edge_pred.kernels.compile import compiled
 from edge_pred.kernels.paths import decimal_json_lists, map_frame_paths, objects_json
+from tests.helpers import brute_force_nearest
 
 
 def _numpy_history(positions, velocities, valid, origin, yaw):
@@ -48,17 +49,32 @@ def test_agent_frame_histories_are_the_numpy_expressions_bit_for_bit():
         assert ours.tobytes() == reference.tobytes()
 
 
-def test_nearest_others_are_a_stable_sort_of_the_distances():
-    rng = np.random.default_rng(2)
-    xy = np.round(rng.uniform(0.0, 30.0, (40, 2)))  # many equal distances: ties keep index order
-    dx, dy = xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1]
-    dist = np.sqrt(dx * dx + dy * dy)
-    np.fill_diagonal(dist, np.inf)
-    expected = np.argsort(dist, axis=1, kind="stable")[:, :16]
-    order, nearest = nearest_others(xy, 16)
-    assert np.array_equal(order, expected)
-    assert nearest.tobytes() == np.take_along_axis(dist, expected, axis=1).tobytes()
-    assert not (order == np.arange(40)[:, None]).any()
+@pytest.mark.parametrize("agents", [0, 1, 2, 3, 12, 17, 40, 256])
+def test_nearest_within_is_the_brute_force_search_with_ties_in_index_order(agents):
+    rng = np.random.default_rng(agents)
+    xy = np.round(rng.uniform(-60.0, 60.0, (agents, 2)) / 5.0) * 5.0  # a 5 m grid: many equal distances
+    xy[: agents // 4] = np.round(rng.uniform(-10.0, 10.0, (agents // 4, 2)))  # a crowd: more than 16 within 50 m
+    xy[agents // 4 : agents // 3] += 1e5  # a group of its own far away
+    if agents > 3:
+        xy[1], xy[2] = xy[0], [xy[0, 0] + 50.0, xy[0, 1]]  # the same place; exactly at the radius
+        xy[3, 0] = np.nan
+    for count in {min(c, agents) for c in (16, max(agents - 1, 0), 4, 1)}:
+        for points in (xy, xy[:, ::-1].copy(), xy * [1.0, 20.0]):  # scanned by x, by y (wider), by y
+            idx, mask = nearest_within(points, count, 50.0)
+            _, ref_idx, ref_mask = brute_force_nearest(points, count, 50.0)
+            assert np.array_equal(idx, ref_idx) and np.array_equal(mask, ref_mask), count
+    if agents > 3:
+        assert 0 < mask.sum() < mask.size and mask[0, 0] and idx[0, 0] == 1 and not mask[3].any()
+
+
+def test_nearest_within_misses_no_neighbour_at_the_limits_of_floating_point():
+    xy = np.array([[0.0, 0.0], [50.0, 0.0], [np.nextafter(50.0, 60.0), 0.0], [-50.0, 1e-9], [1e308, 0.0], [-1e308, 0.0]])
+    idx, mask = nearest_within(xy, 5, 50.0)
+    assert idx[0].tolist() == [1, 3, 0, 0, 0] and mask[0].tolist() == [True, True, False, False, False]
+    assert not mask[4:].any()
+    crowd = np.zeros((18, 2))
+    crowd[0, 0] = 1e-170  # its dx * dx underflows to 0: at distance 0 from each of the 17 others, as they are
+    assert np.array_equal(nearest_within(crowd, 16, 50.0)[0], brute_force_nearest(crowd, 16, 50.0)[1])
 
 
 def _map_frame(xy, sigma, rows, origin, yaw):
@@ -196,17 +212,14 @@ def test_the_near_duplicate_mean_distance_is_numpys_mean_within_a_few_ulp():
 def test_neighbour_poses_are_the_numpy_expressions_bit_for_bit():
     rng = np.random.default_rng(3)
     origin, yaw = rng.normal(1e5, 40.0, (30, 2)), rng.uniform(-np.pi, np.pi, 30)
-    order, dist = nearest_others(origin, 12)
-    rel_yaw = yaw[order] - yaw[:, None]
-    idx, rel, mask = neighbour_poses(origin, np.cos(yaw), np.sin(yaw), order, dist, np.cos(rel_yaw), np.sin(rel_yaw), 50.0)
+    idx, mask = nearest_within(origin, 12, 50.0)
+    rel_yaw = yaw[idx] - yaw[:, None]
+    rel = neighbour_poses(origin, np.cos(yaw), np.sin(yaw), idx, mask, np.cos(rel_yaw), np.sin(rel_yaw))
     c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    d = origin[order] - origin[:, None]
+    d = origin[idx] - origin[:, None]
     reference = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], np.cos(rel_yaw), np.sin(rel_yaw)], axis=-1)
-    expected_mask = dist <= 50.0
-    assert 0 < expected_mask.sum() < expected_mask.size  # some neighbours beyond the radius
-    assert np.array_equal(mask, expected_mask)
-    assert np.array_equal(idx, np.where(expected_mask, order, np.arange(30)[:, None]))
-    assert rel.tobytes() == np.where(expected_mask[..., None], reference, 0.0).astype(np.float32).tobytes()
+    assert 0 < mask.sum() < mask.size  # some neighbours beyond the radius
+    assert rel.tobytes() == np.where(mask[..., None], reference, 0.0).astype(np.float32).tobytes()
 
 
 def test_agent_frame_lanes_are_each_line_resampled_and_turned_as_numpy_does_bit_for_bit():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from edge_pred.kernels.compile import B2, F1, F2, F3, I1, compiled
 
@@ -35,42 +36,78 @@ def agent_frame_history(positions, velocities, valid, origin, cos, sin, hist_pos
             hist_pos[a, t, 0] = hist_pos[a, t, 1] = hist_vel[a, t, 0] = hist_vel[a, t, 1] = 0.0
 
 
-@compiled(f"Tuple((int64[:, ::1], {F2}))({F2}, int64)")
-def nearest_others(xy, count):
-    """Per agent i: the `count` other agents nearest to it (stable in index order among equal distances) and
-    their distances, np.sqrt(dx * dx + dy * dy) with dx = xy[i, 0] - xy[j, 0]: (A, count) each; xy: (A, 2)."""
+@njit(inline="always")
+def _keep(idx, dist, found, i, j, d):
+    """Insert other agent j at distance d into agent i's ranked slots (idx, dist (A, M), found (A,)), ranked
+    by distance, then index; the last one is dropped when all M slots are full and j ranks after it."""
+    slots, k = idx.shape[1], found[i]
+    if k == slots:
+        if d > dist[i, k - 1] or (d == dist[i, k - 1] and j > idx[i, k - 1]):
+            return
+        k -= 1
+    else:
+        found[i] += 1
+    while k > 0 and (d < dist[i, k - 1] or (d == dist[i, k - 1] and j < idx[i, k - 1])):
+        idx[i, k], dist[i, k] = idx[i, k - 1], dist[i, k - 1]
+        k -= 1
+    idx[i, k], dist[i, k] = j, d
+
+
+@compiled(f"Tuple((int64[:, ::1], {B2}))({F2}, int64, float64)")
+def nearest_within(xy, count, radius):
+    """Per agent i: the `count` other agents nearest to it within radius (np.sqrt(dx * dx + dy * dy) <= radius,
+    dx = xy[i, 0] - xy[j, 0]), nearest first and in index order among equal distances, then i itself in the
+    slots left: idx (A, count) and mask (A, count), True where a slot holds another agent; xy: (A, 2).
+
+    Each agent scans the others in order of the coordinate that spreads wider (x, or y), on one side of its own
+    then on the other, and stops on a side at the first gap in that coordinate beyond the radius or, once its
+    slots are full, beyond its farthest kept distance (at least 2**-500): a distance is never less than |dx| or
+    |dy|, in floating point too (sqrt(fl(dx * dx)) = |dx| where dx * dx does not underflow, above 2**-511). An
+    agent with a non-finite coordinate is at no finite distance from any other."""
     agents = len(xy)
-    order, nearest = np.empty((agents, count), dtype=np.int64), np.empty((agents, count))
-    dist = np.empty(agents)
+    idx, dist = np.empty((agents, count), dtype=np.int64), np.empty((agents, count))
+    found = np.zeros(agents, dtype=np.int64)
+    finite = np.flatnonzero(np.isfinite(xy[:, 0]) & np.isfinite(xy[:, 1]))
+    axis = 1 if len(finite) and np.ptp(xy[finite, 1]) > np.ptp(xy[finite, 0]) else 0
+    ranked = finite[np.argsort(xy[finite, axis])]
+    for p in range(len(ranked)):
+        i = ranked[p]
+        reach = radius
+        for step in (1, -1):
+            q = p + step
+            while 0 <= q < len(ranked):
+                j = ranked[q]
+                if abs(xy[i, axis] - xy[j, axis]) > reach:
+                    break
+                dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
+                d = math.sqrt(dx * dx + dy * dy)
+                if d <= radius:
+                    _keep(idx, dist, found, i, j, d)
+                    if found[i] == count:
+                        reach = max(dist[i, count - 1], 2.0**-500)
+                q += step
+    mask = np.empty((agents, count), dtype=np.bool_)
     for i in range(agents):
-        for j in range(agents):
-            dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
-            dist[j] = math.sqrt(dx * dx + dy * dy)
-        dist[i] = np.inf
-        ranked = np.argsort(dist, kind="mergesort")
         for k in range(count):
-            order[i, k], nearest[i, k] = ranked[k], dist[ranked[k]]
-    return order, nearest
+            mask[i, k] = k < found[i]
+            if not mask[i, k]:
+                idx[i, k] = i
+    return idx, mask
 
 
-@compiled(f"Tuple((int64[:, ::1], float32[:, :, ::1], {B2}))({F2}, {F1}, {F1}, int64[:, ::1], {F2}, {F2}, {F2}, float64)")
-def neighbour_poses(origin, cos, sin, order, dist, rel_cos, rel_sin, radius):
-    """Per agent a and neighbour slot k (order, dist (A, M): `nearest_others`): whether the other agent j =
-    order[a, k] is within radius; then j (else a itself), and (x, y) of origin[j] - origin[a] rotated by -yaw[a]
-    (cos, sin of it) with the cosine and sine of their heading difference (rel_cos, rel_sin (A, M)), as float32
-    (else zeros): idx (A, M), rel (A, M, 4), mask (A, M)."""
-    agents, slots = order.shape
-    idx = np.empty((agents, slots), dtype=np.int64)
+@compiled(f"float32[:, :, ::1]({F2}, {F1}, {F1}, int64[:, ::1], {B2}, {F2}, {F2})")
+def neighbour_poses(origin, cos, sin, idx, mask, rel_cos, rel_sin):
+    """Per agent a and neighbour slot k (idx, mask (A, M): `nearest_within`) holding another agent j =
+    idx[a, k]: (x, y) of origin[j] - origin[a] rotated by -yaw[a] (cos, sin of it) with the cosine and sine of
+    their heading difference (rel_cos, rel_sin (A, M)), as float32; zeros in the other slots: (A, M, 4)."""
+    agents, slots = idx.shape
     rel = np.zeros((agents, slots, 4), dtype=np.float32)
-    mask = np.empty((agents, slots), dtype=np.bool_)
     for a in range(agents):
         c, s = cos[a], sin[a]
         for k in range(slots):
-            j = order[a, k]
-            mask[a, k] = dist[a, k] <= radius
-            idx[a, k] = j if mask[a, k] else a
             if mask[a, k]:
+                j = idx[a, k]
                 dx, dy = origin[j, 0] - origin[a, 0], origin[j, 1] - origin[a, 1]
                 rel[a, k, 0], rel[a, k, 1] = c * dx + s * dy, -s * dx + c * dy
                 rel[a, k, 2], rel[a, k, 3] = rel_cos[a, k], rel_sin[a, k]
-    return idx, rel, mask
+    return rel
