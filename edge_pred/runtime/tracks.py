@@ -24,13 +24,13 @@ Rules (the grid step of a frame is round(stamp_ns / 100 ms)):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from edge_pred.contract import DT_S, OBS_STEPS
 from edge_pred.features import AgentHistory
+from edge_pred.kernels.tracks import observe
 from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject
 
 STEP_NS = round(DT_S * 1e9)
@@ -40,50 +40,6 @@ EMPTY_STEP = -(2**62)  # the step of an empty slot: never in a window (stamps ne
 def grid_step(stamp_ns: int) -> int:
     """The 10 Hz grid step of a time stamp (rounded to the nearest step)."""
     return (stamp_ns + STEP_NS // 2) // STEP_NS
-
-
-class Track:
-    """The last OBS_STEPS grid steps of one object, in a ring indexed by step % OBS_STEPS.
-
-    state: (OBS_STEPS, 7) float64 rows (x, y, heading, vx, vy, the fallback's vx, vy); steps: (OBS_STEPS,)
-    int64 step held by each slot, EMPTY_STEP when empty.
-    """
-
-    def __init__(self) -> None:
-        self.state = np.full((OBS_STEPS, 7), np.nan)
-        self.steps = np.full(OBS_STEPS, EMPTY_STEP, dtype=np.int64)
-        self.last_step = -1
-
-    def previous(self, step: int) -> int:
-        """Slot of the latest observation before `step` within the window, -1 when none."""
-        last = (step - 1) % OBS_STEPS
-        if self.steps[last] == step - 1:  # the usual case, a track observed at the step before: no search
-            return last
-        held = np.where((self.steps < step) & (self.steps > step - OBS_STEPS), self.steps, -1)
-        slot = int(np.argmax(held))
-        return slot if held[slot] >= 0 else -1
-
-    def observe(self, step: int, obj: PerceptionObject, derive_velocity: bool = False) -> bool:
-        """Store an observation at `step` unless that step is already held or out of the window; its velocity
-        derived from positions when derive_velocity or the object has none."""
-        slot = step % OBS_STEPS
-        if self.steps[slot] == step or step <= self.last_step - OBS_STEPS:
-            return False
-        reported = math.isfinite(obj.vx) and math.isfinite(obj.vy)
-        vx = vy = math.nan
-        if derive_velocity or not reported:
-            prev = self.previous(step)
-            if prev >= 0:
-                gap = (step - int(self.steps[prev])) * DT_S
-                vx = (obj.x - self.state[prev, 0]) / gap
-                vy = (obj.y - self.state[prev, 1]) / gap
-        fallback_vx, fallback_vy = (obj.vx, obj.vy) if reported else (vx, vy)
-        if not derive_velocity:
-            vx, vy = fallback_vx, fallback_vy
-        self.state[slot] = (obj.x, obj.y, obj.heading, vx, vy, fallback_vx, fallback_vy)
-        self.steps[slot] = step
-        self.last_step = max(self.last_step, step)
-        return True
 
 
 @dataclass
@@ -96,7 +52,12 @@ class TrackCounters:
 
 
 class TrackTable:
-    """All tracked objects by id; `update` applies the rules of this module's docstring."""
+    """All tracked objects; `update` applies the rules of this module's docstring.
+
+    Each object's last OBS_STEPS grid steps are one row of the table, a ring indexed by step % OBS_STEPS:
+    tracks: object id -> row; state: (R, OBS_STEPS, 7) float64 (x, y, heading, vx, vy, the fallback's vx, vy);
+    steps: (R, OBS_STEPS) int64 step held by each slot, EMPTY_STEP when empty; last_step: (R,) int64.
+    """
 
     def __init__(self, drop_after_steps: int, derive_velocities: bool = False) -> None:
         """derive_velocities: the model's velocities from the positions, the frames' vx / vy kept for the fallback
@@ -105,10 +66,30 @@ class TrackTable:
             raise ValueError(f"drop_after_steps must be >= 1, got {drop_after_steps}")
         self.drop_after_steps = drop_after_steps
         self.derive_velocities = derive_velocities
-        self.tracks: dict[str, Track] = {}
         self.newest_step: int | None = None
         self.newest_received_ns: int | None = None  # receive time of the newest new frame
         self.counters = TrackCounters()
+        self._forget_all()
+
+    def _forget_all(self) -> None:
+        self.tracks: dict[str, int] = {}
+        self.state = np.empty((0, OBS_STEPS, 7))
+        self.steps = np.empty((0, OBS_STEPS), dtype=np.int64)
+        self.last_step = np.empty(0, dtype=np.int64)
+        self._free: list[int] = []
+
+    def _new_row(self, object_id: str) -> int:
+        """The row of a new track, empty (twice the rows when none is free)."""
+        if not self._free:
+            rows, more = len(self.last_step), max(16, len(self.last_step))
+            self.state = np.concatenate([self.state, np.empty((more, OBS_STEPS, 7))])
+            self.steps = np.concatenate([self.steps, np.empty((more, OBS_STEPS), dtype=np.int64)])
+            self.last_step = np.concatenate([self.last_step, np.empty(more, dtype=np.int64)])
+            self._free = list(range(rows + more - 1, rows - 1, -1))
+        row = self._free.pop()
+        self.state[row], self.steps[row], self.last_step[row] = np.nan, EMPTY_STEP, -1
+        self.tracks[object_id] = row
+        return row
 
     def restarted(self, frame: PerceptionFrame, received_ns: int | None) -> bool:
         """The source restarted with its clock set back (module docstring); never when received_ns is None."""
@@ -128,40 +109,45 @@ class TrackTable:
         if self.restarted(frame, received_ns):
             self.counters.dropped_tracks += len(self.tracks)
             self.counters.restarts += 1
-            self.tracks.clear()
+            self._forget_all()
             self.newest_step = None
         status = self.classify(frame)
         step = grid_step(frame.stamp_ns)
         setattr(self.counters, status, getattr(self.counters, status) + 1)
         if status != "new":
-            for obj in frame.objects:
-                track = self.tracks.get(obj.object_id)
-                if track is not None:
-                    track.observe(step, obj, self.derive_velocities)
+            known = [o for o in frame.objects if o.object_id in self.tracks]
+            self._observe(step, [self.tracks[o.object_id] for o in known], known)
             return None
         self.newest_step, self.newest_received_ns = step, received_ns
+        rows = []
         for obj in frame.objects:
-            track = self.tracks.get(obj.object_id)
-            if track is None:  # not setdefault: that builds a Track for every object of every frame
-                track = self.tracks[obj.object_id] = Track()
-            track.observe(step, obj, self.derive_velocities)
+            row = self.tracks.get(obj.object_id)
+            rows.append(self._new_row(obj.object_id) if row is None else row)
+        self._observe(step, rows, frame.objects)
         self._drop_unseen(step)
         return self.history([o.object_id for o in frame.objects], step)
 
+    def _observe(self, step: int, rows: list[int], objects: list[PerceptionObject]) -> None:
+        """Each object's observation at `step` into its row (`kernels.tracks.observe`)."""
+        values = np.array([(o.x, o.y, o.heading, o.vx, o.vy) for o in objects], dtype=float).reshape(-1, 5)
+        observe(self.state, self.steps, self.last_step, np.array(rows, dtype=np.int64), values, step,
+                self.derive_velocities, DT_S)
+
     def _drop_unseen(self, step: int) -> None:
-        stale = [i for i, t in self.tracks.items() if step - t.last_step > self.drop_after_steps]
-        for object_id in stale:
-            del self.tracks[object_id]
+        ids = list(self.tracks)
+        rows = np.fromiter(self.tracks.values(), dtype=np.int64, count=len(ids))
+        stale = np.flatnonzero(step - self.last_step[rows] > self.drop_after_steps).tolist()
+        for k in stale:
+            self._free.append(self.tracks.pop(ids[k]))
         self.counters.dropped_tracks += len(stale)
 
     def history(self, object_ids: list[str], step: int) -> AgentHistory:
         """The OBS_STEPS window ending at `step` of the given objects (each observed at `step`)."""
         wanted = np.arange(step - OBS_STEPS + 1, step + 1)
         slots = wanted % OBS_STEPS
-        tracks = [self.tracks[i] for i in object_ids]
-        state = np.array([t.state for t in tracks]).reshape(len(tracks), OBS_STEPS, 7)[:, slots]
-        valid = np.array([t.steps for t in tracks], dtype=np.int64).reshape(len(tracks), OBS_STEPS)[:, slots] == wanted
-        state = np.where(valid[..., None], state, np.nan)
+        rows = np.array([self.tracks[i] for i in object_ids], dtype=np.int64)[:, None]
+        valid = self.steps[rows, slots] == wanted
+        state = np.where(valid[..., None], self.state[rows, slots], np.nan)
         return AgentHistory(
             agent_ids=list(object_ids),
             positions=state[..., 0:2],
