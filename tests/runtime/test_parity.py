@@ -6,7 +6,7 @@ way so that such neighbours, which training keeps in its frames and serve in the
 
 The scene goes through serve's pipeline as sim publishes it (one perception payload per 10 Hz step, through
 `process_frame` with serve's default config and the shipped model's scope, never over budget), and through
-training's `extract_frames`. At every instant t0 training takes, the batch the model is given in serve and the
+training's `extract_frames` with the same scope's lane settings (`max_lanes`, `lane_horizon_s`). At every instant t0 training takes, the batch the model is given in serve and the
 training frame's FeatureBatch hold the same agents in the same order with the same histories, neighbours and
 agent frames, and every target has the same candidate lanes, within FLOAT_TOL. The NGSIM scene runs twice:
 with the shipped model's scope, and as for a model trained on `--velocities backward` (its manifest says so),
@@ -31,6 +31,7 @@ from edge_pred.data.commonroad import load_commonroad
 from edge_pred.data.shards import with_velocities
 from edge_pred.data.synthetic import generate_scene
 from edge_pred.data.windows import extract_frames
+from edge_pred.export.manifest import load_manifest
 from edge_pred.features import FeatureBatch
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config
 from edge_pred.runtime.messages import encode_perception
@@ -89,7 +90,8 @@ def served(request):
 
 def test_serve_gives_the_model_the_inputs_training_extracts_for_the_same_targets(served):
     scene, inputs, objects = served
-    frames = list(extract_frames(scene, stride=1))  # every instant training could take
+    scope = load_manifest(EXPORT_MODEL).scope
+    frames = list(extract_frames(scene, 1, "all", scope.max_lanes, scope.lane_horizon_s))  # every instant training could take
     assert len(frames) >= 40 and sum(int(f.is_target.sum()) for f in frames) >= 500
     for frame in frames:
         train, serve = frame.features, inputs[frame.t0]
