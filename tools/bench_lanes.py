@@ -1,7 +1,8 @@
 """Benchmark: candidate lane lookup and feature building on the Lankershim maps (goal: median < 0.5 ms per agent).
 
 Poses are real: every --every-th observed (position, heading, speed) of every vehicle of the Lankershim
-files, looked up on its own scene's map. Three measurements, wall and thread CPU time:
+files, looked up on its own scene's map, with lanes over `--lane-horizon` seconds (default: the shipped
+model's, from its manifest). Three measurements, wall and thread CPU time:
   - single: `LaneMap.candidate_lanes` per agent, one call each;
   - frame lanes: `features.lookup_lanes` for all agents observed at one step (the serve/train lookup:
     one `LaneMap.candidate_lanes_batch` call), divided by the agents of the frame;
@@ -35,7 +36,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's 
 from edge_pred.contract import MAX_LANES, OBS_STEPS  # noqa: E402
 from edge_pred.data import LoadReport, load_scenes, scene_sources  # noqa: E402
 from edge_pred.data.windows import frame_history  # noqa: E402
+from edge_pred.export.manifest import load_manifest  # noqa: E402
 from edge_pred.features import agent_yaw, build_features, lookup_lanes  # noqa: E402
+
+SHIPPED_MODEL = Path(__file__).resolve().parents[1] / "export" / "lane_attention.onnx"
 
 
 class Timer:
@@ -98,7 +102,7 @@ def same_candidates(ours: list[list], theirs: list[list]) -> bool:
     )
 
 
-def compare_lookups(scenes: list, tree: Path, every: int, max_lanes: int) -> None:
+def compare_lookups(scenes: list, tree: Path, every: int, max_lanes: int, horizon_s: float) -> None:
     """Every frame's batched lookup with this tree's maps and with TREE's, alternating; thread CPU per object."""
     other = other_maps_module(tree)
     times: dict[str, list[float]] = {"this tree": [], str(tree): []}
@@ -116,7 +120,7 @@ def compare_lookups(scenes: list, tree: Path, every: int, max_lanes: int) -> Non
             order = list(maps.items()) if t0 % 2 else list(maps.items())[::-1]  # neither always goes first
             for name, lane_map in order:
                 start = time.thread_time_ns()
-                found[name] = lane_map.candidate_lanes_batch(*pose, max_lanes)  # the serve / train lookup
+                found[name] = lane_map.candidate_lanes_batch(*pose, max_lanes, horizon_s)  # the serve / train lookup
                 times[name].append((time.thread_time_ns() - start) / 1e6 / len(present))
             if not same_candidates(per_agent(found["this tree"]), per_agent(found[str(tree)])):
                 raise SystemExit(f"the candidates differ at step {t0} of {scene.scene_id}")
@@ -130,12 +134,14 @@ def main() -> None:
     parser.add_argument("--data", default="../shared/data/commonroad-ngsim/Lankershim", help="folder of CommonRoad files")
     parser.add_argument("--every", type=int, default=5, help="use every Nth observed pose / every Nth step as a frame")
     parser.add_argument("--max-lanes", type=int, default=MAX_LANES)
+    parser.add_argument("--lane-horizon", type=float, default=load_manifest(SHIPPED_MODEL).lane_horizon_s,
+                        help="seconds of lane ahead at each agent's speed (default: the shipped model's manifest's)")
     parser.add_argument("--profile", action="store_true", help="print the top functions by cumulative time")
     parser.add_argument("--against", type=Path, help="another checkout: in-process A/B of its lane lookup")
     args = parser.parse_args()
     scenes = list(load_scenes(scene_sources(f"commonroad:{args.data}", "all"), LoadReport()))
     if args.against:
-        compare_lookups(scenes, args.against, args.every, args.max_lanes)
+        compare_lookups(scenes, args.against, args.every, args.max_lanes, args.lane_horizon)
         return
     profiler = cProfile.Profile() if args.profile else None
     single, lanes, features = Timer(profiler), Timer(profiler), Timer(profiler)
@@ -145,7 +151,8 @@ def main() -> None:
         agent, step = np.nonzero(scene.valid)
         for a, t in zip(agent[:: args.every], step[:: args.every]):
             speed = float(np.linalg.norm(scene.velocities[a, t]))
-            cands = single(lane_map.candidate_lanes, 1, scene.positions[a, t], float(scene.headings[a, t]), speed, args.max_lanes)
+            cands = single(lane_map.candidate_lanes, 1, scene.positions[a, t], float(scene.headings[a, t]), speed, args.max_lanes,
+                           args.lane_horizon)
             counts.append(len(cands))
         for t0 in range(OBS_STEPS - 1, scene.num_steps, args.every):
             present = np.flatnonzero(scene.valid[:, t0])
@@ -153,12 +160,12 @@ def main() -> None:
                 continue
             history = frame_history(scene, t0, present)
             wanted = np.ones(len(present), dtype=bool)
-            cands = lanes(lookup_lanes, len(present), history, lane_map, wanted, args.max_lanes)
+            cands = lanes(lookup_lanes, len(present), history, lane_map, wanted, args.max_lanes, args.lane_horizon)
             features(build_features, len(present), history, cands, args.max_lanes)
             frame_sizes.append(len(present))
     print(f"{len(scenes)} Lankershim maps, {len(counts)} agent poses, {np.mean(counts):.2f} candidates per agent "
           f"({np.mean(np.array(counts) == 0) * 100:.1f}% none); {len(frame_sizes)} frames of "
-          f"{np.mean(frame_sizes):.1f} agents (max {max(frame_sizes)})")
+          f"{np.mean(frame_sizes):.1f} agents (max {max(frame_sizes)}); lanes over {args.lane_horizon:g} s")
     print(single.line("candidate_lanes, one agent per call"))
     print(lanes.line("lookup_lanes per agent of a frame"))
     print(features.line("build_features per agent of a frame"))
