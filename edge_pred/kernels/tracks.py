@@ -28,12 +28,10 @@ def observe(state, steps, last_step, rows, values, step, derive, dt):
         if derive or not reported:
             prev = (step - 1) % window
             if steps[r, prev] != step - 1:  # not observed at the step before: the latest held in the window
-                prev, latest = 0, -1
+                prev, latest = -1, -1
                 for s in range(window):
-                    held = steps[r, s] if step - window < steps[r, s] < step else -1
-                    if held > latest or s == 0:
-                        prev, latest = s, held
-                prev = prev if latest >= 0 else -1
+                    if step - window < steps[r, s] < step and steps[r, s] > latest:
+                        prev, latest = s, steps[r, s]
             if prev >= 0:
                 gap = (step - steps[r, prev]) * dt
                 vx, vy = (x - state[r, prev, 0]) / gap, (y - state[r, prev, 1]) / gap
