@@ -26,6 +26,7 @@ import numpy as np
 from edge_pred.contract import DT_S, MAX_MODES, PRED_STEPS
 from edge_pred.data.windows import LabelledSample
 from edge_pred.features import FeatureBatch
+from edge_pred.kernels.kalman import extrapolated_positions, filtered_means
 from edge_pred.maps import project_onto_polyline, wrap_angle
 from edge_pred.prediction import Prediction, select_modes
 
@@ -81,16 +82,12 @@ def kalman_filter(features: FeatureBatch) -> KalmanState:
     Measurement z = (x, y, vx, vy) with noise KF_POSITION_SIGMA_M / KF_VELOCITY_SIGMA_MPS; initialised on
     the first observed step. Steps are taken to be DT_S apart. The covariance and the gain do not depend on
     the measurements, only on how many updates an agent has had: they are computed once per step for all
-    agents (`filtered_covariances`), and only the means are updated per agent.
+    agents (`filtered_covariances`), and only the means are updated per agent (`kernels.kalman`).
     """
     z = np.concatenate([features.hist_pos, features.hist_vel], axis=-1).astype(np.float64)  # (A, T, 4)
-    length = features.hist_len
-    f, _ = _cv_matrices(DT_S)
+    length = features.hist_len.astype(np.int64)
     covs, gains = filtered_covariances(int(length.max(initial=1)))
-    mean = z[:, 0].copy()
-    for t, gain in enumerate(gains, start=1):
-        pred_mean = mean @ f.T
-        mean = np.where((length > t)[:, None], pred_mean + (z[:, t] - pred_mean) @ gain.T, mean)
+    mean = filtered_means(z, length, gains.copy(), DT_S)  # a copy: the kernel takes writable arrays
     return KalmanState(mean=mean, covs=covs, updates=np.clip(length - 1, 0, len(covs) - 1))
 
 
@@ -169,11 +166,7 @@ class KalmanCvPredictor:
 
     def predict(self, features: FeatureBatch) -> Prediction:
         state = kalman_filter(features)
-        f, _ = _cv_matrices(DT_S)
-        mean, xy = state.mean, np.empty((features.num_agents, PRED_STEPS, 2), dtype=np.float32)
-        for t in range(PRED_STEPS):
-            mean = mean @ f.T
-            xy[:, t] = mean[:, :2]
+        xy = extrapolated_positions(state.mean, DT_S, PRED_STEPS)
         return _single_mode(xy, predicted_sigmas(len(state.covs))[state.updates])
 
 

@@ -6,13 +6,14 @@ so that importing one compiles only its own kernels.
 - `lanes`: the lane lookup and lane resampling (`edge_pred.maps`);
 - `agents`: agent-frame histories and nearest neighbours (`edge_pred.features`);
 - `tracks`: a frame's observations into the track table (`edge_pred.runtime.tracks`);
+- `kalman`: the constant-velocity filter's means and paths (`edge_pred.baselines`, serve's fallback);
 - `paths`: predicted paths to the map frame and their JSON text (the runtime's output stage).
 
 Each kernel computes the float64 operations of the numpy expressions it replaced (no fast-math, so no
 reassociation or fused multiply-add), without copying numpy's internals: where numpy sums in another order
 (its pairwise mean) the result differs by a few ulp. tests/test_maps.py compares the lookup with its
 per-lane reference, tests/test_kernels.py the others with those expressions (tests/runtime/test_tracks.py
-`tracks.observe` with the track rules). Transcendental functions
+`tracks.observe` with the track rules, tests/test_baselines.py the filter with its per-agent reference). Transcendental functions
 (cos, sin, atan2) stay in numpy. `paths.decimal_json_lists` and `paths.objects_json` write a batch of
 predicted objects as the JSON text orjson writes for them, for speed (the publish stage,
 docs/PERFORMANCE.md), and tests compare them with orjson.
