@@ -124,7 +124,7 @@ def export_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--plain",
         action="store_true",
-        help="export the decoder as trained, without hoisting its loop-invariant input projection (slower; for comparison)",
+        help="export the model as trained, without the export rewrites (edge_pred.export.rewrite; slower; for comparison)",
     )
 
 

@@ -38,7 +38,6 @@ log = logging.getLogger(__name__)
 
 # Example sizes for tracing: distinct and >= 2, so no axis is specialised to 1 or merged with another.
 EXAMPLE_SIZES = {"A": 3, "L": 4, "M": 5}
-HOIST_REWRITE = "decoder LSTM input projection computed once (edge_pred.export.rewrite.RepeatedInputLSTM)"
 
 
 def example_inputs():
@@ -79,17 +78,17 @@ def strip_debug_metadata(model) -> None:
             graphs.extend(sub for attr in node.attribute for sub in attr.graphs)
 
 
-def to_onnx(torch_model, opset: int = DEFAULT_OPSET, hoist: bool = True):
+def to_onnx(torch_model, opset: int = DEFAULT_OPSET, rewrite: bool = True):
     """(onnx.ModelProto of the model's inference path with symbolic A, L, M (asserted) and no debug
-    metadata, the rewrites applied). hoist: compute the decoder's input projection once
-    (`edge_pred.export.rewrite`) when the decoder has a plain nn.LSTM."""
+    metadata, the names of the rewrites applied). rewrite: apply `edge_pred.export.rewrite.export_rewrites`
+    (False: the model as trained)."""
     import torch
 
-    from edge_pred.export.rewrite import hoist_decoder_input_projection
+    from edge_pred.export.rewrite import export_rewrites
 
     if opset < 18:
         raise ValueError(f"opset {opset} < 18: the dynamo exporter and this contract need opset 18 or newer")
-    exported = hoist_decoder_input_projection(torch_model) if hoist else torch_model.eval()
+    exported, rewrites = export_rewrites(torch_model) if rewrite else (torch_model.eval(), [])
     for chatty in ("onnx_ir", "onnxscript"):  # one INFO line per rewritten node otherwise
         logging.getLogger(chatty).setLevel(logging.WARNING)
     with warnings.catch_warnings():
@@ -111,7 +110,7 @@ def to_onnx(torch_model, opset: int = DEFAULT_OPSET, hoist: bool = True):
     model = program.model_proto
     strip_debug_metadata(model)
     assert_symbolic_axes(model)
-    return model, [HOIST_REWRITE] if exported is not torch_model else []
+    return model, rewrites
 
 
 def tensor_specs(model, names: tuple[str, ...]) -> list[TensorSpec]:
@@ -202,7 +201,7 @@ def write_model(model, out: Path, source: Provenance, rewrites: list[str], scope
 
 
 def export_checkpoint(
-    checkpoint: Path, out: Path, opset: int = DEFAULT_OPSET, hoist: bool = True, decode_lanes: int | None = None
+    checkpoint: Path, out: Path, opset: int = DEFAULT_OPSET, rewrite: bool = True, decode_lanes: int | None = None
 ) -> CheckReport:
     """Export, write the manifest (the checkpoint meta's classes, min_history, max_lanes, velocities and
     lane_horizon_s copied into it, `edge_pred.export.manifest`'s defaults for a checkpoint without them), then validate the written
@@ -213,7 +212,7 @@ def export_checkpoint(
     torch_model, _, meta = load_checkpoint(checkpoint)
     if decode_lanes is not None:
         torch_model = with_decode_lanes(torch_model, decode_lanes)
-    model, rewrites = to_onnx(torch_model, opset, hoist)
+    model, rewrites = to_onnx(torch_model, opset, rewrite)
     manifest = write_model(model, out, provenance(checkpoint, meta, torch_model.config), rewrites, ModelScope.from_meta(meta))
     log.info("wrote %s (%d bytes, sha256 %s) and %s", out, manifest.size_bytes, manifest.sha256, manifest_path_for(out))
     return check_model_file(out, torch_model)

@@ -1,11 +1,21 @@
-"""Export-time rewrite of the LaneAttention decoder: same weights, same outputs, fewer FLOPs (torch only).
+"""Export-time rewrites of LaneAttention: the same weights and the same function as trained, as a graph that
+ONNX Runtime runs faster (torch only; the trained model is never changed).
 
-`GaussianDecoder` feeds its LSTM the same context vector at each of the PRED_STEPS steps, so the input
-projection W_ih x + b is loop-invariant; nn.LSTM (and the ONNX LSTM op it exports to) recomputes it at
-every step, which at the shipped sizes is about 85% of the model's FLOPs. `RepeatedInputLSTM` computes it
-once and unrolls the recurrence (h W_hh^T + gates, then the LSTM cell), reading the nn.LSTM's own
-parameters. `edge-pred export` validates the rewritten graph against the unmodified torch model, so a
-decoder that stops feeding a repeated input fails the export check instead of shipping.
+- `RepeatedInputLSTM` (the paper's LSTM decoder): `GaussianDecoder` feeds its LSTM the same context vector at
+  each of the PRED_STEPS steps, so the input projection W_ih x + b is loop-invariant; nn.LSTM (and the ONNX
+  LSTM op it exports to) recomputes it at every step, about 85% of that model's FLOPs. This computes it once
+  and unrolls the recurrence (h W_hh^T + gates, then the LSTM cell), reading the nn.LSTM's own parameters.
+- `GemmLaneEncoder`: `LaneEncoder`'s two 1-D convolutions (kernel 3, padding 1) as GEMMs over the points
+  unfolded to their three taps, and its point MLP as a GEMM over (lanes x points) rows, biases and ReLUs
+  fused, no transposes: ONNX Runtime's Conv of 4 to 32 channels over 20 points ran at 8 to 20 GFLOP/s in
+  its node profile (64 agents), a third or less of its GEMM on this core.
+- `BlockedMLPDecoder`: `MLPDecoder`'s output layer with its rows reordered into three contiguous blocks
+  (every step's mean corrections, its two sigmas, its rho) split along the rows, instead of five values per
+  step split on the trailing axis; the Gaussians' transforms are `GaussianHead`'s, element for element.
+
+`export_rewrites` applies each rewrite that fits to a copy of the model and names those applied (the manifest's
+`rewrites`). `edge-pred export` validates the rewritten graph against the unmodified torch model, so a rewrite
+that stops computing the trained function fails the export check instead of shipping.
 """
 
 from __future__ import annotations
@@ -16,7 +26,22 @@ import logging
 import torch
 from torch import Tensor, nn
 
+from edge_pred.contract import PRED_STEPS
+from edge_pred.model.lane_attention import (
+    POS_SCALE_M,
+    STEP_SCALE_M,
+    DecoderOutput,
+    LaneEncoder,
+    MLPDecoder,
+    lane_directions,
+    stable_softplus,
+)
+
 log = logging.getLogger(__name__)
+
+HOIST_REWRITE = "decoder LSTM input projection computed once (edge_pred.export.rewrite.RepeatedInputLSTM)"
+LANE_GEMM_REWRITE = "lane encoder convolutions as GEMMs over unfolded points (edge_pred.export.rewrite.GemmLaneEncoder)"
+BLOCKED_DECODER_REWRITE = "MLP decoder outputs in contiguous blocks (edge_pred.export.rewrite.BlockedMLPDecoder)"
 
 
 class RepeatedInputLSTM(nn.Module):
@@ -49,7 +74,82 @@ class RepeatedInputLSTM(nn.Module):
         return torch.stack(outputs, dim=1), (h.unsqueeze(0), c.unsqueeze(0))
 
 
-def _rewritable(lstm: object) -> bool:
+def _unfolded_weight(conv: nn.Conv1d) -> nn.Parameter:
+    """The convolution's weight (out, in, 3) as the (3 x in, out) matrix of `_unfold`'s rows."""
+    return nn.Parameter(conv.weight.detach().permute(2, 1, 0).reshape(-1, conv.out_channels).clone())
+
+
+def _unfold(x: Tensor) -> Tensor:
+    """(N, P, C) -> (N * P, 3 C): each point's row is the rows of the points before it, itself and after it
+    (zeros beyond the ends), the input of a kernel-3, padding-1 convolution at that point."""
+    edge = torch.zeros_like(x[:, :1])
+    taps = torch.cat([torch.cat([edge, x[:, :-1]], dim=1), x, torch.cat([x[:, 1:], edge], dim=1)], dim=-1)
+    return taps.reshape(-1, taps.shape[-1])
+
+
+class GemmLaneEncoder(nn.Module):
+    """Drop-in for `LaneEncoder` (the same parameters, reshaped): every layer one GEMM over (lanes x points) rows."""
+
+    def __init__(self, encoder: LaneEncoder) -> None:
+        super().__init__()
+        first, second = encoder.convs[0], encoder.convs[2]
+        self.weight_1, self.bias_1 = _unfolded_weight(first), first.bias
+        self.weight_2, self.bias_2 = _unfolded_weight(second), second.bias
+        self.point = encoder.point_mlp[0]
+        self.out = encoder.out
+
+    def forward(self, lanes: Tensor, lane_mask: Tensor) -> Tensor:
+        """lanes (A, L, P, 2), lane_mask (A, L) -> (A, L, lane_dim), zero on padded lanes (`LaneEncoder.forward`)."""
+        count, width, points, _ = lanes.shape
+        real = torch.nonzero(lane_mask.reshape(-1)).squeeze(1)
+        xy = lanes.reshape(-1, points, 2)[real] / POS_SCALE_M
+        x = torch.cat([xy, lane_directions(xy)], dim=-1)
+        n = x.shape[0]
+        h = torch.relu(torch.addmm(self.bias_1, _unfold(x), self.weight_1)).reshape(n, points, -1)
+        h = torch.relu(torch.addmm(self.bias_2, _unfold(h), self.weight_2))
+        h = torch.relu(torch.addmm(self.point.bias, h, self.point.weight.t())).reshape(n, points, -1)
+        encoded = self.out(h.amax(dim=1))
+        slots = torch.zeros(count * width, encoded.shape[-1], dtype=encoded.dtype, device=encoded.device)
+        return slots.index_copy(0, real, encoded).reshape(count, width, -1)
+
+
+def _gemm_ready(encoder: object) -> bool:
+    """Whether encoder is a LaneEncoder whose convolutions `GemmLaneEncoder` unfolds (kernel 3, padding 1)."""
+    if not isinstance(encoder, LaneEncoder):
+        return False
+    convs = [encoder.convs[0], encoder.convs[2]]
+    return all(c.kernel_size == (3,) and c.padding == (1,) and c.stride == (1,) and c.dilation == (1,) and c.groups == 1
+               and c.bias is not None and c.padding_mode == "zeros" for c in convs)
+
+
+class BlockedMLPDecoder(nn.Module):
+    """Drop-in for `MLPDecoder`: its output rows reordered into [mean corrections (S, T, 2) | sigmas (S, T, 2) |
+    rhos (S, T)], each block split off along the rows and reshaped in place, then transformed as `GaussianHead`
+    transforms them (rho's multiply before its trailing axis of 1, as there)."""
+
+    def __init__(self, decoder: MLPDecoder) -> None:
+        super().__init__()
+        self.hypotheses = decoder.hypotheses
+        self.body, self.speed = decoder.body, decoder.speed
+        self.sigma_floor = decoder.gaussian.sigma_floor
+        per_step = torch.arange(decoder.head.out_features).reshape(-1, 5)  # rows of the (S x T) steps, 5 values each
+        order = torch.cat([per_step[:, :2].reshape(-1), per_step[:, 2:4].reshape(-1), per_step[:, 4]])
+        self.head = nn.Linear(decoder.head.in_features, decoder.head.out_features)
+        with torch.no_grad():
+            self.head.weight.copy_(decoder.head.weight[order])
+            self.head.bias.copy_(decoder.head.bias[order])
+
+    def forward(self, context: Tensor, anchors: Tensor) -> DecoderOutput:
+        """context (N, in_dim), anchors (N, S, PRED_STEPS, 2) -> DecoderOutput of N entries (`MLPDecoder.forward`)."""
+        shape, pairs = (context.shape[0], self.hypotheses, PRED_STEPS), self.hypotheses * PRED_STEPS * 2
+        corrections, sigmas, rhos = torch.split(self.head(self.body(context)), [pairs, pairs, pairs // 2], dim=1)
+        mu = anchors + torch.cumsum(corrections.reshape(*shape, 2) * STEP_SCALE_M, dim=2)
+        sigma_xy = stable_softplus(sigmas.reshape(*shape, 2)) + self.sigma_floor
+        rho = (0.99 * torch.tanh(rhos.reshape(shape))).unsqueeze(-1)
+        return DecoderOutput(mu=mu, sigma=torch.cat([sigma_xy, rho], dim=-1), speed_logits=self.speed(context))
+
+
+def _hoistable(lstm: object) -> bool:
     return (
         isinstance(lstm, nn.LSTM)
         and lstm.num_layers == 1
@@ -60,12 +160,22 @@ def _rewritable(lstm: object) -> bool:
     )
 
 
-def hoist_decoder_input_projection(model: nn.Module) -> nn.Module:
-    """A copy of model whose decoder LSTM is a RepeatedInputLSTM; the model itself when there is none."""
-    decoder = getattr(model, "decoder", None)
-    if not _rewritable(getattr(decoder, "lstm", None)):
-        log.info("decoder has no plain nn.LSTM: exporting the model as it is")
-        return model
+def export_rewrites(model: nn.Module) -> tuple[nn.Module, list[str]]:
+    """(a copy of model with every rewrite that fits applied, their names); the model itself and [] when none
+    fits."""
     rewritten = copy.deepcopy(model).eval()
-    rewritten.decoder.lstm = RepeatedInputLSTM(rewritten.decoder.lstm)
-    return rewritten
+    applied = []
+    decoder = getattr(rewritten, "decoder", None)
+    if _hoistable(getattr(decoder, "lstm", None)):
+        decoder.lstm = RepeatedInputLSTM(decoder.lstm)
+        applied.append(HOIST_REWRITE)
+    if isinstance(decoder, MLPDecoder):
+        rewritten.decoder = BlockedMLPDecoder(decoder)
+        applied.append(BLOCKED_DECODER_REWRITE)
+    if _gemm_ready(getattr(rewritten, "lanes", None)):
+        rewritten.lanes = GemmLaneEncoder(rewritten.lanes)
+        applied.append(LANE_GEMM_REWRITE)
+    if not applied:
+        log.info("no export rewrite fits this model: exporting it as it is")
+        return model, []
+    return rewritten, applied

@@ -196,6 +196,11 @@ class TrajectoryEncoder(nn.Module):
         return torch.cat(features, dim=-1)
 
 
+def lane_directions(xy: Tensor) -> Tensor:
+    """(N, P, 2) scaled lane points -> the step to the next point (the last repeats the one before), unscaled."""
+    return torch.cat([xy[:, 1:] - xy[:, :-1], xy[:, -1:] - xy[:, -2:-1]], dim=1) * POS_SCALE_M
+
+
 class LaneEncoder(nn.Module):
     """Per lane two 1-D convolutions over its points and an MLP whose hidden layer is max-pooled over the points
     (paper fig. 2b); the input per point is its position and the direction to the next point. The convolutions
@@ -220,8 +225,7 @@ class LaneEncoder(nn.Module):
         count, width, points, _ = lanes.shape
         real = torch.nonzero(lane_mask.reshape(-1)).squeeze(1)
         xy = lanes.reshape(-1, points, 2)[real] / POS_SCALE_M
-        direction = torch.cat([xy[:, 1:] - xy[:, :-1], xy[:, -1:] - xy[:, -2:-1]], dim=1) * POS_SCALE_M
-        x = self.convs(torch.cat([xy, direction], dim=-1).transpose(1, 2)).transpose(1, 2)
+        x = self.convs(torch.cat([xy, lane_directions(xy)], dim=-1).transpose(1, 2)).transpose(1, 2)
         encoded = self.out(self.point_mlp(x).amax(dim=1))
         slots = torch.zeros(count * width, encoded.shape[-1], dtype=encoded.dtype, device=encoded.device)
         return slots.index_copy(0, real, encoded).reshape(count, width, -1)

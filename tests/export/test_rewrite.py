@@ -1,14 +1,25 @@
-"""The export-time decoder rewrite computes what the model as trained computes."""
+"""The export-time rewrites compute what the model as trained computes."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from torch import nn
 
+from edge_pred.contract import PRED_STEPS
 from edge_pred.export.check import VALIDATION_CASES, case_inputs, run_torch
 from edge_pred.export.manifest import load_manifest
-from edge_pred.export.rewrite import RepeatedInputLSTM, hoist_decoder_input_projection
+from edge_pred.export.rewrite import (
+    BLOCKED_DECODER_REWRITE,
+    HOIST_REWRITE,
+    LANE_GEMM_REWRITE,
+    BlockedMLPDecoder,
+    GemmLaneEncoder,
+    RepeatedInputLSTM,
+    export_rewrites,
+)
+from edge_pred.model.lane_attention import LaneEncoder, MLPDecoder
 
 
 def test_repeated_input_lstm_equals_nn_lstm_on_a_repeated_input():
@@ -20,21 +31,47 @@ def test_repeated_input_lstm_equals_nn_lstm_on_a_repeated_input():
     assert torch.allclose(got, expected, atol=1e-6) and torch.allclose(h2, h, atol=1e-6) and torch.allclose(c2, c, atol=1e-6)
 
 
-def test_hoisted_model_matches_the_model_as_trained_and_leaves_it_untouched(exported_tiny):
+@pytest.mark.parametrize("lane_dim", [16, 64])
+def test_gemm_lane_encoder_equals_the_convolutions_on_masked_lanes(lane_dim):
+    torch.manual_seed(5)
+    encoder = LaneEncoder(lane_dim).eval()
+    lanes = torch.cumsum(torch.randn(9, 6, 20, 2), dim=2) * 3.0  # map-scale polylines, first and last points included
+    mask = torch.rand(9, 6) < 0.6
+    mask[0] = False  # an agent without lanes
+    with torch.no_grad():
+        expected, got = encoder(lanes, mask), GemmLaneEncoder(encoder)(lanes, mask)
+    torch.testing.assert_close(got, expected, rtol=0, atol=2e-5)
+    assert not got[~mask].any()
+
+
+def test_blocked_decoder_equals_the_mlp_decoder_value_for_value():
+    torch.manual_seed(9)
+    decoder = MLPDecoder(in_dim=24, hidden=8, hypotheses=3, sigma_floor=0.05).eval()
+    with torch.no_grad():
+        decoder.head.weight.normal_()  # every output moves (training starts the mean corrections at zero)
+        context, anchors = torch.randn(7, 24), torch.randn(7, 3, PRED_STEPS, 2)
+        expected, got = decoder(context, anchors), BlockedMLPDecoder(decoder)(context, anchors)
+    for name in ("mu", "sigma", "speed_logits"):
+        torch.testing.assert_close(getattr(got, name), getattr(expected, name), rtol=1e-6, atol=1e-6, msg=name)
+
+
+def test_rewritten_model_matches_the_model_as_trained_and_leaves_it_untouched(exported_tiny):
     model = exported_tiny.torch_model
-    hoisted = hoist_decoder_input_projection(model)
-    assert isinstance(hoisted.decoder.lstm, RepeatedInputLSTM) and isinstance(model.decoder.lstm, nn.LSTM)
+    rewritten, applied = export_rewrites(model)
+    assert isinstance(rewritten.decoder.lstm, RepeatedInputLSTM) and isinstance(rewritten.lanes, GemmLaneEncoder)
+    assert isinstance(model.decoder.lstm, nn.LSTM) and isinstance(model.lanes, LaneEncoder)
+    assert applied == [HOIST_REWRITE, LANE_GEMM_REWRITE]
     inputs = case_inputs(next(c for c in VALIDATION_CASES if c.name == "ragged_histories"))
-    expected, got = run_torch(model, inputs), run_torch(hoisted, inputs)
+    expected, got = run_torch(model, inputs), run_torch(rewritten, inputs)
     for name in expected:
         np.testing.assert_allclose(got[name], expected[name], atol=1e-5, err_msg=name)
 
 
-def test_manifest_names_the_rewrite_the_shipped_graph_went_through(exported_tiny):
-    assert any("RepeatedInputLSTM" in r for r in load_manifest(exported_tiny.model_path).rewrites)
+def test_manifest_names_the_rewrites_the_shipped_graph_went_through(exported_tiny):
+    assert load_manifest(exported_tiny.model_path).rewrites == [HOIST_REWRITE, LANE_GEMM_REWRITE]
 
 
-def test_an_mlp_decoder_exports_as_trained_and_passes_the_check(tmp_path):
+def test_an_mlp_decoder_exports_with_its_rewrites_and_passes_the_check(tmp_path):
     from edge_pred.export.exporter import export_checkpoint
     from edge_pred.model.checkpoint import save_checkpoint
     from edge_pred.model.lane_attention import LaneAttention, LaneAttentionConfig
@@ -47,5 +84,12 @@ def test_an_mlp_decoder_exports_as_trained_and_passes_the_check(tmp_path):
     save_checkpoint(tmp_path / "mlp.pt", trained_a_few_steps(LaneAttention(config)), config, meta)
     report = export_checkpoint(tmp_path / "mlp.pt", tmp_path / "lane_attention.onnx")
     assert report.passed, report.table() + "\n" + "\n".join(report.problems)
-    manifest = load_manifest(tmp_path / "lane_attention.onnx")
-    assert not any("RepeatedInputLSTM" in r for r in manifest.rewrites)
+    assert load_manifest(tmp_path / "lane_attention.onnx").rewrites == [BLOCKED_DECODER_REWRITE, LANE_GEMM_REWRITE]
+
+
+def test_a_model_without_lanes_or_a_rewritable_decoder_exports_as_it_is():
+    from edge_pred.model.lane_attention import LaneAttention, LaneAttentionConfig
+
+    model = LaneAttention(LaneAttentionConfig(variant="lstm-posvel", hidden=8, lane_dim=16, speed_hypotheses=2, decoder="lstm"))
+    model.decoder.lstm = nn.LSTM(model.decoder.lstm.input_size, 8, batch_first=True, num_layers=2)  # not rewritable
+    assert export_rewrites(model) == (model, [])
