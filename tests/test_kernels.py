@@ -11,7 +11,7 @@ import pytest
 
 from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses
 from edge_pred.kernels.compile import compiled
-from edge_pred.kernels.paths import decimal_json_lists, map_frame_paths, objects_json
+from edge_pred.kernels.paths import map_frame_paths, objects_json
 from tests.helpers import brute_force_nearest
 
 
@@ -122,47 +122,15 @@ def test_a_kernel_numba_cannot_cache_is_compiled_without_the_cache():
     assert compiled("float64(float64)")(namespace["twice"])(3.5) == 7.0
 
 
-def _texts(values: np.ndarray, decimals: int) -> list[bytes]:
-    text, ends = decimal_json_lists(values, decimals)
-    bounds = [0, *ends.tolist()]
-    return [text.tobytes()[a:b] for a, b in zip(bounds, bounds[1:])]
-
-
-@pytest.mark.parametrize("decimals", [3, 5, 0])
-def test_decimal_json_lists_are_the_text_orjson_writes(decimals):
-    rng = np.random.default_rng(decimals)
-    values = np.round(rng.normal(size=(200, 30, 3)) * 10.0 ** rng.integers(-decimals, 15 - decimals, (200, 30, 3)), decimals)
-    values[0, :4, 0] = [0.0, -0.0, 10.0**-decimals, -(10.0**-decimals)]
-    values[1, :3, 1] = [round(1.5, decimals), 12.0, 10.0 ** (15 - decimals) - 10.0**-decimals]  # the last: 15 digits, the most
-    values = values[np.abs(values).max(axis=(1, 2)) < 10.0 ** (15 - decimals)]  # under MAX_DECIMAL_UNITS
-    assert len(values) > 150
-    assert _texts(values, decimals) == [orjson.dumps(v, option=orjson.OPT_SERIALIZE_NUMPY) for v in values]
-
-
-def test_an_array_with_a_value_that_is_not_a_decimal_gets_no_text_and_the_others_still_do():
-    values = np.round(np.random.default_rng(0).normal(size=(7, 30, 2)) * 100, 3)
-    for m, bad in enumerate([np.nan, np.inf, -np.inf, 0.0001, 12.3456, 1e12], start=1):
-        values[m, 29, 1] = bad
-    texts = _texts(values, 3)
-    assert texts[1:] == [b""] * 6
-    assert texts[0] == orjson.dumps(values[0], option=orjson.OPT_SERIALIZE_NUMPY)
-
-
-def test_decimals_orjson_would_write_with_an_exponent_get_no_text():
-    assert _texts(np.full((2, 30, 2), 0.000003), 6) == [b"", b""]
-
-
 def _buffer(texts: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
     return np.frombuffer(bytearray(b"".join(texts)), dtype=np.uint8), np.cumsum([len(t) for t in texts], dtype=np.int64)
 
 
 def _object_texts(ids: list[str], fallback: bool, prob: np.ndarray, lanes: list[list[str | None]], xy: np.ndarray,
-                  sigma: np.ndarray) -> list[bytes]:
+                  sigma: np.ndarray, decimals: int = 3) -> list[bytes]:
     """objects_json of objects given as arrays (xy (R, H, T, 2), sigma (R, H, T, 3)), one text per object."""
-    xy_text, xy_ends = decimal_json_lists(xy.reshape(-1, *xy.shape[2:]), 3)
-    sigma_text, sigma_ends = decimal_json_lists(sigma.reshape(-1, *sigma.shape[2:]), 3)
     text, ends = objects_json(*_buffer([orjson.dumps(i) for i in ids]), fallback, prob, 6,
-                              *_buffer([orjson.dumps(lane) for row in lanes for lane in row]), xy_text, xy_ends, sigma_text, sigma_ends)
+                              *_buffer([orjson.dumps(lane) for row in lanes for lane in row]), xy, sigma, decimals)
     bounds = [0, *ends.tolist()]
     return [text.tobytes()[a:b] for a, b in zip(bounds, bounds[1:])]
 
@@ -170,6 +138,46 @@ def _object_texts(ids: list[str], fallback: bool, prob: np.ndarray, lanes: list[
 def _orjson_object(object_id, fallback, probs, lanes, xy, sigma) -> bytes:
     modes = [{"prob": p, "lane_id": lane, "xy": x, "sigma": s} for p, lane, x, s in zip(probs, lanes, xy, sigma)]
     return orjson.dumps({"id": object_id, "fallback": fallback, "modes": modes}, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def _value_texts(values: np.ndarray, decimals: int) -> list[bytes]:
+    """objects_json of one object per m of values (M, T, 3): its xy the first two columns, its sigma all three."""
+    xy, sigma = np.ascontiguousarray(values[:, None, :, :2]), np.ascontiguousarray(values[:, None])
+    return _object_texts([str(m) for m in range(len(values))], False, np.full((len(values), 1), 0.5), [[None]] * len(values),
+                         xy, sigma, decimals)
+
+
+def _orjson_value_texts(values: np.ndarray) -> list[bytes]:
+    return [_orjson_object(str(m), False, [0.5], [None], np.ascontiguousarray(v[None, :, :2]), v[None]) for m, v in enumerate(values)]
+
+
+@pytest.mark.parametrize("decimals", [3, 5, 0, 1, 2, 4])
+def test_values_are_the_text_orjson_writes(decimals):
+    rng = np.random.default_rng(decimals)
+    values = np.round(rng.normal(size=(200, 30, 3)) * 10.0 ** rng.integers(-decimals, 15 - decimals, (200, 30, 3)), decimals)
+    values[0, :4, 0] = [0.0, -0.0, 10.0**-decimals, -(10.0**-decimals)]
+    values[1, :3, 1] = [round(1.5, decimals), 12.0, 10.0 ** (15 - decimals) - 10.0**-decimals]  # the last: 15 digits, the most
+    values[2, :, 2] = np.round(rng.uniform(-1.0, 1.0, 30), decimals)  # rho, sign and negative zero included
+    values[2, 0, 2] = -0.0
+    values[3, :, 0] = np.round(rng.uniform(0.0, 1e6, 30) + np.array([512_345.0, 4_123_456.0] * 15), decimals)  # UTM
+    widths = 10.0 ** (np.arange(30) % (15 - decimals))  # every whole part's width: 1, 10, ... and 0.9, 9.9, ...
+    values[4, :, 0], values[4, :, 1] = widths, np.round(widths - 10.0**-decimals, decimals)
+    values = values[np.abs(values).max(axis=(1, 2)) < 10.0 ** (15 - decimals)]  # under MAX_DECIMAL_UNITS
+    assert len(values) > 150
+    assert _value_texts(values, decimals) == _orjson_value_texts(values)
+
+
+def test_an_object_with_a_value_that_is_not_a_decimal_gets_no_text_and_the_others_still_do():
+    values = np.round(np.random.default_rng(0).normal(size=(7, 30, 3)) * 100, 3)
+    for m, bad in enumerate([np.nan, np.inf, -np.inf, 0.0001, 12.3456, 1e12], start=1):
+        values[m, 29, 1] = bad
+    texts = _value_texts(values, 3)
+    assert texts[1:] == [b""] * 6
+    assert texts[0] == _orjson_value_texts(values[:1])[0]
+
+
+def test_decimals_orjson_would_write_with_an_exponent_get_no_text():
+    assert _value_texts(np.full((2, 30, 3), 0.000003), 6) == [b"", b""]
 
 
 def test_objects_json_is_the_text_orjson_writes_ids_lanes_and_tiny_probabilities_included():

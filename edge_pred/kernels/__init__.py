@@ -13,8 +13,8 @@ Each kernel computes the float64 operations of the numpy expressions it replaced
 reassociation or fused multiply-add), without copying numpy's internals: where numpy sums in another order
 (its pairwise mean) the result differs by a few ulp. tests/test_maps.py compares the lookup with its
 per-lane reference, tests/test_kernels.py the others with those expressions (tests/runtime/test_tracks.py
-`tracks.observe` with the track rules, tests/test_baselines.py the filter with its per-agent reference). Transcendental functions
-(cos, sin, atan2) stay in numpy. `paths.decimal_json_lists` and `paths.objects_json` write a batch of
+`tracks.observe` with the track rules, tests/test_baselines.py the filter with its per-agent reference).
+Transcendental functions (cos, sin, atan2) stay in numpy. `paths.objects_json` writes a batch of
 predicted objects as the JSON text orjson writes for them, for speed (the publish stage,
 docs/PERFORMANCE.md), and tests compare them with orjson.
 """

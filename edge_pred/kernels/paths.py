@@ -8,7 +8,7 @@ import math
 import numpy as np
 from numba import njit
 
-from edge_pred.kernels.compile import F1, F2, F3, I1, compiled
+from edge_pred.kernels.compile import F1, F2, I1, compiled
 
 
 @njit(inline="always")
@@ -51,80 +51,90 @@ def map_frame_paths(xy, sigma, rows, origin, cos, sin, scale):
 
 MAX_DECIMAL_UNITS = 1e15  # |value| * 10**decimals under this: at most 15 significant digits, printed exactly
 MAX_FIXED_DECIMALS = 5  # orjson writes magnitudes under 1e-5 with an exponent (1e-6), this writes none
+_DIGITS = np.array([[48 + i // 100, 48 + i // 10 % 10, 48 + i % 10] for i in range(1000)], dtype=np.uint8)  # "000".."999"
+_SIGNIFICANT = np.array([3 - (i % 10 == 0) - (i % 100 == 0) for i in range(1000)], dtype=np.int64)  # "120": 2
+_POWERS = np.array([10**k for k in range(19)], dtype=np.int64)
+_DIGITS.setflags(write=False)
+_SIGNIFICANT.setflags(write=False)
+_POWERS.setflags(write=False)
+
+
+@njit(inline="always")
+def _decimal_format(decimals):
+    """What _write_decimal needs for `decimals`: 10**decimals (float and uint64), then the fraction's groups of
+    3 digits and the factor that pads it to them (decimals 3: 1 group, factor 1; decimals 5: 2 groups, 10)."""
+    groups = max((decimals + 2) // 3, 1)
+    return 10.0**decimals, np.uint64(_POWERS[decimals]), groups, np.uint64(_POWERS[3 * groups - decimals])
+
+
+@njit(inline="always")
+def _put_group(out, i, group):
+    """Writes the 3 digits of group (0 to 999, leading zeros included) at out[i:]."""
+    out[i], out[i + 1], out[i + 2] = _DIGITS[group, 0], _DIGITS[group, 1], _DIGITS[group, 2]
+
+
+@njit(inline="always")
+def _write_whole(out, n, whole):
+    """Writes the digits of whole (uint64) at out[n:] (n uint64), 3 at a time from the last; returns the end."""
+    width = np.uint64(1)
+    while width < np.uint64(19) and whole >= np.uint64(_POWERS[width]):
+        width += np.uint64(1)
+    i = n + width
+    while whole >= np.uint64(1000):
+        rest = whole // np.uint64(1000)
+        i -= np.uint64(3)
+        _put_group(out, i, whole - rest * np.uint64(1000))
+        whole = rest
+    if whole >= np.uint64(100):  # the leading 1 to 3 digits
+        _put_group(out, n, whole)
+    elif whole >= np.uint64(10):
+        out[n], out[n + np.uint64(1)] = _DIGITS[whole, 1], _DIGITS[whole, 2]
+    else:
+        out[n] = _DIGITS[whole, 2]
+    return n + width
+
+
+@njit(inline="always")
+def _write_fraction(out, n, fraction, groups):
+    """Writes fraction (uint64 of groups * 3 digits, leading zeros included) at out[n:] (n uint64) without
+    its trailing zeros, one digit kept; returns the end. Writes up to 2 bytes past it (the buffers leave room)."""
+    if groups == 1:  # decimals 0 to 3
+        _put_group(out, n, fraction)
+        return n + np.uint64(_SIGNIFICANT[fraction])
+    thousand = np.uint64(1000)
+    while groups > 1 and fraction % thousand == np.uint64(0):
+        fraction //= thousand
+        groups -= 1
+    rest = fraction // thousand
+    group = fraction - rest * thousand
+    i = n + np.uint64(3 * (groups - 1))
+    _put_group(out, i, group)
+    end = i + np.uint64(_SIGNIFICANT[group])
+    for _ in range(groups - 1):
+        fraction = rest
+        rest = fraction // thousand
+        i -= np.uint64(3)
+        _put_group(out, i, fraction - rest * thousand)
+    return end
 
 
 @njit(inline="always", error_model="numpy")
-def _write_decimal(out, n, value, scale, decimals):
-    """Writes value at out[n:] as orjson prints it, its shortest form ("-0.0", "12.0", "12.345", "0.05"),
-    where value is the float64 nearest to a whole number of 1 / scale = 10**-decimals, fewer than
-    MAX_DECIMAL_UNITS of them: returns the end; else -1 (NaN, +-inf, a finer or a huge value)."""
+def _write_decimal(out, n, value, scale, units_per_one, groups, pad):
+    """Writes value at out[n:] (n uint64) as orjson prints it, its shortest form ("-0.0", "12.0", "12.345",
+    "0.05"), where value is the float64 nearest to a whole number of 1 / scale = 10**-decimals, fewer than
+    MAX_DECIMAL_UNITS of them (scale, units_per_one, groups, pad: _decimal_format(decimals)): returns the end;
+    else -1 (NaN, +-inf, a finer or a huge value). Writes up to 2 bytes past the end."""
     magnitude = abs(value)
     units = np.rint(magnitude * scale)
     if not (units < MAX_DECIMAL_UNITS and units / scale == magnitude):
-        return -1
+        return np.int64(-1)
     if math.copysign(1.0, value) < 0.0:
         out[n] = 45  # "-"
-        n += 1
-    whole = np.int64(math.floor(magnitude))  # exact: magnitude is within 1e-4 units of its decimal
-    fraction = np.int64(units) - whole * np.int64(scale)
-    width, rest = 1, whole // 10
-    while rest > 0:
-        width += 1
-        rest //= 10
-    for i in range(n + width - 1, n - 1, -1):
-        out[i] = 48 + whole % 10
-        whole //= 10
-    n += width
+        n += np.uint64(1)
+    whole = np.uint64(np.int64(math.floor(magnitude)))  # exact: magnitude is within 1e-4 units of its decimal
+    n = _write_whole(out, n, whole)
     out[n] = 46  # "."
-    n += 1
-    places = max(decimals, 1)
-    while places > 1 and fraction % 10 == 0:  # the fraction's trailing zeros, one digit kept
-        fraction //= 10
-        places -= 1
-    for i in range(n + places - 1, n - 1, -1):
-        out[i] = 48 + fraction % 10
-        fraction //= 10
-    return n + places
-
-
-@compiled(f"Tuple((uint8[::1], {I1}))({F3}, int64)", error_model="numpy")
-def decimal_json_lists(values, decimals):
-    """Per m, values[m] (M, R, C) as the JSON text orjson writes for it, [[v, ...], ...], where each value is
-    a whole number of 10**-decimals (_write_decimal; decimals 0 to MAX_FIXED_DECIMALS): the texts,
-    concatenated, and where each ends (M,). The text of an m with any other value, or of every m for other
-    decimals, is empty, for orjson to write that array instead."""
-    count, rows, cols = values.shape
-    if not 0 <= decimals <= MAX_FIXED_DECIMALS:
-        return np.empty(0, dtype=np.uint8), np.zeros(count, dtype=np.int64)
-    scale = 10.0**decimals
-    value_width = 19  # sign, 15 digits, point, one more digit (decimals 0: "12.0"), comma
-    out = np.empty(count * (rows * (cols * value_width + 2) + 2), dtype=np.uint8)
-    ends = np.empty(count, dtype=np.int64)
-    n = 0
-    for m in range(count):
-        start = n
-        out[n] = 91  # "["
-        n += 1
-        for r in range(rows):
-            out[n] = 91
-            n += 1
-            for c in range(cols):
-                n = _write_decimal(out, n, values[m, r, c], scale, decimals)
-                if n < 0:
-                    break
-                out[n] = 44  # ","
-                n += 1
-            if n < 0:
-                break
-            out[n - 1] = 93  # "]" over the last comma
-            out[n] = 44
-            n += 1
-        if n < 0:
-            n = start
-        else:
-            out[n - 1] = 93
-        ends[m] = n
-    return out[:n], ends
+    return np.int64(_write_fraction(out, n + np.uint64(1), (np.uint64(np.int64(units)) - whole * units_per_one) * pad, groups))
 
 
 def _literal(text: bytes) -> np.ndarray:
@@ -136,6 +146,9 @@ def _literal(text: bytes) -> np.ndarray:
 
 _ID, _FALLBACK, _TRUE, _FALSE, _MODES, _PROB, _LANE, _XY, _SIGMA = (_literal(t) for t in (
     b'{"id":', b',"fallback":', b"true", b"false", b',"modes":[', b'{"prob":', b',"lane_id":', b',"xy":', b',"sigma":'))
+F4 = "float64[:, :, :, ::1]"
+VALUE_WIDTH = 19  # the most a value's text takes, comma included: sign, 15 digits, point, one more digit ("12.0")
+PROB_WIDTH = 24  # the most a probability's text takes
 
 
 @njit(inline="always")
@@ -146,7 +159,7 @@ def _put(out, n, source, start, stop):
 
 
 @njit(error_model="numpy")
-def _write_probability(out, n, value, scale, decimals):
+def _write_probability(out, n, value, decimals, scale, units_per_one, groups, pad):
     """A probability rounded to `decimals` as orjson prints it: _write_decimal, but 1 to 9 units of
     10**-decimals where decimals > MAX_FIXED_DECIMALS with orjson's exponent ("5e-6"). The end, or -1."""
     units = np.rint(abs(value) * scale)
@@ -156,25 +169,51 @@ def _write_probability(out, n, value, scale, decimals):
             out[n + 1], out[n + 2], out[n + 3] = 101, 45, 48 + decimals  # "e-" and one exponent digit
             return n + 4
         return -1  # an exponent form of more digits: left to orjson
-    return _write_decimal(out, n, value, scale, decimals)
+    return _write_decimal(out, np.uint64(n), value, scale, units_per_one, groups, pad)
 
 
-@compiled(f"Tuple((uint8[::1], {I1}))(uint8[::1], {I1}, boolean, {F2}, int64, uint8[::1], {I1}, uint8[::1], {I1}, uint8[::1], {I1})",
+@njit(inline="always", error_model="numpy")
+def _write_lists(out, n, values, r, h, scale, units_per_one, groups, pad):
+    """Writes values[r, h] (T, C) as orjson writes it, [[v, ...], ...] (_write_decimal); the end, or -1."""
+    out[n] = 91  # "["
+    n += 1
+    for t in range(values.shape[2]):
+        out[n] = 91
+        n += 1
+        for c in range(values.shape[3]):
+            n = _write_decimal(out, np.uint64(n), values[r, h, t, c], scale, units_per_one, groups, pad)
+            if n < 0:
+                return -1
+            out[n] = 44  # ","
+            n += 1
+        out[n - 1] = 93  # "]" over the last comma
+        out[n] = 44
+        n += 1
+    out[n - 1] = 93
+    return n
+
+
+@compiled(f"Tuple((uint8[::1], {I1}))(uint8[::1], {I1}, boolean, {F2}, int64, uint8[::1], {I1}, {F4}, {F4}, int64)",
           error_model="numpy")
-def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lane_ends, xy_text, xy_ends, sigma_text, sigma_ends):
+def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lane_ends, xy, sigma, decimals):
     """Per object r of a batch (R objects, H modes), the JSON text orjson writes for
-    {"id": ID, "fallback": F, "modes": [{"prob": P, "lane_id": L, "xy": XY, "sigma": SIGMA}, ...]}, from
-    the texts of its parts, each concatenated with where each ends: ID of object r (id_ends (R,)), L, XY and
-    SIGMA of mode (r, h) (lane_ends, xy_ends, sigma_ends (R * H,); XY and SIGMA as decimal_json_lists writes
-    them), P prob (R, H) rounded to prob_decimals. The texts, concatenated, and where each ends (R,); the
-    text of an object with an empty XY or SIGMA (a value decimal_json_lists leaves to orjson) or a
-    probability written with a longer exponent is empty, for orjson to write that object instead."""
+    {"id": ID, "fallback": F, "modes": [{"prob": P, "lane_id": L, "xy": XY, "sigma": SIGMA}, ...]}: ID the
+    text of object r (id_text, concatenated, and id_ends (R,): where each ends), L that of mode (r, h)
+    (lane_text, lane_ends (R * H,)), P prob (R, H) rounded to prob_decimals, XY and SIGMA the lists of
+    xy (R, H, T, 2) and sigma (R, H, T, 3), each value a whole number of 10**-decimals (_write_decimal;
+    decimals 0 to MAX_FIXED_DECIMALS). The texts, concatenated, and where each ends (R,); the text of an
+    object with any other value (NaN, a finer value), a probability written with a longer exponent, or of
+    every object for other decimals, is empty, for orjson to write that object instead."""
     count, modes = prob.shape
-    prob_scale = 10.0**prob_decimals
+    if not 0 <= decimals <= MAX_FIXED_DECIMALS:
+        return np.empty(0, dtype=np.uint8), np.zeros(count, dtype=np.int64)
+    scale, units_per_one, groups, pad = _decimal_format(decimals)
+    prob_scale, prob_units_per_one, prob_groups, prob_pad = _decimal_format(prob_decimals)
+    steps = xy.shape[2]
     fixed = len(_ID) + len(_FALLBACK) + len(_FALSE) + len(_MODES) + 2
-    per_mode = len(_PROB) + 24 + len(_LANE) + len(_XY) + len(_SIGMA) + 2
-    out = np.empty(len(id_text) + len(lane_text) + len(xy_text) + len(sigma_text) + count * (fixed + modes * per_mode),
-                   dtype=np.uint8)
+    per_mode = (len(_PROB) + PROB_WIDTH + len(_LANE) + len(_XY) + len(_SIGMA) + 2
+                + 2 * (2 + steps * 2) + steps * (xy.shape[3] + sigma.shape[3]) * VALUE_WIDTH)
+    out = np.empty(len(id_text) + len(lane_text) + count * (fixed + modes * per_mode) + 8, dtype=np.uint8)
     ends = np.empty(count, dtype=np.int64)
     n = 0
     for r in range(count):
@@ -186,20 +225,20 @@ def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lan
         n = _put(out, n, _MODES, 0, len(_MODES))
         for h in range(modes):
             k = r * modes + h
-            xy_start, sigma_start = xy_ends[k - 1] if k else 0, sigma_ends[k - 1] if k else 0
-            if xy_ends[k] == xy_start or sigma_ends[k] == sigma_start:
-                n = -1
-                break
             n = _put(out, n, _PROB, 0, len(_PROB))
-            n = _write_probability(out, n, prob[r, h], prob_scale, prob_decimals)
+            n = _write_probability(out, n, prob[r, h], prob_decimals, prob_scale, prob_units_per_one, prob_groups, prob_pad)
             if n < 0:
                 break
             n = _put(out, n, _LANE, 0, len(_LANE))
             n = _put(out, n, lane_text, lane_ends[k - 1] if k else 0, lane_ends[k])
             n = _put(out, n, _XY, 0, len(_XY))
-            n = _put(out, n, xy_text, xy_start, xy_ends[k])
+            n = _write_lists(out, n, xy, r, h, scale, units_per_one, groups, pad)
+            if n < 0:
+                break
             n = _put(out, n, _SIGMA, 0, len(_SIGMA))
-            n = _put(out, n, sigma_text, sigma_start, sigma_ends[k])
+            n = _write_lists(out, n, sigma, r, h, scale, units_per_one, groups, pad)
+            if n < 0:
+                break
             out[n], out[n + 1] = 125, 44  # "},"
             n += 2
         if n < 0:
@@ -211,3 +250,4 @@ def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lan
             n += 2
         ends[r] = n
     return out[:n], ends
+

@@ -1,7 +1,7 @@
 """The `edge_pred` interface's codec: the JSON perception and prediction frames of DESIGN.md (`messages`),
-the prediction written from the pipeline's arrays (`PathBatch`) by three kernel calls per batch (the paths'
-and the Gaussians' text, `kernels.paths.decimal_json_lists`, then each object's, `objects_json`), byte for
-byte what orjson writes for the same frame (`encode_prediction`)."""
+the prediction written from the pipeline's arrays (`PathBatch`) by one kernel call per batch (each object's
+text, `kernels.paths.objects_json`), its objects' texts copied once, into the payload, byte for byte what
+orjson writes for the same frame (`encode_prediction`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from functools import lru_cache
 import numpy as np
 import orjson
 
-from edge_pred.kernels.paths import decimal_json_lists, objects_json
+from edge_pred.kernels.paths import objects_json
 from edge_pred.runtime.messages import (
     PROB_DECIMALS,
     XY_DECIMALS,
@@ -36,17 +36,15 @@ def _texts_buffer(texts: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
     return np.frombuffer(bytearray(b"".join(texts)), dtype=np.uint8), ends
 
 
-def object_texts(batch: PathBatch) -> list[bytes]:
-    """Each object's JSON text: the kernel's, or orjson's for an object with a value the kernel does not write
-    (NaN, a value finer than XY_DECIMALS)."""
+def object_texts(batch: PathBatch) -> list[bytes | memoryview]:
+    """Each object's JSON text: the kernel's (a view into its output), or orjson's for an object with a value
+    the kernel does not write (NaN, a value finer than XY_DECIMALS)."""
     ids, id_ends = _texts_buffer([orjson.dumps(i) for i in batch.object_ids])
     lanes, lane_ends = _texts_buffer([_lane_text(lane) for row in batch.lane_ids for lane in row])
-    xy, xy_ends = decimal_json_lists(batch.xy.reshape(-1, *batch.xy.shape[2:]), XY_DECIMALS)
-    sigma, sigma_ends = decimal_json_lists(batch.sigma.reshape(-1, *batch.sigma.shape[2:]), XY_DECIMALS)
     text, ends = objects_json(ids, id_ends, batch.fallback, np.ascontiguousarray(batch.prob, dtype=np.float64), PROB_DECIMALS,
-                              lanes, lane_ends, xy, xy_ends, sigma, sigma_ends)
-    data, bounds = text.tobytes(), [0, *ends.tolist()]
-    return [data[a:b] if b > a else _orjson_object(batch, r) for r, (a, b) in enumerate(zip(bounds, bounds[1:]))]
+                              lanes, lane_ends, np.ascontiguousarray(batch.xy), np.ascontiguousarray(batch.sigma), XY_DECIMALS)
+    view, bounds = memoryview(text), [0, *ends.tolist()]
+    return [view[a:b] if b > a else _orjson_object(batch, r) for r, (a, b) in enumerate(zip(bounds, bounds[1:]))]
 
 
 def _orjson_object(batch: PathBatch, row: int) -> bytes:
@@ -56,13 +54,16 @@ def _orjson_object(batch: PathBatch, row: int) -> bytes:
 
 def encode_prediction_batches(prediction: PredictionFrame, batches: list[PathBatch]) -> bytes:
     """The prediction frame's JSON payload, its objects written from the batches in frame order: the bytes
-    `encode_prediction(prediction)` writes when prediction.objects are the batches' objects."""
-    by_row: dict[int, bytes] = {}
+    `encode_prediction(prediction)` writes when prediction.objects are the batches' objects (the objects'
+    texts copied once, into the payload)."""
+    by_row: dict[int, bytes | memoryview] = {}
     for batch in batches:
         by_row.update(zip(batch.frame_rows.tolist(), object_texts(batch)))
     head = encode_prediction(PredictionFrame(prediction.stamp_ns, prediction.source_seq, prediction.model_sha256,
                                              prediction.dt_s, prediction.latency_ms, []))  # ... "objects":[]}
-    return head[:-2] + b",".join(by_row[row] for row in sorted(by_row)) + b"]}"
+    separated: list[bytes | memoryview] = [b","] * (2 * len(by_row))  # text, comma, text, ..., comma
+    separated[::2] = [by_row[row] for row in sorted(by_row)]
+    return b"".join([head[:-2], *separated[:-1], b"]}"])
 
 
 class JsonCodec:
