@@ -15,9 +15,10 @@ from edge_pred.errors import MapError
 from edge_pred.kernels.lanes import (
     drop_near_duplicates,
     lane_sequences,
-    neighbour_pairs,
     project_pairs,
     sample_sequences,
+    start_pairs,
+    with_neighbours,
 )
 
 
@@ -136,6 +137,8 @@ MIN_HORIZON_M = 25.0
 HORIZON_MARGIN = 1.3  # the lane must cover 1.3 x the distance driven at the current speed in 3 s
 OFFSET_SCALE_M = 1.0  # ranking cost = |offset| / OFFSET_SCALE_M + heading_error / HEADING_SCALE_RAD
 HEADING_SCALE_RAD = 0.3
+GEOS_TOLERANCE_M = 1e-6  # an agent with a lane this close to a search radius is looked up with the STRtree
+GRID_CELLS = 256  # the lane grid's cells along the longer side of the map, at most
 DUPLICATE_MEAN_DISTANCE_M = 0.5  # candidates whose resampled centerlines are this close are one
 CANDIDATE_POINTS = 41  # a candidate's centerline, sampled equally along its arc length
 
@@ -226,6 +229,7 @@ class _Segments:
         self.length = np.sqrt(self.denom)
         self.cumlen = np.concatenate([s[:-1] for s in cumlens])
         self.heading = np.array([math.atan2(y, x) for x, y in ab.tolist()])
+        self.table = (self.ax, self.ay, self.abx, self.aby, self.denom, self.length, self.cumlen, self.heading)
 
     def project(self, agent: np.ndarray, lane: np.ndarray, xy: np.ndarray) -> _Pairs:
         """project_onto_polyline of point xy[agent[p]] onto lane lane[p] for every pair p, bit-identical to it
@@ -234,6 +238,31 @@ class _Segments:
         t, signed, seg = project_pairs(agent, lane, xy, self.start, self.count, self.ax, self.ay, self.abx, self.aby,
                                        self.denom)
         return _Pairs(agent, lane, self.cumlen[seg] + t * self.length[seg], signed, self.heading[seg])
+
+
+class _LaneGrid:
+    """A square grid over the map whose cells list, in STRtree order (the order in which its queries answer),
+    the lanes whose bounding box comes within `reach` of them: the lanes near a point without a GEOS query.
+
+    grid: origin x, y, cell size, columns, rows and reach; cell_start: (columns x rows + 2,), cell c's lanes
+    are cell_lanes[cell_start[c] : cell_start[c + 1]] (cell columns x rows, outside the grid, has none);
+    box: (L, 4) bounds of each lane's centerline, by index into LaneMap._ids."""
+
+    def __init__(self, tree: STRtree, reach: float) -> None:
+        self.box = shapely.bounds(tree.geometries)
+        order = tree.query(shapely.box(*shapely.total_bounds(tree.geometries)))  # every lane, in the tree's order
+        lo, hi = self.box[:, :2].min(axis=0) - reach, self.box[:, 2:].max(axis=0) + reach
+        size = max(reach, float((hi - lo).max()) / GRID_CELLS)
+        columns, rows = (np.floor((hi - lo) / size).astype(np.int64) + 1).tolist()
+        self.grid = np.array([lo[0], lo[1], size, columns, rows, reach])
+        top = np.array([columns - 1, rows - 1])
+        first = np.clip(np.floor((self.box[order, :2] - reach - lo) / size).astype(np.int64), 0, top).tolist()
+        last = np.clip(np.floor((self.box[order, 2:] + reach - lo) / size).astype(np.int64), 0, top).tolist()
+        cell, lane = np.array([(j * columns + i, k) for k, (i0, j0), (i1, j1) in zip(order.tolist(), first, last)
+                               for j in range(j0, j1 + 1) for i in range(i0, i1 + 1)], dtype=np.int64).T
+        by_cell = np.argsort(cell, kind="stable")  # each cell's lanes keep the tree's order
+        self.cell_start = np.searchsorted(cell[by_cell], np.arange(columns * rows + 2)).astype(np.int64)
+        self.cell_lanes = lane[by_cell]
 
 
 class LaneMap:
@@ -253,6 +282,7 @@ class LaneMap:
         self._ids = list(self.lanes)
         self._cumlen = {lane_id: arc_lengths(lane.centerline) for lane_id, lane in self.lanes.items()}
         self._tree = STRtree([shapely.LineString(self.lanes[i].centerline) for i in self._ids])
+        self._grid = _LaneGrid(self._tree, WIDE_SEARCH_RADIUS_M + 1.0)
         index = {lane_id: k for k, lane_id in enumerate(self._ids)}
         self._length = np.array([float(self._cumlen[i][-1]) for i in self._ids])  # by index into _ids
         self._succ_start, self._succ = _flat_rows(  # listed order, repeats kept
@@ -308,9 +338,20 @@ class LaneMap:
         flat = xy.reshape(-1, 2)
         return shapely.contains_xy(self.drivable_area, flat[:, 0], flat[:, 1]).reshape(xy.shape[:-1])
 
-    def _start_lanes(self, xy: np.ndarray, heading: np.ndarray, agents: np.ndarray) -> _Pairs:
+    def _start_lanes(self, xy: np.ndarray, heading: np.ndarray, agents: np.ndarray, tolerance: float = GEOS_TOLERANCE_M) -> _Pairs:
         """Lanes within SEARCH_RADIUS_M (else WIDE_SEARCH_RADIUS_M) of each agent whose direction agrees with
-        its heading, in STRtree order."""
+        its heading, in STRtree order, grouped by agent: found on the lane grid, with the STRtree's GEOS
+        queries for the agents that have a lane within `tolerance` of a radius."""
+        grid, segments = self._grid, self._segments
+        found, uncertain = start_pairs(xy, heading, agents.astype(np.int64), grid.grid, grid.cell_start, grid.cell_lanes,
+                                       grid.box, segments.start, segments.count, segments.table,
+                                       np.array([SEARCH_RADIUS_M, WIDE_SEARCH_RADIUS_M]), MAX_HEADING_ERROR, tolerance)
+        pairs = _Pairs(*found)
+        return _Pairs.concat([pairs, self._queried_start_lanes(xy, heading, uncertain)]) if len(uncertain) else pairs
+
+    def _queried_start_lanes(self, xy: np.ndarray, heading: np.ndarray, agents: np.ndarray) -> _Pairs:
+        """_start_lanes of the given agents with the STRtree's dwithin queries, one per radius, and
+        projections."""
         found, pending = [], agents
         for radius in (SEARCH_RADIUS_M, WIDE_SEARCH_RADIUS_M):
             if len(pending) == 0:
@@ -322,17 +363,14 @@ class LaneMap:
             done = np.zeros(len(xy), dtype=bool)
             done[pairs.agent[aligned]] = True
             pending = pending[~done[pending]]
-        if len(found) == 1:
-            return found[0]  # the STRtree answers in the order of its queries: grouped by agent
-        return _Pairs.concat(found) if found else self._segments.project(agents[:0], agents[:0], xy)
+        return _Pairs.concat(found)
 
     def _with_neighbours(self, starts: _Pairs, xy: np.ndarray) -> _Pairs:
         """The start lanes followed, per agent, by the left/right neighbours of its start lanes not among them."""
-        agent, lane = starts.agent.astype(np.int64), starts.lane.astype(np.int64)
-        agents, lanes = neighbour_pairs(agent, lane, self._side_start, self._side)
-        if not len(lanes):
-            return starts
-        return _Pairs.concat([starts, self._segments.project(agents, lanes, xy)])
+        fields = tuple(getattr(starts, f) for f in _PAIR_FIELDS)
+        segments = self._segments
+        return _Pairs(*with_neighbours(fields, xy, self._side_start, self._side, segments.start, segments.count,
+                                       segments.table))
 
     def candidate_lanes(
         self, xy: np.ndarray, heading: float, speed: float, max_lanes: int = MAX_LANES, horizon_s: float = LANE_HORIZON_S

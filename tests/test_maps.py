@@ -289,3 +289,36 @@ def test_sampled_sequences_are_the_joined_centerlines_interpolated_bit_for_bit()
         target = np.linspace(lo, max(lo, hi), 41)
         np.testing.assert_array_equal(line, np.stack([np.interp(target, cumlen, x), np.interp(target, cumlen, y)], axis=1))
     assert _joined_centerline(lane_map, ("a", "b")).shape[1] == 4 and _joined_centerline(lane_map, ("a", "c")).shape[1] == 4
+
+
+def _pair_rows(pairs) -> list[tuple]:
+    return list(zip(*(getattr(pairs, f).tolist() for f in maps._PAIR_FIELDS)))
+
+
+@pytest.mark.parametrize("tolerance", [0.0, 0.3, np.inf])
+def test_start_lanes_on_the_grid_are_the_strtree_queries_on_real_ngsim(lankershim_scene, tolerance):
+    """The grid's lanes, in their order, are the two dwithin queries', whichever agents the queries answer
+    (all of them at an infinite tolerance, those with a lane within 0.3 m of a radius at 0.3)."""
+    lane_map = lankershim_scene.lane_map
+    xy, heading, _ = _sampled_poses(lankershim_scene, 2)
+    xy = np.concatenate([xy, xy + np.array([3.0, -2.0]), [[1e12, -1e12]]])  # off the lanes too, and off the grid
+    heading = np.concatenate([heading, heading, [0.0]])
+    agents = np.arange(len(xy))
+    grid = lane_map._start_lanes(xy, heading, agents, tolerance)
+    queried = lane_map._queried_start_lanes(xy, heading, agents)
+    assert len(grid.agent) > len(xy) and _pair_rows(grid) == _pair_rows(queried)
+
+
+def test_the_grid_lists_each_cells_lanes_in_the_strtree_order_its_queries_answer_in(lankershim_scene):
+    """The grid's premise: a query answers in one order of the lanes (its full traversal's), whatever its point
+    and radius."""
+    lane_map, grid = lankershim_scene.lane_map, lankershim_scene.lane_map._grid
+    order = lane_map._tree.query(shapely.box(*shapely.total_bounds(lane_map._tree.geometries)))
+    position = np.argsort(order)
+    for c in range(len(grid.cell_start) - 1):
+        assert (np.diff(position[grid.cell_lanes[grid.cell_start[c] : grid.cell_start[c + 1]]]) > 0).all()
+    xy = lankershim_scene.positions[lankershim_scene.valid][::5]
+    for radius in (maps.SEARCH_RADIUS_M, maps.WIDE_SEARCH_RADIUS_M, 50.0):
+        which, lanes = lane_map._tree.query(shapely.points(xy), predicate="dwithin", distance=radius)
+        for a in np.unique(which):
+            assert (np.diff(position[lanes[which == a]]) > 0).all()

@@ -1,6 +1,6 @@
-"""The lane lookup's loops (`edge_pred.maps`): closest segments, arc-length resampling, lane sequences
-along successors, near-duplicate candidates and side neighbours; and the candidates' lanes in each agent's
-frame (`edge_pred.features`)."""
+"""The lane lookup's loops (`edge_pred.maps`): closest segments, the start lanes near each agent on the lane
+grid, side neighbours, arc-length resampling, lane sequences along successors and near-duplicate
+candidates; and the candidates' lanes in each agent's frame (`edge_pred.features`)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,21 @@ from numba import njit
 from edge_pred.kernels.compile import B2, F1, F2, F3, I1, compiled
 
 
+@njit(inline="always")
+def _closest_segment(x, y, first, count, ax, ay, abx, aby, denom):
+    """The closest of segments first to first + count - 1 to point (x, y) (the first of equally close ones): the
+    clipped parameter t along it, the signed distance (left positive) and the segment."""
+    best_d2, best_s, best_t = np.inf, first, 0.0
+    for s in range(first, first + count):
+        t = min(max(((x - ax[s]) * abx[s] + (y - ay[s]) * aby[s]) / denom[s], 0.0), 1.0)
+        gx, gy = x - (ax[s] + t * abx[s]), y - (ay[s] + t * aby[s])
+        d2 = gx * gx + gy * gy
+        if d2 < best_d2:
+            best_d2, best_s, best_t = d2, s, t
+    cross = abx[best_s] * (y - ay[best_s]) - aby[best_s] * (x - ax[best_s])
+    return best_t, math.copysign(math.sqrt(best_d2), cross), best_s
+
+
 @compiled(f"Tuple(({F1}, {F1}, {I1}))({I1}, {I1}, {F2}, {I1}, {I1}, {F1}, {F1}, {F1}, {F1}, {F1})")
 def project_pairs(agent, lane, xy, seg_start, seg_count, ax, ay, abx, aby, denom):
     """Per (agent, lane) pair p: the closest segment of lane[p] to point xy[agent[p]] (xy: (A, 2); the first of
@@ -20,17 +35,12 @@ def project_pairs(agent, lane, xy, seg_start, seg_count, ax, ay, abx, aby, denom
     t_best, signed, seg_best = np.empty(pairs), np.empty(pairs), np.empty(pairs, dtype=np.int64)
     for p in range(pairs):
         x, y = xy[agent[p], 0], xy[agent[p], 1]
-        first = seg_start[lane[p]]
-        best_d2, best_s, best_t = np.inf, first, 0.0
-        for s in range(first, first + seg_count[lane[p]]):
-            t = min(max(((x - ax[s]) * abx[s] + (y - ay[s]) * aby[s]) / denom[s], 0.0), 1.0)
-            gx, gy = x - (ax[s] + t * abx[s]), y - (ay[s] + t * aby[s])
-            d2 = gx * gx + gy * gy
-            if d2 < best_d2:
-                best_d2, best_s, best_t = d2, s, t
-        cross = abx[best_s] * (y - ay[best_s]) - aby[best_s] * (x - ax[best_s])
-        t_best[p], seg_best[p], signed[p] = best_t, best_s, math.copysign(math.sqrt(best_d2), cross)
+        t_best[p], signed[p], seg_best[p] = _closest_segment(x, y, seg_start[lane[p]], seg_count[lane[p]], ax, ay, abx, aby,
+                                                             denom)
     return t_best, signed, seg_best
+
+
+
 
 
 @njit(inline="always")
@@ -207,19 +217,108 @@ def drop_near_duplicates(lines, ranked, group_start, max_lanes, near_m):
     return kept[:count].copy(), kept_start
 
 
-@compiled(f"Tuple(({I1}, {I1}))({I1}, {I1}, {I1}, {I1})")
-def neighbour_pairs(agent, lane, side_start, side):
-    """The (agent, lane) pairs to add to start pairs (agent nondecreasing: each agent's pairs together): for
-    each pair in order, the side neighbours of its lane (side[side_start[l] : side_start[l + 1]] of lane l,
-    in order) that are neither among its agent's start lanes nor added for it already."""
+SEGMENTS = f"UniTuple({F1}, 8)"  # maps._Segments.table: ax, ay, abx, aby, denom, length, cumlen, heading per segment
+PAIRS = f"Tuple(({I1}, {I1}, {F1}, {F1}, {F1}))"  # maps._Pairs: agent, lane, arc_length, lateral_offset, lane_heading
+
+
+@njit(inline="always")
+def _project(x, y, lane, seg_start, seg_count, segments):
+    """The projection of point (x, y) onto a lane as maps._Pairs holds it: arc length, signed lateral offset
+    and the lane's heading at the closest segment."""
+    ax, ay, abx, aby, denom, length, cumlen, heading = segments
+    t, signed, s = _closest_segment(x, y, seg_start[lane], seg_count[lane], ax, ay, abx, aby, denom)
+    return cumlen[s] + t * length[s], signed, heading[s]
+
+
+@njit(inline="always")
+def _wrap_angle(angle):
+    """maps.wrap_angle of one angle (the same float operations as numpy's)."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+@njit(inline="always")
+def _cell(x, y, grid):
+    """The grid cell of point (x, y) (grid: origin x, y, cell size, columns, rows), counted row by row; the
+    last cell (columns x rows, empty) for a point outside the grid."""
+    i, j = (x - grid[0]) / grid[2], (y - grid[1]) / grid[2]
+    if not (0.0 <= i < grid[3] and 0.0 <= j < grid[4]):
+        return int(grid[3] * grid[4])
+    return int(j) * int(grid[3]) + int(i)
+
+
+@compiled(f"Tuple(({PAIRS}, {I1}))({F2}, {F1}, {I1}, {F1}, {I1}, {I1}, {F2}, {I1}, {I1}, {SEGMENTS}, {F1}, float64, float64)")
+def start_pairs(xy, heading, agents, grid, cell_start, cell_lanes, lane_box, seg_start, seg_count, segments, radii,
+                max_heading_error, tolerance):
+    """Per agent a of agents (increasing): the lanes of its grid cell (cell_lanes[cell_start[c] : cell_start[c +
+    1]], in STRtree order; grid: origin x, y, cell size, columns, rows) whose centerline lies within radii[0]
+    of xy[a] and whose heading at the closest segment is within max_heading_error of heading[a], else those
+    within radii[1]: the (agent, lane) pairs projected, grouped by agent; and the agents left out because a
+    lane lies within tolerance of a radius (GEOS's distance may fall on the other side of it than ours).
+    lane_box: (L, 4) bounds of each centerline; a lane whose box is farther than radii[1] + 1 m is skipped."""
+    reach = radii[1] + 1.0
+    size = 0
+    for a in agents:
+        size += cell_start[_cell(xy[a, 0], xy[a, 1], grid) + 1] - cell_start[_cell(xy[a, 0], xy[a, 1], grid)]
+    agent, lane = np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64)
+    arc, offset, lane_heading, near = np.empty(size), np.empty(size), np.empty(size), np.empty(size, dtype=np.bool_)
+    uncertain = np.empty(len(agents), dtype=np.int64)
+    count, left_out = 0, 0
+    for a in agents:
+        x, y = xy[a, 0], xy[a, 1]
+        c = _cell(x, y, grid)
+        first, doubt, any_near = count, False, False
+        for k in range(cell_start[c], cell_start[c + 1]):
+            l = cell_lanes[k]
+            if x < lane_box[l, 0] - reach or y < lane_box[l, 1] - reach or x > lane_box[l, 2] + reach or y > lane_box[l, 3] + reach:
+                continue
+            s, o, h = _project(x, y, l, seg_start, seg_count, segments)
+            d = abs(o)
+            doubt = doubt or abs(d - radii[0]) <= tolerance or abs(d - radii[1]) <= tolerance
+            if d <= radii[1] and abs(_wrap_angle(heading[a] - h)) <= max_heading_error:
+                agent[count], lane[count], arc[count], offset[count], lane_heading[count] = a, l, s, o, h
+                near[count] = d <= radii[0]
+                any_near = any_near or near[count]
+                count += 1
+        if doubt:
+            uncertain[left_out] = a
+            left_out += 1
+            count = first
+        elif any_near:
+            kept = first
+            for p in range(first, count):
+                if near[p]:
+                    agent[kept], lane[kept], arc[kept], offset[kept], lane_heading[kept] = agent[p], lane[p], arc[p], offset[p], lane_heading[p]
+                    kept += 1
+            count = kept
+    return ((agent[:count].copy(), lane[:count].copy(), arc[:count].copy(), offset[:count].copy(),
+             lane_heading[:count].copy()), uncertain[:left_out].copy())
+
+
+
+
+
+@compiled(f"{PAIRS}({PAIRS}, {F2}, {I1}, {I1}, {I1}, {I1}, {SEGMENTS})")
+def with_neighbours(starts, xy, side_start, side, seg_start, seg_count, segments):
+    """Start pairs (agent, lane, arc_length, lateral_offset, lane_heading; agent nondecreasing) with, after each
+    agent's, the side neighbours of its start lanes (side[side_start[l] : side_start[l + 1]] of lane l, in
+    order of its pairs and then of the sides) that are neither among its start lanes nor added for it already,
+    projected."""
+    agent, lane, arc, offset, lane_heading = starts
     degree = int(np.max(np.diff(side_start))) if len(side_start) > 1 else 0
-    extra_agent, extra_lane = np.empty(degree * len(lane), dtype=np.int64), np.empty(degree * len(lane), dtype=np.int64)
+    size = len(lane) * (1 + degree)
+    out_agent, out_lane = np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64)
+    out_arc, out_offset, out_heading = np.empty(size), np.empty(size), np.empty(size)
     count, first = 0, 0
     while first < len(agent):
         last = first
         while last < len(agent) and agent[last] == agent[first]:
             last += 1
+        for p in range(first, last):
+            out_agent[count], out_lane[count], out_arc[count], out_offset[count], out_heading[count] = (
+                agent[p], lane[p], arc[p], offset[p], lane_heading[p])
+            count += 1
         group_extra = count
+        a = agent[first]
         for p in range(first, last):
             for e in range(side_start[lane[p]], side_start[lane[p] + 1]):
                 n = side[e]
@@ -227,9 +326,11 @@ def neighbour_pairs(agent, lane, side_start, side):
                 for q in range(first, last):
                     known = known or lane[q] == n
                 for q in range(group_extra, count):
-                    known = known or extra_lane[q] == n
+                    known = known or out_lane[q] == n
                 if not known:
-                    extra_agent[count], extra_lane[count] = agent[first], n
+                    s, o, h = _project(xy[a, 0], xy[a, 1], n, seg_start, seg_count, segments)
+                    out_agent[count], out_lane[count], out_arc[count], out_offset[count], out_heading[count] = a, n, s, o, h
                     count += 1
         first = last
-    return extra_agent[:count].copy(), extra_lane[:count].copy()
+    return (out_agent[:count].copy(), out_lane[:count].copy(), out_arc[:count].copy(), out_offset[:count].copy(),
+            out_heading[:count].copy())
