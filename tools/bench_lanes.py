@@ -1,7 +1,8 @@
 """Benchmark: candidate lane lookup and feature building on the Lankershim maps (goal: median < 0.5 ms per agent).
 
 Poses are real: every --every-th observed (position, heading, speed) of every vehicle of the Lankershim
-files, looked up on its own scene's map, with lanes over `--lane-horizon` seconds (default: the shipped
+files (or of `--data`: a folder of CommonRoad files or a data spec, e.g. INTERACTION recordings), looked
+up on its own scene's map, with lanes over `--lane-horizon` seconds (default: the shipped
 model's, from its manifest). Three measurements, wall and thread CPU time:
   - single: `LaneMap.candidate_lanes` per agent, one call each;
   - frame lanes: `features.lookup_lanes` for all agents observed at one step (the serve/train lookup:
@@ -10,6 +11,7 @@ model's, from its manifest). Three measurements, wall and thread CPU time:
 
     .venv/bin/python tools/bench_lanes.py --data ../shared/data/commonroad-ngsim/Lankershim [--profile]
     .venv/bin/python tools/bench_lanes.py --against /tmp/before    # in-process A/B of the frame lookup
+    .venv/bin/python tools/bench_lanes.py --data interaction:../shared/data/interaction/tracks/DR_USA_Roundabout_FT
 
 `--against TREE`: another checkout's `edge_pred/maps.py` and lane kernels (e.g. `git archive REV | tar -x -C
 TREE`) build a second LaneMap of each scene, and every frame's lookup (`LaneMap.candidate_lanes_batch` of all
@@ -131,7 +133,8 @@ def compare_lookups(scenes: list, tree: Path, every: int, max_lanes: int, horizo
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", default="../shared/data/commonroad-ngsim/Lankershim", help="folder of CommonRoad files")
+    parser.add_argument("--data", default="../shared/data/commonroad-ngsim/Lankershim",
+                        help="folder of CommonRoad files, or a data spec (interaction:PATH, ...: edge_pred.data)")
     parser.add_argument("--every", type=int, default=5, help="use every Nth observed pose / every Nth step as a frame")
     parser.add_argument("--max-lanes", type=int, default=MAX_LANES)
     parser.add_argument("--lane-horizon", type=float, default=load_manifest(SHIPPED_MODEL).lane_horizon_s,
@@ -139,7 +142,8 @@ def main() -> None:
     parser.add_argument("--profile", action="store_true", help="print the top functions by cumulative time")
     parser.add_argument("--against", type=Path, help="another checkout: in-process A/B of its lane lookup")
     args = parser.parse_args()
-    scenes = list(load_scenes(scene_sources(f"commonroad:{args.data}", "all"), LoadReport()))
+    spec = args.data if ":" in args.data else f"commonroad:{args.data}"
+    scenes = list(load_scenes(scene_sources(spec, "all"), LoadReport()))
     if args.against:
         compare_lookups(scenes, args.against, args.every, args.max_lanes, args.lane_horizon)
         return
@@ -163,7 +167,7 @@ def main() -> None:
             cands = lanes(lookup_lanes, len(present), history, lane_map, wanted, args.max_lanes, args.lane_horizon)
             features(build_features, len(present), history, cands, args.max_lanes)
             frame_sizes.append(len(present))
-    print(f"{len(scenes)} Lankershim maps, {len(counts)} agent poses, {np.mean(counts):.2f} candidates per agent "
+    print(f"{len(scenes)} maps, {len(counts)} agent poses, {np.mean(counts):.2f} candidates per agent "
           f"({np.mean(np.array(counts) == 0) * 100:.1f}% none); {len(frame_sizes)} frames of "
           f"{np.mean(frame_sizes):.1f} agents (max {max(frame_sizes)}); lanes over {args.lane_horizon:g} s")
     print(single.line("candidate_lanes, one agent per call"))
