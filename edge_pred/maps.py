@@ -13,9 +13,9 @@ from shapely import STRtree
 from edge_pred.contract import LANE_HORIZON_S, MAX_LANES
 from edge_pred.errors import MapError
 from edge_pred.kernels.lanes import (
-    drop_near_duplicates,
     lane_sequences,
     project_pairs,
+    ranked_candidates,
     sample_sequences,
     start_pairs,
     with_neighbours,
@@ -137,6 +137,7 @@ MIN_HORIZON_M = 25.0
 HORIZON_MARGIN = 1.3  # the lane must cover 1.3 x the distance driven at the current speed in 3 s
 OFFSET_SCALE_M = 1.0  # ranking cost = |offset| / OFFSET_SCALE_M + heading_error / HEADING_SCALE_RAD
 HEADING_SCALE_RAD = 0.3
+_SEARCH_RADII = np.array([SEARCH_RADIUS_M, WIDE_SEARCH_RADIUS_M])
 GEOS_TOLERANCE_M = 1e-6  # an agent with a lane this close to a search radius is looked up with the STRtree
 GRID_CELLS = 256  # the lane grid's cells along the longer side of the map, at most
 DUPLICATE_MEAN_DISTANCE_M = 0.5  # candidates whose resampled centerlines are this close are one
@@ -229,7 +230,7 @@ class _Segments:
         self.length = np.sqrt(self.denom)
         self.cumlen = np.concatenate([s[:-1] for s in cumlens])
         self.heading = np.array([math.atan2(y, x) for x, y in ab.tolist()])
-        self.table = (self.ax, self.ay, self.abx, self.aby, self.denom, self.length, self.cumlen, self.heading)
+        self.table = np.stack([self.ax, self.ay, self.abx, self.aby, self.denom, self.length, self.cumlen, self.heading])
 
     def project(self, agent: np.ndarray, lane: np.ndarray, xy: np.ndarray) -> _Pairs:
         """project_onto_polyline of point xy[agent[p]] onto lane lane[p] for every pair p, bit-identical to it
@@ -338,14 +339,13 @@ class LaneMap:
         flat = xy.reshape(-1, 2)
         return shapely.contains_xy(self.drivable_area, flat[:, 0], flat[:, 1]).reshape(xy.shape[:-1])
 
-    def _start_lanes(self, xy: np.ndarray, heading: np.ndarray, agents: np.ndarray, tolerance: float = GEOS_TOLERANCE_M) -> _Pairs:
-        """Lanes within SEARCH_RADIUS_M (else WIDE_SEARCH_RADIUS_M) of each agent whose direction agrees with
-        its heading, in STRtree order, grouped by agent: found on the lane grid, with the STRtree's GEOS
-        queries for the agents that have a lane within `tolerance` of a radius."""
+    def _start_lanes(self, xy: np.ndarray, heading: np.ndarray, tolerance: float = GEOS_TOLERANCE_M) -> _Pairs:
+        """Lanes within SEARCH_RADIUS_M (else WIDE_SEARCH_RADIUS_M) of each agent with a finite pose whose
+        direction agrees with its heading, in STRtree order, grouped by agent: found on the lane grid, with
+        the STRtree's GEOS queries for the agents that have a lane within `tolerance` of a radius."""
         grid, segments = self._grid, self._segments
-        found, uncertain = start_pairs(xy, heading, agents.astype(np.int64), grid.grid, grid.cell_start, grid.cell_lanes,
-                                       grid.box, segments.start, segments.count, segments.table,
-                                       np.array([SEARCH_RADIUS_M, WIDE_SEARCH_RADIUS_M]), MAX_HEADING_ERROR, tolerance)
+        found, uncertain = start_pairs(xy, heading, grid.grid, grid.cell_start, grid.cell_lanes, grid.box, segments.start,
+                                       segments.count, segments.table, _SEARCH_RADII, MAX_HEADING_ERROR, tolerance)
         pairs = _Pairs(*found)
         return _Pairs.concat([pairs, self._queried_start_lanes(xy, heading, uncertain)]) if len(uncertain) else pairs
 
@@ -394,34 +394,22 @@ class LaneMap:
         xy: (A, 2) float64; heading, speed: (A,) float64. Agents with a non-finite pose get none.
         """
         xy, heading, speed = (np.ascontiguousarray(v, dtype=float) for v in (xy, heading, speed))
-        finite = np.flatnonzero(np.isfinite(xy).all(axis=1) & np.isfinite(heading))
-        starts = self._with_neighbours(self._start_lanes(xy, heading, finite), xy)
+        starts = self._with_neighbours(self._start_lanes(xy, heading), xy)
         ahead = np.fmax(MIN_HORIZON_M, HORIZON_MARGIN * np.maximum(speed, 0.0) * horizon_s)  # fmax: max(25, nan) = 25
         heading_error = np.abs(wrap_angle(heading[starts.agent] - starts.lane_heading))
         cost = np.abs(starts.lateral_offset) / OFFSET_SCALE_M + heading_error / HEADING_SCALE_RAD
         remaining = ahead[starts.agent] - (self._length[starts.lane] - starts.arc_length)
         # every (agent, start lane) pair's lane sequences; an agent's start lanes differ, so its sequences repeat
-        # only where a lane lists a successor twice: _drop_duplicates drops those
-        pair, seq_start, seq_lanes = lane_sequences(starts.lane.astype(np.int64), remaining, self._succ_start, self._succ,
+        # only where a lane lists a successor twice: ranked_candidates drops those
+        pair, seq_start, seq_lanes = lane_sequences(starts.lane, remaining, self._succ_start, self._succ,
                                                     self._length, max_lanes)
         if not len(pair):
             return FrameLanes.empty(len(xy), self._ids)
-        arc, owner = starts.arc_length[pair], starts.agent[pair].astype(np.int64)
+        arc, owner = starts.arc_length[pair], starts.agent[pair]
         lines = sample_sequences(seq_start, seq_lanes, arc - BACK_M, arc + ahead[owner], self._points, self._point_start,
                                  CANDIDATE_POINTS)
-        ranked = np.lexsort((cost[pair], owner))  # by agent, then cost: each agent's candidates, best first
-        kept, slot = _drop_duplicates(lines, ranked, owner[ranked], max_lanes)
+        kept, slot = ranked_candidates(owner, cost[pair], lines, max_lanes, DUPLICATE_MEAN_DISTANCE_M)
         chosen = pair[kept]
         return FrameLanes(len(xy), owner[kept], slot, lines[kept], starts.lateral_offset[chosen], heading_error[chosen],
                           cost[chosen], seq_start[kept], seq_start[kept + 1], seq_lanes, self._ids)
 
-
-def _drop_duplicates(lines: np.ndarray, ranked: np.ndarray, owner: np.ndarray, max_lanes: int) -> tuple[np.ndarray, np.ndarray]:
-    """The candidates kept (indices into lines (C, CANDIDATE_POINTS, 2)) and the rank of each among its agent's:
-    per agent of owner, its candidates in ranked (grouped by agent as owner (C,) is, best first) less those
-    whose centerline runs within DUPLICATE_MEAN_DISTANCE_M of a better-ranked kept one; at most max_lanes."""
-    counts = np.bincount(owner)
-    group_start = _row_starts(np.append(counts[counts > 0], 0))
-    kept, kept_start = drop_near_duplicates(lines, ranked.astype(np.int64), group_start, max_lanes, DUPLICATE_MEAN_DISTANCE_M)
-    sizes = np.diff(kept_start)
-    return kept, np.arange(len(kept)) - np.repeat(kept_start[:-1], sizes)

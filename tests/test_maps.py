@@ -303,9 +303,8 @@ def test_start_lanes_on_the_grid_are_the_strtree_queries_on_real_ngsim(lankershi
     xy, heading, _ = _sampled_poses(lankershim_scene, 2)
     xy = np.concatenate([xy, xy + np.array([3.0, -2.0]), [[1e12, -1e12]]])  # off the lanes too, and off the grid
     heading = np.concatenate([heading, heading, [0.0]])
-    agents = np.arange(len(xy))
-    grid = lane_map._start_lanes(xy, heading, agents, tolerance)
-    queried = lane_map._queried_start_lanes(xy, heading, agents)
+    grid = lane_map._start_lanes(xy, heading, tolerance)
+    queried = lane_map._queried_start_lanes(xy, heading, np.arange(len(xy)))
     assert len(grid.agent) > len(xy) and _pair_rows(grid) == _pair_rows(queried)
 
 

@@ -192,32 +192,35 @@ def _mean_distance(lines, i, j, stride):
     return total / count
 
 
-@compiled(f"Tuple(({I1}, {I1}))({F3}, {I1}, {I1}, int64, float64)")
-def drop_near_duplicates(lines, ranked, group_start, max_lanes, near_m):
-    """Per group g of ranked[group_start[g] : group_start[g + 1]] (indices into lines (C, 41, 2), best first):
-    those kept greedily, each farther than near_m on average (every 4th point) from every one kept before
-    it, at most max_lanes: all kept indices, concatenated, and where each group's start (G + 1,)."""
-    kept = np.empty(len(ranked), dtype=np.int64)
-    kept_start = np.zeros(len(group_start), dtype=np.int64)
-    count = 0
-    for g in range(len(group_start) - 1):
-        first = count
-        for r in range(group_start[g], group_start[g + 1]):
-            if count - first == max_lanes:
+@compiled(f"Tuple(({I1}, {I1}))({I1}, {F1}, {F3}, int64, float64)")
+def ranked_candidates(owner, cost, lines, max_lanes, near_m):
+    """Per owner (owner (C,) nondecreasing: each agent's candidates together), its candidates by cost (the
+    earlier of equal ones first), kept greedily, each farther than near_m on average (every 4th point) from
+    every one kept before it (lines (C, 41, 2)), at most max_lanes: the kept indices, grouped by owner, best
+    first, and the rank of each among its owner's."""
+    kept, slot = np.empty(len(owner), dtype=np.int64), np.empty(len(owner), dtype=np.int64)
+    count, first = 0, 0
+    while first < len(owner):
+        last = first
+        while last < len(owner) and owner[last] == owner[first]:
+            last += 1
+        group = count
+        for r in np.argsort(cost[first:last], kind="mergesort"):
+            if count - group == max_lanes:
                 break
             far = True
-            for k in range(first, count):
-                if not _mean_distance(lines, ranked[r], kept[k], 4) > near_m:
+            for k in range(group, count):
+                if not _mean_distance(lines, first + r, kept[k], 4) > near_m:
                     far = False
                     break
             if far:
-                kept[count] = ranked[r]
+                kept[count], slot[count] = first + r, count - group
                 count += 1
-        kept_start[g + 1] = count
-    return kept[:count].copy(), kept_start
+        first = last
+    return kept[:count].copy(), slot[:count].copy()
 
 
-SEGMENTS = f"UniTuple({F1}, 8)"  # maps._Segments.table: ax, ay, abx, aby, denom, length, cumlen, heading per segment
+SEGMENTS = F2  # maps._Segments.table (8, S): ax, ay, abx, aby, denom, length, cumlen, heading of each segment
 PAIRS = f"Tuple(({I1}, {I1}, {F1}, {F1}, {F1}))"  # maps._Pairs: agent, lane, arc_length, lateral_offset, lane_heading
 
 
@@ -225,9 +228,9 @@ PAIRS = f"Tuple(({I1}, {I1}, {F1}, {F1}, {F1}))"  # maps._Pairs: agent, lane, ar
 def _project(x, y, lane, seg_start, seg_count, segments):
     """The projection of point (x, y) onto a lane as maps._Pairs holds it: arc length, signed lateral offset
     and the lane's heading at the closest segment."""
-    ax, ay, abx, aby, denom, length, cumlen, heading = segments
-    t, signed, s = _closest_segment(x, y, seg_start[lane], seg_count[lane], ax, ay, abx, aby, denom)
-    return cumlen[s] + t * length[s], signed, heading[s]
+    t, signed, s = _closest_segment(x, y, seg_start[lane], seg_count[lane], segments[0], segments[1], segments[2],
+                                    segments[3], segments[4])
+    return segments[6, s] + t * segments[5, s], signed, segments[7, s]
 
 
 @njit(inline="always")
@@ -246,26 +249,27 @@ def _cell(x, y, grid):
     return int(j) * int(grid[3]) + int(i)
 
 
-@compiled(f"Tuple(({PAIRS}, {I1}))({F2}, {F1}, {I1}, {F1}, {I1}, {I1}, {F2}, {I1}, {I1}, {SEGMENTS}, {F1}, float64, float64)")
-def start_pairs(xy, heading, agents, grid, cell_start, cell_lanes, lane_box, seg_start, seg_count, segments, radii,
+@compiled(f"Tuple(({PAIRS}, {I1}))({F2}, {F1}, {F1}, {I1}, {I1}, {F2}, {I1}, {I1}, {SEGMENTS}, {F1}, float64, float64)")
+def start_pairs(xy, heading, grid, cell_start, cell_lanes, lane_box, seg_start, seg_count, segments, radii,
                 max_heading_error, tolerance):
-    """Per agent a of agents (increasing): the lanes of its grid cell (cell_lanes[cell_start[c] : cell_start[c +
-    1]], in STRtree order; grid: origin x, y, cell size, columns, rows) whose centerline lies within radii[0]
+    """Per agent a with a finite pose (xy (A, 2), heading (A,)), in order: the lanes of its grid cell (cell_lanes[cell_start[c] : cell_start[c +
+    1]], in STRtree order; grid: maps._LaneGrid.grid) whose centerline lies within radii[0]
     of xy[a] and whose heading at the closest segment is within max_heading_error of heading[a], else those
     within radii[1]: the (agent, lane) pairs projected, grouped by agent; and the agents left out because a
     lane lies within tolerance of a radius (GEOS's distance may fall on the other side of it than ours).
-    lane_box: (L, 4) bounds of each centerline; a lane whose box is farther than radii[1] + 1 m is skipped."""
-    reach = radii[1] + 1.0
-    size = 0
-    for a in agents:
-        size += cell_start[_cell(xy[a, 0], xy[a, 1], grid) + 1] - cell_start[_cell(xy[a, 0], xy[a, 1], grid)]
+    lane_box: (L, 4) bounds of each centerline; a lane whose box is farther than the grid's reach (more than
+    radii[1]) is skipped."""
+    cells = np.empty(len(xy), dtype=np.int64)
+    for a in range(len(xy)):
+        finite = math.isfinite(xy[a, 0]) and math.isfinite(xy[a, 1]) and math.isfinite(heading[a])
+        cells[a] = _cell(xy[a, 0], xy[a, 1], grid) if finite else int(grid[3] * grid[4])
+    size = np.sum(cell_start[cells + 1] - cell_start[cells])
     agent, lane = np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64)
     arc, offset, lane_heading, near = np.empty(size), np.empty(size), np.empty(size), np.empty(size, dtype=np.bool_)
-    uncertain = np.empty(len(agents), dtype=np.int64)
-    count, left_out = 0, 0
-    for a in agents:
-        x, y = xy[a, 0], xy[a, 1]
-        c = _cell(x, y, grid)
+    uncertain = np.empty(len(xy), dtype=np.int64)
+    count, left_out, reach = 0, 0, grid[5]
+    for a in range(len(xy)):
+        x, y, c = xy[a, 0], xy[a, 1], cells[a]
         first, doubt, any_near = count, False, False
         for k in range(cell_start[c], cell_start[c + 1]):
             l = cell_lanes[k]
