@@ -293,6 +293,8 @@ class LaneMap:
         self._segments = _Segments([self.lanes[i].centerline for i in self._ids], [self._cumlen[i] for i in self._ids])
         self._points = np.concatenate([self.lanes[i].centerline for i in self._ids])  # every centerline, in _ids order
         self._point_start = _row_starts(np.array([len(self.lanes[i].centerline) for i in self._ids] + [0], dtype=np.int64))
+        dx, dy = np.diff(self._points, axis=0, prepend=self._points[:1]).T
+        self._point_step = np.sqrt(dx * dx + dy * dy)  # from the previous point (of the lane, where it has one)
 
     def _check_lane(self, lane: Lane) -> None:
         c = np.asarray(lane.centerline, dtype=float)
@@ -406,8 +408,8 @@ class LaneMap:
         if not len(pair):
             return FrameLanes.empty(len(xy), self._ids)
         arc, owner = starts.arc_length[pair], starts.agent[pair]
-        lines = sample_sequences(seq_start, seq_lanes, arc - BACK_M, arc + ahead[owner], self._points, self._point_start,
-                                 CANDIDATE_POINTS)
+        lines = sample_sequences(seq_start, seq_lanes, arc - BACK_M, arc + ahead[owner], self._points, self._point_step,
+                                 self._point_start, CANDIDATE_POINTS)
         kept, slot = ranked_candidates(owner, cost[pair], lines, max_lanes, DUPLICATE_MEAN_DISTANCE_M)
         chosen = pair[kept]
         return FrameLanes(len(xy), owner[kept], slot, lines[kept], starts.lateral_offset[chosen], heading_error[chosen],

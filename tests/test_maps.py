@@ -282,7 +282,8 @@ def test_sampled_sequences_are_the_joined_centerlines_interpolated_bit_for_bit()
     index = {lane_id: k for k, lane_id in enumerate(lane_map._ids)}
     seq_start = np.cumsum([0] + [len(s) for s in seqs]).astype(np.int64)
     seq_lanes = np.array([index[lane_id] for s in seqs for lane_id in s], dtype=np.int64)
-    lines = sample_sequences(seq_start, seq_lanes, start, end, lane_map._points, lane_map._point_start, 41)
+    lines = sample_sequences(seq_start, seq_lanes, start, end, lane_map._points, lane_map._point_step, lane_map._point_start,
+                             41)
     for line, seq, lo, hi in zip(lines, seqs, start, end):
         cumlen, x, y = _joined_centerline(lane_map, seq)
         lo, hi = max(0.0, lo), min(float(cumlen[-1]), hi)

@@ -49,15 +49,13 @@ def _sample_row(out, r, start, stop, xp, fp, lo_row, last, num):
     too small for a normal float) and np.interp of the x and y of fp (2, M) at them over xp[lo_row : last + 1]
     (nondecreasing)."""
     step = (stop - start) / (num - 1)
+    lo = lo_row
     for k in range(num):
         x = stop if k == num - 1 else k * step + start
-        lo, hi = lo_row, last + 1  # the last index whose xp <= x, or lo_row where none is
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if xp[mid] <= x:
-                lo = mid
-            else:
-                hi = mid
+        if xp[lo] > x:  # x below the previous one (rounding): from the first index again
+            lo = lo_row
+        while lo < last and xp[lo + 1] <= x:  # the last index whose xp <= x, or lo_row where none is
+            lo += 1
         x0 = xp[lo]
         for c in range(2):
             f0 = fp[c, lo]
@@ -70,13 +68,15 @@ def _sample_row(out, r, start, stop, xp, fp, lo_row, last, num):
 JOIN_GAP_M = 0.05  # a lane that starts within this of where the previous one ends (in x and in y) shares its point
 
 
-@compiled(f"{F3}({I1}, {I1}, {F1}, {F1}, {F2}, {I1}, int64)")
-def sample_sequences(seq_start, seq_lanes, start, end, points, lane_start, num):
+@compiled(f"{F3}({I1}, {I1}, {F1}, {F1}, {F2}, {F1}, {I1}, int64)")
+def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, lane_start, num):
     """Per lane sequence c (the lanes seq_lanes[seq_start[c] : seq_start[c + 1]], indices into the lanes whose
-    centerlines are points[lane_start[l] : lane_start[l + 1]] (P, 2)): its joined centerline (each next
+    centerlines are points[lane_start[l] : lane_start[l + 1]] (P, 2), point_step[i] the distance from
+    points[i - 1] to points[i] of a lane, as sqrt(dx * dx + dy * dy)): its joined centerline (each next
     lane's first point left out where it lies within JOIN_GAP_M of the previous lane's last point, in x and
     in y), sampled at `num` arc lengths equally spaced from max(0, start[c]) to min(its length, end[c]) (no
-    less than the start), as np.linspace and np.interp over np.cumsum of the segment lengths: (C, num, 2)."""
+    less than the start), as np.linspace and np.interp over np.cumsum of the segment lengths: (C, num, 2).
+    The centerline is joined only up to its first point beyond end[c] (the samples never need more)."""
     count = len(seq_start) - 1
     width = 0
     for c in range(count):
@@ -97,10 +97,16 @@ def sample_sequences(seq_start, seq_lanes, start, end, points, lane_start, num):
                 fp[0, n], fp[1, n] = points[i, 0], points[i, 1]
                 if n == 0:
                     xp[n] = 0.0
-                else:
+                elif i == first:  # from the previous lane's last point
                     dx, dy = fp[0, n] - fp[0, n - 1], fp[1, n] - fp[1, n - 1]
                     xp[n] = xp[n - 1] + math.sqrt(dx * dx + dy * dy)
+                else:
+                    xp[n] = xp[n - 1] + point_step[i]
                 n += 1
+                if xp[n - 1] > end[c]:
+                    break
+            if xp[n - 1] > end[c]:
+                break
         lo = start[c] if start[c] > 0.0 else 0.0
         hi = end[c] if end[c] < xp[n - 1] else xp[n - 1]
         _sample_row(out, c, lo, hi if hi > lo else lo, xp, fp, 0, n - 1, num)
