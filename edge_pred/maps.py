@@ -14,6 +14,7 @@ from edge_pred.contract import LANE_HORIZON_S, MAX_LANES
 from edge_pred.errors import MapError
 from edge_pred.kernels.lanes import (
     lane_sequences,
+    pair_costs,
     project_pairs,
     ranked_candidates,
     sample_sequences,
@@ -204,6 +205,10 @@ class _Pairs:
     lateral_offset: np.ndarray
     lane_heading: np.ndarray
 
+    def fields(self) -> tuple[np.ndarray, ...]:
+        """The arrays, in _PAIR_FIELDS order (as the kernels take them)."""
+        return tuple(getattr(self, f) for f in _PAIR_FIELDS)
+
     def take(self, rows: np.ndarray) -> _Pairs:
         return _Pairs(*(getattr(self, f)[rows] for f in _PAIR_FIELDS))
 
@@ -369,9 +374,8 @@ class LaneMap:
 
     def _with_neighbours(self, starts: _Pairs, xy: np.ndarray) -> _Pairs:
         """The start lanes followed, per agent, by the left/right neighbours of its start lanes not among them."""
-        fields = tuple(getattr(starts, f) for f in _PAIR_FIELDS)
         segments = self._segments
-        return _Pairs(*with_neighbours(fields, xy, self._side_start, self._side, segments.start, segments.count,
+        return _Pairs(*with_neighbours(starts.fields(), xy, self._side_start, self._side, segments.start, segments.count,
                                        segments.table))
 
     def candidate_lanes(
@@ -398,9 +402,8 @@ class LaneMap:
         xy, heading, speed = (np.ascontiguousarray(v, dtype=float) for v in (xy, heading, speed))
         starts = self._with_neighbours(self._start_lanes(xy, heading), xy)
         ahead = np.fmax(MIN_HORIZON_M, HORIZON_MARGIN * np.maximum(speed, 0.0) * horizon_s)  # fmax: max(25, nan) = 25
-        heading_error = np.abs(wrap_angle(heading[starts.agent] - starts.lane_heading))
-        cost = np.abs(starts.lateral_offset) / OFFSET_SCALE_M + heading_error / HEADING_SCALE_RAD
-        remaining = ahead[starts.agent] - (self._length[starts.lane] - starts.arc_length)
+        heading_error, cost, remaining = pair_costs(starts.fields(), heading, ahead, self._length, OFFSET_SCALE_M,
+                                                    HEADING_SCALE_RAD)
         # every (agent, start lane) pair's lane sequences; an agent's start lanes differ, so its sequences repeat
         # only where a lane lists a successor twice: ranked_candidates drops those
         pair, seq_start, seq_lanes = lane_sequences(starts.lane, remaining, self._succ_start, self._succ,

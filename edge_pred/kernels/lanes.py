@@ -143,6 +143,15 @@ def agent_frame_lanes(lines, rows, agent, slot, origin, cos, sin, lanes, mask):
 MAX_SEQUENCE_LANES = 12  # a lane sequence stops growing at this many lanes
 
 
+@njit(inline="always")
+def _holds(stack_seq, row, depth, lane):
+    """Whether lane is among the first depth lanes of stack_seq[row]."""
+    for d in range(depth):
+        if stack_seq[row, d] == lane:
+            return True
+    return False
+
+
 @compiled(f"Tuple(({I1}, {I1}, {I1}))({I1}, {F1}, {I1}, {I1}, {F1}, int64)")
 def lane_sequences(start, remaining, succ_start, succ, length, max_sequences):
     """Per pair p, the lane sequences from lane start[p] along successors (succ[succ_start[l] :
@@ -167,22 +176,23 @@ def lane_sequences(start, remaining, succ_start, succ, length, max_sequences):
             if left > 0.0 and depth < MAX_SEQUENCE_LANES:
                 last = stack_seq[top, depth - 1]
                 for e in range(succ_start[last], succ_start[last + 1]):
-                    if not (stack_seq[top, :depth] == succ[e]).any():
+                    if not _holds(stack_seq, top, depth, succ[e]):
                         picked[n] = succ[e]
                         n += 1
             if n == 0:
                 pair_of[count] = p
-                lanes[offsets[count] : offsets[count] + depth] = stack_seq[top, :depth]
+                for d in range(depth):
+                    lanes[offsets[count] + d] = stack_seq[top, d]
                 offsets[count + 1] = offsets[count] + depth
                 count += 1
                 found += 1
                 continue
-            row = stack_seq[top, :depth].copy()
-            for k in range(n - 1, -1, -1):
-                stack_seq[top, :depth] = row
-                stack_seq[top, depth] = picked[k]
-                stack_depth[top], stack_left[top] = depth + 1, left - length[picked[k]]
-                top += 1
+            for k in range(n - 1, -1, -1):  # the row at top is the prefix of every new one: copied upwards first
+                for d in range(depth):
+                    stack_seq[top + k, d] = stack_seq[top, d]
+                stack_seq[top + k, depth] = picked[n - 1 - k]
+                stack_depth[top + k], stack_left[top + k] = depth + 1, left - length[picked[n - 1 - k]]
+            top += n
     return pair_of[:count].copy(), offsets[: count + 1].copy(), lanes[: offsets[count]].copy()
 
 
@@ -344,3 +354,17 @@ def with_neighbours(starts, xy, side_start, side, seg_start, seg_count, segments
         first = last
     return (out_agent[:count].copy(), out_lane[:count].copy(), out_arc[:count].copy(), out_offset[:count].copy(),
             out_heading[:count].copy())
+
+
+@compiled(f"Tuple(({F1}, {F1}, {F1}))({PAIRS}, {F1}, {F1}, {F1}, float64, float64)")
+def pair_costs(pairs, heading, ahead, lane_length, offset_scale, heading_scale):
+    """Per (agent, lane) pair: |heading[agent] - lane_heading| wrapped, the ranking cost |lateral_offset| /
+    offset_scale + that / heading_scale, and what of ahead[agent] the rest of the lane (lane_length) leaves
+    to cover."""
+    agent, lane, arc, offset, lane_heading = pairs
+    heading_error, cost, remaining = np.empty(len(agent)), np.empty(len(agent)), np.empty(len(agent))
+    for p in range(len(agent)):
+        heading_error[p] = abs(_wrap_angle(heading[agent[p]] - lane_heading[p]))
+        cost[p] = abs(offset[p]) / offset_scale + heading_error[p] / heading_scale
+        remaining[p] = ahead[agent[p]] - (lane_length[lane[p]] - arc[p])
+    return heading_error, cost, remaining
