@@ -241,34 +241,50 @@ class _Segments:
         """project_onto_polyline of point xy[agent[p]] onto lane lane[p] for every pair p, bit-identical to it
         (x and y apart: a product that is -0.0 here and +0.0 there never changes a result)."""
         agent, lane = agent.astype(np.int64), lane.astype(np.int64)
-        t, signed, seg = project_pairs(agent, lane, xy, self.start, self.count, self.ax, self.ay, self.abx, self.aby,
-                                       self.denom)
+        t, signed, seg = project_pairs(agent, lane, xy, self.start, self.count, self.table)
         return _Pairs(agent, lane, self.cumlen[seg] + t * self.length[seg], signed, self.heading[seg])
 
 
 class _LaneGrid:
-    """A square grid over the map whose cells list, in STRtree order (the order in which its queries answer),
-    the lanes whose bounding box comes within `reach` of them: the lanes near a point without a GEOS query.
+    """A square grid over the map whose cells list the lanes near them, in STRtree order (the order in which
+    its queries answer), as runs of the segments whose bounding box comes within `reach` of the cell: the
+    lanes near a point, and their segments that may be closest to it, without a GEOS query.
 
-    grid: origin x, y, cell size, columns, rows and reach; cell_start: (columns x rows + 2,), cell c's lanes
-    are cell_lanes[cell_start[c] : cell_start[c + 1]] (cell columns x rows, outside the grid, has none);
-    box: (L, 4) bounds of each lane's centerline, by index into LaneMap._ids."""
+    grid: origin x, y, cell size, columns, rows; cell c's runs are cell_start[c] to cell_start[c + 1] - 1
+    (cell columns x rows, outside the grid, has none), run k the segments run_first[k] to run_stop[k] - 1
+    (of _Segments) of lane run_lane[k] (an index into LaneMap._ids), each lane's runs together, in order."""
 
-    def __init__(self, tree: STRtree, reach: float) -> None:
-        self.box = shapely.bounds(tree.geometries)
+    def __init__(self, tree: STRtree, segments: _Segments, reach: float) -> None:
         order = tree.query(shapely.box(*shapely.total_bounds(tree.geometries)))  # every lane, in the tree's order
-        lo, hi = self.box[:, :2].min(axis=0) - reach, self.box[:, 2:].max(axis=0) + reach
-        size = max(reach, float((hi - lo).max()) / GRID_CELLS)
-        columns, rows = (np.floor((hi - lo) / size).astype(np.int64) + 1).tolist()
-        self.grid = np.array([lo[0], lo[1], size, columns, rows, reach])
-        top = np.array([columns - 1, rows - 1])
-        first = np.clip(np.floor((self.box[order, :2] - reach - lo) / size).astype(np.int64), 0, top).tolist()
-        last = np.clip(np.floor((self.box[order, 2:] + reach - lo) / size).astype(np.int64), 0, top).tolist()
-        cell, lane = np.array([(j * columns + i, k) for k, (i0, j0), (i1, j1) in zip(order.tolist(), first, last)
-                               for j in range(j0, j1 + 1) for i in range(i0, i1 + 1)], dtype=np.int64).T
-        by_cell = np.argsort(cell, kind="stable")  # each cell's lanes keep the tree's order
-        self.cell_start = np.searchsorted(cell[by_cell], np.arange(columns * rows + 2)).astype(np.int64)
-        self.cell_lanes = lane[by_cell]
+        rank = np.empty(len(order), dtype=np.int64)
+        rank[order] = np.arange(len(order))
+        seg_lane = np.repeat(np.arange(len(segments.count)), segments.count)
+        ends = np.stack([[segments.ax, segments.ay], [segments.ax + segments.abx, segments.ay + segments.aby]])
+        low, high = ends.min(axis=0).T - reach, ends.max(axis=0).T + reach  # (S, 2) each: the boxes within reach
+        origin = low.min(axis=0)
+        size = max(reach, float((high.max(axis=0) - origin).max()) / GRID_CELLS)
+        shape = np.floor((high.max(axis=0) - origin) / size).astype(np.int64) + 1
+        self.grid = np.array([origin[0], origin[1], size, shape[0], shape[1]])
+        first = np.clip(np.floor((low - origin) / size).astype(np.int64), 0, shape - 1)
+        span = np.clip(np.floor((high - origin) / size).astype(np.int64), 0, shape - 1) - first + 1
+        seg, cell = _covered_cells(first, span, int(shape[0]))
+        by_cell = np.lexsort((seg, rank[seg_lane[seg]], cell))  # per cell, lanes in the tree's order, segments in theirs
+        seg, cell = seg[by_cell], cell[by_cell]
+        starts = np.flatnonzero(np.r_[True, (cell[1:] != cell[:-1]) | (seg[1:] != seg[:-1] + 1)
+                                      | (seg_lane[seg[1:]] != seg_lane[seg[:-1]])])
+        self.run_first, self.run_stop = seg[starts], seg[np.r_[starts[1:], len(seg)] - 1] + 1
+        self.run_lane = seg_lane[self.run_first]
+        self.cell_start = np.searchsorted(cell[starts], np.arange(int(shape.prod()) + 2)).astype(np.int64)
+
+
+def _covered_cells(first: np.ndarray, span: np.ndarray, columns: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every (item, cell) of items (N,) each covering span[n] (columns, rows) cells from cell first[n] (column,
+    row) of a grid numbered row by row: the items and the cells, (K,) each."""
+    per = span[:, 0] * span[:, 1]
+    item = np.repeat(np.arange(len(per)), per)
+    k = np.arange(len(item)) - np.repeat(_row_starts(per), per)  # within the item's block, row by row
+    column, row = first[item, 0] + k % span[item, 0], first[item, 1] + k // span[item, 0]
+    return item, row * columns + column
 
 
 class LaneMap:
@@ -288,7 +304,6 @@ class LaneMap:
         self._ids = list(self.lanes)
         self._cumlen = {lane_id: arc_lengths(lane.centerline) for lane_id, lane in self.lanes.items()}
         self._tree = STRtree([shapely.LineString(self.lanes[i].centerline) for i in self._ids])
-        self._grid = _LaneGrid(self._tree, WIDE_SEARCH_RADIUS_M + 1.0)
         index = {lane_id: k for k, lane_id in enumerate(self._ids)}
         self._length = np.array([float(self._cumlen[i][-1]) for i in self._ids])  # by index into _ids
         self._succ_start, self._succ = _flat_rows(  # listed order, repeats kept
@@ -296,6 +311,7 @@ class LaneMap:
         self._side_start, self._side = _flat_rows(
             [[index[n] for n in (self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) if n] for i in self._ids])
         self._segments = _Segments([self.lanes[i].centerline for i in self._ids], [self._cumlen[i] for i in self._ids])
+        self._grid = _LaneGrid(self._tree, self._segments, WIDE_SEARCH_RADIUS_M + 1.0)
         self._points = np.concatenate([self.lanes[i].centerline for i in self._ids])  # every centerline, in _ids order
         self._point_start = _row_starts(np.array([len(self.lanes[i].centerline) for i in self._ids] + [0], dtype=np.int64))
         dx, dy = np.diff(self._points, axis=0, prepend=self._points[:1]).T
@@ -351,8 +367,8 @@ class LaneMap:
         direction agrees with its heading, in STRtree order, grouped by agent: found on the lane grid, with
         the STRtree's GEOS queries for the agents that have a lane within `tolerance` of a radius."""
         grid, segments = self._grid, self._segments
-        found, uncertain = start_pairs(xy, heading, grid.grid, grid.cell_start, grid.cell_lanes, grid.box, segments.start,
-                                       segments.count, segments.table, _SEARCH_RADII, MAX_HEADING_ERROR, tolerance)
+        found, uncertain = start_pairs(xy, heading, grid.grid, grid.cell_start, grid.run_lane, grid.run_first, grid.run_stop,
+                                       segments.table, _SEARCH_RADII, MAX_HEADING_ERROR, tolerance)
         pairs = _Pairs(*found)
         return _Pairs.concat([pairs, self._queried_start_lanes(xy, heading, uncertain)]) if len(uncertain) else pairs
 

@@ -296,12 +296,22 @@ def _pair_rows(pairs) -> list[tuple]:
     return list(zip(*(getattr(pairs, f).tolist() for f in maps._PAIR_FIELDS)))
 
 
+@pytest.fixture(scope="module")
+def roundabout_scene(interaction_dir):
+    from edge_pred.data.interaction import load_interaction
+
+    return load_interaction(interaction_dir / "tracks" / "DR_USA_Roundabout_FT" / "vehicle_tracks_000.csv")
+
+
 @pytest.mark.parametrize("tolerance", [0.0, 0.3, np.inf])
-def test_start_lanes_on_the_grid_are_the_strtree_queries_on_real_ngsim(lankershim_scene, tolerance):
+@pytest.mark.parametrize("scene_name", ["lankershim_scene", "roundabout_scene"])
+def test_start_lanes_on_the_grid_are_the_strtree_queries_on_real_maps(request, scene_name, tolerance):
     """The grid's lanes, in their order, are the two dwithin queries', whichever agents the queries answer
-    (all of them at an infinite tolerance, those with a lane within 0.3 m of a radius at 0.3)."""
-    lane_map = lankershim_scene.lane_map
-    xy, heading, _ = _sampled_poses(lankershim_scene, 2)
+    (all of them at an infinite tolerance, those with a lane within 0.3 m of a radius at 0.3), on NGSIM's
+    long lanes and INTERACTION's short lanelets."""
+    scene = request.getfixturevalue(scene_name)
+    lane_map = scene.lane_map
+    xy, heading, _ = _sampled_poses(scene, 2 if scene_name == "lankershim_scene" else 20)
     xy = np.concatenate([xy, xy + np.array([3.0, -2.0]), [[1e12, -1e12]]])  # off the lanes too, and off the grid
     heading = np.concatenate([heading, heading, [0.0]])
     grid = lane_map._start_lanes(xy, heading, tolerance)
@@ -311,12 +321,17 @@ def test_start_lanes_on_the_grid_are_the_strtree_queries_on_real_ngsim(lankershi
 
 def test_the_grid_lists_each_cells_lanes_in_the_strtree_order_its_queries_answer_in(lankershim_scene):
     """The grid's premise: a query answers in one order of the lanes (its full traversal's), whatever its point
-    and radius."""
+    and radius; each cell's runs of segments are in that order, each lane's apart and in segment order."""
     lane_map, grid = lankershim_scene.lane_map, lankershim_scene.lane_map._grid
     order = lane_map._tree.query(shapely.box(*shapely.total_bounds(lane_map._tree.geometries)))
     position = np.argsort(order)
     for c in range(len(grid.cell_start) - 1):
-        assert (np.diff(position[grid.cell_lanes[grid.cell_start[c] : grid.cell_start[c + 1]]]) > 0).all()
+        runs = slice(grid.cell_start[c], grid.cell_start[c + 1])
+        lane, first, stop = grid.run_lane[runs], grid.run_first[runs], grid.run_stop[runs]
+        step = np.diff(position[lane])
+        assert (step >= 0).all() and (first[1:][step == 0] > stop[:-1][step == 0]).all()  # runs apart, in order
+        assert ((lane_map._segments.start[lane] <= first) & (first < stop)).all()
+        assert (stop <= lane_map._segments.start[lane] + lane_map._segments.count[lane]).all()
     xy = lankershim_scene.positions[lankershim_scene.valid][::5]
     for radius in (maps.SEARCH_RADIUS_M, maps.WIDE_SEARCH_RADIUS_M, 50.0):
         which, lanes = lane_map._tree.query(shapely.points(xy), predicate="dwithin", distance=radius)

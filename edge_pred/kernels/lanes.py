@@ -12,35 +12,42 @@ from numba import njit
 from edge_pred.kernels.compile import B2, F1, F2, F3, I1, compiled
 
 
+SEGMENTS = F2  # maps._Segments.table (8, S): ax, ay, abx, aby, denom, length, cumlen, heading of each segment
+PAIRS = f"Tuple(({I1}, {I1}, {F1}, {F1}, {F1}))"  # maps._Pairs: agent, lane, arc_length, lateral_offset, lane_heading
+
+
 @njit(inline="always")
-def _closest_segment(x, y, first, count, ax, ay, abx, aby, denom):
-    """The closest of segments first to first + count - 1 to point (x, y) (the first of equally close ones): the
-    clipped parameter t along it, the signed distance (left positive) and the segment."""
-    best_d2, best_s, best_t = np.inf, first, 0.0
-    for s in range(first, first + count):
+def _closer(x, y, lo, hi, segments, best_d2, best_s, best_t):
+    """The closest to point (x, y) of segments lo to hi - 1 and the best so far (squared distance, segment,
+    clipped parameter t along it; the earlier of equally close ones)."""
+    ax, ay, abx, aby, denom = segments[0], segments[1], segments[2], segments[3], segments[4]
+    for s in range(lo, hi):
         t = min(max(((x - ax[s]) * abx[s] + (y - ay[s]) * aby[s]) / denom[s], 0.0), 1.0)
         gx, gy = x - (ax[s] + t * abx[s]), y - (ay[s] + t * aby[s])
         d2 = gx * gx + gy * gy
         if d2 < best_d2:
             best_d2, best_s, best_t = d2, s, t
-    cross = abx[best_s] * (y - ay[best_s]) - aby[best_s] * (x - ax[best_s])
-    return best_t, math.copysign(math.sqrt(best_d2), cross), best_s
+    return best_d2, best_s, best_t
 
 
-@compiled(f"Tuple(({F1}, {F1}, {I1}))({I1}, {I1}, {F2}, {I1}, {I1}, {F1}, {F1}, {F1}, {F1}, {F1})")
-def project_pairs(agent, lane, xy, seg_start, seg_count, ax, ay, abx, aby, denom):
+@njit(inline="always")
+def _signed_distance(x, y, s, d2, segments):
+    """The distance sqrt(d2) of point (x, y) from segment s, positive on its left."""
+    cross = segments[2, s] * (y - segments[1, s]) - segments[3, s] * (x - segments[0, s])
+    return math.copysign(math.sqrt(d2), cross)
+
+
+@compiled(f"Tuple(({F1}, {F1}, {I1}))({I1}, {I1}, {F2}, {I1}, {I1}, {SEGMENTS})")
+def project_pairs(agent, lane, xy, seg_start, seg_count, segments):
     """Per (agent, lane) pair p: the closest segment of lane[p] to point xy[agent[p]] (xy: (A, 2); the first of
     equally close ones), the clipped parameter t along it and the signed distance (left positive)."""
     pairs = len(lane)
     t_best, signed, seg_best = np.empty(pairs), np.empty(pairs), np.empty(pairs, dtype=np.int64)
     for p in range(pairs):
-        x, y = xy[agent[p], 0], xy[agent[p], 1]
-        t_best[p], signed[p], seg_best[p] = _closest_segment(x, y, seg_start[lane[p]], seg_count[lane[p]], ax, ay, abx, aby,
-                                                             denom)
+        x, y, first = xy[agent[p], 0], xy[agent[p], 1], seg_start[lane[p]]
+        d2, seg_best[p], t_best[p] = _closer(x, y, first, first + seg_count[lane[p]], segments, np.inf, first, 0.0)
+        signed[p] = _signed_distance(x, y, seg_best[p], d2, segments)
     return t_best, signed, seg_best
-
-
-
 
 
 @njit(inline="always")
@@ -236,17 +243,19 @@ def ranked_candidates(owner, cost, lines, max_lanes, near_m):
     return kept[:count].copy(), slot[:count].copy()
 
 
-SEGMENTS = F2  # maps._Segments.table (8, S): ax, ay, abx, aby, denom, length, cumlen, heading of each segment
-PAIRS = f"Tuple(({I1}, {I1}, {F1}, {F1}, {F1}))"  # maps._Pairs: agent, lane, arc_length, lateral_offset, lane_heading
+@njit(inline="always")
+def _projection(x, y, s, d2, t, segments):
+    """The projection of point (x, y) onto its closest segment s of a lane, as maps._Pairs holds it: arc
+    length, signed lateral offset and the lane's heading there."""
+    return segments[6, s] + t * segments[5, s], _signed_distance(x, y, s, d2, segments), segments[7, s]
 
 
 @njit(inline="always")
 def _project(x, y, lane, seg_start, seg_count, segments):
-    """The projection of point (x, y) onto a lane as maps._Pairs holds it: arc length, signed lateral offset
-    and the lane's heading at the closest segment."""
-    t, signed, s = _closest_segment(x, y, seg_start[lane], seg_count[lane], segments[0], segments[1], segments[2],
-                                    segments[3], segments[4])
-    return segments[6, s] + t * segments[5, s], signed, segments[7, s]
+    """The projection of point (x, y) onto a lane (all its segments)."""
+    first = seg_start[lane]
+    d2, s, t = _closer(x, y, first, first + seg_count[lane], segments, np.inf, first, 0.0)
+    return _projection(x, y, s, d2, t, segments)
 
 
 @njit(inline="always")
@@ -257,24 +266,24 @@ def _wrap_angle(angle):
 
 @njit(inline="always")
 def _cell(x, y, grid):
-    """The grid cell of point (x, y) (grid: origin x, y, cell size, columns, rows), counted row by row; the
-    last cell (columns x rows, empty) for a point outside the grid."""
+    """The grid cell of point (x, y) (grid: maps._LaneGrid.grid: origin x, y, cell size, columns, rows),
+    counted row by row; the last cell (columns x rows, empty) for a point outside the grid."""
     i, j = (x - grid[0]) / grid[2], (y - grid[1]) / grid[2]
     if not (0.0 <= i < grid[3] and 0.0 <= j < grid[4]):
         return int(grid[3] * grid[4])
     return int(j) * int(grid[3]) + int(i)
 
 
-@compiled(f"Tuple(({PAIRS}, {I1}))({F2}, {F1}, {F1}, {I1}, {I1}, {F2}, {I1}, {I1}, {SEGMENTS}, {F1}, float64, float64)")
-def start_pairs(xy, heading, grid, cell_start, cell_lanes, lane_box, seg_start, seg_count, segments, radii,
-                max_heading_error, tolerance):
-    """Per agent a with a finite pose (xy (A, 2), heading (A,)), in order: the lanes of its grid cell (cell_lanes[cell_start[c] : cell_start[c +
-    1]], in STRtree order; grid: maps._LaneGrid.grid) whose centerline lies within radii[0]
-    of xy[a] and whose heading at the closest segment is within max_heading_error of heading[a], else those
+@compiled(f"Tuple(({PAIRS}, {I1}))({F2}, {F1}, {F1}, {I1}, {I1}, {I1}, {I1}, {SEGMENTS}, {F1}, float64, float64)")
+def start_pairs(xy, heading, grid, cell_start, run_lane, run_first, run_stop, segments, radii, max_heading_error,
+                tolerance):
+    """Per agent a with a finite pose (xy (A, 2), heading (A,)), in order: the lanes near its grid cell c
+    (maps._LaneGrid: the runs k of cell_start[c] to cell_start[c + 1] - 1, segments run_first[k] to
+    run_stop[k] - 1 of lane run_lane[k], lanes in STRtree order) whose centerline lies within radii[0] of
+    xy[a] and whose heading at the closest segment is within max_heading_error of heading[a], else those
     within radii[1]: the (agent, lane) pairs projected, grouped by agent; and the agents left out because a
     lane lies within tolerance of a radius (GEOS's distance may fall on the other side of it than ours).
-    lane_box: (L, 4) bounds of each centerline; a lane whose box is farther than the grid's reach (more than
-    radii[1]) is skipped."""
+    A lane's closest segment is among its runs' wherever it lies within the grid's reach (> radii[1])."""
     cells = np.empty(len(xy), dtype=np.int64)
     for a in range(len(xy)):
         finite = math.isfinite(xy[a, 0]) and math.isfinite(xy[a, 1]) and math.isfinite(heading[a])
@@ -283,19 +292,22 @@ def start_pairs(xy, heading, grid, cell_start, cell_lanes, lane_box, seg_start, 
     agent, lane = np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64)
     arc, offset, lane_heading, near = np.empty(size), np.empty(size), np.empty(size), np.empty(size, dtype=np.bool_)
     uncertain = np.empty(len(xy), dtype=np.int64)
-    count, left_out, reach = 0, 0, grid[5]
+    count, left_out = 0, 0
     for a in range(len(xy)):
         x, y, c = xy[a, 0], xy[a, 1], cells[a]
         first, doubt, any_near = count, False, False
-        for k in range(cell_start[c], cell_start[c + 1]):
-            l = cell_lanes[k]
-            if x < lane_box[l, 0] - reach or y < lane_box[l, 1] - reach or x > lane_box[l, 2] + reach or y > lane_box[l, 3] + reach:
-                continue
-            s, o, h = _project(x, y, l, seg_start, seg_count, segments)
+        k, stop = cell_start[c], cell_start[c + 1]
+        while k < stop:
+            l = run_lane[k]
+            d2, s, t = np.inf, run_first[k], 0.0
+            while k < stop and run_lane[k] == l:
+                d2, s, t = _closer(x, y, run_first[k], run_stop[k], segments, d2, s, t)
+                k += 1
+            r, o, h = _projection(x, y, s, d2, t, segments)
             d = abs(o)
             doubt = doubt or abs(d - radii[0]) <= tolerance or abs(d - radii[1]) <= tolerance
             if d <= radii[1] and abs(_wrap_angle(heading[a] - h)) <= max_heading_error:
-                agent[count], lane[count], arc[count], offset[count], lane_heading[count] = a, l, s, o, h
+                agent[count], lane[count], arc[count], offset[count], lane_heading[count] = a, l, r, o, h
                 near[count] = d <= radii[0]
                 any_near = any_near or near[count]
                 count += 1
