@@ -1,4 +1,5 @@
-"""Lane map, topology, drivable area and candidate lane lookup (one STRtree, shared by every entry point)."""
+"""Lane map, topology, drivable area and candidate lane lookup (one STRtree, and a grid of the lanes near
+each cell in its order for the start lanes, shared by every entry point)."""
 
 from __future__ import annotations
 
@@ -141,6 +142,7 @@ HEADING_SCALE_RAD = 0.3
 _SEARCH_RADII = np.array([SEARCH_RADIUS_M, WIDE_SEARCH_RADIUS_M])
 GEOS_TOLERANCE_M = 1e-6  # an agent with a lane this close to a search radius is looked up with the STRtree
 GRID_CELLS = 256  # the lane grid's cells along the longer side of the map, at most
+GRID_REACH_M = WIDE_SEARCH_RADIUS_M + 1.0  # the grid lists each cell's segments within this (a margin for rounding)
 DUPLICATE_MEAN_DISTANCE_M = 0.5  # candidates whose resampled centerlines are this close are one
 CANDIDATE_POINTS = 41  # a candidate's centerline, sampled equally along its arc length
 
@@ -311,7 +313,7 @@ class LaneMap:
         self._side_start, self._side = _flat_rows(
             [[index[n] for n in (self.lanes[i].left_neighbour, self.lanes[i].right_neighbour) if n] for i in self._ids])
         self._segments = _Segments([self.lanes[i].centerline for i in self._ids], [self._cumlen[i] for i in self._ids])
-        self._grid = _LaneGrid(self._tree, self._segments, WIDE_SEARCH_RADIUS_M + 1.0)
+        self._grid = _LaneGrid(self._tree, self._segments, GRID_REACH_M)
         self._points = np.concatenate([self.lanes[i].centerline for i in self._ids])  # every centerline, in _ids order
         self._point_start = _row_starts(np.array([len(self.lanes[i].centerline) for i in self._ids] + [0], dtype=np.int64))
         dx, dy = np.diff(self._points, axis=0, prepend=self._points[:1]).T
