@@ -49,14 +49,21 @@ def autoware_pipeline(new_pipeline):
 @FUZZ
 @given(cuts=st.lists(st.integers(0, 10**6), min_size=1, max_size=4), flips=st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), max_size=6))
 def test_mutated_cdr_is_never_fatal_and_only_ever_malformed(autoware_pipeline, cuts, flips):
-    payload = bytearray(encode_tracked_objects(frame(0, 4)))
+    """The pipeline lives across hypothesis's examples: each example's frame is a step after the last, so an
+    intact payload is predicted; a mutated stamp may also make a frame late or a duplicate of an earlier one."""
+    step = autoware_pipeline.counters.received
+    payload = bytearray(encode_tracked_objects(frame(step, 4)))
     for at, value in flips:
         payload[at % len(payload)] = value
-    payload = bytes(payload[:max(cuts) % (len(payload) + 1)])
-    outcome = process_frame(autoware_pipeline, Received(payload, time.time_ns(), 0))
-    assert outcome.diagnostics.status in ("predicted", "malformed")
+    kept = max(cuts) % (len(payload) + 1)
+    intact = not flips and kept == len(payload)
+    payload = bytes(payload[:kept])
+    outcome = process_frame(autoware_pipeline, Received(payload, time.time_ns(), step))
+    assert outcome.diagnostics.status in ("predicted", "malformed", "late", "duplicate")
     if outcome.diagnostics.status == "malformed":
         assert outcome.diagnostics.reason
+    if intact:
+        assert outcome.diagnostics.status == "predicted"
 
 
 def test_nan_poses_zero_quaternions_and_duplicated_uuids_are_rejected_the_rest_predicted(autoware_pipeline):
