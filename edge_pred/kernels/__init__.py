@@ -7,7 +7,8 @@ so that importing one compiles only its own kernels.
 - `agents`: agent-frame histories and nearest neighbours (`edge_pred.features`);
 - `tracks`: a frame's observations into the track table (`edge_pred.runtime.tracks`);
 - `kalman`: the constant-velocity filter's means and paths (`edge_pred.baselines`, serve's fallback);
-- `paths`: predicted paths to the map frame and their JSON text (the runtime's output stage).
+- `paths`: predicted paths to the map frame and their JSON text (the runtime's output stage);
+- `cdr`: predicted paths as the CDR of Autoware's PredictedPath sequences (`edge_pred.runtime.autoware.messages`).
 
 Each kernel computes the float64 operations of the numpy expressions it replaced (no fast-math, so no
 reassociation or fused multiply-add), without copying numpy's internals: where numpy sums in another order
@@ -16,5 +17,7 @@ per-lane reference, tests/test_kernels.py the others with those expressions (tes
 `tracks.observe` with the track rules, tests/test_baselines.py the filter with its per-agent reference).
 Transcendental functions (cos, sin, atan2) stay in numpy. `paths.objects_json` writes a batch of
 predicted objects as the JSON text orjson writes for them, for speed (the publish stage,
-docs/PERFORMANCE.md), and tests compare them with orjson.
+docs/PERFORMANCE.md), and tests compare them with orjson; `cdr.write_predicted_paths` copies float bits
+(the headings' sine and cosine computed by numpy), and tests/runtime/test_autoware_messages.py compares
+the payload with the numpy encoder it replaced byte for byte.
 """

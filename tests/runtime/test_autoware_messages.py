@@ -4,6 +4,7 @@ hashes, rosbags' CDR serialiser (byte for byte), mcap-ros2-support's decoder, an
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -149,11 +150,88 @@ def test_predicted_paths_hold_the_modes_poses_with_their_headings_and_confidence
 
 
 def test_a_standing_object_keeps_its_own_heading_along_its_path():
-    xy = np.tile([[10.0, 5.0]], (30, 1))
+    frame = aw.decode_tracked_objects(type_store().serialize_cdr(rosbags_tracked(np.random.default_rng(4), 1), TRACKED_OBJECTS),
+                                      10**7, 1000, seq=0)
+    obj = frame.objects[0]
+    xy = np.tile([[obj.x, obj.y]], (30, 1))
     xy[20:] += [[0.0, 1.0]]  # it sets off northwards at step 20
-    yaw = aw.path_headings(xy, np.array([10.0, 5.0]), np.array(0.3))
-    np.testing.assert_allclose(yaw[:20], 0.3)
+    mode = PredictedMode(1.0, None, xy, np.zeros((30, 3)))
+    prediction = PredictionFrame(frame.stamp_ns, 0, "sha", 0.1, 1.0, [PredictedObject(obj.object_id, False, [mode])])
+    decoded = type_store().deserialize_cdr(aw.encode_predicted_objects(prediction, frame), PREDICTED_OBJECTS)
+    yaw = np.array([2 * math.atan2(p.orientation.z, p.orientation.w) for p in decoded.objects[0].kinematics.predicted_paths[0].path])
+    np.testing.assert_allclose(yaw[:20], obj.heading)
     np.testing.assert_allclose(yaw[20:], math.pi / 2)
+
+
+def reference_headings(xy: np.ndarray, start: np.ndarray, start_yaw: np.ndarray) -> np.ndarray:
+    """The module docstring's heading rule in numpy, as the encoder had it before its kernel (ed6148b)."""
+    previous = np.concatenate([start[..., None, :], xy[..., :-1, :]], axis=-2)
+    d = xy - previous
+    raw = np.arctan2(d[..., 1], d[..., 0])
+    moving = np.hypot(d[..., 0], d[..., 1]) >= aw.MIN_STEP_M
+    last = np.maximum.accumulate(np.where(moving, np.arange(xy.shape[-2]), -1), axis=-1)
+    held = np.take_along_axis(raw, np.maximum(last, 0), axis=-1)
+    return np.where(last >= 0, held, start_yaw[..., None])
+
+
+def reference_encoding(prediction: PredictionFrame, frame: PerceptionFrame, batches) -> bytes:
+    """PredictedObjects in numpy and struct, one object and one path at a time (the encoder before its kernel)."""
+    index = {o.object_id: i for i, o in enumerate(frame.objects)}
+    paths = {}
+    for batch in batches:
+        for r, object_id in enumerate(batch.object_ids):
+            obj, carried = frame.objects[index[object_id]], frame.carried[index[object_id]]
+            xy = np.asarray(batch.xy[r], dtype=np.float64)
+            modes, steps = xy.shape[:2]
+            half = 0.5 * reference_headings(xy, np.tile([obj.x, obj.y], (modes, 1)), np.full(modes, obj.heading))
+            parts = [struct.pack("<I", modes)]
+            for h in range(modes):
+                poses = np.stack([xy[h, :, 0], xy[h, :, 1], np.full(steps, carried.z), np.zeros(steps), np.zeros(steps),
+                                  np.sin(half[h]), np.cos(half[h])], axis=-1)
+                parts += [struct.pack("<I", steps), poses.astype("<f8").tobytes(),
+                          struct.pack("<iIf", 0, 100_000_000, np.asarray(batch.prob, dtype=np.float64)[r, h])]
+            paths[object_id] = b"".join(parts)
+    text = frame.frame_id.encode()
+    out = [aw.ENCAPSULATION, struct.pack("<iII", *divmod(frame.stamp_ns, 1_000_000_000), len(text) + 1) + text + b"\0"]
+    out.append(bytes(-(len(out[1])) % 4) + struct.pack("<I", len(prediction.objects)))
+    pos = sum(map(len, out))
+    for k, obj in enumerate(prediction.objects):
+        carried = frame.carried[index[obj.object_id]]
+        head = carried.head
+        if k == 0 and (pos - 4) % 8:
+            head = head[:-aw.KINEMATICS_BYTES] + bytes(4) + head[-aw.KINEMATICS_BYTES:]
+        out += [head, paths[obj.object_id], carried.tail]
+    return b"".join(out)
+
+
+def test_the_kernels_encoding_is_the_reference_byte_for_byte_short_steps_no_modes_and_several_batches_included():
+    from edge_pred.runtime.pipeline.records import PathBatch
+
+    rng = np.random.default_rng(5)
+    for frame_id in ("map", "odom"):  # the first object starts 4 mod 8 (its kinematics padded), then 8-aligned
+        msg = rosbags_tracked(rng, 9)
+        msg.header.frame_id = frame_id
+        frame = aw.decode_tracked_objects(type_store().serialize_cdr(msg, TRACKED_OBJECTS), 10**7, 1000, seq=0)
+        prediction = predicted_from(frame, rng, modes=6)
+        for start, obj in zip(frame.objects, prediction.objects[:3]):  # standing, creeping under MIN_STEP_M, off
+            for m in obj.modes:
+                m.xy[:] = [start.x, start.y]
+                m.xy[10:20] += np.cumsum(rng.uniform(-0.004, 0.004, size=(10, 2)), axis=0)
+                m.xy[25:] += rng.normal(size=2)
+        prediction.objects[3].modes = []
+        modes_of = {8: 6, 0: 6, 2: 6, 1: 1, 5: 1, 3: 0, 4: 2, 6: 2, 7: 2}  # four batches: 6, 1, 0 and 2 modes
+        batched = PredictionFrame(prediction.stamp_ns, 0, "sha", 0.1, 1.0, [
+            PredictedObject(o.object_id, False, o.modes[:modes_of[i]]) for i, o in enumerate(prediction.objects)])
+        batches = []
+        for rows in ((8, 0, 2), (1, 5), (3,), (4, 6, 7)):
+            objs = [batched.objects[i] for i in rows]
+            xy = np.stack([[m.xy for m in o.modes] for o in objs]) if objs[0].modes else np.zeros((len(rows), 0, 0, 2))
+            batches.append(PathBatch([o.object_id for o in objs], False, np.array([[m.prob for m in o.modes] for o in objs]),
+                                     [[m.lane_id for m in o.modes] for o in objs], xy, np.zeros(0), np.array(rows)))
+        single = [aw._ObjectBatch(obj) for obj in prediction.objects]
+        assert aw.encode_predicted_objects(prediction, frame) == reference_encoding(prediction, frame, single)
+        assert aw.encode_predicted_objects(batched, frame, batches) == reference_encoding(batched, frame, batches)
+        type_store().deserialize_cdr(aw.encode_predicted_objects(batched, frame, batches), PREDICTED_OBJECTS)
 
 
 def test_the_batched_encoding_equals_the_encoding_object_by_object():

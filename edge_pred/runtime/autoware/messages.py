@@ -3,9 +3,10 @@
 Payloads are plain CDR (XCDR1), little endian, with the 4-byte encapsulation header `00 01 00 00`, as
 rmw_zenoh sends them and rosbag2 / MCAP (`cdr` encoding) store them; alignment is counted from the end of
 the header. The layouts are those of the shipped `.msg` definitions (`types.py`). The codec is written
-here, over `struct` and numpy, because rosbags' generic serialiser costs 5.5 ms to decode and 58 ms (plus
-59 ms to build the message objects) to encode at 64 objects, about 40 times the JSON path; the tests hold
-it to rosbags' serialiser byte for byte and to mcap-ros2-support's decoder.
+here, over `struct`, numpy and a kernel that lays out the predicted paths (`edge_pred.kernels.cdr`),
+because rosbags' generic serialiser costs 5.5 ms to decode and 58 ms (plus 59 ms to build the message
+objects) to encode at 64 objects, about 40 times the JSON path; the tests hold it to rosbags' serialiser
+byte for byte and to mcap-ros2-support's decoder.
 
 TrackedObject -> PerceptionObject (decode; every rule below is counted and reasoned like a JSON frame's):
 - `object_id`: the UUID's 16 bytes as 32 lower-case hex digits;
@@ -52,6 +53,7 @@ import numpy as np
 
 from edge_pred.contract import DT_S
 from edge_pred.errors import MalformedFrame
+from edge_pred.kernels.cdr import write_predicted_paths
 from edge_pred.runtime.messages import (
     MAX_ABS_COORDINATE_M,
     MAX_ABS_SPEED_MPS,
@@ -76,6 +78,7 @@ LABELS = ("unknown", "car", "truck", "bus", "trailer", "motorcycle", "bicycle", 
 CLASS_OF_LABEL = {1: "vehicle", 2: "vehicle", 3: "vehicle", 4: "vehicle", 5: "cyclist", 6: "cyclist", 7: "pedestrian"}
 LABEL_OF_CLASS = {"vehicle": 1, "cyclist": 6, "pedestrian": 7}  # for sim: a scene's classes as labels
 ZEROS = bytes(8)
+TIME_STEP_NS = round(DT_S * 1e9)  # PredictedPath.time_step: 0 s and this
 _U32, _F32, _STAMP, _DIMS, _CLASS = (struct.Struct(f) for f in ("<I", "<f", "<iI", "<3d", "<Bxxxf"))
 
 
@@ -304,72 +307,78 @@ class _Writer:
         return b"".join(self.parts)
 
 
-def path_headings(xy: np.ndarray, start: np.ndarray, start_yaw: np.ndarray) -> np.ndarray:
-    """(..., T) yaw of each step of paths xy (..., T, 2) that start after the points start (..., 2) with the
-    yaws start_yaw (...): the direction of each step's displacement, the previous yaw where a step is
-    shorter than MIN_STEP_M (start_yaw before the first longer step)."""
-    previous = np.concatenate([start[..., None, :], xy[..., :-1, :]], axis=-2)
+def _step_half_headings(xy: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Of each step of paths xy (R, H, T, 2) that start after the points start (R, 2): the sine and cosine of
+    half its displacement's direction, and whether it is at least MIN_STEP_M long (R, H, T each)."""
+    rows, modes = xy.shape[:2]
+    previous = np.concatenate([np.broadcast_to(start[:, None, None, :], (rows, modes, 1, 2)), xy[..., :-1, :]], axis=-2)
     d = xy - previous
-    raw = np.arctan2(d[..., 1], d[..., 0])
-    moving = np.hypot(d[..., 0], d[..., 1]) >= MIN_STEP_M
-    if moving.all():
-        return raw
-    last = np.maximum.accumulate(np.where(moving, np.arange(xy.shape[-2]), -1), axis=-1)
-    held = np.take_along_axis(raw, np.maximum(last, 0), axis=-1)
-    return np.where(last >= 0, held, start_yaw[..., None])
+    half = 0.5 * np.arctan2(d[..., 1], d[..., 0])
+    return np.sin(half), np.cos(half), np.hypot(d[..., 0], d[..., 1]) >= MIN_STEP_M
 
 
-def _paths_bytes(xy: np.ndarray, probs: np.ndarray, start: np.ndarray, start_yaw: np.ndarray, z: np.ndarray) -> list[bytes]:
-    """Per object of xy (R, H, T, 2) (probs (R, H), start (R, 2), start_yaw (R,), z (R,)): its
-    `predicted_paths` sequence as CDR. After the kinematics block the sequence starts 8-aligned, so each
-    path is its length (4 bytes) + T poses of 7 float64 + time_step (8) + confidence (4) with no padding:
-    from its poses on, a path and the next path's length are 7 T + 2 float64, written as one array."""
-    rows, modes, steps = xy.shape[:3]
-    if modes == 0:
-        return [_U32.pack(0)] * rows
-    half = 0.5 * path_headings(xy, np.broadcast_to(start[:, None, :], (rows, modes, 2)),
-                               np.broadcast_to(start_yaw[:, None], (rows, modes)))
-    zeros = np.zeros((rows, modes, steps, 2))
-    poses = np.concatenate([xy, np.broadcast_to(z[:, None, None, None], (rows, modes, steps, 1)), zeros,
-                            np.sin(half)[..., None], np.cos(half)[..., None]], axis=-1, dtype="<f8")
-    trailer = np.empty((rows, modes, 4), dtype="<u4")
-    trailer[..., 0], trailer[..., 1] = 0, round(DT_S * 1e9)  # time_step: sec, nanosec
-    trailer[..., 2] = probs.astype("<f4").view("<u4")  # confidence
-    trailer[..., 3] = steps  # the next path's length
-    block = np.concatenate([poses.reshape(rows, modes, 7 * steps), trailer.view("<f8")], axis=-1)
-    first = _U32.pack(modes) + _U32.pack(steps)
-    return [first + row.tobytes()[:-4] for row in block]
+def _paths_sequence_bytes(batch) -> int:
+    """The bytes of each of a batch's `predicted_paths` sequences: its length, then per path its length, the
+    poses (7 float64 each), time_step (8 bytes) and confidence (4), without padding (8-aligned poses)."""
+    modes, steps = batch.xy.shape[1:3]
+    return 4 + modes * (4 + 56 * steps + 12)
+
+
+def _bits(values: np.ndarray) -> np.ndarray:
+    """float64 values as their uint64 bits, C-contiguous (what the kernel copies)."""
+    return np.ascontiguousarray(values, dtype=np.float64).view(np.uint64)
+
+
+def _write_paths(words: np.ndarray, at: np.ndarray, batch, start: np.ndarray, start_yaw: np.ndarray, z: np.ndarray) -> None:
+    """Writes each object's `predicted_paths` of a batch (xy (R, H, T, 2), prob (R, H)) at the uint32 word at[r]
+    of the payload's words, each path's heading by the module docstring's rule from start (R, 2) and start_yaw
+    (R,); z (R,): the poses' z."""
+    xy = np.ascontiguousarray(batch.xy, dtype=np.float64)
+    half_sin, half_cos, moving = _step_half_headings(xy, start)
+    start_half = 0.5 * start_yaw
+    confidence = np.ascontiguousarray(np.asarray(batch.prob, dtype=np.float64).reshape(xy.shape[:2]), dtype="<f4")
+    write_predicted_paths(words, at, _bits(xy), _bits(z), _bits(half_sin), _bits(half_cos), np.ascontiguousarray(moving),
+                          _bits(np.sin(start_half)), _bits(np.cos(start_half)), confidence.view(np.uint32), TIME_STEP_NS)
 
 
 def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame, batches: list | None = None) -> bytes:
     """The PredictedObjects payload of a prediction of `frame` (decoded by decode_tracked_objects: its objects,
     their carried fields and the prediction's objects in the same order). batches: the pipeline's PathBatch
     list (object_ids, prob (R, H), xy (R, H, T, 2)) holding every predicted object, so that the paths are written one batch
-    at a time; None: from each object's modes."""
+    at a time; None: from each object's modes. The carried parts are copied into one buffer and a kernel writes
+    the paths between them."""
     index = {o.object_id: i for i, o in enumerate(frame.objects)}
     if batches is None:
         batches = [_ObjectBatch(obj) for obj in prediction.objects]
-    paths: dict[str, bytes] = {}
-    for batch in batches:
-        if not batch.object_ids:
-            continue
-        rows = [index[object_id] for object_id in batch.object_ids]
-        start = np.array([(frame.objects[i].x, frame.objects[i].y) for i in rows], dtype=np.float64)
-        yaw = np.array([frame.objects[i].heading for i in rows], dtype=np.float64)
-        z = np.array([frame.carried[i].z for i in rows], dtype=np.float64)
-        probs = np.asarray(batch.prob, dtype=np.float64).reshape(batch.xy.shape[:2])
-        paths.update(zip(batch.object_ids, _paths_bytes(batch.xy, probs, start, yaw, z)))
+    paths_bytes = {object_id: _paths_sequence_bytes(batch) for batch in batches for object_id in batch.object_ids}
     w = _Writer()
     w.header(frame.stamp_ns, frame.frame_id)
     w.u32(len(prediction.objects))
-    parts = w.parts
+    pos, pieces, paths_at = w.pos, [(0, w.finish())], {}
     for k, obj in enumerate(prediction.objects):
         carried = frame.carried[index[obj.object_id]]
         head = carried.head
-        if k == 0 and (w.pos - 4) % 8:  # the first object starts 4 mod 8: its kinematics need 4 more bytes
+        if k == 0 and (pos - 4) % 8:  # the first object starts 4 mod 8: its kinematics need 4 more bytes
             head = head[:-KINEMATICS_BYTES] + ZEROS[:4] + head[-KINEMATICS_BYTES:]
-        parts += (head, paths[obj.object_id], carried.tail)
-    return b"".join(parts)
+        pieces.append((pos, head))
+        paths_at[obj.object_id] = pos + len(head)
+        pos += len(head) + paths_bytes[obj.object_id]
+        pieces.append((pos, carried.tail))
+        pos += len(carried.tail)
+    payload = np.empty(pos, dtype=np.uint8)  # a multiple of 4 bytes: the last tail ends 8-aligned
+    view = memoryview(payload)
+    for at, piece in pieces:
+        view[at:at + len(piece)] = piece
+    words = payload.view(np.uint32)
+    for batch in batches:
+        if batch.object_ids:
+            rows = [index[object_id] for object_id in batch.object_ids]
+            start = np.array([(frame.objects[i].x, frame.objects[i].y) for i in rows], dtype=np.float64).reshape(-1, 2)
+            yaw = np.array([frame.objects[i].heading for i in rows], dtype=np.float64)
+            z = np.array([frame.carried[i].z for i in rows], dtype=np.float64)
+            at = np.array([paths_at[object_id] // 4 for object_id in batch.object_ids], dtype=np.int64)
+            _write_paths(words, at, batch, start, yaw, z)
+    return payload.tobytes()
 
 
 class _ObjectBatch:
