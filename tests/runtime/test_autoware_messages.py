@@ -208,6 +208,7 @@ def test_the_kernels_encoding_is_the_reference_byte_for_byte_short_steps_no_mode
     from edge_pred.runtime.pipeline.records import PathBatch
 
     rng = np.random.default_rng(5)
+    codec = aw.AutowareCodec()  # its buffer reused: no byte left from the previous payload
     for frame_id in ("map", "odom"):  # the first object starts 4 mod 8 (its kinematics padded), then 8-aligned
         msg = rosbags_tracked(rng, 9)
         msg.header.frame_id = frame_id
@@ -231,6 +232,7 @@ def test_the_kernels_encoding_is_the_reference_byte_for_byte_short_steps_no_mode
         single = [aw._ObjectBatch(obj) for obj in prediction.objects]
         assert aw.encode_predicted_objects(prediction, frame) == reference_encoding(prediction, frame, single)
         assert aw.encode_predicted_objects(batched, frame, batches) == reference_encoding(batched, frame, batches)
+        assert codec.encode(batched, frame, batches) == reference_encoding(batched, frame, batches)
         type_store().deserialize_cdr(aw.encode_predicted_objects(batched, frame, batches), PREDICTED_OBJECTS)
 
 

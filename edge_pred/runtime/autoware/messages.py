@@ -341,12 +341,27 @@ def _write_paths(words: np.ndarray, at: np.ndarray, batch, start: np.ndarray, st
                           _bits(np.sin(start_half)), _bits(np.cos(start_half)), confidence.view(np.uint32), TIME_STEP_NS)
 
 
-def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame, batches: list | None = None) -> bytes:
+class PayloadBuffer:
+    """A byte buffer reused from payload to payload, grown to the largest asked of it: a fresh 0.7 MB one per
+    frame (64 objects) costs its page faults, about as much as the encoding. One encoding at a time."""
+
+    def __init__(self) -> None:
+        self._bytes = np.empty(0, dtype=np.uint8)
+
+    def take(self, size: int) -> np.ndarray:
+        """The first size bytes (their contents left from earlier payloads)."""
+        if len(self._bytes) < size:
+            self._bytes = np.empty(max(size, 2 * len(self._bytes)), dtype=np.uint8)
+        return self._bytes[:size]
+
+
+def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame, batches: list | None = None,
+                             buffer: PayloadBuffer | None = None) -> bytes:
     """The PredictedObjects payload of a prediction of `frame` (decoded by decode_tracked_objects: its objects,
     their carried fields and the prediction's objects in the same order). batches: the pipeline's PathBatch
     list (object_ids, prob (R, H), xy (R, H, T, 2)) holding every predicted object, so that the paths are written one batch
-    at a time; None: from each object's modes. The carried parts are copied into one buffer and a kernel writes
-    the paths between them."""
+    at a time; None: from each object's modes. The carried parts are copied into one buffer (buffer's, else a
+    new one) and a kernel writes the paths between them."""
     index = {o.object_id: i for i, o in enumerate(frame.objects)}
     if batches is None:
         batches = [_ObjectBatch(obj) for obj in prediction.objects]
@@ -365,7 +380,7 @@ def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame
         pos += len(head) + paths_bytes[obj.object_id]
         pieces.append((pos, carried.tail))
         pos += len(carried.tail)
-    payload = np.empty(pos, dtype=np.uint8)  # a multiple of 4 bytes: the last tail ends 8-aligned
+    payload = (buffer or PayloadBuffer()).take(pos)  # a multiple of 4 bytes: the last tail ends 8-aligned
     view = memoryview(payload)
     for at, piece in pieces:
         view[at:at + len(piece)] = piece
@@ -426,10 +441,14 @@ def encode_tracked_objects(frame: PerceptionFrame, z: float = 0.0) -> bytes:
 
 class AutowareCodec:
     """The pipeline's codec of the `autoware` interface (pipeline.InterfaceCodec): a frame's seq is serve's
-    arrival index of its TrackedObjects."""
+    arrival index of its TrackedObjects; its payloads are written in one PayloadBuffer (a pipeline encodes
+    one frame at a time)."""
+
+    def __init__(self) -> None:
+        self._buffer = PayloadBuffer()
 
     def decode(self, received, limits) -> PerceptionFrame:
         return decode_tracked_objects(received.raw, limits.max_frame_bytes, limits.max_objects, received.rx_index)
 
     def encode(self, prediction: PredictionFrame, frame: PerceptionFrame, batches: list) -> bytes:
-        return encode_predicted_objects(prediction, frame, batches)
+        return encode_predicted_objects(prediction, frame, batches, self._buffer)
