@@ -254,7 +254,8 @@ def print_tables(rows: list[dict], cost: dict, replay: dict, goals: dict[str, fl
     print(f"\nmodel alone at {cost['agents']} agents: {cost['flops_per_agent'] / 1e6:.2f} MFLOP per agent, session.run "
           f"{cost['session_run_cpu_ms']:.2f} ms CPU = {cost['model_gflops']:.1f} GFLOP/s; single-core GEMM {gemm} GFLOP/s")
     print(f"replay of the demo log: {replay['frames']} frames, {replay['matched']}/{replay['recorded']} matched, "
-          f"{replay['speed_x']}x real time ({replay['cpu_speed_x']}x by CPU time), replay latency p50 "
+          f"{replay['speed_x']}x real time ({replay['cpu_speed_x']}x by CPU time; the model alone "
+          f"{replay['model_bound_speed_x']}x, {replay['model_cpu_share']:.0%} of replay's CPU), replay latency p50 "
           f"{replay['latency_ms']['p50']} ms p99 {replay['latency_ms']['p99']} ms")
     stalled = next(r for r in rows if r["objects"] == HEADLINE)["stalls"]
     print("\n| goal | limit | measured | met |\n|---|---|---|---|")

@@ -11,7 +11,9 @@ diagnostics), so that with the same model the prediction frames come out identic
 - latency_ms p50 / p99 of the replayed pipeline per frame, recorded_latency_ms of serve's
   receive-to-publish, speed_x = the log's time span / replay wall time (cpu_speed_x: / its CPU time;
   overall_speed_x: / the wall time of the whole replay before the plots: reading the log, loading the map
-  and model, the pipeline, the comparison and the scoring);
+  and model, the pipeline, the comparison and the scoring); model_cpu_share: the exported model's
+  `session.run` CPU / replay's CPU, and model_bound_speed_x = the log's span / that model CPU, the speed a
+  replay whose every other stage cost nothing would reach;
 - `--plot DIR`: pictures and an index.md (`edge_pred.runtime.plots`): `--plot-frames` scenes, a close-up of
   each `--plot-object ID`, the timing chart, accuracy over the log; `--model PATH`: A/B on the same log.
 """
@@ -147,6 +149,7 @@ class ReplayRun:
     stage_ms: dict[str, list[float]]
     wall_s: float
     cpu_s: float  # process CPU time of the replay loop
+    model_cpu_s: float  # of it, the exported model's session.run (the frames' diagnostics model_cpu_ms)
     truth: dict[str, dict[int, tuple[float, float]]]  # object id -> grid step -> observed (x, y)
 
     def future(self, object_id: str, step: int) -> np.ndarray | None:
@@ -165,7 +168,7 @@ def replay_frames(recorded: RecordedLog, pipe) -> ReplayRun:
     from edge_pred.runtime.tracks import grid_step
 
     stale = {rx for rx, d in recorded.diagnostics.items() if d.get("status") == "stale"}
-    frames, frame_ms = [], []
+    frames, frame_ms, model_cpu_ms = [], [], 0.0
     stage_ms: dict[str, list[float]] = {}
     truth: dict[str, dict[int, tuple[float, float]]] = {}
     start, cpu_start = time.perf_counter(), time.process_time()
@@ -180,11 +183,13 @@ def replay_frames(recorded: RecordedLog, pipe) -> ReplayRun:
         if outcome.prediction is None:
             continue
         frame_ms.append((time.perf_counter_ns() - t0) / 1e6)
+        model_cpu_ms += outcome.diagnostics.model_cpu_ms
         for stage, ms in outcome.diagnostics.stages_ms.items():
             stage_ms.setdefault(stage, []).append(ms)
         frames.append(ReplayedFrame(rec.rx_index, grid_step(outcome.frame.stamp_ns), outcome.frame, outcome.history,
                                     outcome.prediction, outcome.payload))
-    return ReplayRun(frames, frame_ms, stage_ms, time.perf_counter() - start, time.process_time() - cpu_start, truth)
+    return ReplayRun(frames, frame_ms, stage_ms, time.perf_counter() - start, time.process_time() - cpu_start,
+                     model_cpu_ms / 1e3, truth)
 
 
 def accuracy(run: ReplayRun, lane_map) -> dict:
@@ -236,6 +241,8 @@ class ReplayReport:
     speed_x: float | None
     cpu_speed_x: float | None  # the log's span / replay CPU time: the speed on an idle core
     overall_speed_x: float | None  # the log's span / wall time of all of `run` before the plots
+    model_cpu_share: float | None  # the model's session.run CPU / replay's CPU
+    model_bound_speed_x: float | None  # the log's span / the model's CPU: the most replay could reach
     model_sha256: str
     recorded_model_sha256: str
     counters: dict = field(default_factory=dict)
@@ -263,6 +270,8 @@ def build_report(recorded: RecordedLog, run: ReplayRun, lane_map, model_sha256: 
         speed_x=round(recorded.span_s / run.wall_s, 1) if run.wall_s > 0 and recorded.span_s > 0 else None,
         cpu_speed_x=round(recorded.span_s / run.cpu_s, 1) if run.cpu_s > 0 and recorded.span_s > 0 else None,
         overall_speed_x=round(recorded.span_s / (time.perf_counter() - started), 1) if recorded.span_s > 0 else None,
+        model_cpu_share=round(run.model_cpu_s / run.cpu_s, 3) if run.cpu_s > 0 else None,
+        model_bound_speed_x=round(recorded.span_s / run.model_cpu_s, 1) if run.model_cpu_s > 0 and recorded.span_s > 0 else None,
         model_sha256=model_sha256,
         recorded_model_sha256=recorded.metadata.get("model_sha256", ""),
         counters=counters,
@@ -311,5 +320,5 @@ def run(args: argparse.Namespace) -> int:
           f"latency p50 {report.latency_ms['p50']} ms p99 {report.latency_ms['p99']} ms "
           f"(serve: p50 {report.recorded_latency_ms['p50']} p99 {report.recorded_latency_ms['p99']}); "
           f"{report.speed_x}x real time ({report.cpu_speed_x}x by CPU time; {report.overall_speed_x}x with reading, "
-          f"comparing and scoring)")
+          f"comparing and scoring; the model {report.model_bound_speed_x}x alone)")
     return 0

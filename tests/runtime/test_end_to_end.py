@@ -111,6 +111,8 @@ def test_replay_reproduces_the_recorded_predictions_and_scores_them(run_dir, tmp
     assert 0.0 <= report["k6"]["mr"] <= 1.0
     assert report["latency_ms"]["p99"] >= report["latency_ms"]["p50"] > 0.0
     assert 0.0 < report["overall_speed_x"] <= report["speed_x"]  # the whole replay includes its pipeline loop
+    # the model's session.run is part of replay's CPU: the speed it alone allows bounds the CPU speed
+    assert 0.0 < report["model_cpu_share"] < 1.0 and report["model_bound_speed_x"] >= report["cpu_speed_x"]
     assert len(list(plots.glob("scene_*.png"))) == 2 and (plots / "index.md").is_file()
 
 
