@@ -17,7 +17,9 @@ Per size: WARMUP frames (histories fill up), then --frames measured frames, with
 between frames (serve at 10 Hz sleeps about 90 ms between frames, and on this machine a frame after such a
 sleep costs more CPU than one run nearly back to back: docs/PERFORMANCE.md). Times are this thread's CPU
 time (`time.thread_time_ns`) per frame; "report" is the diagnostics record after the log stage, "gc" the
-time the cyclic garbage collector ran during the frame (gc.callbacks). The probes (session.run,
+time the cyclic garbage collector ran during the frame (gc.callbacks, within whichever stage it struck),
+"between" the frame's CPU outside every stage and the report (`process_frame`'s own work between stages: the
+agent plan, the fallback reasons, the counters, and these probes' overhead). The probes (session.run,
 select_modes, map_frame_batch, fallback) are nested in "inference".
 
 `outputs` is a sha256 of every published payload with its `latency_ms` left out: equal digests mean the
@@ -136,9 +138,13 @@ def summarise(frames: list[dict[str, int]]) -> dict[str, dict[str, float]]:
     for name in names:
         ms = np.array([f.get(name, 0) for f in frames], dtype=float) / 1e6
         out[name] = {"mean": float(ms.mean()), "p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99))}
-    outside = np.array([f.get("inference", 0) - f.get("session.run", 0) for f in frames], dtype=float) / 1e6
-    out["inference-session.run"] = {"mean": float(outside.mean()), "p50": float(np.percentile(outside, 50)),
-                                    "p99": float(np.percentile(outside, 99))}
+    derived = {
+        "inference-session.run": [f.get("inference", 0) - f.get("session.run", 0) for f in frames],
+        "between": [f["total"] - sum(f.get(name, 0) for name in STAGES + ("report",)) for f in frames],
+    }
+    for name, ns in derived.items():
+        ms = np.array(ns, dtype=float) / 1e6
+        out[name] = {"mean": float(ms.mean()), "p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99))}
     return out
 
 
@@ -187,7 +193,7 @@ def profile(args) -> dict:
 
 
 def print_table(results: dict) -> None:
-    names = COLUMNS + ("total", "session.run", "inference-session.run") + PROBES[1:]
+    names = COLUMNS + ("between", "total", "session.run", "inference-session.run") + PROBES[1:]
     print("CPU ms per frame, mean (p99)")
     print("| objects | " + " | ".join(names) + " |")
     print("|---" * (len(names) + 1) + "|")
