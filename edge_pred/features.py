@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge_pred.contract import LANE_HORIZON_S, LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, MODEL_INPUTS, NEIGHBOUR_RADIUS_M, OBS_STEPS
-from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses
+from edge_pred.kernels.agents import agent_frame_history, last_speeds, nearest_within, neighbour_poses
 from edge_pred.kernels.lanes import agent_frame_lanes
 from edge_pred.maps import FrameLanes, LaneMap
 
@@ -118,9 +118,10 @@ def from_agent_frame(xy: np.ndarray, origin: np.ndarray, yaw: np.ndarray) -> np.
 def agent_yaw(history: AgentHistory) -> np.ndarray:
     """Heading at the last step; where it is missing, the direction of the last velocity."""
     yaw = history.headings[:, -1].copy()
-    missing = ~np.isfinite(yaw)
-    vel = np.nan_to_num(history.velocities[:, -1])
-    yaw[missing] = np.arctan2(vel[missing, 1], vel[missing, 0])
+    missing = np.flatnonzero(~np.isfinite(yaw))
+    if len(missing):
+        vx, vy = np.nan_to_num(np.ascontiguousarray(history.velocities[missing, -1].T))
+        yaw[missing] = np.arctan2(vy, vx)
     return yaw
 
 
@@ -130,18 +131,20 @@ def lookup_lanes(
 ) -> FrameLanes:
     """Candidate lanes at each wanted agent's last pose (none for the others), agents as history's rows, each
     reaching ahead over horizon_s at the agent's speed (`LaneMap.candidate_lanes_batch`)."""
-    yaw = agent_yaw(history)
-    speed = np.linalg.norm(np.nan_to_num(history.velocities[:, -1]), axis=1)
     rows = np.flatnonzero(wanted)
-    found = lane_map.candidate_lanes_batch(history.positions[rows, -1], yaw[rows], speed[rows], max_lanes, horizon_s)
+    speed = last_speeds(np.ascontiguousarray(history.velocities, dtype=float), rows)
+    found = lane_map.candidate_lanes_batch(history.positions[rows, -1], agent_yaw(history)[rows], speed, max_lanes, horizon_s)
     return found.on_rows(rows, history.num_agents)
 
 
 def _neighbours(origin: np.ndarray, yaw: np.ndarray, cos: np.ndarray, sin: np.ndarray, max_nbrs: int):
     """Each agent's nearest others within NEIGHBOUR_RADIUS_M: indices (self where padded), (x, y, cos, sin)
-    of their poses in its frame and the mask, (A, M) with M = max(1, min(max_nbrs, A - 1)) (0 for no agent)."""
+    of their poses in its frame and the mask, (A, M) with M = max(1, min(max_nbrs, A - 1)) (0 for no agent);
+    max_nbrs 0: no search, the one slot padded."""
     count = origin.shape[0]
     m = min(max(1, min(max_nbrs, count - 1)), count)
+    if max_nbrs == 0:
+        return np.arange(count)[:, None].repeat(m, axis=1), np.zeros((count, m, 4), dtype=np.float32), np.zeros((count, m), dtype=bool)
     idx, mask = nearest_within(origin, m, NEIGHBOUR_RADIUS_M)
     rel_yaw = yaw[idx] - yaw[:, None]
     return idx, neighbour_poses(origin, cos, sin, idx, mask, np.cos(rel_yaw), np.sin(rel_yaw)), mask
@@ -154,7 +157,7 @@ def build_features(
     max_neighbours: int = MAX_NEIGHBOURS,
 ) -> FeatureBatch:
     """Model inputs for one frame from its history and its agents' candidate lanes (None: no lanes), the first
-    max_lanes of each agent."""
+    max_lanes of each agent, and the nearest max_neighbours others (0: none, the constant-velocity fallback's)."""
     count = history.num_agents
     origin = history.positions[:, -1].astype(float)
     yaw = agent_yaw(history)
@@ -164,7 +167,7 @@ def build_features(
     positions, velocities = (np.ascontiguousarray(v, dtype=float) for v in (history.positions, history.velocities))
     agent_frame_history(positions, velocities, np.ascontiguousarray(history.valid), origin, cos, sin, hist_pos, hist_vel,
                         hist_len)
-    lanes, lane_mask, lane_ids = _agent_frame_lanes(candidates, count, origin, yaw, max_lanes)
+    lanes, lane_mask, lane_ids = _agent_frame_lanes(candidates, count, origin, cos, sin, max_lanes)
     nbr_idx, nbr_rel, nbr_mask = _neighbours(origin, yaw, cos, sin, max_neighbours)
     return FeatureBatch(
         hist_pos=hist_pos,
@@ -181,21 +184,18 @@ def build_features(
     )
 
 
-def _agent_frame_lanes(candidates: FrameLanes | None, count: int, origin: np.ndarray, yaw: np.ndarray, max_lanes: int):
-    """The first max_lanes candidates of each of `count` agents resampled to LANE_POINTS in its frame: lanes
-    (A, L, LANE_POINTS, 2) float32 and lane_mask (A, L), L = min(max_lanes, max(1, the most any agent has)),
-    and their lane ids."""
-    most = 0 if candidates is None else int(candidates.counts().max(initial=0))
+def _agent_frame_lanes(candidates: FrameLanes | None, count: int, origin: np.ndarray, cos: np.ndarray, sin: np.ndarray,
+                       max_lanes: int):
+    """The first max_lanes candidates of each of `count` agents (cos, sin (A,) of their yaw) resampled to
+    LANE_POINTS in its frame: lanes (A, L, LANE_POINTS, 2) float32 and lane_mask (A, L), L = min(max_lanes,
+    max(1, the most any agent has)), and their lane ids."""
+    most = 0 if candidates is None else int(candidates.slot.max(initial=-1)) + 1
     width = min(max(1, most), max_lanes)
     lanes = np.zeros((count, width, LANE_POINTS, 2), dtype=np.float32)
     lane_mask = np.zeros((count, width), dtype=bool)
     if candidates is None:
         return lanes, lane_mask, [[] for _ in range(count)]
-    rows = np.flatnonzero(candidates.slot < width)
-    agent = candidates.agent[rows]
-    their_yaw = yaw[agent]
-    agent_frame_lanes(candidates.polyline, rows, agent, candidates.slot[rows], origin, np.cos(their_yaw), np.sin(their_yaw),
-                      lanes, lane_mask)
+    agent_frame_lanes(candidates.polyline, candidates.agent, candidates.slot, origin, cos, sin, lanes, lane_mask)
     return lanes, lane_mask, candidates.lane_ids(width)
 
 

@@ -3,6 +3,7 @@ import pytest
 
 from edge_pred.contract import LANE_POINTS, MAX_NEIGHBOURS, NEIGHBOUR_RADIUS_M, OBS_STEPS
 from edge_pred.features import (
+    agent_yaw,
     build_features,
     concat_batches,
     from_agent_frame,
@@ -138,3 +139,30 @@ def test_a_subset_of_every_row_in_order_is_the_history_itself_and_any_other_is_t
     assert other.agent_ids == [history.agent_ids[2], history.agent_ids[0]]
     assert np.array_equal(other.positions, history.positions[[2, 0]]) and np.array_equal(other.valid, history.valid[[2, 0]])
     assert history.subset(np.array([0, 1])).num_agents == 2 and history.subset(np.array([1, 0, 2])).agent_ids[0] == history.agent_ids[1]
+
+
+def test_the_yaw_is_the_last_heading_or_where_it_is_missing_the_direction_of_the_last_velocity():
+    """Against the expression agent_yaw replaced (np.nan_to_num of every last velocity, np.arctan2 where the
+    heading is not finite), bit for bit: NaN and infinite headings, NaN and infinite velocities."""
+    rng = np.random.default_rng(4)
+    history = history_along(rng.normal(0.0, 50.0, (7, 2)), rng.normal(0.0, 10.0, (7, 2)))
+    history.headings[:, -1] = [0.3, np.nan, np.inf, np.nan, -2.0, np.nan, np.nan]
+    history.velocities[3, -1], history.velocities[5, -1], history.velocities[6, -1] = [np.nan, 2.0], [np.inf, -1.0], 0.0
+    yaw = history.headings[:, -1].copy()
+    missing = ~np.isfinite(yaw)
+    vel = np.nan_to_num(history.velocities[:, -1])
+    yaw[missing] = np.arctan2(vel[missing, 1], vel[missing, 0])
+    assert agent_yaw(history).tobytes() == yaw.tobytes()
+    assert agent_yaw(history_along(np.zeros((0, 2)), np.zeros((0, 2)))).shape == (0,)
+
+
+@pytest.mark.parametrize("agents", [0, 1, 5])
+def test_no_neighbours_wanted_pads_the_one_slot_and_leaves_the_rest_as_it_is(agents):
+    """max_neighbours=0 (the constant-velocity fallback's inputs): one padded slot per agent (self, zeros, no
+    mask), every other input as with neighbours."""
+    history = history_along(np.arange(agents * 2.0).reshape(agents, 2) * 3.0, np.tile([[5.0, 1.0]], (agents, 1)))
+    alone, full = build_features(history, None, max_neighbours=0), build_features(history, None)
+    assert alone.nbr_idx.shape == alone.nbr_mask.shape == (agents, min(agents, 1)) and alone.nbr_rel.shape == (agents, min(agents, 1), 4)
+    assert (alone.nbr_idx == np.arange(agents)[:, None]).all() and not alone.nbr_mask.any() and not alone.nbr_rel.any()
+    for name in ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "origin", "yaw"):
+        assert getattr(alone, name).tobytes() == getattr(full, name).tobytes(), name

@@ -9,7 +9,7 @@ import numpy as np
 import orjson
 import pytest
 
-from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses
+from edge_pred.kernels.agents import agent_frame_history, last_speeds, nearest_within, neighbour_poses
 from edge_pred.kernels.compile import compiled
 from edge_pred.kernels.paths import map_frame_paths, objects_json
 from tests.helpers import brute_force_nearest
@@ -47,6 +47,17 @@ def test_agent_frame_histories_are_the_numpy_expressions_bit_for_bit():
         expected = _numpy_history(positions, velocities, valid, origin, yaw)
     for ours, reference in zip((hist_pos, hist_vel, hist_len), expected):
         assert ours.tobytes() == reference.tobytes()
+
+
+def test_last_speeds_are_the_norm_of_the_nan_to_num_velocity_bit_for_bit():
+    rng = np.random.default_rng(2)
+    velocities = rng.normal(0.0, 10.0, (9, 20, 2))
+    velocities[:6, -1] = [[np.nan, 3.0], [np.inf, 0.0], [-np.inf, np.nan], [1e200, 1e200], [0.0, -0.0], [3.0, 4.0]]
+    rows = np.array([8, 0, 1, 2, 3, 4, 5, 0], dtype=np.int64)
+    with np.errstate(over="ignore"):
+        reference = np.linalg.norm(np.nan_to_num(velocities[:, -1]), axis=1)[rows]
+    assert last_speeds(velocities, rows).tobytes() == reference.tobytes()
+    assert last_speeds(velocities, rows[:0]).shape == (0,)
 
 
 @pytest.mark.parametrize("agents", [0, 1, 2, 3, 12, 17, 40, 256])
@@ -243,13 +254,13 @@ def test_agent_frame_lanes_are_each_line_resampled_and_turned_as_numpy_does_bit_
     lines[3, 5] = lines[3, 4]  # a zero-length step
     lines[7] = lines[7, :1]  # no length at all
     origin, yaw = rng.uniform(-1e5, 1e5, (6, 2)), rng.uniform(-np.pi, np.pi, 6)
-    rows = np.array([0, 3, 7, 12, 30, 39], dtype=np.int64)
-    agent, slot = np.array([0, 0, 2, 2, 2, 5], dtype=np.int64), np.array([0, 1, 0, 1, 3, 0], dtype=np.int64)
+    lines = lines[[0, 3, 7, 12, 30, 39, 8]]
+    agent, slot = np.array([0, 0, 2, 2, 2, 5, 5], dtype=np.int64), np.array([0, 1, 0, 1, 3, 0, 4], dtype=np.int64)
     lanes, mask = np.full((6, 4, 20, 2), 7.0, dtype=np.float32), np.zeros((6, 4), dtype=bool)
-    agent_frame_lanes(lines, rows, agent, slot, origin, np.cos(yaw[agent]), np.sin(yaw[agent]), lanes, mask)
-    for c, a, j in zip(rows, agent, slot):
-        expected = to_agent_frame(resample_polyline(lines[c], 20)[None], origin[a : a + 1], yaw[a : a + 1])[0]
-        assert lanes[a, j].tobytes() == expected.astype(np.float32).tobytes(), c
+    agent_frame_lanes(lines, agent, slot, origin, np.cos(yaw), np.sin(yaw), lanes, mask)
+    for k, (a, j) in enumerate(zip(agent[:-1], slot[:-1])):  # the last one's slot is beyond the 4 there are
+        expected = to_agent_frame(resample_polyline(lines[k], 20)[None], origin[a : a + 1], yaw[a : a + 1])[0]
+        assert lanes[a, j].tobytes() == expected.astype(np.float32).tobytes(), k
     expected_mask = np.zeros((6, 4), dtype=bool)
-    expected_mask[agent, slot] = True
+    expected_mask[agent[:-1], slot[:-1]] = True
     assert np.array_equal(mask, expected_mask) and (lanes[~expected_mask] == 7.0).all()

@@ -120,30 +120,32 @@ def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, lane_
     return out
 
 
-@compiled(f"void({F3}, {I1}, {I1}, {I1}, {F2}, {F1}, {F1}, float32[:, :, :, ::1], {B2})")
-def agent_frame_lanes(lines, rows, agent, slot, origin, cos, sin, lanes, mask):
-    """Per k: the polyline lines[rows[k]] (C, P, 2) resampled to N = lanes.shape[2] points equally spaced along
-    its arc length (np.linspace and np.interp over the running sum of its segment lengths; its first point
-    where its length is 0), in the frame of agent a = agent[k] (moved by -origin[a], turned by the angle whose
-    cosine and sine are cos[k] and sin[k], as `features.to_agent_frame` does), into lanes[a, slot[k]]
-    (A, L, N, 2) float32; mask[a, slot[k]] = True."""
+@compiled(f"void({F3}, {I1}, {I1}, {F2}, {F1}, {F1}, float32[:, :, :, ::1], {B2})")
+def agent_frame_lanes(lines, agent, slot, origin, cos, sin, lanes, mask):
+    """Per k with slot[k] < L: the polyline lines[k] (C, P, 2) resampled to N = lanes.shape[2] points equally
+    spaced along its arc length (np.linspace and np.interp over the running sum of its segment lengths; its
+    first point where its length is 0), in the frame of agent a = agent[k] (moved by -origin[a], turned by the
+    angle whose cosine and sine are cos[a] and sin[a], as `features.to_agent_frame` does), into lanes[a,
+    slot[k]] (A, L, N, 2) float32; mask[a, slot[k]] = True."""
     points, num = lines.shape[1], lanes.shape[2]
     xp, fp, line = np.empty(points), np.empty((2, points)), np.empty((1, num, 2))
-    for k in range(len(rows)):
-        c = rows[k]
+    for k in range(len(agent)):
+        if slot[k] >= lanes.shape[1]:
+            continue
         length = 0.0
         for i in range(points):
             if i > 0:
-                dx, dy = lines[c, i, 0] - lines[c, i - 1, 0], lines[c, i, 1] - lines[c, i - 1, 1]
+                dx, dy = lines[k, i, 0] - lines[k, i - 1, 0], lines[k, i, 1] - lines[k, i - 1, 1]
                 length += math.sqrt(dx * dx + dy * dy)
-            xp[i], fp[0, i], fp[1, i] = length, lines[c, i, 0], lines[c, i, 1]
+            xp[i], fp[0, i], fp[1, i] = length, lines[k, i, 0], lines[k, i, 1]
         _sample_row(line, 0, 0.0, length, xp, fp, 0, points - 1, num)
         a, j = agent[k], slot[k]
+        c, s = cos[a], sin[a]
         for n in range(num):
-            x, y = (line[0, n, 0], line[0, n, 1]) if length > 0.0 else (lines[c, 0, 0], lines[c, 0, 1])
+            x, y = (line[0, n, 0], line[0, n, 1]) if length > 0.0 else (lines[k, 0, 0], lines[k, 0, 1])
             dx, dy = x - origin[a, 0], y - origin[a, 1]
-            lanes[a, j, n, 0] = cos[k] * dx + sin[k] * dy
-            lanes[a, j, n, 1] = -sin[k] * dx + cos[k] * dy
+            lanes[a, j, n, 0] = c * dx + s * dy
+            lanes[a, j, n, 1] = -s * dx + c * dy
         mask[a, j] = True
 
 

@@ -132,14 +132,14 @@ def lookup_frame_lanes(pipe: Pipeline, history: AgentHistory, plan: AgentPlan) -
 
 
 def fallback_features(history: AgentHistory, rows: np.ndarray) -> FeatureBatch | None:
-    """Inputs of the constant-velocity fallback (own history only, no lanes, its own velocities where the
-    history has them) for the given rows."""
+    """Inputs of the constant-velocity fallback (own history only, no lanes, no neighbours, its own velocities
+    where the history has them) for the given rows."""
     if not len(rows):
         return None
     own = history.subset(rows)
     if own.fallback_velocities is not None:
         own = replace(own, velocities=own.fallback_velocities)
-    return build_features(own, None)
+    return build_features(own, None, max_neighbours=0)
 
 
 def frame_features(history: AgentHistory, plan: AgentPlan, candidates: FrameLanes, max_lanes: int) -> RoutedFeatures:
