@@ -13,15 +13,7 @@ from shapely import STRtree
 
 from edge_pred.contract import LANE_HORIZON_S, MAX_LANES
 from edge_pred.errors import MapError
-from edge_pred.kernels.lanes import (
-    lane_sequences,
-    pair_costs,
-    project_pairs,
-    ranked_candidates,
-    sample_sequences,
-    start_pairs,
-    with_neighbours,
-)
+from edge_pred.kernels.lanes import candidate_rows, project_pairs, start_pairs
 
 
 @dataclass
@@ -80,13 +72,6 @@ class FrameLanes:
     lane_stop: np.ndarray
     lane_index: np.ndarray
     lane_names: list[str]
-
-    @staticmethod
-    def empty(num_agents: int, lane_names: list[str]) -> FrameLanes:
-        """No candidate for any of num_agents agents."""
-        none, no_index = np.zeros(0), np.zeros(0, dtype=np.int64)
-        return FrameLanes(num_agents, no_index, no_index, np.zeros((0, CANDIDATE_POINTS, 2)), none, none, none, no_index,
-                          no_index, no_index, lane_names)
 
     def counts(self) -> np.ndarray:
         """(A,) int64: the candidates of each agent."""
@@ -390,12 +375,6 @@ class LaneMap:
             pending = pending[~done[pending]]
         return _Pairs.concat(found)
 
-    def _with_neighbours(self, starts: _Pairs, xy: np.ndarray) -> _Pairs:
-        """The start lanes followed, per agent, by the left/right neighbours of its start lanes not among them."""
-        segments = self._segments
-        return _Pairs(*with_neighbours(starts.fields(), xy, self._side_start, self._side, segments.start, segments.count,
-                                       segments.table))
-
     def candidate_lanes(
         self, xy: np.ndarray, heading: float, speed: float, max_lanes: int = MAX_LANES, horizon_s: float = LANE_HORIZON_S
     ) -> list[LaneCandidate]:
@@ -418,21 +397,13 @@ class LaneMap:
         xy: (A, 2) float64; heading, speed: (A,) float64. Agents with a non-finite pose get none.
         """
         xy, heading, speed = (np.ascontiguousarray(v, dtype=float) for v in (xy, heading, speed))
-        starts = self._with_neighbours(self._start_lanes(xy, heading), xy)
+        starts = self._start_lanes(xy, heading)
         ahead = np.fmax(MIN_HORIZON_M, HORIZON_MARGIN * np.maximum(speed, 0.0) * horizon_s)  # fmax: max(25, nan) = 25
-        heading_error, cost, remaining = pair_costs(starts.fields(), heading, ahead, self._length, OFFSET_SCALE_M,
-                                                    HEADING_SCALE_RAD)
+        segments = self._segments
         # every (agent, start lane) pair's lane sequences; an agent's start lanes differ, so its sequences repeat
         # only where a lane lists a successor twice: ranked_candidates drops those
-        pair, seq_start, seq_lanes = lane_sequences(starts.lane, remaining, self._succ_start, self._succ,
-                                                    self._length, max_lanes)
-        if not len(pair):
-            return FrameLanes.empty(len(xy), self._ids)
-        arc, owner = starts.arc_length[pair], starts.agent[pair]
-        lines = sample_sequences(seq_start, seq_lanes, arc - BACK_M, arc + ahead[owner], self._points, self._point_step,
-                                 self._point_start, CANDIDATE_POINTS)
-        kept, slot = ranked_candidates(owner, cost[pair], lines, max_lanes, DUPLICATE_MEAN_DISTANCE_M)
-        chosen = pair[kept]
-        return FrameLanes(len(xy), owner[kept], slot, lines[kept], starts.lateral_offset[chosen], heading_error[chosen],
-                          cost[chosen], seq_start[kept], seq_start[kept + 1], seq_lanes, self._ids)
-
+        found = candidate_rows(starts.fields(), xy, heading, ahead, self._side_start, self._side, segments.start,
+                               segments.count, segments.table, self._length, self._succ_start, self._succ, self._points,
+                               self._point_step, self._point_start, max_lanes, CANDIDATE_POINTS, BACK_M, OFFSET_SCALE_M,
+                               HEADING_SCALE_RAD, DUPLICATE_MEAN_DISTANCE_M)
+        return FrameLanes(len(xy), *found, self._ids)

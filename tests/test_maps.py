@@ -337,3 +337,61 @@ def test_the_grid_lists_each_cells_lanes_in_the_strtree_order_its_queries_answer
         which, lanes = lane_map._tree.query(shapely.points(xy), predicate="dwithin", distance=radius)
         for a in np.unique(which):
             assert (np.diff(position[lanes[which == a]]) > 0).all()
+
+
+def _candidates_kernel_by_kernel(lane_map: LaneMap, xy, heading, speed, max_lanes: int, horizon_s: float) -> list[np.ndarray]:
+    """FrameLanes' arrays as candidate_lanes_batch built them before `candidate_rows` ran its kernels in one
+    call: each kernel called in turn from numpy, the arrays gathered between them (the reference)."""
+    from edge_pred.kernels.lanes import lane_sequences, pair_costs, ranked_candidates, sample_sequences, with_neighbours
+
+    segments = lane_map._segments
+    starts = maps._Pairs(*with_neighbours(lane_map._start_lanes(xy, heading).fields(), xy, lane_map._side_start,
+                                          lane_map._side, segments.start, segments.count, segments.table))
+    ahead = np.fmax(maps.MIN_HORIZON_M, maps.HORIZON_MARGIN * np.maximum(speed, 0.0) * horizon_s)
+    heading_error, cost, remaining = pair_costs(starts.fields(), heading, ahead, lane_map._length, maps.OFFSET_SCALE_M,
+                                                maps.HEADING_SCALE_RAD)
+    pair, seq_start, seq_lanes = lane_sequences(starts.lane, remaining, lane_map._succ_start, lane_map._succ,
+                                                lane_map._length, max_lanes)
+    arc, owner = starts.arc_length[pair], starts.agent[pair]
+    lines = sample_sequences(seq_start, seq_lanes, arc - maps.BACK_M, arc + ahead[owner], lane_map._points,
+                             lane_map._point_step, lane_map._point_start, maps.CANDIDATE_POINTS)
+    kept, slot = ranked_candidates(owner, cost[pair], lines, max_lanes, maps.DUPLICATE_MEAN_DISTANCE_M)
+    chosen = pair[kept]
+    return [owner[kept], slot, lines[kept], starts.lateral_offset[chosen], heading_error[chosen], cost[chosen],
+            seq_start[kept], seq_start[kept + 1], seq_lanes]
+
+
+_FRAME_ARRAYS = ("agent", "slot", "polyline", "lateral_offset", "heading_error", "cost", "lane_start", "lane_stop", "lane_index")
+
+
+@pytest.mark.parametrize("case", ["frames", "no agent", "one agent", "bad poses", "no lane"])
+def test_the_candidates_in_one_kernel_call_are_the_kernels_called_one_by_one(lankershim_scene, case):
+    """candidate_rows (with_neighbours to ranked_candidates in one call) against those kernels called in turn,
+    every array bit for bit: real NGSIM frames at two horizons and max_lanes, no agent, one agent, NaN
+    and infinite headings and speeds, agents far from every lane."""
+    scene = lankershim_scene
+    frames = []
+    for t in range(0, scene.num_steps, 40) if case == "frames" else [60]:
+        present = np.flatnonzero(scene.valid[:, t])
+        frames.append((scene.positions[present, t], scene.headings[present, t],
+                       np.linalg.norm(scene.velocities[present, t], axis=1)))
+    xy, heading, speed = frames[0]
+    if case == "no agent":
+        frames = [(xy[:0], heading[:0], speed[:0])]
+    elif case == "one agent":
+        frames = [(xy[:1], heading[:1], speed[:1])]
+    elif case == "bad poses":
+        heading, speed = heading.copy(), speed.copy()
+        heading[::3], heading[1::7], speed[::2], speed[1::5] = np.nan, np.inf, np.nan, np.inf
+        frames = [(xy, heading, speed)]
+    elif case == "no lane":
+        frames = [(xy + 1e4, heading, speed)]
+    for xy, heading, speed in frames:
+        for max_lanes, horizon_s in ((8, 3.0), (3, 6.0)):
+            batch = scene.lane_map.candidate_lanes_batch(xy, heading, speed, max_lanes, horizon_s)
+            reference = _candidates_kernel_by_kernel(scene.lane_map, xy, heading, speed, max_lanes, horizon_s)
+            assert batch.num_agents == len(xy) and (case != "frames" or len(batch.agent) > 2 * len(xy))
+            for name, expected in zip(_FRAME_ARRAYS, reference):
+                ours = getattr(batch, name)
+                assert ours.dtype == expected.dtype and ours.shape == expected.shape and ours.tobytes() == expected.tobytes(), name
+            assert (case != "no lane" and case != "no agent") or len(batch.agent) == 0

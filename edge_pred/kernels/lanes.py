@@ -382,3 +382,42 @@ def pair_costs(pairs, heading, ahead, lane_length, offset_scale, heading_scale):
         cost[p] = abs(offset[p]) / offset_scale + heading_error[p] / heading_scale
         remaining[p] = ahead[agent[p]] - (lane_length[lane[p]] - arc[p])
     return heading_error, cost, remaining
+
+
+CANDIDATES = f"Tuple(({I1}, {I1}, {F3}, {F1}, {F1}, {F1}, {I1}, {I1}, {I1}))"  # maps.FrameLanes' arrays, agent to lane_index
+
+
+@compiled(f"{CANDIDATES}({PAIRS}, {F2}, {F1}, {F1}, {I1}, {I1}, {I1}, {I1}, {SEGMENTS}, {F1}, {I1}, {I1}, {F2}, {F1}, {I1}, "
+          "int64, int64, float64, float64, float64, float64)")
+def candidate_rows(starts, xy, heading, ahead, side_start, side, seg_start, seg_count, segments, lane_length, succ_start, succ,
+                   points, point_step, point_start, max_lanes, num_points, back, offset_scale, heading_scale, near_m):
+    """The candidates of the agents at xy (A, 2) with headings (A,) from their start pairs (grouped by agent), each
+    to reach ahead[a] metres past the agent: the start pairs with their side neighbours (`with_neighbours`), their
+    costs (`pair_costs`), the lane sequences from each (`lane_sequences`, at most max_lanes per pair), each
+    sampled at num_points from `back` metres behind the agent's projection to ahead[a] beyond it
+    (`sample_sequences`), and the ranked, deduplicated max_lanes of each agent (`ranked_candidates`, near_m): as
+    maps.FrameLanes holds them, agent, slot, polyline, lateral_offset, heading_error, cost, lane_start,
+    lane_stop and lane_index (the lanes of every sequence followed)."""
+    pairs = with_neighbours(starts, xy, side_start, side, seg_start, seg_count, segments)
+    owner_of_pair, arc_of_pair, offset_of_pair = pairs[0], pairs[2], pairs[3]
+    heading_error, cost, remaining = pair_costs(pairs, heading, ahead, lane_length, offset_scale, heading_scale)
+    pair, seq_start, seq_lanes = lane_sequences(pairs[1], remaining, succ_start, succ, lane_length, max_lanes)
+    count = len(pair)
+    owner, seq_cost, start, end = np.empty(count, dtype=np.int64), np.empty(count), np.empty(count), np.empty(count)
+    for c in range(count):
+        p = pair[c]
+        owner[c], seq_cost[c] = owner_of_pair[p], cost[p]
+        start[c], end[c] = arc_of_pair[p] - back, arc_of_pair[p] + ahead[owner_of_pair[p]]
+    lines = sample_sequences(seq_start, seq_lanes, start, end, points, point_step, point_start, num_points)
+    kept, slot = ranked_candidates(owner, seq_cost, lines, max_lanes, near_m)
+    rows = len(kept)
+    agent, polyline = np.empty(rows, dtype=np.int64), np.empty((rows, num_points, 2))
+    offset, error, kept_cost = np.empty(rows), np.empty(rows), np.empty(rows)
+    lane_start, lane_stop = np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64)
+    for r in range(rows):
+        k = kept[r]
+        p = pair[k]
+        agent[r], polyline[r] = owner[k], lines[k]
+        offset[r], error[r], kept_cost[r] = offset_of_pair[p], heading_error[p], cost[p]
+        lane_start[r], lane_stop[r] = seq_start[k], seq_start[k + 1]
+    return agent, slot, polyline, offset, error, kept_cost, lane_start, lane_stop, seq_lanes
