@@ -303,6 +303,8 @@ class LaneMap:
         self._point_start = _row_starts(np.array([len(self.lanes[i].centerline) for i in self._ids] + [0], dtype=np.int64))
         dx, dy = np.diff(self._points, axis=0, prepend=self._points[:1]).T
         self._point_step = np.sqrt(dx * dx + dy * dy)  # from the previous point (of the lane, where it has one)
+        self._point_arc = np.concatenate([np.concatenate([[0.0], np.cumsum(self._point_step[a + 1 : b])])
+                                          for a, b in zip(self._point_start[:-1], self._point_start[1:])])  # in its lane
 
     def _check_lane(self, lane: Lane) -> None:
         c = np.asarray(lane.centerline, dtype=float)
@@ -404,6 +406,6 @@ class LaneMap:
         # only where a lane lists a successor twice: ranked_candidates drops those
         found = candidate_rows(starts.fields(), xy, heading, ahead, self._side_start, self._side, segments.start,
                                segments.count, segments.table, self._length, self._succ_start, self._succ, self._points,
-                               self._point_step, self._point_start, max_lanes, CANDIDATE_POINTS, BACK_M, OFFSET_SCALE_M,
+                               self._point_step, self._point_arc, self._point_start, max_lanes, CANDIDATE_POINTS, BACK_M, OFFSET_SCALE_M,
                                HEADING_SCALE_RAD, DUPLICATE_MEAN_DISTANCE_M)
         return FrameLanes(len(xy), *found, self._ids)

@@ -282,8 +282,8 @@ def test_sampled_sequences_are_the_joined_centerlines_interpolated_bit_for_bit()
     index = {lane_id: k for k, lane_id in enumerate(lane_map._ids)}
     seq_start = np.cumsum([0] + [len(s) for s in seqs]).astype(np.int64)
     seq_lanes = np.array([index[lane_id] for s in seqs for lane_id in s], dtype=np.int64)
-    lines = sample_sequences(seq_start, seq_lanes, start, end, lane_map._points, lane_map._point_step, lane_map._point_start,
-                             41)
+    lines = sample_sequences(seq_start, seq_lanes, start, end, lane_map._points, lane_map._point_step, lane_map._point_arc,
+                             lane_map._point_start, 41)
     for line, seq, lo, hi in zip(lines, seqs, start, end):
         cumlen, x, y = _joined_centerline(lane_map, seq)
         lo, hi = max(0.0, lo), min(float(cumlen[-1]), hi)
@@ -354,7 +354,7 @@ def _candidates_kernel_by_kernel(lane_map: LaneMap, xy, heading, speed, max_lane
                                                 lane_map._length, max_lanes)
     arc, owner = starts.arc_length[pair], starts.agent[pair]
     lines = sample_sequences(seq_start, seq_lanes, arc - maps.BACK_M, arc + ahead[owner], lane_map._points,
-                             lane_map._point_step, lane_map._point_start, maps.CANDIDATE_POINTS)
+                             lane_map._point_step, lane_map._point_arc, lane_map._point_start, maps.CANDIDATE_POINTS)
     kept, slot = ranked_candidates(owner, cost[pair], lines, max_lanes, maps.DUPLICATE_MEAN_DISTANCE_M)
     chosen = pair[kept]
     return [owner[kept], slot, lines[kept], starts.lateral_offset[chosen], heading_error[chosen], cost[chosen],

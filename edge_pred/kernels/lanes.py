@@ -75,15 +75,17 @@ def _sample_row(out, r, start, stop, xp, fp, lo_row, last, num):
 JOIN_GAP_M = 0.05  # a lane that starts within this of where the previous one ends (in x and in y) shares its point
 
 
-@compiled(f"{F3}({I1}, {I1}, {F1}, {F1}, {F2}, {F1}, {I1}, int64)")
-def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, lane_start, num):
+@compiled(f"{F3}({I1}, {I1}, {F1}, {F1}, {F2}, {F1}, {F1}, {I1}, int64)")
+def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, point_arc, lane_start, num):
     """Per lane sequence c (the lanes seq_lanes[seq_start[c] : seq_start[c + 1]], indices into the lanes whose
     centerlines are points[lane_start[l] : lane_start[l + 1]] (P, 2), point_step[i] the distance from
-    points[i - 1] to points[i] of a lane, as sqrt(dx * dx + dy * dy)): its joined centerline (each next
-    lane's first point left out where it lies within JOIN_GAP_M of the previous lane's last point, in x and
-    in y), sampled at `num` arc lengths equally spaced from max(0, start[c]) to min(its length, end[c]) (no
-    less than the start), as np.linspace and np.interp over np.cumsum of the segment lengths: (C, num, 2).
-    The centerline is joined only up to its first point beyond end[c] (the samples never need more)."""
+    points[i - 1] to points[i] of a lane, as sqrt(dx * dx + dy * dy), and point_arc[i] their running sum from
+    the lane's first point, 0 there): its joined centerline (each next lane's first point left out where it
+    lies within JOIN_GAP_M of the previous lane's last point, in x and in y), sampled at `num` arc lengths
+    equally spaced from max(0, start[c]) to min(its length, end[c]) (no less than the start), as np.linspace
+    and np.interp over np.cumsum of the segment lengths: (C, num, 2). The centerline is joined only from its
+    first lane's last point at or before the start (point_arc: the same running sum) up to its first point
+    beyond end[c] (the samples need no more)."""
     count = len(seq_start) - 1
     width = 0
     for c in range(count):
@@ -94,16 +96,19 @@ def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, lane_
     xp, fp = np.empty(width), np.empty((2, width))
     out = np.empty((count, num, 2))
     for c in range(count):
+        lo = start[c] if start[c] > 0.0 else 0.0
         n = 0
         for e in range(seq_start[c], seq_start[c + 1]):
             lane = seq_lanes[e]
             first = lane_start[lane]
-            if n > 0 and abs(points[first, 0] - fp[0, n - 1]) <= JOIN_GAP_M and abs(points[first, 1] - fp[1, n - 1]) <= JOIN_GAP_M:
+            if n == 0:  # from the last point at or before lo: its running sum is the joined one's
+                first += np.searchsorted(point_arc[first : lane_start[lane + 1]], lo, side="right") - 1
+            elif abs(points[first, 0] - fp[0, n - 1]) <= JOIN_GAP_M and abs(points[first, 1] - fp[1, n - 1]) <= JOIN_GAP_M:
                 first += 1
             for i in range(first, lane_start[lane + 1]):
                 fp[0, n], fp[1, n] = points[i, 0], points[i, 1]
                 if n == 0:
-                    xp[n] = 0.0
+                    xp[n] = point_arc[i]
                 elif i == first:  # from the previous lane's last point
                     dx, dy = fp[0, n] - fp[0, n - 1], fp[1, n] - fp[1, n - 1]
                     xp[n] = xp[n - 1] + math.sqrt(dx * dx + dy * dy)
@@ -114,7 +119,6 @@ def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, lane_
                     break
             if xp[n - 1] > end[c]:
                 break
-        lo = start[c] if start[c] > 0.0 else 0.0
         hi = end[c] if end[c] < xp[n - 1] else xp[n - 1]
         _sample_row(out, c, lo, hi if hi > lo else lo, xp, fp, 0, n - 1, num)
     return out
@@ -387,10 +391,10 @@ def pair_costs(pairs, heading, ahead, lane_length, offset_scale, heading_scale):
 CANDIDATES = f"Tuple(({I1}, {I1}, {F3}, {F1}, {F1}, {F1}, {I1}, {I1}, {I1}))"  # maps.FrameLanes' arrays, agent to lane_index
 
 
-@compiled(f"{CANDIDATES}({PAIRS}, {F2}, {F1}, {F1}, {I1}, {I1}, {I1}, {I1}, {SEGMENTS}, {F1}, {I1}, {I1}, {F2}, {F1}, {I1}, "
-          "int64, int64, float64, float64, float64, float64)")
+@compiled(f"{CANDIDATES}({PAIRS}, {F2}, {F1}, {F1}, {I1}, {I1}, {I1}, {I1}, {SEGMENTS}, {F1}, {I1}, {I1}, {F2}, {F1}, {F1}, "
+          f"{I1}, int64, int64, float64, float64, float64, float64)")
 def candidate_rows(starts, xy, heading, ahead, side_start, side, seg_start, seg_count, segments, lane_length, succ_start, succ,
-                   points, point_step, point_start, max_lanes, num_points, back, offset_scale, heading_scale, near_m):
+                   points, point_step, point_arc, point_start, max_lanes, num_points, back, offset_scale, heading_scale, near_m):
     """The candidates of the agents at xy (A, 2) with headings (A,) from their start pairs (grouped by agent), each
     to reach ahead[a] metres past the agent: the start pairs with their side neighbours (`with_neighbours`), their
     costs (`pair_costs`), the lane sequences from each (`lane_sequences`, at most max_lanes per pair), each
@@ -408,7 +412,7 @@ def candidate_rows(starts, xy, heading, ahead, side_start, side, seg_start, seg_
         p = pair[c]
         owner[c], seq_cost[c] = owner_of_pair[p], cost[p]
         start[c], end[c] = arc_of_pair[p] - back, arc_of_pair[p] + ahead[owner_of_pair[p]]
-    lines = sample_sequences(seq_start, seq_lanes, start, end, points, point_step, point_start, num_points)
+    lines = sample_sequences(seq_start, seq_lanes, start, end, points, point_step, point_arc, point_start, num_points)
     kept, slot = ranked_candidates(owner, seq_cost, lines, max_lanes, near_m)
     rows = len(kept)
     agent, polyline = np.empty(rows, dtype=np.int64), np.empty((rows, num_points, 2))
