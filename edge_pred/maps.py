@@ -128,6 +128,8 @@ _SEARCH_RADII = np.array([SEARCH_RADIUS_M, WIDE_SEARCH_RADIUS_M])
 GEOS_TOLERANCE_M = 1e-6  # an agent with a lane this close to a search radius is looked up with the STRtree
 GRID_CELLS = 256  # the lane grid's cells along the longer side of the map, at most
 GRID_REACH_M = WIDE_SEARCH_RADIUS_M + 1.0  # the grid lists each cell's segments within this (a margin for rounding)
+RUN_SEGMENTS = 4  # segments of a grid cell's run at most: runs farther than the search radii are passed over whole
+BOX_MARGIN_M = 0.01  # a run whose box lies this much beyond WIDE_SEARCH_RADIUS_M (and the tolerance) is passed over
 DUPLICATE_MEAN_DISTANCE_M = 0.5  # candidates whose resampled centerlines are this close are one
 CANDIDATE_POINTS = 41  # a candidate's centerline, sampled equally along its arc length
 
@@ -239,7 +241,8 @@ class _LaneGrid:
 
     grid: origin x, y, cell size, columns, rows; cell c's runs are cell_start[c] to cell_start[c + 1] - 1
     (cell columns x rows, outside the grid, has none), run k the segments run_first[k] to run_stop[k] - 1
-    (of _Segments) of lane run_lane[k] (an index into LaneMap._ids), each lane's runs together, in order."""
+    (of _Segments, at most RUN_SEGMENTS) of lane run_lane[k] (an index into LaneMap._ids), each lane's runs
+    together, in order; run_box (4, R): the bounding box of each run's segments (x low, y low, x high, y high)."""
 
     def __init__(self, tree: STRtree, segments: _Segments, reach: float) -> None:
         order = tree.query(shapely.box(*shapely.total_bounds(tree.geometries)))  # every lane, in the tree's order
@@ -259,9 +262,18 @@ class _LaneGrid:
         seg, cell = seg[by_cell], cell[by_cell]
         starts = np.flatnonzero(np.r_[True, (cell[1:] != cell[:-1]) | (seg[1:] != seg[:-1] + 1)
                                       | (seg_lane[seg[1:]] != seg_lane[seg[:-1]])])
-        self.run_first, self.run_stop = seg[starts], seg[np.r_[starts[1:], len(seg)] - 1] + 1
+        first, stop = seg[starts], seg[np.r_[starts[1:], len(seg)] - 1] + 1  # runs as long as they go
+        pieces = (stop - first + RUN_SEGMENTS - 1) // RUN_SEGMENTS
+        piece_of = np.repeat(np.arange(len(pieces)), pieces)
+        self.run_first = first[piece_of] + (np.arange(len(piece_of)) - np.repeat(_row_starts(pieces), pieces)) * RUN_SEGMENTS
+        self.run_stop = np.minimum(self.run_first + RUN_SEGMENTS, stop[piece_of])
         self.run_lane = seg_lane[self.run_first]
-        self.cell_start = np.searchsorted(cell[starts], np.arange(int(shape.prod()) + 2)).astype(np.int64)
+        piece_start = np.append(_row_starts(pieces), len(piece_of))
+        self.cell_start = piece_start[np.searchsorted(cell[starts], np.arange(int(shape.prod()) + 2))].astype(np.int64)
+        members = np.minimum(self.run_first[:, None] + np.arange(RUN_SEGMENTS), self.run_stop[:, None] - 1)
+        seg_low, seg_high = ends.min(axis=0), ends.max(axis=0)  # (2, S) each
+        box = np.concatenate([seg_low[:, members].min(axis=2), seg_high[:, members].max(axis=2)])
+        self.run_box = np.ascontiguousarray(box)
 
 
 def _covered_cells(first: np.ndarray, span: np.ndarray, columns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -357,7 +369,8 @@ class LaneMap:
         the STRtree's GEOS queries for the agents that have a lane within `tolerance` of a radius."""
         grid, segments = self._grid, self._segments
         found, uncertain = start_pairs(xy, heading, grid.grid, grid.cell_start, grid.run_lane, grid.run_first, grid.run_stop,
-                                       segments.table, _SEARCH_RADII, MAX_HEADING_ERROR, tolerance)
+                                       grid.run_box, segments.table, _SEARCH_RADII, MAX_HEADING_ERROR, tolerance,
+                                       WIDE_SEARCH_RADIUS_M + tolerance + BOX_MARGIN_M)
         pairs = _Pairs(*found)
         return _Pairs.concat([pairs, self._queried_start_lanes(xy, heading, uncertain)]) if len(uncertain) else pairs
 

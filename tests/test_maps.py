@@ -319,9 +319,33 @@ def test_start_lanes_on_the_grid_are_the_strtree_queries_on_real_maps(request, s
     assert len(grid.agent) > len(xy) and _pair_rows(grid) == _pair_rows(queried)
 
 
+@pytest.mark.parametrize("tolerance", [0.0, 1e-6, 0.3])
+@pytest.mark.parametrize("scene_name", ["lankershim_scene", "roundabout_scene"])
+def test_passing_over_the_runs_beyond_the_radii_changes_no_start_lane(request, scene_name, tolerance):
+    """start_pairs with its boxes against every run of the cell looked at (an infinite reach), bit for bit:
+    agents on the lanes, beside them, and on a 0.37 m grid over the map (lanes at every distance)."""
+    from edge_pred.kernels.lanes import start_pairs
+
+    lane_map = request.getfixturevalue(scene_name).lane_map
+    grid, segments = lane_map._grid, lane_map._segments
+    low, high = lane_map._points.min(axis=0), lane_map._points.max(axis=0)
+    xs, ys = np.meshgrid(np.arange(low[0], high[0], 1.37), np.arange(low[1], high[1], 1.37))
+    on_lanes = np.stack([segments.ax, segments.ay], axis=1)
+    xy = np.concatenate([on_lanes, on_lanes + [2.9, -3.1], np.stack([xs.ravel(), ys.ravel()], axis=1)])
+    heading = np.random.default_rng(8).uniform(-np.pi, np.pi, len(xy))
+    heading[: 2 * len(on_lanes)] = np.tile(segments.heading, 2)
+    results = []
+    for reach in (maps.WIDE_SEARCH_RADIUS_M + tolerance + maps.BOX_MARGIN_M, np.inf):
+        found, uncertain = start_pairs(xy, heading, grid.grid, grid.cell_start, grid.run_lane, grid.run_first, grid.run_stop,
+                                       grid.run_box, segments.table, maps._SEARCH_RADII, maps.MAX_HEADING_ERROR, tolerance, reach)
+        results.append([a.tobytes() for a in found] + [uncertain.tobytes()])
+    assert len(found[0]) > 2 * len(on_lanes) and results[0] == results[1]
+
+
 def test_the_grid_lists_each_cells_lanes_in_the_strtree_order_its_queries_answer_in(lankershim_scene):
     """The grid's premise: a query answers in one order of the lanes (its full traversal's), whatever its point
-    and radius; each cell's runs of segments are in that order, each lane's apart and in segment order."""
+    and radius; each cell's runs of segments are in that order, each lane's in segment order, each of at most
+    RUN_SEGMENTS segments within its box."""
     lane_map, grid = lankershim_scene.lane_map, lankershim_scene.lane_map._grid
     order = lane_map._tree.query(shapely.box(*shapely.total_bounds(lane_map._tree.geometries)))
     position = np.argsort(order)
@@ -329,8 +353,14 @@ def test_the_grid_lists_each_cells_lanes_in_the_strtree_order_its_queries_answer
         runs = slice(grid.cell_start[c], grid.cell_start[c + 1])
         lane, first, stop = grid.run_lane[runs], grid.run_first[runs], grid.run_stop[runs]
         step = np.diff(position[lane])
-        assert (step >= 0).all() and (first[1:][step == 0] > stop[:-1][step == 0]).all()  # runs apart, in order
-        assert ((lane_map._segments.start[lane] <= first) & (first < stop)).all()
+        assert (step >= 0).all() and (first[1:][step == 0] >= stop[:-1][step == 0]).all()  # in order
+        assert ((lane_map._segments.start[lane] <= first) & (first < stop) & (stop - first <= maps.RUN_SEGMENTS)).all()
+        segments = lane_map._segments
+        for k in range(grid.cell_start[c], grid.cell_start[c + 1]):
+            run = slice(grid.run_first[k], grid.run_stop[k])
+            for x, y in ((segments.ax[run], segments.ay[run]), (segments.ax[run] + segments.abx[run], segments.ay[run] + segments.aby[run])):
+                assert (grid.run_box[0, k] <= x).all() and (x <= grid.run_box[2, k]).all()
+                assert (grid.run_box[1, k] <= y).all() and (y <= grid.run_box[3, k]).all()
         assert (stop <= lane_map._segments.start[lane] + lane_map._segments.count[lane]).all()
     xy = lankershim_scene.positions[lankershim_scene.valid][::5]
     for radius in (maps.SEARCH_RADIUS_M, maps.WIDE_SEARCH_RADIUS_M, 50.0):

@@ -280,16 +280,26 @@ def _cell(x, y, grid):
     return int(j) * int(grid[3]) + int(i)
 
 
-@compiled(f"Tuple(({PAIRS}, {I1}))({F2}, {F1}, {F1}, {I1}, {I1}, {I1}, {I1}, {SEGMENTS}, {F1}, float64, float64)")
-def start_pairs(xy, heading, grid, cell_start, run_lane, run_first, run_stop, segments, radii, max_heading_error,
-                tolerance):
+@njit(inline="always")
+def _beyond(x, y, box, k, reach):
+    """Whether point (x, y) lies farther than reach from the box k (box (4, R): x low, y low, x high, y high)."""
+    dx = max(box[0, k] - x, 0.0, x - box[2, k])
+    dy = max(box[1, k] - y, 0.0, y - box[3, k])
+    return dx * dx + dy * dy > reach * reach
+
+
+@compiled(f"Tuple(({PAIRS}, {I1}))({F2}, {F1}, {F1}, {I1}, {I1}, {I1}, {I1}, {F2}, {SEGMENTS}, {F1}, float64, float64, float64)")
+def start_pairs(xy, heading, grid, cell_start, run_lane, run_first, run_stop, run_box, segments, radii, max_heading_error,
+                tolerance, reach):
     """Per agent a with a finite pose (xy (A, 2), heading (A,)), in order: the lanes near its grid cell c
     (maps._LaneGrid: the runs k of cell_start[c] to cell_start[c + 1] - 1, segments run_first[k] to
     run_stop[k] - 1 of lane run_lane[k], lanes in STRtree order) whose centerline lies within radii[0] of
     xy[a] and whose heading at the closest segment is within max_heading_error of heading[a], else those
     within radii[1]: the (agent, lane) pairs projected, grouped by agent; and the agents left out because a
     lane lies within tolerance of a radius (GEOS's distance may fall on the other side of it than ours).
-    A lane's closest segment is among its runs' wherever it lies within the grid's reach (> radii[1])."""
+    A lane's closest segment is among its runs' wherever it lies within the grid's reach (> radii[1]); runs
+    whose box (run_box) lies farther than reach (> radii[1] + tolerance, with a margin for rounding) are passed
+    over: they hold no segment that could be kept or put in doubt, nor one closer than those that could."""
     cells = np.empty(len(xy), dtype=np.int64)
     for a in range(len(xy)):
         finite = math.isfinite(xy[a, 0]) and math.isfinite(xy[a, 1]) and math.isfinite(heading[a])
@@ -305,10 +315,14 @@ def start_pairs(xy, heading, grid, cell_start, run_lane, run_first, run_stop, se
         k, stop = cell_start[c], cell_start[c + 1]
         while k < stop:
             l = run_lane[k]
-            d2, s, t = np.inf, run_first[k], 0.0
+            d2, s, t, seen = np.inf, run_first[k], 0.0, False
             while k < stop and run_lane[k] == l:
-                d2, s, t = _closer(x, y, run_first[k], run_stop[k], segments, d2, s, t)
+                if not _beyond(x, y, run_box, k, reach):
+                    d2, s, t = _closer(x, y, run_first[k], run_stop[k], segments, d2, s, t)
+                    seen = True
                 k += 1
+            if not seen:  # every run of the lane passed over
+                continue
             r, o, h = _projection(x, y, s, d2, t, segments)
             d = abs(o)
             doubt = doubt or abs(d - radii[0]) <= tolerance or abs(d - radii[1]) <= tolerance
