@@ -46,7 +46,7 @@ class AgentHistory:
     def subset(self, rows: np.ndarray) -> AgentHistory:
         """The history of the given rows (indices into the A agents), in that order; itself, not a copy, when
         they are all of its rows in order (serve's model rows whenever a frame is within the agent cap)."""
-        if len(rows) == self.num_agents and np.array_equal(rows, np.arange(self.num_agents)):
+        if len(rows) == self.num_agents and (rows == np.arange(self.num_agents)).all():
             return self
         return AgentHistory(
             agent_ids=[self.agent_ids[i] for i in np.asarray(rows).tolist()],
