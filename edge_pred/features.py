@@ -144,7 +144,8 @@ def _neighbours(origin: np.ndarray, yaw: np.ndarray, cos: np.ndarray, sin: np.nd
     count = origin.shape[0]
     m = min(max(1, min(max_nbrs, count - 1)), count)
     if max_nbrs == 0:
-        return np.arange(count)[:, None].repeat(m, axis=1), np.zeros((count, m, 4), dtype=np.float32), np.zeros((count, m), dtype=bool)
+        padded = np.arange(count)[:, None].repeat(m, axis=1)
+        return padded, np.zeros((count, m, 4), dtype=np.float32), np.zeros((count, m), dtype=bool)
     idx, mask = nearest_within(origin, m, NEIGHBOUR_RADIUS_M)
     rel_yaw = yaw[idx] - yaw[:, None]
     return idx, neighbour_poses(origin, cos, sin, idx, mask, np.cos(rel_yaw), np.sin(rel_yaw)), mask

@@ -419,6 +419,6 @@ class LaneMap:
         # only where a lane lists a successor twice: ranked_candidates drops those
         found = candidate_rows(starts.fields(), xy, heading, ahead, self._side_start, self._side, segments.start,
                                segments.count, segments.table, self._length, self._succ_start, self._succ, self._points,
-                               self._point_step, self._point_arc, self._point_start, max_lanes, CANDIDATE_POINTS, BACK_M, OFFSET_SCALE_M,
-                               HEADING_SCALE_RAD, DUPLICATE_MEAN_DISTANCE_M)
+                               self._point_step, self._point_arc, self._point_start, max_lanes, CANDIDATE_POINTS, BACK_M,
+                               OFFSET_SCALE_M, HEADING_SCALE_RAD, DUPLICATE_MEAN_DISTANCE_M)
         return FrameLanes(len(xy), *found, self._ids)

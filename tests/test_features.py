@@ -162,7 +162,8 @@ def test_no_neighbours_wanted_pads_the_one_slot_and_leaves_the_rest_as_it_is(age
     mask), every other input as with neighbours."""
     history = history_along(np.arange(agents * 2.0).reshape(agents, 2) * 3.0, np.tile([[5.0, 1.0]], (agents, 1)))
     alone, full = build_features(history, None, max_neighbours=0), build_features(history, None)
-    assert alone.nbr_idx.shape == alone.nbr_mask.shape == (agents, min(agents, 1)) and alone.nbr_rel.shape == (agents, min(agents, 1), 4)
+    slots = min(agents, 1)
+    assert alone.nbr_idx.shape == alone.nbr_mask.shape == (agents, slots) and alone.nbr_rel.shape == (agents, slots, 4)
     assert (alone.nbr_idx == np.arange(agents)[:, None]).all() and not alone.nbr_mask.any() and not alone.nbr_rel.any()
     for name in ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "origin", "yaw"):
         assert getattr(alone, name).tobytes() == getattr(full, name).tobytes(), name

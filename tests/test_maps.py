@@ -358,7 +358,8 @@ def test_the_grid_lists_each_cells_lanes_in_the_strtree_order_its_queries_answer
         segments = lane_map._segments
         for k in range(grid.cell_start[c], grid.cell_start[c + 1]):
             run = slice(grid.run_first[k], grid.run_stop[k])
-            for x, y in ((segments.ax[run], segments.ay[run]), (segments.ax[run] + segments.abx[run], segments.ay[run] + segments.aby[run])):
+            ends = ((segments.ax[run], segments.ay[run]), (segments.ax[run] + segments.abx[run], segments.ay[run] + segments.aby[run]))
+            for x, y in ends:
                 assert (grid.run_box[0, k] <= x).all() and (x <= grid.run_box[2, k]).all()
                 assert (grid.run_box[1, k] <= y).all() and (y <= grid.run_box[3, k]).all()
         assert (stop <= lane_map._segments.start[lane] + lane_map._segments.count[lane]).all()
