@@ -144,8 +144,8 @@ def _literal(text: bytes) -> np.ndarray:
     return array
 
 
-_ID, _FALLBACK, _TRUE, _FALSE, _MODES, _PROB, _LANE, _XY, _SIGMA = (_literal(t) for t in (
-    b'{"id":', b',"fallback":', b"true", b"false", b',"modes":[', b'{"prob":', b',"lane_id":', b',"xy":', b',"sigma":'))
+_ID, _FALLBACK, _TRUE, _FALSE, _MODES, _PROB, _LANE, _NULL, _XY, _SIGMA = (_literal(t) for t in (
+    b'{"id":', b',"fallback":', b"true", b"false", b',"modes":[', b'{"prob":', b',"lane_id":', b"null", b',"xy":', b',"sigma":'))
 F4 = "float64[:, :, :, ::1]"
 VALUE_WIDTH = 19  # the most a value's text takes, comma included: sign, 15 digits, point, one more digit ("12.0")
 PROB_WIDTH = 24  # the most a probability's text takes
@@ -154,7 +154,8 @@ PROB_WIDTH = 24  # the most a probability's text takes
 @njit(inline="always")
 def _put(out, n, source, start, stop):
     """Copies source[start:stop] to out[n:]; returns the end."""
-    out[n:n + stop - start] = source[start:stop]
+    for i in range(stop - start):  # a loop: a slice assignment checks for overlap and may allocate a copy
+        out[n + i] = source[start + i]
     return n + stop - start
 
 
@@ -193,17 +194,18 @@ def _write_lists(out, n, values, r, h, scale, units_per_one, groups, pad):
     return n
 
 
-@compiled(f"Tuple((uint8[::1], {I1}))(uint8[::1], {I1}, boolean, {F2}, int64, uint8[::1], {I1}, {F4}, {F4}, int64)",
-          error_model="numpy")
-def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lane_ends, xy, sigma, decimals):
+@compiled(f"Tuple((uint8[::1], {I1}))(uint8[::1], {I1}, boolean, {F2}, int64, uint8[::1], {I1}, int64[:, ::1], {F4}, {F4}, "
+          "int64)", error_model="numpy")
+def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lane_ends, lane_index, xy, sigma, decimals):
     """Per object r of a batch (R objects, H modes), the JSON text orjson writes for
     {"id": ID, "fallback": F, "modes": [{"prob": P, "lane_id": L, "xy": XY, "sigma": SIGMA}, ...]}: ID the
-    text of object r (id_text, concatenated, and id_ends (R,): where each ends), L that of mode (r, h)
-    (lane_text, lane_ends (R * H,)), P prob (R, H) rounded to prob_decimals, XY and SIGMA the lists of
-    xy (R, H, T, 2) and sigma (R, H, T, 3), each value a whole number of 10**-decimals (_write_decimal;
-    decimals 0 to MAX_FIXED_DECIMALS). The texts, concatenated, and where each ends (R,); the text of an
-    object with any other value (NaN, a finer value), a probability written with a longer exponent, or of
-    every object for other decimals, is empty, for orjson to write that object instead."""
+    text of object r (id_text, concatenated, and id_ends (R,): where each ends), L that of lane lane_index[r, h]
+    (lane_text, lane_ends: the lanes' texts, concatenated, and where each ends), null for -1, P prob (R, H)
+    rounded to prob_decimals, XY and SIGMA the lists of xy (R, H, T, 2) and sigma (R, H, T, 3), each value a
+    whole number of 10**-decimals (_write_decimal; decimals 0 to MAX_FIXED_DECIMALS). The texts,
+    concatenated, and where each ends (R,); the text of an object with any other value (NaN, a finer value),
+    a probability written with a longer exponent, or of every object for other decimals, is empty, for orjson
+    to write that object instead."""
     count, modes = prob.shape
     if not 0 <= decimals <= MAX_FIXED_DECIMALS:
         return np.empty(0, dtype=np.uint8), np.zeros(count, dtype=np.int64)
@@ -211,9 +213,12 @@ def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lan
     prob_scale, prob_units_per_one, prob_groups, prob_pad = _decimal_format(prob_decimals)
     steps = xy.shape[2]
     fixed = len(_ID) + len(_FALLBACK) + len(_FALSE) + len(_MODES) + 2
-    per_mode = (len(_PROB) + PROB_WIDTH + len(_LANE) + len(_XY) + len(_SIGMA) + 2
+    longest_lane = len(_NULL)
+    for k in range(len(lane_ends)):
+        longest_lane = max(longest_lane, lane_ends[k] - (lane_ends[k - 1] if k else 0))
+    per_mode = (len(_PROB) + PROB_WIDTH + len(_LANE) + longest_lane + len(_XY) + len(_SIGMA) + 2
                 + 2 * (2 + steps * 2) + steps * (xy.shape[3] + sigma.shape[3]) * VALUE_WIDTH)
-    out = np.empty(len(id_text) + len(lane_text) + count * (fixed + modes * per_mode) + 8, dtype=np.uint8)
+    out = np.empty(len(id_text) + count * (fixed + modes * per_mode) + 8, dtype=np.uint8)
     ends = np.empty(count, dtype=np.int64)
     n = 0
     for r in range(count):
@@ -224,13 +229,16 @@ def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lan
         n = _put(out, n, _TRUE, 0, len(_TRUE)) if fallback else _put(out, n, _FALSE, 0, len(_FALSE))
         n = _put(out, n, _MODES, 0, len(_MODES))
         for h in range(modes):
-            k = r * modes + h
             n = _put(out, n, _PROB, 0, len(_PROB))
             n = _write_probability(out, n, prob[r, h], prob_decimals, prob_scale, prob_units_per_one, prob_groups, prob_pad)
             if n < 0:
                 break
             n = _put(out, n, _LANE, 0, len(_LANE))
-            n = _put(out, n, lane_text, lane_ends[k - 1] if k else 0, lane_ends[k])
+            lane = lane_index[r, h]
+            if lane < 0:
+                n = _put(out, n, _NULL, 0, len(_NULL))
+            else:
+                n = _put(out, n, lane_text, lane_ends[lane - 1] if lane else 0, lane_ends[lane])
             n = _put(out, n, _XY, 0, len(_XY))
             n = _write_lists(out, n, xy, r, h, scale, units_per_one, groups, pad)
             if n < 0:

@@ -26,7 +26,7 @@ LANE_TEXTS_CACHED = 65536  # distinct lane ids whose JSON text is kept (a map's 
 
 
 @lru_cache(maxsize=LANE_TEXTS_CACHED)
-def _lane_text(lane_id: str | None) -> bytes:
+def _lane_text(lane_id: str) -> bytes:
     return orjson.dumps(lane_id)
 
 
@@ -40,9 +40,10 @@ def object_texts(batch: PathBatch) -> list[bytes | memoryview]:
     """Each object's JSON text: the kernel's (a view into its output), or orjson's for an object with a value
     the kernel does not write (NaN, a value finer than XY_DECIMALS)."""
     ids, id_ends = _texts_buffer([orjson.dumps(i) for i in batch.object_ids])
-    lanes, lane_ends = _texts_buffer([_lane_text(lane) for row in batch.lane_ids for lane in row])
+    lanes, lane_ends = _texts_buffer([_lane_text(lane) for lane in batch.lane_names])
     text, ends = objects_json(ids, id_ends, batch.fallback, np.ascontiguousarray(batch.prob, dtype=np.float64), PROB_DECIMALS,
-                              lanes, lane_ends, np.ascontiguousarray(batch.xy), np.ascontiguousarray(batch.sigma), XY_DECIMALS)
+                              lanes, lane_ends, np.ascontiguousarray(batch.lane_index, dtype=np.int64),
+                              np.ascontiguousarray(batch.xy), np.ascontiguousarray(batch.sigma), XY_DECIMALS)
     view, bounds = memoryview(text), [0, *ends.tolist()]
     return [view[a:b] if b > a else _orjson_object(batch, r) for r, (a, b) in enumerate(zip(bounds, bounds[1:]))]
 

@@ -228,12 +228,19 @@ def test_the_kernels_encoding_is_the_reference_byte_for_byte_short_steps_no_mode
             objs = [batched.objects[i] for i in rows]
             xy = np.stack([[m.xy for m in o.modes] for o in objs]) if objs[0].modes else np.zeros((len(rows), 0, 0, 2))
             batches.append(PathBatch([o.object_id for o in objs], False, np.array([[m.prob for m in o.modes] for o in objs]),
-                                     [[m.lane_id for m in o.modes] for o in objs], xy, np.zeros(0), np.array(rows)))
+                                     *_lane_index(objs), xy, np.zeros(0), np.array(rows)))
         single = [aw._ObjectBatch(obj) for obj in prediction.objects]
         assert aw.encode_predicted_objects(prediction, frame) == reference_encoding(prediction, frame, single)
         assert aw.encode_predicted_objects(batched, frame, batches) == reference_encoding(batched, frame, batches)
         assert codec.encode(batched, frame, batches) == reference_encoding(batched, frame, batches)
         type_store().deserialize_cdr(aw.encode_predicted_objects(batched, frame, batches), PREDICTED_OBJECTS)
+
+
+def _lane_index(objs) -> tuple[np.ndarray, list[str]]:
+    """PathBatch's lane_index (R, H) and lane_names of the objects' modes (all with as many modes)."""
+    names = sorted({m.lane_id for o in objs for m in o.modes if m.lane_id is not None})
+    index = [[names.index(m.lane_id) if m.lane_id is not None else -1 for m in o.modes] for o in objs]
+    return np.array(index, dtype=np.int64).reshape(len(objs), -1), names
 
 
 def test_the_batched_encoding_equals_the_encoding_object_by_object():
@@ -246,8 +253,7 @@ def test_the_batched_encoding_equals_the_encoding_object_by_object():
     for rows in ((4, 0, 2), (1, 3, 5)):
         objs = [prediction.objects[i] for i in rows]
         batches.append(PathBatch([o.object_id for o in objs], False, np.array([[m.prob for m in o.modes] for o in objs]),
-                                 [[m.lane_id for m in o.modes] for o in objs], np.stack([[m.xy for m in o.modes] for o in objs]),
-                                 np.zeros(0), np.array(rows)))
+                                 *_lane_index(objs), np.stack([[m.xy for m in o.modes] for o in objs]), np.zeros(0), np.array(rows)))
     assert aw.encode_predicted_objects(prediction, frame, batches) == aw.encode_predicted_objects(prediction, frame)
 
 

@@ -26,7 +26,7 @@ from edge_pred.runtime.pipeline.budget import (
 )
 from edge_pred.runtime.pipeline.build import make_pipeline
 from edge_pred.runtime.pipeline.records import AgentPlan, PathBatch, Received, objects_in_frame_order
-from edge_pred.runtime.pipeline.stages import process_frame
+from edge_pred.runtime.pipeline.stages import mode_lanes, process_frame
 from edge_pred.runtime.predictor import OnnxPredictor
 from edge_pred.runtime.replay import CollectingSink
 from edge_pred.runtime.sim import scene_frames
@@ -138,6 +138,27 @@ def test_an_object_with_a_value_that_is_no_millimetre_is_written_by_orjson(scene
     frame = PredictionFrame(header.stamp_ns, header.source_seq, header.model_sha256, header.dt_s, header.latency_ms,
                             objects_in_frame_order([broken]))
     assert encode_prediction_batches(frame, [broken]) == encode_prediction(frame)
+
+
+def _reference_mode_lane_ids(row_lanes: list[tuple[str, ...]], modes: list[int]) -> list[str | None]:
+    """The rule mode_lanes replaced: the first id of each mode's candidate, None for none (-1) or beyond them."""
+    return [row_lanes[j][0] if 0 <= j < len(row_lanes) else None for j in modes]
+
+
+@pytest.mark.parametrize("rows, slots", [
+    ([2, 0, 1, 3], [[0, -1], [1, 0], [0, 0], [2, 1]]),  # -1, a row with no lanes, a slot beyond a row's lanes
+    ([0], [[1, 1, 0]]),  # one agent, two modes on one lane
+    ([1, 1], [[-1], [-1]]),  # nothing but the fallback's -1
+    ([0, 2], np.zeros((2, 0), dtype=np.int64)),  # no modes
+    ([], np.zeros((0, 6), dtype=np.int64)),  # no rows
+])
+def test_mode_lanes_name_each_modes_first_lane_id_as_the_lists_did(rows, slots):
+    lane_ids = [[("a", "b"), ("c",)], [], [("a",)], [("d", "a"), ("b",)]]
+    rows, slots = np.array(rows, dtype=np.int64), np.array(slots, dtype=np.int64)
+    index, names = mode_lanes(lane_ids, rows, slots)
+    assert index.shape == slots.shape and index.dtype == np.int64 and len(set(names)) == len(names)
+    named = [[names[i] if i >= 0 else None for i in row] for row in index.tolist()]
+    assert named == [_reference_mode_lane_ids(lane_ids[r], m) for r, m in zip(rows.tolist(), slots.tolist())]
 
 
 def _object_fields(batch: PathBatch, row: int):

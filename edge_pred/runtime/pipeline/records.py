@@ -149,21 +149,27 @@ class FrameOutcome:
 class PathBatch:
     """R objects of one predictor (model or fallback), H modes each, as arrays, so that the output stage
     writes them in one pass: object_ids (R), fallback (the batch's), prob (R, H) float64 rounded to
-    PROB_DECIMALS, lane_ids (R lists of H lane ids, None for none), map-frame paths xy (R, H, T, 2) and
-    Gaussians sigma (R, H, T, 3) float64 rounded to XY_DECIMALS, frame_rows (R,) int64: each object's row
-    in its frame (the published order)."""
+    PROB_DECIMALS, lane_index (R, H) int64: each mode's lane id as an index into lane_names (the batch's
+    distinct lane ids), -1 for none, map-frame paths xy (R, H, T, 2) and Gaussians sigma (R, H, T, 3)
+    float64 rounded to XY_DECIMALS, frame_rows (R,) int64: each object's row in its frame (the published
+    order)."""
 
     object_ids: list[str]
     fallback: bool
     prob: np.ndarray
-    lane_ids: list[list[str | None]]
+    lane_index: np.ndarray
+    lane_names: list[str]
     xy: np.ndarray
     sigma: np.ndarray
     frame_rows: np.ndarray
 
+    def lane_ids(self, row: int) -> list[str | None]:
+        """The lane id of each mode of the batch's object of that row, None for none."""
+        return [self.lane_names[i] if i >= 0 else None for i in self.lane_index[row].tolist()]
+
     def predicted_object(self, row: int) -> PredictedObject:
         """The batch's object of that row, each mode's arrays a view into xy and sigma."""
-        modes = [PredictedMode(*mode) for mode in zip(self.prob[row].tolist(), self.lane_ids[row], self.xy[row], self.sigma[row])]
+        modes = [PredictedMode(*mode) for mode in zip(self.prob[row].tolist(), self.lane_ids(row), self.xy[row], self.sigma[row])]
         return PredictedObject(self.object_ids[row], self.fallback, modes)
 
     def predicted_objects(self) -> list[PredictedObject]:

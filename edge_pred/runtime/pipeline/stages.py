@@ -156,9 +156,17 @@ def fallback_reasons(plan: AgentPlan, features: RoutedFeatures) -> dict[str, int
     return dict(Counter(reason[features.fallback_rows].tolist()))
 
 
-def mode_lane_ids(row_lanes: list[tuple[str, ...]], modes: list[int]) -> list[str | None]:
-    """The lane id (the first of its ids) of each mode's candidate lane index, None for none (-1)."""
-    return [row_lanes[j][0] if 0 <= j < len(row_lanes) else None for j in modes]
+def mode_lanes(lane_ids: list[list[tuple[str, ...]]], rows: np.ndarray, slots: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """The lane of each mode of the given rows of lane_ids (slots (R, H): the index of the mode's candidate
+    among its row's, -1 for none) as (R, H) int64 indices into the distinct lane ids returned (each
+    candidate's first), -1 for none."""
+    names: dict[str, int] = {}
+    row_lanes = [lane_ids[r] for r in rows.tolist()]
+    first = np.array([names.setdefault(ids[0], len(names)) for lanes in row_lanes for ids in lanes] + [-1], dtype=np.int64)
+    counts = np.fromiter(map(len, row_lanes), dtype=np.int64, count=len(row_lanes))
+    start = np.cumsum(counts) - counts
+    followed = (slots >= 0) & (slots < counts[:, None])
+    return first[np.where(followed, start[:, None] + slots, -1)], list(names)
 
 
 def map_frame_batch(
@@ -171,9 +179,10 @@ def map_frame_batch(
     xy, sigma = map_frame_paths(np.ascontiguousarray(prediction.xy, dtype=np.float32),
                                 np.ascontiguousarray(prediction.sigma, dtype=np.float32), rows.astype(np.int64),
                                 origin, np.cos(yaw), np.sin(yaw), 10.0**XY_DECIMALS)
-    lane_ids = [mode_lane_ids(features.lane_ids[row], modes) for row, modes in zip(rows.tolist(), prediction.lane_index[rows].tolist())]
+    lane_index, lane_names = mode_lanes(features.lane_ids, rows, prediction.lane_index[rows])
     prob = np.round(prediction.prob[rows].astype(np.float64), PROB_DECIMALS)  # within 1e-6 of Python's round, 20x faster
-    return PathBatch([agent_ids[r] for r in frame_rows.tolist()], fallback, prob, lane_ids, xy, sigma, frame_rows.astype(np.int64))
+    return PathBatch([agent_ids[r] for r in frame_rows.tolist()], fallback, prob, lane_index, lane_names, xy, sigma,
+                     frame_rows.astype(np.int64))
 
 
 def predict_batches(pipe: Pipeline, history: AgentHistory, plan: AgentPlan, features: RoutedFeatures) -> tuple[list[PathBatch], float]:
