@@ -17,6 +17,14 @@ def _not_negative(value: float) -> float:
     return value if value >= 0.0 or value != value else 0.0
 
 
+@njit(inline="always")
+def _round_all(values, scale):
+    """values (flat) rounded as np.round rounds to 1 / scale, in place: a loop of its own, which the compiler
+    vectorises (the divisions are most of map_frame_paths' time)."""
+    for k in range(len(values)):
+        values[k] = np.rint(values[k] * scale) / scale
+
+
 @compiled(f"Tuple((float64[:, :, :, ::1], float64[:, :, :, ::1]))(float32[:, :, :, ::1], float32[:, :, :, ::1], {I1}, "
            f"{F2}, {F1}, {F1}, float64)")
 def map_frame_paths(xy, sigma, rows, origin, cos, sin, scale):
@@ -32,8 +40,8 @@ def map_frame_paths(xy, sigma, rows, origin, cos, sin, scale):
         for h in range(modes):
             for t in range(steps):
                 x, y = np.float64(xy[a, h, t, 0]), np.float64(xy[a, h, t, 1])
-                out_xy[i, h, t, 0] = np.rint(((c * x - s * y) + origin[i, 0]) * scale) / scale
-                out_xy[i, h, t, 1] = np.rint(((s * x + c * y) + origin[i, 1]) * scale) / scale
+                out_xy[i, h, t, 0] = (c * x - s * y) + origin[i, 0]
+                out_xy[i, h, t, 1] = (s * x + c * y) + origin[i, 1]
                 sx, sy, rho = np.float64(sigma[a, h, t, 0]), np.float64(sigma[a, h, t, 1]), np.float64(sigma[a, h, t, 2])
                 cxx, cyy, cxy = sx * sx, sy * sy, rho * sx * sy
                 mxx = cc * cxx - cs2 * cxy + ss * cyy
@@ -43,9 +51,9 @@ def map_frame_paths(xy, sigma, rows, origin, cos, sin, scale):
                 spread = msx * msy
                 mrho = mxy / spread if spread > 1e-12 else 0.0
                 mrho = 1.0 if mrho > 1.0 else (-1.0 if mrho < -1.0 else mrho)  # np.clip, NaN kept
-                out_sigma[i, h, t, 0] = np.rint(msx * scale) / scale
-                out_sigma[i, h, t, 1] = np.rint(msy * scale) / scale
-                out_sigma[i, h, t, 2] = np.rint(mrho * scale) / scale
+                out_sigma[i, h, t, 0], out_sigma[i, h, t, 1], out_sigma[i, h, t, 2] = msx, msy, mrho
+    _round_all(out_xy.reshape(-1), scale)
+    _round_all(out_sigma.reshape(-1), scale)
     return out_xy, out_sigma
 
 
