@@ -70,7 +70,8 @@ class FeatureBatch:
     nbr_rel: (A, M, 4) float32, neighbour's (x, y, cos, sin) of its pose in the target's frame
     nbr_mask: (A, M) bool
     origin: (A, 2) float64 map-frame position of each agent frame; yaw: (A,) float64 its heading
-    lane_ids: per agent, the lane-id tuple of each candidate
+    first_lane: (A, L) int64, the first lane of each candidate, an index into lane_names (-1 where none)
+    lane_names: the lane ids first_lane indexes (the map's)
     """
 
     hist_pos: np.ndarray
@@ -83,11 +84,16 @@ class FeatureBatch:
     nbr_mask: np.ndarray
     origin: np.ndarray
     yaw: np.ndarray
-    lane_ids: list[list[tuple[str, ...]]]
+    first_lane: np.ndarray
+    lane_names: list[str]
 
     @property
     def num_agents(self) -> int:
         return int(self.hist_len.shape[0])
+
+    def candidate_lane_ids(self, row: int) -> list[str]:
+        """The first lane id of each candidate of one agent, best first."""
+        return [self.lane_names[i] for i in self.first_lane[row].tolist() if i >= 0]
 
     def model_inputs(self) -> dict[str, np.ndarray]:
         """The arrays the network takes, by input name."""
@@ -168,7 +174,7 @@ def build_features(
     positions, velocities = (np.ascontiguousarray(v, dtype=float) for v in (history.positions, history.velocities))
     agent_frame_history(positions, velocities, np.ascontiguousarray(history.valid), origin, cos, sin, hist_pos, hist_vel,
                         hist_len)
-    lanes, lane_mask, lane_ids = _agent_frame_lanes(candidates, count, origin, cos, sin, max_lanes)
+    lanes, lane_mask, first_lane = _agent_frame_lanes(candidates, count, origin, cos, sin, max_lanes)
     nbr_idx, nbr_rel, nbr_mask = _neighbours(origin, yaw, cos, sin, max_neighbours)
     return FeatureBatch(
         hist_pos=hist_pos,
@@ -181,7 +187,8 @@ def build_features(
         nbr_mask=nbr_mask,
         origin=origin,
         yaw=yaw,
-        lane_ids=lane_ids,
+        first_lane=first_lane,
+        lane_names=[] if candidates is None else candidates.lane_names,
     )
 
 
@@ -189,15 +196,15 @@ def _agent_frame_lanes(candidates: FrameLanes | None, count: int, origin: np.nda
                        max_lanes: int):
     """The first max_lanes candidates of each of `count` agents (cos, sin (A,) of their yaw) resampled to
     LANE_POINTS in its frame: lanes (A, L, LANE_POINTS, 2) float32 and lane_mask (A, L), L = min(max_lanes,
-    max(1, the most any agent has)), and their lane ids."""
+    max(1, the most any agent has)), and the first lane of each (`FrameLanes.first_lanes`)."""
     most = 0 if candidates is None else int(candidates.slot.max(initial=-1)) + 1
     width = min(max(1, most), max_lanes)
     lanes = np.zeros((count, width, LANE_POINTS, 2), dtype=np.float32)
     lane_mask = np.zeros((count, width), dtype=bool)
     if candidates is None:
-        return lanes, lane_mask, [[] for _ in range(count)]
+        return lanes, lane_mask, np.full((count, width), -1, dtype=np.int64)
     agent_frame_lanes(candidates.polyline, candidates.agent, candidates.slot, origin, cos, sin, lanes, lane_mask)
-    return lanes, lane_mask, candidates.lane_ids(width)
+    return lanes, lane_mask, candidates.first_lanes(width)
 
 
 def _pad_axis1(arr: np.ndarray, width: int) -> np.ndarray:
@@ -211,6 +218,7 @@ def concat_batches(batches: list[FeatureBatch]) -> FeatureBatch:
     lanes_w = max(b.lanes.shape[1] for b in batches)
     nbr_w = max(b.nbr_idx.shape[1] for b in batches)
     offsets = np.cumsum([0] + [b.num_agents for b in batches[:-1]])
+    first_lane, lane_names = _joined_lanes(batches, lanes_w)
     nbr_idx = []
     for b, off in zip(batches, offsets):
         idx = b.nbr_idx + off
@@ -227,5 +235,21 @@ def concat_batches(batches: list[FeatureBatch]) -> FeatureBatch:
         nbr_mask=np.concatenate([_pad_axis1(b.nbr_mask, nbr_w) for b in batches]),
         origin=np.concatenate([b.origin for b in batches]),
         yaw=np.concatenate([b.yaw for b in batches]),
-        lane_ids=[ids for b in batches for ids in b.lane_ids],
+        first_lane=first_lane,
+        lane_names=lane_names,
     )
+
+
+def _joined_lanes(batches: list[FeatureBatch], width: int) -> tuple[np.ndarray, list[str]]:
+    """The batches' first_lane, padded with -1 to width, as indices into one list of lane names (each distinct
+    list of the batches' once, in turn)."""
+    names: list[str] = []
+    offsets: dict[int, int] = {}  # id of a batch's lane_names -> where it starts in names
+    parts = []
+    for b in batches:
+        if id(b.lane_names) not in offsets:
+            offsets[id(b.lane_names)] = len(names)
+            names.extend(b.lane_names)
+        first = np.where(b.first_lane >= 0, b.first_lane + offsets[id(b.lane_names)], -1)
+        parts.append(np.pad(first, ((0, 0), (0, width - first.shape[1])), constant_values=-1))
+    return np.concatenate(parts), names

@@ -85,11 +85,13 @@ class FrameLanes:
         """The same candidates for agent k renumbered rows[k] (increasing) of num_agents agents."""
         return replace(self, num_agents=num_agents, agent=rows.astype(np.int64)[self.agent])
 
-    def lane_ids(self, width: int) -> list[list[tuple[str, ...]]]:
-        """Per agent, the lane-id tuple of each of its first `width` candidates."""
-        ids = self._lane_tuples(0, len(self.agent))
-        start = self.agent_start()
-        return [ids[a:b] for a, b in zip(start[:-1].tolist(), np.minimum(start[1:], start[:-1] + width).tolist())]
+    def first_lanes(self, width: int) -> np.ndarray:
+        """(A, width) int64: the first lane of each agent's first `width` candidates, an index into lane_names,
+        -1 where the agent has fewer."""
+        first = np.full((self.num_agents, width), -1, dtype=np.int64)
+        kept = self.slot < width
+        first[self.agent[kept], self.slot[kept]] = self.lane_index[self.lane_start[kept]]
+        return first
 
     def of_agent(self, agent: int) -> list[LaneCandidate]:
         """The candidates of one agent as records, best first (tests, plots, one-agent lookups)."""

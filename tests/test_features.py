@@ -49,7 +49,8 @@ def test_lanes_are_resampled_into_the_agent_frame_and_masked():
     batch = build_features(history, cands)
     assert batch.lanes.shape[2:] == (LANE_POINTS, 2)
     assert batch.lane_mask[0].sum() == cands.counts()[0] > 1 and not batch.lane_mask[1].any()
-    assert batch.lane_ids[0] == [c.lane_ids for c in cands.of_agent(0)] and batch.lane_ids[1] == []
+    assert batch.candidate_lane_ids(0) == [c.lane_ids[0] for c in cands.of_agent(0)] and batch.candidate_lane_ids(1) == []
+    assert batch.first_lane.shape == batch.lane_mask.shape and np.array_equal(batch.first_lane >= 0, batch.lane_mask)
     own = batch.lanes[0, 0]
     assert np.allclose(own[:, 1], 0.0, atol=1e-5) and own[0, 0] < 0 < own[-1, 0]
 
@@ -124,7 +125,8 @@ def test_frame_lanes_are_the_per_agent_lookups_resampled_one_by_one(lankershim_s
     for i in range(len(present)):
         agent_cands = cands.of_agent(i)
         one = scene.lane_map.candidate_lanes(history.positions[i, -1], float(batch.yaw[i]), float(speed[i]))
-        assert [c.lane_ids for c in agent_cands] == ([c.lane_ids for c in one] if wanted[i] else []) == batch.lane_ids[i]
+        assert [c.lane_ids for c in agent_cands] == ([c.lane_ids for c in one] if wanted[i] else [])
+        assert batch.candidate_lane_ids(i) == [c.lane_ids[0] for c in agent_cands]
         assert batch.lane_mask[i].sum() == len(agent_cands)
         for j, c in enumerate(agent_cands):
             assert c.polyline.tobytes() == one[j].polyline.tobytes()

@@ -11,7 +11,7 @@ import pytest
 
 from edge_pred.kernels.agents import agent_frame_history, last_speeds, nearest_within, neighbour_poses
 from edge_pred.kernels.compile import compiled
-from edge_pred.kernels.paths import map_frame_paths, objects_json
+from edge_pred.kernels.paths import map_frame_paths, mode_lane_index, objects_json
 from tests.helpers import brute_force_nearest
 
 
@@ -123,6 +123,22 @@ def test_map_frame_paths_are_the_numpy_expressions_bit_for_bit():
     origin, yaw = rng.uniform(-5e5, 5e5, (4, 2)), rng.uniform(-np.pi, np.pi, 4)
     for ours, reference in zip(_map_frame(xy, sigma, rows, origin, yaw), _numpy_map_frame(xy, sigma, rows, origin, yaw)):
         assert ours.tobytes() == reference.tobytes()
+
+
+def test_mode_lane_index_numbers_the_lanes_the_modes_follow_in_order_of_first_appearance():
+    rng = np.random.default_rng(6)
+    first_lane = rng.integers(-1, 40, (30, 5))  # agents' candidates' first lanes, of 40 names
+    first_lane[3] = -1  # an agent without a candidate
+    lane_index = rng.integers(-1, 7, (30, 6))  # -1, and candidates 5 and 6 beyond the 5 slots
+    rows = np.array([3, 0, 29, 7, 7, 12])
+    index, used = mode_lane_index(first_lane, lane_index, rows, 40)
+    slots = lane_index[rows]
+    followed = (slots >= 0) & (slots < 5)
+    lane = np.where(followed, first_lane[rows[:, None], np.where(followed, slots, 0)], -1)
+    assert np.array_equal(np.where(index >= 0, used[index], -1), lane)
+    assert used.tolist() == list(dict.fromkeys(lane[lane >= 0].tolist()))  # each once, as first met
+    none, unused = mode_lane_index(first_lane, lane_index, np.zeros(0, dtype=np.int64), 40)
+    assert none.shape == (0, 6) and len(unused) == 0
 
 
 def test_a_kernel_numba_cannot_cache_is_compiled_without_the_cache():

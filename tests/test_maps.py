@@ -216,9 +216,9 @@ def test_batched_lookup_matches_the_reference_off_road_and_for_bad_poses():
     for i in range(len(xy)):
         assert _same_candidates(batch.of_agent(i), _reference_candidate_lanes(lane_map, xy[i], float(heading[i]), float(speed[i]))), i
     none = lane_map.candidate_lanes_batch(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
-    assert none.num_agents == 0 and none.lane_ids(8) == []
+    assert none.num_agents == 0 and none.first_lanes(8).shape == (0, 8)
     lost = lane_map.candidate_lanes_batch(np.array([[50.0, 80.0]]), np.zeros(1), np.ones(1))
-    assert lost.counts().tolist() == [0] and lost.lane_ids(8) == [[]] and lost.polyline.shape == (0, maps.CANDIDATE_POINTS, 2)
+    assert lost.counts().tolist() == [0] and lost.first_lanes(8).tolist() == [[-1] * 8] and lost.polyline.shape == (0, maps.CANDIDATE_POINTS, 2)
 
 
 def test_the_frame_arrays_are_each_agents_candidates_best_first_and_their_lane_ids_cut_to_a_width(lankershim_scene):
@@ -233,10 +233,14 @@ def test_the_frame_arrays_are_each_agents_candidates_best_first_and_their_lane_i
         costs = batch.cost[start[i] : start[i + 1]]
         assert (np.diff(costs) >= 0).all()
         assert [c.cost for c in batch.of_agent(i)] == costs.tolist()
-    wide, two = batch.lane_ids(8), batch.lane_ids(2)
-    assert max(map(len, wide)) > 2 and [ids[:2] for ids in wide] == two
-    assert wide == [[c.lane_ids for c in batch.of_agent(i)] for i in range(batch.num_agents)]
-    assert batch.on_rows(np.arange(3, 3 + batch.num_agents), batch.num_agents + 5).lane_ids(8) == [[]] * 3 + wide + [[]] * 2
+    wide, two = batch.first_lanes(8), batch.first_lanes(2)
+    assert (wide[:, 2] >= 0).any() and np.array_equal(wide[:, :2], two)
+    assert [[batch.lane_names[k] for k in row if k >= 0] for row in wide.tolist()] == [
+        [c.lane_ids[0] for c in batch.of_agent(i)] for i in range(batch.num_agents)]
+    assert ((wide >= 0).sum(axis=1) == batch.counts()).all() and (np.diff((wide >= 0).astype(int), axis=1) <= 0).all()  # -1 after the last
+    none = np.full((3, 8), -1)
+    assert np.array_equal(batch.on_rows(np.arange(3, 3 + batch.num_agents), batch.num_agents + 5).first_lanes(8),
+                          np.concatenate([none, wide, none[:2]]))
 
 
 def test_a_successor_listed_twice_gives_its_sequences_once_as_the_reference_does():

@@ -38,7 +38,7 @@ from edge_pred.scene import Scene
 
 log = logging.getLogger(__name__)
 
-SHARD_FORMAT = 1  # bump when the layout below changes
+SHARD_FORMAT = 2  # bump when the layout below changes
 EXTRACTION_MODULES = ("data/*.py", "scene.py", "maps.py", "features.py", "contract.py", "errors.py",
                       "kernels/compile.py", "kernels/lanes.py", "kernels/agents.py")
 _BATCH_ARRAYS = ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "nbr_idx", "nbr_rel", "nbr_mask", "origin", "yaw")
@@ -113,7 +113,10 @@ def write_shard(path: Path, frames: list[LabelledSample]) -> None:
     arrays["lane_width"] = np.array([f.features.lanes.shape[1] for f in frames])
     arrays["nbr_width"] = np.array([f.features.nbr_idx.shape[1] for f in frames])
     arrays["t0"] = np.array([f.t0 for f in frames])
-    arrays["meta"] = np.array(json.dumps({"scene_id": frames[0].scene_id, "lane_ids": joined.lane_ids}))
+    used = np.unique(joined.first_lane[joined.first_lane >= 0])  # the lanes named, indexed anew among themselves
+    arrays["first_lane"] = np.where(joined.first_lane >= 0, np.searchsorted(used, joined.first_lane), -1)
+    lane_names = [joined.lane_names[i] for i in used.tolist()]
+    arrays["meta"] = np.array(json.dumps({"scene_id": frames[0].scene_id, "lane_names": lane_names}))
     tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
     np.savez(tmp, **arrays)
     tmp.replace(path)
@@ -124,7 +127,7 @@ def read_shard(path: Path) -> list[LabelledSample]:
     with np.load(path) as data:
         arrays = {name: data[name] for name in data.files}
     meta = json.loads(str(arrays["meta"]))
-    lane_ids = [[tuple(ids) for ids in agent] for agent in meta["lane_ids"]]
+    lane_names = meta["lane_names"]  # one list for every frame of the shard
     starts = arrays["agent_start"]
     frames = []
     for k in range(len(starts) - 1):
@@ -132,13 +135,14 @@ def read_shard(path: Path) -> list[LabelledSample]:
         lanes, nbrs = int(arrays["lane_width"][k]), int(arrays["nbr_width"][k])
         feats = {name: arrays[name][rows] for name in _BATCH_ARRAYS}
         feats["lanes"], feats["lane_mask"] = feats["lanes"][:, :lanes], feats["lane_mask"][:, :lanes]
+        first_lane = arrays["first_lane"][rows, :lanes]
         feats["nbr_idx"] = feats["nbr_idx"][:, :nbrs] - starts[k]
         feats["nbr_rel"], feats["nbr_mask"] = feats["nbr_rel"][:, :nbrs], feats["nbr_mask"][:, :nbrs]
         frames.append(
             LabelledSample(
                 scene_id=meta["scene_id"],
                 t0=int(arrays["t0"][k]),
-                features=FeatureBatch(**feats, lane_ids=lane_ids[rows]),
+                features=FeatureBatch(**feats, first_lane=first_lane, lane_names=lane_names),
                 candidates=None,
                 **{name: arrays[name][rows] for name in _LABEL_ARRAYS},
             )

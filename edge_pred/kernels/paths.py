@@ -1,5 +1,5 @@
-"""The output stage's loops (`edge_pred.runtime`): predicted paths and Gaussians to the map frame, rounded,
-and their JSON text as orjson writes it."""
+"""The output stage's loops (`edge_pred.runtime`): each mode's lane, predicted paths and Gaussians to the map
+frame, rounded, and their JSON text as orjson writes it."""
 
 from __future__ import annotations
 
@@ -55,6 +55,27 @@ def map_frame_paths(xy, sigma, rows, origin, cos, sin, scale):
     _round_all(out_xy.reshape(-1), scale)
     _round_all(out_sigma.reshape(-1), scale)
     return out_xy, out_sigma
+
+
+@compiled(f"Tuple((int64[:, ::1], {I1}))(int64[:, ::1], int64[:, ::1], {I1}, int64)")
+def mode_lane_index(first_lane, lane_index, rows, names):
+    """Per mode h of each given row r (R,) of lane_index (A, H: the candidate each mode follows, -1 for none),
+    the first lane of that candidate, first_lane[r, lane_index[r, h]] (first_lane (A, L): indices into `names`
+    lane names, -1 for none; -1 too for a candidate of -1 or beyond L), as an index into the distinct lanes
+    returned second (indices into the names, in order of first appearance): (R, H) int64, -1 for none."""
+    code = np.full(names, -1, dtype=np.int64)
+    used = np.empty(len(rows) * lane_index.shape[1], dtype=np.int64)
+    out = np.empty((len(rows), lane_index.shape[1]), dtype=np.int64)
+    count = 0
+    for i in range(len(rows)):
+        for h in range(lane_index.shape[1]):
+            slot = lane_index[rows[i], h]
+            lane = first_lane[rows[i], slot] if 0 <= slot < first_lane.shape[1] else -1
+            if lane >= 0 and code[lane] < 0:
+                code[lane], used[count] = count, lane
+                count += 1
+            out[i, h] = code[lane] if lane >= 0 else -1
+    return out, used[:count]
 
 
 MAX_DECIMAL_UNITS = 1e15  # |value| * 10**decimals under this: at most 15 significant digits, printed exactly

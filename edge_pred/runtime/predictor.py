@@ -53,7 +53,8 @@ def dummy_features(agents: int, lanes: int, neighbours: int) -> FeatureBatch:
         nbr_mask=np.zeros((agents, neighbours), dtype=bool),
         origin=np.zeros((agents, 2)),
         yaw=np.zeros(agents),
-        lane_ids=[[("0",)] * lanes for _ in range(agents)],
+        first_lane=np.zeros((agents, lanes), dtype=np.int64),
+        lane_names=["0"],
     )
 
 

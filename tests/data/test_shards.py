@@ -48,7 +48,8 @@ def test_a_shard_gives_back_the_frames_of_a_fresh_extraction(source, tmp_path):
             assert x.dtype == y.dtype and np.array_equal(x, y), name
         for name in ("future", "future_world", "is_target", "target_lane", "non_straight"):
             assert np.array_equal(getattr(a, name), getattr(b, name)), name
-        assert a.features.lane_ids == b.features.lane_ids and (a.t0, a.scene_id) == (b.t0, b.scene_id)
+        assert a.features.first_lane.shape == b.features.first_lane.shape and (a.t0, a.scene_id) == (b.t0, b.scene_id)
+        assert all(a.features.candidate_lane_ids(r) == b.features.candidate_lane_ids(r) for r in range(a.features.num_agents))
 
 
 def test_the_cache_is_read_back_and_rebuilt_when_the_file_or_a_setting_changes(source, tmp_path, monkeypatch):

@@ -110,7 +110,7 @@ def test_serve_gives_the_model_the_inputs_training_extracts_for_the_same_targets
             assert serve.lane_mask[row, :lanes].all() and train.lane_mask[row, :lanes].all(), where
             np.testing.assert_allclose(serve.lanes[row, :lanes], train.lanes[row, :lanes], rtol=0, atol=FLOAT_TOL,
                                        err_msg=where)
-            assert serve.lane_ids[row] == train.lane_ids[row], where
+            assert serve.candidate_lane_ids(row) == train.candidate_lane_ids(row), where
             # the model's prediction is what serve publishes for a target with a lane, the fallback's otherwise
             assert objects[frame.t0][ids[row]].fallback == (lanes == 0), where
 

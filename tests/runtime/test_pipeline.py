@@ -12,6 +12,7 @@ import pytest
 from edge_pred.contract import DT_S, MIN_MODEL_HISTORY
 from edge_pred.data.synthetic import generate_scene
 from edge_pred.maps import LaneMap
+from edge_pred.prediction import Prediction
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
 from edge_pred.runtime.json_codec import encode_prediction_batches, object_texts
 from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PredictionFrame, encode_perception, encode_prediction, object_json
@@ -27,7 +28,7 @@ from edge_pred.runtime.pipeline.budget import (
 from edge_pred.runtime.pipeline.build import make_pipeline
 from edge_pred.runtime.pipeline.records import AgentPlan, PathBatch, Received, objects_in_frame_order
 from edge_pred.runtime.pipeline.stages import mode_lanes, process_frame
-from edge_pred.runtime.predictor import OnnxPredictor
+from edge_pred.runtime.predictor import OnnxPredictor, dummy_features
 from edge_pred.runtime.replay import CollectingSink
 from edge_pred.runtime.sim import scene_frames
 
@@ -140,9 +141,9 @@ def test_an_object_with_a_value_that_is_no_millimetre_is_written_by_orjson(scene
     assert encode_prediction_batches(frame, [broken]) == encode_prediction(frame)
 
 
-def _reference_mode_lane_ids(row_lanes: list[tuple[str, ...]], modes: list[int]) -> list[str | None]:
-    """The rule mode_lanes replaced: the first id of each mode's candidate, None for none (-1) or beyond them."""
-    return [row_lanes[j][0] if 0 <= j < len(row_lanes) else None for j in modes]
+def _reference_mode_lane_ids(row_lanes: list[str], modes: list[int]) -> list[str | None]:
+    """The rule mode_lanes replaced (on each candidate's first lane id): None for none (-1) or beyond them."""
+    return [row_lanes[j] if 0 <= j < len(row_lanes) else None for j in modes]
 
 
 @pytest.mark.parametrize("rows, slots", [
@@ -153,12 +154,16 @@ def _reference_mode_lane_ids(row_lanes: list[tuple[str, ...]], modes: list[int])
     ([], np.zeros((0, 6), dtype=np.int64)),  # no rows
 ])
 def test_mode_lanes_name_each_modes_first_lane_id_as_the_lists_did(rows, slots):
-    lane_ids = [[("a", "b"), ("c",)], [], [("a",)], [("d", "a"), ("b",)]]
+    first_lane = np.array([[0, 2, -1], [-1, -1, -1], [0, -1, -1], [3, 1, -1]])  # into lanes "a", "b", "c", "d", "e"
+    features = dataclasses.replace(dummy_features(4, 3, 1), first_lane=first_lane, lane_names=list("abcde"))
     rows, slots = np.array(rows, dtype=np.int64), np.array(slots, dtype=np.int64)
-    index, names = mode_lanes(lane_ids, rows, slots)
+    lane_index = np.full((4, slots.shape[1]), 7)  # the rows not given: never read
+    lane_index[rows] = slots
+    prediction = Prediction(np.zeros(0), np.zeros(0), np.zeros(0), lane_index)
+    index, names = mode_lanes(features, prediction, rows)
     assert index.shape == slots.shape and index.dtype == np.int64 and len(set(names)) == len(names)
     named = [[names[i] if i >= 0 else None for i in row] for row in index.tolist()]
-    assert named == [_reference_mode_lane_ids(lane_ids[r], m) for r, m in zip(rows.tolist(), slots.tolist())]
+    assert named == [_reference_mode_lane_ids(features.candidate_lane_ids(r), m) for r, m in zip(rows.tolist(), slots.tolist())]
 
 
 def _object_fields(batch: PathBatch, row: int):

@@ -31,7 +31,7 @@ from edge_pred.contract import DT_S
 from edge_pred.errors import MalformedFrame
 from edge_pred.export.manifest import ModelScope
 from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes
-from edge_pred.kernels.paths import map_frame_paths
+from edge_pred.kernels.paths import map_frame_paths, mode_lane_index
 from edge_pred.maps import FrameLanes, LaneMap
 from edge_pred.prediction import Prediction, Predictor
 from edge_pred.runtime.messages import (
@@ -156,17 +156,13 @@ def fallback_reasons(plan: AgentPlan, features: RoutedFeatures) -> dict[str, int
     return dict(Counter(reason[features.fallback_rows].tolist()))
 
 
-def mode_lanes(lane_ids: list[list[tuple[str, ...]]], rows: np.ndarray, slots: np.ndarray) -> tuple[np.ndarray, list[str]]:
-    """The lane of each mode of the given rows of lane_ids (slots (R, H): the index of the mode's candidate
-    among its row's, -1 for none) as (R, H) int64 indices into the distinct lane ids returned (each
-    candidate's first), -1 for none."""
-    names: dict[str, int] = {}
-    row_lanes = [lane_ids[r] for r in rows.tolist()]
-    first = np.array([names.setdefault(ids[0], len(names)) for lanes in row_lanes for ids in lanes] + [-1], dtype=np.int64)
-    counts = np.fromiter(map(len, row_lanes), dtype=np.int64, count=len(row_lanes))
-    start = np.cumsum(counts) - counts
-    followed = (slots >= 0) & (slots < counts[:, None])
-    return first[np.where(followed, start[:, None] + slots, -1)], list(names)
+def mode_lanes(features: FeatureBatch, prediction: Prediction, rows: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """The lane of each mode of the given rows (the first lane of the candidate it follows) as (R, H) int64
+    indices into the distinct lane ids returned, -1 for none (`kernels.paths.mode_lane_index`)."""
+    index, used = mode_lane_index(np.ascontiguousarray(features.first_lane, dtype=np.int64),
+                                  np.ascontiguousarray(prediction.lane_index, dtype=np.int64), rows.astype(np.int64),
+                                  len(features.lane_names))
+    return index, [features.lane_names[i] for i in used.tolist()]
 
 
 def map_frame_batch(
@@ -179,7 +175,7 @@ def map_frame_batch(
     xy, sigma = map_frame_paths(np.ascontiguousarray(prediction.xy, dtype=np.float32),
                                 np.ascontiguousarray(prediction.sigma, dtype=np.float32), rows.astype(np.int64),
                                 origin, np.cos(yaw), np.sin(yaw), 10.0**XY_DECIMALS)
-    lane_index, lane_names = mode_lanes(features.lane_ids, rows, prediction.lane_index[rows])
+    lane_index, lane_names = mode_lanes(features, prediction, rows)
     prob = np.round(prediction.prob[rows].astype(np.float64), PROB_DECIMALS)  # within 1e-6 of Python's round, 20x faster
     return PathBatch([agent_ids[r] for r in frame_rows.tolist()], fallback, prob, lane_index, lane_names, xy, sigma,
                      frame_rows.astype(np.int64))
