@@ -22,25 +22,27 @@ from edge_pred.runtime.messages import (
 )
 from edge_pred.runtime.pipeline.records import Limits, PathBatch, Received
 
-LANE_TEXTS_CACHED = 65536  # distinct lane ids whose JSON text is kept (a map's lanes)
+STRING_TEXTS_CACHED = 65536  # distinct lane and object ids whose JSON text is kept (a map's lanes, the tracks)
 
 
-@lru_cache(maxsize=LANE_TEXTS_CACHED)
-def _lane_text(lane_id: str) -> bytes:
-    return orjson.dumps(lane_id)
+@lru_cache(maxsize=STRING_TEXTS_CACHED)
+def _string_text(string: str) -> bytes:
+    """A string's JSON text (lane and object ids recur from frame to frame)."""
+    return orjson.dumps(string)
 
 
-def _texts_buffer(texts: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
-    """The texts concatenated (writable uint8) and where each ends."""
-    ends = np.cumsum([len(t) for t in texts], dtype=np.int64) if texts else np.zeros(0, dtype=np.int64)
+def _texts_buffer(strings: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """The strings' JSON texts concatenated (writable uint8) and where each ends."""
+    texts = list(map(_string_text, strings))
+    ends = np.cumsum(np.fromiter(map(len, texts), dtype=np.int64, count=len(texts)))
     return np.frombuffer(bytearray(b"".join(texts)), dtype=np.uint8), ends
 
 
 def object_texts(batch: PathBatch) -> list[bytes | memoryview]:
     """Each object's JSON text: the kernel's (a view into its output), or orjson's for an object with a value
     the kernel does not write (NaN, a value finer than XY_DECIMALS)."""
-    ids, id_ends = _texts_buffer([orjson.dumps(i) for i in batch.object_ids])
-    lanes, lane_ends = _texts_buffer([_lane_text(lane) for lane in batch.lane_names])
+    ids, id_ends = _texts_buffer(batch.object_ids)
+    lanes, lane_ends = _texts_buffer(batch.lane_names)
     text, ends = objects_json(ids, id_ends, batch.fallback, np.ascontiguousarray(batch.prob, dtype=np.float64), PROB_DECIMALS,
                               lanes, lane_ends, np.ascontiguousarray(batch.lane_index, dtype=np.int64),
                               np.ascontiguousarray(batch.xy), np.ascontiguousarray(batch.sigma), XY_DECIMALS)
