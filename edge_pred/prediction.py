@@ -3,7 +3,7 @@ shared by all of them.
 
 The network (torch or ONNX) returns H hypotheses per agent; `select_modes` keeps the K most probable and,
 when an agent has fewer than K, draws the missing modes from the predicted Gaussians of its hypotheses.
-This step lives outside the ONNX graph (a compiled plan, `plan_modes`, and numpy gathers) so that torch,
+This step lives outside the ONNX graph (a compiled plan, `plan_modes`, and a compiled gather) so that torch,
 ONNX Runtime and the runtime share it.
 """
 
@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from edge_pred.contract import MAX_MODES
-from edge_pred.kernels.modes import MAX_PLAN_MODES, mode_plan
+from edge_pred.kernels.modes import MAX_PLAN_MODES, gather_modes, mode_plan
 
 if TYPE_CHECKING:
     from edge_pred.features import FeatureBatch
@@ -104,18 +104,15 @@ def select_modes(
     and the modes sorted by them (stable). The rule itself is `plan_modes`.
     """
     plan = plan_modes(prob, k, seed)
-    flat = (plan.source + np.arange(prob.shape[0])[:, None] * prob.shape[1]).ravel()  # rows of (A * H, ...)
-    xy = gather_rows(mu, flat).astype(np.float32, copy=False)
-    if len(plan.z):
+    xy, mode_sigma, mode_lanes = gather_modes(np.ascontiguousarray(mu, dtype=np.float32),
+                                              np.ascontiguousarray(sigma, dtype=np.float32),
+                                              np.ascontiguousarray(lane_index, dtype=np.int64), plan.source)
+    if len(plan.z):  # drawn from the hypotheses as given (float64 ones in float64)
+        flat = (plan.source + np.arange(prob.shape[0])[:, None] * prob.shape[1]).ravel()  # rows of (A * H, ...)
         drawn = plan.draw.ravel() >= 0
-        xy[drawn] = _draw(gather_rows(mu, flat[drawn]), gather_rows(sigma, flat[drawn]), plan.z[plan.draw.ravel()[drawn]])
-    shape = plan.source.shape
-    return Prediction(
-        xy=xy.reshape(shape + xy.shape[1:]),
-        sigma=gather_rows(sigma, flat).astype(np.float32, copy=False).reshape(shape + sigma.shape[2:]),
-        prob=plan.prob,
-        lane_index=gather_rows(lane_index, flat).astype(np.int64, copy=False).reshape(shape),
-    )
+        xy.reshape((-1,) + xy.shape[2:])[drawn] = _draw(gather_rows(mu, flat[drawn]), gather_rows(sigma, flat[drawn]),
+                                                         plan.z[plan.draw.ravel()[drawn]])
+    return Prediction(xy=xy, sigma=mode_sigma, prob=plan.prob, lane_index=mode_lanes)
 
 
 def gather_rows(values: np.ndarray, flat: np.ndarray) -> np.ndarray:

@@ -88,6 +88,17 @@ def test_select_modes_equals_its_per_agent_reference_bit_for_bit():
             assert np.array_equal(got, want), f"trial {trial}: agents {agents}, hypotheses {hyps}, k {k}"
 
 
+def test_select_modes_of_no_agent_and_of_one_hypothesis_are_empty_and_that_hypothesis():
+    rng = np.random.default_rng(12)
+    for agents, hyps in ((0, 6), (1, 1), (3, 1)):
+        mu, sigma, prob, lane_index = _random_hypotheses(rng, agents, hyps, np.float32)
+        out = select_modes(mu, sigma, prob, lane_index, k=6, seed=1)
+        expected = _reference_select_modes(mu, sigma, prob, lane_index, 6, 1)
+        assert out.xy.shape == (agents, 6, 30, 2) and out.sigma.shape == (agents, 6, 30, 3)
+        for got, want in zip((out.xy, out.sigma, out.prob, out.lane_index), expected):
+            assert got.dtype == want.dtype and np.array_equal(got, want)
+
+
 def _numpy_plan(prob, k):
     """The vectorised index plan that `edge_pred.kernels.modes.mode_plan` replaced: (source, prob, drawn order)."""
     order = np.argsort(-prob, axis=1, kind="stable")

@@ -1,5 +1,6 @@
-"""The top-K mode selection's loop (`edge_pred.prediction.plan_modes`): which hypothesis each mode takes,
-with what probability, and which modes are drawn, for every agent in one compiled pass."""
+"""The top-K mode selection's loops (`edge_pred.prediction.select_modes`): which hypothesis each mode takes,
+with what probability, and which modes are drawn, for every agent in one compiled pass (`mode_plan`), and the
+modes' paths, Gaussians and lanes gathered from their hypotheses in another (`gather_modes`)."""
 
 from __future__ import annotations
 
@@ -87,3 +88,35 @@ def mode_plan(prob, k):
         for j in range(k):
             source[a, j], out_prob[a, j], draw[a, j] = mode_source[resort[j]], mode_prob[resort[j]], mode_draw[resort[j]]
     return source, out_prob, draw, drawn
+
+
+@njit(inline="always")
+def _copy_rows(rows, out, source, hyps):
+    """out[a * k + m] = rows[a * hyps + source[a, m]], one contiguous row at a time."""
+    k = source.shape[1]
+    for a in range(source.shape[0]):
+        for m in range(k):
+            src, dst = rows[a * hyps + source[a, m]], out[a * k + m]
+            for j in range(len(src)):
+                dst[j] = src[j]
+
+
+F4 = "float32[:, :, :, ::1]"
+
+
+@compiled(f"Tuple(({F4}, {F4}, int64[:, ::1]))({F4}, {F4}, int64[:, ::1], int64[:, ::1])")
+def gather_modes(mu, sigma, lane_index, source):
+    """Each agent's modes taken from the hypotheses source (A, k) names: mu (A, H, T, 2), sigma (A, H, T, 3)
+    and lane_index (A, H) of those hypotheses as (A, k, T, 2), (A, k, T, 3) float32 and (A, k) int64."""
+    count, k = source.shape
+    hyps, steps = mu.shape[1], mu.shape[2]
+    xy = np.empty((count, k, steps, mu.shape[3]), dtype=np.float32)
+    out_sigma = np.empty((count, k, steps, sigma.shape[3]), dtype=np.float32)
+    lanes = np.empty((count, k), dtype=np.int64)
+    path, spread = steps * mu.shape[3], steps * sigma.shape[3]  # one row's values
+    _copy_rows(mu.reshape(count * hyps, path), xy.reshape(count * k, path), source, hyps)
+    _copy_rows(sigma.reshape(count * hyps, spread), out_sigma.reshape(count * k, spread), source, hyps)
+    for a in range(count):
+        for m in range(k):
+            lanes[a, m] = lane_index[a, source[a, m]]
+    return xy, out_sigma, lanes
