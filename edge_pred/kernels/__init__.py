@@ -7,7 +7,8 @@ so that importing one compiles only its own kernels.
 - `agents`: agent-frame histories and nearest neighbours (`edge_pred.features`);
 - `tracks`: a frame's observations into the track table (`edge_pred.runtime.tracks`);
 - `kalman`: the constant-velocity filter's means and paths (`edge_pred.baselines`, serve's fallback);
-- `paths`: predicted paths to the map frame and their JSON text (the runtime's output stage);
+- `modes`: the top-K mode selection's plan and gather (`edge_pred.prediction.select_modes`);
+- `paths`: each mode's lane, predicted paths to the map frame and their JSON text (the runtime's output stage);
 - `cdr`: predicted paths as the CDR of Autoware's PredictedPath sequences (`edge_pred.runtime.autoware.messages`).
 
 Each kernel computes the float64 operations of the numpy expressions it replaced (no fast-math, so no
