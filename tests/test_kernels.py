@@ -1,4 +1,4 @@
-"""The compiled loops of edge_pred.kernels (lanes, agents, paths) against the numpy expressions they replaced, bit for bit.
+"""The compiled loops of edge_pred.kernels (lanes, agents, paths, tracks) against the numpy expressions they replaced, bit for bit.
 
 (The lane lookup's kernels are checked through `tests/test_maps.py`'s per-lane references.)
 """
@@ -12,6 +12,7 @@ import pytest
 from edge_pred.kernels.agents import agent_frame_history, last_speeds, nearest_within, neighbour_poses
 from edge_pred.kernels.compile import compiled
 from edge_pred.kernels.paths import map_frame_paths, mode_lane_index, objects_json
+from edge_pred.kernels.tracks import gather_window
 from tests.helpers import brute_force_nearest
 
 
@@ -282,3 +283,31 @@ def test_agent_frame_lanes_are_each_line_resampled_and_turned_as_numpy_does_bit_
     expected_mask = np.zeros((6, 4), dtype=bool)
     expected_mask[agent[:-1], slot[:-1]] = True
     assert np.array_equal(mask, expected_mask) and (lanes[~expected_mask] == 7.0).all()
+
+
+def _numpy_window(state, steps, rows, step):
+    """The window TrackTable.history took with numpy before `gather_window`: fancy indexing and np.where."""
+    wanted = np.arange(step - steps.shape[1] + 1, step + 1)
+    slots = wanted % steps.shape[1]
+    valid = steps[rows[:, None], slots] == wanted
+    return np.where(valid[..., None], state[rows[:, None], slots], np.nan), valid
+
+
+@pytest.mark.parametrize("step", [0, 3, 19, 20, 57, -5])
+def test_gather_window_is_the_numpy_window_bit_for_bit(step):
+    rng = np.random.default_rng(step + 10)
+    rows_held, window = 9, 20
+    state = rng.normal(0.0, 100.0, (rows_held, window, 7))
+    state[2, 4, 3:] = [np.nan, np.inf, -0.0, 1e308]
+    slot_steps = np.arange(step - window + 1, step + 1)
+    steps = np.empty((rows_held, window), dtype=np.int64)
+    steps[:, slot_steps % window] = slot_steps  # every slot of its window held ...
+    steps[rng.random((rows_held, window)) < 0.3] = -(2**62)  # ... but gaps (empty slots)
+    steps[4] = steps[4] - window  # a row whose ring holds the previous window only
+    rows = np.array([3, 0, 8, 4, 3], dtype=np.int64)  # any order, a row twice
+    out, valid = np.empty((len(rows), window, 7)), np.empty((len(rows), window), dtype=bool)
+    gather_window(state, steps, rows, step, out, valid)
+    expected, expected_valid = _numpy_window(state, steps, rows, step)
+    np.testing.assert_array_equal(valid, expected_valid)
+    assert not valid[3].any()
+    np.testing.assert_array_equal(out.view(np.int64), expected.view(np.int64))  # NaN, -0.0 and inf bits included

@@ -5,7 +5,7 @@ so that importing one compiles only its own kernels.
   cache, at import, never during a frame) and the signature spellings;
 - `lanes`: the lane lookup and lane resampling (`edge_pred.maps`);
 - `agents`: agent-frame histories and nearest neighbours (`edge_pred.features`);
-- `tracks`: a frame's observations into the track table (`edge_pred.runtime.tracks`);
+- `tracks`: a frame's observations into the track table and its objects' windows out of it (`edge_pred.runtime.tracks`);
 - `kalman`: the constant-velocity filter's means and paths (`edge_pred.baselines`, serve's fallback);
 - `modes`: the top-K mode selection's plan and gather (`edge_pred.prediction.select_modes`);
 - `paths`: each mode's lane, predicted paths to the map frame and their JSON text (the runtime's output stage);

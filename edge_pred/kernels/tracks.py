@@ -1,4 +1,4 @@
-"""The track table's loop (`edge_pred.runtime.tracks`): a frame's observations into their tracks' rings."""
+"""The track table's loops (`edge_pred.runtime.tracks`): a frame's observations into their tracks' rings, windows out."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from edge_pred.kernels.compile import F2, F3, I1, compiled
+from edge_pred.kernels.compile import B2, F2, F3, I1, compiled
 
 
 @compiled(f"void({F3}, int64[:, ::1], {I1}, {I1}, {F2}, int64, boolean, float64)")
@@ -42,3 +42,20 @@ def observe(state, steps, last_step, rows, values, step, derive, dt):
         state[r, slot, 3], state[r, slot, 4], state[r, slot, 5], state[r, slot, 6] = vx, vy, fallback_vx, fallback_vy
         steps[r, slot] = step
         last_step[r] = max(last_step[r], step)
+
+
+@compiled(f"void({F3}, int64[:, ::1], {I1}, int64, {F3}, {B2})")
+def gather_window(state, steps, rows, step, out, valid):
+    """The window of the T steps ending at `step` of each row rows[a] of the table (state (R, T, C), steps
+    (R, T): `TrackTable`): out[a, t] (A, T, C) the values its ring holds for step - T + 1 + t, valid[a, t]
+    (A, T) whether it holds them; NaN where it does not."""
+    window = steps.shape[1]
+    for a in range(len(rows)):
+        r = rows[a]
+        for t in range(window):
+            wanted = step - window + 1 + t
+            slot = wanted % window
+            held = steps[r, slot] == wanted
+            valid[a, t] = held
+            for c in range(state.shape[2]):
+                out[a, t, c] = state[r, slot, c] if held else np.nan

@@ -57,6 +57,16 @@ class PerceptionFrame:
     # per object (in objects' order), what the interface's output carries over from its input (the Autoware
     # interface: each TrackedObject's UUID, classification, kinematics, shape); None for JSON frames
     carried: list | None = None
+    # (len(objects), 5) float64: each object's x, y, heading, vx, vy, as a decoder writes them; None in a frame
+    # built from objects (`object_kinematics` reads them from the objects then)
+    kinematics: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    def object_kinematics(self) -> np.ndarray:
+        """(len(objects), 5) float64: each object's x, y, heading, vx, vy."""
+        if self.kinematics is None:
+            self.kinematics = np.array([(o.x, o.y, o.heading, o.vx, o.vy) for o in self.objects],
+                                       dtype=np.float64).reshape(-1, 5)
+        return self.kinematics
 
 
 def _number(obj: dict, key: str, limit: float, default: float | None = None, positive: bool = False) -> float:

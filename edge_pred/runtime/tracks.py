@@ -30,11 +30,12 @@ import numpy as np
 
 from edge_pred.contract import DT_S, OBS_STEPS
 from edge_pred.features import AgentHistory
-from edge_pred.kernels.tracks import observe
-from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject
+from edge_pred.kernels.tracks import gather_window, observe
+from edge_pred.runtime.messages import PerceptionFrame
 
 STEP_NS = round(DT_S * 1e9)
 EMPTY_STEP = -(2**62)  # the step of an empty slot: never in a window (stamps near 0 give windows of negative steps)
+FREE_ROW_STEP = 2**62  # the last step of a free row: never unseen for long
 
 
 def grid_step(stamp_ns: int) -> int:
@@ -56,7 +57,8 @@ class TrackTable:
 
     Each object's last OBS_STEPS grid steps are one row of the table, a ring indexed by step % OBS_STEPS:
     tracks: object id -> row; state: (R, OBS_STEPS, 7) float64 (x, y, heading, vx, vy, the fallback's vx, vy);
-    steps: (R, OBS_STEPS) int64 step held by each slot, EMPTY_STEP when empty; last_step: (R,) int64.
+    steps: (R, OBS_STEPS) int64 step held by each slot, EMPTY_STEP when empty; last_step: (R,) int64, FREE_ROW_STEP
+    for a row that holds no track; row_ids: each row's object id (None when free).
     """
 
     def __init__(self, drop_after_steps: int, derive_velocities: bool = False) -> None:
@@ -76,6 +78,7 @@ class TrackTable:
         self.state = np.empty((0, OBS_STEPS, 7))
         self.steps = np.empty((0, OBS_STEPS), dtype=np.int64)
         self.last_step = np.empty(0, dtype=np.int64)
+        self.row_ids: list[str | None] = []
         self._free: list[int] = []
 
     def _new_row(self, object_id: str) -> int:
@@ -84,11 +87,12 @@ class TrackTable:
             rows, more = len(self.last_step), max(16, len(self.last_step))
             self.state = np.concatenate([self.state, np.empty((more, OBS_STEPS, 7))])
             self.steps = np.concatenate([self.steps, np.empty((more, OBS_STEPS), dtype=np.int64)])
-            self.last_step = np.concatenate([self.last_step, np.empty(more, dtype=np.int64)])
+            self.last_step = np.concatenate([self.last_step, np.full(more, FREE_ROW_STEP, dtype=np.int64)])
+            self.row_ids += [None] * more
             self._free = list(range(rows + more - 1, rows - 1, -1))
         row = self._free.pop()
         self.state[row], self.steps[row], self.last_step[row] = np.nan, EMPTY_STEP, -1
-        self.tracks[object_id] = row
+        self.tracks[object_id], self.row_ids[row] = row, object_id
         return row
 
     def restarted(self, frame: PerceptionFrame, received_ns: int | None) -> bool:
@@ -114,42 +118,43 @@ class TrackTable:
         status = self.classify(frame)
         step = grid_step(frame.stamp_ns)
         setattr(self.counters, status, getattr(self.counters, status) + 1)
+        ids = [o.object_id for o in frame.objects]
         if status != "new":
-            known = [o for o in frame.objects if o.object_id in self.tracks]
-            self._observe(step, [self.tracks[o.object_id] for o in known], known)
+            known = [k for k, i in enumerate(ids) if i in self.tracks]
+            self._observe(step, [self.tracks[ids[k]] for k in known], frame.object_kinematics()[known])
             return None
         self.newest_step, self.newest_received_ns = step, received_ns
-        rows = []
-        for obj in frame.objects:
-            row = self.tracks.get(obj.object_id)
-            rows.append(self._new_row(obj.object_id) if row is None else row)
-        self._observe(step, rows, frame.objects)
+        tracks = self.tracks
+        rows = [tracks.get(i) for i in ids]
+        if None in rows:
+            rows = [tracks[i] if i in tracks else self._new_row(i) for i in ids]
+        rows_array = self._observe(step, rows, frame.object_kinematics())
         self._drop_unseen(step)
-        return self.history([o.object_id for o in frame.objects], step)
+        return self._history(ids, rows_array, step)
 
-    def _observe(self, step: int, rows: list[int], objects: list[PerceptionObject]) -> None:
-        """Each object's observation at `step` into its row (`kernels.tracks.observe`)."""
-        values = np.array([(o.x, o.y, o.heading, o.vx, o.vy) for o in objects], dtype=float).reshape(-1, 5)
-        observe(self.state, self.steps, self.last_step, np.array(rows, dtype=np.int64), values, step,
-                self.derive_velocities, DT_S)
+    def _observe(self, step: int, rows: list[int], kinematics: np.ndarray) -> np.ndarray:
+        """Each object's observation (kinematics: (K, 5) x, y, heading, vx, vy) at `step` into its row
+        (`kernels.tracks.observe`); the rows as an array."""
+        rows_array = np.array(rows, dtype=np.int64)
+        observe(self.state, self.steps, self.last_step, rows_array, kinematics, step, self.derive_velocities, DT_S)
+        return rows_array
 
     def _drop_unseen(self, step: int) -> None:
-        ids = list(self.tracks)
-        rows = np.fromiter(self.tracks.values(), dtype=np.int64, count=len(ids))
-        stale = np.flatnonzero(step - self.last_step[rows] > self.drop_after_steps).tolist()
-        for k in stale:
-            self._free.append(self.tracks.pop(ids[k]))
+        stale = np.flatnonzero(self.last_step < step - self.drop_after_steps).tolist()  # free rows: never
+        for row in stale:
+            del self.tracks[self.row_ids[row]]
+            self.row_ids[row], self.last_step[row] = None, FREE_ROW_STEP
+        self._free += stale
         self.counters.dropped_tracks += len(stale)
 
-    def history(self, object_ids: list[str], step: int) -> AgentHistory:
-        """The OBS_STEPS window ending at `step` of the given objects (each observed at `step`)."""
-        wanted = np.arange(step - OBS_STEPS + 1, step + 1)
-        slots = wanted % OBS_STEPS
-        rows = np.array([self.tracks[i] for i in object_ids], dtype=np.int64)[:, None]
-        valid = self.steps[rows, slots] == wanted
-        state = np.where(valid[..., None], self.state[rows, slots], np.nan)
+    def _history(self, object_ids: list[str], rows: np.ndarray, step: int) -> AgentHistory:
+        """The OBS_STEPS window ending at `step` of the given objects (each observed at `step`), in rows
+        (`kernels.tracks.gather_window`)."""
+        state = np.empty((len(rows), OBS_STEPS, self.state.shape[2]))
+        valid = np.empty((len(rows), OBS_STEPS), dtype=bool)
+        gather_window(self.state, self.steps, rows, step, state, valid)
         return AgentHistory(
-            agent_ids=list(object_ids),
+            agent_ids=object_ids,
             positions=state[..., 0:2],
             velocities=state[..., 3:5],
             headings=state[..., 2],

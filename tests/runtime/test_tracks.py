@@ -136,3 +136,46 @@ def test_derived_velocities_leave_the_frames_own_to_the_fallback():
     np.testing.assert_allclose(second.velocities[0, -1], [10.0, 0.0])  # 1 m in 0.1 s, not the frame's (9, 1)
     np.testing.assert_array_equal(second.fallback_velocities[0, -1], [9.0, 1.0])
     assert TrackTable(drop_after_steps=10).update(frame_at(0, obj("a", 0.0))).fallback_velocities is None
+
+
+def test_many_tracks_coming_and_going_keep_the_windows_of_the_rules():
+    """Random frames (new, duplicate and late; objects appearing, leaving, coming back after being dropped, so
+    that rows are freed and reused) against the rules kept in plain dicts: id -> {step: x}, id -> last step."""
+    rng = np.random.default_rng(3)
+    table, drop = TrackTable(drop_after_steps=4), 4
+    held: dict[str, dict[int, float]] = {}
+    last_seen: dict[str, int] = {}
+    newest = -1
+    for _ in range(400):
+        step = newest + 1 if rng.random() < 0.8 else int(rng.integers(max(0, newest - 25), newest + 1))
+        ids = [f"o{i}" for i in rng.choice(40, size=int(rng.integers(0, 25)), replace=False)]
+        objects = [obj(i, float(rng.normal())) for i in ids]
+        history = table.update(frame_at(step, *objects))
+        if step > newest:
+            newest = step
+            for i, o in zip(ids, objects):
+                held.setdefault(i, {}).setdefault(step, o.x)
+                last_seen[i] = step
+            for i in [i for i, seen in last_seen.items() if step - seen > drop]:
+                del held[i], last_seen[i]
+            window = range(step - OBS_STEPS + 1, step + 1)
+            expected = np.array([[held[i].get(s, np.nan) for s in window] for i in ids]).reshape(-1, OBS_STEPS)
+            assert history.agent_ids == ids
+            np.testing.assert_array_equal(history.positions[..., 0], expected)
+            np.testing.assert_array_equal(history.valid, ~np.isnan(expected))
+        else:
+            assert history is None
+            for i, o in zip(ids, objects):
+                if i in held and step > newest - OBS_STEPS:
+                    held[i].setdefault(step, o.x)
+                    last_seen[i] = max(last_seen[i], step)  # a late observation is still the latest of its track
+        assert set(table.tracks) == set(held)
+
+
+def test_an_id_twice_in_a_frame_built_by_hand_is_one_track():
+    table = TrackTable(drop_after_steps=2)
+    history = table.update(frame_at(0, obj("a", 1.0), obj("a", 2.0)))
+    assert history.agent_ids == ["a", "a"] and len(table.tracks) == 1
+    np.testing.assert_array_equal(history.positions[:, -1, 0], [1.0, 1.0])  # the first observation of the step
+    table.update(frame_at(5, obj("b", 0.0)))  # "a" dropped; its row freed once
+    assert set(table.tracks) == {"b"} and table.counters.dropped_tracks == 1
