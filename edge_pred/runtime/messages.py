@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from itertools import chain
+from operator import itemgetter
 
 import numpy as np
 import orjson
@@ -29,6 +31,9 @@ MAX_ABS_COORDINATE_M = 1.0e7
 MAX_ABS_SPEED_MPS = 200.0
 MAX_ID_CHARS = 128
 XY_DECIMALS = 3  # published positions and sigmas are rounded to the millimetre (by the pipeline)
+OBJECT_FIELDS = ("id", "class", "x", "y", "heading", "vx", "vy", "length", "width")  # PerceptionObject's order
+DEFAULT_FIELDS = {"class": "vehicle", "vx": math.nan, "vy": math.nan, "length": 4.5, "width": 1.8}  # when left out
+_object_fields = itemgetter(*OBJECT_FIELDS)
 
 
 @dataclass
@@ -64,9 +69,13 @@ class PerceptionFrame:
     def object_kinematics(self) -> np.ndarray:
         """(len(objects), 5) float64: each object's x, y, heading, vx, vy."""
         if self.kinematics is None:
-            self.kinematics = np.array([(o.x, o.y, o.heading, o.vx, o.vy) for o in self.objects],
-                                       dtype=np.float64).reshape(-1, 5)
+            self.kinematics = kinematics_of(self.objects)
         return self.kinematics
+
+
+def kinematics_of(objects: list[PerceptionObject]) -> np.ndarray:
+    """(len(objects), 5) float64: each object's x, y, heading, vx, vy."""
+    return np.array([(o.x, o.y, o.heading, o.vx, o.vy) for o in objects], dtype=np.float64).reshape(-1, 5)
 
 
 def _number(obj: dict, key: str, limit: float, default: float | None = None, positive: bool = False) -> float:
@@ -79,6 +88,60 @@ def _number(obj: dict, key: str, limit: float, default: float | None = None, pos
     if not math.isfinite(value) or abs(value) > limit or (positive and value <= 0.0):
         raise MalformedFrame(f"{key}={value} out of range")
     return value
+
+
+def _read_objects(items: list) -> tuple[list[PerceptionObject], np.ndarray] | None:
+    """The objects and their (N, 5) kinematics when every item is what a sender writes: a JSON object with a
+    string id of 1 to MAX_ID_CHARS characters, seen once, every number a float in range, vx and vy given for
+    every object or for none; else None. Column-wise, by builtins over the columns (numpy calls cost more than
+    they save at a few objects)."""
+    if set(map(type, items)) != {dict}:
+        return None
+    try:
+        fields = list(map(_object_fields, items))
+    except KeyError:
+        try:
+            fields = list(map(_object_fields, [DEFAULT_FIELDS | item for item in items]))
+        except KeyError:
+            return None
+    ids, classes, x, y, heading, vx, vy, length, width = columns = list(zip(*fields))
+    n, left_out = len(items), DEFAULT_FIELDS["vx"]  # this NaN object where vx / vy are left out (JSON has no NaN)
+    if not (set(map(type, chain(x, y, heading, vx, vy, length, width))) == {float}
+            and max(map(abs, chain(x, y))) <= MAX_ABS_COORDINATE_M and max(map(abs, heading)) <= 100.0
+            and 0.0 < min(length) and max(length) <= 100.0 and 0.0 < min(width) and max(width) <= 100.0
+            and (vx.count(left_out) == vy.count(left_out) == n
+                 or (left_out not in vx and left_out not in vy and max(map(abs, chain(vx, vy))) <= MAX_ABS_SPEED_MPS))
+            and set(map(type, ids)) == {str} and 0 < min(map(len, ids)) and max(map(len, ids)) <= MAX_ID_CHARS
+            and len(set(ids)) == n):
+        return None
+    if set(map(type, classes)) != {str} or max(map(len, classes)) > 32:
+        classes = [str(c)[:32] for c in classes]
+    objects = list(map(PerceptionObject, ids, classes, x, y, heading, vx, vy, length, width))
+    return objects, np.array(columns[2:7], dtype=np.float64).T.copy()
+
+
+def _decode_objects(items: list) -> tuple[list[PerceptionObject], list[str], np.ndarray]:
+    """The objects of the list, its rejected items' reasons (in list order) and the kept objects' kinematics:
+    all at once where every item is well formed (`_read_objects`), else item by item (`_decode_object`), the
+    ids seen before in the frame rejected."""
+    read = _read_objects(items)
+    if read is not None:
+        return read[0], [], read[1]
+    objects: list[PerceptionObject] = []
+    rejected: list[str] = []
+    seen: set[str] = set()
+    for item in items:
+        try:
+            obj = _decode_object(item)
+        except MalformedFrame as exc:
+            rejected.append(exc.reason)
+            continue
+        if obj.object_id in seen:
+            rejected.append(f"object {obj.object_id}: duplicate id in the frame")
+        else:
+            seen.add(obj.object_id)
+            objects.append(obj)
+    return objects, rejected, kinematics_of(objects)
 
 
 def _decode_object(obj: object) -> PerceptionObject:
@@ -147,25 +210,13 @@ def decode_perception(raw: bytes, max_bytes: int, max_objects: int) -> Perceptio
     items = top.get("objects")
     if not isinstance(items, list):
         raise MalformedFrame("objects is not a list")
-    objects: list[PerceptionObject] = []
-    rejected: list[str] = []
-    seen: set[str] = set()
-    for item in items[:max_objects]:
-        try:
-            obj = _decode_object(item)
-        except MalformedFrame as exc:
-            rejected.append(exc.reason)
-            continue
-        if obj.object_id in seen:
-            rejected.append(f"object {obj.object_id}: duplicate id in the frame")
-        else:
-            seen.add(obj.object_id)
-            objects.append(obj)
+    objects, rejected, kinematics = _decode_objects(items[:max_objects])
     count = len(rejected)
     over = len(items) - min(len(items), max_objects)
     if over:
         rejected.append(f"{over} object(s) after the first {max_objects}: over the {max_objects}-object cap")
-    return PerceptionFrame(stamp_ns, seq, str(top.get("frame_id", "map"))[:64], objects, rejected, count + over)
+    return PerceptionFrame(stamp_ns, seq, str(top.get("frame_id", "map"))[:64], objects, rejected, count + over,
+                           kinematics=kinematics)
 
 
 def encode_perception(frame: PerceptionFrame) -> bytes:

@@ -266,6 +266,8 @@ def test_the_decoder_keeps_exactly_the_valid_first_occurrences_and_names_every_r
     assert [o.object_id for o in frame.objects] == case.accepted
     assert frame.rejected_count == len(frame.rejected) == case.rejected
     assert all(reason.strip() for reason in frame.rejected)
+    kinematics = np.array([(o.x, o.y, o.heading, o.vx, o.vy) for o in frame.objects]).reshape(-1, 5)
+    np.testing.assert_array_equal(frame.object_kinematics(), kinematics)  # the tracks' input: the objects' own numbers
 
 
 @FUZZ

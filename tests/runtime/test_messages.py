@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import math
+from dataclasses import astuple
 
 import numpy as np
 import orjson
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from edge_pred.errors import MalformedFrame
+from edge_pred.runtime import messages
 from edge_pred.runtime.messages import (
     PERCEPTION_SCHEMA,
     PredictedMode,
@@ -17,6 +21,7 @@ from edge_pred.runtime.messages import (
     decode_perception,
     decode_prediction,
     encode_prediction,
+    kinematics_of,
 )
 
 CAP_BYTES, CAP_OBJECTS = 100_000, 50
@@ -104,3 +109,70 @@ def test_prediction_frame_round_trips_through_its_json():
     assert mode.lane_id == "1203" and mode.prob == pytest.approx(0.7)
     np.testing.assert_array_equal(mode.xy, xy)
     np.testing.assert_array_equal(mode.sigma, sigma)
+
+
+def _item_by_item(items: list) -> tuple[list, list[str]]:
+    """The objects and reasons of the rules applied to one item after the other (`_checked_object` per item,
+    then the ids seen before rejected): what the column-wise decode must give."""
+    objects, rejected, seen = [], [], set()
+    for item in items:
+        try:
+            obj = messages._checked_object(item)
+        except MalformedFrame as exc:
+            rejected.append(exc.reason)
+            continue
+        if obj.object_id in seen:
+            rejected.append(f"object {obj.object_id}: duplicate id in the frame")
+        else:
+            seen.add(obj.object_id)
+            objects.append(obj)
+    return objects, rejected
+
+
+def _typed(obj) -> list[tuple[type, str]]:
+    return [(type(v), repr(v)) for v in astuple(obj)]  # NaN equal to NaN, 1 unequal to 1.0
+
+
+any_value = st.none() | st.booleans() | st.integers(-(2**63), 2**63 - 1) | st.text(max_size=3) | st.lists(st.integers(-5, 5), max_size=2)
+number = st.floats(-300.0, 300.0) | st.floats(allow_nan=False, allow_infinity=False) | st.integers(-5, 200) | any_value
+object_id = st.sampled_from(["1", "2", "3", "", "x" * 128, "x" * 129]) | any_value
+
+
+@st.composite
+def perception_item(draw) -> object:
+    """An item of a frame's object list: mostly what a sender writes (every number a float), else any mix."""
+    if draw(st.integers(0, 19)) == 0:
+        return draw(any_value)
+    item = {"id": draw(st.sampled_from([str(i) for i in range(40)]))}  # an id twice now and then
+    for key in ("x", "y", "heading", "vx", "vy", "length", "width"):
+        item[key] = draw(st.floats(0.5, 50.0))
+    for key in draw(st.sampled_from([(), ("vx", "vy"), ("vx",), ("vy",)])):  # velocity given, left out, half given
+        del item[key]
+    for _ in range(draw(st.integers(0, 2))):
+        key = draw(st.sampled_from(["id", "class", "x", "y", "heading", "vx", "vy", "length", "width", "extra"]))
+        if draw(st.integers(0, 3)) == 0:
+            item.pop(key, None)
+        else:
+            item[key] = draw(object_id if key == "id" else st.text(max_size=40) | any_value if key == "class" else number)
+    return item
+
+
+@given(st.lists(perception_item(), max_size=12))
+@settings(max_examples=300, deadline=None)
+def test_the_column_wise_decode_is_the_rules_applied_item_by_item(items):
+    frame = decode_perception(frame_bytes(items), CAP_BYTES * 10, CAP_OBJECTS)
+    objects, rejected = _item_by_item(orjson.loads(frame_bytes(items))["objects"])
+    assert [_typed(o) for o in frame.objects] == [_typed(o) for o in objects]
+    assert frame.rejected == rejected and frame.rejected_count == len(rejected)
+    assert frame.kinematics.flags.c_contiguous and frame.kinematics.dtype == np.float64
+    np.testing.assert_array_equal(frame.kinematics.view(np.int64), kinematics_of(objects).view(np.int64))
+
+
+@pytest.mark.parametrize("key", ["x", "y", "heading", "vx", "vy", "length", "width"])
+def test_a_well_formed_frame_with_one_number_at_or_past_its_limit_decodes_as_item_by_item(key):
+    limit = {"x": 1e7, "y": 1e7, "heading": 100.0, "vx": 200.0, "vy": 200.0, "length": 100.0, "width": 100.0}[key]
+    for value in (limit, -limit, limit * (1 + 1e-15), -limit * (1 + 1e-15), 0.0, -0.0, 5e-324, 1e308):
+        items = [car("1"), car("2", **{key: value}), car("3")]
+        frame = decode_perception(frame_bytes(items), CAP_BYTES, CAP_OBJECTS)
+        objects, rejected = _item_by_item(orjson.loads(frame_bytes(items))["objects"])
+        assert [_typed(o) for o in frame.objects] == [_typed(o) for o in objects] and frame.rejected == rejected, value
