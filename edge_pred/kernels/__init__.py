@@ -9,7 +9,8 @@ so that importing one compiles only its own kernels.
 - `kalman`: the constant-velocity filter's means and paths (`edge_pred.baselines`, serve's fallback);
 - `modes`: the top-K mode selection's plan and gather (`edge_pred.prediction.select_modes`);
 - `paths`: each mode's lane, predicted paths to the map frame and their JSON text (the runtime's output stage);
-- `cdr`: predicted paths as the CDR of Autoware's PredictedPath sequences (`edge_pred.runtime.autoware.messages`).
+- `cdr`: the walk over Autoware's TrackedObjects, predicted paths as the CDR of its PredictedPath sequences
+  (`edge_pred.runtime.autoware.messages`).
 
 Each kernel computes the float64 operations of the numpy expressions it replaced (no fast-math, so no
 reassociation or fused multiply-add), without copying numpy's internals: where numpy sums in another order

@@ -72,7 +72,7 @@ def test_nan_poses_zero_quaternions_and_duplicated_uuids_are_rejected_the_rest_p
     # a zero quaternion for object 4: its orientation z, w (doubles 5 and 6 of its kinematics) set to 0
     from edge_pred.runtime.autoware.messages import _scan
 
-    kinematics_at = int(_scan(bytes(payload), 24, 6)[5].kinematics[4])
+    kinematics_at = int(_scan(bytes(payload), 24, 6).kinematics[4])
     payload[kinematics_at + 40:kinematics_at + 56] = bytes(16)
     outcome = process_frame(autoware_pipeline, Received(bytes(payload), time.time_ns(), 0))
     d = outcome.diagnostics

@@ -279,7 +279,7 @@ def one_object_payload(**changes) -> bytes:
     objects = [PerceptionObject("a", "vehicle", 1.0, 2.0, 0.5, 1.0, 0.0, 4.5, 1.8),
                PerceptionObject("b", "vehicle", 5.0, 5.0, 0.0, 0.0, 0.0, 4.5, 1.8)]
     payload = bytearray(aw.encode_tracked_objects(PerceptionFrame(0, 0, "map", objects)))
-    layout = aw._scan(bytes(payload), 24, 2)[5]  # objects start after the header ("map") and their count
+    layout = aw._scan(bytes(payload), 24, 2)  # objects start after the header ("map") and their count
     for index, value in changes.items():
         at = int(layout.kinematics[0]) + 8 * int(index[1:])
         payload[at:at + 8] = np.float64(value).tobytes()
@@ -319,3 +319,84 @@ def test_truncated_or_foreign_payloads_are_refused_whole():
         aw.decode_tracked_objects(bytes(huge), 10**6, 100, seq=0)
     with pytest.raises(MalformedFrame, match="over the 100-byte cap"):
         aw.decode_tracked_objects(payload, 100, 100, seq=0)
+
+
+def _reference_scan(raw: bytes, pos: int, n: int) -> tuple:
+    """The object-by-object walk (struct) that `kernels.cdr.scan_tracked_objects` replaced, and the doubles it
+    then gathered: (labels, heads, tails, types, footprints, kinematics starts, the pose, twist and dimensions'
+    float64 bytes)."""
+    size, unpack = len(raw), aw._U32.unpack_from
+    labels, heads, tails, types, footprints, kin_at, dims_at = [], [], [], [], [], [], []
+    try:
+        for _ in range(n):
+            (n_class,) = unpack(raw, pos + 20)
+            if 8 * n_class > size - pos:
+                raise MalformedFrame(f"classification: {n_class} elements do not fit in the {size}-byte payload")
+            end_class = pos + 24 + 8 * n_class
+            k = end_class + (-(end_class - 4)) % 8
+            label, best = (raw[pos + 24], 0.0) if n_class == 1 else (0, -math.inf)
+            for c in range(n_class if n_class > 1 else 0):
+                lab, prob = aw._CLASS.unpack_from(raw, pos + 24 + 8 * c)
+                if prob > best:
+                    label, best = lab, prob
+            labels.append(label)
+            heads.append(raw[pos:end_class] + raw[k:k + aw.KINEMATICS_BYTES])
+            kin_at.append(k)
+            (n_points,) = unpack(raw, k + aw.KINEMATICS_BYTES + 4)
+            if 12 * n_points > size - pos:
+                raise MalformedFrame(f"shape.footprint.points: {n_points} elements do not fit in the {size}-byte payload")
+            points_at = k + aw.KINEMATICS_BYTES + 8
+            end_points = points_at + 12 * n_points
+            pos = end_points + 4 * (n_points % 2)
+            dims_at.append(pos)
+            shape_type = raw[k + aw.KINEMATICS_BYTES + 2]
+            tails.append(bytes((shape_type, 0, 0, 0)) + raw[points_at - 4:end_points] + aw.ZEROS[:4 * (1 - n_points % 2)]
+                         + raw[pos:pos + 24])
+            types.append(shape_type)
+            footprints.append(raw[points_at:end_points])
+            pos += 24
+    except (struct.error, IndexError):
+        raise MalformedFrame(f"truncated CDR: the {n} objects do not fit in the {size}-byte payload") from None
+    if pos > size:
+        raise MalformedFrame(f"truncated CDR: {n} objects need {pos} bytes, the payload has {size}")
+    doubles = lambda at, offset, count: np.array([struct.unpack_from(f"<{count}d", raw, a + offset) for a in at]).reshape(-1, count)
+    numbers = (doubles(kin_at, 0, 7), doubles(kin_at, aw.TWIST_OFFSET, 2), doubles(dims_at, 0, 2))
+    return labels, heads, tails, types, footprints, kin_at, *(a.tobytes() for a in numbers)
+
+
+def _scanned(scan, raw: bytes, pos: int, n: int) -> tuple:
+    """scan's answer, or the reason it refused the payload with."""
+    try:
+        out = scan(raw, pos, n)
+    except MalformedFrame as exc:
+        return ("refused", exc.reason)
+    if isinstance(out, aw._Scan):
+        out = (out.labels, out.heads, out.tails, out.types, out.footprints, out.kinematics.tolist(),
+               *(np.ascontiguousarray(a).tobytes() for a in (out.pose, out.twist, out.dims)))
+    return out
+
+
+def test_the_scan_kernel_walks_any_payload_as_the_struct_walk_did():
+    """Classification lists of 0 to 3 (ties and float32 probabilities), footprints of 0 to 4 points, the
+    payload cut anywhere, bytes flipped, counts claimed beyond the objects: the same parts or the same reason."""
+    rng = np.random.default_rng(7)
+    checked = refused = 0
+    for trial in range(40):
+        msg = rosbags_tracked(rng, int(rng.integers(1, 6)))
+        if trial % 4 == 0:  # a tie between two classifications: the first wins
+            msg.objects[0].classification = [T["autoware_perception_msgs/msg/ObjectClassification"](label=l, probability=0.5)
+                                                 for l in (3, 7)]
+        raw = bytearray(type_store().serialize_cdr(msg, TRACKED_OBJECTS))
+        pos, n = 24, len(msg.objects)  # after the header ("map") and the objects' count
+        payloads = [bytes(raw[:cut]) for cut in rng.integers(pos, len(raw) + 1, size=6)] + [bytes(raw)]
+        for _ in range(6):
+            flipped = bytearray(raw)
+            flipped[int(rng.integers(pos, len(raw)))] ^= int(rng.integers(1, 256))
+            payloads.append(bytes(flipped))
+        for payload in payloads:
+            for count in (n, n + 1):
+                expected = _scanned(_reference_scan, payload, pos, count)
+                assert _scanned(aw._scan, payload, pos, count) == expected
+                checked += 1
+                refused += expected[0] == "refused"
+    assert checked == 40 * 13 * 2 and 100 < refused < checked - 100

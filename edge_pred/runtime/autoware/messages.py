@@ -3,8 +3,8 @@
 Payloads are plain CDR (XCDR1), little endian, with the 4-byte encapsulation header `00 01 00 00`, as
 rmw_zenoh sends them and rosbag2 / MCAP (`cdr` encoding) store them; alignment is counted from the end of
 the header. The layouts are those of the shipped `.msg` definitions (`types.py`). The codec is written
-here, over `struct`, numpy and a kernel that lays out the predicted paths (`edge_pred.kernels.cdr`),
-because rosbags' generic serialiser costs 5.5 ms to decode and 58 ms (plus 59 ms to build the message
+here, over `struct`, numpy and kernels that walk the TrackedObjects and lay out the predicted paths
+(`edge_pred.kernels.cdr`), because rosbags' generic serialiser costs 5.5 ms to decode and 58 ms (plus 59 ms to build the message
 objects) to encode at 64 objects, about 40 times the JSON path; the tests hold it to rosbags' serialiser
 byte for byte and to mcap-ros2-support's decoder.
 
@@ -53,7 +53,14 @@ import numpy as np
 
 from edge_pred.contract import DT_S
 from edge_pred.errors import MalformedFrame
-from edge_pred.kernels.cdr import write_predicted_paths
+from edge_pred.kernels.cdr import (
+    CLASSIFICATION_OVERFLOW,
+    PAST_END,
+    POINTS_OVERFLOW,
+    TRUNCATED,
+    scan_tracked_objects,
+    write_predicted_paths,
+)
 from edge_pred.runtime.messages import (
     MAX_ABS_COORDINATE_M,
     MAX_ABS_SPEED_MPS,
@@ -85,6 +92,9 @@ _U32, _F32, _STAMP, _DIMS, _CLASS = (struct.Struct(f) for f in ("<I", "<f", "<iI
 def class_of_label(label: int) -> str:
     """The pipeline's class name of an ObjectClassification label (CLASS_OF_LABEL, else the label's name)."""
     return CLASS_OF_LABEL.get(label) or (LABELS[label] if 0 <= label < len(LABELS) else f"label_{label}")
+
+
+CLASS_NAMES = tuple(class_of_label(label) for label in range(256))  # of every uint8 label
 
 
 @dataclass
@@ -129,18 +139,6 @@ def _string(raw: bytes, pos: int, what: str) -> tuple[str, int]:
     return raw[pos:pos + n - 1].decode("utf-8", "replace"), pos + n
 
 
-def _best_label(raw: bytes, pos: int, n: int) -> int:
-    """The label of the most probable of n classification elements at pos (the first on a tie; 0 for none)."""
-    if n == 1:
-        return raw[pos]
-    label, best = 0, -math.inf
-    for k in range(n):
-        lab, prob = _CLASS.unpack_from(raw, pos + 8 * k)
-        if prob > best:
-            label, best = lab, prob
-    return label
-
-
 def _size(shape_type: int, dims: tuple[float, float], footprint: bytes) -> tuple[float, float]:
     """(length, width) by the rule of the module docstring; MalformedFrame when out of range."""
     dx, dy = dims
@@ -169,56 +167,80 @@ def _reason(pose: tuple, twist: tuple) -> str:
 
 
 @dataclass
-class _Layout:
-    """Where the parts of each TrackedObject of a payload start (numpy int64 arrays, one row per object)."""
+class _Scan:
+    """The TrackedObjects of a payload, one item per object: the label of its most probable classification,
+    its CarriedObject's head and tail, its shape type and footprint bytes, where its kinematics start (numpy
+    int64), its pose (N, 7: position, orientation quaternion x, y, z, w), twist (N, 2: linear x, y) and
+    dimensions (N, 2: x, y) float64."""
 
+    labels: list[int]
+    heads: list[bytes]
+    tails: list[bytes]
+    types: list[int]
+    footprints: list[bytes]
     kinematics: np.ndarray
+    pose: np.ndarray
+    twist: np.ndarray
     dims: np.ndarray
 
 
-def _scan(raw: bytes, pos: int, n: int) -> tuple[list, list[bytes], list[bytes], list[int], list[bytes], _Layout, int]:
-    """Walk n TrackedObjects from pos: (labels, heads, tails, shape types, footprints, layout, end).
+def _scan(raw: bytes, pos: int, n: int) -> _Scan:
+    """Walk n TrackedObjects from pos (`kernels.cdr.scan_tracked_objects`); MalformedFrame when they do not fit.
 
     Every object starts 4-aligned (after the objects' length or after the previous object's dimensions), so
     its parts sit at fixed distances apart but for the kinematics (8-aligned after the classification) and
     the dimensions (8-aligned after the footprint)."""
     size = len(raw)
-    labels, heads, tails, types, footprints = [], [], [], [], []
-    kin_at, dims_at = [], []
-    unpack = _U32.unpack_from
-    for _ in range(n):
-        (n_class,) = unpack(raw, pos + 20)  # after the UUID and existence_probability
-        if 8 * n_class > size - pos:
-            raise MalformedFrame(f"classification: {n_class} elements do not fit in the {size}-byte payload")
-        end_class = pos + 24 + 8 * n_class
-        k = end_class + (-(end_class - 4)) % 8
-        labels.append(raw[pos + 24] if n_class == 1 else _best_label(raw, pos + 24, n_class))
-        heads.append(raw[pos:end_class] + raw[k:k + KINEMATICS_BYTES])
-        kin_at.append(k)
-        # after the kinematics: orientation_availability, is_stationary, shape.type, 1 pad, the points' length
-        (n_points,) = unpack(raw, k + KINEMATICS_BYTES + 4)
-        if 12 * n_points > size - pos:
-            raise MalformedFrame(f"shape.footprint.points: {n_points} elements do not fit in the {size}-byte payload")
-        points_at = k + KINEMATICS_BYTES + 8
-        end_points = points_at + 12 * n_points
-        pos = end_points + 4 * (n_points % 2)
-        dims_at.append(pos)
-        shape_type = raw[k + KINEMATICS_BYTES + 2]
-        # the tail as it follows the paths (4 mod 8): type, 3 pad, length, points, pad to 8, dimensions
-        tails.append(bytes((shape_type, 0, 0, 0)) + raw[points_at - 4:end_points] + ZEROS[:4 * (1 - n_points % 2)]
-                     + raw[pos:pos + 24])
-        types.append(shape_type)
-        footprints.append(raw[points_at:end_points])
-        pos += 24
-    if pos > size:
-        raise MalformedFrame(f"truncated CDR: {n} objects need {pos} bytes, the payload has {size}")
-    return labels, heads, tails, types, footprints, _Layout(np.asarray(kin_at, dtype=np.int64), np.asarray(dims_at, dtype=np.int64)), pos
+    layout, numbers, status, value = scan_tracked_objects(np.frombuffer(raw, dtype=np.uint8), pos, n, KINEMATICS_BYTES,
+                                                          TWIST_OFFSET)
+    if status == CLASSIFICATION_OVERFLOW:
+        raise MalformedFrame(f"classification: {value} elements do not fit in the {size}-byte payload")
+    if status == POINTS_OVERFLOW:
+        raise MalformedFrame(f"shape.footprint.points: {value} elements do not fit in the {size}-byte payload")
+    if status == TRUNCATED:
+        raise MalformedFrame(f"truncated CDR: the {n} objects do not fit in the {size}-byte payload")
+    if status == PAST_END:
+        raise MalformedFrame(f"truncated CDR: {n} objects need {value} bytes, the payload has {size}")
+    start, end_class, kinematics, points, end_points, dims, labels, types, n_points = layout.T.tolist()
+    heads = [raw[a:b] + raw[k:k + KINEMATICS_BYTES] for a, b, k in zip(start, end_class, kinematics)]
+    # the tail as it follows the paths (4 mod 8): type, 3 pad, length, points, pad to 8, dimensions
+    tails = [bytes((t, 0, 0, 0)) + raw[p - 4:e] + ZEROS[:4 * (1 - m % 2)] + raw[d:d + 24]
+             for t, p, e, m, d in zip(types, points, end_points, n_points, dims)]
+    footprints = [raw[p:e] for p, e in zip(points, end_points)]
+    return _Scan(labels, heads, tails, types, footprints, layout[:, 2], numbers[:, :7], numbers[:, 7:9], numbers[:, 9:])
 
 
-def _gather(raw: bytes, at: np.ndarray, offset: int, doubles: int) -> np.ndarray:
-    """(len(at), doubles) float64 read at at + offset."""
-    buf = np.frombuffer(raw, dtype=np.uint8)
-    return buf[(at + offset)[:, None] + np.arange(8 * doubles)].view("<f8")
+def _checked_objects(layout: _Scan, ok: np.ndarray, pose: np.ndarray, twist: np.ndarray, dims: np.ndarray,
+                     kinematics: np.ndarray) -> tuple[list[PerceptionObject], list[CarriedObject], list[str], list[int]]:
+    """The objects one by one, each usable one (ok: (N,) pose and twist usable, dims (N, 2)) that is not a UUID
+    seen before in the frame and has a size in range (`_size`) kept: the objects, their CarriedObjects, the
+    rejected ones' reasons and the kept rows."""
+    objects: list[PerceptionObject] = []
+    carried: list[CarriedObject] = []
+    rejected: list[str] = []
+    kept: list[int] = []
+    seen: set[bytes] = set()
+    rows = zip(ok.tolist(), layout.labels, layout.heads, layout.tails, layout.types, dims.tolist(), kinematics.tolist(),
+               pose[:, 2].tolist())
+    for i, (good, label, head, tail, shape_type, size, (xi, yi, yaw_i, vxi, vyi), zi) in enumerate(rows):
+        uuid = head[:16]
+        try:
+            if not good:
+                raise MalformedFrame(_reason(tuple(pose[i]), tuple(twist[i])))
+            if uuid in seen:
+                raise MalformedFrame("duplicate UUID in the frame")
+            if shape_type == BOUNDING_BOX and 0.0 < size[0] <= MAX_SIZE_M and 0.0 < size[1] <= MAX_SIZE_M:
+                length, width = size
+            else:
+                length, width = _size(shape_type, size, layout.footprints[i])
+        except MalformedFrame as exc:
+            rejected.append(f"object {uuid.hex()}: {exc.reason}")
+            continue
+        seen.add(uuid)
+        objects.append(PerceptionObject(uuid.hex(), CLASS_NAMES[label], xi, yi, yaw_i, vxi, vyi, length, width))
+        carried.append(CarriedObject(head, tail, zi))
+        kept.append(i)
+    return objects, carried, rejected, kept
 
 
 def decode_tracked_objects(raw: bytes, max_bytes: int, max_objects: int, seq: int) -> PerceptionFrame:
@@ -234,12 +256,8 @@ def decode_tracked_objects(raw: bytes, max_bytes: int, max_objects: int, seq: in
     frame_id, pos = _string(raw, 12, "header.frame_id")
     count, pos = _count(raw, pos, MIN_TRACKED_BYTES, "objects")
     n = min(count, max_objects)
-    try:
-        labels, heads, tails, types, footprints, layout, _ = _scan(raw, pos, n)
-    except (struct.error, IndexError):
-        raise MalformedFrame(f"truncated CDR: the {n} objects do not fit in the {len(raw)}-byte payload") from None
-    pose, twist = _gather(raw, layout.kinematics, 0, 7), _gather(raw, layout.kinematics, TWIST_OFFSET, 2)
-    dims = _gather(raw, layout.dims, 0, 2)
+    layout = _scan(raw, pos, n)
+    pose, twist, dims = layout.pose, layout.twist, layout.dims
     x, y, qx, qy, qz, qw = pose[:, 0], pose[:, 1], pose[:, 3], pose[:, 4], pose[:, 5], pose[:, 6]
     with np.errstate(invalid="ignore"):
         yaw = np.arctan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
@@ -249,34 +267,23 @@ def decode_tracked_objects(raw: bytes, max_bytes: int, max_objects: int, seq: in
         ok = ((np.abs(pose[:, :2]) <= MAX_ABS_COORDINATE_M).all(axis=1) & np.isfinite(pose[:, 3:]).all(axis=1)
               & ((pose[:, 3:] ** 2).sum(axis=1) >= 1e-12) & (unknown | (np.hypot(vx, vy) <= MAX_ABS_SPEED_MPS)))
     vx[unknown], vy[unknown] = np.nan, np.nan
-    objects: list[PerceptionObject] = []
-    carried: list[CarriedObject] = []
-    rejected: list[str] = []
-    seen: set[bytes] = set()
-    rows = zip(ok.tolist(), labels, heads, tails, types, dims.tolist(), x.tolist(), y.tolist(), yaw.tolist(),
-               vx.tolist(), vy.tolist(), pose[:, 2].tolist())
-    for i, (good, label, head, tail, shape_type, size, xi, yi, yaw_i, vxi, vyi, zi) in enumerate(rows):
-        uuid = head[:16]
-        try:
-            if not good:
-                raise MalformedFrame(_reason(tuple(pose[i]), tuple(twist[i])))
-            if uuid in seen:
-                raise MalformedFrame("duplicate UUID in the frame")
-            if shape_type == BOUNDING_BOX and 0.0 < size[0] <= MAX_SIZE_M and 0.0 < size[1] <= MAX_SIZE_M:
-                length, width = size
-            else:
-                length, width = _size(shape_type, size, footprints[i])
-        except MalformedFrame as exc:
-            rejected.append(f"object {uuid.hex()}: {exc.reason}")
-            continue
-        seen.add(uuid)
-        objects.append(PerceptionObject(uuid.hex(), class_of_label(label), xi, yi, yaw_i, vxi, vyi, length, width))
-        carried.append(CarriedObject(head, tail, zi))
+    kinematics = np.stack([x, y, yaw, vx, vy], axis=1)
+    boxes = set(layout.types) <= {BOUNDING_BOX} and (n == 0 or 0.0 < dims.min() <= dims.max() <= MAX_SIZE_M)  # NaN: no
+    uuids = [head[:16] for head in layout.heads]
+    if boxes and ok.all() and len(set(uuids)) == n:  # every object as it comes (what a tracker sends)
+        objects = list(map(PerceptionObject, [uuid.hex() for uuid in uuids], [CLASS_NAMES[label] for label in layout.labels],
+                           x.tolist(), y.tolist(), yaw.tolist(), vx.tolist(), vy.tolist(), dims[:, 0].tolist(),
+                           dims[:, 1].tolist()))
+        carried, rejected = list(map(CarriedObject, layout.heads, layout.tails, pose[:, 2].tolist())), []
+    else:
+        objects, carried, rejected, kept = _checked_objects(layout, ok, pose, twist, dims, kinematics)
+        kinematics = kinematics[kept]
     rejected_count = len(rejected)
     if count > max_objects:
         rejected.append(f"{count - max_objects} object(s) after the first {max_objects}: over the {max_objects}-object cap")
         rejected_count += count - max_objects
-    return PerceptionFrame(sec * 1_000_000_000 + nanosec, seq, frame_id[:64], objects, rejected, rejected_count, carried)
+    return PerceptionFrame(sec * 1_000_000_000 + nanosec, seq, frame_id[:64], objects, rejected, rejected_count, carried,
+                           kinematics=kinematics)
 
 
 class _Writer:
