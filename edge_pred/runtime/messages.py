@@ -62,15 +62,14 @@ class PerceptionFrame:
     # per object (in objects' order), what the interface's output carries over from its input (the Autoware
     # interface: each TrackedObject's UUID, classification, kinematics, shape); None for JSON frames
     carried: list | None = None
-    # (len(objects), 5) float64: each object's x, y, heading, vx, vy, as a decoder writes them; None in a frame
-    # built from objects (`object_kinematics` reads them from the objects then)
-    kinematics: np.ndarray | None = field(default=None, repr=False, compare=False)
+    # (len(objects), 5) float64: each object's x, y, heading, vx, vy, set by the decoder that made the frame (whose
+    # objects are then not to be changed); None in a frame built from objects, and in a copy (dataclasses.replace)
+    kinematics: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def object_kinematics(self) -> np.ndarray:
-        """(len(objects), 5) float64: each object's x, y, heading, vx, vy."""
-        if self.kinematics is None:
-            self.kinematics = kinematics_of(self.objects)
-        return self.kinematics
+        """(len(objects), 5) float64: each object's x, y, heading, vx, vy (the decoder's array, else read from the
+        objects)."""
+        return kinematics_of(self.objects) if self.kinematics is None else self.kinematics
 
 
 def kinematics_of(objects: list[PerceptionObject]) -> np.ndarray:
@@ -215,8 +214,9 @@ def decode_perception(raw: bytes, max_bytes: int, max_objects: int) -> Perceptio
     over = len(items) - min(len(items), max_objects)
     if over:
         rejected.append(f"{over} object(s) after the first {max_objects}: over the {max_objects}-object cap")
-    return PerceptionFrame(stamp_ns, seq, str(top.get("frame_id", "map"))[:64], objects, rejected, count + over,
-                           kinematics=kinematics)
+    frame = PerceptionFrame(stamp_ns, seq, str(top.get("frame_id", "map"))[:64], objects, rejected, count + over)
+    frame.kinematics = kinematics
+    return frame
 
 
 def encode_perception(frame: PerceptionFrame) -> bytes:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import astuple
 
@@ -166,6 +167,13 @@ def test_the_column_wise_decode_is_the_rules_applied_item_by_item(items):
     assert frame.rejected == rejected and frame.rejected_count == len(rejected)
     assert frame.kinematics.flags.c_contiguous and frame.kinematics.dtype == np.float64
     np.testing.assert_array_equal(frame.kinematics.view(np.int64), kinematics_of(objects).view(np.int64))
+
+
+def test_a_copy_of_a_decoded_frame_with_other_objects_reads_their_kinematics():
+    frame = decode_perception(frame_bytes([car("1"), car("2", x=7.5)]), CAP_BYTES, CAP_OBJECTS)
+    np.testing.assert_array_equal(frame.object_kinematics()[:, 0], [12.3, 7.5])
+    fewer = dataclasses.replace(frame, objects=frame.objects[1:])
+    assert fewer.kinematics is None and fewer.object_kinematics().tolist() == [[7.5, -4.5, 1.57, 5.0, 0.1]]
 
 
 @pytest.mark.parametrize("key", ["x", "y", "heading", "vx", "vy", "length", "width"])

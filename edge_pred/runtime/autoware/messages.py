@@ -282,8 +282,9 @@ def decode_tracked_objects(raw: bytes, max_bytes: int, max_objects: int, seq: in
     if count > max_objects:
         rejected.append(f"{count - max_objects} object(s) after the first {max_objects}: over the {max_objects}-object cap")
         rejected_count += count - max_objects
-    return PerceptionFrame(sec * 1_000_000_000 + nanosec, seq, frame_id[:64], objects, rejected, rejected_count, carried,
-                           kinematics=kinematics)
+    frame = PerceptionFrame(sec * 1_000_000_000 + nanosec, seq, frame_id[:64], objects, rejected, rejected_count, carried)
+    frame.kinematics = kinematics
+    return frame
 
 
 class _Writer:
