@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from itertools import chain
-from operator import itemgetter
 
 import numpy as np
 import orjson
@@ -31,9 +29,6 @@ MAX_ABS_COORDINATE_M = 1.0e7
 MAX_ABS_SPEED_MPS = 200.0
 MAX_ID_CHARS = 128
 XY_DECIMALS = 3  # published positions and sigmas are rounded to the millimetre (by the pipeline)
-OBJECT_FIELDS = ("id", "class", "x", "y", "heading", "vx", "vy", "length", "width")  # PerceptionObject's order
-DEFAULT_FIELDS = {"class": "vehicle", "vx": math.nan, "vy": math.nan, "length": 4.5, "width": 1.8}  # when left out
-_object_fields = itemgetter(*OBJECT_FIELDS)
 
 
 @dataclass
@@ -89,63 +84,32 @@ def _number(obj: dict, key: str, limit: float, default: float | None = None, pos
     return value
 
 
-def _read_objects(items: list) -> tuple[list[PerceptionObject], np.ndarray] | None:
-    """The objects and their (N, 5) kinematics when every item is what a sender writes: a JSON object with a
-    string id of 1 to MAX_ID_CHARS characters, seen once, every number a float in range, vx and vy given for
-    every object or for none; else None. Column-wise, by builtins over the columns (numpy calls cost more than
-    they save at a few objects)."""
-    if set(map(type, items)) != {dict}:
-        return None
-    try:
-        fields = list(map(_object_fields, items))
-    except KeyError:
-        try:
-            fields = list(map(_object_fields, [DEFAULT_FIELDS | item for item in items]))
-        except KeyError:
-            return None
-    ids, classes, x, y, heading, vx, vy, length, width = columns = list(zip(*fields))
-    n, left_out = len(items), DEFAULT_FIELDS["vx"]  # this NaN object where vx / vy are left out (JSON has no NaN)
-    if not (set(map(type, chain(x, y, heading, vx, vy, length, width))) == {float}
-            and max(map(abs, chain(x, y))) <= MAX_ABS_COORDINATE_M and max(map(abs, heading)) <= 100.0
-            and 0.0 < min(length) and max(length) <= 100.0 and 0.0 < min(width) and max(width) <= 100.0
-            and (vx.count(left_out) == vy.count(left_out) == n
-                 or (left_out not in vx and left_out not in vy and max(map(abs, chain(vx, vy))) <= MAX_ABS_SPEED_MPS))
-            and set(map(type, ids)) == {str} and 0 < min(map(len, ids)) and max(map(len, ids)) <= MAX_ID_CHARS
-            and len(set(ids)) == n):
-        return None
-    if set(map(type, classes)) != {str} or max(map(len, classes)) > 32:
-        classes = [str(c)[:32] for c in classes]
-    objects = list(map(PerceptionObject, ids, classes, x, y, heading, vx, vy, length, width))
-    return objects, np.array(columns[2:7], dtype=np.float64).T.copy()
-
-
 def _decode_objects(items: list) -> tuple[list[PerceptionObject], list[str], np.ndarray]:
-    """The objects of the list, its rejected items' reasons (in list order) and the kept objects' kinematics:
-    all at once where every item is well formed (`_read_objects`), else item by item (`_decode_object`), the
-    ids seen before in the frame rejected."""
-    read = _read_objects(items)
-    if read is not None:
-        return read[0], [], read[1]
+    """The objects of the list, its rejected items' reasons (in list order) and the kept objects' (N, 5)
+    kinematics: item by item (`_decode_object`), the ids seen before in the frame rejected."""
     objects: list[PerceptionObject] = []
     rejected: list[str] = []
+    numbers: list[float] = []  # the kept objects' x, y, heading, vx, vy, one after the other
     seen: set[str] = set()
     for item in items:
         try:
-            obj = _decode_object(item)
+            obj = _decode_object(item, numbers)
         except MalformedFrame as exc:
             rejected.append(exc.reason)
             continue
         if obj.object_id in seen:
             rejected.append(f"object {obj.object_id}: duplicate id in the frame")
+            del numbers[-5:]
         else:
             seen.add(obj.object_id)
             objects.append(obj)
-    return objects, rejected, kinematics_of(objects)
+    return objects, rejected, np.array(numbers, dtype=np.float64).reshape(-1, 5)
 
 
-def _decode_object(obj: object) -> PerceptionObject:
+def _decode_object(obj: object, numbers: list[float]) -> PerceptionObject:
     """The object, by the fast path where every field is a float in range (what a sender writes), else by
-    `_checked_object`, which accepts the same values (and integers) and names what is wrong."""
+    `_checked_object`, which accepts the same values (and integers) and names what is wrong; its x, y,
+    heading, vx, vy appended to numbers (the kinematics, read here while they are at hand)."""
     if type(obj) is dict:
         get = obj.get
         object_id, x, y, heading = get("id"), get("x"), get("y"), get("heading")
@@ -155,10 +119,14 @@ def _decode_object(obj: object) -> PerceptionObject:
                 and abs(x) <= MAX_ABS_COORDINATE_M and abs(y) <= MAX_ABS_COORDINATE_M and abs(heading) <= 100.0
                 and type(length) is float and type(width) is float and 0.0 < length <= 100.0 and 0.0 < width <= 100.0):
             if vx is None and vy is None and "vx" not in obj and "vy" not in obj:
+                numbers += (x, y, heading, math.nan, math.nan)
                 return PerceptionObject(object_id, str(get("class", "vehicle"))[:32], x, y, heading, math.nan, math.nan, length, width)
             if type(vx) is float and type(vy) is float and abs(vx) <= MAX_ABS_SPEED_MPS and abs(vy) <= MAX_ABS_SPEED_MPS:
+                numbers += (x, y, heading, vx, vy)
                 return PerceptionObject(object_id, str(get("class", "vehicle"))[:32], x, y, heading, vx, vy, length, width)
-    return _checked_object(obj)
+    checked = _checked_object(obj)
+    numbers += (checked.x, checked.y, checked.heading, checked.vx, checked.vy)
+    return checked
 
 
 def _checked_object(obj: object) -> PerceptionObject:

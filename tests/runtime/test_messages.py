@@ -114,7 +114,7 @@ def test_prediction_frame_round_trips_through_its_json():
 
 def _item_by_item(items: list) -> tuple[list, list[str]]:
     """The objects and reasons of the rules applied to one item after the other (`_checked_object` per item,
-    then the ids seen before rejected): what the column-wise decode must give."""
+    then the ids seen before rejected): what the decode, by its fast path or not, must give."""
     objects, rejected, seen = [], [], set()
     for item in items:
         try:
@@ -160,7 +160,7 @@ def perception_item(draw) -> object:
 
 @given(st.lists(perception_item(), max_size=12))
 @settings(max_examples=300, deadline=None)
-def test_the_column_wise_decode_is_the_rules_applied_item_by_item(items):
+def test_the_decode_is_the_rules_applied_item_by_item_kinematics_included(items):
     frame = decode_perception(frame_bytes(items), CAP_BYTES * 10, CAP_OBJECTS)
     objects, rejected = _item_by_item(orjson.loads(frame_bytes(items))["objects"])
     assert [_typed(o) for o in frame.objects] == [_typed(o) for o in objects]
