@@ -15,6 +15,7 @@ def test_the_interfaces_are_timed_side_by_side_on_the_same_objects():
     rows = results[8]
     assert set(rows) == {"edge_pred", "autoware"}
     for row in rows.values():
+        assert row["objects"] == 8
         assert row["decode"]["p50"] > 0 and row["encode"]["p50"] > 0
         assert row["total"]["p50"] >= row["decode"]["p50"]
     assert rows["autoware"]["input_bytes"] > rows["edge_pred"]["input_bytes"]  # CDR carries covariances

@@ -2,7 +2,8 @@
 
     .venv/bin/python tools/bench_interfaces.py [--sizes 25,64] [--rounds 200] [--json FILE]
 
-Per size, the demo scene's vehicles as tools/bench_serve.py crowds them (`crowded_objects`), tracked for
+Per size, the demo scene's vehicles as tools/bench_serve.py crowds them (`crowded_objects`: as many as the
+scene has up to the size, 204 at 256; the table gives the frame's count), tracked for
 WARMUP frames through the real pipeline (shipped model, serve's default config) once per interface, so that
 both encoders get the same kind of predictions: the model's batch and the fallback's. Then, alternating
 the interfaces round by round (so that a machine busy with other work slows both alike), this thread's CPU
@@ -65,7 +66,7 @@ def last_outcomes(size: int, config, lane_map, predictor, scene) -> dict:
             frame = PerceptionFrame(T0_NS + i * STEP_NS, i, "map", crowded_objects(scene, START_STEP + i, size, f"/{size}"))
             received = Received(encode(frame), time.time_ns(), i)
             outcome = process_frame(pipe, received)
-        assert outcome.prediction is not None and len(outcome.prediction.objects) == size
+        assert outcome.prediction is not None and len(outcome.prediction.objects) == len(outcome.frame.objects)
         found[kind] = (pipe, received, outcome)
     return found
 
@@ -93,7 +94,7 @@ def bench(sizes: list[int], rounds: int) -> dict:
             total = [a + b for a, b in zip(times[kind]["decode"], times[kind]["encode"])]
             row["total"] = {"p50": round(statistics.median(total), 3), "p90": round(sorted(total)[int(0.9 * len(total))], 3)}
             row["input_bytes"], row["output_bytes"] = len(received.raw), len(outcome.payload)
-            row["model_objects"] = outcome.diagnostics.model_agents
+            row["objects"], row["model_objects"] = len(outcome.frame.objects), outcome.diagnostics.model_agents
             results[size][kind] = row
     return results
 
@@ -110,7 +111,7 @@ def main() -> int:
     for size, rows in results.items():
         for kind, r in rows.items():
             cell = lambda part: f"{r[part]['p50']:.3f} ({r[part]['p90']:.3f})"
-            print(f"| {size} | {kind} | {cell('decode')} | {cell('encode')} | {cell('total')} | "
+            print(f"| {r['objects']} | {kind} | {cell('decode')} | {cell('encode')} | {cell('total')} | "
                   f"{r['input_bytes']:,} / {r['output_bytes']:,} |")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")

@@ -177,13 +177,14 @@ def bench_latency(model: Path, config: Path, frames: int, folder: Path) -> list[
         diag = [by_seq[s] for s in range(lo, hi) if s in by_seq]
         stage_totals = {stage: float(np.sum([d["stages_ms"][stage] for d in diag])) for stage in STAGES}
         all_stages = sum(stage_totals.values())
-        cpu, model = (np.array([d[key] for d in diag]) for key in ("cpu_ms", "model_cpu_ms"))
+        cpu, model, objects = (np.array([d[key] for d in diag]) for key in ("cpu_ms", "model_cpu_ms", "objects"))
         total = np.array([d["total_ms"] for d in diag])
         rows.append({
             "objects": size,
             "frame_over_model": round(float(np.median(cpu) / np.median(model)), 3),
-            "outside_model_us_per_object": round(float(np.median(cpu - model)) * 1e3 / size, 1),
-            "stage_us_per_object": {stage: round(total_ms * 1e3 / max(len(diag), 1) / size, 1)
+            # per object of each frame: the scene has fewer than 256 vehicles at some steps (204)
+            "outside_model_us_per_object": round(float(np.median((cpu - model) / objects)) * 1e3, 1),
+            "stage_us_per_object": {stage: round(total_ms * 1e3 / max(int(objects.sum()), 1), 1)
                                     for stage, total_ms in stage_totals.items()},
             "p99_over_p50": round(float(np.percentile(total, 99) / np.percentile(total, 50)), 3),
             "stalls": sum(t0 <= s["t_s"] <= t1 for s in stalls),
