@@ -210,17 +210,18 @@ def _scan(raw: bytes, pos: int, n: int) -> _Scan:
     return _Scan(labels, heads, tails, types, footprints, layout[:, 2], numbers[:, :7], numbers[:, 7:9], numbers[:, 9:])
 
 
-def _checked_objects(layout: _Scan, ok: np.ndarray, pose: np.ndarray, twist: np.ndarray, dims: np.ndarray,
-                     kinematics: np.ndarray) -> tuple[list[PerceptionObject], list[CarriedObject], list[str], list[int]]:
-    """The objects one by one, each usable one (ok: (N,) pose and twist usable, dims (N, 2)) that is not a UUID
-    seen before in the frame and has a size in range (`_size`) kept: the objects, their CarriedObjects, the
-    rejected ones' reasons and the kept rows."""
+def _checked_objects(scan: _Scan, ok: np.ndarray, kinematics: np.ndarray
+                     ) -> tuple[list[PerceptionObject], list[CarriedObject], list[str], list[int]]:
+    """The scanned objects one by one, each usable one (ok: (N,) pose and twist usable; kinematics (N, 5) x, y,
+    yaw, vx, vy) that is not a UUID seen before in the frame and has a size in range (`_size`) kept: the
+    objects, their CarriedObjects, the rejected ones' reasons and the kept rows."""
     objects: list[PerceptionObject] = []
     carried: list[CarriedObject] = []
     rejected: list[str] = []
     kept: list[int] = []
     seen: set[bytes] = set()
-    rows = zip(ok.tolist(), layout.labels, layout.heads, layout.tails, layout.types, dims.tolist(), kinematics.tolist(),
+    pose, twist = scan.pose, scan.twist
+    rows = zip(ok.tolist(), scan.labels, scan.heads, scan.tails, scan.types, scan.dims.tolist(), kinematics.tolist(),
                pose[:, 2].tolist())
     for i, (good, label, head, tail, shape_type, size, (xi, yi, yaw_i, vxi, vyi), zi) in enumerate(rows):
         uuid = head[:16]
@@ -232,7 +233,7 @@ def _checked_objects(layout: _Scan, ok: np.ndarray, pose: np.ndarray, twist: np.
             if shape_type == BOUNDING_BOX and 0.0 < size[0] <= MAX_SIZE_M and 0.0 < size[1] <= MAX_SIZE_M:
                 length, width = size
             else:
-                length, width = _size(shape_type, size, layout.footprints[i])
+                length, width = _size(shape_type, size, scan.footprints[i])
         except MalformedFrame as exc:
             rejected.append(f"object {uuid.hex()}: {exc.reason}")
             continue
@@ -256,8 +257,8 @@ def decode_tracked_objects(raw: bytes, max_bytes: int, max_objects: int, seq: in
     frame_id, pos = _string(raw, 12, "header.frame_id")
     count, pos = _count(raw, pos, MIN_TRACKED_BYTES, "objects")
     n = min(count, max_objects)
-    layout = _scan(raw, pos, n)
-    pose, twist, dims = layout.pose, layout.twist, layout.dims
+    scan = _scan(raw, pos, n)
+    pose, twist, dims = scan.pose, scan.twist, scan.dims
     x, y, qx, qy, qz, qw = pose[:, 0], pose[:, 1], pose[:, 3], pose[:, 4], pose[:, 5], pose[:, 6]
     with np.errstate(invalid="ignore"):
         yaw = np.arctan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
@@ -268,15 +269,15 @@ def decode_tracked_objects(raw: bytes, max_bytes: int, max_objects: int, seq: in
               & ((pose[:, 3:] ** 2).sum(axis=1) >= 1e-12) & (unknown | (np.hypot(vx, vy) <= MAX_ABS_SPEED_MPS)))
     vx[unknown], vy[unknown] = np.nan, np.nan
     kinematics = np.stack([x, y, yaw, vx, vy], axis=1)
-    boxes = set(layout.types) <= {BOUNDING_BOX} and (n == 0 or 0.0 < dims.min() <= dims.max() <= MAX_SIZE_M)  # NaN: no
-    uuids = [head[:16] for head in layout.heads]
+    boxes = set(scan.types) <= {BOUNDING_BOX} and (n == 0 or 0.0 < dims.min() <= dims.max() <= MAX_SIZE_M)  # NaN: no
+    uuids = [head[:16] for head in scan.heads]
     if boxes and ok.all() and len(set(uuids)) == n:  # every object as it comes (what a tracker sends)
-        objects = list(map(PerceptionObject, [uuid.hex() for uuid in uuids], [CLASS_NAMES[label] for label in layout.labels],
+        objects = list(map(PerceptionObject, [uuid.hex() for uuid in uuids], [CLASS_NAMES[label] for label in scan.labels],
                            x.tolist(), y.tolist(), yaw.tolist(), vx.tolist(), vy.tolist(), dims[:, 0].tolist(),
                            dims[:, 1].tolist()))
-        carried, rejected = list(map(CarriedObject, layout.heads, layout.tails, pose[:, 2].tolist())), []
+        carried, rejected = list(map(CarriedObject, scan.heads, scan.tails, pose[:, 2].tolist())), []
     else:
-        objects, carried, rejected, kept = _checked_objects(layout, ok, pose, twist, dims, kinematics)
+        objects, carried, rejected, kept = _checked_objects(scan, ok, kinematics)
         kinematics = kinematics[kept]
     rejected_count = len(rejected)
     if count > max_objects:
