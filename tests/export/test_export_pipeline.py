@@ -83,15 +83,3 @@ def test_onnx_matches_torch_on_real_ngsim_frames(exported_tiny, lankershim_scene
     for name, value in ort_out.items():
         assert within_tolerance(name, value, torch_out[name]), name
 
-
-def test_export_decoding_the_two_most_probable_lanes_is_checked_against_the_same_setting(exported_tiny, tmp_path):
-    from edge_pred.export.exporter import check_only, export_checkpoint
-
-    out = tmp_path / "lane_attention.onnx"
-    report = export_checkpoint(exported_tiny.checkpoint, out, decode_lanes=2)
-    assert report.passed, report.table() + "\n" + "\n".join(report.problems)
-    assert load_manifest(out).provenance.decode_lanes == 2
-    shapes = graph_axes(onnx.load(str(out)))
-    assert shapes["prob"] == ("A", 2 * 3) and shapes["mu"] == ("A", 2 * 3, 30, 2) and shapes["lane_prob"] == ("A", "L")
-    again = check_only(out, None)  # the reference is rebuilt from the manifest: the checkpoint, 2 decoded lanes
-    assert again.passed and not again.skipped, again.table()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import onnx
 import pytest
 import torch
 from torch import nn
@@ -71,20 +72,28 @@ def test_manifest_names_the_rewrites_the_shipped_graph_went_through(exported_tin
     assert load_manifest(exported_tiny.model_path).rewrites == [HOIST_REWRITE, LANE_GEMM_REWRITE]
 
 
-def test_an_mlp_decoder_exports_with_its_rewrites_and_passes_the_check(tmp_path):
-    from edge_pred.export.exporter import export_checkpoint
+def test_the_shipped_setting_exports_with_its_rewrites_and_is_checked_against_the_same_setting(tmp_path):
+    """The shipped model's setting: an MLP decoder, and the two most probable lanes decoded (given at export)."""
+    from edge_pred.export.exporter import check_only, export_checkpoint
+    from edge_pred.export.check import graph_axes
     from edge_pred.model.checkpoint import save_checkpoint
     from edge_pred.model.lane_attention import LaneAttention, LaneAttentionConfig
     from tests.export.conftest import trained_a_few_steps
 
     torch.manual_seed(11)
-    config = LaneAttentionConfig(variant="full-speed", hidden=8, lane_dim=16, speed_hypotheses=2, decode_lanes=2, decoder="mlp")
+    config = LaneAttentionConfig(variant="full-speed", hidden=8, lane_dim=16, speed_hypotheses=2, decoder="mlp")
     meta = {"data": ["synthetic:7"], "train_split": "train", "command": "edge-pred train --decoder mlp", "max_lanes": 6,
             "min_history": 20, "classes": ["vehicle"], "velocities": "backward"}  # fmt: skip
     save_checkpoint(tmp_path / "mlp.pt", trained_a_few_steps(LaneAttention(config)), config, meta)
-    report = export_checkpoint(tmp_path / "mlp.pt", tmp_path / "lane_attention.onnx")
+    out = tmp_path / "lane_attention.onnx"
+    report = export_checkpoint(tmp_path / "mlp.pt", out, decode_lanes=2)
     assert report.passed, report.table() + "\n" + "\n".join(report.problems)
-    assert load_manifest(tmp_path / "lane_attention.onnx").rewrites == [BLOCKED_DECODER_REWRITE, LANE_GEMM_REWRITE]
+    manifest = load_manifest(out)
+    assert manifest.rewrites == [BLOCKED_DECODER_REWRITE, LANE_GEMM_REWRITE] and manifest.provenance.decode_lanes == 2
+    shapes = graph_axes(onnx.load(str(out)))
+    assert shapes["prob"] == ("A", 2 * 2) and shapes["mu"] == ("A", 2 * 2, PRED_STEPS, 2) and shapes["lane_prob"] == ("A", "L")
+    again = check_only(out, None)  # the reference is rebuilt from the manifest: the checkpoint, 2 decoded lanes
+    assert again.passed and not again.skipped, again.table()
 
 
 def test_a_model_without_lanes_or_a_rewritable_decoder_exports_as_it_is():
