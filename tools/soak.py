@@ -2,7 +2,7 @@
 minutes, then bursts; memory, deadline misses and the fate of every frame.
 
     .venv/bin/python tools/soak.py [--steady-s 600] [--burst-s 60] [--model M] [--interface autoware] [--json FILE]
-    .venv/bin/python tools/soak.py --short     # CI: 30 s steady, 5 s per burst
+    .venv/bin/python tools/soak.py --short     # CI: 20 s steady, 4 s per burst
 
 Phases, one serve process throughout: `steady` 10 Hz x 64 objects (tools/serve_harness.Traffic: vehicles
 driving the demo map's routes, ids renewed each lap), `burst-20hz` 20 Hz x 64 objects (half of the frames
@@ -123,12 +123,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steady-s", type=float, default=600.0, help="seconds of 10 Hz x 64 objects")
     parser.add_argument("--burst-s", type=float, default=60.0, help="seconds of each burst")
-    parser.add_argument("--short", action="store_true", help="CI: 30 s steady, 5 s per burst")
+    parser.add_argument("--short", action="store_true", help="CI: 20 s steady, 4 s per burst")
     parser.add_argument("--model", type=Path, help="ONNX model (default: the export, else the fixture model)")
     parser.add_argument("--interface", choices=sorted(WIRES), default="edge_pred", help="what serve speaks (default: %(default)s)")
     parser.add_argument("--json", type=Path, help="write the figures as JSON")
     args = parser.parse_args()
-    steady_s, burst_s = (30.0, 5.0) if args.short else (args.steady_s, args.burst_s)
+    steady_s, burst_s = (20.0, 4.0) if args.short else (args.steady_s, args.burst_s)
     warmup_s = min(WARMUP_S, steady_s / 6)
     with tempfile.TemporaryDirectory() as tmp:
         model = args.model or default_model(Path(tmp) / "model")

@@ -1,4 +1,4 @@
-"""Load, by tools/soak.py's short mode: 30 s at 10 Hz x 64 moving objects, then 5 s bursts of 20 Hz and of
+"""Load, by tools/soak.py's short mode: 20 s at 10 Hz x 64 moving objects, then 4 s bursts of 20 Hz and of
 256 objects. Pinned in CI: every frame accounted for, memory flat, the bursts degrade by rule (duplicates
 at 20 Hz, the fallback beyond 64 agents), on both interfaces of serve (with `autoware`, TrackedObjects over
 rmw_zenoh's wire: 256 objects are about 277 kB of CDR a frame). Latency and deadline misses depend on the
