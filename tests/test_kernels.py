@@ -122,8 +122,11 @@ def test_map_frame_paths_are_the_numpy_expressions_bit_for_bit():
     sigma[0, 0, :5, :2] = 0.0  # degenerate Gaussians: rho becomes 0
     rows = np.array([4, 0, 8, 2])
     origin, yaw = rng.uniform(-5e5, 5e5, (4, 2)), rng.uniform(-np.pi, np.pi, 4)
+    sigma[1, 2, 7] = np.nan  # NaN stays NaN
     for ours, reference in zip(_map_frame(xy, sigma, rows, origin, yaw), _numpy_map_frame(xy, sigma, rows, origin, yaw)):
         assert ours.tobytes() == reference.tobytes()
+    none = _map_frame(xy, sigma, rows[:0], origin[:0], yaw[:0])
+    assert none[0].shape == (0, 6, 30, 2) and none[1].shape == (0, 6, 30, 3)
 
 
 def test_mode_lane_index_numbers_the_lanes_the_modes_follow_in_order_of_first_appearance():
