@@ -11,6 +11,7 @@ import pytest
 
 from edge_pred.contract import DT_S, MIN_MODEL_HISTORY
 from edge_pred.data.synthetic import generate_scene
+from edge_pred.export.manifest import ModelScope
 from edge_pred.maps import LaneMap
 from edge_pred.prediction import Prediction
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
@@ -26,8 +27,17 @@ from edge_pred.runtime.pipeline.budget import (
     RecordedBudget,
 )
 from edge_pred.runtime.pipeline.build import make_pipeline
-from edge_pred.runtime.pipeline.records import AgentPlan, PathBatch, Received, objects_in_frame_order
-from edge_pred.runtime.pipeline.stages import mode_lanes, process_frame
+from edge_pred.runtime.pipeline.records import (
+    AGENT_CAP_REASON,
+    CLASS_REASON,
+    HISTORY_REASON,
+    REASON_DTYPE,
+    AgentPlan,
+    PathBatch,
+    Received,
+    objects_in_frame_order,
+)
+from edge_pred.runtime.pipeline.stages import mode_lanes, plan_agents, process_frame
 from edge_pred.runtime.predictor import OnnxPredictor, dummy_features
 from edge_pred.runtime.replay import CollectingSink
 from edge_pred.runtime.sim import scene_frames
@@ -179,6 +189,34 @@ def test_objects_beyond_max_agents_get_the_fallback(scene, predictor):
     assert fit.sum() > 3 and (~fit).sum() > 0
     assert model_rows == np.flatnonzero(fit)[:3].tolist()
     assert outcome.diagnostics.fallback_reasons == {"agent_cap": int(fit.sum()) - 3, "history": int((~fit).sum())}
+
+
+def _reference_plan(history, classes, scope, max_agents) -> AgentPlan:
+    """plan_agents as it was before its within-the-cap path (every frame ordered, fit rows first)."""
+    trained_class = np.fromiter((c in scope.classes for c in classes), dtype=bool, count=len(classes))
+    enough = history.valid.sum(axis=1) >= scope.min_history
+    fit = trained_class & enough
+    reason = np.full(history.num_agents, "", dtype=REASON_DTYPE)
+    reason[~enough] = HISTORY_REASON
+    reason[~trained_class] = CLASS_REASON
+    order = np.concatenate([np.flatnonzero(fit), np.flatnonzero(~fit)])
+    model_rows, other_rows = np.sort(order[:max_agents]), order[max_agents:]
+    reason[other_rows[fit[other_rows]]] = AGENT_CAP_REASON
+    return AgentPlan(model_rows=model_rows, other_rows=other_rows, usable=fit[model_rows], reason=reason)
+
+
+def test_the_agent_plan_is_the_rule_that_orders_every_frame(scene, predictor):
+    history = run_frames(make(predictor, scene.lane_map), scene_payloads(scene, 12))[-1].history
+    count = history.num_agents
+    short = dataclasses.replace(history, valid=history.valid.copy())
+    short.valid[::3, :-1] = False  # a third of the rows with one observed step
+    vehicles, mixed = ["vehicle"] * count, ["pedestrian" if i % 4 == 1 else "vehicle" for i in range(count)]
+    for h, classes in ((history, vehicles), (short, vehicles), (short, mixed), (history, ["bicycle"] * count)):
+        for cap in (count + 5, count, count - 1, 2, 0):
+            ours, reference = plan_agents(h, classes, ModelScope(), cap), _reference_plan(h, classes, ModelScope(), cap)
+            for name in ("model_rows", "other_rows", "usable", "reason"):
+                a, b = getattr(ours, name), getattr(reference, name)
+                assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), (name, cap)
 
 
 def test_a_frame_over_budget_is_predicted_entirely_by_the_fallback(scene, predictor):

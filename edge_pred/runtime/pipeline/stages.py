@@ -100,16 +100,28 @@ class StageTimer:
             self.ms[stage] = (time.perf_counter_ns() - start) / 1e6
 
 
+def trained_rows(classes: list[str], trained: tuple[str, ...]) -> np.ndarray:
+    """Whether each row's class (classes) is one the model was trained for: one set test when all are."""
+    if set(classes).issubset(trained):
+        return np.ones(len(classes), dtype=bool)
+    return np.array([c in trained for c in classes], dtype=bool)
+
+
 def plan_agents(history: AgentHistory, classes: list[str], scope: ModelScope, max_agents: int) -> AgentPlan:
     """The fallback rule's class, history and agent-cap parts (classes: each history row's object class): the
     model's batch takes the first max_agents objects, those fit for the model first (frame order), then the
-    rest, and keeps them in frame order, as a training frame holds its agents in the scene's order."""
-    trained_class = np.fromiter((c in scope.classes for c in classes), dtype=bool, count=len(classes))
+    rest, and keeps them in frame order, as a training frame holds its agents in the scene's order. A frame
+    within the cap (serve's usual one) takes every row as it is, without ordering them."""
+    trained_class = trained_rows(classes, scope.classes)
     enough = history.valid.sum(axis=1) >= scope.min_history
     fit = trained_class & enough
     reason = np.full(history.num_agents, "", dtype=REASON_DTYPE)
-    reason[~enough] = HISTORY_REASON
-    reason[~trained_class] = CLASS_REASON
+    if not fit.all():
+        reason[~enough] = HISTORY_REASON
+        reason[~trained_class] = CLASS_REASON
+    if history.num_agents <= max_agents:
+        rows = np.arange(history.num_agents)
+        return AgentPlan(model_rows=rows, other_rows=rows[:0], usable=fit, reason=reason)
     order = np.concatenate([np.flatnonzero(fit), np.flatnonzero(~fit)])
     model_rows, other_rows = np.sort(order[:max_agents]), order[max_agents:]
     reason[other_rows[fit[other_rows]]] = AGENT_CAP_REASON
