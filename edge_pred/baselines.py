@@ -88,7 +88,8 @@ def kalman_filter(features: FeatureBatch) -> KalmanState:
     length = features.hist_len.astype(np.int64)
     covs, gains = filtered_covariances(int(length.max(initial=1)))
     mean = filtered_means(z, length, gains.copy(), DT_S)  # a copy: the kernel takes writable arrays
-    return KalmanState(mean=mean, covs=covs, updates=np.clip(length - 1, 0, len(covs) - 1))
+    updates = np.minimum(np.maximum(length - 1, 0), len(covs) - 1)  # np.clip, 3x slower on so few rows (numpy 2.4)
+    return KalmanState(mean=mean, covs=covs, updates=updates)
 
 
 def _read_only(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
