@@ -35,9 +35,10 @@ from edge_pred.runtime.pipeline.records import (
     AgentPlan,
     PathBatch,
     Received,
+    RoutedFeatures,
     objects_in_frame_order,
 )
-from edge_pred.runtime.pipeline.stages import mode_lanes, plan_agents, process_frame
+from edge_pred.runtime.pipeline.stages import fallback_reasons, mode_lanes, plan_agents, process_frame
 from edge_pred.runtime.predictor import OnnxPredictor, dummy_features
 from edge_pred.runtime.replay import CollectingSink
 from edge_pred.runtime.sim import scene_frames
@@ -79,6 +80,8 @@ def test_objects_with_short_history_get_the_fallback_then_the_model(scene, predi
             assert obj.fallback
     assert sum(not o.fallback for o in late.prediction.objects) >= 5
     assert late.diagnostics.model_agents + late.diagnostics.fallback_agents == len(late.prediction.objects)
+    counted = [(sum(o.diagnostics.fallback_reasons.values()), o.diagnostics.fallback_agents) for o in outcomes]
+    assert all(reasons == agents for reasons, agents in counted)
 
 
 def test_model_paths_come_back_in_the_map_frame(scene, predictor):
@@ -245,6 +248,16 @@ def seeded_budget() -> DeadlineBudget:
 def agent_plan(model_agents: int, other_objects: int) -> AgentPlan:
     rows = np.arange(model_agents + other_objects)
     return AgentPlan(model_rows=rows[:model_agents], other_rows=rows[model_agents:], usable=np.ones(model_agents, dtype=bool))
+
+
+def test_a_frame_all_on_the_model_counts_no_fallback_reason():
+    plan = dataclasses.replace(agent_plan(3, 0), reason=np.full(3, "", dtype=REASON_DTYPE))
+    features = RoutedFeatures(model=None, model_used=np.ones(3, dtype=bool), fallback_rows=np.zeros(0, dtype=np.int64),
+                              fallback=None)
+    assert fallback_reasons(plan, features) == {}
+    features.model_used[1] = False  # no lane: that row on the fallback
+    features.fallback_rows = np.array([1])
+    assert fallback_reasons(plan, features) == {"no_lane": 1}
 
 
 def test_the_deadline_budget_counts_time_already_spent_since_receipt():

@@ -163,6 +163,8 @@ def frame_features(history: AgentHistory, plan: AgentPlan, candidates: FrameLane
 
 def fallback_reasons(plan: AgentPlan, features: RoutedFeatures) -> dict[str, int]:
     """How many of the frame's fallback objects each reason of the fallback rule sent there."""
+    if not len(features.fallback_rows):  # every object on the model
+        return {}
     reason = plan.reason.copy()
     reason[plan.model_rows[plan.usable & ~features.model_used]] = NO_LANE_REASON
     return dict(Counter(reason[features.fallback_rows].tolist()))
