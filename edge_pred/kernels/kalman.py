@@ -13,13 +13,15 @@ def filtered_means(z, length, gains, dt):
     """(A, 4) each agent's mean after its length - 1 updates: started on z[a, 0] (x, y, vx, vy), then per step
     t < length[a] predicted by the CV model over dt and corrected by gains[t - 1] (4, 4) towards z[a, t]
     (mean + gain (z - mean)); gains (U - 1, 4, 4), U >= every length."""
-    out = np.empty((z.shape[0], 4))
+    out, innovation = np.empty((z.shape[0], 4)), np.empty(4)
     for a in range(z.shape[0]):
-        out[a] = z[a, 0]
+        for i in range(4):  # loops, not array expressions: those compile numba's shape-mismatch error (seconds)
+            out[a, i] = z[a, 0, i]
         for t in range(1, length[a]):
             out[a, 0] += out[a, 2] * dt
             out[a, 1] += out[a, 3] * dt
-            innovation = z[a, t] - out[a]
+            for j in range(4):
+                innovation[j] = z[a, t, j] - out[a, j]
             gain = gains[t - 1]
             for i in range(4):
                 correction = 0.0
