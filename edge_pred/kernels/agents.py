@@ -68,6 +68,49 @@ def _keep(idx, dist, found, i, j, d):
     idx[i, k], dist[i, k] = j, d
 
 
+@njit(inline="always")
+def _finite_rows(xy):
+    """The rows of xy (A, 2) whose coordinates are both finite, in order."""
+    rows, count = np.empty(len(xy), dtype=np.int64), 0
+    for a in range(len(xy)):
+        if math.isfinite(xy[a, 0]) and math.isfinite(xy[a, 1]):
+            rows[count] = a
+            count += 1
+    return rows[:count]
+
+
+@njit(inline="always")
+def _spread(xy, rows, axis):
+    """np.ptp(xy[rows, axis]) of rows (at least one)."""
+    low = high = xy[rows[0], axis]
+    for a in rows:
+        low, high = min(low, xy[a, axis]), max(high, xy[a, axis])
+    return high - low
+
+
+@njit(inline="always")
+def _sorted_by(xy, rows, axis):
+    """rows ordered by xy[rows, axis]: a bottom-up merge sort (stable, though the order of equal values does
+    not matter to nearest_within), in loops rather than np.argsort, whose compile costs seconds."""
+    count = len(rows)
+    src, dst = rows.copy(), np.empty(count, dtype=np.int64)
+    width = 1
+    while width < count:
+        for lo in range(0, count, 2 * width):
+            mid, hi = min(lo + width, count), min(lo + 2 * width, count)
+            i, j = lo, mid
+            for k in range(lo, hi):
+                if j < hi and (i == mid or xy[src[j], axis] < xy[src[i], axis]):
+                    dst[k] = src[j]
+                    j += 1
+                else:
+                    dst[k] = src[i]
+                    i += 1
+        src, dst = dst, src
+        width *= 2
+    return src
+
+
 @compiled(f"Tuple((int64[:, ::1], {B2}))({F2}, int64, float64)")
 def nearest_within(xy, count, radius):
     """Per agent i: the `count` other agents nearest to it within radius (np.sqrt(dx * dx + dy * dy) <= radius,
@@ -82,9 +125,9 @@ def nearest_within(xy, count, radius):
     agents = len(xy)
     idx, dist = np.empty((agents, count), dtype=np.int64), np.empty((agents, count))
     found = np.zeros(agents, dtype=np.int64)
-    finite = np.flatnonzero(np.isfinite(xy[:, 0]) & np.isfinite(xy[:, 1]))
-    axis = 1 if len(finite) and np.ptp(xy[finite, 1]) > np.ptp(xy[finite, 0]) else 0
-    ranked = finite[np.argsort(xy[finite, axis])]
+    finite = _finite_rows(xy)
+    axis = 1 if len(finite) and _spread(xy, finite, 1) > _spread(xy, finite, 0) else 0
+    ranked = _sorted_by(xy, finite, axis)
     for p in range(len(ranked)):
         i = ranked[p]
         reach = radius
