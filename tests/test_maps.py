@@ -273,6 +273,22 @@ def test_a_ring_of_lanes_and_a_long_chain_give_the_reference_sequences():
         assert _same_candidates(batch.of_agent(i), _reference_candidate_lanes(lane_map, xy[i], 0.0, 30.0))
 
 
+def test_ranked_candidates_take_each_agents_costs_in_the_order_of_a_stable_argsort():
+    """Equal costs in turn and NaN last, as np.argsort(kind="stable") orders them, up to max_lanes per agent
+    (the lines far apart: none is a near duplicate of another)."""
+    from edge_pred.kernels.lanes import ranked_candidates
+
+    owner = np.array([0, 0, 0, 0, 0, 0, 2, 2, 2, 5], dtype=np.int64)
+    cost = np.array([0.5, np.nan, 0.5, 0.1, np.nan, 0.5, 3.0, 3.0, 1.0, np.nan])
+    lines = np.arange(len(owner), dtype=np.float64)[:, None, None] * 100.0 + np.zeros((1, 41, 2))
+    for max_lanes in (2, 5, 10):
+        kept, slot = ranked_candidates(owner, cost, lines, max_lanes, 1.0)
+        expected = [first + r for first, stop in ((0, 6), (6, 9), (9, 10))
+                    for r in np.argsort(cost[first:stop], kind="stable")[:max_lanes]]
+        assert kept.tolist() == expected
+        assert slot.tolist() == [k for first, stop in ((0, 6), (6, 9), (9, 10)) for k in range(min(stop - first, max_lanes))]
+
+
 def test_sampled_sequences_are_the_joined_centerlines_interpolated_bit_for_bit():
     """A shared end point (within 0.05 m) is kept once, a gap becomes a segment; starts and ends are clipped."""
     from edge_pred.kernels.lanes import sample_sequences

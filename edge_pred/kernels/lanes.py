@@ -72,6 +72,19 @@ def _sample_row(out, r, start, stop, xp, fp, lo_row, last, num):
                 out[r, k, c] = (fp[c, lo + 1] - f0) / (xp[lo + 1] - x0) * (x - x0) + f0
 
 
+@njit(inline="always")
+def _right_of(values, lo, hi, x):
+    """lo + np.searchsorted(values[lo:hi], x, side="right") of nondecreasing values: the first index from lo
+    whose value is above x (NaN, sorted last, is), by bisection."""
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if values[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 JOIN_GAP_M = 0.05  # a lane that starts within this of where the previous one ends (in x and in y) shares its point
 
 
@@ -102,7 +115,7 @@ def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, point
             lane = seq_lanes[e]
             first = lane_start[lane]
             if n == 0:  # from the last point at or before lo: its running sum is the joined one's
-                first += np.searchsorted(point_arc[first : lane_start[lane + 1]], lo, side="right") - 1
+                first = _right_of(point_arc, first, lane_start[lane + 1], lo) - 1
             elif abs(points[first, 0] - fp[0, n - 1]) <= JOIN_GAP_M and abs(points[first, 1] - fp[1, n - 1]) <= JOIN_GAP_M:
                 first += 1
             for i in range(first, lane_start[lane + 1]):
@@ -157,6 +170,15 @@ MAX_SEQUENCE_LANES = 12  # a lane sequence stops growing at this many lanes
 
 
 @njit(inline="always")
+def _widest(start):
+    """np.max(np.diff(start)) of offsets start (at least 2): the most entries any run between them holds."""
+    widest = start[1] - start[0]
+    for i in range(2, len(start)):
+        widest = max(widest, start[i] - start[i - 1])
+    return widest
+
+
+@njit(inline="always")
 def _holds(stack_seq, row, depth, lane):
     """Whether lane is among the first depth lanes of stack_seq[row]."""
     for d in range(depth):
@@ -171,7 +193,7 @@ def lane_sequences(start, remaining, succ_start, succ, length, max_sequences):
     succ_start[l + 1]] of lane l, in their order; none already in the sequence) until remaining[p] minus the
     lengths of the lanes added is no longer positive, depth first, at most max_sequences: the pair of each
     sequence (C,), where each starts in `lanes` (C + 1,), and the lanes of all of them, concatenated."""
-    degree = max(1, int(np.max(np.diff(succ_start)))) if len(succ_start) > 1 else 1
+    degree = max(1, _widest(succ_start)) if len(succ_start) > 1 else 1
     stack_seq = np.empty((MAX_SEQUENCE_LANES * degree + 1, MAX_SEQUENCE_LANES), dtype=np.int64)
     stack_depth, stack_left = np.empty(len(stack_seq), dtype=np.int64), np.empty(len(stack_seq))
     pair_of = np.empty(len(start) * max_sequences, dtype=np.int64)
@@ -221,6 +243,24 @@ def _mean_distance(lines, i, j, stride):
     return total / count
 
 
+@njit(inline="always")
+def _sorts_before(p, q):
+    """Whether p sorts before q in np.argsort(kind="stable"): smaller first, NaN last, ties in order."""
+    return p < q or (q != q and p == p)
+
+
+@njit(inline="always")
+def _stable_order(values, first, last, order):
+    """order[:last - first]: the indices of values[first:last] as np.argsort(kind="stable") orders them, by
+    insertion (a candidate group is small)."""
+    for i in range(last - first):
+        j = i
+        while j > 0 and _sorts_before(values[first + i], values[first + order[j - 1]]):
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = i
+
+
 @compiled(f"Tuple(({I1}, {I1}))({I1}, {F1}, {F3}, int64, float64)")
 def ranked_candidates(owner, cost, lines, max_lanes, near_m):
     """Per owner (owner (C,) nondecreasing: each agent's candidates together), its candidates by cost (the
@@ -228,13 +268,15 @@ def ranked_candidates(owner, cost, lines, max_lanes, near_m):
     every one kept before it (lines (C, 41, 2)), at most max_lanes: the kept indices, grouped by owner, best
     first, and the rank of each among its owner's."""
     kept, slot = np.empty(len(owner), dtype=np.int64), np.empty(len(owner), dtype=np.int64)
+    order = np.empty(len(owner), dtype=np.int64)
     count, first = 0, 0
     while first < len(owner):
         last = first
         while last < len(owner) and owner[last] == owner[first]:
             last += 1
         group = count
-        for r in np.argsort(cost[first:last], kind="mergesort"):
+        _stable_order(cost, first, last, order)
+        for r in order[: last - first]:
             if count - group == max_lanes:
                 break
             far = True
@@ -304,7 +346,9 @@ def start_pairs(xy, heading, grid, cell_start, run_lane, run_first, run_stop, ru
     for a in range(len(xy)):
         finite = math.isfinite(xy[a, 0]) and math.isfinite(xy[a, 1]) and math.isfinite(heading[a])
         cells[a] = _cell(xy[a, 0], xy[a, 1], grid) if finite else int(grid[3] * grid[4])
-    size = np.sum(cell_start[cells + 1] - cell_start[cells])
+    size = 0
+    for a in range(len(xy)):
+        size += cell_start[cells[a] + 1] - cell_start[cells[a]]
     agent, lane = np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64)
     arc, offset, lane_heading, near = np.empty(size), np.empty(size), np.empty(size), np.empty(size, dtype=np.bool_)
     uncertain = np.empty(len(xy), dtype=np.int64)
@@ -356,7 +400,7 @@ def with_neighbours(starts, xy, side_start, side, seg_start, seg_count, segments
     order of its pairs and then of the sides) that are neither among its start lanes nor added for it already,
     projected."""
     agent, lane, arc, offset, lane_heading = starts
-    degree = int(np.max(np.diff(side_start))) if len(side_start) > 1 else 0
+    degree = _widest(side_start) if len(side_start) > 1 else 0
     size = len(lane) * (1 + degree)
     out_agent, out_lane = np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64)
     out_arc, out_offset, out_heading = np.empty(size), np.empty(size), np.empty(size)
@@ -435,7 +479,9 @@ def candidate_rows(starts, xy, heading, ahead, side_start, side, seg_start, seg_
     for r in range(rows):
         k = kept[r]
         p = pair[k]
-        agent[r], polyline[r] = owner[k], lines[k]
+        agent[r] = owner[k]
+        for n in range(num_points):  # a loop: an array assignment compiles numba's shape-mismatch error
+            polyline[r, n, 0], polyline[r, n, 1] = lines[k, n, 0], lines[k, n, 1]
         offset[r], error[r], kept_cost[r] = offset_of_pair[p], heading_error[p], cost[p]
         lane_start[r], lane_stop[r] = seq_start[k], seq_start[k + 1]
     return agent, slot, polyline, offset, error, kept_cost, lane_start, lane_stop, seq_lanes
