@@ -96,9 +96,13 @@ MAX_DECIMAL_UNITS = 1e15  # |value| * 10**decimals under this: at most 15 signif
 MAX_FIXED_DECIMALS = 5  # orjson writes magnitudes under 1e-5 with an exponent (1e-6), this writes none
 _DIGITS = np.array([[48 + i // 100, 48 + i // 10 % 10, 48 + i % 10] for i in range(1000)], dtype=np.uint8)  # "000".."999"
 _SIGNIFICANT = np.array([3 - (i % 10 == 0) - (i % 100 == 0) for i in range(1000)], dtype=np.int64)  # "120": 2
+_LEADING = np.array([list(b"%-3d" % i) for i in range(1000)], dtype=np.uint8)  # "7  ".."999": no leading zeros
+_WIDTH = np.array([len(str(i)) for i in range(1000)], dtype=np.int64)  # "7": 1
 _POWERS = np.array([10**k for k in range(19)], dtype=np.int64)
 _DIGITS.setflags(write=False)
 _SIGNIFICANT.setflags(write=False)
+_LEADING.setflags(write=False)
+_WIDTH.setflags(write=False)
 _POWERS.setflags(write=False)
 
 
@@ -112,8 +116,25 @@ def _decimal_format(decimals):
 
 @njit(inline="always")
 def _put_group(out, i, group):
-    """Writes the 3 digits of group (0 to 999, leading zeros included) at out[i:]."""
-    out[i], out[i + 1], out[i + 2] = _DIGITS[group, 0], _DIGITS[group, 1], _DIGITS[group, 2]
+    """Writes the 3 digits of group (0 to 999, leading zeros included) at out[i:] (i uint64: + 1 would make
+    it signed, an index numba checks for wrapping around)."""
+    out[i], out[i + np.uint64(1)], out[i + np.uint64(2)] = _DIGITS[group, 0], _DIGITS[group, 1], _DIGITS[group, 2]
+
+
+@njit(inline="always")
+def _put_sign(out, n, value):
+    """Writes "-" at out[n] (n uint64) whatever value's sign; the end: past it where value's sign bit is set
+    (-0.0 included), else n (no branch: the sign of a rho changes from value to value)."""
+    out[n] = 45
+    return n + np.uint64(math.copysign(1.0, value) < 0.0)
+
+
+@njit(inline="always")
+def _put_short_whole(out, n, whole):
+    """Writes the 1 to 3 digits of whole (uint64 under 1000) at out[n:] (n uint64), and up to 2 bytes past
+    them; returns the end (no branch on the width)."""
+    out[n], out[n + np.uint64(1)], out[n + np.uint64(2)] = _LEADING[whole, 0], _LEADING[whole, 1], _LEADING[whole, 2]
+    return n + np.uint64(_WIDTH[whole])
 
 
 @njit(inline="always")
@@ -138,12 +159,16 @@ def _write_whole(out, n, whole):
 
 
 @njit(inline="always")
-def _write_fraction(out, n, fraction, groups):
-    """Writes fraction (uint64 of groups * 3 digits, leading zeros included) at out[n:] (n uint64) without
-    its trailing zeros, one digit kept; returns the end. Writes up to 2 bytes past it (the buffers leave room)."""
-    if groups == 1:  # decimals 0 to 3
-        _put_group(out, n, fraction)
-        return n + np.uint64(_SIGNIFICANT[fraction])
+def _put_short_fraction(out, n, fraction):
+    """Writes fraction (uint64 under 1000: 3 digits, leading zeros included) at out[n:] (n uint64) without its
+    trailing zeros, one digit kept; returns the end. Writes up to 2 bytes past it."""
+    _put_group(out, n, fraction)
+    return n + np.uint64(_SIGNIFICANT[fraction])
+
+
+@njit(inline="always")
+def _write_long_fraction(out, n, fraction, groups):
+    """_put_short_fraction for a fraction of groups (2 or more) * 3 digits."""
     thousand = np.uint64(1000)
     while groups > 1 and fraction % thousand == np.uint64(0):
         fraction //= thousand
@@ -151,8 +176,7 @@ def _write_fraction(out, n, fraction, groups):
     rest = fraction // thousand
     group = fraction - rest * thousand
     i = n + np.uint64(3 * (groups - 1))
-    _put_group(out, i, group)
-    end = i + np.uint64(_SIGNIFICANT[group])
+    end = _put_short_fraction(out, i, group)
     for _ in range(groups - 1):
         fraction = rest
         rest = fraction // thousand
@@ -162,22 +186,34 @@ def _write_fraction(out, n, fraction, groups):
 
 
 @njit(inline="always", error_model="numpy")
-def _write_decimal(out, n, value, scale, units_per_one, groups, pad):
-    """Writes value at out[n:] (n uint64) as orjson prints it, its shortest form ("-0.0", "12.0", "12.345",
-    "0.05"), where value is the float64 nearest to a whole number of 1 / scale = 10**-decimals, fewer than
-    MAX_DECIMAL_UNITS of them (scale, units_per_one, groups, pad: _decimal_format(decimals)): returns the end;
-    else -1 (NaN, +-inf, a finer or a huge value). Writes up to 2 bytes past the end."""
+def _decimal_units(value, scale):
+    """|value| as a whole number of 1 / scale (a float), where value is the float64 nearest to such a number,
+    fewer than MAX_DECIMAL_UNITS of them; else -1.0 (NaN, +-inf, a finer or a huge value)."""
     magnitude = abs(value)
     units = np.rint(magnitude * scale)
-    if not (units < MAX_DECIMAL_UNITS and units / scale == magnitude):
-        return np.int64(-1)
-    if math.copysign(1.0, value) < 0.0:
-        out[n] = 45  # "-"
-        n += np.uint64(1)
-    whole = np.uint64(np.int64(math.floor(magnitude)))  # exact: magnitude is within 1e-4 units of its decimal
-    n = _write_whole(out, n, whole)
+    return units if units < MAX_DECIMAL_UNITS and units / scale == magnitude else -1.0
+
+
+@njit(inline="always", error_model="numpy")
+def _write_decimal(out, n, value, units, units_per_one, groups, pad):
+    """Writes value at out[n:] (n uint64) as orjson prints it, its shortest form ("-0.0", "12.0", "12.345",
+    "0.05"), units its _decimal_units (not -1.0), units_per_one, groups, pad: _decimal_format(decimals);
+    returns the end. Writes up to 2 bytes past it.
+
+    Checking value is the caller's (_decimal_units): with a return of -1 in here, or a call, numba keeps the
+    reference counting of `out` that it adds around an inlined function, an atomic increment and decrement
+    per value that took 40% of objects_json's time."""
+    n = _put_sign(out, n, value)
+    whole = np.uint64(np.int64(math.floor(abs(value))))  # exact: |value| is within 1e-4 units of its decimal
+    if whole < np.uint64(1000):  # a path's metres, a sigma
+        n = _put_short_whole(out, n, whole)
+    else:
+        n = _write_whole(out, n, whole)
     out[n] = 46  # "."
-    return np.int64(_write_fraction(out, n + np.uint64(1), (np.uint64(np.int64(units)) - whole * units_per_one) * pad, groups))
+    fraction = (np.uint64(np.int64(units)) - whole * units_per_one) * pad
+    if groups == 1:  # decimals 0 to 3
+        return _put_short_fraction(out, n + np.uint64(1), fraction)
+    return _write_long_fraction(out, n + np.uint64(1), fraction, groups)
 
 
 def _literal(text: bytes) -> np.ndarray:
@@ -213,28 +249,34 @@ def _write_probability(out, n, value, decimals, scale, units_per_one, groups, pa
             out[n + 1], out[n + 2], out[n + 3] = 101, 45, 48 + decimals  # "e-" and one exponent digit
             return n + 4
         return -1  # an exponent form of more digits: left to orjson
-    return _write_decimal(out, np.uint64(n), value, scale, units_per_one, groups, pad)
+    units = _decimal_units(value, scale)
+    if units < 0.0:
+        return -1
+    return np.int64(_write_decimal(out, np.uint64(n), value, units, units_per_one, groups, pad))
 
 
 @njit(inline="always", error_model="numpy")
 def _write_lists(out, n, values, r, h, scale, units_per_one, groups, pad):
     """Writes values[r, h] (T, C) as orjson writes it, [[v, ...], ...] (_write_decimal); the end, or -1."""
+    n = np.uint64(n)  # unsigned: an index numba need not check for wrapping around
     out[n] = 91  # "["
-    n += 1
+    n += np.uint64(1)
     for t in range(values.shape[2]):
         out[n] = 91
-        n += 1
+        n += np.uint64(1)
         for c in range(values.shape[3]):
-            n = _write_decimal(out, np.uint64(n), values[r, h, t, c], scale, units_per_one, groups, pad)
-            if n < 0:
+            value = values[r, h, t, c]
+            units = _decimal_units(value, scale)
+            if units < 0.0:
                 return -1
+            n = _write_decimal(out, n, value, units, units_per_one, groups, pad)
             out[n] = 44  # ","
-            n += 1
-        out[n - 1] = 93  # "]" over the last comma
+            n += np.uint64(1)
+        out[n - np.uint64(1)] = 93  # "]" over the last comma
         out[n] = 44
-        n += 1
-    out[n - 1] = 93
-    return n
+        n += np.uint64(1)
+    out[n - np.uint64(1)] = 93
+    return np.int64(n)
 
 
 @compiled(f"Tuple((uint8[::1], {I1}))(uint8[::1], {I1}, boolean, {F2}, int64, uint8[::1], {I1}, int64[:, ::1], {F4}, {F4}, "
