@@ -94,8 +94,9 @@ class DropLog:
 
 
 class ServeSink:
-    """Publishes on zenoh and hands log records to the MCAP writer process (ros: the autoware interface,
-    whose CDR output the writer gets with the prediction's arrays, for the JSON frame beside it)."""
+    """Publishes on zenoh and hands log records to the MCAP writer process, with the prediction's arrays
+    where the writer draws the scene or (ros: the autoware interface, whose output is CDR) writes the JSON
+    frame beside it."""
 
     def __init__(self, prediction_pub, diagnostics_pub, writer, ros: bool = False) -> None:
         self.prediction_pub, self.diagnostics_pub, self.writer, self.ros = prediction_pub, diagnostics_pub, writer, ros
@@ -109,7 +110,7 @@ class ServeSink:
         received, prediction = outcome.received, outcome.prediction
         published_ns = received.received_ns + int(prediction.latency_ms * 1e6) if prediction else 0
         record = None
-        if self.ros and prediction is not None:
+        if prediction is not None and (self.ros or self.writer.scene):
             from edge_pred.runtime.recorder import prediction_record
 
             record = prediction_record(prediction, outcome.batches)

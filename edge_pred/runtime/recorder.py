@@ -20,7 +20,7 @@ A write that fails (disk full, I/O error) abandons the open file as it is (`edge
 it up to the failure); records are then dropped and counted, and a new file is tried every RETRY_S, so
 logging resumes by itself when room returns.
 Writing happens in a child process (`LogWriter`), off the hot path and off serve's GIL: serve hands it
-the payloads (bytes), the child builds the scene, compresses and writes. A full queue drops the record and
+the payloads (bytes) and the prediction's arrays, the child builds the scene, compresses and writes. A full queue drops the record and
 counts it; a failing write is counted and logged, never fatal to serving. The child ignores SIGINT /
 SIGTERM (serve closes it after the last frame) and, should serve die without closing it, finishes the
 file by itself within a flush interval.
@@ -49,7 +49,6 @@ from edge_pred.runtime.messages import (
     PERCEPTION_SCHEMA,
     PREDICTION_SCHEMA,
     decode_perception,
-    decode_prediction,
 )
 from edge_pred.runtime.scene_update import SCENE_SCHEMA_NAME, map_scene, prediction_scene, scene_json_schema
 
@@ -89,9 +88,10 @@ def offered_qos_profiles(depth: int) -> str:
 
 @dataclass
 class PredictionRecord:
-    """A prediction frame as the writer process gets it from the autoware interface, which publishes CDR: the
-    frame's fields and the pipeline's PathBatch list (arrays, cheap to pickle). `prediction_frame` makes the
-    prediction frame the edge_pred interface would have published."""
+    """A prediction frame as the writer process gets it beside the payload, for the scene (and, from the
+    autoware interface, which publishes CDR, for the prediction key's JSON): the frame's fields and the
+    pipeline's PathBatch list (arrays, cheap to pickle). `prediction_frame` makes the prediction frame the
+    edge_pred interface publishes."""
 
     stamp_ns: int
     source_seq: int
@@ -246,15 +246,17 @@ class McapRecorder:
 
 def record_frame(recorder: McapRecorder, raw: bytes, received_ns: int, rx_index: int,
                  prediction: bytes | None, published_ns: int, record: PredictionRecord | None = None) -> None:
-    """A received payload, and its prediction frame and scene when it was predicted. With the autoware
-    interface, raw and prediction are CDR (TrackedObjects, PredictedObjects) and record is the prediction."""
+    """A received payload, and its prediction frame and scene when it was predicted (record: the prediction,
+    given with the scene on and with the autoware interface, whose raw and prediction are CDR: TrackedObjects,
+    PredictedObjects). The scene is drawn from the record's arrays: decoding the published JSON back took
+    the writer longer than the scene itself (18 ms a frame at 64 objects)."""
     if recorder.topics.ros is None:
         recorder.write("perception", raw, received_ns, rx_index)
         if prediction is not None:
             recorder.write("prediction", prediction, published_ns, rx_index)
             if recorder.scene:
                 perception = decode_perception(raw, len(raw), 1 << 30)
-                recorder.write("scene", prediction_scene(perception, decode_prediction(prediction)), published_ns, rx_index)
+                recorder.write("scene", prediction_scene(perception, prediction_frame(record)), published_ns, rx_index)
         return
     from edge_pred.runtime.autoware.messages import decode_tracked_objects
 
@@ -350,6 +352,7 @@ class LogWriter:
         self._replies = context.Queue()
         self._errors = context.Value("i", 0)
         self.dropped = 0
+        self.scene = spec.scene  # the writer draws the scene: a predicted frame's record is needed
         self._process = context.Process(target=_writer_main, name="mcap-writer", daemon=False,
                                         args=(spec, self._jobs, self._replies, self._errors, os.getpid()))
         self._process.start()

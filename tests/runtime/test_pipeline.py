@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import pickle
 import time
 
 import numpy as np
@@ -16,7 +17,15 @@ from edge_pred.maps import LaneMap
 from edge_pred.prediction import Prediction
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides
 from edge_pred.runtime.json_codec import encode_prediction_batches, object_texts
-from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PredictionFrame, encode_perception, encode_prediction, object_json
+from edge_pred.runtime.messages import (
+    DIAGNOSTICS_SCHEMA,
+    PredictionFrame,
+    decode_perception,
+    decode_prediction,
+    encode_perception,
+    encode_prediction,
+    object_json,
+)
 from edge_pred.runtime.pipeline.budget import (
     FALLBACK_PART,
     FEATURES_PART,
@@ -40,7 +49,9 @@ from edge_pred.runtime.pipeline.records import (
 )
 from edge_pred.runtime.pipeline.stages import fallback_reasons, mode_lanes, plan_agents, process_frame
 from edge_pred.runtime.predictor import OnnxPredictor, dummy_features
+from edge_pred.runtime.recorder import prediction_frame, prediction_record
 from edge_pred.runtime.replay import CollectingSink
+from edge_pred.runtime.scene_update import prediction_scene
 from edge_pred.runtime.sim import scene_frames
 
 T0_NS = 1_700_000_000_000_000_000
@@ -133,6 +144,17 @@ def test_published_payloads_are_the_bytes_orjson_writes_for_the_arrays(scene, pr
     for outcome in outcomes:
         if outcome.prediction is not None:
             assert outcome.payload == encode_prediction(outcome.prediction)
+
+
+def test_the_logged_scene_drawn_from_the_prediction_record_is_that_of_the_published_payload(scene, predictor):
+    """The MCAP writer draws the scene from the pipeline's arrays (the record, pickled to its process) instead
+    of decoding the payload back: the same scene, byte for byte."""
+    outcomes = run_frames(make(predictor, scene.lane_map, max_agents=4), scene_payloads(scene, 25))  # model and fallback
+    assert {o.fallback for o in outcomes[-1].prediction.objects} == {True, False}
+    for outcome in outcomes[-5:]:
+        record = pickle.loads(pickle.dumps(prediction_record(outcome.prediction, outcome.batches)))
+        perception = decode_perception(outcome.received.raw, len(outcome.received.raw), 1 << 30)
+        assert prediction_scene(perception, prediction_frame(record)) == prediction_scene(perception, decode_prediction(outcome.payload))
 
 
 def test_an_object_with_a_value_that_is_no_millimetre_is_written_by_orjson(scene, predictor):
