@@ -162,8 +162,8 @@ def _object_texts(ids: list[str], fallback: bool, prob: np.ndarray, lanes: list[
     """objects_json of objects given as arrays (xy (R, H, T, 2), sigma (R, H, T, 3)), one text per object."""
     names = sorted({lane for row in lanes for lane in row if lane is not None})
     index = np.array([[names.index(lane) if lane is not None else -1 for lane in row] for row in lanes], dtype=np.int64)
-    text, ends = objects_json(*_buffer([orjson.dumps(i) for i in ids]), fallback, prob, 6,
-                              *_buffer([orjson.dumps(lane) for lane in names]), index.reshape(prob.shape), xy, sigma, decimals)
+    text, ends = objects_json(*_buffer([orjson.dumps(i) for i in ids] + [orjson.dumps(lane) for lane in names]), fallback, prob, 6,
+                              index.reshape(prob.shape), xy, sigma, decimals)
     bounds = [0, *ends.tolist()]
     return [text.tobytes()[a:b] for a, b in zip(bounds, bounds[1:])]
 

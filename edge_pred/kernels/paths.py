@@ -279,13 +279,13 @@ def _write_lists(out, n, values, r, h, scale, units_per_one, groups, pad):
     return np.int64(n)
 
 
-@compiled(f"Tuple((uint8[::1], {I1}))(uint8[::1], {I1}, boolean, {F2}, int64, uint8[::1], {I1}, int64[:, ::1], {F4}, {F4}, "
-          "int64)", error_model="numpy")
-def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lane_ends, lane_index, xy, sigma, decimals):
+@compiled(f"Tuple((uint8[::1], {I1}))(uint8[::1], {I1}, boolean, {F2}, int64, int64[:, ::1], {F4}, {F4}, int64)",
+          error_model="numpy")
+def objects_json(texts, text_ends, fallback, prob, prob_decimals, lane_index, xy, sigma, decimals):
     """Per object r of a batch (R objects, H modes), the JSON text orjson writes for
     {"id": ID, "fallback": F, "modes": [{"prob": P, "lane_id": L, "xy": XY, "sigma": SIGMA}, ...]}: ID the
-    text of object r (id_text, concatenated, and id_ends (R,): where each ends), L that of lane lane_index[r, h]
-    (lane_text, lane_ends: the lanes' texts, concatenated, and where each ends), null for -1, P prob (R, H)
+    text of object r, L that of lane lane_index[r, h], null for -1 (texts: the R objects' texts, then the
+    lanes', concatenated, and text_ends: where each ends, so lane k's text ends at text_ends[R + k]), P prob (R, H)
     rounded to prob_decimals, XY and SIGMA the lists of xy (R, H, T, 2) and sigma (R, H, T, 3), each value a
     whole number of 10**-decimals (_write_decimal; decimals 0 to MAX_FIXED_DECIMALS). The texts,
     concatenated, and where each ends (R,); the text of an object with any other value (NaN, a finer value),
@@ -299,17 +299,17 @@ def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lan
     steps = xy.shape[2]
     fixed = len(_ID) + len(_FALLBACK) + len(_FALSE) + len(_MODES) + 2
     longest_lane = len(_NULL)
-    for k in range(len(lane_ends)):
-        longest_lane = max(longest_lane, lane_ends[k] - (lane_ends[k - 1] if k else 0))
+    for k in range(count, len(text_ends)):
+        longest_lane = max(longest_lane, text_ends[k] - (text_ends[k - 1] if k else 0))
     per_mode = (len(_PROB) + PROB_WIDTH + len(_LANE) + longest_lane + len(_XY) + len(_SIGMA) + 2
                 + 2 * (2 + steps * 2) + steps * (xy.shape[3] + sigma.shape[3]) * VALUE_WIDTH)
-    out = np.empty(len(id_text) + count * (fixed + modes * per_mode) + 8, dtype=np.uint8)
+    out = np.empty(len(texts) + count * (fixed + modes * per_mode) + 8, dtype=np.uint8)
     ends = np.empty(count, dtype=np.int64)
     n = 0
     for r in range(count):
         start = n
         n = _put(out, n, _ID, 0, len(_ID))
-        n = _put(out, n, id_text, id_ends[r - 1] if r else 0, id_ends[r])
+        n = _put(out, n, texts, text_ends[r - 1] if r else 0, text_ends[r])
         n = _put(out, n, _FALLBACK, 0, len(_FALLBACK))
         n = _put(out, n, _TRUE, 0, len(_TRUE)) if fallback else _put(out, n, _FALSE, 0, len(_FALSE))
         n = _put(out, n, _MODES, 0, len(_MODES))
@@ -323,7 +323,7 @@ def objects_json(id_text, id_ends, fallback, prob, prob_decimals, lane_text, lan
             if lane < 0:
                 n = _put(out, n, _NULL, 0, len(_NULL))
             else:
-                n = _put(out, n, lane_text, lane_ends[lane - 1] if lane else 0, lane_ends[lane])
+                n = _put(out, n, texts, text_ends[count + lane - 1], text_ends[count + lane])
             n = _put(out, n, _XY, 0, len(_XY))
             n = _write_lists(out, n, xy, r, h, scale, units_per_one, groups, pad)
             if n < 0:

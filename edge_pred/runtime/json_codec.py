@@ -6,6 +6,7 @@ orjson writes for the same frame (`encode_prediction`)."""
 from __future__ import annotations
 
 from functools import lru_cache
+from itertools import accumulate
 
 import numpy as np
 import orjson
@@ -34,18 +35,17 @@ def _string_text(string: str) -> bytes:
 def _texts_buffer(strings: list[str]) -> tuple[np.ndarray, np.ndarray]:
     """The strings' JSON texts concatenated (writable uint8) and where each ends."""
     texts = list(map(_string_text, strings))
-    ends = np.cumsum(np.fromiter(map(len, texts), dtype=np.int64, count=len(texts)))
+    ends = np.fromiter(accumulate(map(len, texts)), dtype=np.int64, count=len(texts))
     return np.frombuffer(bytearray(b"".join(texts)), dtype=np.uint8), ends
 
 
 def object_texts(batch: PathBatch) -> list[bytes | memoryview]:
     """Each object's JSON text: the kernel's (a view into its output), or orjson's for an object with a value
     the kernel does not write (NaN, a value finer than XY_DECIMALS)."""
-    ids, id_ends = _texts_buffer(batch.object_ids)
-    lanes, lane_ends = _texts_buffer(batch.lane_names)
-    text, ends = objects_json(ids, id_ends, batch.fallback, np.ascontiguousarray(batch.prob, dtype=np.float64), PROB_DECIMALS,
-                              lanes, lane_ends, np.ascontiguousarray(batch.lane_index, dtype=np.int64),
-                              np.ascontiguousarray(batch.xy), np.ascontiguousarray(batch.sigma), XY_DECIMALS)
+    texts, text_ends = _texts_buffer(batch.object_ids + batch.lane_names)  # one buffer: a numpy call costs microseconds
+    text, ends = objects_json(texts, text_ends, batch.fallback, np.ascontiguousarray(batch.prob, dtype=np.float64), PROB_DECIMALS,
+                              np.ascontiguousarray(batch.lane_index, dtype=np.int64), np.ascontiguousarray(batch.xy),
+                              np.ascontiguousarray(batch.sigma), XY_DECIMALS)
     view, bounds = memoryview(text), [0, *ends.tolist()]
     return [view[a:b] if b > a else _orjson_object(batch, r) for r, (a, b) in enumerate(zip(bounds, bounds[1:]))]
 
