@@ -1,6 +1,6 @@
 """The benchmark tools: tools/ab_compare.py (its summary, and HEAD against itself), tools/bench_lanes.py
 --against (an in-process A/B of the lane lookup, here this checkout against itself), tools/stall_probe.py and
-tools/model_cost.py's FLOP count."""
+tools/model_cost.py's FLOP count and tools/bench_compile.py's cold and warm imports."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tools"))
 
 from ab_compare import flatten, summary_rows  # noqa: E402
+from bench_compile import cold_and_warm  # noqa: E402
 from model_cost import graph_flops  # noqa: E402
 
 
@@ -31,6 +32,11 @@ def test_summary_gives_medians_with_ranges_and_the_distinct_texts():
     assert "| ms | 2 (1 to 3) | 5 (4 to 6) |" in rows
     assert "| digest | aa | aa, bb |" in rows
     assert summary_rows(runs, ["ms"])[2:] == ["| ms | 2 (1 to 3) | 5 (4 to 6) |"]
+
+
+def test_a_cold_import_compiles_what_the_warm_one_reads_from_the_cache():
+    times = cold_and_warm(REPO, ("edge_pred.kernels.tracks",))  # the smallest kernels module: about 1 s to compile
+    assert times["cold_s"] > times["warm_s"] > 0 and times["compile_s"] == round(times["cold_s"] - times["warm_s"], 2)
 
 
 @pytest.mark.skipif(not (REPO / ".git").exists(), reason="needs the git checkout (git archive)")
