@@ -4,12 +4,14 @@ shared by all of them.
 The network (torch or ONNX) returns H hypotheses per agent; `select_modes` keeps the K most probable and,
 when an agent has fewer than K, draws the missing modes from the predicted Gaussians of its hypotheses.
 This step lives outside the ONNX graph (a compiled plan, `plan_modes`, and a compiled gather) so that torch,
-ONNX Runtime and the runtime share it.
+ONNX Runtime and the runtime share it. Modes that repeat their hypotheses' means are gathered only when read
+(`SelectedModes`): the runtime's map-frame kernel reads them in the hypotheses (`Prediction.mode_paths`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
@@ -41,6 +43,49 @@ class Prediction:
     @property
     def num_modes(self) -> int:
         return int(self.prob.shape[1])
+
+    def mode_paths(self) -> ModePaths:
+        """Where the modes' paths and Gaussians are: here, each in its own row."""
+        return ModePaths(xy=np.ascontiguousarray(self.xy, dtype=np.float32),
+                         sigma=np.ascontiguousarray(self.sigma, dtype=np.float32),
+                         source=np.broadcast_to(np.arange(self.prob.shape[1]), self.prob.shape).copy())
+
+
+@dataclass
+class ModePaths:
+    """The paths and Gaussians that A agents' K modes repeat: mode m of agent a is xy[a, source[a, m]] and
+    sigma[a, source[a, m]].
+
+    xy: (A, P, T, 2) float32; sigma: (A, P, T, 3) float32; source: (A, K) int64
+    """
+
+    xy: np.ndarray
+    sigma: np.ndarray
+    source: np.ndarray
+
+
+class SelectedModes(Prediction):
+    """`select_modes`' Prediction where every mode keeps its hypothesis's mean: xy and sigma gathered from the
+    hypotheses (`paths`, which must not change after) when first read, the map-frame kernel reads them there
+    (`mode_paths`)."""
+
+    def __init__(self, paths: ModePaths, prob: np.ndarray, lane_index: np.ndarray) -> None:
+        self.paths, self.prob, self.lane_index, self.model_cpu_ms = paths, prob, lane_index, 0.0
+
+    @cached_property
+    def _gathered(self) -> tuple[np.ndarray, np.ndarray]:
+        return gather_modes(self.paths.xy, self.paths.sigma, self.paths.source)
+
+    @cached_property
+    def xy(self) -> np.ndarray:
+        return self._gathered[0]
+
+    @cached_property
+    def sigma(self) -> np.ndarray:
+        return self._gathered[1]
+
+    def mode_paths(self) -> ModePaths:
+        return self.paths
 
 
 class Predictor(Protocol):
@@ -104,14 +149,16 @@ def select_modes(
     and the modes sorted by them (stable). The rule itself is `plan_modes`.
     """
     plan = plan_modes(prob, k, seed)
-    xy, mode_sigma, mode_lanes = gather_modes(np.ascontiguousarray(mu, dtype=np.float32),
-                                              np.ascontiguousarray(sigma, dtype=np.float32),
-                                              np.ascontiguousarray(lane_index, dtype=np.int64), plan.source)
-    if len(plan.z):  # drawn from the hypotheses as given (float64 ones in float64)
-        flat = (plan.source + np.arange(prob.shape[0])[:, None] * prob.shape[1]).ravel()  # rows of (A * H, ...)
-        drawn = plan.draw.ravel() >= 0
-        xy.reshape((-1,) + xy.shape[2:])[drawn] = _draw(gather_rows(mu, flat[drawn]), gather_rows(sigma, flat[drawn]),
-                                                         plan.z[plan.draw.ravel()[drawn]])
+    paths = ModePaths(np.ascontiguousarray(mu, dtype=np.float32), np.ascontiguousarray(sigma, dtype=np.float32), plan.source)
+    mode_lanes = np.take_along_axis(np.asarray(lane_index, dtype=np.int64), plan.source, axis=1)
+    if not len(plan.z):
+        return SelectedModes(paths, plan.prob, mode_lanes)
+    xy, mode_sigma = gather_modes(paths.xy, paths.sigma, plan.source)
+    # the drawn modes, from the hypotheses as given (float64 ones in float64)
+    flat = (plan.source + np.arange(prob.shape[0])[:, None] * prob.shape[1]).ravel()  # rows of (A * H, ...)
+    drawn = plan.draw.ravel() >= 0
+    xy.reshape((-1,) + xy.shape[2:])[drawn] = _draw(gather_rows(mu, flat[drawn]), gather_rows(sigma, flat[drawn]),
+                                                     plan.z[plan.draw.ravel()[drawn]])
     return Prediction(xy=xy, sigma=mode_sigma, prob=plan.prob, lane_index=mode_lanes)
 
 

@@ -11,6 +11,7 @@ import pytest
 
 from edge_pred.kernels.agents import agent_frame_history, last_speeds, nearest_within, neighbour_poses
 from edge_pred.kernels.compile import compiled
+from edge_pred.kernels.modes import gather_modes
 from edge_pred.kernels.paths import map_frame_paths, mode_lane_index, objects_json
 from edge_pred.kernels.tracks import gather_window
 from tests.helpers import brute_force_nearest
@@ -90,7 +91,9 @@ def test_nearest_within_misses_no_neighbour_at_the_limits_of_floating_point():
 
 
 def _map_frame(xy, sigma, rows, origin, yaw):
-    return map_frame_paths(xy, sigma, rows, origin, np.cos(yaw), np.sin(yaw), 1000.0)
+    """Every path of each row, in its order."""
+    source = np.broadcast_to(np.arange(xy.shape[1]), xy.shape[:2]).copy()
+    return map_frame_paths(xy, sigma, source, rows, origin, np.cos(yaw), np.sin(yaw), 1000.0)
 
 
 def test_rotating_a_gaussian_by_a_quarter_turn_swaps_its_axes_and_moves_the_path_to_the_origin():
@@ -127,6 +130,20 @@ def test_map_frame_paths_are_the_numpy_expressions_bit_for_bit():
         assert ours.tobytes() == reference.tobytes()
     none = _map_frame(xy, sigma, rows[:0], origin[:0], yaw[:0])
     assert none[0].shape == (0, 6, 30, 2) and none[1].shape == (0, 6, 30, 3)
+
+
+def test_map_frame_paths_read_each_mode_in_the_hypothesis_it_repeats_as_from_the_gathered_modes():
+    rng = np.random.default_rng(4)
+    xy = rng.normal(0.0, 30.0, (9, 12, 30, 2)).astype(np.float32)
+    sigma = np.concatenate([rng.uniform(0.0, 3.0, (9, 12, 30, 2)), rng.uniform(-1.0, 1.0, (9, 12, 30, 1))], axis=-1).astype(np.float32)
+    source = np.stack([rng.permutation(12)[:6] for _ in range(9)])
+    source[2] = 5  # a hypothesis repeated by every mode
+    rows = np.array([4, 0, 8, 2])
+    origin, yaw = rng.uniform(-5e5, 5e5, (4, 2)), rng.uniform(-np.pi, np.pi, 4)
+    gathered = gather_modes(xy, sigma, source)
+    ours = map_frame_paths(xy, sigma, source, rows, origin, np.cos(yaw), np.sin(yaw), 1000.0)
+    for path, reference in zip(ours, _map_frame(*gathered, rows, origin, yaw)):
+        assert path.shape == (4, 6, 30, path.shape[-1]) and path.tobytes() == reference.tobytes()
 
 
 def test_mode_lane_index_numbers_the_lanes_the_modes_follow_in_order_of_first_appearance():

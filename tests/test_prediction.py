@@ -1,7 +1,7 @@
 import numpy as np
 
 from edge_pred.kernels.modes import MAX_PLAN_MODES, mode_plan
-from edge_pred.prediction import plan_modes, select_modes
+from edge_pred.prediction import SelectedModes, plan_modes, select_modes
 
 
 def _hypotheses(probs: list[float]):
@@ -138,3 +138,17 @@ def test_plan_modes_draws_only_where_an_agent_has_fewer_hypotheses_than_k():
     assert plan.draw[0].tolist() == [-1, -1, -1] and sorted(plan.draw[1].tolist()) == [-1, -1, 0]
     assert np.array_equal(plan.z, np.random.default_rng(1).standard_normal((1, 2)))
     assert len(plan_modes(prob[:1], k=3).z) == 0
+
+
+def test_the_modes_read_through_mode_paths_are_the_prediction_s_paths_with_or_without_drawn_modes():
+    rng = np.random.default_rng(13)
+    kept = draws = 0
+    for trial in range(30):
+        mu, sigma, prob, lane_index = _random_hypotheses(rng, int(rng.integers(1, 20)), int(rng.integers(1, 14)), np.float32)
+        out = select_modes(mu, sigma, prob, lane_index, k=3, seed=trial)
+        paths = out.mode_paths()
+        pick = paths.source[:, :, None, None]
+        assert np.array_equal(np.take_along_axis(paths.xy, pick, axis=1), out.xy)
+        assert np.array_equal(np.take_along_axis(paths.sigma, pick, axis=1), out.sigma)
+        kept, draws = kept + isinstance(out, SelectedModes), draws + (not isinstance(out, SelectedModes))
+    assert kept and draws  # the modes left in the hypotheses, and those gathered for their draws

@@ -1,6 +1,6 @@
 """The top-K mode selection's loops (`edge_pred.prediction.select_modes`): which hypothesis each mode takes,
 with what probability, and which modes are drawn, for every agent in one compiled pass (`mode_plan`), and the
-modes' paths, Gaussians and lanes gathered from their hypotheses in another (`gather_modes`)."""
+modes' paths and Gaussians gathered from their hypotheses in another (`gather_modes`)."""
 
 from __future__ import annotations
 
@@ -104,19 +104,15 @@ def _copy_rows(rows, out, source, hyps):
 F4 = "float32[:, :, :, ::1]"
 
 
-@compiled(f"Tuple(({F4}, {F4}, int64[:, ::1]))({F4}, {F4}, int64[:, ::1], int64[:, ::1])")
-def gather_modes(mu, sigma, lane_index, source):
-    """Each agent's modes taken from the hypotheses source (A, k) names: mu (A, H, T, 2), sigma (A, H, T, 3)
-    and lane_index (A, H) of those hypotheses as (A, k, T, 2), (A, k, T, 3) float32 and (A, k) int64."""
+@compiled(f"Tuple(({F4}, {F4}))({F4}, {F4}, int64[:, ::1])")
+def gather_modes(mu, sigma, source):
+    """Each agent's modes taken from the hypotheses source (A, k) names: mu (A, H, T, 2) and sigma (A, H, T, 3)
+    of those hypotheses as (A, k, T, 2) and (A, k, T, 3) float32."""
     count, k = source.shape
     hyps, steps = mu.shape[1], mu.shape[2]
     xy = np.empty((count, k, steps, mu.shape[3]), dtype=np.float32)
     out_sigma = np.empty((count, k, steps, sigma.shape[3]), dtype=np.float32)
-    lanes = np.empty((count, k), dtype=np.int64)
     path, spread = steps * mu.shape[3], steps * sigma.shape[3]  # one row's values
     _copy_rows(mu.reshape(count * hyps, path), xy.reshape(count * k, path), source, hyps)
     _copy_rows(sigma.reshape(count * hyps, spread), out_sigma.reshape(count * k, spread), source, hyps)
-    for a in range(count):
-        for m in range(k):
-            lanes[a, m] = lane_index[a, source[a, m]]
-    return xy, out_sigma, lanes
+    return xy, out_sigma

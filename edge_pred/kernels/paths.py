@@ -51,23 +51,26 @@ def _map_frame_gaussians(src, dst, c, s, scale):
         dst[3 * k], dst[3 * k + 1], dst[3 * k + 2] = _rounded(msx, scale), _rounded(msy, scale), _rounded(mrho, scale)
 
 
-@compiled(f"Tuple((float64[:, :, :, ::1], float64[:, :, :, ::1]))(float32[:, :, :, ::1], float32[:, :, :, ::1], {I1}, "
-           f"{F2}, {F1}, {F1}, float64)")
-def map_frame_paths(xy, sigma, rows, origin, cos, sin, scale):
-    """Agent-frame paths xy (A, H, T, 2) and Gaussians sigma (A, H, T, 3: sigma_x, sigma_y, rho) of the given
-    rows, in the map frame of each row's origin (R, 2) and heading (cos, sin), rounded as np.round to
-    1 / scale: (R, H, T, 2) and (R, H, T, 3) float64. Each row's H * T points are one flat run, mapped in
-    one loop (rounding included) for its paths and one for its Gaussians: 2x faster than a loop over modes and
-    steps with the rounding after it."""
-    count, modes, steps = len(rows), xy.shape[1], xy.shape[2]
+@compiled(f"Tuple((float64[:, :, :, ::1], float64[:, :, :, ::1]))(float32[:, :, :, ::1], float32[:, :, :, ::1], "
+          f"int64[:, ::1], {I1}, {F2}, {F1}, {F1}, float64)")
+def map_frame_paths(xy, sigma, source, rows, origin, cos, sin, scale):
+    """The modes of the given rows, mode m of row r the path xy[r, source[r, m]] (xy (A, H, T, 2)) and the
+    Gaussians sigma[r, source[r, m]] (sigma (A, H, T, 3): sigma_x, sigma_y, rho) in the agent frame, in the map
+    frame of each row's origin (R, 2) and heading (cos, sin), rounded as np.round to 1 / scale: (R, K, T, 2)
+    and (R, K, T, 3) float64, K = source.shape[1]. Read through source, so that the model's top modes are
+    never copied out of its hypotheses first; each mode's T points are mapped in one vectorised loop
+    (rounding included) for its path and one for its Gaussians."""
+    count, modes, hyps, steps = len(rows), source.shape[1], xy.shape[1], xy.shape[2]
     out_xy, out_sigma = np.empty((count, modes, steps, 2)), np.empty((count, modes, steps, 3))
-    points = modes * steps  # a row's, one flat run (explicit sizes: a reshape of 0 rows cannot infer them)
-    src_xy, src_sigma = xy.reshape(xy.shape[0], points * 2), sigma.reshape(sigma.shape[0], points * 3)
-    dst_xy, dst_sigma = out_xy.reshape(count, points * 2), out_sigma.reshape(count, points * 3)
+    # one flat run per path (explicit sizes: a reshape of 0 rows cannot infer them)
+    src_xy, src_sigma = xy.reshape(xy.shape[0] * hyps, steps * 2), sigma.reshape(sigma.shape[0] * hyps, steps * 3)
+    dst_xy, dst_sigma = out_xy.reshape(count * modes, steps * 2), out_sigma.reshape(count * modes, steps * 3)
     for i in range(count):
         a, c, s = rows[i], cos[i], sin[i]
-        _map_frame_points(src_xy[a], dst_xy[i], c, s, origin[i, 0], origin[i, 1], scale)
-        _map_frame_gaussians(src_sigma[a], dst_sigma[i], c, s, scale)
+        for m in range(modes):
+            path = a * hyps + source[a, m]
+            _map_frame_points(src_xy[path], dst_xy[i * modes + m], c, s, origin[i, 0], origin[i, 1], scale)
+            _map_frame_gaussians(src_sigma[path], dst_sigma[i * modes + m], c, s, scale)
     return out_xy, out_sigma
 
 

@@ -186,9 +186,9 @@ def map_frame_batch(
     the map frame, xy and sigma rounded to XY_DECIMALS (float64, so that map coordinates of millions of
     metres, UTM, keep their millimetres), prob to PROB_DECIMALS."""
     origin, yaw = features.origin[rows], features.yaw[rows]
-    xy, sigma = map_frame_paths(np.ascontiguousarray(prediction.xy, dtype=np.float32),
-                                np.ascontiguousarray(prediction.sigma, dtype=np.float32), rows.astype(np.int64),
-                                origin, np.cos(yaw), np.sin(yaw), 10.0**XY_DECIMALS)
+    paths = prediction.mode_paths()  # read where they are: no copy of the modes first
+    xy, sigma = map_frame_paths(paths.xy, paths.sigma, paths.source, rows.astype(np.int64), origin, np.cos(yaw), np.sin(yaw),
+                                10.0**XY_DECIMALS)
     lane_index, lane_names = mode_lanes(features, prediction, rows)
     prob = np.round(prediction.prob[rows].astype(np.float64), PROB_DECIMALS)  # within 1e-6 of Python's round, 20x faster
     return PathBatch([agent_ids[r] for r in frame_rows.tolist()], fallback, prob, lane_index, lane_names, xy, sigma,
