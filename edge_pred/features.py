@@ -123,10 +123,15 @@ def from_agent_frame(xy: np.ndarray, origin: np.ndarray, yaw: np.ndarray) -> np.
 
 def agent_yaw(history: AgentHistory) -> np.ndarray:
     """Heading at the last step; where it is missing, the direction of the last velocity."""
-    yaw = history.headings[:, -1].copy()
+    return last_yaw(history.headings[:, -1], history.velocities[:, -1])
+
+
+def last_yaw(headings: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+    """`agent_yaw` of the last step's headings (A,) and velocities (A, 2): a new array."""
+    yaw = headings.copy()
     missing = np.flatnonzero(~np.isfinite(yaw))
     if len(missing):
-        vx, vy = np.nan_to_num(np.ascontiguousarray(history.velocities[missing, -1].T))
+        vx, vy = np.nan_to_num(np.ascontiguousarray(velocities[missing].T))
         yaw[missing] = np.arctan2(vy, vx)
     return yaw
 
@@ -189,6 +194,36 @@ def build_features(
         yaw=yaw,
         first_lane=first_lane,
         lane_names=[] if candidates is None else candidates.lane_names,
+    )
+
+
+def own_history_features(history: AgentHistory, rows: np.ndarray, velocities: np.ndarray) -> FeatureBatch:
+    """`build_features` of the given rows of history with these velocities (A, OBS_STEPS, 2) in place of its
+    own, without lanes or neighbours (candidates None, max_neighbours 0: the constant-velocity fallback's
+    inputs), built from the rows' arrays alone: no `AgentHistory.subset`, no lane or neighbour search."""
+    count = len(rows)
+    positions, own_velocities = history.positions[rows], velocities[rows]
+    origin = positions[:, -1].astype(float)
+    yaw = last_yaw(history.headings[rows, -1], own_velocities[:, -1])
+    hist_pos, hist_vel = (np.empty((count, OBS_STEPS, 2), dtype=np.float32) for _ in range(2))
+    hist_len = np.empty(count, dtype=np.int64)
+    agent_frame_history(np.ascontiguousarray(positions, dtype=float), np.ascontiguousarray(own_velocities, dtype=float),
+                        np.ascontiguousarray(history.valid[rows]), origin, np.cos(yaw), np.sin(yaw), hist_pos, hist_vel,
+                        hist_len)
+    slots = min(count, 1)  # one empty lane and one padded neighbour slot, as build_features pads them
+    return FeatureBatch(
+        hist_pos=hist_pos,
+        hist_vel=hist_vel,
+        hist_len=hist_len,
+        lanes=np.zeros((count, 1, LANE_POINTS, 2), dtype=np.float32),
+        lane_mask=np.zeros((count, 1), dtype=bool),
+        nbr_idx=np.arange(count).reshape(count, 1)[:, :slots],
+        nbr_rel=np.zeros((count, slots, 4), dtype=np.float32),
+        nbr_mask=np.zeros((count, slots), dtype=bool),
+        origin=origin,
+        yaw=yaw,
+        first_lane=np.full((count, 1), -1, dtype=np.int64),
+        lane_names=[],
     )
 
 

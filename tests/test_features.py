@@ -1,3 +1,5 @@
+from dataclasses import fields, replace
+
 import numpy as np
 import pytest
 
@@ -8,6 +10,7 @@ from edge_pred.features import (
     concat_batches,
     from_agent_frame,
     lookup_lanes,
+    own_history_features,
     to_agent_frame,
 )
 from tests.helpers import brute_force_neighbours, history_along, two_lane_road_with_fork
@@ -169,3 +172,27 @@ def test_no_neighbours_wanted_pads_the_one_slot_and_leaves_the_rest_as_it_is(age
     assert (alone.nbr_idx == np.arange(agents)[:, None]).all() and not alone.nbr_mask.any() and not alone.nbr_rel.any()
     for name in ("hist_pos", "hist_vel", "hist_len", "lanes", "lane_mask", "origin", "yaw"):
         assert getattr(alone, name).tobytes() == getattr(full, name).tobytes(), name
+
+
+@pytest.mark.parametrize("rows", [[4, 1, 6], [], [0, 1, 2, 3, 4, 5, 6]])
+def test_own_history_features_are_build_features_of_the_rows_subset_with_those_velocities(rows):
+    """The fallback's inputs built from the rows' arrays: what build_features gives the rows' subset with the
+    other velocities, no lanes, no neighbours, bit for bit (missing headings, gaps and NaN velocities among them)."""
+    rng = np.random.default_rng(8)
+    valid = rng.random((7, OBS_STEPS)) > 0.3
+    valid[:, -1] = True
+    history = history_along(rng.normal(0.0, 50.0, (7, 2)), rng.normal(0.0, 10.0, (7, 2)), valid)
+    history.positions[~valid] = np.nan
+    history.headings[[1, 4, 6], -1] = [np.nan, np.inf, np.nan]
+    velocities = history.velocities + rng.normal(0.0, 1.0, history.velocities.shape)
+    velocities[6, -1] = [np.nan, 3.0]
+    rows = np.array(rows, dtype=np.int64)
+    ours = own_history_features(history, rows, velocities)
+    own = history.subset(rows)
+    reference = build_features(replace(own, velocities=velocities[rows]), None, max_neighbours=0)
+    for field in fields(reference):
+        a, b = getattr(ours, field.name), getattr(reference, field.name)
+        if isinstance(b, np.ndarray):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), field.name
+        else:
+            assert a == b, field.name

@@ -30,7 +30,7 @@ import numpy as np
 from edge_pred.contract import DT_S
 from edge_pred.errors import MalformedFrame
 from edge_pred.export.manifest import ModelScope
-from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes
+from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes, own_history_features
 from edge_pred.kernels.paths import map_frame_paths, mode_lane_index
 from edge_pred.maps import FrameLanes, LaneMap
 from edge_pred.prediction import Prediction, Predictor
@@ -148,10 +148,8 @@ def fallback_features(history: AgentHistory, rows: np.ndarray) -> FeatureBatch |
     where the history has them) for the given rows."""
     if not len(rows):
         return None
-    own = history.subset(rows)
-    if own.fallback_velocities is not None:
-        own = replace(own, velocities=own.fallback_velocities)
-    return build_features(own, None, max_neighbours=0)
+    velocities = history.velocities if history.fallback_velocities is None else history.fallback_velocities
+    return own_history_features(history, rows, velocities)
 
 
 def frame_features(history: AgentHistory, plan: AgentPlan, candidates: FrameLanes, max_lanes: int) -> RoutedFeatures:
