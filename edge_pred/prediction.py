@@ -3,7 +3,7 @@ shared by all of them.
 
 The network (torch or ONNX) returns H hypotheses per agent; `select_modes` keeps the K most probable and,
 when an agent has fewer than K, draws the missing modes from the predicted Gaussians of its hypotheses.
-This step lives outside the ONNX graph (a compiled plan, `plan_modes`, and a compiled gather) so that torch,
+This step lives outside the ONNX graph (a compiled plan, `plan_modes`, and compiled gathers) so that torch,
 ONNX Runtime and the runtime share it. Modes that repeat their hypotheses' means are gathered only when read
 (`SelectedModes`): the runtime's map-frame kernel reads them in the hypotheses (`Prediction.mode_paths`).
 """
@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from edge_pred.contract import MAX_MODES
-from edge_pred.kernels.modes import MAX_PLAN_MODES, gather_modes, mode_plan
+from edge_pred.kernels.modes import MAX_PLAN_MODES, gather_lanes, gather_modes, mode_plan
 
 if TYPE_CHECKING:
     from edge_pred.features import FeatureBatch
@@ -150,7 +150,7 @@ def select_modes(
     """
     plan = plan_modes(prob, k, seed)
     paths = ModePaths(np.ascontiguousarray(mu, dtype=np.float32), np.ascontiguousarray(sigma, dtype=np.float32), plan.source)
-    mode_lanes = np.take_along_axis(np.asarray(lane_index, dtype=np.int64), plan.source, axis=1)
+    mode_lanes = gather_lanes(np.ascontiguousarray(lane_index, dtype=np.int64), plan.source)
     if not len(plan.z):
         return SelectedModes(paths, plan.prob, mode_lanes)
     xy, mode_sigma = gather_modes(paths.xy, paths.sigma, plan.source)
