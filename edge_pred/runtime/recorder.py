@@ -90,8 +90,7 @@ def offered_qos_profiles(depth: int) -> str:
 class PredictionRecord:
     """A prediction frame as the writer process gets it beside the payload, for the scene (and, from the
     autoware interface, which publishes CDR, for the prediction key's JSON): the frame's fields and the
-    pipeline's PathBatch list (arrays, cheap to pickle). `prediction_frame` makes the prediction frame the
-    edge_pred interface publishes."""
+    pipeline's PathBatch list (arrays, cheap to pickle)."""
 
     stamp_ns: int
     source_seq: int
@@ -107,13 +106,12 @@ def prediction_record(prediction, batches) -> PredictionRecord:
                             prediction.latency_ms, [b for b in batches if b.object_ids])
 
 
-def prediction_frame(record: PredictionRecord):
-    """The record as a PredictionFrame, its objects in frame order."""
+def prediction_header(record: PredictionRecord):
+    """The record's frame fields as a PredictionFrame without objects (the JSON codec writes them from the
+    batches)."""
     from edge_pred.runtime.messages import PredictionFrame
-    from edge_pred.runtime.pipeline.records import objects_in_frame_order
 
-    return PredictionFrame(record.stamp_ns, record.source_seq, record.model_sha256, record.dt_s, record.latency_ms,
-                           objects_in_frame_order(record.batches))
+    return PredictionFrame(record.stamp_ns, record.source_seq, record.model_sha256, record.dt_s, record.latency_ms, [])
 
 
 @dataclass(frozen=True)
@@ -256,7 +254,7 @@ def record_frame(recorder: McapRecorder, raw: bytes, received_ns: int, rx_index:
             recorder.write("prediction", prediction, published_ns, rx_index)
             if recorder.scene:
                 perception = decode_perception(raw, len(raw), 1 << 30)
-                recorder.write("scene", prediction_scene(perception, prediction_frame(record)), published_ns, rx_index)
+                recorder.write("scene", prediction_scene(perception, record.stamp_ns, record.batches), published_ns, rx_index)
         return
     from edge_pred.runtime.autoware.messages import decode_tracked_objects
 
@@ -265,11 +263,10 @@ def record_frame(recorder: McapRecorder, raw: bytes, received_ns: int, rx_index:
         recorder.write("predicted", prediction, published_ns, rx_index)
         from edge_pred.runtime.json_codec import encode_prediction_batches
 
-        frame = prediction_frame(record)
-        recorder.write("prediction", encode_prediction_batches(frame, record.batches), published_ns, rx_index)
-        if recorder.scene:  # from the frame itself: parsing its JSON back cost the writer about half its time
+        recorder.write("prediction", encode_prediction_batches(prediction_header(record), record.batches), published_ns, rx_index)
+        if recorder.scene:  # from the arrays: parsing the JSON back cost the writer about half its time
             perception = decode_tracked_objects(raw, len(raw), 1 << 30, rx_index)
-            recorder.write("scene", prediction_scene(perception, frame), published_ns, rx_index)
+            recorder.write("scene", prediction_scene(perception, record.stamp_ns, record.batches), published_ns, rx_index)
 
 
 @dataclass(frozen=True)

@@ -14,10 +14,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 import orjson
 
-from edge_pred.runtime.messages import PerceptionFrame, PredictionFrame
+from edge_pred.runtime.messages import PerceptionFrame, PerceptionObject
 
 if TYPE_CHECKING:  # the MCAP writer process imports this module and needs no lane lookup (numba) loaded
     from edge_pred.maps import LaneMap
+    from edge_pred.runtime.pipeline.records import PathBatch
 
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
 ENTITY_LIFETIME_NS = 300_000_000
@@ -93,24 +94,46 @@ def map_scene(centerlines: dict[str, np.ndarray], stamp_ns: int, frame_id: str =
     return orjson.dumps({"deletions": [], "entities": entities})
 
 
-def prediction_scene(perception: PerceptionFrame, prediction: PredictionFrame) -> bytes:
-    """Boxes, predicted paths and probabilities of one prediction frame."""
-    boxes = {o.object_id: o for o in perception.objects}
+def _path_points(xy: np.ndarray) -> list[orjson.Fragment]:
+    """(S, T, 2) paths, T >= 1 -> S `points` arrays, each the text orjson writes for [{"x": x, "y": y, "z": 0.0}, ...]:
+    made from one orjson text of all S paths by replacing its brackets and commas (its numbers hold neither),
+    instead of building a dict per point (most of the scene's cost)."""
+    text = orjson.dumps(xy, option=orjson.OPT_SERIALIZE_NUMPY)  # [[[x,y],[x,y]],[[x,y],...]]
+    text = text[3:-3].replace(b"]],[[", b"\x01").replace(b"],[", b"\x02").replace(b",", b',"y":')
+    text = text.replace(b"\x02", b',"z":0.0},{"x":').replace(b"\x01", b',"z":0.0}]\x01[{"x":')
+    return [orjson.Fragment(points) for points in (b'[{"x":' + text + b',"z":0.0}]').split(b"\x01")]
+
+
+def _object_entities(batch: PathBatch, boxes: dict[str, PerceptionObject], stamp_ns: int, frame_id: str) -> list[dict]:
+    """The entities of a batch's objects, in the batch's order."""
+    rows, modes = batch.prob.shape
+    points = _path_points(batch.xy.reshape(rows * modes, -1, 2)) if rows * modes else []
+    base = (1.0, 0.55, 0.0) if batch.fallback else (0.1, 0.5, 1.0)
     entities = []
-    for obj in prediction.objects:
-        box = boxes[obj.object_id]
-        base = (1.0, 0.55, 0.0) if obj.fallback else (0.1, 0.5, 1.0)
+    for row, (object_id, probs) in enumerate(zip(batch.object_ids, batch.prob.tolist())):
+        box = boxes[object_id]
         lines = [
-            _strip(m.xy.tolist(), {"r": base[0], "g": base[1], "b": base[2], "a": 0.25 + 0.75 * m.prob}, 0.1 + 0.3 * m.prob)
-            for m in obj.modes
+            {"type": 0, "pose": _pose(), "thickness": 0.1 + 0.3 * prob, "scale_invariant": False, "points": path,
+             "color": {"r": base[0], "g": base[1], "b": base[2], "a": 0.25 + 0.75 * prob}, "colors": [], "indices": []}
+            for prob, path in zip(probs, points[row * modes:(row + 1) * modes])
         ]
-        label = f"{obj.object_id}{' cv' if obj.fallback else ''} " + " ".join(f"{m.prob:.2f}" for m in obj.modes)
+        label = f"{object_id}{' cv' if batch.fallback else ''} " + " ".join(f"{prob:.2f}" for prob in probs)
         entities.append(_entity(
-            f"object/{obj.object_id}", prediction.stamp_ns, perception.frame_id, ENTITY_LIFETIME_NS,
+            f"object/{object_id}", stamp_ns, frame_id, ENTITY_LIFETIME_NS,
             cubes=[{"pose": _pose(box.x, box.y, box.heading), "size": {"x": box.length, "y": box.width, "z": 1.5},
                     "color": {"r": base[0], "g": base[1], "b": base[2], "a": 0.6}}],
             lines=lines,
             texts=[{"pose": _pose(box.x, box.y + 1.5), "billboard": True, "font_size": 12.0, "scale_invariant": True,
                     "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}, "text": label}],
         ))
-    return orjson.dumps({"deletions": [], "entities": entities})
+    return entities
+
+
+def prediction_scene(perception: PerceptionFrame, stamp_ns: int, batches: list[PathBatch]) -> bytes:
+    """Boxes, predicted paths and probabilities of one prediction frame (stamp_ns), its objects those of the
+    pipeline's batches, in frame order."""
+    boxes = {o.object_id: o for o in perception.objects}
+    by_row = {}
+    for batch in batches:
+        by_row.update(zip(batch.frame_rows.tolist(), _object_entities(batch, boxes, stamp_ns, perception.frame_id)))
+    return orjson.dumps({"deletions": [], "entities": [by_row[row] for row in sorted(by_row)]})

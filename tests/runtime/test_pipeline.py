@@ -49,7 +49,7 @@ from edge_pred.runtime.pipeline.records import (
 )
 from edge_pred.runtime.pipeline.stages import fallback_reasons, mode_lanes, plan_agents, process_frame
 from edge_pred.runtime.predictor import OnnxPredictor, dummy_features
-from edge_pred.runtime.recorder import prediction_frame, prediction_record
+from edge_pred.runtime.recorder import prediction_record
 from edge_pred.runtime.replay import CollectingSink
 from edge_pred.runtime.scene_update import prediction_scene
 from edge_pred.runtime.sim import scene_frames
@@ -146,15 +146,38 @@ def test_published_payloads_are_the_bytes_orjson_writes_for_the_arrays(scene, pr
             assert outcome.payload == encode_prediction(outcome.prediction)
 
 
+def reference_scene(perception, prediction: PredictionFrame) -> bytes:
+    """The /scene message as scene_update wrote it from a PredictionFrame's objects, a dict per point."""
+    from edge_pred.runtime.scene_update import ENTITY_LIFETIME_NS, _entity, _pose, _strip
+
+    boxes = {o.object_id: o for o in perception.objects}
+    entities = []
+    for obj in prediction.objects:
+        box = boxes[obj.object_id]
+        base = (1.0, 0.55, 0.0) if obj.fallback else (0.1, 0.5, 1.0)
+        lines = [_strip(m.xy.tolist(), {"r": base[0], "g": base[1], "b": base[2], "a": 0.25 + 0.75 * m.prob}, 0.1 + 0.3 * m.prob)
+                 for m in obj.modes]
+        label = f"{obj.object_id}{' cv' if obj.fallback else ''} " + " ".join(f"{m.prob:.2f}" for m in obj.modes)
+        entities.append(_entity(
+            f"object/{obj.object_id}", prediction.stamp_ns, perception.frame_id, ENTITY_LIFETIME_NS,
+            cubes=[{"pose": _pose(box.x, box.y, box.heading), "size": {"x": box.length, "y": box.width, "z": 1.5},
+                    "color": {"r": base[0], "g": base[1], "b": base[2], "a": 0.6}}],
+            lines=lines,
+            texts=[{"pose": _pose(box.x, box.y + 1.5), "billboard": True, "font_size": 12.0, "scale_invariant": True,
+                    "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}, "text": label}],
+        ))
+    return orjson.dumps({"deletions": [], "entities": entities})
+
+
 def test_the_logged_scene_drawn_from_the_prediction_record_is_that_of_the_published_payload(scene, predictor):
-    """The MCAP writer draws the scene from the pipeline's arrays (the record, pickled to its process) instead
-    of decoding the payload back: the same scene, byte for byte."""
+    """The MCAP writer draws the scene from the pipeline's arrays (the record, pickled to its process), in bulk,
+    instead of decoding the payload back and building a dict per point: the same scene, byte for byte."""
     outcomes = run_frames(make(predictor, scene.lane_map, max_agents=4), scene_payloads(scene, 25))  # model and fallback
     assert {o.fallback for o in outcomes[-1].prediction.objects} == {True, False}
     for outcome in outcomes[-5:]:
         record = pickle.loads(pickle.dumps(prediction_record(outcome.prediction, outcome.batches)))
         perception = decode_perception(outcome.received.raw, len(outcome.received.raw), 1 << 30)
-        assert prediction_scene(perception, prediction_frame(record)) == prediction_scene(perception, decode_prediction(outcome.payload))
+        assert prediction_scene(perception, record.stamp_ns, record.batches) == reference_scene(perception, decode_prediction(outcome.payload))
 
 
 def test_an_object_with_a_value_that_is_no_millimetre_is_written_by_orjson(scene, predictor):
