@@ -13,7 +13,7 @@ from shapely import STRtree
 
 from edge_pred.contract import LANE_HORIZON_S, MAX_LANES
 from edge_pred.errors import MapError
-from edge_pred.kernels.lanes import candidate_rows, project_pairs, start_pairs
+from edge_pred.kernels.lanes import candidate_rows, frame_candidates, project_pairs, start_pairs
 
 
 @dataclass
@@ -414,13 +414,18 @@ class LaneMap:
         xy: (A, 2) float64; heading, speed: (A,) float64. Agents with a non-finite pose get none.
         """
         xy, heading, speed = (np.ascontiguousarray(v, dtype=float) for v in (xy, heading, speed))
-        starts = self._start_lanes(xy, heading)
-        ahead = np.fmax(MIN_HORIZON_M, HORIZON_MARGIN * np.maximum(speed, 0.0) * horizon_s)  # fmax: max(25, nan) = 25
-        segments = self._segments
+        grid = self._grid
+        rows = (self._side_start, self._side, self._segments.start, self._segments.count, self._segments.table, self._length,
+                self._succ_start, self._succ, self._points, self._point_step, self._point_arc, self._point_start, max_lanes,
+                CANDIDATE_POINTS, BACK_M, OFFSET_SCALE_M, HEADING_SCALE_RAD, DUPLICATE_MEAN_DISTANCE_M, MIN_HORIZON_M,
+                HORIZON_MARGIN)
         # every (agent, start lane) pair's lane sequences; an agent's start lanes differ, so its sequences repeat
         # only where a lane lists a successor twice: ranked_candidates drops those
-        found = candidate_rows(starts.fields(), xy, heading, ahead, self._side_start, self._side, segments.start,
-                               segments.count, segments.table, self._length, self._succ_start, self._succ, self._points,
-                               self._point_step, self._point_arc, self._point_start, max_lanes, CANDIDATE_POINTS, BACK_M,
-                               OFFSET_SCALE_M, HEADING_SCALE_RAD, DUPLICATE_MEAN_DISTANCE_M)
-        return FrameLanes(len(xy), *found, self._ids)
+        found, uncertain = frame_candidates(xy, heading, speed, horizon_s, grid.grid, grid.cell_start, grid.run_lane,
+                                            grid.run_first, grid.run_stop, grid.run_box, _SEARCH_RADII, MAX_HEADING_ERROR,
+                                            GEOS_TOLERANCE_M, WIDE_SEARCH_RADIUS_M + GEOS_TOLERANCE_M + BOX_MARGIN_M, *rows)
+        if len(uncertain):  # the STRtree's queries for some agents' start lanes
+            found = candidate_rows(self._start_lanes(xy, heading).fields(), xy, heading, speed, horizon_s, *rows)
+        index, value, polyline, lane_index = found
+        return FrameLanes(len(xy), index[0], index[1], polyline, value[0], value[1], value[2], index[2], index[3], lane_index,
+                          self._ids)

@@ -415,11 +415,31 @@ def _candidates_kernel_by_kernel(lane_map: LaneMap, xy, heading, speed, max_lane
 _FRAME_ARRAYS = ("agent", "slot", "polyline", "lateral_offset", "heading_error", "cost", "lane_start", "lane_stop", "lane_index")
 
 
-@pytest.mark.parametrize("case", ["frames", "no agent", "one agent", "bad poses", "no lane"])
+def _on_a_radius(lane_map: LaneMap) -> tuple[np.ndarray, np.ndarray]:
+    """Poses SEARCH_RADIUS_M left of the middle of long segments, along them: agents the lane grid leaves to
+    the STRtree's queries (`start_pairs`' uncertain agents)."""
+    segments = lane_map._segments
+    long = np.flatnonzero(segments.length > 2.0)[::50]
+    normal = np.stack([-segments.aby[long], segments.abx[long]], axis=1) / segments.length[long, None]
+    middle = np.stack([segments.ax[long] + segments.abx[long] / 2, segments.ay[long] + segments.aby[long] / 2], axis=1)
+    return middle + maps.SEARCH_RADIUS_M * normal, segments.heading[long]
+
+
+def _left_to_the_strtree(lane_map: LaneMap, xy: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """The agents whose start lanes `start_pairs` leaves to the STRtree's queries at the lookup's tolerance."""
+    from edge_pred.kernels.lanes import start_pairs
+
+    grid = lane_map._grid
+    reach = maps.WIDE_SEARCH_RADIUS_M + maps.GEOS_TOLERANCE_M + maps.BOX_MARGIN_M
+    return start_pairs(xy, heading, grid.grid, grid.cell_start, grid.run_lane, grid.run_first, grid.run_stop, grid.run_box,
+                       lane_map._segments.table, maps._SEARCH_RADII, maps.MAX_HEADING_ERROR, maps.GEOS_TOLERANCE_M, reach)[1]
+
+
+@pytest.mark.parametrize("case", ["frames", "no agent", "one agent", "bad poses", "no lane", "on a radius"])
 def test_the_candidates_in_one_kernel_call_are_the_kernels_called_one_by_one(lankershim_scene, case):
     """candidate_rows (with_neighbours to ranked_candidates in one call) against those kernels called in turn,
     every array bit for bit: real NGSIM frames at two horizons and max_lanes, no agent, one agent, NaN
-    and infinite headings and speeds, agents far from every lane."""
+    and infinite headings and speeds, agents far from every lane, agents whose start lanes the STRtree decides."""
     scene = lankershim_scene
     frames = []
     for t in range(0, scene.num_steps, 40) if case == "frames" else [60]:
@@ -437,6 +457,10 @@ def test_the_candidates_in_one_kernel_call_are_the_kernels_called_one_by_one(lan
         frames = [(xy, heading, speed)]
     elif case == "no lane":
         frames = [(xy + 1e4, heading, speed)]
+    elif case == "on a radius":
+        xy_r, heading_r = _on_a_radius(scene.lane_map)
+        frames = [(np.concatenate([xy, xy_r]), np.concatenate([heading, heading_r]), np.concatenate([speed, speed[: len(xy_r)]]))]
+        assert len(_left_to_the_strtree(scene.lane_map, xy_r, heading_r)) > 0
     for xy, heading, speed in frames:
         for max_lanes, horizon_s in ((8, 3.0), (3, 6.0)):
             batch = scene.lane_map.candidate_lanes_batch(xy, heading, speed, max_lanes, horizon_s)

@@ -12,6 +12,7 @@ from numba import njit
 from edge_pred.kernels.compile import B2, F1, F2, F3, I1, compiled
 
 
+I2 = "int64[:, ::1]"
 SEGMENTS = F2  # maps._Segments.table (8, S): ax, ay, abx, aby, denom, length, cumlen, heading of each segment
 PAIRS = f"Tuple(({I1}, {I1}, {F1}, {F1}, {F1}))"  # maps._Pairs: agent, lane, arc_length, lateral_offset, lane_heading
 
@@ -446,20 +447,34 @@ def pair_costs(pairs, heading, ahead, lane_length, offset_scale, heading_scale):
     return heading_error, cost, remaining
 
 
-CANDIDATES = f"Tuple(({I1}, {I1}, {F3}, {F1}, {F1}, {F1}, {I1}, {I1}, {I1}))"  # maps.FrameLanes' arrays, agent to lane_index
+CANDIDATES = f"Tuple(({I2}, {F2}, {F3}, {I1}))"  # maps.FrameLanes' arrays, packed: see candidate_rows
+ROWS = (f"{I1}, {I1}, {I1}, {I1}, {SEGMENTS}, {F1}, {I1}, {I1}, {F2}, {F1}, {F1}, {I1}, int64, int64, float64, float64, "
+        "float64, float64, float64, float64")  # candidate_rows' arguments from side_start on
 
 
-@compiled(f"{CANDIDATES}({PAIRS}, {F2}, {F1}, {F1}, {I1}, {I1}, {I1}, {I1}, {SEGMENTS}, {F1}, {I1}, {I1}, {F2}, {F1}, {F1}, "
-          f"{I1}, int64, int64, float64, float64, float64, float64)")
-def candidate_rows(starts, xy, heading, ahead, side_start, side, seg_start, seg_count, segments, lane_length, succ_start, succ,
-                   points, point_step, point_arc, point_start, max_lanes, num_points, back, offset_scale, heading_scale, near_m):
-    """The candidates of the agents at xy (A, 2) with headings (A,) from their start pairs (grouped by agent), each
-    to reach ahead[a] metres past the agent: the start pairs with their side neighbours (`with_neighbours`), their
-    costs (`pair_costs`), the lane sequences from each (`lane_sequences`, at most max_lanes per pair), each
-    sampled at num_points from `back` metres behind the agent's projection to ahead[a] beyond it
-    (`sample_sequences`), and the ranked, deduplicated max_lanes of each agent (`ranked_candidates`, near_m): as
-    maps.FrameLanes holds them, agent, slot, polyline, lateral_offset, heading_error, cost, lane_start,
-    lane_stop and lane_index (the lanes of every sequence followed)."""
+@njit(inline="always")
+def _ahead(speed, horizon_s, min_ahead, margin):
+    """np.fmax(min_ahead, margin * np.maximum(speed, 0.0) * horizon_s) of one speed: the metres of lane wanted
+    ahead of an agent (min_ahead where that is NaN)."""
+    wanted = margin * (speed if speed > 0.0 else 0.0) * horizon_s
+    return wanted if wanted > min_ahead else min_ahead
+
+
+@compiled(f"{CANDIDATES}({PAIRS}, {F2}, {F1}, {F1}, float64, {ROWS})")
+def candidate_rows(starts, xy, heading, speed, horizon_s, side_start, side, seg_start, seg_count, segments, lane_length,
+                   succ_start, succ, points, point_step, point_arc, point_start, max_lanes, num_points, back, offset_scale,
+                   heading_scale, near_m, min_ahead, margin):
+    """The candidates of the agents at xy (A, 2) with headings and speeds (A,) from their start pairs (grouped by
+    agent), each to reach ahead[a] metres past the agent (`_ahead` of its speed over horizon_s, min_ahead,
+    margin): the start pairs with their side neighbours (`with_neighbours`), their costs (`pair_costs`), the
+    lane sequences from each (`lane_sequences`, at most max_lanes per pair), each sampled at num_points from
+    `back` metres behind the agent's projection to ahead[a] beyond it (`sample_sequences`), and the ranked,
+    deduplicated max_lanes of each agent (`ranked_candidates`, near_m): maps.FrameLanes' arrays packed in four
+    (few arrays to hand back to Python): the rows agent, slot, lane_start and lane_stop (4, C) int64; the rows
+    lateral_offset, heading_error and cost (3, C); polyline; lane_index (the lanes of every sequence followed)."""
+    ahead = np.empty(len(speed))
+    for a in range(len(speed)):
+        ahead[a] = _ahead(speed[a], horizon_s, min_ahead, margin)
     pairs = with_neighbours(starts, xy, side_start, side, seg_start, seg_count, segments)
     owner_of_pair, arc_of_pair, offset_of_pair = pairs[0], pairs[2], pairs[3]
     heading_error, cost, remaining = pair_costs(pairs, heading, ahead, lane_length, offset_scale, heading_scale)
@@ -472,16 +487,32 @@ def candidate_rows(starts, xy, heading, ahead, side_start, side, seg_start, seg_
         start[c], end[c] = arc_of_pair[p] - back, arc_of_pair[p] + ahead[owner_of_pair[p]]
     lines = sample_sequences(seq_start, seq_lanes, start, end, points, point_step, point_arc, point_start, num_points)
     kept, slot = ranked_candidates(owner, seq_cost, lines, max_lanes, near_m)
-    rows = len(kept)
-    agent, polyline = np.empty(rows, dtype=np.int64), np.empty((rows, num_points, 2))
-    offset, error, kept_cost = np.empty(rows), np.empty(rows), np.empty(rows)
-    lane_start, lane_stop = np.empty(rows, dtype=np.int64), np.empty(rows, dtype=np.int64)
-    for r in range(rows):
+    count = len(kept)
+    index, value, polyline = np.empty((4, count), dtype=np.int64), np.empty((3, count)), np.empty((count, num_points, 2))
+    for r in range(count):
         k = kept[r]
         p = pair[k]
-        agent[r] = owner[k]
+        index[0, r], index[1, r], index[2, r], index[3, r] = owner[k], slot[r], seq_start[k], seq_start[k + 1]
         for n in range(num_points):  # a loop: an array assignment compiles numba's shape-mismatch error
             polyline[r, n, 0], polyline[r, n, 1] = lines[k, n, 0], lines[k, n, 1]
-        offset[r], error[r], kept_cost[r] = offset_of_pair[p], heading_error[p], cost[p]
-        lane_start[r], lane_stop[r] = seq_start[k], seq_start[k + 1]
-    return agent, slot, polyline, offset, error, kept_cost, lane_start, lane_stop, seq_lanes
+        value[0, r], value[1, r], value[2, r] = offset_of_pair[p], heading_error[p], cost[p]
+    return index, value, polyline, seq_lanes
+
+
+@compiled(f"Tuple(({CANDIDATES}, {I1}))({F2}, {F1}, {F1}, float64, {F1}, {I1}, {I1}, {I1}, {I1}, {F2}, {F1}, float64, "
+          f"float64, float64, {ROWS})")
+def frame_candidates(xy, heading, speed, horizon_s, grid, cell_start, run_lane, run_first, run_stop, run_box, radii,
+                     max_heading_error, tolerance, reach, side_start, side, seg_start, seg_count, segments, lane_length,
+                     succ_start, succ, points, point_step, point_arc, point_start, max_lanes, num_points, back, offset_scale,
+                     heading_scale, near_m, min_ahead, margin):
+    """`start_pairs` on the lane grid and `candidate_rows` from them in one call: the candidates and no agent
+    left out; or, where start_pairs leaves agents out (a lane within tolerance of a radius: the STRtree decides
+    theirs), no candidates and those agents."""
+    starts, uncertain = start_pairs(xy, heading, grid, cell_start, run_lane, run_first, run_stop, run_box, segments, radii,
+                                    max_heading_error, tolerance, reach)
+    if len(uncertain):
+        return (np.empty((4, 0), dtype=np.int64), np.empty((3, 0)), np.empty((0, num_points, 2)),
+                np.empty(0, dtype=np.int64)), uncertain
+    return candidate_rows(starts, xy, heading, speed, horizon_s, side_start, side, seg_start, seg_count, segments,
+                          lane_length, succ_start, succ, points, point_step, point_arc, point_start, max_lanes, num_points,
+                          back, offset_scale, heading_scale, near_m, min_ahead, margin), uncertain
