@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge_pred.contract import LANE_HORIZON_S, LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, MODEL_INPUTS, NEIGHBOUR_RADIUS_M, OBS_STEPS
-from edge_pred.kernels.agents import agent_frame_history, last_speeds, nearest_within, neighbour_poses
+from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses
 from edge_pred.kernels.lanes import agent_frame_lanes
 from edge_pred.maps import FrameLanes, LaneMap
 
@@ -142,10 +142,20 @@ def lookup_lanes(
 ) -> FrameLanes:
     """Candidate lanes at each wanted agent's last pose (none for the others), agents as history's rows, each
     reaching ahead over horizon_s at the agent's speed (`LaneMap.candidate_lanes_batch`)."""
-    rows = np.flatnonzero(wanted)
-    speed = last_speeds(np.ascontiguousarray(history.velocities, dtype=float), rows)
-    found = lane_map.candidate_lanes_batch(history.positions[rows, -1], agent_yaw(history)[rows], speed, max_lanes, horizon_s)
-    return found.on_rows(rows, history.num_agents)
+    rows = np.where(wanted, np.arange(history.num_agents), -1)
+    return lookup_lanes_of_rows(history, lane_map, rows, max_lanes, horizon_s)
+
+
+def lookup_lanes_of_rows(
+    history: AgentHistory, lane_map: LaneMap, rows: np.ndarray, max_lanes: int = MAX_LANES,
+    horizon_s: float = LANE_HORIZON_S,
+) -> FrameLanes:
+    """lookup_lanes of agents k = 0 to R - 1 at history's rows rows[k] (R,) (-1: none), in one kernel call
+    (`LaneMap.candidate_lanes_at_last_poses`: agent_yaw's heading, last_speeds' speed)."""
+    positions, velocities, headings = (np.ascontiguousarray(v, dtype=float)
+                                       for v in (history.positions, history.velocities, history.headings))
+    return lane_map.candidate_lanes_at_last_poses(positions, velocities, headings, rows.astype(np.int64, copy=False),
+                                                  max_lanes, horizon_s)
 
 
 def _neighbours(origin: np.ndarray, yaw: np.ndarray, cos: np.ndarray, sin: np.ndarray, max_nbrs: int):

@@ -13,7 +13,7 @@ from shapely import STRtree
 
 from edge_pred.contract import LANE_HORIZON_S, MAX_LANES
 from edge_pred.errors import MapError
-from edge_pred.kernels.lanes import candidate_rows, frame_candidates, project_pairs, start_pairs
+from edge_pred.kernels.lanes import candidate_rows, frame_candidates, history_candidates, last_poses, project_pairs, start_pairs
 
 
 @dataclass
@@ -414,18 +414,40 @@ class LaneMap:
         xy: (A, 2) float64; heading, speed: (A,) float64. Agents with a non-finite pose get none.
         """
         xy, heading, speed = (np.ascontiguousarray(v, dtype=float) for v in (xy, heading, speed))
+        found, uncertain = frame_candidates(xy, heading, speed, horizon_s, *self._grid_arguments(), *self._row_arguments(max_lanes))
+        if len(uncertain):  # the STRtree's queries for some agents' start lanes
+            found = candidate_rows(self._start_lanes(xy, heading).fields(), xy, heading, speed, horizon_s,
+                                   *self._row_arguments(max_lanes))
+        return self._frame_lanes(len(xy), found)
+
+    def candidate_lanes_at_last_poses(
+        self, positions: np.ndarray, velocities: np.ndarray, headings: np.ndarray, rows: np.ndarray,
+        max_lanes: int = MAX_LANES, horizon_s: float = LANE_HORIZON_S,
+    ) -> FrameLanes:
+        """candidate_lanes_batch of agents k = 0 to R - 1 at the last step of history rows rows[k] (R,) int64 (-1:
+        none): positions, velocities (A, T, 2) and headings (A, T) float64, C-contiguous, the heading as
+        features.agent_yaw takes it and the speed of the last velocity (`kernels.lanes.last_poses`), in one call."""
+        found, uncertain = history_candidates(positions, velocities, headings, rows, horizon_s, *self._grid_arguments(),
+                                              *self._row_arguments(max_lanes))
+        if len(uncertain):
+            return self.candidate_lanes_batch(*last_poses(positions, velocities, headings, rows), max_lanes, horizon_s)
+        return self._frame_lanes(len(rows), found)
+
+    def _grid_arguments(self) -> tuple:
+        """start_pairs' arguments from the lane grid on, for the lookup (frame_candidates')."""
         grid = self._grid
-        rows = (self._side_start, self._side, self._segments.start, self._segments.count, self._segments.table, self._length,
+        return (grid.grid, grid.cell_start, grid.run_lane, grid.run_first, grid.run_stop, grid.run_box, _SEARCH_RADII,
+                MAX_HEADING_ERROR, GEOS_TOLERANCE_M, WIDE_SEARCH_RADIUS_M + GEOS_TOLERANCE_M + BOX_MARGIN_M)
+
+    def _row_arguments(self, max_lanes: int) -> tuple:
+        """candidate_rows' arguments from the side neighbours on."""
+        return (self._side_start, self._side, self._segments.start, self._segments.count, self._segments.table, self._length,
                 self._succ_start, self._succ, self._points, self._point_step, self._point_arc, self._point_start, max_lanes,
                 CANDIDATE_POINTS, BACK_M, OFFSET_SCALE_M, HEADING_SCALE_RAD, DUPLICATE_MEAN_DISTANCE_M, MIN_HORIZON_M,
                 HORIZON_MARGIN)
-        # every (agent, start lane) pair's lane sequences; an agent's start lanes differ, so its sequences repeat
-        # only where a lane lists a successor twice: ranked_candidates drops those
-        found, uncertain = frame_candidates(xy, heading, speed, horizon_s, grid.grid, grid.cell_start, grid.run_lane,
-                                            grid.run_first, grid.run_stop, grid.run_box, _SEARCH_RADII, MAX_HEADING_ERROR,
-                                            GEOS_TOLERANCE_M, WIDE_SEARCH_RADIUS_M + GEOS_TOLERANCE_M + BOX_MARGIN_M, *rows)
-        if len(uncertain):  # the STRtree's queries for some agents' start lanes
-            found = candidate_rows(self._start_lanes(xy, heading).fields(), xy, heading, speed, horizon_s, *rows)
+
+    def _frame_lanes(self, num_agents: int, found: tuple[np.ndarray, ...]) -> FrameLanes:
+        """FrameLanes of candidate_rows' packed arrays."""
         index, value, polyline, lane_index = found
-        return FrameLanes(len(xy), index[0], index[1], polyline, value[0], value[1], value[2], index[2], index[3], lane_index,
-                          self._ids)
+        return FrameLanes(num_agents, index[0], index[1], polyline, value[0], value[1], value[2], index[2], index[3],
+                          lane_index, self._ids)

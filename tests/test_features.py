@@ -10,6 +10,7 @@ from edge_pred.features import (
     concat_batches,
     from_agent_frame,
     lookup_lanes,
+    lookup_lanes_of_rows,
     own_history_features,
     to_agent_frame,
 )
@@ -135,6 +136,34 @@ def test_frame_lanes_are_the_per_agent_lookups_resampled_one_by_one(lankershim_s
             assert c.polyline.tobytes() == one[j].polyline.tobytes()
             own = to_agent_frame(resample_polyline(c.polyline, LANE_POINTS)[None], batch.origin[i : i + 1], batch.yaw[i : i + 1])
             assert batch.lanes[i, j].tobytes() == own[0].astype(np.float32).tobytes()
+
+
+def test_the_lookup_of_rows_in_one_call_is_the_batch_lookup_at_agent_yaw_and_last_speeds(lankershim_scene):
+    """lookup_lanes_of_rows (poses and candidates in one kernel call) against candidate_lanes_batch at
+    agent_yaw's headings and last_speeds' speeds of the rows' subset, every array bit for bit: a real NGSIM
+    frame, rows out of order, -1 rows, NaN and infinite headings and velocities."""
+    from edge_pred.data.windows import frame_history
+    from edge_pred.kernels.agents import last_speeds
+
+    scene = lankershim_scene
+    present = np.flatnonzero(scene.valid[:, 40])
+    history = frame_history(scene, 40, present)
+    history.headings[::4, -1], history.headings[1::9, -1] = np.nan, np.inf
+    history.velocities[::8, -1, 0], history.velocities[2::11, -1, 1] = np.nan, np.inf
+    rows = np.random.default_rng(3).permutation(len(present))
+    rows[::5] = -1
+    for max_lanes, horizon_s in ((8, 3.0), (3, 6.0)):
+        ours = lookup_lanes_of_rows(history, scene.lane_map, rows, max_lanes, horizon_s)
+        kept = np.flatnonzero(rows >= 0)
+        own = history.subset(rows[kept])
+        speed = last_speeds(np.ascontiguousarray(own.velocities), np.arange(len(kept)))
+        expected = scene.lane_map.candidate_lanes_batch(own.positions[:, -1], agent_yaw(own), speed, max_lanes, horizon_s)
+        expected = expected.on_rows(kept, len(rows))
+        assert ours.num_agents == expected.num_agents == len(rows) and len(ours.agent) > len(rows)
+        for name in ("agent", "slot", "polyline", "lateral_offset", "heading_error", "cost", "lane_start", "lane_stop",
+                     "lane_index"):
+            a, b = getattr(ours, name), getattr(expected, name)
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), name
 
 
 def test_a_subset_of_every_row_in_order_is_the_history_itself_and_any_other_is_those_rows():

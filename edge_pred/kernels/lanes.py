@@ -516,3 +516,43 @@ def frame_candidates(xy, heading, speed, horizon_s, grid, cell_start, run_lane, 
     return candidate_rows(starts, xy, heading, speed, horizon_s, side_start, side, seg_start, seg_count, segments,
                           lane_length, succ_start, succ, points, point_step, point_arc, point_start, max_lanes, num_points,
                           back, offset_scale, heading_scale, near_m, min_ahead, margin), uncertain
+
+
+@njit(inline="always")
+def _finite(value, big):
+    """np.nan_to_num of one float: NaN 0, +-inf +-big."""
+    return 0.0 if value != value else min(max(value, -big), big)
+
+
+@compiled(f"Tuple(({F2}, {F1}, {F1}))({F3}, {F3}, {F2}, {I1})")
+def last_poses(positions, velocities, headings, rows):
+    """Per k, agent rows[k]'s (-1: none, a NaN pose) position, heading and speed at the last step of positions,
+    velocities (A, T, 2) and headings (A, T): the heading, or where it is not finite the direction of the
+    np.nan_to_num'd velocity (features.agent_yaw), and that velocity's norm (kernels.agents.last_speeds)."""
+    big = np.finfo(np.float64).max
+    last = positions.shape[1] - 1
+    xy, heading, speed = np.empty((len(rows), 2)), np.empty(len(rows)), np.empty(len(rows))
+    for k in range(len(rows)):
+        a = rows[k]
+        if a < 0:
+            xy[k, 0], xy[k, 1], heading[k], speed[k] = np.nan, np.nan, np.nan, np.nan
+            continue
+        vx, vy = _finite(velocities[a, last, 0], big), _finite(velocities[a, last, 1], big)
+        xy[k, 0], xy[k, 1] = positions[a, last, 0], positions[a, last, 1]
+        heading[k] = headings[a, last] if math.isfinite(headings[a, last]) else math.atan2(vy, vx)
+        speed[k] = math.sqrt(vx * vx + vy * vy)
+    return xy, heading, speed
+
+
+@compiled(f"Tuple(({CANDIDATES}, {I1}))({F3}, {F3}, {F2}, {I1}, float64, {F1}, {I1}, {I1}, {I1}, {I1}, {F2}, {F1}, float64, "
+          f"float64, float64, {ROWS})")
+def history_candidates(positions, velocities, headings, rows, horizon_s, grid, cell_start, run_lane, run_first, run_stop,
+                       run_box, radii, max_heading_error, tolerance, reach, side_start, side, seg_start, seg_count, segments,
+                       lane_length, succ_start, succ, points, point_step, point_arc, point_start, max_lanes, num_points, back,
+                       offset_scale, heading_scale, near_m, min_ahead, margin):
+    """`frame_candidates` at the `last_poses` of agents rows of a history, in one call."""
+    xy, heading, speed = last_poses(positions, velocities, headings, rows)
+    return frame_candidates(xy, heading, speed, horizon_s, grid, cell_start, run_lane, run_first, run_stop, run_box, radii,
+                            max_heading_error, tolerance, reach, side_start, side, seg_start, seg_count, segments,
+                            lane_length, succ_start, succ, points, point_step, point_arc, point_start, max_lanes, num_points,
+                            back, offset_scale, heading_scale, near_m, min_ahead, margin)

@@ -30,7 +30,7 @@ import numpy as np
 from edge_pred.contract import DT_S
 from edge_pred.errors import MalformedFrame
 from edge_pred.export.manifest import ModelScope
-from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes, own_history_features
+from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes_of_rows, own_history_features
 from edge_pred.kernels.paths import map_frame_paths, mode_lane_index
 from edge_pred.maps import FrameLanes, LaneMap
 from edge_pred.prediction import Prediction, Predictor
@@ -139,8 +139,8 @@ def fallback_plan(plan: AgentPlan) -> AgentPlan:
 def lookup_frame_lanes(pipe: Pipeline, history: AgentHistory, plan: AgentPlan) -> FrameLanes:
     """Candidate lanes of the model rows fit for the model (the training lookup, with the model's max_lanes and
     lane horizon)."""
-    return lookup_lanes(history.subset(plan.model_rows), pipe.lane_map, plan.usable, pipe.scope.max_lanes,
-                        pipe.scope.lane_horizon_s)
+    return lookup_lanes_of_rows(history, pipe.lane_map, np.where(plan.usable, plan.model_rows, -1), pipe.scope.max_lanes,
+                                pipe.scope.lane_horizon_s)
 
 
 def fallback_features(history: AgentHistory, rows: np.ndarray) -> FeatureBatch | None:
