@@ -338,8 +338,13 @@ def test_frames_teach_the_deadline_budget_each_part(scene, predictor):
 def test_a_frame_over_budget_skips_the_lane_lookup(scene, predictor, monkeypatch):
     budget = DeadlineBudget(budget_ms=1e4)
     pipe = make(predictor, scene.lane_map, budget=budget)
-    looked_up, lookup = [], scene.lane_map.candidate_lanes_batch
-    monkeypatch.setattr(scene.lane_map, "candidate_lanes_batch", lambda xy, *rest: looked_up.append(len(xy)) or lookup(xy, *rest))
+    looked_up, lookup = [], scene.lane_map.candidate_lanes_at_last_poses  # how many rows each frame looks up
+
+    def counted(positions, velocities, headings, rows, *rest):
+        looked_up.append(int((rows >= 0).sum()))
+        return lookup(positions, velocities, headings, rows, *rest)
+
+    monkeypatch.setattr(scene.lane_map, "candidate_lanes_at_last_poses", counted)
     outcomes = run_frames(pipe, scene_payloads(scene, 30))
     budget.budget_ms = 0.0
     late = run_frames(pipe, scene_payloads(scene, 31)[30:])[0]
