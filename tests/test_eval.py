@@ -150,9 +150,9 @@ def test_eval_of_an_onnx_model_looks_lanes_up_over_the_lane_horizon_of_its_manif
     from tests.runtime.conftest import cv_graph, write_model_with_manifest
 
     asked: set[float] = set()
-    lookup = LaneMap.candidate_lanes_batch
-    monkeypatch.setattr(LaneMap, "candidate_lanes_batch",
-                        lambda self, *args: asked.add(args[4]) or lookup(self, *args))  # fmt: skip
+    lookup = LaneMap.candidate_lanes_at_last_poses  # (positions, velocities, headings, rows, max_lanes, horizon_s)
+    monkeypatch.setattr(LaneMap, "candidate_lanes_at_last_poses",
+                        lambda self, *args: asked.add(args[5]) or lookup(self, *args))  # fmt: skip
     for horizon in (None, 6.0):
         folder = tmp_path / f"model-{horizon}"
         model = write_model_with_manifest(cv_graph(), folder)

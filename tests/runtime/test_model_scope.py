@@ -105,9 +105,10 @@ def test_a_15_step_history_goes_to_the_fallback_under_min_history_20_and_to_the_
 
 def test_lanes_are_looked_up_with_the_manifests_max_lanes(scene, tmp_path, monkeypatch):
     asked = []
-    lookup = scene.lane_map.candidate_lanes_batch
-    monkeypatch.setattr(scene.lane_map, "candidate_lanes_batch",
-                        lambda xy, heading, speed, max_lanes, *rest: asked.append(max_lanes) or lookup(xy, heading, speed, max_lanes, *rest))
+    lookup = scene.lane_map.candidate_lanes_at_last_poses
+    monkeypatch.setattr(scene.lane_map, "candidate_lanes_at_last_poses",
+                        lambda positions, velocities, headings, rows, max_lanes, *rest:
+                        asked.append(max_lanes) or lookup(positions, velocities, headings, rows, max_lanes, *rest))
     frames = payloads(scene, 30)
     _, default = run(scoped_model(tmp_path / "old"), scene.lane_map, frames)
     assert set(asked) == {MAX_LANES}
@@ -122,15 +123,15 @@ def test_lanes_are_looked_up_with_the_manifests_max_lanes(scene, tmp_path, monke
 
 def test_lanes_reach_as_far_ahead_as_the_manifests_lane_horizon(scene, tmp_path, monkeypatch):
     asked, reach = [], []
-    lookup = scene.lane_map.candidate_lanes_batch
+    lookup = scene.lane_map.candidate_lanes_at_last_poses
 
-    def recorded(xy, heading, speed, max_lanes, horizon_s):
-        found = lookup(xy, heading, speed, max_lanes, horizon_s)
+    def recorded(positions, velocities, headings, rows, max_lanes, horizon_s):
+        found = lookup(positions, velocities, headings, rows, max_lanes, horizon_s)
         asked.append(horizon_s)
         reach.append(np.linalg.norm(np.diff(found.polyline, axis=1), axis=2).sum())
         return found
 
-    monkeypatch.setattr(scene.lane_map, "candidate_lanes_batch", recorded)
+    monkeypatch.setattr(scene.lane_map, "candidate_lanes_at_last_poses", recorded)
     frames = payloads(scene, 30)
     run(scoped_model(tmp_path / "old"), scene.lane_map, frames)
     assert set(asked) == {LANE_HORIZON_S}
