@@ -74,6 +74,16 @@ def scene():
     return load_commonroad(SCENE)
 
 
+def graph_tokens(session, deadline: float) -> list[str]:
+    """The liveliness tokens of the domain, asked again until serve's publisher is among them or the deadline
+    passes (serve declares its subscription first: on a loaded machine its publisher can follow a moment later)."""
+    while True:
+        tokens = [str(reply.ok.key_expr) for reply in session.liveliness().get(f"@ros2_lv/{DOMAIN}/**", timeout=5.0)]
+        if any("/edge_pred" in t and t.split("/")[5] == "MP" for t in tokens) or time.monotonic() > deadline:
+            return tokens
+        time.sleep(0.1)
+
+
 @pytest.fixture(scope="module")
 def autoware_run(tmp_path_factory, served_model, loopback_zenoh, scene):
     """serve --config runtime/serve-autoware.toml on the NGSIM map; the client publishes STEPS frames and keeps
@@ -104,7 +114,7 @@ def autoware_run(tmp_path_factory, served_model, loopback_zenoh, scene):
         while not publisher.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.05)
         assert publisher.matching_status.matching, "serve never subscribed to the TrackedObjects key"
-        tokens = [str(reply.ok.key_expr) for reply in session.liveliness().get(f"@ros2_lv/{DOMAIN}/**", timeout=5.0)]
+        tokens = graph_tokens(session, deadline)
         for t in range(STEPS):
             message = tracked_message(scene, t)
             sent[T0_NS + t * 100_000_000] = message
