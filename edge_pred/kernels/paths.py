@@ -258,7 +258,7 @@ def _write_probability(out, n, value, decimals, scale, units_per_one, groups, pa
     return np.int64(_write_decimal(out, np.uint64(n), value, units, units_per_one, groups, pad))
 
 
-@njit(inline="always", error_model="numpy")
+@njit(error_model="numpy")
 def _write_lists(out, n, values, r, h, scale, units_per_one, groups, pad):
     """Writes values[r, h] (T, C) as orjson writes it, [[v, ...], ...] (_write_decimal); the end, or -1."""
     n = np.uint64(n)  # unsigned: an index numba need not check for wrapping around
