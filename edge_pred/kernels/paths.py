@@ -212,6 +212,13 @@ def _write_decimal(out, n, value, units, units_per_one, groups, pad):
         n = _put_short_whole(out, n, whole)
     else:
         n = _write_whole(out, n, whole)
+    return _write_fraction(out, n, units, whole, units_per_one, groups, pad)
+
+
+@njit(inline="always")
+def _write_fraction(out, n, units, whole, units_per_one, groups, pad):
+    """Writes the point and the fraction of a value of `units` (a float, a whole number of 10**-decimals) and
+    whole part `whole` (uint64) at out[n:] (n uint64), as _write_decimal; returns the end."""
     out[n] = 46  # "."
     fraction = (np.uint64(np.int64(units)) - whole * units_per_one) * pad
     if groups == 1:  # decimals 0 to 3
@@ -244,7 +251,9 @@ def _put(out, n, source, start, stop):
 @njit(error_model="numpy")
 def _write_probability(out, n, value, decimals, scale, units_per_one, groups, pad):
     """A probability rounded to `decimals` as orjson prints it: _write_decimal, but 1 to 9 units of
-    10**-decimals where decimals > MAX_FIXED_DECIMALS with orjson's exponent ("5e-6"). The end, or -1."""
+    10**-decimals where decimals > MAX_FIXED_DECIMALS with orjson's exponent ("5e-6"). The end, or -1, for any
+    value but 0.0 to 1.0 too (-0.0 included): the whole part is one digit, no sign (no second copy of
+    _write_decimal for numba to compile)."""
     units = np.rint(abs(value) * scale)
     if decimals > MAX_FIXED_DECIMALS and 0.0 < units < 10.0 ** (decimals - MAX_FIXED_DECIMALS):
         if 1.0 <= units <= 9.0 and value > 0.0 and units / scale == value and decimals <= 9:
@@ -252,10 +261,14 @@ def _write_probability(out, n, value, decimals, scale, units_per_one, groups, pa
             out[n + 1], out[n + 2], out[n + 3] = 101, 45, 48 + decimals  # "e-" and one exponent digit
             return n + 4
         return -1  # an exponent form of more digits: left to orjson
+    if not 0.0 <= value <= 1.0 or math.copysign(1.0, value) < 0.0:
+        return -1
     units = _decimal_units(value, scale)
     if units < 0.0:
         return -1
-    return np.int64(_write_decimal(out, np.uint64(n), value, units, units_per_one, groups, pad))
+    whole = np.uint64(value == 1.0)
+    out[n] = np.uint64(48) + whole
+    return np.int64(_write_fraction(out, np.uint64(n + 1), units, whole, units_per_one, groups, pad))
 
 
 @njit(error_model="numpy")
