@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, types
+from numba.extending import intrinsic
 
 from edge_pred.kernels.compile import I1, compiled
 
@@ -64,9 +65,27 @@ def _u32(buf, at):
     return np.int64(buf[at]) | np.int64(buf[at + 1]) << 8 | np.int64(buf[at + 2]) << 16 | np.int64(buf[at + 3]) << 24
 
 
-@njit(inline="always")
+@intrinsic
+def _as_float(typingctx, bits):
+    """bits (uint64, uint32) as the float of their width (float64, float32), every bit kept (NaN payloads
+    too): what .view does, without numba compiling a slice and .view's checks per call."""
+    float_type = types.float64 if bits.bitwidth == 64 else types.float32
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(float_type))
+    return float_type(bits), codegen
+
+
+@njit  # not inlined in numba's IR: typed once, not at each use (LLVM inlines the call)
+def _f32(buf, at):
+    """The little-endian float32 at buf[at:at + 4]."""
+    return _as_float(np.uint32(_u32(buf, at)))
+
+
+@njit
 def _f64(buf, at):
-    return buf[at:at + 8].view(np.float64)[0]
+    """The little-endian float64 at buf[at:at + 8]."""
+    return _as_float(np.uint64(_u32(buf, at)) | np.uint64(_u32(buf, at + 4)) << np.uint64(32))
 
 
 @compiled(types.Tuple((types.int64[:, ::1], types.float64[:, ::1], types.int64, types.int64))(
@@ -93,7 +112,7 @@ def scan_tracked_objects(buf, pos, n, kinematics_bytes, twist_offset):
             at = pos + 24 + 8 * c
             if at + (1 if n_class == 1 else 8) > size:
                 return layout, numbers, TRUNCATED, 0
-            prob = buf[at + 4:at + 8].view(np.float32)[0] if n_class > 1 else np.float32(0.0)
+            prob = _f32(buf, at + 4) if n_class > 1 else np.float32(0.0)
             if n_class == 1 or prob > best:
                 label, best = buf[at], prob
         k = end_class + (4 - end_class) % 8
