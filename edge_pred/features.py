@@ -151,7 +151,7 @@ def lookup_lanes_of_rows(
     horizon_s: float = LANE_HORIZON_S,
 ) -> FrameLanes:
     """lookup_lanes of agents k = 0 to R - 1 at history's rows rows[k] (R,) (-1: none), in one kernel call
-    (`LaneMap.candidate_lanes_at_last_poses`: agent_yaw's heading, last_speeds' speed)."""
+    (`LaneMap.candidate_lanes_at_last_poses`: agent_yaw's heading, the last velocity's norm)."""
     positions, velocities, headings = (np.ascontiguousarray(v, dtype=float)
                                        for v in (history.positions, history.velocities, history.headings))
     return lane_map.candidate_lanes_at_last_poses(positions, velocities, headings, rows.astype(np.int64, copy=False),

@@ -138,12 +138,11 @@ def test_frame_lanes_are_the_per_agent_lookups_resampled_one_by_one(lankershim_s
             assert batch.lanes[i, j].tobytes() == own[0].astype(np.float32).tobytes()
 
 
-def test_the_lookup_of_rows_in_one_call_is_the_batch_lookup_at_agent_yaw_and_last_speeds(lankershim_scene):
+def test_the_lookup_of_rows_in_one_call_is_the_batch_lookup_at_agent_yaw_and_the_last_speeds(lankershim_scene):
     """lookup_lanes_of_rows (poses and candidates in one kernel call) against candidate_lanes_batch at
-    agent_yaw's headings and last_speeds' speeds of the rows' subset, every array bit for bit: a real NGSIM
+    agent_yaw's headings and the norms of the last velocities (NaN 0, as np.nan_to_num) of the rows' subset, every array bit for bit: a real NGSIM
     frame, rows out of order, -1 rows, NaN and infinite headings and velocities."""
     from edge_pred.data.windows import frame_history
-    from edge_pred.kernels.agents import last_speeds
 
     scene = lankershim_scene
     present = np.flatnonzero(scene.valid[:, 40])
@@ -156,7 +155,8 @@ def test_the_lookup_of_rows_in_one_call_is_the_batch_lookup_at_agent_yaw_and_las
         ours = lookup_lanes_of_rows(history, scene.lane_map, rows, max_lanes, horizon_s)
         kept = np.flatnonzero(rows >= 0)
         own = history.subset(rows[kept])
-        speed = last_speeds(np.ascontiguousarray(own.velocities), np.arange(len(kept)))
+        with np.errstate(over="ignore"):
+            speed = np.linalg.norm(np.nan_to_num(own.velocities[:, -1]), axis=1)
         expected = scene.lane_map.candidate_lanes_batch(own.positions[:, -1], agent_yaw(own), speed, max_lanes, horizon_s)
         expected = expected.on_rows(kept, len(rows))
         assert ours.num_agents == expected.num_agents == len(rows) and len(ours.agent) > len(rows)

@@ -9,7 +9,7 @@ import numpy as np
 import orjson
 import pytest
 
-from edge_pred.kernels.agents import agent_frame_history, last_speeds, nearest_within, neighbour_poses
+from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses
 from edge_pred.kernels.compile import compiled
 from edge_pred.kernels.modes import gather_modes
 from edge_pred.kernels.paths import map_frame_paths, mode_lane_index, objects_json
@@ -51,15 +51,18 @@ def test_agent_frame_histories_are_the_numpy_expressions_bit_for_bit():
         assert ours.tobytes() == reference.tobytes()
 
 
-def test_last_speeds_are_the_norm_of_the_nan_to_num_velocity_bit_for_bit():
+def test_the_last_poses_speeds_are_the_norm_of_the_nan_to_num_velocity_bit_for_bit():
+    from edge_pred.kernels.lanes import last_poses
+
     rng = np.random.default_rng(2)
     velocities = rng.normal(0.0, 10.0, (9, 20, 2))
     velocities[:6, -1] = [[np.nan, 3.0], [np.inf, 0.0], [-np.inf, np.nan], [1e200, 1e200], [0.0, -0.0], [3.0, 4.0]]
+    positions, headings = np.zeros_like(velocities), np.zeros(velocities.shape[:2])
     rows = np.array([8, 0, 1, 2, 3, 4, 5, 0], dtype=np.int64)
     with np.errstate(over="ignore"):
         reference = np.linalg.norm(np.nan_to_num(velocities[:, -1]), axis=1)[rows]
-    assert last_speeds(velocities, rows).tobytes() == reference.tobytes()
-    assert last_speeds(velocities, rows[:0]).shape == (0,)
+    assert last_poses(positions, velocities, headings, rows)[2].tobytes() == reference.tobytes()
+    assert last_poses(positions, velocities, headings, rows[:0])[2].shape == (0,)
 
 
 @pytest.mark.parametrize("agents", [0, 1, 2, 3, 12, 17, 40, 256])

@@ -36,21 +36,6 @@ def agent_frame_history(positions, velocities, valid, origin, cos, sin, hist_pos
             hist_pos[a, t, 0] = hist_pos[a, t, 1] = hist_vel[a, t, 0] = hist_vel[a, t, 1] = 0.0
 
 
-@compiled(f"{F1}({F3}, {I1})")
-def last_speeds(velocities, rows):
-    """Per row r: the speed of agent rows[r] at its last step (velocities (A, T, 2)), as np.linalg.norm of the
-    np.nan_to_num'd velocity (NaN 0, +-inf the largest finite float): (R,)."""
-    big = np.finfo(np.float64).max
-    speed = np.empty(len(rows))
-    last = velocities.shape[1] - 1
-    for r in range(len(rows)):
-        vx, vy = velocities[rows[r], last, 0], velocities[rows[r], last, 1]
-        vx = 0.0 if vx != vx else min(max(vx, -big), big)
-        vy = 0.0 if vy != vy else min(max(vy, -big), big)
-        speed[r] = math.sqrt(vx * vx + vy * vy)
-    return speed
-
-
 @njit(inline="always")
 def _keep(idx, dist, found, i, j, d):
     """Insert other agent j at distance d into agent i's ranked slots (idx, dist (A, M), found (A,)), ranked

@@ -528,7 +528,7 @@ def _finite(value, big):
 def last_poses(positions, velocities, headings, rows):
     """Per k, agent rows[k]'s (-1: none, a NaN pose) position, heading and speed at the last step of positions,
     velocities (A, T, 2) and headings (A, T): the heading, or where it is not finite the direction of the
-    np.nan_to_num'd velocity (features.agent_yaw), and that velocity's norm (kernels.agents.last_speeds)."""
+    np.nan_to_num'd velocity (features.agent_yaw), and that velocity's norm (as np.linalg.norm computes it)."""
     big = np.finfo(np.float64).max
     last = positions.shape[1] - 1
     xy, heading, speed = np.empty((len(rows), 2)), np.empty(len(rows)), np.empty(len(rows))
