@@ -66,9 +66,10 @@ def _pose(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> dict:
             "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}}
 
 
-def _strip(points: list[list[float]], color: dict, thickness: float) -> dict:
-    return {"type": 0, "pose": _pose(), "thickness": thickness, "scale_invariant": False,
-            "points": [{"x": x, "y": y, "z": 0.0} for x, y in points], "color": color, "colors": [], "indices": []}
+def _strip(points: list[dict] | orjson.Fragment, color: dict, thickness: float) -> dict:
+    """A line strip through points: {"x", "y", "z"} dicts, or the text orjson writes for them."""
+    return {"type": 0, "pose": _pose(), "thickness": thickness, "scale_invariant": False, "points": points,
+            "color": color, "colors": [], "indices": []}
 
 
 def _entity(entity_id: str, stamp_ns: int, frame_id: str, lifetime_ns: int, **primitives: list) -> dict:
@@ -88,7 +89,8 @@ def map_scene(centerlines: dict[str, np.ndarray], stamp_ns: int, frame_id: str =
     """All lane centerlines, kept until replaced (lifetime 0)."""
     grey = {"r": 0.6, "g": 0.6, "b": 0.6, "a": 1.0}
     entities = [
-        _entity(f"lane/{lane_id}", stamp_ns, frame_id, 0, lines=[_strip(line.tolist(), grey, 0.15)])
+        _entity(f"lane/{lane_id}", stamp_ns, frame_id, 0,
+                lines=[_strip([{"x": x, "y": y, "z": 0.0} for x, y in line.tolist()], grey, 0.15)])
         for lane_id, line in centerlines.items()
     ]
     return orjson.dumps({"deletions": [], "entities": entities})
@@ -113,8 +115,7 @@ def _object_entities(batch: PathBatch, boxes: dict[str, PerceptionObject], stamp
     for row, (object_id, probs) in enumerate(zip(batch.object_ids, batch.prob.tolist())):
         box = boxes[object_id]
         lines = [
-            {"type": 0, "pose": _pose(), "thickness": 0.1 + 0.3 * prob, "scale_invariant": False, "points": path,
-             "color": {"r": base[0], "g": base[1], "b": base[2], "a": 0.25 + 0.75 * prob}, "colors": [], "indices": []}
+            _strip(path, {"r": base[0], "g": base[1], "b": base[2], "a": 0.25 + 0.75 * prob}, 0.1 + 0.3 * prob)
             for prob, path in zip(probs, points[row * modes:(row + 1) * modes])
         ]
         label = f"{object_id}{' cv' if batch.fallback else ''} " + " ".join(f"{prob:.2f}" for prob in probs)

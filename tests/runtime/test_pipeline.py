@@ -155,7 +155,8 @@ def reference_scene(perception, prediction: PredictionFrame) -> bytes:
     for obj in prediction.objects:
         box = boxes[obj.object_id]
         base = (1.0, 0.55, 0.0) if obj.fallback else (0.1, 0.5, 1.0)
-        lines = [_strip(m.xy.tolist(), {"r": base[0], "g": base[1], "b": base[2], "a": 0.25 + 0.75 * m.prob}, 0.1 + 0.3 * m.prob)
+        lines = [_strip([{"x": x, "y": y, "z": 0.0} for x, y in m.xy.tolist()],
+                        {"r": base[0], "g": base[1], "b": base[2], "a": 0.25 + 0.75 * m.prob}, 0.1 + 0.3 * m.prob)
                  for m in obj.modes]
         label = f"{obj.object_id}{' cv' if obj.fallback else ''} " + " ".join(f"{m.prob:.2f}" for m in obj.modes)
         entities.append(_entity(
