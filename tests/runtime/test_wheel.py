@@ -5,6 +5,8 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -31,7 +33,24 @@ def installed(tmp_path_factory) -> tuple[Path, Path]:
     bin_dir = folder / "venv" / "bin"
     subprocess.run([sys.executable, "-m", "pip", "--python", str(bin_dir / "python"), "install", "-q", "--no-compile",
                     "-c", str(REPO / "constraints.txt"), str(wheel)], check=True, timeout=1500, capture_output=True)
+    package = folder / "venv" / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages" / "edge_pred"
+    seed_numba_cache(REPO / "edge_pred", package)
     return wheel, bin_dir
+
+
+def seed_numba_cache(source: Path, installed: Path) -> None:
+    """Copy the repository's numba cache (what earlier tests compiled) beside the installed package's same
+    sources, their modification times aligned, so that the wheel's kernels load instead of compiling again
+    (about half this file's time). numba keys its index on the source's (mtime, size) and the function's
+    bytecode, not on its path: a file whose entry is missing or stale is simply compiled, as on a first start."""
+    for cached in source.rglob("__pycache__/*.nb[ic]"):
+        module = cached.parent.parent / f"{cached.name.split('.')[0]}.py"
+        twin = installed / module.relative_to(source)
+        if twin.exists() and twin.read_bytes() == module.read_bytes():
+            (twin.parent / "__pycache__").mkdir(exist_ok=True)
+            shutil.copy2(cached, twin.parent / "__pycache__" / cached.name)
+            stat = module.stat()
+            os.utime(twin, ns=(stat.st_atime_ns, stat.st_mtime_ns))
 
 
 def test_the_wheel_carries_the_shipped_defaults_as_they_are_in_the_repository(installed):
