@@ -1,4 +1,4 @@
-"""The benchmark tools: tools/ab_compare.py (its summary, and HEAD against itself), tools/bench_lanes.py
+"""The benchmark tools: tools/ab_compare.py (its summary, its trees, and this checkout against itself), tools/bench_lanes.py
 --against (an in-process A/B of the lane lookup, here this checkout against itself), tools/stall_probe.py and
 tools/model_cost.py's FLOP count and tools/bench_compile.py's cold and warm imports."""
 
@@ -14,7 +14,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tools"))
 
-from ab_compare import flatten, summary_rows  # noqa: E402
+from ab_compare import flatten, summary_rows, trees  # noqa: E402
 from bench_compile import cold_and_warm  # noqa: E402
 from model_cost import graph_flops  # noqa: E402
 
@@ -40,13 +40,23 @@ def test_a_cold_import_compiles_what_the_warm_one_reads_from_the_cache():
 
 
 @pytest.mark.skipif(not (REPO / ".git").exists(), reason="needs the git checkout (git archive)")
-def test_head_against_itself_publishes_the_same_payloads():
-    done = subprocess.run(
-        [sys.executable, str(REPO / "tools" / "ab_compare.py"), "HEAD", "HEAD", "--runs", "1", "--keys", "outputs,total.mean",
-         "--", "profile_frame", "--sizes", "8", "--frames", "3", "--no-log"],
+def test_a_commit_is_unpacked_once_and_a_worktree_used_as_it_is(tmp_path):
+    same = trees("HEAD", "HEAD", tmp_path)
+    assert same["before"] == same["after"] == tmp_path / "before"
+    committed = subprocess.run(["git", "-C", str(REPO), "show", "HEAD:tools/ab_compare.py"], capture_output=True, check=True).stdout
+    assert (same["before"] / "tools" / "ab_compare.py").read_bytes() == committed
+    mixed = trees("HEAD", str(REPO), tmp_path / "mixed")
+    assert mixed == {"before": tmp_path / "mixed" / "before", "after": REPO}
+
+
+def test_this_checkout_against_itself_publishes_the_same_payloads():
+    done = subprocess.run(  # the worktree on both sides: its warm numba cache, not a cold compile in an unpacked copy
+        [sys.executable, str(REPO / "tools" / "ab_compare.py"), str(REPO), str(REPO), "--runs", "1", "--keys",
+         "outputs,total.mean", "--", "profile_frame", "--sizes", "8", "--frames", "3", "--no-log"],
         capture_output=True, text=True, timeout=600,
     )
     assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.count("run 1 ") == 2
     (digest_row,) = [row for row in done.stdout.splitlines() if row.startswith("| outputs |")]
     _, before, after, _ = digest_row.split("|")[1:]
     assert before.strip() == after.strip() and len(before.strip()) == 64

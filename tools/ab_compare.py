@@ -3,14 +3,14 @@
     .venv/bin/python tools/ab_compare.py BEFORE AFTER [--runs 6] [--keys lanes,total] -- profile_frame [tool args]
 
 Each commit is unpacked with `git archive` into a temporary folder (one folder when both name the same
-commit) and the tool (`tools/<name>.py` of that
-tree) is run from there with this Python, `--json FILE` added, `runs` times per commit, BEFORE then AFTER
-in turn, so that the machine's load hits both alike. A tool started from its tree imports that tree's
-`edge_pred`, and so do the processes it starts with `python -m edge_pred.cli` (the tree is their working
-folder and first on PYTHONPATH). Prints the load average at the start of every run, then one row per
-number of the tools' JSON (flattened paths; `--keys`: only paths containing one of these words): the
-median over the runs of each commit and its range; for other values (a digest of the outputs, say) the
-distinct values of each commit's runs.
+commit); a side that names a folder holding `tools/` (a worktree, uncommitted changes included) is used as
+it is. The tool (`tools/<name>.py` of that tree) is run from there with this Python, `--json FILE` added,
+`runs` times per side, BEFORE then AFTER in turn, so that the machine's load hits both alike. A tool
+started from its tree imports that tree's `edge_pred`, and so do the processes it starts with
+`python -m edge_pred.cli` (the tree is their working folder and first on PYTHONPATH). Prints the load
+average at the start of every run, then one row per number of the tools' JSON (flattened paths; `--keys`:
+only paths containing one of these words): the median over the runs of each side and its range; for other
+values (a digest of the outputs, say) the distinct values of each side's runs.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def unpack(commit: str, folder: Path) -> Path:
     """The tree of commit, unpacked into folder (created)."""
-    folder.mkdir()
+    folder.mkdir(parents=True)
     archive = subprocess.run(["git", "-C", str(REPO), "archive", commit], check=True, capture_output=True).stdout
     subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
     return folder
@@ -38,6 +38,22 @@ def unpack(commit: str, folder: Path) -> Path:
 def resolve(commit: str) -> str:
     """The commit's full hash."""
     return subprocess.run(["git", "-C", str(REPO), "rev-parse", commit], check=True, capture_output=True, text=True).stdout.strip()
+
+
+def is_worktree(side: str) -> bool:
+    """Whether side names a folder of the repository's layout rather than a commit."""
+    return (Path(side) / "tools").is_dir()
+
+
+def trees(before: str, after: str, tmp: Path) -> dict[str, Path]:
+    """{'before': folder, 'after': folder}: worktrees as they are, commits unpacked; one folder when both sides
+    are the same (the second side's runs then reuse numba's cache)."""
+    key = {side: str(Path(side).resolve()) if is_worktree(side) else resolve(side) for side in (before, after)}
+    folders: dict[str, Path] = {}
+    for name, side in (("before", before), ("after", after)):
+        if key[side] not in folders:
+            folders[key[side]] = Path(side).resolve() if is_worktree(side) else unpack(side, tmp / name)
+    return {"before": folders[key[before]], "after": folders[key[after]]}
 
 
 def run_tool(tree: Path, tool: str, args: list[str], out: Path) -> dict:
@@ -94,11 +110,9 @@ def main() -> None:
     tool_args = args.tool_args[1:] if args.tool_args[:1] == ["--"] else args.tool_args
     runs: dict[str, list[dict]] = {"before": [], "after": []}
     with tempfile.TemporaryDirectory(prefix="ab_") as tmp:
-        before = unpack(args.before, Path(tmp) / "before")
-        same = resolve(args.before) == resolve(args.after)  # one tree: the second run reuses numba's cache
-        trees = {"before": before, "after": before if same else unpack(args.after, Path(tmp) / "after")}
+        folders = trees(args.before, args.after, Path(tmp))
         for i in range(args.runs):
-            for side, tree in trees.items():
+            for side, tree in folders.items():
                 load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
                 print(f"run {i + 1} {side} ({getattr(args, side)}), load average {load}", flush=True)
                 runs[side].append(run_tool(tree, args.tool, tool_args, Path(tmp) / f"{side}-{i}.json"))
