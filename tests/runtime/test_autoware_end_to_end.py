@@ -131,9 +131,10 @@ def autoware_run(tmp_path_factory, served_model, loopback_zenoh, scene):
 
 
 def test_predicted_objects_answer_the_tracked_objects_of_a_real_scene(autoware_run):
-    received, sent, _, _ = autoware_run
+    received, sent, _, folder = autoware_run
     _, decode = ros.codec(PREDICTED)
-    assert len(received) >= STEPS * 0.8
+    # a loaded runner may supersede a few frames (stale, by rule); serve's own counts say which, if too many
+    assert len(received) >= STEPS * 0.8, (len(received), (folder / "serve.out").read_text()[-3000:])
     sequences = []
     for payload, attachment in received:
         assert payload[:4] == b"\x00\x01\x00\x00"
