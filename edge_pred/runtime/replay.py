@@ -150,15 +150,36 @@ class ReplayRun:
     wall_s: float
     cpu_s: float  # process CPU time of the replay loop
     model_cpu_s: float  # of it, the exported model's session.run (the frames' diagnostics model_cpu_ms)
-    truth: dict[str, dict[int, tuple[float, float]]]  # object id -> grid step -> observed (x, y)
+    truth: dict[str, tuple[int, np.ndarray]]  # object id -> (first grid step, (steps, 2) observed x, y; NaN unseen)
 
     def future(self, object_id: str, step: int) -> np.ndarray | None:
-        """(PRED_STEPS, 2) observed positions of an object after `step`, or None unless all 30 were observed."""
+        """(PRED_STEPS, 2) observed positions of an object after `step` (a read-only view), or None unless all
+        30 were observed."""
         from edge_pred.contract import PRED_STEPS
 
-        track = self.truth.get(object_id, {})
-        points = [track.get(step + k) for k in range(1, PRED_STEPS + 1)]
-        return None if any(p is None for p in points) else np.asarray(points, dtype=np.float64)
+        first, points = self.truth.get(object_id, (0, NO_POINTS))
+        start = step + 1 - first
+        if start < 0 or start + PRED_STEPS > len(points):
+            return None
+        window = points[start:start + PRED_STEPS]
+        return None if np.isnan(window[:, 0]).any() else window
+
+
+NO_POINTS = np.empty((0, 2))
+
+
+def observed_tracks(seen: dict[str, dict[int, tuple[float, float]]]) -> dict[str, tuple[int, np.ndarray]]:
+    """{object id: {grid step: (x, y)}} -> {object id: (first step, (last - first + 1, 2) positions, NaN where
+    the object was not seen)}, read-only."""
+    tracks = {}
+    for object_id, by_step in seen.items():
+        steps = np.fromiter(by_step, dtype=np.int64, count=len(by_step))
+        first = int(steps.min())
+        points = np.full((int(steps.max()) - first + 1, 2), np.nan)
+        points[steps - first] = list(by_step.values())
+        points.flags.writeable = False
+        tracks[object_id] = (first, points)
+    return tracks
 
 
 def replay_frames(recorded: RecordedLog, pipe) -> ReplayRun:
@@ -188,8 +209,8 @@ def replay_frames(recorded: RecordedLog, pipe) -> ReplayRun:
             stage_ms.setdefault(stage, []).append(ms)
         frames.append(ReplayedFrame(rec.rx_index, grid_step(outcome.frame.stamp_ns), outcome.frame, outcome.history,
                                     outcome.prediction, outcome.payload))
-    return ReplayRun(frames, frame_ms, stage_ms, time.perf_counter() - start, time.process_time() - cpu_start,
-                     model_cpu_ms / 1e3, truth)
+    wall_s, cpu_s = time.perf_counter() - start, time.process_time() - cpu_start
+    return ReplayRun(frames, frame_ms, stage_ms, wall_s, cpu_s, model_cpu_ms / 1e3, observed_tracks(truth))
 
 
 def accuracy(run: ReplayRun, lane_map) -> dict:
@@ -198,25 +219,28 @@ def accuracy(run: ReplayRun, lane_map) -> dict:
     from edge_pred.metrics import TargetErrors, summarize, target_errors
     from edge_pred.prediction import Prediction
 
-    by_modes: dict[int, list[tuple[np.ndarray, list[float], np.ndarray]]] = {}  # mode count -> targets
+    by_modes: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}  # mode count -> targets
     for replayed in run.frames:
-        for obj in replayed.prediction.objects:
-            future = run.future(obj.object_id, replayed.step)
+        for _, batch, index in frame_order(replayed.prediction.batches):
+            future = run.future(batch.object_ids[index], replayed.step)
             if future is not None:
-                target = (np.stack([m.xy for m in obj.modes]), [m.prob for m in obj.modes], future)
-                by_modes.setdefault(len(obj.modes), []).append(target)
+                by_modes.setdefault(batch.xy.shape[1], []).append((batch.xy[index], batch.prob[index], future))
     parts = []
     for k, targets in by_modes.items():
         n = len(targets)
-        prediction = Prediction(
-            xy=np.stack([t[0] for t in targets]), sigma=np.zeros((n, k, PRED_STEPS, 3), dtype=np.float32),
-            prob=np.asarray([t[1] for t in targets], dtype=np.float32), lane_index=np.full((n, k), -1),
-        )
+        xy, prob, futures = (np.stack(column) for column in zip(*targets))
+        prediction = Prediction(xy=xy, sigma=np.zeros((n, k, PRED_STEPS, 3), dtype=np.float32),
+                                prob=prob.astype(np.float32), lane_index=np.full((n, k), -1))
         # map-frame paths and truths: identity agent frame (distances do not depend on the frame)
-        parts.append(target_errors(prediction, np.stack([t[2] for t in targets]), np.zeros((n, 2)), np.zeros(n), lane_map))
+        parts.append(target_errors(prediction, futures, np.zeros((n, 2)), np.zeros(n), lane_map))
     errors = TargetErrors.concat(parts)
     k6 = asdict(summarize(errors).k6)
     return {"minade": k6["minade"], "minfde": k6["minfde"], "mr": k6["mr"], "n": errors.count}
+
+
+def frame_order(batches: list) -> list[tuple[int, object, int]]:
+    """(frame row, batch, index in the batch) of every object of a prediction's batches, in frame order."""
+    return sorted((row, batch, index) for batch in batches for index, row in enumerate(batch.frame_rows.tolist()))
 
 
 def _percentiles(values: list[float]) -> dict:

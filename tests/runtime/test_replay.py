@@ -1,4 +1,4 @@
-"""Replay's match rule: recorded prediction payloads against the replayed frames."""
+"""Replay's match rule (recorded prediction payloads against the replayed frames) and its observed futures."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from edge_pred.runtime.messages import PredictedMode, PredictedObject, PredictionFrame, encode_prediction
-from edge_pred.runtime.replay import PayloadMatch, ReplayedFrame, compare_frames
+from edge_pred.runtime.replay import PayloadMatch, ReplayedFrame, ReplayRun, compare_frames, observed_tracks
 
 
 def prediction(latency_ms: float = 3.25, shift: float = 0.0, object_id: str = "17") -> PredictionFrame:
@@ -47,3 +47,12 @@ def test_a_replayed_frame_with_fewer_modes_does_not_match():
     fewer = prediction()
     fewer.objects[0] = dataclasses.replace(fewer.objects[0], modes=fewer.objects[0].modes[:1])
     assert compare_frames(encode_prediction(prediction()), replayed(fewer)).max_abs_diff == float("inf")
+
+
+def test_a_future_is_the_next_30_observed_steps_and_none_with_any_unobserved():
+    seen = {"a": {step: (float(step), -float(step)) for step in range(3, 72) if step != 40}, "b": {5: (1.0, 2.0)}}
+    run = ReplayRun([], [], {}, 0.0, 0.0, 0.0, observed_tracks(seen))
+    assert np.array_equal(run.future("a", 2), np.column_stack([np.arange(3.0, 33.0), -np.arange(3.0, 33.0)]))
+    assert run.future("a", 9) is not None and run.future("a", 10) is None  # step 40 unobserved
+    assert run.future("a", 41) is not None and run.future("a", 42) is None  # the last one is 71
+    assert run.future("a", 1) is None and run.future("b", 4) is None and run.future("c", 0) is None
