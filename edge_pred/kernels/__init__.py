@@ -9,17 +9,18 @@ so that importing one compiles only its own kernels.
 - `kalman`: the constant-velocity filter's means and paths (`edge_pred.baselines`, serve's fallback);
 - `modes`: the top-K mode selection's plan and gather (`edge_pred.prediction.select_modes`);
 - `paths`: each mode's lane, predicted paths to the map frame and their JSON text (the runtime's output stage);
-- `cdr`: the walk over Autoware's TrackedObjects, predicted paths as the CDR of its PredictedPath sequences
-  (`edge_pred.runtime.autoware.messages`).
+- `cdr`: the walk over Autoware's TrackedObjects, PredictedObject records (carried parts and predicted
+  paths) written as CDR (`edge_pred.runtime.autoware.messages`).
 
 Each kernel computes the float64 operations of the numpy expressions it replaced (no fast-math, so no
 reassociation or fused multiply-add), without copying numpy's internals: where numpy sums in another order
 (its pairwise mean) the result differs by a few ulp. tests/test_maps.py compares the lookup with its
 per-lane reference, tests/test_kernels.py the others with those expressions (tests/runtime/test_tracks.py
 `tracks.observe` with the track rules, tests/test_baselines.py the filter with its per-agent reference).
-Transcendental functions (cos, sin, atan2) stay in numpy. `paths.objects_json` writes a batch of
-predicted objects as the JSON text orjson writes for them, for speed (the publish stage,
-docs/PERFORMANCE.md), and tests compare them with orjson; `cdr.write_predicted_paths` copies float bits
-(the headings' sine and cosine computed by numpy), and tests/runtime/test_autoware_messages.py compares
-the payload with the numpy encoder it replaced byte for byte.
+Transcendental functions (cos, sin, atan2) stay in numpy, but for `cdr.write_predicted_objects`'s
+headings: libm's atan2, sin and cos, which numpy's float64 loops call too on the hosts measured (AVX2, no
+SVML), so its bytes are the former numpy encoder's; tests/runtime/test_autoware_messages.py compares the
+payload with that encoder byte for byte. `paths.objects_json` writes a batch of predicted objects as the
+JSON text orjson writes for them, for speed (the publish stage, docs/PERFORMANCE.md), and tests compare
+them with orjson.
 """

@@ -1,60 +1,116 @@
 """The Autoware interface's loops (`edge_pred.runtime.autoware.messages`): the walk over a TrackedObjects
-payload's objects (where each part starts, and their numbers), and predicted paths laid out as the CDR of
-PredictedPath sequences, straight into the PredictedObjects payload.
+payload's objects (where each part starts, and their numbers), and PredictedObject records (the carried
+parts around the CDR of the PredictedPath sequences, their headings computed per step) written straight
+into the PredictedObjects payload.
 
 Every value is copied as its bits (float64 as uint64, float32 as uint32), so the bytes are those numpy
 writes for the same arrays."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic
 
-from edge_pred.kernels.compile import I1, compiled
+from edge_pred.kernels.compile import F1, F2, I1, compiled
 
-U1, U3, U4 = "uint64[::1]", "uint64[:, :, ::1]", "uint64[:, :, :, ::1]"
+F4 = "float64[:, :, :, ::1]"
+
 LOW_32 = np.uint64(0xFFFFFFFF)
+WORDS = "uint32[::1]"
+
+
+@intrinsic
+def _bits_of(typingctx, value):
+    """A float64 / float32 as the uint64 / uint32 of its bits (NaN payloads kept): what .view does."""
+    bits_type = types.uint64 if value.bitwidth == 64 else types.uint32
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(bits_type))
+    return bits_type(value), codegen
 
 
 @njit(inline="always")
-def _put_u64(out, word, bits):
-    """Writes bits at the uint32 words out[word:word + 2], little endian."""
+def _put_f64(out, word, value):
+    """Writes the float64 value at the uint32 words out[word:word + 2], little endian."""
+    bits = _bits_of(value)
     out[word] = np.uint32(bits & LOW_32)
     out[word + 1] = np.uint32(bits >> np.uint64(32))
 
 
-@compiled(f"void(uint32[::1], {I1}, {U4}, {U1}, {U3}, {U3}, boolean[:, :, ::1], {U1}, {U1}, uint32[:, ::1], int64)")
-def write_predicted_paths(out, at, xy, z, half_sin, half_cos, moving, start_sin, start_cos, confidence, time_step_ns):
-    """Writes each row's `predicted_paths` sequence at the uint32 word at[r] of out (a payload's bytes, which
-    the sequence starts 8-aligned in, CDR counting from the header's end): its length H, then per path its
-    length T, T poses (x, y, z, orientation (0, 0, sin, cos) of the half heading), time_step (0 s,
-    time_step_ns) and confidence, without padding. xy (R, H, T, 2), z (R,), half_sin / half_cos (R, H, T)
-    of each step's displacement, moving (R, H, T): the step is at least MIN_STEP_M long (a shorter one holds
-    the previous heading, start_sin / start_cos (R,) before the first longer one), confidence (R, H):
-    float32 bits; the float64 arrays as their uint64 bits."""
+@njit
+def _copy_words(out, word, source, at, count):
+    for i in range(count):
+        out[word + i] = source[at + i]
+
+
+@njit
+def _moves(dx, dy, min_step):
+    """hypot(dx, dy) >= min_step, hypot only where the squared length is within 1e-4 of min_step ** 2 (NaN: False)."""
+    squared, limit = dx * dx + dy * dy, min_step * min_step
+    if squared > limit * 1.0001:
+        return True
+    if squared < limit * 0.9999:
+        return False
+    return math.hypot(dx, dy) >= min_step
+
+
+@compiled(f"void({WORDS}, Array(uint32, 1, 'C', readonly=True), {I1}, {I1}, {I1}, {I1}, {I1}, {I1}, int64, "
+          f"{F4}, {F2}, {F2}, {I1}, {F1}, float64, int64)")
+def write_predicted_objects(out, carried, slots, at, head_at, head_words, tail_at, tail_words, kinematics_words,
+                            xy, prob, start, start_row, z, min_step, time_step_ns):
+    """Writes a batch's PredictedObject records into out (a payload's uint32 words, CDR counting from the
+    header's end at word 1): row r of the batch is the object at slot slots[r] of the payload, whose record
+    starts at word at[slot]: its head (carried[head_at[slot]:][:head_words[slot]], laid out for an 8-aligned
+    start: a record at 4 mod 8 gets one zero word before its last kinematics_words), its `predicted_paths`
+    sequence, its tail (carried[tail_at[slot]:][:tail_words[slot]]).
+    The sequence: its length H, then per path its length T, T poses (x, y, z[slot], orientation (0, 0,
+    sin, cos) of the half heading), time_step (0 s, time_step_ns) and confidence (prob (R, H) as float32),
+    without padding. xy (R, H, T, 2); a step's heading: its displacement's (from the previous point,
+    the first from start[start_row[slot], :2]) when it is at least min_step long, else the previous
+    heading (start[start_row[slot], 2] before the first such step)."""
     modes, steps = xy.shape[1], xy.shape[2]
-    for r in range(len(at)):
-        word = at[r]
+    for r in range(len(slots)):
+        slot = slots[r]
+        word, head, count = at[slot], head_at[slot], head_words[slot]
+        if (word - 1) % 2:  # the kinematics (8-aligned) need one more word
+            _copy_words(out, word, carried, head, count - kinematics_words)
+            out[word + count - kinematics_words] = np.uint32(0)
+            _copy_words(out, word + count - kinematics_words + 1, carried, head + count - kinematics_words,
+                        kinematics_words)
+            word += count + 1
+        else:
+            _copy_words(out, word, carried, head, count)
+            word += count
+        row = start_row[slot]
+        half = 0.5 * start[row, 2]
+        start_sin, start_cos = math.sin(half), math.cos(half)
         out[word] = np.uint32(modes)
         word += 1
         for h in range(modes):
             out[word] = np.uint32(steps)
             word += 1
-            s, c = start_sin[r], start_cos[r]
+            s, c = start_sin, start_cos
+            px, py = start[row, 0], start[row, 1]
             for t in range(steps):
-                if moving[r, h, t]:
-                    s, c = half_sin[r, h, t], half_cos[r, h, t]
-                _put_u64(out, word, xy[r, h, t, 0])
-                _put_u64(out, word + 2, xy[r, h, t, 1])
-                _put_u64(out, word + 4, z[r])
-                _put_u64(out, word + 6, np.uint64(0))
-                _put_u64(out, word + 8, np.uint64(0))
-                _put_u64(out, word + 10, s)
-                _put_u64(out, word + 12, c)
+                x, y = xy[r, h, t, 0], xy[r, h, t, 1]
+                dx, dy = x - px, y - py
+                if _moves(dx, dy, min_step):
+                    half = 0.5 * math.atan2(dy, dx)
+                    s, c = math.sin(half), math.cos(half)
+                _put_f64(out, word, x)
+                _put_f64(out, word + 2, y)
+                _put_f64(out, word + 4, z[slot])
+                out[word + 6], out[word + 7], out[word + 8], out[word + 9] = 0, 0, 0, 0
+                _put_f64(out, word + 10, s)
+                _put_f64(out, word + 12, c)
                 word += 14
-            out[word], out[word + 1], out[word + 2] = np.uint32(0), np.uint32(time_step_ns), confidence[r, h]
+                px, py = x, y
+            out[word], out[word + 1], out[word + 2] = np.uint32(0), np.uint32(time_step_ns), _bits_of(np.float32(prob[r, h]))
             word += 3
+        _copy_words(out, word, carried, tail_at[slot], tail_words[slot])
 
 
 SCANNED, CLASSIFICATION_OVERFLOW, POINTS_OVERFLOW, TRUNCATED, PAST_END = 0, 1, 2, 3, 4  # scan_tracked_objects' status

@@ -3,7 +3,7 @@
 Payloads are plain CDR (XCDR1), little endian, with the 4-byte encapsulation header `00 01 00 00`, as
 rmw_zenoh sends them and rosbag2 / MCAP (`cdr` encoding) store them; alignment is counted from the end of
 the header. The layouts are those of the shipped `.msg` definitions (`types.py`). The codec is written
-here, over `struct`, numpy and kernels that walk the TrackedObjects and lay out the predicted paths
+here, over `struct`, numpy and kernels that walk the TrackedObjects and write the PredictedObjects
 (`edge_pred.kernels.cdr`), because rosbags' generic serialiser costs 5.5 ms to decode and 58 ms (plus 59 ms to build the message
 objects) to encode at 64 objects, about 40 times the JSON path; the tests hold it to rosbags' serialiser
 byte for byte and to mcap-ros2-support's decoder.
@@ -59,7 +59,7 @@ from edge_pred.kernels.cdr import (
     POINTS_OVERFLOW,
     TRUNCATED,
     scan_tracked_objects,
-    write_predicted_paths,
+    write_predicted_objects,
 )
 from edge_pred.runtime.messages import (
     MAX_ABS_COORDINATE_M,
@@ -316,38 +316,11 @@ class _Writer:
         return b"".join(self.parts)
 
 
-def _step_half_headings(xy: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Of each step of paths xy (R, H, T, 2) that start after the points start (R, 2): the sine and cosine of
-    half its displacement's direction, and whether it is at least MIN_STEP_M long (R, H, T each)."""
-    rows, modes = xy.shape[:2]
-    previous = np.concatenate([np.broadcast_to(start[:, None, None, :], (rows, modes, 1, 2)), xy[..., :-1, :]], axis=-2)
-    d = xy - previous
-    half = 0.5 * np.arctan2(d[..., 1], d[..., 0])
-    return np.sin(half), np.cos(half), np.hypot(d[..., 0], d[..., 1]) >= MIN_STEP_M
-
-
 def _paths_sequence_bytes(batch) -> int:
     """The bytes of each of a batch's `predicted_paths` sequences: its length, then per path its length, the
     poses (7 float64 each), time_step (8 bytes) and confidence (4), without padding (8-aligned poses)."""
     modes, steps = batch.xy.shape[1:3]
     return 4 + modes * (4 + 56 * steps + 12)
-
-
-def _bits(values: np.ndarray) -> np.ndarray:
-    """float64 values as their uint64 bits, C-contiguous (what the kernel copies)."""
-    return np.ascontiguousarray(values, dtype=np.float64).view(np.uint64)
-
-
-def _write_paths(words: np.ndarray, at: np.ndarray, batch, start: np.ndarray, start_yaw: np.ndarray, z: np.ndarray) -> None:
-    """Writes each object's `predicted_paths` of a batch (xy (R, H, T, 2), prob (R, H)) at the uint32 word at[r]
-    of the payload's words, each path's heading by the module docstring's rule from start (R, 2) and start_yaw
-    (R,); z (R,): the poses' z."""
-    xy = np.ascontiguousarray(batch.xy, dtype=np.float64)
-    half_sin, half_cos, moving = _step_half_headings(xy, start)
-    start_half = 0.5 * start_yaw
-    confidence = np.ascontiguousarray(np.asarray(batch.prob, dtype=np.float64).reshape(xy.shape[:2]), dtype="<f4")
-    write_predicted_paths(words, at, _bits(xy), _bits(z), _bits(half_sin), _bits(half_cos), np.ascontiguousarray(moving),
-                          _bits(np.sin(start_half)), _bits(np.cos(start_half)), confidence.view(np.uint32), TIME_STEP_NS)
 
 
 class PayloadBuffer:
@@ -364,44 +337,71 @@ class PayloadBuffer:
         return self._bytes[:size]
 
 
+@dataclass
+class _CarriedWords:
+    """The carried parts of a payload's objects (in its order) as uint32 words: every head, then every tail
+    (`words`), and where each object's head and tail start in them and their numbers of words."""
+
+    words: np.ndarray
+    head_at: np.ndarray
+    head_words: np.ndarray
+    tail_at: np.ndarray
+    tail_words: np.ndarray
+
+    @classmethod
+    def of(cls, carried: list[CarriedObject]) -> _CarriedWords:
+        heads, tails = [c.head for c in carried], [c.tail for c in carried]
+        head_words = np.fromiter(map(len, heads), dtype=np.int64, count=len(heads)) // 4
+        tail_words = np.fromiter(map(len, tails), dtype=np.int64, count=len(tails)) // 4
+        head_at = np.cumsum(head_words) - head_words
+        tail_at = int(head_words.sum()) + np.cumsum(tail_words) - tail_words
+        return cls(np.frombuffer(b"".join(heads + tails), dtype=np.uint32), head_at, head_words, tail_at, tail_words)
+
+
+def _record_words(header_bytes: int, parts: _CarriedWords, paths_bytes: np.ndarray) -> tuple[np.ndarray, int]:
+    """Where each PredictedObject record starts (uint32 words) after a header of header_bytes, given its
+    carried parts and its paths' bytes, and the payload's bytes (a multiple of 4: the last tail ends 8-aligned)."""
+    record_bytes = 4 * (parts.head_words + parts.tail_words) + paths_bytes
+    if len(record_bytes) and (header_bytes - 4) % 8:  # the first object starts 4 mod 8: its kinematics need 4 more bytes
+        record_bytes[0] += 4
+    ends = header_bytes + np.cumsum(record_bytes)
+    return (ends - record_bytes) // 4, int(ends[-1]) if len(ends) else header_bytes
+
+
 def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame, batches: list | None = None,
                              buffer: PayloadBuffer | None = None) -> bytes:
     """The PredictedObjects payload of a prediction of `frame` (decoded by decode_tracked_objects: its objects,
     their carried fields and the prediction's objects in the same order). batches: the pipeline's PathBatch
-    list (object_ids, prob (R, H), xy (R, H, T, 2)) holding every predicted object, so that the paths are written one batch
-    at a time; None: from each object's modes. The carried parts are copied into one buffer (buffer's, else a
-    new one) and a kernel writes the paths between them."""
+    list (object_ids, prob (R, H), xy (R, H, T, 2)) holding every predicted object; None: from each object's
+    modes. Python sizes the records; a kernel call per batch writes its objects' whole records (carried head,
+    paths, carried tail) into one buffer (buffer's, else a new one)."""
     index = {o.object_id: i for i, o in enumerate(frame.objects)}
     if batches is None:
         batches = [_ObjectBatch(obj) for obj in prediction.objects]
-    paths_bytes = {object_id: _paths_sequence_bytes(batch) for batch in batches for object_id in batch.object_ids}
+    rows = [index[obj.object_id] for obj in prediction.objects]
+    slot_of = {obj.object_id: k for k, obj in enumerate(prediction.objects)}
+    slots = [np.array([slot_of[object_id] for object_id in batch.object_ids], dtype=np.int64) for batch in batches]
+    paths_bytes = np.zeros(len(rows), dtype=np.int64)
+    for batch, batch_slots in zip(batches, slots):
+        paths_bytes[batch_slots] = _paths_sequence_bytes(batch)
+    carried = [frame.carried[i] for i in rows]
+    parts = _CarriedWords.of(carried)
     w = _Writer()
     w.header(frame.stamp_ns, frame.frame_id)
-    w.u32(len(prediction.objects))
-    pos, pieces, paths_at = w.pos, [(0, w.finish())], {}
-    for k, obj in enumerate(prediction.objects):
-        carried = frame.carried[index[obj.object_id]]
-        head = carried.head
-        if k == 0 and (pos - 4) % 8:  # the first object starts 4 mod 8: its kinematics need 4 more bytes
-            head = head[:-KINEMATICS_BYTES] + ZEROS[:4] + head[-KINEMATICS_BYTES:]
-        pieces.append((pos, head))
-        paths_at[obj.object_id] = pos + len(head)
-        pos += len(head) + paths_bytes[obj.object_id]
-        pieces.append((pos, carried.tail))
-        pos += len(carried.tail)
-    payload = (buffer or PayloadBuffer()).take(pos)  # a multiple of 4 bytes: the last tail ends 8-aligned
-    view = memoryview(payload)
-    for at, piece in pieces:
-        view[at:at + len(piece)] = piece
-    words = payload.view(np.uint32)
-    for batch in batches:
-        if batch.object_ids:
-            rows = [index[object_id] for object_id in batch.object_ids]
-            start = np.array([(frame.objects[i].x, frame.objects[i].y) for i in rows], dtype=np.float64).reshape(-1, 2)
-            yaw = np.array([frame.objects[i].heading for i in rows], dtype=np.float64)
-            z = np.array([frame.carried[i].z for i in rows], dtype=np.float64)
-            at = np.array([paths_at[object_id] // 4 for object_id in batch.object_ids], dtype=np.int64)
-            _write_paths(words, at, batch, start, yaw, z)
+    w.u32(len(rows))
+    header = w.finish()
+    at, size = _record_words(len(header), parts, paths_bytes)
+    payload = (buffer or PayloadBuffer()).take(size)
+    payload[:len(header)] = np.frombuffer(header, dtype=np.uint8)
+    start, start_row = frame.object_kinematics(), np.array(rows, dtype=np.int64)
+    z = np.array([c.z for c in carried], dtype=np.float64)
+    for batch, batch_slots in zip(batches, slots):
+        if len(batch_slots):
+            xy = np.ascontiguousarray(batch.xy, dtype=np.float64)
+            prob = np.ascontiguousarray(np.asarray(batch.prob, dtype=np.float64).reshape(xy.shape[:2]))
+            write_predicted_objects(payload.view(np.uint32), parts.words, batch_slots, at, parts.head_at, parts.head_words,
+                                    parts.tail_at, parts.tail_words, KINEMATICS_BYTES // 4, xy, prob, start, start_row, z,
+                                    MIN_STEP_M, TIME_STEP_NS)
     return payload.tobytes()
 
 
