@@ -192,3 +192,27 @@ def scan_tracked_objects(buf, pos, n, kinematics_bytes, twist_offset):
     if pos > size:
         return layout, numbers, PAST_END, pos
     return layout, numbers, SCANNED, pos
+
+
+@compiled(f"void({F2}, {F2}, boolean[::1], float64, float64)")
+def map_frame_kinematics(numbers, kinematics, usable, max_abs_coordinate, max_abs_speed):
+    """Of each object scanned (numbers (N, 11): scan_tracked_objects' pose, twist and dimensions), into
+    kinematics (N, 5): x, y, the yaw of the quaternion, atan2(2(wz + xy), w^2 + x^2 - y^2 - z^2), and the
+    twist rotated by the yaw into the map frame (NaN both where either is NaN: unknown); into usable (N,):
+    whether |x|, |y| <= max_abs_coordinate, the quaternion is finite and not zero (its squared norm at
+    least 1e-12), and the velocity unknown or at most max_abs_speed."""
+    for i in range(numbers.shape[0]):
+        x, y = numbers[i, 0], numbers[i, 1]
+        qx, qy, qz, qw = numbers[i, 3], numbers[i, 4], numbers[i, 5], numbers[i, 6]
+        tx, ty = numbers[i, 7], numbers[i, 8]
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
+        c, s = math.cos(yaw), math.sin(yaw)
+        vx, vy = c * tx - s * ty, s * tx + c * ty
+        unknown = math.isnan(tx) or math.isnan(ty)
+        usable[i] = (abs(x) <= max_abs_coordinate and abs(y) <= max_abs_coordinate and math.isfinite(qx)
+                     and math.isfinite(qy) and math.isfinite(qz) and math.isfinite(qw)
+                     and qx * qx + qy * qy + qz * qz + qw * qw >= 1e-12
+                     and (unknown or math.hypot(vx, vy) <= max_abs_speed))
+        if unknown:
+            vx, vy = np.nan, np.nan
+        kinematics[i, 0], kinematics[i, 1], kinematics[i, 2], kinematics[i, 3], kinematics[i, 4] = x, y, yaw, vx, vy

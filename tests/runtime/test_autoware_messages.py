@@ -20,6 +20,8 @@ from edge_pred.runtime.autoware.types import (
     type_store,
 )
 from edge_pred.runtime.messages import (
+    MAX_ABS_COORDINATE_M,
+    MAX_ABS_SPEED_MPS,
     PerceptionFrame,
     PerceptionObject,
     PredictedMode,
@@ -400,3 +402,35 @@ def test_the_scan_kernel_walks_any_payload_as_the_struct_walk_did():
                 checked += 1
                 refused += expected[0] == "refused"
     assert checked == 40 * 13 * 2 and 100 < refused < checked - 100
+
+
+def reference_kinematics(numbers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The decoder's mapping of the scanned pose and twist in numpy, as it had it before its kernel (f436cf3)."""
+    pose, twist = numbers[:, :7], numbers[:, 7:9]
+    x, y, qx, qy, qz, qw = pose[:, 0], pose[:, 1], pose[:, 3], pose[:, 4], pose[:, 5], pose[:, 6]
+    with np.errstate(invalid="ignore", over="ignore"):
+        yaw = np.arctan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
+        c, s = np.cos(yaw), np.sin(yaw)
+        vx, vy = c * twist[:, 0] - s * twist[:, 1], s * twist[:, 0] + c * twist[:, 1]
+        unknown = np.isnan(twist).any(axis=1)
+        ok = ((np.abs(pose[:, :2]) <= MAX_ABS_COORDINATE_M).all(axis=1) & np.isfinite(pose[:, 3:]).all(axis=1)
+              & ((pose[:, 3:] ** 2).sum(axis=1) >= 1e-12) & (unknown | (np.hypot(vx, vy) <= MAX_ABS_SPEED_MPS)))
+    vx[unknown], vy[unknown] = np.nan, np.nan
+    return np.stack([x, y, yaw, vx, vy], axis=1), ok
+
+
+def test_the_kinematics_kernel_maps_poses_and_twists_as_numpy_did_bit_for_bit():
+    """Random poses and twists, a third of their values special (NaN, infinities, zeros, the limits)."""
+    from edge_pred.kernels.cdr import map_frame_kinematics
+
+    rng = np.random.default_rng(11)
+    numbers = rng.normal(size=(4000, 11)) * 10.0 ** rng.integers(-7, 9, size=(4000, 11))
+    specials = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e7, -1e7, 1e7 * (1 + 1e-15), 199.9, 200.0, 1e-7, 1e300])
+    special = rng.random(numbers.shape) < 0.3
+    numbers[special] = rng.choice(specials, size=int(special.sum()))
+    kinematics, usable = np.empty((len(numbers), 5)), np.empty(len(numbers), dtype=np.bool_)
+    map_frame_kinematics(numbers, kinematics, usable, MAX_ABS_COORDINATE_M, MAX_ABS_SPEED_MPS)
+    expected_kinematics, expected_usable = reference_kinematics(numbers)
+    np.testing.assert_array_equal(usable, expected_usable)
+    assert 0 < usable.sum() < len(usable)
+    np.testing.assert_array_equal(kinematics.view(np.int64), expected_kinematics.view(np.int64))

@@ -58,6 +58,7 @@ from edge_pred.kernels.cdr import (
     PAST_END,
     POINTS_OVERFLOW,
     TRUNCATED,
+    map_frame_kinematics,
     scan_tracked_objects,
     write_predicted_objects,
 )
@@ -182,6 +183,7 @@ class _Scan:
     pose: np.ndarray
     twist: np.ndarray
     dims: np.ndarray
+    numbers: np.ndarray
 
 
 def _scan(raw: bytes, pos: int, n: int) -> _Scan:
@@ -207,7 +209,8 @@ def _scan(raw: bytes, pos: int, n: int) -> _Scan:
     tails = [bytes((t, 0, 0, 0)) + raw[p - 4:e] + ZEROS[:4 * (1 - m % 2)] + raw[d:d + 24]
              for t, p, e, m, d in zip(types, points, end_points, n_points, dims)]
     footprints = [raw[p:e] for p, e in zip(points, end_points)]
-    return _Scan(labels, heads, tails, types, footprints, layout[:, 2], numbers[:, :7], numbers[:, 7:9], numbers[:, 9:])
+    return _Scan(labels, heads, tails, types, footprints, layout[:, 2], numbers[:, :7], numbers[:, 7:9], numbers[:, 9:],
+                 numbers)
 
 
 def _checked_objects(scan: _Scan, ok: np.ndarray, kinematics: np.ndarray
@@ -258,24 +261,15 @@ def decode_tracked_objects(raw: bytes, max_bytes: int, max_objects: int, seq: in
     count, pos = _count(raw, pos, MIN_TRACKED_BYTES, "objects")
     n = min(count, max_objects)
     scan = _scan(raw, pos, n)
-    pose, twist, dims = scan.pose, scan.twist, scan.dims
-    x, y, qx, qy, qz, qw = pose[:, 0], pose[:, 1], pose[:, 3], pose[:, 4], pose[:, 5], pose[:, 6]
-    with np.errstate(invalid="ignore"):
-        yaw = np.arctan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
-        c, s = np.cos(yaw), np.sin(yaw)
-        vx, vy = c * twist[:, 0] - s * twist[:, 1], s * twist[:, 0] + c * twist[:, 1]
-        unknown = np.isnan(twist).any(axis=1)
-        ok = ((np.abs(pose[:, :2]) <= MAX_ABS_COORDINATE_M).all(axis=1) & np.isfinite(pose[:, 3:]).all(axis=1)
-              & ((pose[:, 3:] ** 2).sum(axis=1) >= 1e-12) & (unknown | (np.hypot(vx, vy) <= MAX_ABS_SPEED_MPS)))
-    vx[unknown], vy[unknown] = np.nan, np.nan
-    kinematics = np.stack([x, y, yaw, vx, vy], axis=1)
+    dims = scan.dims
+    kinematics, ok = np.empty((n, 5)), np.empty(n, dtype=np.bool_)
+    map_frame_kinematics(scan.numbers, kinematics, ok, MAX_ABS_COORDINATE_M, MAX_ABS_SPEED_MPS)
     boxes = set(scan.types) <= {BOUNDING_BOX} and (n == 0 or 0.0 < dims.min() <= dims.max() <= MAX_SIZE_M)  # NaN: no
     uuids = [head[:16] for head in scan.heads]
     if boxes and ok.all() and len(set(uuids)) == n:  # every object as it comes (what a tracker sends)
         objects = list(map(PerceptionObject, [uuid.hex() for uuid in uuids], [CLASS_NAMES[label] for label in scan.labels],
-                           x.tolist(), y.tolist(), yaw.tolist(), vx.tolist(), vy.tolist(), dims[:, 0].tolist(),
-                           dims[:, 1].tolist()))
-        carried, rejected = list(map(CarriedObject, scan.heads, scan.tails, pose[:, 2].tolist())), []
+                           *kinematics.T.tolist(), *dims.T.tolist()))
+        carried, rejected = list(map(CarriedObject, scan.heads, scan.tails, scan.pose[:, 2].tolist())), []
     else:
         objects, carried, rejected, kept = _checked_objects(scan, ok, kinematics)
         kinematics = kinematics[kept]
