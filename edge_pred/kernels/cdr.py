@@ -216,3 +216,40 @@ def map_frame_kinematics(numbers, kinematics, usable, max_abs_coordinate, max_ab
         if unknown:
             vx, vy = np.nan, np.nan
         kinematics[i, 0], kinematics[i, 1], kinematics[i, 2], kinematics[i, 3], kinematics[i, 4] = x, y, yaw, vx, vy
+
+
+@compiled(types.Tuple((types.uint32[::1], types.int64[:, ::1]))(
+    types.Array(types.uint32, 1, "C", readonly=True), types.int64[:, ::1], types.int64))
+def carried_words(payload, layout, kinematics_bytes):
+    """What each scanned object (layout: scan_tracked_objects' rows) carries into its PredictedObject, as
+    words of its payload (the payload's whole uint32 words): per object its head (the UUID, existence
+    probability and classification, then the kinematics, laid out for an object that starts 8-aligned),
+    then its tail (the shape type and 3 pad bytes, the footprint's length and points, a pad word where the
+    points end 4 mod 8, the dimensions), laid out to follow the predicted paths (which end 4 mod 8); and
+    per object (N, 4) where its head and its tail start in the words and their numbers of words."""
+    n = layout.shape[0]
+    total = 0
+    for i in range(n):  # head: classification part and kinematics; tail: 2 words, the points, a pad word, 6 words
+        parts_bytes = layout[i, 1] - layout[i, 0] + kinematics_bytes + layout[i, 4] - layout[i, 3]
+        total += parts_bytes // 4 + 8 + 1 - layout[i, 8] % 2
+    words = np.empty(total, dtype=np.uint32)
+    parts = np.empty((n, 4), dtype=np.int64)
+    word = 0
+    for i in range(n):
+        start, end_class, kinematics = layout[i, 0] // 4, layout[i, 1] // 4, layout[i, 2] // 4
+        points, end_points, dims = layout[i, 3] // 4, layout[i, 4] // 4, layout[i, 5] // 4
+        parts[i, 0] = word
+        _copy_words(words, word, payload, start, end_class - start)
+        _copy_words(words, word + end_class - start, payload, kinematics, kinematics_bytes // 4)
+        word += end_class - start + kinematics_bytes // 4
+        parts[i, 1], parts[i, 2] = word - parts[i, 0], word
+        words[word] = np.uint32(layout[i, 7])
+        _copy_words(words, word + 1, payload, points - 1, end_points - points + 1)
+        word += end_points - points + 2
+        if layout[i, 8] % 2 == 0:
+            words[word] = np.uint32(0)
+            word += 1
+        _copy_words(words, word, payload, dims, 6)
+        word += 6
+        parts[i, 3] = word - parts[i, 2]
+    return words, parts

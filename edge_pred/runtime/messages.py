@@ -15,6 +15,7 @@ Decode rules for a perception frame:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,7 +57,7 @@ class PerceptionFrame:
     rejected_count: int = 0  # rejected list items, those over the cap included
     # per object (in objects' order), what the interface's output carries over from its input (the Autoware
     # interface: each TrackedObject's UUID, classification, kinematics, shape); None for JSON frames
-    carried: list | None = None
+    carried: Sequence | None = None
     # (len(objects), 5) float64: each object's x, y, heading, vx, vy, set by the decoder that made the frame (whose
     # objects are then not to be changed); None in a frame built from objects, and in a copy (dataclasses.replace)
     kinematics: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)

@@ -47,6 +47,7 @@ from __future__ import annotations
 import hashlib
 import math
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +59,7 @@ from edge_pred.kernels.cdr import (
     PAST_END,
     POINTS_OVERFLOW,
     TRUNCATED,
+    carried_words,
     map_frame_kinematics,
     scan_tracked_objects,
     write_predicted_objects,
@@ -112,6 +114,32 @@ class CarriedObject:
     @property
     def uuid(self) -> bytes:
         return self.head[:16]
+
+
+@dataclass
+class CarriedParts:
+    """A decoded frame's `carried`, one item (its CarriedObject) per object, kept as the encoder copies them:
+    words (uint32: `kernels.cdr.carried_words`' heads and tails), parts (N, 4 int64: where each object's head
+    and tail start in words, and their numbers of words) and z (N,: each pose's z)."""
+
+    words: np.ndarray
+    parts: np.ndarray
+    z: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.parts)
+
+    def __getitem__(self, i: int) -> CarriedObject:
+        head_at, head_words, tail_at, tail_words = self.parts[i].tolist()
+        return CarriedObject(self.words[head_at:head_at + head_words].tobytes(),
+                             self.words[tail_at:tail_at + tail_words].tobytes(), float(self.z[i]))
+
+    def __iter__(self) -> Iterator[CarriedObject]:
+        return (self[i] for i in range(len(self)))
+
+    def rows(self, rows: list[int]) -> CarriedParts:
+        """The parts of these objects only, in this order."""
+        return CarriedParts(self.words, self.parts[rows].reshape(-1, 4), self.z[rows])
 
 
 def _align(pos: int, n: int) -> int:
@@ -170,13 +198,12 @@ def _reason(pose: tuple, twist: tuple) -> str:
 @dataclass
 class _Scan:
     """The TrackedObjects of a payload, one item per object: the label of its most probable classification,
-    its CarriedObject's head and tail, its shape type and footprint bytes, where its kinematics start (numpy
-    int64), its pose (N, 7: position, orientation quaternion x, y, z, w), twist (N, 2: linear x, y) and
-    dimensions (N, 2: x, y) float64."""
+    its UUID, its shape type and footprint bytes, where its kinematics start (numpy int64), its pose (N, 7:
+    position, orientation quaternion x, y, z, w), twist (N, 2: linear x, y) and dimensions (N, 2: x, y)
+    float64, views of numbers (N, 11: the three side by side), and what it carries (CarriedParts)."""
 
     labels: list[int]
-    heads: list[bytes]
-    tails: list[bytes]
+    uuids: list[bytes]
     types: list[int]
     footprints: list[bytes]
     kinematics: np.ndarray
@@ -184,6 +211,7 @@ class _Scan:
     twist: np.ndarray
     dims: np.ndarray
     numbers: np.ndarray
+    carried: CarriedParts
 
 
 def _scan(raw: bytes, pos: int, n: int) -> _Scan:
@@ -203,31 +231,26 @@ def _scan(raw: bytes, pos: int, n: int) -> _Scan:
         raise MalformedFrame(f"truncated CDR: the {n} objects do not fit in the {size}-byte payload")
     if status == PAST_END:
         raise MalformedFrame(f"truncated CDR: {n} objects need {value} bytes, the payload has {size}")
-    start, end_class, kinematics, points, end_points, dims, labels, types, n_points = layout.T.tolist()
-    heads = [raw[a:b] + raw[k:k + KINEMATICS_BYTES] for a, b, k in zip(start, end_class, kinematics)]
-    # the tail as it follows the paths (4 mod 8): type, 3 pad, length, points, pad to 8, dimensions
-    tails = [bytes((t, 0, 0, 0)) + raw[p - 4:e] + ZEROS[:4 * (1 - m % 2)] + raw[d:d + 24]
-             for t, p, e, m, d in zip(types, points, end_points, n_points, dims)]
+    words, parts = carried_words(np.frombuffer(raw, dtype=np.uint32, count=size // 4), layout, KINEMATICS_BYTES)
+    start, _, _, points, end_points, _, labels, types, _ = layout.T.tolist()
+    uuids = [raw[a:a + 16] for a in start]
     footprints = [raw[p:e] for p, e in zip(points, end_points)]
-    return _Scan(labels, heads, tails, types, footprints, layout[:, 2], numbers[:, :7], numbers[:, 7:9], numbers[:, 9:],
-                 numbers)
+    return _Scan(labels, uuids, types, footprints, layout[:, 2], numbers[:, :7], numbers[:, 7:9], numbers[:, 9:], numbers,
+                 CarriedParts(words, parts, numbers[:, 2].copy()))
 
 
 def _checked_objects(scan: _Scan, ok: np.ndarray, kinematics: np.ndarray
-                     ) -> tuple[list[PerceptionObject], list[CarriedObject], list[str], list[int]]:
+                     ) -> tuple[list[PerceptionObject], list[str], list[int]]:
     """The scanned objects one by one, each usable one (ok: (N,) pose and twist usable; kinematics (N, 5) x, y,
     yaw, vx, vy) that is not a UUID seen before in the frame and has a size in range (`_size`) kept: the
-    objects, their CarriedObjects, the rejected ones' reasons and the kept rows."""
+    objects, the rejected ones' reasons and the kept rows."""
     objects: list[PerceptionObject] = []
-    carried: list[CarriedObject] = []
     rejected: list[str] = []
     kept: list[int] = []
     seen: set[bytes] = set()
     pose, twist = scan.pose, scan.twist
-    rows = zip(ok.tolist(), scan.labels, scan.heads, scan.tails, scan.types, scan.dims.tolist(), kinematics.tolist(),
-               pose[:, 2].tolist())
-    for i, (good, label, head, tail, shape_type, size, (xi, yi, yaw_i, vxi, vyi), zi) in enumerate(rows):
-        uuid = head[:16]
+    rows = zip(ok.tolist(), scan.labels, scan.uuids, scan.types, scan.dims.tolist(), kinematics.tolist())
+    for i, (good, label, uuid, shape_type, size, (xi, yi, yaw_i, vxi, vyi)) in enumerate(rows):
         try:
             if not good:
                 raise MalformedFrame(_reason(tuple(pose[i]), tuple(twist[i])))
@@ -242,13 +265,12 @@ def _checked_objects(scan: _Scan, ok: np.ndarray, kinematics: np.ndarray
             continue
         seen.add(uuid)
         objects.append(PerceptionObject(uuid.hex(), CLASS_NAMES[label], xi, yi, yaw_i, vxi, vyi, length, width))
-        carried.append(CarriedObject(head, tail, zi))
         kept.append(i)
-    return objects, carried, rejected, kept
+    return objects, rejected, kept
 
 
 def decode_tracked_objects(raw: bytes, max_bytes: int, max_objects: int, seq: int) -> PerceptionFrame:
-    """A TrackedObjects payload as a PerceptionFrame (its `carried`: a CarriedObject per accepted object)."""
+    """A TrackedObjects payload as a PerceptionFrame (its `carried`: CarriedParts, one per accepted object)."""
     if len(raw) > max_bytes:
         raise MalformedFrame(f"payload of {len(raw)} bytes is over the {max_bytes}-byte cap")
     raw = raw if isinstance(raw, bytes) else bytes(raw)
@@ -265,14 +287,14 @@ def decode_tracked_objects(raw: bytes, max_bytes: int, max_objects: int, seq: in
     kinematics, ok = np.empty((n, 5)), np.empty(n, dtype=np.bool_)
     map_frame_kinematics(scan.numbers, kinematics, ok, MAX_ABS_COORDINATE_M, MAX_ABS_SPEED_MPS)
     boxes = set(scan.types) <= {BOUNDING_BOX} and (n == 0 or 0.0 < dims.min() <= dims.max() <= MAX_SIZE_M)  # NaN: no
-    uuids = [head[:16] for head in scan.heads]
+    uuids = scan.uuids
     if boxes and ok.all() and len(set(uuids)) == n:  # every object as it comes (what a tracker sends)
         objects = list(map(PerceptionObject, [uuid.hex() for uuid in uuids], [CLASS_NAMES[label] for label in scan.labels],
                            *kinematics.T.tolist(), *dims.T.tolist()))
-        carried, rejected = list(map(CarriedObject, scan.heads, scan.tails, scan.pose[:, 2].tolist())), []
+        carried, rejected = scan.carried, []
     else:
-        objects, carried, rejected, kept = _checked_objects(scan, ok, kinematics)
-        kinematics = kinematics[kept]
+        objects, rejected, kept = _checked_objects(scan, ok, kinematics)
+        carried, kinematics = scan.carried.rows(kept), kinematics[kept]
     rejected_count = len(rejected)
     if count > max_objects:
         rejected.append(f"{count - max_objects} object(s) after the first {max_objects}: over the {max_objects}-object cap")
@@ -331,31 +353,12 @@ class PayloadBuffer:
         return self._bytes[:size]
 
 
-@dataclass
-class _CarriedWords:
-    """The carried parts of a payload's objects (in its order) as uint32 words: every head, then every tail
-    (`words`), and where each object's head and tail start in them and their numbers of words."""
-
-    words: np.ndarray
-    head_at: np.ndarray
-    head_words: np.ndarray
-    tail_at: np.ndarray
-    tail_words: np.ndarray
-
-    @classmethod
-    def of(cls, carried: list[CarriedObject]) -> _CarriedWords:
-        heads, tails = [c.head for c in carried], [c.tail for c in carried]
-        head_words = np.fromiter(map(len, heads), dtype=np.int64, count=len(heads)) // 4
-        tail_words = np.fromiter(map(len, tails), dtype=np.int64, count=len(tails)) // 4
-        head_at = np.cumsum(head_words) - head_words
-        tail_at = int(head_words.sum()) + np.cumsum(tail_words) - tail_words
-        return cls(np.frombuffer(b"".join(heads + tails), dtype=np.uint32), head_at, head_words, tail_at, tail_words)
-
-
-def _record_words(header_bytes: int, parts: _CarriedWords, paths_bytes: np.ndarray) -> tuple[np.ndarray, int]:
+def _record_words(header_bytes: int, head_words: np.ndarray, tail_words: np.ndarray, paths_bytes: np.ndarray
+                  ) -> tuple[np.ndarray, int]:
     """Where each PredictedObject record starts (uint32 words) after a header of header_bytes, given its
-    carried parts and its paths' bytes, and the payload's bytes (a multiple of 4: the last tail ends 8-aligned)."""
-    record_bytes = 4 * (parts.head_words + parts.tail_words) + paths_bytes
+    carried head's and tail's words and its paths' bytes, and the payload's bytes (a multiple of 4: the last
+    tail ends 8-aligned)."""
+    record_bytes = 4 * (head_words + tail_words) + paths_bytes
     if len(record_bytes) and (header_bytes - 4) % 8:  # the first object starts 4 mod 8: its kinematics need 4 more bytes
         record_bytes[0] += 4
     ends = header_bytes + np.cumsum(record_bytes)
@@ -378,24 +381,23 @@ def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame
     paths_bytes = np.zeros(len(rows), dtype=np.int64)
     for batch, batch_slots in zip(batches, slots):
         paths_bytes[batch_slots] = _paths_sequence_bytes(batch)
-    carried = [frame.carried[i] for i in rows]
-    parts = _CarriedWords.of(carried)
+    start_row = np.array(rows, dtype=np.int64)
+    head_at, head_words, tail_at, tail_words = np.ascontiguousarray(frame.carried.parts[start_row].T)
     w = _Writer()
     w.header(frame.stamp_ns, frame.frame_id)
     w.u32(len(rows))
     header = w.finish()
-    at, size = _record_words(len(header), parts, paths_bytes)
+    at, size = _record_words(len(header), head_words, tail_words, paths_bytes)
     payload = (buffer or PayloadBuffer()).take(size)
     payload[:len(header)] = np.frombuffer(header, dtype=np.uint8)
-    start, start_row = frame.object_kinematics(), np.array(rows, dtype=np.int64)
-    z = np.array([c.z for c in carried], dtype=np.float64)
+    start, z = frame.object_kinematics(), frame.carried.z[start_row]
     for batch, batch_slots in zip(batches, slots):
         if len(batch_slots):
             xy = np.ascontiguousarray(batch.xy, dtype=np.float64)
             prob = np.ascontiguousarray(np.asarray(batch.prob, dtype=np.float64).reshape(xy.shape[:2]))
-            write_predicted_objects(payload.view(np.uint32), parts.words, batch_slots, at, parts.head_at, parts.head_words,
-                                    parts.tail_at, parts.tail_words, KINEMATICS_BYTES // 4, xy, prob, start, start_row, z,
-                                    MIN_STEP_M, TIME_STEP_NS)
+            write_predicted_objects(payload.view(np.uint32), frame.carried.words, batch_slots, at, head_at, head_words,
+                                    tail_at, tail_words, KINEMATICS_BYTES // 4, xy, prob, start, start_row, z, MIN_STEP_M,
+                                    TIME_STEP_NS)
     return payload.tobytes()
 
 
