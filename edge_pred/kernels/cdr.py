@@ -194,13 +194,15 @@ def scan_tracked_objects(buf, pos, n, kinematics_bytes, twist_offset):
     return layout, numbers, SCANNED, pos
 
 
-@compiled(f"void({F2}, {F2}, boolean[::1], float64, float64)")
-def map_frame_kinematics(numbers, kinematics, usable, max_abs_coordinate, max_abs_speed):
-    """Of each object scanned (numbers (N, 11): scan_tracked_objects' pose, twist and dimensions), into
-    kinematics (N, 5): x, y, the yaw of the quaternion, atan2(2(wz + xy), w^2 + x^2 - y^2 - z^2), and the
-    twist rotated by the yaw into the map frame (NaN both where either is NaN: unknown); into usable (N,):
-    whether |x|, |y| <= max_abs_coordinate, the quaternion is finite and not zero (its squared norm at
-    least 1e-12), and the velocity unknown or at most max_abs_speed."""
+@compiled(f"boolean({F2}, int64[:, ::1], {F2}, boolean[::1], float64, float64, float64)")
+def map_frame_kinematics(numbers, layout, kinematics, usable, max_abs_coordinate, max_abs_speed, max_size):
+    """Of each object scanned (numbers (N, 11): scan_tracked_objects' pose, twist and dimensions; layout:
+    its rows), into kinematics (N, 5): x, y, the yaw of the quaternion, atan2(2(wz + xy), w^2 + x^2 - y^2 -
+    z^2), and the twist rotated by the yaw into the map frame (NaN both where either is NaN: unknown); into
+    usable (N,): whether |x|, |y| <= max_abs_coordinate, the quaternion is finite and not zero (its squared
+    norm at least 1e-12), and the velocity unknown or at most max_abs_speed. Returns whether every object
+    is usable and a bounding box (shape type 0) of dimensions x, y within (0, max_size]."""
+    plain = True
     for i in range(numbers.shape[0]):
         x, y = numbers[i, 0], numbers[i, 1]
         qx, qy, qz, qw = numbers[i, 3], numbers[i, 4], numbers[i, 5], numbers[i, 6]
@@ -216,6 +218,9 @@ def map_frame_kinematics(numbers, kinematics, usable, max_abs_coordinate, max_ab
         if unknown:
             vx, vy = np.nan, np.nan
         kinematics[i, 0], kinematics[i, 1], kinematics[i, 2], kinematics[i, 3], kinematics[i, 4] = x, y, yaw, vx, vy
+        plain = (plain and usable[i] and layout[i, 7] == 0 and 0.0 < numbers[i, 9] <= max_size
+                 and 0.0 < numbers[i, 10] <= max_size)
+    return plain
 
 
 @compiled(types.Tuple((types.uint32[::1], types.int64[:, ::1]))(

@@ -421,7 +421,8 @@ def reference_kinematics(numbers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_the_kinematics_kernel_maps_poses_and_twists_as_numpy_did_bit_for_bit():
-    """Random poses and twists, a third of their values special (NaN, infinities, zeros, the limits)."""
+    """Random poses and twists, a third of their values special (NaN, infinities, zeros, the limits); the
+    kernel's answer for a frame: whether every object is usable and a bounding box of a size in range."""
     from edge_pred.kernels.cdr import map_frame_kinematics
 
     rng = np.random.default_rng(11)
@@ -429,9 +430,26 @@ def test_the_kinematics_kernel_maps_poses_and_twists_as_numpy_did_bit_for_bit():
     specials = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e7, -1e7, 1e7 * (1 + 1e-15), 199.9, 200.0, 1e-7, 1e300])
     special = rng.random(numbers.shape) < 0.3
     numbers[special] = rng.choice(specials, size=int(special.sum()))
-    kinematics, usable = np.empty((len(numbers), 5)), np.empty(len(numbers), dtype=np.bool_)
-    map_frame_kinematics(numbers, kinematics, usable, MAX_ABS_COORDINATE_M, MAX_ABS_SPEED_MPS)
+    layout = np.zeros((len(numbers), 9), dtype=np.int64)
+
+    def mapped(numbers: np.ndarray, layout: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        kinematics, usable = np.empty((len(numbers), 5)), np.empty(len(numbers), dtype=np.bool_)
+        plain = map_frame_kinematics(numbers, layout, kinematics, usable, MAX_ABS_COORDINATE_M, MAX_ABS_SPEED_MPS,
+                                     aw.MAX_SIZE_M)
+        return kinematics, usable, plain
+
+    kinematics, usable, plain = mapped(numbers, layout)
     expected_kinematics, expected_usable = reference_kinematics(numbers)
     np.testing.assert_array_equal(usable, expected_usable)
-    assert 0 < usable.sum() < len(usable)
+    assert 0 < usable.sum() < len(usable) and not plain
     np.testing.assert_array_equal(kinematics.view(np.int64), expected_kinematics.view(np.int64))
+    boxes = numbers[usable][:20].copy()
+    boxes[:, 9:] = rng.uniform(0.5, 20.0, size=(20, 2))
+    assert mapped(boxes, layout[:20])[2]
+    for row, column, value in ((3, 9, 0.0), (5, 10, aw.MAX_SIZE_M * (1 + 1e-15)), (7, 9, np.nan), (19, 10, -1.0)):
+        changed = boxes.copy()
+        changed[row, column] = value
+        assert not mapped(changed, layout[:20])[2]
+    cylinder = layout[:20].copy()
+    cylinder[4, 7] = aw.CYLINDER
+    assert not mapped(boxes, cylinder)[2]

@@ -200,7 +200,8 @@ class _Scan:
     """The TrackedObjects of a payload, one item per object: the label of its most probable classification,
     its UUID, its shape type and footprint bytes, where its kinematics start (numpy int64), its pose (N, 7:
     position, orientation quaternion x, y, z, w), twist (N, 2: linear x, y) and dimensions (N, 2: x, y)
-    float64, views of numbers (N, 11: the three side by side), and what it carries (CarriedParts)."""
+    float64, views of numbers (N, 11: the three side by side), what it carries (CarriedParts), and layout
+    (N, 9: scan_tracked_objects' rows)."""
 
     labels: list[int]
     uuids: list[bytes]
@@ -212,6 +213,7 @@ class _Scan:
     dims: np.ndarray
     numbers: np.ndarray
     carried: CarriedParts
+    layout: np.ndarray
 
 
 def _scan(raw: bytes, pos: int, n: int) -> _Scan:
@@ -236,7 +238,7 @@ def _scan(raw: bytes, pos: int, n: int) -> _Scan:
     uuids = [raw[a:a + 16] for a in start]
     footprints = [raw[p:e] for p, e in zip(points, end_points)]
     return _Scan(labels, uuids, types, footprints, layout[:, 2], numbers[:, :7], numbers[:, 7:9], numbers[:, 9:], numbers,
-                 CarriedParts(words, parts, numbers[:, 2].copy()))
+                 CarriedParts(words, parts, numbers[:, 2].copy()), layout)
 
 
 def _checked_objects(scan: _Scan, ok: np.ndarray, kinematics: np.ndarray
@@ -285,10 +287,10 @@ def decode_tracked_objects(raw: bytes, max_bytes: int, max_objects: int, seq: in
     scan = _scan(raw, pos, n)
     dims = scan.dims
     kinematics, ok = np.empty((n, 5)), np.empty(n, dtype=np.bool_)
-    map_frame_kinematics(scan.numbers, kinematics, ok, MAX_ABS_COORDINATE_M, MAX_ABS_SPEED_MPS)
-    boxes = set(scan.types) <= {BOUNDING_BOX} and (n == 0 or 0.0 < dims.min() <= dims.max() <= MAX_SIZE_M)  # NaN: no
+    boxes = map_frame_kinematics(scan.numbers, scan.layout, kinematics, ok, MAX_ABS_COORDINATE_M, MAX_ABS_SPEED_MPS,
+                                 MAX_SIZE_M)  # and every object usable
     uuids = scan.uuids
-    if boxes and ok.all() and len(set(uuids)) == n:  # every object as it comes (what a tracker sends)
+    if boxes and len(set(uuids)) == n:  # every object as it comes (what a tracker sends)
         objects = list(map(PerceptionObject, [uuid.hex() for uuid in uuids], [CLASS_NAMES[label] for label in scan.labels],
                            *kinematics.T.tolist(), *dims.T.tolist()))
         carried, rejected = scan.carried, []
