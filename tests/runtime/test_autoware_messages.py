@@ -181,8 +181,9 @@ def reference_encoding(prediction: PredictionFrame, frame: PerceptionFrame, batc
     index = {o.object_id: i for i, o in enumerate(frame.objects)}
     paths = {}
     for batch in batches:
-        for r, object_id in enumerate(batch.object_ids):
-            obj, carried = frame.objects[index[object_id]], frame.carried[index[object_id]]
+        for r, row in enumerate(np.asarray(batch.frame_rows).tolist()):
+            obj, carried = frame.objects[row], frame.carried[row]
+            object_id = obj.object_id
             xy = np.asarray(batch.xy[r], dtype=np.float64)
             modes, steps = xy.shape[:2]
             half = 0.5 * reference_headings(xy, np.tile([obj.x, obj.y], (modes, 1)), np.full(modes, obj.heading))
@@ -231,7 +232,7 @@ def test_the_kernels_encoding_is_the_reference_byte_for_byte_short_steps_no_mode
             xy = np.stack([[m.xy for m in o.modes] for o in objs]) if objs[0].modes else np.zeros((len(rows), 0, 0, 2))
             batches.append(PathBatch([o.object_id for o in objs], False, np.array([[m.prob for m in o.modes] for o in objs]),
                                      *_lane_index(objs), xy, np.zeros(0), np.array(rows)))
-        single = [aw._ObjectBatch(obj) for obj in prediction.objects]
+        single = [aw._ObjectBatch(obj, row) for row, obj in enumerate(prediction.objects)]
         assert aw.encode_predicted_objects(prediction, frame) == reference_encoding(prediction, frame, single)
         assert aw.encode_predicted_objects(batched, frame, batches) == reference_encoding(batched, frame, batches)
         assert codec.encode(batched, frame, batches) == reference_encoding(batched, frame, batches)

@@ -369,22 +369,22 @@ def _record_words(header_bytes: int, head_words: np.ndarray, tail_words: np.ndar
 
 def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame, batches: list | None = None,
                              buffer: PayloadBuffer | None = None) -> bytes:
-    """The PredictedObjects payload of a prediction of `frame` (decoded by decode_tracked_objects: its objects,
-    their carried fields and the prediction's objects in the same order). batches: the pipeline's PathBatch
-    list (object_ids, prob (R, H), xy (R, H, T, 2)) holding every predicted object; None: from each object's
-    modes. Python sizes the records; a kernel call per batch writes its objects' whole records (carried head,
+    """The PredictedObjects payload of a prediction of `frame` (decoded by decode_tracked_objects: its objects
+    and their carried fields), its objects in the order of their frame rows. batches: the pipeline's
+    PathBatch list (frame_rows (R,), prob (R, H), xy (R, H, T, 2)) holding every predicted object, so that
+    prediction.objects are never made; None: from prediction.objects (in frame order), each a batch of one.
+    Python sizes the records; a kernel call per batch writes its objects' whole records (carried head,
     paths, carried tail) into one buffer (buffer's, else a new one)."""
-    index = {o.object_id: i for i, o in enumerate(frame.objects)}
     if batches is None:
-        batches = [_ObjectBatch(obj) for obj in prediction.objects]
-    rows = [index[obj.object_id] for obj in prediction.objects]
-    slot_of = {obj.object_id: k for k, obj in enumerate(prediction.objects)}
-    slots = [np.array([slot_of[object_id] for object_id in batch.object_ids], dtype=np.int64) for batch in batches]
+        index = {o.object_id: i for i, o in enumerate(frame.objects)}
+        batches = [_ObjectBatch(obj, index[obj.object_id]) for obj in prediction.objects]
+    batch_rows = [np.asarray(batch.frame_rows, dtype=np.int64) for batch in batches]
+    rows = np.sort(np.concatenate(batch_rows)) if batches else np.zeros(0, dtype=np.int64)  # the published order
+    slots = [np.searchsorted(rows, r) for r in batch_rows]
     paths_bytes = np.zeros(len(rows), dtype=np.int64)
     for batch, batch_slots in zip(batches, slots):
         paths_bytes[batch_slots] = _paths_sequence_bytes(batch)
-    start_row = np.array(rows, dtype=np.int64)
-    head_at, head_words, tail_at, tail_words = np.ascontiguousarray(frame.carried.parts[start_row].T)
+    head_at, head_words, tail_at, tail_words = np.ascontiguousarray(frame.carried.parts[rows].T)
     w = _Writer()
     w.header(frame.stamp_ns, frame.frame_id)
     w.u32(len(rows))
@@ -392,22 +392,22 @@ def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame
     at, size = _record_words(len(header), head_words, tail_words, paths_bytes)
     payload = (buffer or PayloadBuffer()).take(size)
     payload[:len(header)] = np.frombuffer(header, dtype=np.uint8)
-    start, z = frame.object_kinematics(), frame.carried.z[start_row]
+    start, z = frame.object_kinematics(), frame.carried.z[rows]
     for batch, batch_slots in zip(batches, slots):
         if len(batch_slots):
             xy = np.ascontiguousarray(batch.xy, dtype=np.float64)
             prob = np.ascontiguousarray(np.asarray(batch.prob, dtype=np.float64).reshape(xy.shape[:2]))
             write_predicted_objects(payload.view(np.uint32), frame.carried.words, batch_slots, at, head_at, head_words,
-                                    tail_at, tail_words, KINEMATICS_BYTES // 4, xy, prob, start, start_row, z, MIN_STEP_M,
+                                    tail_at, tail_words, KINEMATICS_BYTES // 4, xy, prob, start, rows, z, MIN_STEP_M,
                                     TIME_STEP_NS)
     return payload.tobytes()
 
 
 class _ObjectBatch:
-    """One predicted object as a batch of one (its modes' probabilities and xy stacked)."""
+    """One predicted object (frame row `row`) as a batch of one (its modes' probabilities and xy stacked)."""
 
-    def __init__(self, obj) -> None:
-        self.object_ids = [obj.object_id]
+    def __init__(self, obj, row: int) -> None:
+        self.frame_rows = np.array([row], dtype=np.int64)
         self.prob = np.array([[m.prob for m in obj.modes]], dtype=np.float64)
         self.xy = np.stack([m.xy for m in obj.modes])[None] if obj.modes else np.zeros((1, 0, 0, 2))
 
