@@ -223,22 +223,17 @@ def map_frame_kinematics(numbers, layout, kinematics, usable, max_abs_coordinate
     return plain
 
 
-@compiled(types.Tuple((types.uint32[::1], types.int64[:, ::1]))(
-    types.Array(types.uint32, 1, "C", readonly=True), types.int64[:, ::1], types.int64))
-def carried_words(payload, layout, kinematics_bytes):
-    """What each scanned object (layout: scan_tracked_objects' rows) carries into its PredictedObject, as
-    words of its payload (the payload's whole uint32 words): per object its head (the UUID, existence
-    probability and classification, then the kinematics, laid out for an object that starts 8-aligned),
-    then its tail (the shape type and 3 pad bytes, the footprint's length and points, a pad word where the
-    points end 4 mod 8, the dimensions), laid out to follow the predicted paths (which end 4 mod 8); and
-    per object (N, 4) where its head and its tail start in the words and their numbers of words."""
+@compiled(types.int64(types.Array(types.uint32, 1, "C", readonly=True), types.int64[:, ::1], types.int64,
+                      types.uint32[::1], types.int64[:, ::1]))
+def carried_words(payload, layout, kinematics_bytes, words, parts):
+    """Writes what each scanned object (layout: scan_tracked_objects' rows) carries into its PredictedObject
+    as words of its payload (the payload's whole uint32 words) into words (room for len(payload) + 2 words
+    per object): per object its head (the UUID, existence probability and classification, then the
+    kinematics, laid out for an object that starts 8-aligned), then its tail (the shape type and 3 pad
+    bytes, the footprint's length and points, a pad word where the points end 4 mod 8, the dimensions),
+    laid out to follow the predicted paths (which end 4 mod 8); into parts (N, 4) where each object's head
+    and tail start in words and their numbers of words. Returns the words written."""
     n = layout.shape[0]
-    total = 0
-    for i in range(n):  # head: classification part and kinematics; tail: 2 words, the points, a pad word, 6 words
-        parts_bytes = layout[i, 1] - layout[i, 0] + kinematics_bytes + layout[i, 4] - layout[i, 3]
-        total += parts_bytes // 4 + 8 + 1 - layout[i, 8] % 2
-    words = np.empty(total, dtype=np.uint32)
-    parts = np.empty((n, 4), dtype=np.int64)
     word = 0
     for i in range(n):
         start, end_class, kinematics = layout[i, 0] // 4, layout[i, 1] // 4, layout[i, 2] // 4
@@ -257,4 +252,4 @@ def carried_words(payload, layout, kinematics_bytes):
         _copy_words(words, word, payload, dims, 6)
         word += 6
         parts[i, 3] = word - parts[i, 2]
-    return words, parts
+    return word

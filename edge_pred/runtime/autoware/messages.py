@@ -233,12 +233,13 @@ def _scan(raw: bytes, pos: int, n: int) -> _Scan:
         raise MalformedFrame(f"truncated CDR: the {n} objects do not fit in the {size}-byte payload")
     if status == PAST_END:
         raise MalformedFrame(f"truncated CDR: {n} objects need {value} bytes, the payload has {size}")
-    words, parts = carried_words(np.frombuffer(raw, dtype=np.uint32, count=size // 4), layout, KINEMATICS_BYTES)
+    words, parts = np.empty(size // 4 + 2 * n, dtype=np.uint32), np.empty((n, 4), dtype=np.int64)
+    used = carried_words(np.frombuffer(raw, dtype=np.uint32, count=size // 4), layout, KINEMATICS_BYTES, words, parts)
     start, _, _, points, end_points, _, labels, types, _ = layout.T.tolist()
     uuids = [raw[a:a + 16] for a in start]
     footprints = [raw[p:e] for p, e in zip(points, end_points)]
     return _Scan(labels, uuids, types, footprints, layout[:, 2], numbers[:, :7], numbers[:, 7:9], numbers[:, 9:], numbers,
-                 CarriedParts(words, parts, numbers[:, 2].copy()), layout)
+                 CarriedParts(words[:used], parts, numbers[:, 2].copy()), layout)
 
 
 def _checked_objects(scan: _Scan, ok: np.ndarray, kinematics: np.ndarray
