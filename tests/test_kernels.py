@@ -328,9 +328,11 @@ def test_gather_window_is_the_numpy_window_bit_for_bit(step):
     steps[rng.random((rows_held, window)) < 0.3] = -(2**62)  # ... but gaps (empty slots)
     steps[4] = steps[4] - window  # a row whose ring holds the previous window only
     rows = np.array([3, 0, 8, 4, 3], dtype=np.int64)  # any order, a row twice
-    out, valid = np.empty((len(rows), window, 7)), np.empty((len(rows), window), dtype=bool)
-    gather_window(state, steps, rows, step, out, valid)
+    planes, headings = np.empty((3, len(rows), window, 2)), np.empty((len(rows), window))
+    valid = np.empty((len(rows), window), dtype=bool)
+    gather_window(state, steps, rows, step, planes, headings, valid)
     expected, expected_valid = _numpy_window(state, steps, rows, step)
     np.testing.assert_array_equal(valid, expected_valid)
     assert not valid[3].any()
-    np.testing.assert_array_equal(out.view(np.int64), expected.view(np.int64))  # NaN, -0.0 and inf bits included
+    for ours, columns in zip([*planes, headings], [slice(0, 2), slice(3, 5), slice(5, 7), 2]):  # NaN, -0.0 and inf bits
+        np.testing.assert_array_equal(ours.view(np.int64), expected[..., columns].view(np.int64))

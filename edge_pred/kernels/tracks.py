@@ -44,11 +44,17 @@ def observe(state, steps, last_step, rows, values, step, derive, dt):
         last_step[r] = max(last_step[r], step)
 
 
-@compiled(f"void({F3}, int64[:, ::1], {I1}, int64, {F3}, {B2})")
-def gather_window(state, steps, rows, step, out, valid):
-    """The window of the T steps ending at `step` of each row rows[a] of the table (state (R, T, C), steps
-    (R, T): `TrackTable`): out[a, t] (A, T, C) the values its ring holds for step - T + 1 + t, valid[a, t]
-    (A, T) whether it holds them; NaN where it does not."""
+F4 = "float64[:, :, :, ::1]"
+PLANE_COLUMNS = (0, 3, 5)  # the state columns of x, y; vx, vy; the fallback's vx, vy (`TrackTable`)
+
+
+@compiled(f"void({F3}, int64[:, ::1], {I1}, int64, {F4}, {F2}, {B2})")
+def gather_window(state, steps, rows, step, planes, headings, valid):
+    """The window of the T steps ending at `step` of each row rows[a] of the table (state (R, T, 7), steps
+    (R, T): `TrackTable`), each quantity in an array of its own (C-contiguous, as the lanes and features take
+    them): planes[p, a, t] (P, A, T, 2), P <= 3, the two state columns from PLANE_COLUMNS[p] (positions,
+    velocities, the fallback's velocities), headings[a, t] (A, T) and valid[a, t] (A, T) whether the ring
+    holds step - T + 1 + t; NaN where it does not."""
     window = steps.shape[1]
     for a in range(len(rows)):
         r = rows[a]
@@ -57,5 +63,29 @@ def gather_window(state, steps, rows, step, out, valid):
             slot = wanted % window
             held = steps[r, slot] == wanted
             valid[a, t] = held
-            for c in range(state.shape[2]):
-                out[a, t, c] = state[r, slot, c] if held else np.nan
+            headings[a, t] = state[r, slot, 2] if held else np.nan
+            for p in range(planes.shape[0]):
+                column = PLANE_COLUMNS[p]
+                planes[p, a, t, 0] = state[r, slot, column] if held else np.nan
+                planes[p, a, t, 1] = state[r, slot, column + 1] if held else np.nan
+
+
+@compiled(f"Tuple(({F4}, {F2}, {B2}, {I1}))({F3}, int64[:, ::1], {I1}, {I1}, {F2}, int64, boolean, float64, int64, int64)")
+def observe_new_frame(state, steps, last_step, rows, values, step, derive, dt, drop_after, free_step):
+    """A new frame at `step` in one call: its observations into rows (`observe`), then every row unseen for
+    more than drop_after steps (last_step below step - drop_after) freed (its last_step free_step), and the
+    window of rows ending at `step` (`gather_window`, the fallback's velocities only where derive): its
+    planes (2 or 3, K, T, 2), headings (K, T) and valid steps (K, T); and the rows freed, in increasing order."""
+    observe(state, steps, last_step, rows, values, step, derive, dt)
+    stale = np.empty(len(last_step), dtype=np.int64)
+    count = 0
+    for r in range(len(last_step)):
+        if last_step[r] < step - drop_after:
+            stale[count] = r
+            last_step[r] = free_step
+            count += 1
+    window = steps.shape[1]
+    planes = np.empty((3 if derive else 2, len(rows), window, 2))
+    headings, valid = np.empty((len(rows), window)), np.empty((len(rows), window), dtype=np.bool_)
+    gather_window(state, steps, rows, step, planes, headings, valid)
+    return planes, headings, valid, stale[:count].copy()

@@ -30,7 +30,7 @@ import numpy as np
 
 from edge_pred.contract import DT_S, OBS_STEPS
 from edge_pred.features import AgentHistory
-from edge_pred.kernels.tracks import gather_window, observe
+from edge_pred.kernels.tracks import observe, observe_new_frame
 from edge_pred.runtime.messages import PerceptionFrame
 
 STEP_NS = round(DT_S * 1e9)
@@ -128,36 +128,29 @@ class TrackTable:
         rows = [tracks.get(i) for i in ids]
         if None in rows:
             rows = [tracks[i] if i in tracks else self._new_row(i) for i in ids]
-        rows_array = self._observe(step, rows, frame.object_kinematics())
-        self._drop_unseen(step)
-        return self._history(ids, rows_array, step)
+        planes, headings, valid, stale = observe_new_frame(
+            self.state, self.steps, self.last_step, np.array(rows, dtype=np.int64), frame.object_kinematics(), step,
+            self.derive_velocities, DT_S, self.drop_after_steps, FREE_ROW_STEP)
+        self._forget_rows(stale.tolist())
+        return AgentHistory(
+            agent_ids=ids,
+            positions=planes[0],
+            velocities=planes[1],
+            headings=headings,
+            valid=valid,
+            fallback_velocities=planes[2] if self.derive_velocities else None,
+        )
 
-    def _observe(self, step: int, rows: list[int], kinematics: np.ndarray) -> np.ndarray:
+    def _observe(self, step: int, rows: list[int], kinematics: np.ndarray) -> None:
         """Each object's observation (kinematics: (K, 5) x, y, heading, vx, vy) at `step` into its row
-        (`kernels.tracks.observe`); the rows as an array."""
-        rows_array = np.array(rows, dtype=np.int64)
-        observe(self.state, self.steps, self.last_step, rows_array, kinematics, step, self.derive_velocities, DT_S)
-        return rows_array
+        (`kernels.tracks.observe`)."""
+        observe(self.state, self.steps, self.last_step, np.array(rows, dtype=np.int64), kinematics, step,
+                self.derive_velocities, DT_S)
 
-    def _drop_unseen(self, step: int) -> None:
-        stale = np.flatnonzero(self.last_step < step - self.drop_after_steps).tolist()  # free rows: never
+    def _forget_rows(self, stale: list[int]) -> None:
+        """The tracks of rows the kernel freed (unseen for more than drop_after_steps) forgotten."""
         for row in stale:
             del self.tracks[self.row_ids[row]]
-            self.row_ids[row], self.last_step[row] = None, FREE_ROW_STEP
+            self.row_ids[row] = None
         self._free += stale
         self.counters.dropped_tracks += len(stale)
-
-    def _history(self, object_ids: list[str], rows: np.ndarray, step: int) -> AgentHistory:
-        """The OBS_STEPS window ending at `step` of the given objects (each observed at `step`), in rows
-        (`kernels.tracks.gather_window`)."""
-        state = np.empty((len(rows), OBS_STEPS, self.state.shape[2]))
-        valid = np.empty((len(rows), OBS_STEPS), dtype=bool)
-        gather_window(self.state, self.steps, rows, step, state, valid)
-        return AgentHistory(
-            agent_ids=object_ids,
-            positions=state[..., 0:2],
-            velocities=state[..., 3:5],
-            headings=state[..., 2],
-            valid=valid,
-            fallback_velocities=state[..., 5:7] if self.derive_velocities else None,
-        )
