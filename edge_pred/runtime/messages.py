@@ -32,7 +32,7 @@ MAX_ID_CHARS = 128
 XY_DECIMALS = 3  # published positions and sigmas are rounded to the millimetre (by the pipeline)
 
 
-@dataclass
+@dataclass(slots=True)
 class PerceptionObject:
     """One tracked object of a perception frame, map frame; vx / vy NaN when the sender left them out."""
 
@@ -116,15 +116,19 @@ def _decode_object(obj: object, numbers: list[float]) -> PerceptionObject:
         object_id, x, y, heading = get("id"), get("x"), get("y"), get("heading")
         vx, vy, length, width = get("vx"), get("vy"), get("length", 4.5), get("width", 1.8)
         if (type(object_id) is str and 0 < len(object_id) <= MAX_ID_CHARS
-                and type(x) is float and type(y) is float and type(heading) is float
-                and abs(x) <= MAX_ABS_COORDINATE_M and abs(y) <= MAX_ABS_COORDINATE_M and abs(heading) <= 100.0
-                and type(length) is float and type(width) is float and 0.0 < length <= 100.0 and 0.0 < width <= 100.0):
+                and type(x) is type(y) is type(heading) is type(length) is type(width) is float
+                and -MAX_ABS_COORDINATE_M <= x <= MAX_ABS_COORDINATE_M and -MAX_ABS_COORDINATE_M <= y <= MAX_ABS_COORDINATE_M
+                and -100.0 <= heading <= 100.0 and 0.0 < length <= 100.0 and 0.0 < width <= 100.0):
+            object_class = get("class", "vehicle")
+            if type(object_class) is not str or len(object_class) > 32:
+                object_class = str(object_class)[:32]
+            if (type(vx) is type(vy) is float
+                    and -MAX_ABS_SPEED_MPS <= vx <= MAX_ABS_SPEED_MPS and -MAX_ABS_SPEED_MPS <= vy <= MAX_ABS_SPEED_MPS):
+                numbers += (x, y, heading, vx, vy)
+                return PerceptionObject(object_id, object_class, x, y, heading, vx, vy, length, width)
             if vx is None and vy is None and "vx" not in obj and "vy" not in obj:
                 numbers += (x, y, heading, math.nan, math.nan)
-                return PerceptionObject(object_id, str(get("class", "vehicle"))[:32], x, y, heading, math.nan, math.nan, length, width)
-            if type(vx) is float and type(vy) is float and abs(vx) <= MAX_ABS_SPEED_MPS and abs(vy) <= MAX_ABS_SPEED_MPS:
-                numbers += (x, y, heading, vx, vy)
-                return PerceptionObject(object_id, str(get("class", "vehicle"))[:32], x, y, heading, vx, vy, length, width)
+                return PerceptionObject(object_id, object_class, x, y, heading, math.nan, math.nan, length, width)
     checked = _checked_object(obj)
     numbers += (checked.x, checked.y, checked.heading, checked.vx, checked.vy)
     return checked
