@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from edge_pred.kernels.compile import B2, F2, F3, I1, compiled
 
@@ -48,13 +49,13 @@ F4 = "float64[:, :, :, ::1]"
 PLANE_COLUMNS = (0, 3, 5)  # the state columns of x, y; vx, vy; the fallback's vx, vy (`TrackTable`)
 
 
-@compiled(f"void({F3}, int64[:, ::1], {I1}, int64, {F4}, {F2}, {B2})")
+@njit(inline="always")
 def gather_window(state, steps, rows, step, planes, headings, valid):
     """The window of the T steps ending at `step` of each row rows[a] of the table (state (R, T, 7), steps
     (R, T): `TrackTable`), each quantity in an array of its own (C-contiguous, as the lanes and features take
     them): planes[p, a, t] (P, A, T, 2), P <= 3, the two state columns from PLANE_COLUMNS[p] (positions,
     velocities, the fallback's velocities), headings[a, t] (A, T) and valid[a, t] (A, T) whether the ring
-    holds step - T + 1 + t; NaN where it does not."""
+    holds step - T + 1 + t; NaN where it does not. Inlined into `observe_new_frame`, not compiled on its own."""
     window = steps.shape[1]
     for a in range(len(rows)):
         r = rows[a]
