@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from edge_pred.contract import OBS_STEPS
 from edge_pred.data.windows import frame_history
@@ -111,6 +112,21 @@ def test_tracks_from_perception_frames_equal_the_training_history(lankershim_sce
             np.testing.assert_array_equal(value, getattr(theirs, name), err_msg=name)
         checked += 1
     assert checked >= 5
+
+
+@pytest.mark.parametrize("derive", [False, True])
+def test_the_history_arrays_are_contiguous_so_lanes_and_features_copy_none(derive):
+    """Each array of a history is C-contiguous float64 of its own: np.ascontiguousarray (the lane lookup's,
+    the features') hands it back as it is, no copy."""
+    table = TrackTable(drop_after_steps=3, derive_velocities=derive)
+    for step in range(4):
+        history = table.update(frame_at(step, obj("a", float(step)), obj("b", 50.0 - step)))
+    arrays = [history.positions, history.velocities, history.headings] + [history.fallback_velocities] * derive
+    for array in arrays:
+        assert array.dtype == np.float64 and array.flags.c_contiguous
+        assert np.ascontiguousarray(array, dtype=float) is array
+    assert history.positions.shape == (2, OBS_STEPS, 2) and history.headings.shape == (2, OBS_STEPS)
+    np.testing.assert_array_equal(history.positions[0, -4:, 0], [0.0, 1.0, 2.0, 3.0])
 
 
 def test_a_source_restarting_with_its_clock_set_back_drops_every_track():
