@@ -117,14 +117,14 @@ def test_tracks_from_perception_frames_equal_the_training_history(lankershim_sce
 @pytest.mark.parametrize("derive", [False, True])
 def test_the_history_arrays_are_contiguous_so_lanes_and_features_copy_none(derive):
     """Each array of a history is C-contiguous float64 of its own: np.ascontiguousarray (the lane lookup's,
-    the features') hands it back as it is, no copy."""
+    the features') hands back a view of the same memory, no copy."""
     table = TrackTable(drop_after_steps=3, derive_velocities=derive)
     for step in range(4):
         history = table.update(frame_at(step, obj("a", float(step)), obj("b", 50.0 - step)))
     arrays = [history.positions, history.velocities, history.headings] + [history.fallback_velocities] * derive
     for array in arrays:
         assert array.dtype == np.float64 and array.flags.c_contiguous
-        assert np.ascontiguousarray(array, dtype=float) is array
+        assert np.ascontiguousarray(array, dtype=float).ctypes.data == array.ctypes.data  # a view of it, no copy
     assert history.positions.shape == (2, OBS_STEPS, 2) and history.headings.shape == (2, OBS_STEPS)
     np.testing.assert_array_equal(history.positions[0, -4:, 0], [0.0, 1.0, 2.0, 3.0])
 
