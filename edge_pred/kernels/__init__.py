@@ -17,10 +17,10 @@ reassociation or fused multiply-add), without copying numpy's internals: where n
 (its pairwise mean) the result differs by a few ulp. tests/test_maps.py compares the lookup with its
 per-lane reference, tests/test_kernels.py the others with those expressions (tests/runtime/test_tracks.py
 `tracks.observe` with the track rules, tests/test_baselines.py the filter with its per-agent reference).
-Transcendental functions (cos, sin, atan2) stay in numpy, but for `cdr.write_predicted_objects`'s
-headings: libm's atan2, sin and cos, which numpy's float64 loops call too on the hosts measured (AVX2, no
-SVML), so its bytes are the former numpy encoder's; tests/runtime/test_autoware_messages.py compares the
-payload with that encoder byte for byte. `paths.objects_json` writes a batch of predicted objects as the
+Transcendental functions (cos, sin, atan2) stay in numpy, but for the `cdr` kernels' headings and yaws:
+libm's atan2, sin and cos, which numpy's float64 loops call too on the hosts measured (AVX2), so their bytes
+are the former numpy code's there (numpy may use SVML on AVX-512 hosts, a few ulp apart);
+tests/runtime/test_autoware_messages.py compares them byte for byte with that code run on libm itself. `paths.objects_json` writes a batch of predicted objects as the
 JSON text orjson writes for them, for speed (the publish stage, docs/PERFORMANCE.md), and tests compare
 them with orjson.
 """

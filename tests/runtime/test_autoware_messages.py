@@ -3,6 +3,8 @@ hashes, rosbags' CDR serialiser (byte for byte), mcap-ros2-support's decoder, an
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import math
 import struct
 
@@ -165,11 +167,23 @@ def test_a_standing_object_keeps_its_own_heading_along_its_path():
     np.testing.assert_allclose(yaw[20:], math.pi / 2)
 
 
+def libm(name: str, arguments: int) -> np.vectorize:
+    """The C library's function, element by element (NaN bits included), as the kernels call it: numpy's float64
+    loops call it too on an AVX2 host, but may use other implementations a few ulp apart elsewhere (SVML on
+    AVX-512), so the byte-for-byte references use libm itself."""
+    function = getattr(ctypes.CDLL(ctypes.util.find_library("m")), name)
+    function.restype, function.argtypes = ctypes.c_double, [ctypes.c_double] * arguments
+    return np.vectorize(function, otypes=[np.float64])
+
+
+libm_atan2, libm_sin, libm_cos = libm("atan2", 2), libm("sin", 1), libm("cos", 1)
+
+
 def reference_headings(xy: np.ndarray, start: np.ndarray, start_yaw: np.ndarray) -> np.ndarray:
-    """The module docstring's heading rule in numpy, as the encoder had it before its kernel (ed6148b)."""
+    """The module docstring's heading rule in numpy (libm's atan2), as the encoder had it before its kernel (ed6148b)."""
     previous = np.concatenate([start[..., None, :], xy[..., :-1, :]], axis=-2)
     d = xy - previous
-    raw = np.arctan2(d[..., 1], d[..., 0])
+    raw = libm_atan2(d[..., 1], d[..., 0])
     moving = np.hypot(d[..., 0], d[..., 1]) >= aw.MIN_STEP_M
     last = np.maximum.accumulate(np.where(moving, np.arange(xy.shape[-2]), -1), axis=-1)
     held = np.take_along_axis(raw, np.maximum(last, 0), axis=-1)
@@ -190,7 +204,7 @@ def reference_encoding(prediction: PredictionFrame, frame: PerceptionFrame, batc
             parts = [struct.pack("<I", modes)]
             for h in range(modes):
                 poses = np.stack([xy[h, :, 0], xy[h, :, 1], np.full(steps, carried.z), np.zeros(steps), np.zeros(steps),
-                                  np.sin(half[h]), np.cos(half[h])], axis=-1)
+                                  libm_sin(half[h]), libm_cos(half[h])], axis=-1)
                 parts += [struct.pack("<I", steps), poses.astype("<f8").tobytes(),
                           struct.pack("<iIf", 0, 100_000_000, np.asarray(batch.prob, dtype=np.float64)[r, h])]
             paths[object_id] = b"".join(parts)
@@ -407,12 +421,13 @@ def test_the_scan_kernel_walks_any_payload_as_the_struct_walk_did():
 
 
 def reference_kinematics(numbers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The decoder's mapping of the scanned pose and twist in numpy, as it had it before its kernel (f436cf3)."""
+    """The decoder's mapping of the scanned pose and twist in numpy (libm's trigonometry), as it had it before its
+    kernel (f436cf3)."""
     pose, twist = numbers[:, :7], numbers[:, 7:9]
     x, y, qx, qy, qz, qw = pose[:, 0], pose[:, 1], pose[:, 3], pose[:, 4], pose[:, 5], pose[:, 6]
     with np.errstate(invalid="ignore", over="ignore"):
-        yaw = np.arctan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
-        c, s = np.cos(yaw), np.sin(yaw)
+        yaw = libm_atan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
+        c, s = libm_cos(yaw), libm_sin(yaw)
         vx, vy = c * twist[:, 0] - s * twist[:, 1], s * twist[:, 0] + c * twist[:, 1]
         unknown = np.isnan(twist).any(axis=1)
         ok = ((np.abs(pose[:, :2]) <= MAX_ABS_COORDINATE_M).all(axis=1) & np.isfinite(pose[:, 3:]).all(axis=1)
