@@ -84,7 +84,7 @@ def to_onnx(torch_model, opset: int = DEFAULT_OPSET, rewrite: bool = True):
     (False: the model as trained)."""
     import torch
 
-    from edge_pred.export.rewrite import export_rewrites
+    from edge_pred.export.rewrite import CUSTOM_TRANSLATIONS, export_rewrites
 
     if opset < 18:
         raise ValueError(f"opset {opset} < 18: the dynamo exporter and this contract need opset 18 or newer")
@@ -101,6 +101,7 @@ def to_onnx(torch_model, opset: int = DEFAULT_OPSET, rewrite: bool = True):
             example_inputs(),
             dynamo=True,
             dynamic_shapes=dynamic_shapes(),
+            custom_translation_table=CUSTOM_TRANSLATIONS,
             input_names=list(MODEL_INPUTS),
             output_names=list(MODEL_OUTPUTS),
             opset_version=opset,

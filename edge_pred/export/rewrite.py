@@ -12,6 +12,12 @@ ONNX Runtime runs faster (torch only; the trained model is never changed).
 - `BlockedMLPDecoder`: `MLPDecoder`'s output layer with its rows reordered into three contiguous blocks
   (every step's mean corrections, its two sigmas, its rho) split along the rows, instead of five values per
   step split on the trailing axis; the Gaussians' transforms are `GaussianHead`'s, element for element.
+- `LastHiddenTrajectoryEncoder`: `TrajectoryEncoder`'s two history LSTMs, each one ONNX LSTM node given hist_len
+  as its sequence_lens, read from its final hidden state Y_h (the state at step hist_len - 1) instead of every
+  step's output transposed and gathered there (`gather_last_valid`): the same arithmetic, bit for bit, with the
+  Transpose, Expand and GatherElements nodes gone and no step past hist_len computed. torch.onnx exports
+  nn.LSTM without sequence_lens, so the node comes from the custom op `lstm_last_hidden` and its translation
+  (`CUSTOM_TRANSLATIONS`, which `edge_pred.export.exporter.to_onnx` hands torch.onnx.export).
 
 `export_rewrites` applies each rewrite that fits to a copy of the model and names those applied (the manifest's
 `rewrites`). `edge-pred export` validates the rewritten graph against the unmodified torch model, so a rewrite
@@ -30,9 +36,11 @@ from edge_pred.contract import PRED_STEPS
 from edge_pred.model.lane_attention import (
     POS_SCALE_M,
     STEP_SCALE_M,
+    VEL_SCALE_MPS,
     DecoderOutput,
     LaneEncoder,
     MLPDecoder,
+    TrajectoryEncoder,
     lane_directions,
     stable_softplus,
 )
@@ -42,6 +50,43 @@ log = logging.getLogger(__name__)
 HOIST_REWRITE = "decoder LSTM input projection computed once (edge_pred.export.rewrite.RepeatedInputLSTM)"
 LANE_GEMM_REWRITE = "lane encoder convolutions as GEMMs over unfolded points (edge_pred.export.rewrite.GemmLaneEncoder)"
 BLOCKED_DECODER_REWRITE = "MLP decoder outputs in contiguous blocks (edge_pred.export.rewrite.BlockedMLPDecoder)"
+LAST_HIDDEN_REWRITE = ("history LSTMs read at hist_len - 1 through their sequence lengths "
+                       "(edge_pred.export.rewrite.LastHiddenTrajectoryEncoder)")
+ONNX_GATES = (0, 3, 1, 2)  # ONNX LSTM's gate blocks (i, o, f, c) as indices into nn.LSTM's (i, f, g, o)
+
+
+@torch.library.custom_op("edge_pred_export::lstm_last_hidden", mutates_args=())
+def lstm_last_hidden(x: Tensor, lengths: Tensor, weight: Tensor, recurrence: Tensor, bias: Tensor) -> Tensor:
+    """Y_h of ONNX LSTM (forward, default activations) over x (N, T, in) batch first, sequence_lens = lengths
+    (N,) int32 in [1, T], weights in ONNX's layout: (N, hidden), the hidden state at step lengths - 1."""
+    hidden = recurrence.shape[-1]
+    gates_x = nn.functional.linear(x, weight[0], bias[0, : 4 * hidden] + bias[0, 4 * hidden :])
+    h = c = x.new_zeros(x.shape[0], hidden)
+    outputs = []
+    for step in range(x.shape[1]):
+        i, o, f, g = torch.addmm(gates_x[:, step], h, recurrence[0].t()).chunk(4, dim=-1)
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        h = torch.sigmoid(o) * torch.tanh(c)
+        outputs.append(h)
+    index = (lengths.long() - 1).view(-1, 1, 1).expand(-1, 1, hidden)
+    return torch.gather(torch.stack(outputs, dim=1), 1, index).squeeze(1)
+
+
+@lstm_last_hidden.register_fake
+def _lstm_last_hidden_shape(x: Tensor, lengths: Tensor, weight: Tensor, recurrence: Tensor, bias: Tensor) -> Tensor:
+    return x.new_empty(x.shape[0], recurrence.shape[-1])
+
+
+def _lstm_last_hidden_onnx(x, lengths, weight, recurrence, bias):
+    """`lstm_last_hidden` as one ONNX LSTM node (time-major input) and its Y_h."""
+    from onnxscript import opset18 as op
+
+    _, last, _ = op.LSTM(op.Transpose(x, perm=[1, 0, 2]), weight, recurrence, bias, lengths,
+                         hidden_size=recurrence.shape[-1])  # fmt: skip
+    return op.Squeeze(last, op.Constant(value_ints=[0]))
+
+
+CUSTOM_TRANSLATIONS = {torch.ops.edge_pred_export.lstm_last_hidden.default: _lstm_last_hidden_onnx}
 
 
 class RepeatedInputLSTM(nn.Module):
@@ -149,6 +194,52 @@ class BlockedMLPDecoder(nn.Module):
         return DecoderOutput(mu=mu, sigma=torch.cat([sigma_xy, rho], dim=-1), speed_logits=self.speed(context))
 
 
+def _onnx_gates(tensor: Tensor) -> nn.Parameter:
+    """nn.LSTM's (4 hidden, ...) gate blocks (i, f, g, o) reordered to ONNX's (i, o, f, c), with a leading axis of 1."""
+    blocks = tensor.detach().chunk(4, dim=0)
+    return nn.Parameter(torch.cat([blocks[k] for k in ONNX_GATES]).unsqueeze(0).clone())
+
+
+class LastHiddenLSTM(nn.Module):
+    """An nn.LSTM's parameters in ONNX LSTM's layout, run to each sequence's own last step (`lstm_last_hidden`)."""
+
+    def __init__(self, lstm: nn.LSTM) -> None:
+        super().__init__()
+        self.weight = _onnx_gates(lstm.weight_ih_l0)
+        self.recurrence = _onnx_gates(lstm.weight_hh_l0)
+        bias = torch.cat([_onnx_gates(lstm.bias_ih_l0).detach(), _onnx_gates(lstm.bias_hh_l0).detach()], dim=1)
+        self.bias = nn.Parameter(bias)
+
+    def forward(self, x: Tensor, lengths: Tensor) -> Tensor:
+        """x (N, T, in), lengths (N,) int32 in [1, T] -> (N, hidden) at step lengths - 1."""
+        return lstm_last_hidden(x, lengths, self.weight, self.recurrence, self.bias)
+
+
+class LastHiddenTrajectoryEncoder(nn.Module):
+    """Drop-in for `TrajectoryEncoder`: each LSTM one ONNX LSTM node given hist_len as its sequence lengths, its
+    final hidden state (Y_h) the feature, instead of every step's output transposed and gathered at hist_len - 1."""
+
+    def __init__(self, encoder: TrajectoryEncoder) -> None:
+        super().__init__()
+        self.vel_lstm = LastHiddenLSTM(encoder.vel_lstm)
+        self.pos_lstm = LastHiddenLSTM(encoder.pos_lstm) if encoder.pos_lstm is not None else None
+
+    def forward(self, hist_pos: Tensor, hist_vel: Tensor, hist_len: Tensor) -> Tensor:
+        """hist_pos, hist_vel (A, T, 2), hist_len (A,) -> (A, out_dim) (`TrajectoryEncoder.forward`)."""
+        lengths = hist_len.clamp(min=1).to(torch.int32)  # gather_last_valid's clamp; ONNX LSTM takes int32
+        features = [self.vel_lstm(hist_vel / VEL_SCALE_MPS, lengths)]
+        if self.pos_lstm is not None:
+            features.insert(0, self.pos_lstm(hist_pos / POS_SCALE_M, lengths))
+        return torch.cat(features, dim=-1)
+
+
+def _last_hidden_ready(encoder: object) -> bool:
+    """Whether encoder is a TrajectoryEncoder whose LSTMs `LastHiddenLSTM` reads."""
+    return isinstance(encoder, TrajectoryEncoder) and all(
+        _hoistable(lstm) for lstm in (encoder.vel_lstm, encoder.pos_lstm) if lstm is not None
+    )
+
+
 def _hoistable(lstm: object) -> bool:
     return (
         isinstance(lstm, nn.LSTM)
@@ -175,6 +266,9 @@ def export_rewrites(model: nn.Module) -> tuple[nn.Module, list[str]]:
     if _gemm_ready(getattr(rewritten, "lanes", None)):
         rewritten.lanes = GemmLaneEncoder(rewritten.lanes)
         applied.append(LANE_GEMM_REWRITE)
+    if _last_hidden_ready(getattr(rewritten, "trajectory", None)):
+        rewritten.trajectory = LastHiddenTrajectoryEncoder(rewritten.trajectory)
+        applied.append(LAST_HIDDEN_REWRITE)
     if not applied:
         log.info("no export rewrite fits this model: exporting it as it is")
         return model, []

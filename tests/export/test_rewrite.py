@@ -13,14 +13,17 @@ from edge_pred.export.check import VALIDATION_CASES, case_inputs, run_torch
 from edge_pred.export.manifest import load_manifest
 from edge_pred.export.rewrite import (
     BLOCKED_DECODER_REWRITE,
+    CUSTOM_TRANSLATIONS,
     HOIST_REWRITE,
     LANE_GEMM_REWRITE,
+    LAST_HIDDEN_REWRITE,
     BlockedMLPDecoder,
     GemmLaneEncoder,
+    LastHiddenTrajectoryEncoder,
     RepeatedInputLSTM,
     export_rewrites,
 )
-from edge_pred.model.lane_attention import LaneEncoder, MLPDecoder
+from edge_pred.model.lane_attention import LaneEncoder, MLPDecoder, TrajectoryEncoder
 
 
 def test_repeated_input_lstm_equals_nn_lstm_on_a_repeated_input():
@@ -30,6 +33,50 @@ def test_repeated_input_lstm_equals_nn_lstm_on_a_repeated_input():
     expected, (h, c) = lstm(x)
     got, (h2, c2) = RepeatedInputLSTM(lstm)(x)
     assert torch.allclose(got, expected, atol=1e-6) and torch.allclose(h2, h, atol=1e-6) and torch.allclose(c2, c, atol=1e-6)
+
+
+def _histories(agents: int, steps: int = 20, seed: int = 4) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Right-padded histories of every length from 1 to `steps`: positions, velocities, lengths."""
+    generator = torch.Generator().manual_seed(seed)
+    lengths = torch.arange(agents) % steps + 1
+    valid = (torch.arange(steps)[None, :] < lengths[:, None]).unsqueeze(-1)
+    vel = torch.randn(agents, steps, 2, generator=generator) * 8.0 * valid
+    return torch.cumsum(vel * 0.1, dim=1) * valid, vel, lengths
+
+
+@pytest.mark.parametrize("use_position", [True, False])
+def test_last_hidden_encoder_equals_the_lstms_gathered_at_hist_len(use_position):
+    torch.manual_seed(6)
+    encoder = TrajectoryEncoder(16, use_position).eval()
+    hist_pos, hist_vel, hist_len = _histories(23)
+    with torch.no_grad():
+        expected = encoder(hist_pos, hist_vel, hist_len)
+        got = LastHiddenTrajectoryEncoder(encoder)(hist_pos, hist_vel, hist_len)
+    torch.testing.assert_close(got, expected, rtol=0, atol=1e-6)
+
+
+def test_last_hidden_encoder_exports_to_lstm_nodes_whose_final_state_onnx_runtime_matches(tmp_path):
+    """The ONNX LSTM nodes, given hist_len as sequence_lens, compute in ONNX Runtime what the encoder as trained
+    computes in torch; no gather of every step's output is left."""
+    import onnxruntime as ort
+    from torch.export import Dim
+
+    torch.manual_seed(8)
+    encoder = TrajectoryEncoder(16, True).eval()
+    hist_pos, hist_vel, hist_len = _histories(7)
+    agents = Dim("A", min=1)
+    program = torch.onnx.export(LastHiddenTrajectoryEncoder(encoder).eval(), (hist_pos, hist_vel, hist_len), dynamo=True,
+                                dynamic_shapes=({0: agents}, {0: agents}, {0: agents}), verbose=False,
+                                custom_translation_table=CUSTOM_TRANSLATIONS)  # fmt: skip
+    graph = program.model_proto.graph
+    ops = [node.op_type for node in graph.node]
+    assert ops.count("LSTM") == 2 and "GatherElements" not in ops
+    session = ort.InferenceSession(program.model_proto.SerializeToString(), providers=["CPUExecutionProvider"])
+    hist_pos, hist_vel, hist_len = _histories(41, seed=5)  # another agent count than traced
+    feeds = dict(zip([i.name for i in graph.input], (hist_pos.numpy(), hist_vel.numpy(), hist_len.numpy())))
+    with torch.no_grad():
+        expected = encoder(hist_pos, hist_vel, hist_len).numpy()
+    np.testing.assert_allclose(session.run(None, feeds)[0], expected, rtol=0, atol=1e-6)
 
 
 @pytest.mark.parametrize("lane_dim", [16, 64])
@@ -60,8 +107,10 @@ def test_rewritten_model_matches_the_model_as_trained_and_leaves_it_untouched(ex
     model = exported_tiny.torch_model
     rewritten, applied = export_rewrites(model)
     assert isinstance(rewritten.decoder.lstm, RepeatedInputLSTM) and isinstance(rewritten.lanes, GemmLaneEncoder)
+    assert isinstance(rewritten.trajectory, LastHiddenTrajectoryEncoder)
     assert isinstance(model.decoder.lstm, nn.LSTM) and isinstance(model.lanes, LaneEncoder)
-    assert applied == [HOIST_REWRITE, LANE_GEMM_REWRITE]
+    assert isinstance(model.trajectory, TrajectoryEncoder)
+    assert applied == [HOIST_REWRITE, LANE_GEMM_REWRITE, LAST_HIDDEN_REWRITE]
     inputs = case_inputs(next(c for c in VALIDATION_CASES if c.name == "ragged_histories"))
     expected, got = run_torch(model, inputs), run_torch(rewritten, inputs)
     for name in expected:
@@ -69,7 +118,7 @@ def test_rewritten_model_matches_the_model_as_trained_and_leaves_it_untouched(ex
 
 
 def test_manifest_names_the_rewrites_the_shipped_graph_went_through(exported_tiny):
-    assert load_manifest(exported_tiny.model_path).rewrites == [HOIST_REWRITE, LANE_GEMM_REWRITE]
+    assert load_manifest(exported_tiny.model_path).rewrites == [HOIST_REWRITE, LANE_GEMM_REWRITE, LAST_HIDDEN_REWRITE]
 
 
 def test_the_shipped_setting_exports_with_its_rewrites_and_is_checked_against_the_same_setting(tmp_path):
@@ -89,7 +138,8 @@ def test_the_shipped_setting_exports_with_its_rewrites_and_is_checked_against_th
     report = export_checkpoint(tmp_path / "mlp.pt", out, decode_lanes=2)
     assert report.passed, report.table() + "\n" + "\n".join(report.problems)
     manifest = load_manifest(out)
-    assert manifest.rewrites == [BLOCKED_DECODER_REWRITE, LANE_GEMM_REWRITE] and manifest.provenance.decode_lanes == 2
+    assert manifest.rewrites == [BLOCKED_DECODER_REWRITE, LANE_GEMM_REWRITE, LAST_HIDDEN_REWRITE]
+    assert manifest.provenance.decode_lanes == 2
     shapes = graph_axes(onnx.load(str(out)))
     assert shapes["prob"] == ("A", 2 * 2) and shapes["mu"] == ("A", 2 * 2, PRED_STEPS, 2) and shapes["lane_prob"] == ("A", "L")
     again = check_only(out, None)  # the reference is rebuilt from the manifest: the checkpoint, 2 decoded lanes
@@ -101,4 +151,5 @@ def test_a_model_without_lanes_or_a_rewritable_decoder_exports_as_it_is():
 
     model = LaneAttention(LaneAttentionConfig(variant="lstm-posvel", hidden=8, lane_dim=16, speed_hypotheses=2, decoder="lstm"))
     model.decoder.lstm = nn.LSTM(model.decoder.lstm.input_size, 8, batch_first=True, num_layers=2)  # not rewritable
+    model.trajectory.vel_lstm = nn.LSTM(2, 8, batch_first=True, num_layers=2)
     assert export_rewrites(model) == (model, [])
