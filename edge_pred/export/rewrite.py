@@ -9,9 +9,12 @@ ONNX Runtime runs faster (torch only; the trained model is never changed).
   unfolded to their three taps, and its point MLP as a GEMM over (lanes x points) rows, biases and ReLUs
   fused, no transposes: ONNX Runtime's Conv of 4 to 32 channels over 20 points ran at 8 to 20 GFLOP/s in
   its node profile (64 agents), a third or less of its GEMM on this core.
-- `BlockedMLPDecoder`: `MLPDecoder`'s output layer with its rows reordered into three contiguous blocks
-  (every step's mean corrections, its two sigmas, its rho) split along the rows, instead of five values per
-  step split on the trailing axis; the Gaussians' transforms are `GaussianHead`'s, element for element.
+- `BlockedMLPDecoder`: `MLPDecoder`'s output layer as three layers of its rows (every step's mean corrections,
+  its two sigmas, its rho), each output contiguous, instead of five values per step split on the trailing axis
+  (and no Split copying the three blocks apart); the corrections' rows summed over the steps and scaled at
+  export (the cumulative sum and the STEP_SCALE_M multiply are linear in the layer's output, so they fold into
+  its weights and bias), which leaves no CumSum or Mul on the (N, S, 30, 2) means; the Gaussians' other
+  transforms are `GaussianHead`'s, element for element.
 - `LastHiddenTrajectoryEncoder`: `TrajectoryEncoder`'s two history LSTMs, each one ONNX LSTM node given hist_len
   as its sequence_lens, read from its final hidden state Y_h (the state at step hist_len - 1) instead of every
   step's output transposed and gathered there (`gather_last_valid`): the same arithmetic, bit for bit, with the
@@ -49,7 +52,8 @@ log = logging.getLogger(__name__)
 
 HOIST_REWRITE = "decoder LSTM input projection computed once (edge_pred.export.rewrite.RepeatedInputLSTM)"
 LANE_GEMM_REWRITE = "lane encoder convolutions as GEMMs over unfolded points (edge_pred.export.rewrite.GemmLaneEncoder)"
-BLOCKED_DECODER_REWRITE = "MLP decoder outputs in contiguous blocks (edge_pred.export.rewrite.BlockedMLPDecoder)"
+BLOCKED_DECODER_REWRITE = ("MLP decoder outputs as three layers, the step sums folded into the corrections' "
+                           "(edge_pred.export.rewrite.BlockedMLPDecoder)")
 LAST_HIDDEN_REWRITE = ("history LSTMs read at hist_len - 1 through their sequence lengths "
                        "(edge_pred.export.rewrite.LastHiddenTrajectoryEncoder)")
 ONNX_GATES = (0, 3, 1, 2)  # ONNX LSTM's gate blocks (i, o, f, c) as indices into nn.LSTM's (i, f, g, o)
@@ -167,10 +171,20 @@ def _gemm_ready(encoder: object) -> bool:
                and c.bias is not None and c.padding_mode == "zeros" for c in convs)
 
 
+def _rows_of(layer: nn.Linear, rows: Tensor) -> nn.Linear:
+    """A Linear computing the given output rows of layer."""
+    part = nn.Linear(layer.in_features, len(rows))
+    with torch.no_grad():
+        part.weight.copy_(layer.weight[rows])
+        part.bias.copy_(layer.bias[rows])
+    return part
+
+
 class BlockedMLPDecoder(nn.Module):
-    """Drop-in for `MLPDecoder`: its output rows reordered into [mean corrections (S, T, 2) | sigmas (S, T, 2) |
-    rhos (S, T)], each block split off along the rows and reshaped in place, then transformed as `GaussianHead`
-    transforms them (rho's multiply before its trailing axis of 1, as there)."""
+    """Drop-in for `MLPDecoder`: its output layer as three layers of its rows, the mean corrections (S, T, 2) with
+    their rows summed over the steps and scaled by STEP_SCALE_M (in float64, then float32: each output is the
+    anchor's offset itself), the sigmas (S, T, 2), the rhos (S, T); each reshaped in place, then transformed as
+    `GaussianHead` transforms them (rho's multiply before its trailing axis of 1, as there)."""
 
     def __init__(self, decoder: MLPDecoder) -> None:
         super().__init__()
@@ -178,17 +192,18 @@ class BlockedMLPDecoder(nn.Module):
         self.body, self.speed = decoder.body, decoder.speed
         self.sigma_floor = decoder.gaussian.sigma_floor
         per_step = torch.arange(decoder.head.out_features).reshape(-1, 5)  # rows of the (S x T) steps, 5 values each
-        order = torch.cat([per_step[:, :2].reshape(-1), per_step[:, 2:4].reshape(-1), per_step[:, 4]])
-        self.head = nn.Linear(decoder.head.in_features, decoder.head.out_features)
+        blocks = (per_step[:, :2].reshape(-1), per_step[:, 2:4].reshape(-1), per_step[:, 4])
+        self.corrections, self.sigmas, self.rhos = (_rows_of(decoder.head, rows) for rows in blocks)
         with torch.no_grad():
-            self.head.weight.copy_(decoder.head.weight[order])
-            self.head.bias.copy_(decoder.head.bias[order])
+            for tensor in (self.corrections.weight, self.corrections.bias):
+                steps = tensor.reshape(decoder.hypotheses, PRED_STEPS, -1).double()
+                tensor.copy_((torch.cumsum(steps, dim=1) * STEP_SCALE_M).reshape(tensor.shape))
 
     def forward(self, context: Tensor, anchors: Tensor) -> DecoderOutput:
         """context (N, in_dim), anchors (N, S, PRED_STEPS, 2) -> DecoderOutput of N entries (`MLPDecoder.forward`)."""
-        shape, pairs = (context.shape[0], self.hypotheses, PRED_STEPS), self.hypotheses * PRED_STEPS * 2
-        corrections, sigmas, rhos = torch.split(self.head(self.body(context)), [pairs, pairs, pairs // 2], dim=1)
-        mu = anchors + torch.cumsum(corrections.reshape(*shape, 2) * STEP_SCALE_M, dim=2)
+        shape, hidden = (context.shape[0], self.hypotheses, PRED_STEPS), self.body(context)
+        mu = anchors + self.corrections(hidden).reshape(*shape, 2)
+        sigmas, rhos = self.sigmas(hidden), self.rhos(hidden)
         sigma_xy = stable_softplus(sigmas.reshape(*shape, 2)) + self.sigma_floor
         rho = (0.99 * torch.tanh(rhos.reshape(shape))).unsqueeze(-1)
         return DecoderOutput(mu=mu, sigma=torch.cat([sigma_xy, rho], dim=-1), speed_logits=self.speed(context))
