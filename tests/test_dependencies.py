@@ -1,5 +1,6 @@
-"""What the runtime's results depend on is pinned: constraints.txt (which `make` and CI install with) lies
-within pyproject.toml's ranges, and this environment runs those exact versions."""
+"""What the runtime's results and the exported model depend on is pinned: constraints.txt (which `make` and CI
+install with) lies within pyproject.toml's ranges (its dependencies and extras), and this environment runs
+those exact versions."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ else:
     import tomli as tomllib
 
 REPO = Path(__file__).resolve().parents[1]
-PINNED = {"numpy", "numba", "llvmlite", "orjson", "onnxruntime", "eclipse-zenoh"}
+PINNED = {"numpy", "numba", "llvmlite", "orjson", "onnxruntime", "eclipse-zenoh", "onnx", "onnxscript"}
 
 
 def constraints() -> list[Requirement]:
@@ -25,7 +26,8 @@ def constraints() -> list[Requirement]:
 
 def declared() -> dict[str, Requirement]:
     project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
-    return {r.name: r for r in map(Requirement, project["dependencies"])}
+    lines = project["dependencies"] + [line for extra in project["optional-dependencies"].values() for line in extra]
+    return {r.name: r for r in map(Requirement, lines)}
 
 
 def test_every_result_dependency_is_pinned_exactly_within_its_declared_range():
