@@ -175,6 +175,7 @@ def write_model(model, out: Path, source: Provenance, rewrites: list[str], scope
     import onnx
     import torch
 
+    version = code_version()  # before the files are written: a re-export into the checkout would mark it dirty
     out.parent.mkdir(parents=True, exist_ok=True)
     onnx.save_model(model, str(out), save_as_external_data=False)
     manifest = Manifest(
@@ -190,7 +191,7 @@ def write_model(model, out: Path, source: Provenance, rewrites: list[str], scope
         onnx_version=onnx.__version__,
         exported_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),
         rewrites=rewrites,
-        code_version=code_version(),
+        code_version=version,
         classes=list(scope.classes),
         min_history=scope.min_history,
         max_lanes=scope.max_lanes,
