@@ -45,32 +45,34 @@ class Prediction:
         return int(self.prob.shape[1])
 
     def mode_paths(self) -> ModePaths:
-        """Where the modes' paths and Gaussians are: here, each in its own row."""
+        """Where the modes' paths, Gaussians and lanes are: here, each in its own row."""
         return ModePaths(xy=np.ascontiguousarray(self.xy, dtype=np.float32),
                          sigma=np.ascontiguousarray(self.sigma, dtype=np.float32),
-                         source=np.broadcast_to(np.arange(self.prob.shape[1]), self.prob.shape).copy())
+                         source=np.broadcast_to(np.arange(self.prob.shape[1]), self.prob.shape).copy(),
+                         lane_index=np.ascontiguousarray(self.lane_index, dtype=np.int64))
 
 
 @dataclass
 class ModePaths:
-    """The paths and Gaussians that A agents' K modes repeat: mode m of agent a is xy[a, source[a, m]] and
-    sigma[a, source[a, m]].
+    """The paths, Gaussians and lanes that A agents' K modes repeat: mode m of agent a is xy[a, source[a, m]],
+    sigma[a, source[a, m]] and follows candidate lane_index[a, source[a, m]].
 
-    xy: (A, P, T, 2) float32; sigma: (A, P, T, 3) float32; source: (A, K) int64
+    xy: (A, P, T, 2) float32; sigma: (A, P, T, 3) float32; source: (A, K) int64; lane_index: (A, P) int64
     """
 
     xy: np.ndarray
     sigma: np.ndarray
     source: np.ndarray
+    lane_index: np.ndarray
 
 
 class SelectedModes(Prediction):
-    """`select_modes`' Prediction where every mode keeps its hypothesis's mean: xy and sigma gathered from the
-    hypotheses (`paths`, which must not change after) when first read, the map-frame kernel reads them there
-    (`mode_paths`)."""
+    """`select_modes`' Prediction where every mode keeps its hypothesis's mean: xy, sigma and lane_index
+    gathered from the hypotheses (`paths`, which must not change after) when first read, the map-frame kernel
+    reads them there (`mode_paths`)."""
 
-    def __init__(self, paths: ModePaths, prob: np.ndarray, lane_index: np.ndarray) -> None:
-        self.paths, self.prob, self.lane_index, self.model_cpu_ms = paths, prob, lane_index, 0.0
+    def __init__(self, paths: ModePaths, prob: np.ndarray) -> None:
+        self.paths, self.prob, self.model_cpu_ms = paths, prob, 0.0
 
     @cached_property
     def _gathered(self) -> tuple[np.ndarray, np.ndarray]:
@@ -83,6 +85,10 @@ class SelectedModes(Prediction):
     @cached_property
     def sigma(self) -> np.ndarray:
         return self._gathered[1]
+
+    @cached_property
+    def lane_index(self) -> np.ndarray:
+        return gather_lanes(self.paths.lane_index, self.paths.source)
 
     def mode_paths(self) -> ModePaths:
         return self.paths
@@ -149,10 +155,11 @@ def select_modes(
     and the modes sorted by them (stable). The rule itself is `plan_modes`.
     """
     plan = plan_modes(prob, k, seed)
-    paths = ModePaths(np.ascontiguousarray(mu, dtype=np.float32), np.ascontiguousarray(sigma, dtype=np.float32), plan.source)
-    mode_lanes = gather_lanes(np.ascontiguousarray(lane_index, dtype=np.int64), plan.source)
+    paths = ModePaths(np.ascontiguousarray(mu, dtype=np.float32), np.ascontiguousarray(sigma, dtype=np.float32), plan.source,
+                      np.ascontiguousarray(lane_index, dtype=np.int64))
     if not len(plan.z):
-        return SelectedModes(paths, plan.prob, mode_lanes)
+        return SelectedModes(paths, plan.prob)
+    mode_lanes = gather_lanes(paths.lane_index, plan.source)
     xy, mode_sigma = gather_modes(paths.xy, paths.sigma, plan.source)
     # the drawn modes, from the hypotheses as given (float64 ones in float64)
     flat = (plan.source + np.arange(prob.shape[0])[:, None] * prob.shape[1]).ravel()  # rows of (A * H, ...)

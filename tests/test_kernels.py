@@ -12,7 +12,7 @@ import pytest
 from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses
 from edge_pred.kernels.compile import compiled
 from edge_pred.kernels.modes import gather_modes
-from edge_pred.kernels.paths import map_frame_paths, mode_lane_index, objects_json
+from edge_pred.kernels.paths import map_frame_modes, objects_json
 from edge_pred.kernels.tracks import gather_window
 from tests.helpers import brute_force_nearest
 
@@ -93,10 +93,23 @@ def test_nearest_within_misses_no_neighbour_at_the_limits_of_floating_point():
     assert np.array_equal(nearest_within(crowd, 16, 50.0)[0], brute_force_nearest(crowd, 16, 50.0)[1])
 
 
+def _map_frame_modes(xy, sigma, source, rows, origin, yaw, prob=None, lane_index=None, first_lane=None, names=0):
+    """map_frame_modes of the given rows, origin (R, 2) and yaw (R,) those rows'; no lanes and zero
+    probabilities unless given."""
+    agents, hyps = xy.shape[:2]
+    full_origin, full_yaw = np.zeros((agents, 2)), np.zeros(agents)
+    full_origin[rows], full_yaw[rows] = origin, yaw
+    prob = np.zeros(source.shape, dtype=np.float32) if prob is None else prob
+    lane_index = np.full((agents, hyps), -1) if lane_index is None else lane_index
+    first_lane = np.full((agents, 1), -1) if first_lane is None else first_lane
+    return map_frame_modes(xy, sigma, source, lane_index, prob, rows, full_origin, np.cos(full_yaw), np.sin(full_yaw), first_lane,
+                           names, 1000.0, 1e6)
+
+
 def _map_frame(xy, sigma, rows, origin, yaw):
     """Every path of each row, in its order."""
     source = np.broadcast_to(np.arange(xy.shape[1]), xy.shape[:2]).copy()
-    return map_frame_paths(xy, sigma, source, rows, origin, np.cos(yaw), np.sin(yaw), 1000.0)
+    return _map_frame_modes(xy, sigma, source, rows, origin, yaw)[:2]
 
 
 def test_rotating_a_gaussian_by_a_quarter_turn_swaps_its_axes_and_moves_the_path_to_the_origin():
@@ -121,7 +134,7 @@ def _numpy_map_frame(xy, sigma, rows, origin, yaw):
     return np.round(map_xy, 3), np.round(np.stack([msx, msy, np.clip(mrho, -1.0, 1.0)], axis=-1), 3)
 
 
-def test_map_frame_paths_are_the_numpy_expressions_bit_for_bit():
+def test_map_frame_modes_are_the_numpy_expressions_bit_for_bit():
     rng = np.random.default_rng(3)
     xy = rng.normal(0.0, 30.0, (9, 6, 30, 2)).astype(np.float32)
     sigma = np.concatenate([rng.uniform(0.0, 3.0, (9, 6, 30, 2)), rng.uniform(-1.0, 1.0, (9, 6, 30, 1))], axis=-1).astype(np.float32)
@@ -135,7 +148,7 @@ def test_map_frame_paths_are_the_numpy_expressions_bit_for_bit():
     assert none[0].shape == (0, 6, 30, 2) and none[1].shape == (0, 6, 30, 3)
 
 
-def test_map_frame_paths_read_each_mode_in_the_hypothesis_it_repeats_as_from_the_gathered_modes():
+def test_map_frame_modes_read_each_mode_in_the_hypothesis_it_repeats_as_from_the_gathered_modes():
     rng = np.random.default_rng(4)
     xy = rng.normal(0.0, 30.0, (9, 12, 30, 2)).astype(np.float32)
     sigma = np.concatenate([rng.uniform(0.0, 3.0, (9, 12, 30, 2)), rng.uniform(-1.0, 1.0, (9, 12, 30, 1))], axis=-1).astype(np.float32)
@@ -144,25 +157,40 @@ def test_map_frame_paths_read_each_mode_in_the_hypothesis_it_repeats_as_from_the
     rows = np.array([4, 0, 8, 2])
     origin, yaw = rng.uniform(-5e5, 5e5, (4, 2)), rng.uniform(-np.pi, np.pi, 4)
     gathered = gather_modes(xy, sigma, source)
-    ours = map_frame_paths(xy, sigma, source, rows, origin, np.cos(yaw), np.sin(yaw), 1000.0)
+    ours = _map_frame_modes(xy, sigma, source, rows, origin, yaw)[:2]
     for path, reference in zip(ours, _map_frame(*gathered, rows, origin, yaw)):
         assert path.shape == (4, 6, 30, path.shape[-1]) and path.tobytes() == reference.tobytes()
 
 
-def test_mode_lane_index_numbers_the_lanes_the_modes_follow_in_order_of_first_appearance():
+def test_map_frame_modes_number_the_lanes_the_modes_follow_in_order_of_first_appearance():
     rng = np.random.default_rng(6)
     first_lane = rng.integers(-1, 40, (30, 5))  # agents' candidates' first lanes, of 40 names
     first_lane[3] = -1  # an agent without a candidate
-    lane_index = rng.integers(-1, 7, (30, 6))  # -1, and candidates 5 and 6 beyond the 5 slots
+    lane_index = rng.integers(-1, 7, (30, 8))  # each hypothesis's candidate: -1, and 5 and 6 beyond the 5 slots
+    source = np.stack([rng.permutation(8)[:6] for _ in range(30)])
+    xy, sigma = np.zeros((30, 8, 2, 2), dtype=np.float32), np.zeros((30, 8, 2, 3), dtype=np.float32)
     rows = np.array([3, 0, 29, 7, 7, 12])
-    index, used = mode_lane_index(first_lane, lane_index, rows, 40)
-    slots = lane_index[rows]
+    index, used = _map_frame_modes(xy, sigma, source, rows, np.zeros((6, 2)), np.zeros(6), lane_index=lane_index,
+                                   first_lane=first_lane, names=40)[3:]
+    slots = np.take_along_axis(lane_index, source, axis=1)[rows]
     followed = (slots >= 0) & (slots < 5)
     lane = np.where(followed, first_lane[rows[:, None], np.where(followed, slots, 0)], -1)
     assert np.array_equal(np.where(index >= 0, used[index], -1), lane)
     assert used.tolist() == list(dict.fromkeys(lane[lane >= 0].tolist()))  # each once, as first met
-    none, unused = mode_lane_index(first_lane, lane_index, np.zeros(0, dtype=np.int64), 40)
+    none, unused = _map_frame_modes(xy, sigma, source, rows[:0], np.zeros((0, 2)), np.zeros(0), lane_index=lane_index,
+                                    first_lane=first_lane, names=40)[3:]
     assert none.shape == (0, 6) and len(unused) == 0
+
+
+def test_map_frame_modes_round_the_probabilities_as_np_round():
+    rng = np.random.default_rng(7)
+    prob = rng.random((20, 6)).astype(np.float32)
+    prob[0, :3] = [0.0, 1.0, 5e-7]
+    xy, sigma = np.zeros((20, 6, 2, 2), dtype=np.float32), np.zeros((20, 6, 2, 3), dtype=np.float32)
+    source = np.broadcast_to(np.arange(6), (20, 6)).copy()
+    rows = np.array([5, 0, 19])
+    ours = _map_frame_modes(xy, sigma, source, rows, np.zeros((3, 2)), np.zeros(3), prob=prob)[2]
+    assert ours.tobytes() == np.round(prob[rows].astype(np.float64), 6).tobytes()
 
 
 def test_a_kernel_numba_cannot_cache_is_compiled_without_the_cache():

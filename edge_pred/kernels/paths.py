@@ -10,6 +10,8 @@ from numba import njit
 
 from edge_pred.kernels.compile import F1, F2, I1, compiled
 
+F4 = "float64[:, :, :, ::1]"
+
 
 @njit(inline="always")
 def _not_negative(value: float) -> float:
@@ -51,48 +53,46 @@ def _map_frame_gaussians(src, dst, c, s, scale):
         dst[3 * k], dst[3 * k + 1], dst[3 * k + 2] = _rounded(msx, scale), _rounded(msy, scale), _rounded(mrho, scale)
 
 
-@compiled(f"Tuple((float64[:, :, :, ::1], float64[:, :, :, ::1]))(float32[:, :, :, ::1], float32[:, :, :, ::1], "
-          f"int64[:, ::1], {I1}, {F2}, {F1}, {F1}, float64)")
-def map_frame_paths(xy, sigma, source, rows, origin, cos, sin, scale):
-    """The modes of the given rows, mode m of row r the path xy[r, source[r, m]] (xy (A, H, T, 2)) and the
-    Gaussians sigma[r, source[r, m]] (sigma (A, H, T, 3): sigma_x, sigma_y, rho) in the agent frame, in the map
-    frame of each row's origin (R, 2) and heading (cos, sin), rounded as np.round to 1 / scale: (R, K, T, 2)
-    and (R, K, T, 3) float64, K = source.shape[1]. Read through source, so that the model's top modes are
-    never copied out of its hypotheses first; each mode's T points are mapped in one vectorised loop
-    (rounding included) for its path and one for its Gaussians."""
+@compiled(f"Tuple(({F4}, {F4}, {F2}, int64[:, ::1], {I1}))(float32[:, :, :, ::1], float32[:, :, :, ::1], int64[:, ::1], "
+          f"int64[:, ::1], float32[:, ::1], {I1}, {F2}, {F1}, {F1}, int64[:, ::1], int64, float64, float64)")
+def map_frame_modes(xy, sigma, source, lane_index, prob, rows, origin, cos, sin, first_lane, names, scale, prob_scale):
+    """The modes of the given rows (R,) of A agents in the map frame, in one pass: mode m of row a repeats
+    hypothesis source[a, m] (source (A, K)), whose path xy[a, h] (xy (A, H, T, 2)), Gaussians sigma[a, h]
+    (sigma (A, H, T, 3): sigma_x, sigma_y, rho) and candidate lane lane_index[a, h] (lane_index (A, H), -1 for
+    none) it takes, with probability prob[a, m] (prob (A, K) float32). Per row, its origin (A, 2) and heading
+    (cos, sin (A,)) give the map frame and first_lane (A, L) the first lane of each candidate (indices into
+    `names` lane names, -1 for none; -1 too for a candidate of -1 or beyond L).
+
+    Returns the paths (R, K, T, 2) and Gaussians (R, K, T, 3) in the map frame, rounded as np.round to
+    1 / scale (float64), the probabilities (R, K) float64 rounded to 1 / prob_scale, each mode's lane (R, K)
+    int64 as an index into the distinct lanes returned last (indices into the names, in order of first
+    appearance), -1 for none. Each mode's T points are mapped in one vectorised loop (rounding included) for
+    its path and one for its Gaussians, read where the hypotheses hold them (no gather copy first)."""
     count, modes, hyps, steps = len(rows), source.shape[1], xy.shape[1], xy.shape[2]
     out_xy, out_sigma = np.empty((count, modes, steps, 2)), np.empty((count, modes, steps, 3))
+    out_prob, out_lane = np.empty((count, modes)), np.empty((count, modes), dtype=np.int64)
+    code = np.full(names, -1, dtype=np.int64)
+    used = np.empty(count * modes, dtype=np.int64)
+    distinct = 0
     # one flat run per path (explicit sizes: a reshape of 0 rows cannot infer them)
     src_xy, src_sigma = xy.reshape(xy.shape[0] * hyps, steps * 2), sigma.reshape(sigma.shape[0] * hyps, steps * 3)
     dst_xy, dst_sigma = out_xy.reshape(count * modes, steps * 2), out_sigma.reshape(count * modes, steps * 3)
     for i in range(count):
-        a, c, s = rows[i], cos[i], sin[i]
+        a = rows[i]
+        c, s = cos[a], sin[a]
         for m in range(modes):
-            path = a * hyps + source[a, m]
-            _map_frame_points(src_xy[path], dst_xy[i * modes + m], c, s, origin[i, 0], origin[i, 1], scale)
+            h = source[a, m]
+            path = a * hyps + h
+            _map_frame_points(src_xy[path], dst_xy[i * modes + m], c, s, origin[a, 0], origin[a, 1], scale)
             _map_frame_gaussians(src_sigma[path], dst_sigma[i * modes + m], c, s, scale)
-    return out_xy, out_sigma
-
-
-@compiled(f"Tuple((int64[:, ::1], {I1}))(int64[:, ::1], int64[:, ::1], {I1}, int64)")
-def mode_lane_index(first_lane, lane_index, rows, names):
-    """Per mode h of each given row r (R,) of lane_index (A, H: the candidate each mode follows, -1 for none),
-    the first lane of that candidate, first_lane[r, lane_index[r, h]] (first_lane (A, L): indices into `names`
-    lane names, -1 for none; -1 too for a candidate of -1 or beyond L), as an index into the distinct lanes
-    returned second (indices into the names, in order of first appearance): (R, H) int64, -1 for none."""
-    code = np.full(names, -1, dtype=np.int64)
-    used = np.empty(len(rows) * lane_index.shape[1], dtype=np.int64)
-    out = np.empty((len(rows), lane_index.shape[1]), dtype=np.int64)
-    count = 0
-    for i in range(len(rows)):
-        for h in range(lane_index.shape[1]):
-            slot = lane_index[rows[i], h]
-            lane = first_lane[rows[i], slot] if 0 <= slot < first_lane.shape[1] else -1
+            out_prob[i, m] = _rounded(np.float64(prob[a, m]), prob_scale)
+            slot = lane_index[a, h]
+            lane = first_lane[a, slot] if 0 <= slot < first_lane.shape[1] else -1
             if lane >= 0 and code[lane] < 0:
-                code[lane], used[count] = count, lane
-                count += 1
-            out[i, h] = code[lane] if lane >= 0 else -1
-    return out, used[:count]
+                code[lane], used[distinct] = distinct, lane
+                distinct += 1
+            out_lane[i, m] = code[lane] if lane >= 0 else -1
+    return out_xy, out_sigma, out_prob, out_lane, used[:distinct]
 
 
 MAX_DECIMAL_UNITS = 1e15  # |value| * 10**decimals under this: at most 15 significant digits, printed exactly
@@ -235,7 +235,6 @@ def _literal(text: bytes) -> np.ndarray:
 
 _ID, _FALLBACK, _TRUE, _FALSE, _MODES, _PROB, _LANE, _NULL, _XY, _SIGMA = (_literal(t) for t in (
     b'{"id":', b',"fallback":', b"true", b"false", b',"modes":[', b'{"prob":', b',"lane_id":', b"null", b',"xy":', b',"sigma":'))
-F4 = "float64[:, :, :, ::1]"
 VALUE_WIDTH = 19  # the most a value's text takes, comma included: sign, 15 digits, point, one more digit ("12.0")
 PROB_WIDTH = 24  # the most a probability's text takes
 

@@ -47,7 +47,7 @@ from edge_pred.runtime.pipeline.records import (
     RoutedFeatures,
     objects_in_frame_order,
 )
-from edge_pred.runtime.pipeline.stages import fallback_reasons, mode_lanes, plan_agents, process_frame
+from edge_pred.runtime.pipeline.stages import fallback_reasons, map_frame_batch, plan_agents, process_frame
 from edge_pred.runtime.predictor import OnnxPredictor, dummy_features
 from edge_pred.runtime.recorder import prediction_record
 from edge_pred.runtime.replay import CollectingSink
@@ -201,7 +201,7 @@ def test_an_object_with_a_value_that_is_no_millimetre_is_written_by_orjson(scene
 
 
 def _reference_mode_lane_ids(row_lanes: list[str], modes: list[int]) -> list[str | None]:
-    """The rule mode_lanes replaced (on each candidate's first lane id): None for none (-1) or beyond them."""
+    """The rule map_frame_batch's lanes replaced (on each candidate's first lane id): None for none (-1) or beyond them."""
     return [row_lanes[j] if 0 <= j < len(row_lanes) else None for j in modes]
 
 
@@ -212,16 +212,19 @@ def _reference_mode_lane_ids(row_lanes: list[str], modes: list[int]) -> list[str
     ([0, 2], np.zeros((2, 0), dtype=np.int64)),  # no modes
     ([], np.zeros((0, 6), dtype=np.int64)),  # no rows
 ])
-def test_mode_lanes_name_each_modes_first_lane_id_as_the_lists_did(rows, slots):
+def test_map_frame_batch_names_each_modes_first_lane_id_as_the_lists_did(rows, slots):
     first_lane = np.array([[0, 2, -1], [-1, -1, -1], [0, -1, -1], [3, 1, -1]])  # into lanes "a", "b", "c", "d", "e"
     features = dataclasses.replace(dummy_features(4, 3, 1), first_lane=first_lane, lane_names=list("abcde"))
     rows, slots = np.array(rows, dtype=np.int64), np.array(slots, dtype=np.int64)
     lane_index = np.full((4, slots.shape[1]), 7)  # the rows not given: never read
     lane_index[rows] = slots
-    prediction = Prediction(np.zeros(0), np.zeros(0), np.zeros(0), lane_index)
-    index, names = mode_lanes(features, prediction, rows)
+    modes = slots.shape[1]
+    prediction = Prediction(np.zeros((4, modes, 30, 2)), np.zeros((4, modes, 30, 3)), np.zeros((4, modes), dtype=np.float32),
+                            lane_index)
+    batch = map_frame_batch(list("wxyz"), prediction, features, False, rows, rows)
+    index, names = batch.lane_index, batch.lane_names
     assert index.shape == slots.shape and index.dtype == np.int64 and len(set(names)) == len(names)
-    named = [[names[i] if i >= 0 else None for i in row] for row in index.tolist()]
+    named = [batch.lane_ids(row) for row in range(len(rows))]
     assert named == [_reference_mode_lane_ids(features.candidate_lane_ids(r), m) for r, m in zip(rows.tolist(), slots.tolist())]
 
 

@@ -31,7 +31,7 @@ from edge_pred.contract import DT_S
 from edge_pred.errors import MalformedFrame
 from edge_pred.export.manifest import ModelScope
 from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes_of_rows, own_history_features
-from edge_pred.kernels.paths import map_frame_paths, mode_lane_index
+from edge_pred.kernels.paths import map_frame_modes
 from edge_pred.maps import FrameLanes, LaneMap
 from edge_pred.prediction import Prediction, Predictor
 from edge_pred.runtime.messages import (
@@ -168,29 +168,21 @@ def fallback_reasons(plan: AgentPlan, features: RoutedFeatures) -> dict[str, int
     return dict(Counter(reason[features.fallback_rows].tolist()))
 
 
-def mode_lanes(features: FeatureBatch, prediction: Prediction, rows: np.ndarray) -> tuple[np.ndarray, list[str]]:
-    """The lane of each mode of the given rows (the first lane of the candidate it follows) as (R, H) int64
-    indices into the distinct lane ids returned, -1 for none (`kernels.paths.mode_lane_index`)."""
-    index, used = mode_lane_index(np.ascontiguousarray(features.first_lane, dtype=np.int64),
-                                  np.ascontiguousarray(prediction.lane_index, dtype=np.int64), rows.astype(np.int64),
-                                  len(features.lane_names))
-    return index, [features.lane_names[i] for i in used.tolist()]
-
-
 def map_frame_batch(
     agent_ids: list[str], prediction: Prediction, features: FeatureBatch, fallback: bool, rows: np.ndarray, frame_rows: np.ndarray
 ) -> PathBatch:
-    """The predictions of the given rows of features (frame_rows: their rows in the frame) as a PathBatch in
-    the map frame, xy and sigma rounded to XY_DECIMALS (float64, so that map coordinates of millions of
-    metres, UTM, keep their millimetres), prob to PROB_DECIMALS."""
-    origin, yaw = features.origin[rows], features.yaw[rows]
-    paths = prediction.mode_paths()  # read where they are: no copy of the modes first
-    xy, sigma = map_frame_paths(paths.xy, paths.sigma, paths.source, rows.astype(np.int64), origin, np.cos(yaw), np.sin(yaw),
-                                10.0**XY_DECIMALS)
-    lane_index, lane_names = mode_lanes(features, prediction, rows)
-    prob = np.round(prediction.prob[rows].astype(np.float64), PROB_DECIMALS)  # within 1e-6 of Python's round, 20x faster
-    return PathBatch([agent_ids[r] for r in frame_rows.tolist()], fallback, prob, lane_index, lane_names, xy, sigma,
-                     frame_rows.astype(np.int64))
+    """The predictions of the given rows (int64) of features (frame_rows: their rows in the frame, int64) as a
+    PathBatch in the map frame, xy and sigma rounded to XY_DECIMALS (float64, so that map coordinates of
+    millions of metres, UTM, keep their millimetres), prob to PROB_DECIMALS, each mode's lane the first lane of
+    the candidate it follows: one kernel call (`kernels.paths.map_frame_modes`), reading the modes where the
+    prediction holds them (no gather copy first)."""
+    paths = prediction.mode_paths()
+    xy, sigma, prob, lane_index, used = map_frame_modes(
+        paths.xy, paths.sigma, paths.source, paths.lane_index, prediction.prob, rows, features.origin, np.cos(features.yaw),
+        np.sin(features.yaw), features.first_lane, len(features.lane_names), 10.0**XY_DECIMALS, 10.0**PROB_DECIMALS)
+    names = features.lane_names
+    return PathBatch([agent_ids[r] for r in frame_rows.tolist()], fallback, prob, lane_index, [names[i] for i in used.tolist()],
+                     xy, sigma, frame_rows)
 
 
 def predict_batches(pipe: Pipeline, history: AgentHistory, plan: AgentPlan, features: RoutedFeatures) -> tuple[list[PathBatch], float]:
