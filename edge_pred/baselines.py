@@ -26,7 +26,7 @@ import numpy as np
 from edge_pred.contract import DT_S, MAX_MODES, PRED_STEPS
 from edge_pred.data.windows import LabelledSample
 from edge_pred.features import FeatureBatch
-from edge_pred.kernels.kalman import extrapolated_positions, filtered_means
+from edge_pred.kernels.kalman import constant_velocity_modes, filtered_means
 from edge_pred.maps import project_onto_polyline, wrap_angle
 from edge_pred.prediction import Prediction, select_modes
 
@@ -150,25 +150,20 @@ def braking_distance(speed: np.ndarray, accel: float, times: np.ndarray = HORIZO
     return v * tc + 0.5 * accel * tc**2
 
 
-def _single_mode(xy: np.ndarray, sigma: np.ndarray) -> Prediction:
-    count = xy.shape[0]
-    return Prediction(
-        xy=xy[:, None].astype(np.float32, copy=False),
-        sigma=sigma[:, None].astype(np.float32, copy=False),
-        prob=np.ones((count, 1), dtype=np.float32),
-        lane_index=np.full((count, 1), -1, dtype=np.int64),
-    )
-
-
 class KalmanCvPredictor:
     """`cv`: constant-velocity Kalman filter, one mode, sigma from the predicted position covariance."""
 
     name = "cv"
 
     def predict(self, features: FeatureBatch) -> Prediction:
-        state = kalman_filter(features)
-        xy = extrapolated_positions(state.mean, DT_S, PRED_STEPS)
-        return _single_mode(xy, predicted_sigmas(len(state.covs))[state.updates])
+        """`kalman_filter`'s means extrapolated, the sigmas of each agent's updates: one kernel call."""
+        length = features.hist_len
+        steps = int(length.max(initial=1))
+        xy, sigma = constant_velocity_modes(features.hist_pos, features.hist_vel, length, filtered_covariances(steps)[1],
+                                            predicted_sigmas(steps), DT_S, PRED_STEPS)
+        count = len(length)
+        return Prediction(xy=xy, sigma=sigma, prob=np.ones((count, 1), dtype=np.float32),
+                          lane_index=np.full((count, 1), -1, dtype=np.int64))
 
 
 class CvFanPredictor:

@@ -48,7 +48,7 @@ class Prediction:
         """Where the modes' paths, Gaussians and lanes are: here, each in its own row."""
         return ModePaths(xy=np.ascontiguousarray(self.xy, dtype=np.float32),
                          sigma=np.ascontiguousarray(self.sigma, dtype=np.float32),
-                         source=np.broadcast_to(np.arange(self.prob.shape[1]), self.prob.shape).copy(),
+                         source=np.arange(self.prob.shape[1])[None].repeat(self.prob.shape[0], axis=0),
                          lane_index=np.ascontiguousarray(self.lane_index, dtype=np.int64))
 
 

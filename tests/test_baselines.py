@@ -105,6 +105,28 @@ def test_kalman_cv_extrapolates_the_filtered_state_and_its_covariance_step_by_st
         np.testing.assert_allclose(out.sigma[:, 0, t], np.stack([sx, sy, cov[:, 0, 1] / (sx * sy)], axis=-1), rtol=1e-5)
 
 
+def test_kalman_cv_s_one_pass_is_kalman_filter_s_means_moved_on_and_the_sigmas_of_their_updates_bit_for_bit():
+    """The one kernel call against what it replaced: `kalman_filter`, its means moved on step by step in
+    float64, the table `predicted_sigmas` at each agent's number of updates."""
+    from edge_pred.baselines import kalman_filter, predicted_sigmas
+
+    rng = np.random.default_rng(9)
+    count = 25
+    history = _history(np.cumsum(rng.normal(0, 1, (count, OBS_STEPS, 2)), axis=1), rng.normal(0, 5, (count, OBS_STEPS, 2)))
+    history.valid[:, : OBS_STEPS - 1] = rng.random((count, OBS_STEPS - 1)) < 0.5  # ragged, some of one step
+    features = build_features(history, None)
+    out = KalmanCvPredictor().predict(features)
+    state = kalman_filter(features)
+    x, y, vx, vy = (state.mean[:, i].copy() for i in range(4))
+    steps = []
+    for _ in range(PRED_STEPS):
+        x, y = x + vx * DT_S, y + vy * DT_S
+        steps.append(np.stack([x, y], axis=-1))
+    assert out.xy.tobytes() == np.stack(steps, axis=1).astype(np.float32)[:, None].tobytes()
+    assert out.sigma.tobytes() == predicted_sigmas(len(state.covs))[state.updates][:, None].tobytes()
+    assert out.prob.tolist() == [[1.0]] * count and out.lane_index.tolist() == [[-1]] * count
+
+
 def test_kalman_cv_beats_last_step_extrapolation_on_noisy_tracks():
     rng = np.random.default_rng(7)
     count = 300
