@@ -9,7 +9,7 @@ import numpy as np
 import orjson
 import pytest
 
-from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses
+from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses, observed_at_least
 from edge_pred.kernels.compile import compiled
 from edge_pred.kernels.modes import gather_modes
 from edge_pred.kernels.paths import map_frame_modes, objects_json
@@ -364,3 +364,12 @@ def test_gather_window_is_the_numpy_window_bit_for_bit(step):
     assert not valid[3].any()
     for ours, columns in zip([*planes, headings], [slice(0, 2), slice(3, 5), slice(5, 7), 2]):  # NaN, -0.0 and inf bits
         np.testing.assert_array_equal(ours.view(np.int64), expected[..., columns].view(np.int64))
+
+
+def test_observed_at_least_is_numpy_s_count_of_each_row():
+    rng = np.random.default_rng(8)
+    valid = rng.random((50, 20)) < 0.6
+    valid[3], valid[4] = True, False
+    for steps in (0, 1, 10, 20, 21):
+        assert np.array_equal(observed_at_least(valid, steps), valid.sum(axis=1) >= steps)
+    assert observed_at_least(valid[:0], 10).shape == (0,)

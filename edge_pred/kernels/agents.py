@@ -1,4 +1,5 @@
-"""The features' loops (`edge_pred.features`): histories in each agent's frame, last speeds, nearest other agents."""
+"""The features' loops (`edge_pred.features`): histories in each agent's frame, nearest other agents,
+and the agent plan's count of observed steps (`edge_pred.runtime.pipeline.stages.plan_agents`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,19 @@ import numpy as np
 from numba import njit
 
 from edge_pred.kernels.compile import B2, F1, F2, F3, I1, compiled
+
+
+@compiled(f"boolean[::1]({B2}, int64)")
+def observed_at_least(valid, steps):
+    """(A,) whether each row of valid (A, T) holds at least `steps` observed steps: valid.sum(axis=1) >= steps,
+    without numpy's reduction of short rows (5x slower at 240 rows)."""
+    out = np.empty(valid.shape[0], dtype=np.bool_)
+    for a in range(valid.shape[0]):
+        count = 0
+        for t in range(valid.shape[1]):
+            count += valid[a, t]
+        out[a] = count >= steps
+    return out
 
 
 @compiled(f"void({F3}, {F3}, {B2}, {F2}, {F1}, {F1}, float32[:, :, ::1], float32[:, :, ::1], {I1})")

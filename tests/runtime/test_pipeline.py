@@ -45,6 +45,7 @@ from edge_pred.runtime.pipeline.records import (
     PathBatch,
     Received,
     RoutedFeatures,
+    RuntimeCounters,
     objects_in_frame_order,
 )
 from edge_pred.runtime.pipeline.stages import fallback_reasons, map_frame_batch, plan_agents, process_frame
@@ -424,3 +425,12 @@ def test_the_diagnostics_record_is_the_schema_then_every_field_in_order(scene, p
     assert record == {"schema": DIAGNOSTICS_SCHEMA, **dataclasses.asdict(diagnostics)}
     assert list(record) == ["schema", *(f.name for f in dataclasses.fields(diagnostics))]
     assert record["counters"]["received"] == 3 and record["stages_ms"]["lanes"] > 0
+
+
+def test_a_counters_snapshot_is_dataclasses_replace_s_copy_and_later_counts_leave_it_alone():
+    counters = RuntimeCounters(received=7, predicted=5, fallback_objects=3, fallback_reasons={"class": 2, "no_lane": 1})
+    snapshot = counters.snapshot()
+    assert snapshot == dataclasses.replace(counters, fallback_reasons=dict(counters.fallback_reasons))
+    counters.received += 1
+    counters.fallback_reasons["class"] += 1
+    assert snapshot.received == 7 and snapshot.fallback_reasons == {"class": 2, "no_lane": 1}

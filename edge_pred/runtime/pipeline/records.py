@@ -71,6 +71,14 @@ class RuntimeCounters:
     dropped_tracks: int = 0
     fallback_reasons: dict[str, int] = field(default_factory=dict)  # fallback objects by reason (the fallback rule)
 
+    def snapshot(self) -> RuntimeCounters:
+        """A copy that later counts leave alone (its own fallback_reasons): dataclasses.replace's result, without
+        its walk over the fields."""
+        copy = object.__new__(RuntimeCounters)
+        copy.__dict__.update(self.__dict__)
+        copy.fallback_reasons = dict(self.fallback_reasons)
+        return copy
+
 
 @dataclass
 class FrameDiagnostics:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -31,6 +31,7 @@ from edge_pred.contract import DT_S
 from edge_pred.errors import MalformedFrame
 from edge_pred.export.manifest import ModelScope
 from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes_of_rows, own_history_features
+from edge_pred.kernels.agents import observed_at_least
 from edge_pred.kernels.paths import map_frame_modes
 from edge_pred.maps import FrameLanes, LaneMap
 from edge_pred.prediction import Prediction, Predictor
@@ -113,7 +114,7 @@ def plan_agents(history: AgentHistory, classes: list[str], scope: ModelScope, ma
     rest, and keeps them in frame order, as a training frame holds its agents in the scene's order. A frame
     within the cap (serve's usual one) takes every row as it is, without ordering them."""
     trained_class = trained_rows(classes, scope.classes)
-    enough = history.valid.sum(axis=1) >= scope.min_history
+    enough = observed_at_least(np.ascontiguousarray(history.valid), scope.min_history)
     fit = trained_class & enough
     reason = np.full(history.num_agents, "", dtype=REASON_DTYPE)
     if not fit.all():
@@ -155,7 +156,10 @@ def fallback_features(history: AgentHistory, rows: np.ndarray) -> FeatureBatch |
 def frame_features(history: AgentHistory, plan: AgentPlan, candidates: FrameLanes, max_lanes: int) -> RoutedFeatures:
     model = build_features(history.subset(plan.model_rows), candidates, max_lanes) if len(plan.model_rows) else None
     used = plan.usable & (candidates.counts() > 0)
-    rows = np.sort(np.concatenate([plan.model_rows[~used], plan.other_rows])).astype(np.int64)
+    if used.all() and not len(plan.other_rows):  # every object on the model (serve's usual frame)
+        rows = plan.other_rows  # empty
+    else:
+        rows = np.sort(np.concatenate([plan.model_rows[~used], plan.other_rows])).astype(np.int64)
     return RoutedFeatures(model=model, model_used=used, fallback_rows=rows, fallback=fallback_features(history, rows))
 
 
@@ -234,7 +238,7 @@ def finish(pipe: Pipeline, outcome: FrameOutcome, timer: StageTimer) -> FrameOut
     diagnostics.stages_ms = {stage: round(timer.ms.get(stage, 0.0), 4) for stage in STAGES}
     diagnostics.total_ms = round((time.time_ns() - outcome.received.received_ns) / 1e6, 4)
     diagnostics.cpu_ms = round(timer.cpu_ms(), 4)
-    diagnostics.counters = replace(pipe.counters, fallback_reasons=dict(pipe.counters.fallback_reasons))  # a snapshot
+    diagnostics.counters = pipe.counters.snapshot()
     if diagnostics.status == "predicted":
         pipe.budget.observe(OUTPUT_PART, diagnostics.model_agents + diagnostics.fallback_agents, timer.ms["publish"] + timer.ms["log"])
     pipe.sink.report(diagnostics)
