@@ -186,9 +186,8 @@ def build_features(
     cos, sin = np.cos(yaw), np.sin(yaw)
     hist_pos, hist_vel = (np.empty((count, OBS_STEPS, 2), dtype=np.float32) for _ in range(2))
     hist_len = np.empty(count, dtype=np.int64)
-    positions, velocities = (np.ascontiguousarray(v, dtype=float) for v in (history.positions, history.velocities))
-    agent_frame_history(positions, velocities, np.ascontiguousarray(history.valid), origin, cos, sin, hist_pos, hist_vel,
-                        hist_len)
+    agent_frame_history(np.asarray(history.positions, dtype=float), np.asarray(history.velocities, dtype=float),
+                        np.ascontiguousarray(history.valid), origin, cos, sin, hist_pos, hist_vel, hist_len)  # views: no copies
     lanes, lane_mask, first_lane = _agent_frame_lanes(candidates, count, origin, cos, sin, max_lanes)
     nbr_idx, nbr_rel, nbr_mask = _neighbours(origin, yaw, cos, sin, max_neighbours)
     return FeatureBatch(

@@ -49,6 +49,13 @@ def test_agent_frame_histories_are_the_numpy_expressions_bit_for_bit():
         expected = _numpy_history(positions, velocities, valid, origin, yaw)
     for ours, reference in zip((hist_pos, hist_vel, hist_len), expected):
         assert ours.tobytes() == reference.tobytes()
+    state = np.zeros((12, 20, 7))  # as the track table holds them: positions and velocities are strided views
+    state[..., 0:2], state[..., 3:5] = positions, velocities
+    strided = [np.zeros_like(hist_pos), np.zeros_like(hist_vel), np.zeros_like(hist_len)]
+    with np.errstate(over="ignore"):
+        agent_frame_history(state[..., 0:2], state[..., 3:5], valid, origin, np.cos(yaw), np.sin(yaw), *strided)
+    for ours, reference in zip(strided, expected):
+        assert ours.tobytes() == reference.tobytes()
 
 
 def test_the_last_poses_speeds_are_the_norm_of_the_nan_to_num_velocity_bit_for_bit():

@@ -24,11 +24,12 @@ def observed_at_least(valid, steps):
     return out
 
 
-@compiled(f"void({F3}, {F3}, {B2}, {F2}, {F1}, {F1}, float32[:, :, ::1], float32[:, :, ::1], {I1})")
+@compiled(f"void(float64[:, :, :], float64[:, :, :], {B2}, {F2}, {F1}, {F1}, float32[:, :, ::1], float32[:, :, ::1], {I1})")
 def agent_frame_history(positions, velocities, valid, origin, cos, sin, hist_pos, hist_vel, hist_len):
     """Per agent a: its valid steps' positions (less origin[a], origin (A, 2)) and velocities rotated by -yaw[a]
     (cos, sin of it), first and in time order, into hist_pos and hist_vel (A, T, 2), zeros after; their
-    count into hist_len. NaN becomes 0 and +-inf the largest finite float, as np.nan_to_num does."""
+    count into hist_len. NaN becomes 0 and +-inf the largest finite float, as np.nan_to_num does. positions and
+    velocities (A, T, 2) may be strided views (the track table's state), read where they are."""
     big = np.finfo(np.float64).max
     for a in range(positions.shape[0]):
         c, s = cos[a], sin[a]
