@@ -36,8 +36,8 @@ def filtered_means(z, length, gains, dt):
           "Array(float64, 3, 'C', readonly=True), Array(float32, 3, 'C', readonly=True), float64, int64)")
 def constant_velocity_modes(hist_pos, hist_vel, hist_len, gains, sigmas, dt, steps):
     """The Kalman CV fallback's one mode per agent in one pass: each agent's filtered mean (`filtered_means` of
-    its hist_len (A,) steps of hist_pos and hist_vel (A, T, 2) float32, in float64), moved on as
-    `extrapolated_positions` does, as (A, 1, steps, 2) float32, and the sigmas (U, steps, 3) of its number of
+    its hist_len (A,) steps of hist_pos and hist_vel (A, T, 2) float32, in float64), moved on by the CV model one
+    dt per step, as (A, 1, steps, 2) float32 positions, and the sigmas (U, steps, 3) of its number of
     updates (hist_len - 1, clipped to 0 .. U - 1) as (A, 1, steps, 3) float32. gains: (U - 1, 4, 4), U >= every
     hist_len."""
     count = hist_pos.shape[0]
