@@ -187,7 +187,8 @@ def build_features(
     hist_pos, hist_vel = (np.empty((count, OBS_STEPS, 2), dtype=np.float32) for _ in range(2))
     hist_len = np.empty(count, dtype=np.int64)
     agent_frame_history(np.asarray(history.positions, dtype=float), np.asarray(history.velocities, dtype=float),
-                        np.ascontiguousarray(history.valid), origin, cos, sin, hist_pos, hist_vel, hist_len)  # views: no copies
+                        np.ascontiguousarray(history.valid), np.arange(count), origin, cos, sin, hist_pos, hist_vel,
+                        hist_len)  # views: no copies
     lanes, lane_mask, first_lane = _agent_frame_lanes(candidates, count, origin, cos, sin, max_lanes)
     nbr_idx, nbr_rel, nbr_mask = _neighbours(origin, yaw, cos, sin, max_neighbours)
     return FeatureBatch(
@@ -209,15 +210,15 @@ def build_features(
 def own_history_features(history: AgentHistory, rows: np.ndarray, velocities: np.ndarray) -> FeatureBatch:
     """`build_features` of the given rows of history with these velocities (A, OBS_STEPS, 2) in place of its
     own, without lanes or neighbours (candidates None, max_neighbours 0: the constant-velocity fallback's
-    inputs), built from the rows' arrays alone: no `AgentHistory.subset`, no lane or neighbour search."""
+    inputs), built from the rows' arrays alone: no `AgentHistory.subset`, no lane or neighbour search, the rows'
+    histories read where they are (int64 rows)."""
     count = len(rows)
-    positions, own_velocities = history.positions[rows], velocities[rows]
-    origin = positions[:, -1].astype(float)
-    yaw = last_yaw(history.headings[rows, -1], own_velocities[:, -1])
+    origin = history.positions[rows, -1].astype(float)
+    yaw = last_yaw(history.headings[rows, -1], velocities[rows, -1])
     hist_pos, hist_vel = (np.empty((count, OBS_STEPS, 2), dtype=np.float32) for _ in range(2))
     hist_len = np.empty(count, dtype=np.int64)
-    agent_frame_history(np.ascontiguousarray(positions, dtype=float), np.ascontiguousarray(own_velocities, dtype=float),
-                        np.ascontiguousarray(history.valid[rows]), origin, np.cos(yaw), np.sin(yaw), hist_pos, hist_vel,
+    agent_frame_history(np.asarray(history.positions, dtype=float), np.asarray(velocities, dtype=float),
+                        np.ascontiguousarray(history.valid), rows, origin, np.cos(yaw), np.sin(yaw), hist_pos, hist_vel,
                         hist_len)
     slots = min(count, 1)  # one empty lane and one padded neighbour slot, as build_features pads them
     return FeatureBatch(

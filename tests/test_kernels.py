@@ -44,7 +44,7 @@ def test_agent_frame_histories_are_the_numpy_expressions_bit_for_bit():
     hist_pos, hist_vel = (np.full((12, 20, 2), 7.0, dtype=np.float32) for _ in range(2))
     hist_len = np.zeros(12, dtype=np.int64)
     with np.errstate(over="ignore"):
-        agent_frame_history(positions, velocities, valid, origin, np.cos(yaw), np.sin(yaw),
+        agent_frame_history(positions, velocities, valid, np.arange(12), origin, np.cos(yaw), np.sin(yaw),
                             hist_pos, hist_vel, hist_len)
         expected = _numpy_history(positions, velocities, valid, origin, yaw)
     for ours, reference in zip((hist_pos, hist_vel, hist_len), expected):
@@ -53,8 +53,16 @@ def test_agent_frame_histories_are_the_numpy_expressions_bit_for_bit():
     state[..., 0:2], state[..., 3:5] = positions, velocities
     strided = [np.zeros_like(hist_pos), np.zeros_like(hist_vel), np.zeros_like(hist_len)]
     with np.errstate(over="ignore"):
-        agent_frame_history(state[..., 0:2], state[..., 3:5], valid, origin, np.cos(yaw), np.sin(yaw), *strided)
+        agent_frame_history(state[..., 0:2], state[..., 3:5], valid, np.arange(12), origin, np.cos(yaw), np.sin(yaw), *strided)
     for ours, reference in zip(strided, expected):
+        assert ours.tobytes() == reference.tobytes()
+    rows = np.array([5, 0, 11, 5, 3])  # some rows, one twice, read in place: as the rows gathered first
+    some = [np.zeros((5, 20, 2), dtype=np.float32), np.zeros((5, 20, 2), dtype=np.float32), np.zeros(5, dtype=np.int64)]
+    with np.errstate(over="ignore"):
+        agent_frame_history(state[..., 0:2], state[..., 3:5], valid, rows, origin[rows], np.cos(yaw[rows]), np.sin(yaw[rows]),
+                            *some)
+        gathered = _numpy_history(positions[rows], velocities[rows], valid[rows], origin[rows], yaw[rows])
+    for ours, reference in zip(some, gathered):
         assert ours.tobytes() == reference.tobytes()
 
 

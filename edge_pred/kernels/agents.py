@@ -24,31 +24,32 @@ def observed_at_least(valid, steps):
     return out
 
 
-@compiled(f"void(float64[:, :, :], float64[:, :, :], {B2}, {F2}, {F1}, {F1}, float32[:, :, ::1], float32[:, :, ::1], {I1})")
-def agent_frame_history(positions, velocities, valid, origin, cos, sin, hist_pos, hist_vel, hist_len):
-    """Per agent a: its valid steps' positions (less origin[a], origin (A, 2)) and velocities rotated by -yaw[a]
-    (cos, sin of it), first and in time order, into hist_pos and hist_vel (A, T, 2), zeros after; their
-    count into hist_len. NaN becomes 0 and +-inf the largest finite float, as np.nan_to_num does. positions and
-    velocities (A, T, 2) may be strided views (the track table's state), read where they are."""
+@compiled(f"void(float64[:, :, :], float64[:, :, :], {B2}, {I1}, {F2}, {F1}, {F1}, float32[:, :, ::1], float32[:, :, ::1], {I1})")
+def agent_frame_history(positions, velocities, valid, rows, origin, cos, sin, hist_pos, hist_vel, hist_len):
+    """Per output row k, agent a = rows[k] (rows (R,)): its valid steps' positions (less origin[k], origin (R, 2))
+    and velocities rotated by -yaw[k] (cos, sin of it), first and in time order, into hist_pos and hist_vel
+    (R, T, 2), zeros after; their count into hist_len (R,). NaN becomes 0 and +-inf the largest finite float, as
+    np.nan_to_num does. positions and velocities (A, T, 2) may be strided views (the track table's state), read
+    where they are: the rows are never gathered first."""
     big = np.finfo(np.float64).max
-    for a in range(positions.shape[0]):
-        c, s = cos[a], sin[a]
-        k = 0
+    for k in range(len(rows)):
+        a, c, s = rows[k], cos[k], sin[k]
+        n = 0
         for t in range(positions.shape[1]):
             x, y = positions[a, t, 0], positions[a, t, 1]
             if not (valid[a, t] and math.isfinite(x) and math.isfinite(y)):
                 continue
-            dx, dy = x - origin[a, 0], y - origin[a, 1]
-            hist_pos[a, k, 0], hist_pos[a, k, 1] = c * dx + s * dy, -s * dx + c * dy
+            dx, dy = x - origin[k, 0], y - origin[k, 1]
+            hist_pos[k, n, 0], hist_pos[k, n, 1] = c * dx + s * dy, -s * dx + c * dy
             vx, vy = velocities[a, t, 0], velocities[a, t, 1]
             vx = 0.0 if vx != vx else min(max(vx, -big), big)
             vy = 0.0 if vy != vy else min(max(vy, -big), big)
             vx, vy = vx - 0.0, vy - 0.0  # to_agent_frame's subtraction of a zero origin
-            hist_vel[a, k, 0], hist_vel[a, k, 1] = c * vx + s * vy, -s * vx + c * vy
-            k += 1
-        hist_len[a] = k
-        for t in range(k, positions.shape[1]):
-            hist_pos[a, t, 0] = hist_pos[a, t, 1] = hist_vel[a, t, 0] = hist_vel[a, t, 1] = 0.0
+            hist_vel[k, n, 0], hist_vel[k, n, 1] = c * vx + s * vy, -s * vx + c * vy
+            n += 1
+        hist_len[k] = n
+        for t in range(n, positions.shape[1]):
+            hist_pos[k, t, 0] = hist_pos[k, t, 1] = hist_vel[k, t, 0] = hist_vel[k, t, 1] = 0.0
 
 
 @njit(inline="always")
