@@ -94,9 +94,9 @@ class DropLog:
 
 
 class ServeSink:
-    """Publishes on zenoh and hands log records to the MCAP writer process, with the prediction's arrays
-    where the writer draws the scene or (ros: the autoware interface, whose output is CDR) writes the JSON
-    frame beside it."""
+    """Publishes on zenoh and hands log records to the MCAP writer process, with the prediction's batches
+    where the writer draws the scene (what it needs beside the published JSON's paths) or, with their arrays,
+    where it writes the JSON frame beside the output (ros: the autoware interface, whose output is CDR)."""
 
     def __init__(self, prediction_pub, diagnostics_pub, writer, ros: bool = False) -> None:
         self.prediction_pub, self.diagnostics_pub, self.writer, self.ros = prediction_pub, diagnostics_pub, writer, ros
@@ -113,7 +113,7 @@ class ServeSink:
         if prediction is not None and (self.ros or self.writer.scene):
             from edge_pred.runtime.recorder import prediction_record
 
-            record = prediction_record(prediction, outcome.batches)
+            record = prediction_record(prediction, outcome.batches, arrays=self.ros)
         self.writer.submit_frame(received.raw, received.received_ns, received.rx_index, outcome.payload, published_ns, record)
 
     def report(self, diagnostics) -> None:

@@ -20,7 +20,7 @@ A write that fails (disk full, I/O error) abandons the open file as it is (`edge
 it up to the failure); records are then dropped and counted, and a new file is tried every RETRY_S, so
 logging resumes by itself when room returns.
 Writing happens in a child process (`LogWriter`), off the hot path and off serve's GIL: serve hands it
-the payloads (bytes) and the prediction's arrays, the child builds the scene, compresses and writes. A full queue drops the record and
+the payloads (bytes) and the prediction's batches, the child builds the scene, compresses and writes. A full queue drops the record and
 counts it; a failing write is counted and logged, never fatal to serving. The child ignores SIGINT /
 SIGTERM (serve closes it after the last frame) and, should serve die without closing it, finishes the
 file by itself within a flush interval.
@@ -50,7 +50,7 @@ from edge_pred.runtime.messages import (
     PREDICTION_SCHEMA,
     decode_perception,
 )
-from edge_pred.runtime.scene_update import SCENE_SCHEMA_NAME, map_scene, prediction_scene, scene_json_schema
+from edge_pred.runtime.scene_update import SCENE_SCHEMA_NAME, map_scene, prediction_scene, scene_batch, scene_json_schema
 
 log = logging.getLogger(__name__)
 
@@ -90,20 +90,24 @@ def offered_qos_profiles(depth: int) -> str:
 class PredictionRecord:
     """A prediction frame as the writer process gets it beside the payload, for the scene (and, from the
     autoware interface, which publishes CDR, for the prediction key's JSON): the frame's fields and the
-    pipeline's PathBatch list (arrays, cheap to pickle)."""
+    pipeline's batches: PathBatch (the arrays, for that JSON) or SceneBatch (what the scene takes beside
+    the paths, which it reads from the published JSON)."""
 
     stamp_ns: int
     source_seq: int
     model_sha256: str
     dt_s: float
     latency_ms: float
-    batches: list  # list[PathBatch]
+    batches: list  # list[PathBatch] or list[SceneBatch]
 
 
-def prediction_record(prediction, batches) -> PredictionRecord:
-    """The record of a PredictionFrame and the pipeline's PathBatch list."""
+def prediction_record(prediction, batches, arrays: bool) -> PredictionRecord:
+    """The record of a PredictionFrame and the pipeline's PathBatch list; arrays: with the batches' arrays
+    (the autoware interface: the writer writes the JSON), else their SceneBatch (a few kB to pickle, not
+    the paths and Gaussians: 0.4 ms of serve's GIL a frame at 64 objects)."""
+    batches = [b for b in batches if b.object_ids]
     return PredictionRecord(prediction.stamp_ns, prediction.source_seq, prediction.model_sha256, prediction.dt_s,
-                            prediction.latency_ms, [b for b in batches if b.object_ids])
+                            prediction.latency_ms, batches if arrays else list(map(scene_batch, batches)))
 
 
 def prediction_header(record: PredictionRecord):
@@ -246,15 +250,15 @@ def record_frame(recorder: McapRecorder, raw: bytes, received_ns: int, rx_index:
                  prediction: bytes | None, published_ns: int, record: PredictionRecord | None = None) -> None:
     """A received payload, and its prediction frame and scene when it was predicted (record: the prediction,
     given with the scene on and with the autoware interface, whose raw and prediction are CDR: TrackedObjects,
-    PredictedObjects). The scene is drawn from the record's arrays: decoding the published JSON back took
-    the writer longer than the scene itself (18 ms a frame at 64 objects)."""
+    PredictedObjects). The scene is drawn from the record's batches and the prediction JSON's "xy" texts:
+    decoding the JSON back took the writer longer than the scene itself (18 ms a frame at 64 objects)."""
     if recorder.topics.ros is None:
         recorder.write("perception", raw, received_ns, rx_index)
         if prediction is not None:
             recorder.write("prediction", prediction, published_ns, rx_index)
             if recorder.scene:
                 perception = decode_perception(raw, len(raw), 1 << 30)
-                recorder.write("scene", prediction_scene(perception, record.stamp_ns, record.batches), published_ns, rx_index)
+                recorder.write("scene", prediction_scene(perception, record.stamp_ns, record.batches, prediction), published_ns, rx_index)
         return
     from edge_pred.runtime.autoware.messages import decode_tracked_objects
 
@@ -263,10 +267,11 @@ def record_frame(recorder: McapRecorder, raw: bytes, received_ns: int, rx_index:
         recorder.write("predicted", prediction, published_ns, rx_index)
         from edge_pred.runtime.json_codec import encode_prediction_batches
 
-        recorder.write("prediction", encode_prediction_batches(prediction_header(record), record.batches), published_ns, rx_index)
-        if recorder.scene:  # from the arrays: parsing the JSON back cost the writer about half its time
+        prediction_json = encode_prediction_batches(prediction_header(record), record.batches)
+        recorder.write("prediction", prediction_json, published_ns, rx_index)
+        if recorder.scene:
             perception = decode_tracked_objects(raw, len(raw), 1 << 30, rx_index)
-            recorder.write("scene", prediction_scene(perception, record.stamp_ns, record.batches), published_ns, rx_index)
+            recorder.write("scene", prediction_scene(perception, record.stamp_ns, record.batches, prediction_json), published_ns, rx_index)
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ probabilities. Entities live 0.3 s, so an object that disappears leaves the view
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -96,27 +97,47 @@ def map_scene(centerlines: dict[str, np.ndarray], stamp_ns: int, frame_id: str =
     return orjson.dumps({"deletions": [], "entities": entities})
 
 
-def _path_points(xy: np.ndarray) -> list[orjson.Fragment]:
-    """(S, T, 2) paths, T >= 1 -> S `points` arrays, each the text orjson writes for [{"x": x, "y": y, "z": 0.0}, ...]:
-    made from one orjson text of all S paths by replacing its brackets and commas (its numbers hold neither),
-    instead of building a dict per point (most of the scene's cost)."""
-    text = orjson.dumps(xy, option=orjson.OPT_SERIALIZE_NUMPY)  # [[[x,y],[x,y]],[[x,y],...]]
-    text = text[3:-3].replace(b"]],[[", b"\x01").replace(b"],[", b"\x02").replace(b",", b',"y":')
-    text = text.replace(b"\x02", b',"z":0.0},{"x":').replace(b"\x01", b',"z":0.0}]\x01[{"x":')
-    return [orjson.Fragment(points) for points in (b'[{"x":' + text + b',"z":0.0}]').split(b"\x01")]
+@dataclass
+class SceneBatch:
+    """What the scene needs of a PathBatch beside its paths (those it reads from the prediction frame's JSON):
+    object_ids (R), fallback, prob (R, H), frame_rows (R,). Serve hands the MCAP writer these, not the paths'
+    arrays, so that its queue's feeder thread pickles a few kB instead of the Gaussians."""
+
+    object_ids: list[str]
+    fallback: bool
+    prob: np.ndarray
+    frame_rows: np.ndarray
 
 
-def _object_entities(batch: PathBatch, boxes: dict[str, PerceptionObject], stamp_ns: int, frame_id: str) -> list[dict]:
-    """The entities of a batch's objects, in the batch's order."""
-    rows, modes = batch.prob.shape
-    points = _path_points(batch.xy.reshape(rows * modes, -1, 2)) if rows * modes else []
+def scene_batch(batch: PathBatch) -> SceneBatch:
+    return SceneBatch(batch.object_ids, batch.fallback, batch.prob, batch.frame_rows)
+
+
+def _path_points(prediction_json: bytes) -> list[orjson.Fragment]:
+    """Every mode's `points` array in the prediction frame's JSON order, each the text orjson writes for
+    [{"x": x, "y": y, "z": 0.0}, ...]: made from the mode's "xy" text in the JSON ([[x,y],...], T >= 1, which
+    orjson wrote: from its key to the first "]]"; no number holds a bracket or comma, no id the key) by
+    replacing its brackets and commas, instead of writing the paths' numbers again. Mode by mode: the same
+    replacements on one text of all paths cost the writer twice as much (copies of a megabyte)."""
+    points, start = [], prediction_json.find(b'"xy":[[')
+    while start >= 0:
+        end = prediction_json.find(b"]]", start)
+        pairs = prediction_json[start + 7:end].replace(b",", b',"y":').replace(b'],"y":[', b',"z":0.0},{"x":')
+        points.append(orjson.Fragment(b'[{"x":' + pairs + b',"z":0.0}]'))
+        start = prediction_json.find(b'"xy":[[', end)
+    return points
+
+
+def _object_entities(batch: SceneBatch | PathBatch, points: dict[int, list[orjson.Fragment]],
+                     boxes: dict[str, PerceptionObject], stamp_ns: int, frame_id: str) -> list[dict]:
+    """The entities of a batch's objects, in the batch's order (points: frame row -> its modes' points)."""
     base = (1.0, 0.55, 0.0) if batch.fallback else (0.1, 0.5, 1.0)
     entities = []
-    for row, (object_id, probs) in enumerate(zip(batch.object_ids, batch.prob.tolist())):
+    for object_id, probs, row in zip(batch.object_ids, batch.prob.tolist(), batch.frame_rows.tolist()):
         box = boxes[object_id]
         lines = [
             _strip(path, {"r": base[0], "g": base[1], "b": base[2], "a": 0.25 + 0.75 * prob}, 0.1 + 0.3 * prob)
-            for prob, path in zip(probs, points[row * modes:(row + 1) * modes])
+            for prob, path in zip(probs, points[row])
         ]
         label = f"{object_id}{' cv' if batch.fallback else ''} " + " ".join(f"{prob:.2f}" for prob in probs)
         entities.append(_entity(
@@ -130,11 +151,25 @@ def _object_entities(batch: PathBatch, boxes: dict[str, PerceptionObject], stamp
     return entities
 
 
-def prediction_scene(perception: PerceptionFrame, stamp_ns: int, batches: list[PathBatch]) -> bytes:
+def _points_by_row(batches: list[SceneBatch | PathBatch], prediction_json: bytes) -> dict[int, list[orjson.Fragment]]:
+    """Frame row -> the points of its object's modes: the JSON holds the objects in frame order."""
+    modes = {}
+    for batch in batches:
+        modes.update(dict.fromkeys(batch.frame_rows.tolist(), batch.prob.shape[1]))
+    points, start, by_row = _path_points(prediction_json), 0, {}
+    for row in sorted(modes):
+        by_row[row] = points[start:start + modes[row]]
+        start += modes[row]
+    return by_row
+
+
+def prediction_scene(perception: PerceptionFrame, stamp_ns: int, batches: list[SceneBatch | PathBatch],
+                     prediction_json: bytes) -> bytes:
     """Boxes, predicted paths and probabilities of one prediction frame (stamp_ns), its objects those of the
-    pipeline's batches, in frame order."""
+    pipeline's batches, in frame order, their paths those of the frame's JSON (prediction_json)."""
     boxes = {o.object_id: o for o in perception.objects}
+    points = _points_by_row(batches, prediction_json)
     by_row = {}
     for batch in batches:
-        by_row.update(zip(batch.frame_rows.tolist(), _object_entities(batch, boxes, stamp_ns, perception.frame_id)))
+        by_row.update(zip(batch.frame_rows.tolist(), _object_entities(batch, points, boxes, stamp_ns, perception.frame_id)))
     return orjson.dumps({"deletions": [], "entities": [by_row[row] for row in sorted(by_row)]})

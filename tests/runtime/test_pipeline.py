@@ -171,15 +171,19 @@ def reference_scene(perception, prediction: PredictionFrame) -> bytes:
     return orjson.dumps({"deletions": [], "entities": entities})
 
 
-def test_the_logged_scene_drawn_from_the_prediction_record_is_that_of_the_published_payload(scene, predictor):
-    """The MCAP writer draws the scene from the pipeline's arrays (the record, pickled to its process), in bulk,
+@pytest.mark.parametrize("arrays", [False, True], ids=["scene batches", "path batches (autoware)"])
+def test_the_logged_scene_drawn_from_the_prediction_record_is_that_of_the_published_payload(scene, predictor, arrays):
+    """The MCAP writer draws the scene from the record's batches (pickled to its process: SceneBatch, or the
+    PathBatch arrays the autoware interface hands it) and the paths' texts of the prediction JSON, in bulk,
     instead of decoding the payload back and building a dict per point: the same scene, byte for byte."""
     outcomes = run_frames(make(predictor, scene.lane_map, max_agents=4), scene_payloads(scene, 25))  # model and fallback
     assert {o.fallback for o in outcomes[-1].prediction.objects} == {True, False}
     for outcome in outcomes[-5:]:
-        record = pickle.loads(pickle.dumps(prediction_record(outcome.prediction, outcome.batches)))
+        record = pickle.loads(pickle.dumps(prediction_record(outcome.prediction, outcome.batches, arrays)))
+        assert all(isinstance(b, PathBatch) == arrays for b in record.batches)
         perception = decode_perception(outcome.received.raw, len(outcome.received.raw), 1 << 30)
-        assert prediction_scene(perception, record.stamp_ns, record.batches) == reference_scene(perception, decode_prediction(outcome.payload))
+        drawn = prediction_scene(perception, record.stamp_ns, record.batches, outcome.payload)
+        assert drawn == reference_scene(perception, decode_prediction(outcome.payload))
 
 
 def test_an_object_with_a_value_that_is_no_millimetre_is_written_by_orjson(scene, predictor):
