@@ -110,6 +110,7 @@ class SceneBatch:
 
 
 def scene_batch(batch: PathBatch) -> SceneBatch:
+    """What the scene needs of batch, without its arrays of paths, Gaussians and lanes."""
     return SceneBatch(batch.object_ids, batch.fallback, batch.prob, batch.frame_rows)
 
 
