@@ -55,6 +55,8 @@ def test_last_hidden_encoder_equals_the_lstms_gathered_at_hist_len(use_position)
     torch.testing.assert_close(got, expected, rtol=0, atol=1e-6)
 
 
+@pytest.mark.filterwarnings("ignore:.*axis name.*will not be used:UserWarning")  # as edge_pred.export.exporter.to_onnx
+@pytest.mark.filterwarnings("ignore::FutureWarning")  # torch.export internals
 def test_last_hidden_encoder_exports_to_lstm_nodes_whose_final_state_onnx_runtime_matches(tmp_path):
     """The ONNX LSTM nodes, given hist_len as sequence_lens, compute in ONNX Runtime what the encoder as trained
     computes in torch; no gather of every step's output is left."""
