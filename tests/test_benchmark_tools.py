@@ -5,8 +5,10 @@ tools/model_cost.py's FLOP count and tools/bench_compile.py's cold and warm impo
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -83,6 +85,23 @@ def test_stall_probe_lists_runs_of_the_work_over_the_factor(tmp_path):
     assert found["runs"] > 10 and found["median_wall_ms"] > 0
     assert len(found["slow"]) == found["runs"]  # factor 0: every run is over it
     assert all(s["wall_ms"] > 0 and s["cpu_ms"] >= 0 for s in found["slow"])
+
+
+def test_stall_probe_takes_a_small_share_of_one_core(tmp_path):
+    """Its work runs on one thread: with numpy's BLAS on every core it took 1.2 cores beside serve."""
+    import resource
+
+    threads = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")  # model_cost's import sets one here
+    env = {name: value for name, value in os.environ.items() if name not in threads}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.monotonic()
+    done = subprocess.run([sys.executable, str(REPO / "tools" / "stall_probe.py"), "--seconds", "3", "--json",
+                           str(tmp_path / "stalls.json")], capture_output=True, text=True, timeout=60, env=env)
+    wall_s = time.monotonic() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    assert done.returncode == 0, done.stderr
+    cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    assert cpu_s < 0.5 * wall_s, (cpu_s, wall_s)
 
 
 def test_the_flop_count_is_twice_the_multiply_adds_of_matmul_and_lstm(tmp_path):

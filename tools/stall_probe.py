@@ -2,7 +2,9 @@
 --factor times the median, with its thread CPU time.
 
 A stall that also hits this process, which shares nothing with serve, is the machine's (the host, the
-hypervisor, the kernel), not serve's: compare its times with the late frames of `tools/soak.py`.
+hypervisor, the kernel), not serve's: compare its times with the late frames of `tools/soak.py`. The work
+runs on one thread (one BLAS thread), so that the probe takes a small share of one core beside what it
+watches.
 
     .venv/bin/python tools/stall_probe.py --seconds 400 [--json FILE]
 """
@@ -11,16 +13,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
-import numpy as np
+for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # before numpy loads its BLAS
+    os.environ[_variable] = "1"  # numpy's matmul would otherwise wake a BLAS thread per core, which spin after it
+
+import numpy as np  # noqa: E402
 
 PERIOD_S = 0.01
 
 
 def fixed_work(matrix: np.ndarray) -> float:
-    """About 0.7 ms of single-threaded work on this repository's 2-core machine."""
+    """About 1 ms of single-threaded work on this repository's 2-core machine."""
     total = 0.0
     for _ in range(3):
         total += float((matrix @ matrix).sum())
@@ -29,7 +35,7 @@ def fixed_work(matrix: np.ndarray) -> float:
 
 def probe(seconds: float) -> list[tuple[float, float, float]]:
     """(seconds since the start, wall ms, thread CPU ms) of each run of the work."""
-    matrix = np.random.default_rng(0).random((200, 200))
+    matrix = np.random.default_rng(0).random((150, 150))
     samples = []
     start = time.monotonic()
     while time.monotonic() - start < seconds:
