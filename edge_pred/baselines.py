@@ -84,10 +84,9 @@ def kalman_filter(features: FeatureBatch) -> KalmanState:
     the measurements, only on how many updates an agent has had: they are computed once per step for all
     agents (`filtered_covariances`), and only the means are updated per agent (`kernels.kalman`).
     """
-    z = np.concatenate([features.hist_pos, features.hist_vel], axis=-1).astype(np.float64)  # (A, T, 4)
     length = features.hist_len.astype(np.int64)
     covs, gains = filtered_covariances(int(length.max(initial=1)))
-    mean = filtered_means(z, length, gains.copy(), DT_S)  # a copy: the kernel takes writable arrays
+    mean = filtered_means(features.hist_pos, features.hist_vel, length, gains, DT_S)
     updates = np.minimum(np.maximum(length - 1, 0), len(covs) - 1)  # np.clip, 3x slower on so few rows (numpy 2.4)
     return KalmanState(mean=mean, covs=covs, updates=updates)
 

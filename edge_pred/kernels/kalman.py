@@ -5,35 +5,47 @@ calls per step."""
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from edge_pred.kernels.compile import F2, F3, I1, compiled
+from edge_pred.kernels.compile import F2, I1, compiled
 
 
-@compiled(f"{F2}({F3}, {I1}, {F3}, float64)")
-def filtered_means(z, length, gains, dt):
-    """(A, 4) each agent's mean after its length - 1 updates: started on z[a, 0] (x, y, vx, vy), then per step
-    t < length[a] predicted by the CV model over dt and corrected by gains[t - 1] (4, 4) towards z[a, t]
-    (mean + gain (z - mean)); gains (U - 1, 4, 4), U >= every length."""
-    out, innovation = np.empty((z.shape[0], 4)), np.empty(4)
-    for a in range(z.shape[0]):
-        for i in range(4):  # loops, not array expressions: those compile numba's shape-mismatch error (seconds)
-            out[a, i] = z[a, 0, i]
-        for t in range(1, length[a]):
-            out[a, 0] += out[a, 2] * dt
-            out[a, 1] += out[a, 3] * dt
+GAINS = "Array(float64, 3, 'C', readonly=True)"  # `baselines.filtered_covariances`' cached gains
+
+
+@njit(inline="always")
+def _filtered_mean(hist_pos, hist_vel, a, length, gains, dt, mean, innovation):
+    """mean (4,) := agent a's mean after its length - 1 updates: started on its first step (x, y, vx, vy of
+    hist_pos, hist_vel (A, T, 2) float32, in float64), then per step t < length predicted by the CV model over dt
+    and corrected by gains[t - 1] (4, 4) towards that step (mean + gain (z - mean)); innovation: (4,) scratch."""
+    for i in range(2):  # loops, not array expressions: those compile numba's shape-mismatch error (seconds)
+        mean[i], mean[i + 2] = np.float64(hist_pos[a, 0, i]), np.float64(hist_vel[a, 0, i])
+    for t in range(1, length):
+        mean[0] += mean[2] * dt
+        mean[1] += mean[3] * dt
+        for i in range(2):
+            innovation[i] = np.float64(hist_pos[a, t, i]) - mean[i]
+            innovation[i + 2] = np.float64(hist_vel[a, t, i]) - mean[i + 2]
+        gain = gains[t - 1]
+        for i in range(4):
+            correction = 0.0
             for j in range(4):
-                innovation[j] = z[a, t, j] - out[a, j]
-            gain = gains[t - 1]
-            for i in range(4):
-                correction = 0.0
-                for j in range(4):
-                    correction += innovation[j] * gain[i, j]
-                out[a, i] += correction
+                correction += innovation[j] * gain[i, j]
+            mean[i] += correction
+
+
+@compiled(f"{F2}(float32[:, :, ::1], float32[:, :, ::1], {I1}, {GAINS}, float64)")
+def filtered_means(hist_pos, hist_vel, length, gains, dt):
+    """(A, 4) each agent's mean after its length[a] - 1 updates (`_filtered_mean`); gains (U - 1, 4, 4), U >=
+    every length."""
+    out, innovation = np.empty((hist_pos.shape[0], 4)), np.empty(4)
+    for a in range(hist_pos.shape[0]):
+        _filtered_mean(hist_pos, hist_vel, a, length[a], gains, dt, out[a], innovation)
     return out
 
 
 @compiled(f"Tuple((float32[:, :, :, ::1], float32[:, :, :, ::1]))(float32[:, :, ::1], float32[:, :, ::1], {I1}, "
-          "Array(float64, 3, 'C', readonly=True), Array(float32, 3, 'C', readonly=True), float64, int64)")
+          f"{GAINS}, Array(float32, 3, 'C', readonly=True), float64, int64)")
 def constant_velocity_modes(hist_pos, hist_vel, hist_len, gains, sigmas, dt, steps):
     """The Kalman CV fallback's one mode per agent in one pass: each agent's filtered mean (`filtered_means` of
     its hist_len (A,) steps of hist_pos and hist_vel (A, T, 2) float32, in float64), moved on by the CV model one
@@ -44,20 +56,7 @@ def constant_velocity_modes(hist_pos, hist_vel, hist_len, gains, sigmas, dt, ste
     xy, sigma = np.empty((count, 1, steps, 2), dtype=np.float32), np.empty((count, 1, steps, 3), dtype=np.float32)
     mean, innovation = np.empty(4), np.empty(4)
     for a in range(count):
-        for i in range(2):
-            mean[i], mean[i + 2] = np.float64(hist_pos[a, 0, i]), np.float64(hist_vel[a, 0, i])
-        for t in range(1, hist_len[a]):
-            mean[0] += mean[2] * dt
-            mean[1] += mean[3] * dt
-            for i in range(2):
-                innovation[i] = np.float64(hist_pos[a, t, i]) - mean[i]
-                innovation[i + 2] = np.float64(hist_vel[a, t, i]) - mean[i + 2]
-            gain = gains[t - 1]
-            for i in range(4):
-                correction = 0.0
-                for j in range(4):
-                    correction += innovation[j] * gain[i, j]
-                mean[i] += correction
+        _filtered_mean(hist_pos, hist_vel, a, hist_len[a], gains, dt, mean, innovation)
         x, y, vx, vy = mean[0], mean[1], mean[2], mean[3]
         for t in range(steps):
             x, y = x + vx * dt, y + vy * dt
