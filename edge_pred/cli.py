@@ -53,6 +53,9 @@ def serve_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
 
 
+REPLAY_BATCH_FRAMES = 8  # replay's default: consecutive frames whose model inputs go to the model in one call
+
+
 def replay_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("logs", type=Path, nargs="+", help="serve MCAP log file(s), rotated files in order")
     parser.add_argument("--model", type=Path, help="replay with this ONNX model instead of the recorded one (A/B)")
@@ -62,6 +65,9 @@ def replay_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot-object", action="append", default=[], metavar="ID",
                         help="draw this object up close over a few frames (repeatable; with --plot)")
     parser.add_argument("--json", type=Path, help="write the report as JSON")
+    parser.add_argument("--batch-frames", type=int, default=REPLAY_BATCH_FRAMES, metavar="K",
+                        help="consecutive frames given to the model in one call (1: frame by frame, as serve; "
+                        "default: %(default)s)")
 
 
 def sim_arguments(parser: argparse.ArgumentParser) -> None:

@@ -4,11 +4,18 @@ The model file is checked against its manifest (`edge_pred.export.manifest.verif
 feature contract, input/output names) before the session is opened; a mismatch raises and nothing runs.
 The thread count is pinned (intra-op from the config, inter-op 1) and the session is warmed up at load
 on a few batch shapes, so that the first real frame does not pay for allocation.
+
+`run_frames` is one `session.run` for several frames (replay's batches): their inputs joined on the agent
+axis as training joins frames (`concat_batches`: neighbour indices offset per frame, lanes and neighbours
+padded to the widest with their masks False), the outputs split back per frame. Each agent's outputs are the
+same bits as in a call of its frame alone (`tests/runtime/test_predictor.py`), and the call's CPU and wall
+time are split between the frames by their agent counts, the model's cost being nearly linear in agents.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +24,7 @@ import onnxruntime as ort
 from edge_pred.contract import LANE_POINTS, MAX_MODES, MODEL_INPUTS, OBS_STEPS
 from edge_pred.errors import ModelLoadError
 from edge_pred.export.manifest import verify_manifest
-from edge_pred.features import FeatureBatch
+from edge_pred.features import FeatureBatch, concat_batches
 from edge_pred.prediction import Prediction, select_modes
 
 WARMUP_SHAPES = ((1, 1, 1), (16, 4, 8), (64, 8, 16))  # (agents, lanes, neighbours)
@@ -58,6 +65,18 @@ def dummy_features(agents: int, lanes: int, neighbours: int) -> FeatureBatch:
     )
 
 
+@dataclass
+class ModelOutputs:
+    """One frame's part of a model call made for several frames (`OnnxPredictor.run_frames`): its rows of the
+    graph's outputs (mu, sigma, prob, lane_index, views into the call's), and its agents' share of the call's
+    `session.run` CPU (model_cpu_ms), of the whole call's CPU (cpu_ms: also joining the inputs) and wall ms."""
+
+    outputs: list[np.ndarray]
+    model_cpu_ms: float
+    cpu_ms: float
+    wall_ms: float
+
+
 class OnnxPredictor:
     """The predictor protocol over an exported model: `predict(FeatureBatch) -> Prediction`."""
 
@@ -85,8 +104,28 @@ class OnnxPredictor:
 
     def predict(self, features: FeatureBatch) -> Prediction:
         start = time.thread_time_ns()
-        mu, sigma, prob, lane_index = self.raw_outputs(features)
-        model_cpu_ms = (time.thread_time_ns() - start) / 1e6
+        outputs = self.raw_outputs(features)
+        return self.select(outputs, (time.thread_time_ns() - start) / 1e6)
+
+    def select(self, outputs: list[np.ndarray], model_cpu_ms: float) -> Prediction:
+        """The top modes of the graph's outputs (`select_modes`, this predictor's seed) and the CPU ms of the
+        session.run that made them."""
+        mu, sigma, prob, lane_index = outputs
         prediction = select_modes(mu, sigma, prob, lane_index, k=MAX_MODES, seed=self.seed)
         prediction.model_cpu_ms = model_cpu_ms
         return prediction
+
+    def run_frames(self, batches: list[FeatureBatch]) -> list[ModelOutputs]:
+        """The graph's outputs of several frames' inputs in one session.run (see the module docstring)."""
+        wall_start, cpu_start = time.perf_counter_ns(), time.thread_time_ns()
+        joined = concat_batches(batches)
+        run_start = time.thread_time_ns()
+        outputs = self.raw_outputs(joined)
+        run_end = time.thread_time_ns()
+        model_cpu_ms, cpu_ms = (run_end - run_start) / 1e6, (run_end - cpu_start) / 1e6
+        wall_ms = (time.perf_counter_ns() - wall_start) / 1e6
+        counts = [b.num_agents for b in batches]
+        ends = np.cumsum(counts).tolist()
+        total = ends[-1]
+        return [ModelOutputs([o[end - count:end] for o in outputs], model_cpu_ms * count / total, cpu_ms * count / total,
+                             wall_ms * count / total) for count, end in zip(counts, ends)]

@@ -1,8 +1,13 @@
 """`edge-pred replay LOG.mcap [LOG2.mcap ...]`: the recorded perception frames through the serve pipeline.
 
-Same `process_frame` as serve, no network: the frames are fed in arrival order with serve's own
-decisions that depended on the clock (which frames were stale, which were over budget, from the recorded
-diagnostics), so that with the same model the prediction frames come out identical. Reports:
+The same stages as serve, no network: the frames are fed in arrival order with serve's own decisions that
+depended on the clock (which frames were stale, which were over budget, from the recorded diagnostics), so
+that with the same model the prediction frames come out identical. `--batch-frames K` (default 8) takes K
+consecutive frames through `prepare_frame` (decode to features), the model once for all of them
+(`OnnxPredictor.run_frames`: the same bits per agent as K calls), then each through `complete_frame` (mode
+selection with the same seed, map frame, fallback, publish, counters) in order: serve's `process_frame` runs
+the two back to back, and so does K 1. A frame's model_cpu_ms, inference stage and frame_ms hold its agents'
+share of the shared call's CPU and wall time. Reports:
 - frames / recorded / predicted / matched: a replayed prediction frame matches the recorded one when it
   has the same objects, fallback flags and mode counts and every prob, xy and sigma value is within
   MATCH_TOLERANCE; max_abs_diff is the largest difference over all compared frames;
@@ -182,35 +187,95 @@ def observed_tracks(seen: dict[str, dict[int, tuple[float, float]]]) -> dict[str
     return tracks
 
 
-def replay_frames(recorded: RecordedLog, pipe) -> ReplayRun:
-    """Every recorded payload through `process_frame`, with serve's stale decisions."""
-    from edge_pred.runtime.pipeline.records import Received
-    from edge_pred.runtime.pipeline.stages import process_frame
-    from edge_pred.runtime.tracks import grid_step
+@dataclass
+class RunCollector:
+    """What replay keeps of each frame, in frame order (`ReplayRun`'s lists and the observed positions)."""
 
-    stale = {rx for rx, d in recorded.diagnostics.items() if d.get("status") == "stale"}
-    frames, frame_ms, model_cpu_ms = [], [], 0.0
-    stage_ms: dict[str, list[float]] = {}
-    truth: dict[str, dict[int, tuple[float, float]]] = {}
-    start, cpu_start = time.perf_counter(), time.process_time()
-    for rec in recorded.perception:
-        received = Received(raw=rec.raw, received_ns=rec.received_ns, rx_index=rec.rx_index, stale=rec.rx_index in stale)
-        t0 = time.perf_counter_ns()
-        outcome = process_frame(pipe, received)
+    frames: list[ReplayedFrame] = field(default_factory=list)
+    frame_ms: list[float] = field(default_factory=list)
+    stage_ms: dict[str, list[float]] = field(default_factory=dict)
+    model_cpu_ms: float = 0.0
+    seen: dict[str, dict[int, tuple[float, float]]] = field(default_factory=dict)  # object id -> {grid step: (x, y)}
+
+    def add(self, outcome, frame_ms: float) -> None:
+        from edge_pred.runtime.tracks import grid_step
+
         if outcome.frame is not None:
             step = grid_step(outcome.frame.stamp_ns)
             for obj in outcome.frame.objects:
-                truth.setdefault(obj.object_id, {}).setdefault(step, (obj.x, obj.y))
+                self.seen.setdefault(obj.object_id, {}).setdefault(step, (obj.x, obj.y))
         if outcome.prediction is None:
-            continue
-        frame_ms.append((time.perf_counter_ns() - t0) / 1e6)
-        model_cpu_ms += outcome.diagnostics.model_cpu_ms
+            return
+        self.frame_ms.append(frame_ms)
+        self.model_cpu_ms += outcome.diagnostics.model_cpu_ms
         for stage, ms in outcome.diagnostics.stages_ms.items():
-            stage_ms.setdefault(stage, []).append(ms)
-        frames.append(ReplayedFrame(rec.rx_index, grid_step(outcome.frame.stamp_ns), outcome.frame, outcome.history,
-                                    outcome.prediction, outcome.payload))
+            self.stage_ms.setdefault(stage, []).append(ms)
+        self.frames.append(ReplayedFrame(outcome.received.rx_index, step, outcome.frame, outcome.history,
+                                         outcome.prediction, outcome.payload))
+
+
+@dataclass
+class PreparedBatch:
+    """Consecutive frames through `prepare_frame`, each with the wall ns it took."""
+
+    prepared: list  # PreparedFrame
+    prepare_ns: list[int]
+
+
+def replay_frames(recorded: RecordedLog, pipe, batch_frames: int = 1) -> ReplayRun:
+    """Every recorded payload through the serve stages, with serve's stale decisions: batch_frames consecutive
+    frames at a time through `prepare_frame`, the model once for all of them (`model_outputs`), then each
+    through `complete_frame` in order; batch_frames 1 is `process_frame` frame by frame. A frame's frame_ms is
+    the wall time of its two halves plus its share of the model call's (`OnnxPredictor.run_frames`)."""
+    from edge_pred.runtime.pipeline.records import Received
+
+    if batch_frames < 1:
+        raise ValueError(f"batch_frames must be >= 1, got {batch_frames}")
+    stale = {rx for rx, d in recorded.diagnostics.items() if d.get("status") == "stale"}
+    received = [Received(raw=rec.raw, received_ns=rec.received_ns, rx_index=rec.rx_index, stale=rec.rx_index in stale)
+                for rec in recorded.perception]
+    collector = RunCollector()
+    start, cpu_start = time.perf_counter(), time.process_time()
+    for first in range(0, len(received), batch_frames):
+        ready = prepare_batch(pipe, received[first:first + batch_frames])
+        complete_batch(pipe, ready, model_outputs(pipe.predictor, ready.prepared, batch_frames), collector)
     wall_s, cpu_s = time.perf_counter() - start, time.process_time() - cpu_start
-    return ReplayRun(frames, frame_ms, stage_ms, wall_s, cpu_s, model_cpu_ms / 1e3, observed_tracks(truth))
+    return ReplayRun(collector.frames, collector.frame_ms, collector.stage_ms, wall_s, cpu_s, collector.model_cpu_ms / 1e3,
+                     observed_tracks(collector.seen))
+
+
+def prepare_batch(pipe, chunk: list) -> PreparedBatch:
+    from edge_pred.runtime.pipeline.stages import prepare_frame
+
+    batch = PreparedBatch([], [])
+    for frame_received in chunk:
+        t0 = time.perf_counter_ns()
+        batch.prepared.append(prepare_frame(pipe, frame_received))
+        batch.prepare_ns.append(time.perf_counter_ns() - t0)
+    return batch
+
+
+def complete_batch(pipe, batch: PreparedBatch, outputs: list, collector: RunCollector) -> None:
+    """Each frame of the batch through `complete_frame` with its model outputs, in order, into the collector."""
+    from edge_pred.runtime.pipeline.stages import complete_frame
+
+    for ready, shared, spent_ns in zip(batch.prepared, outputs, batch.prepare_ns):
+        t0 = time.perf_counter_ns()
+        outcome = complete_frame(pipe, ready, shared)
+        model_ms = shared.wall_ms if shared is not None else 0.0
+        collector.add(outcome, (spent_ns + time.perf_counter_ns() - t0) / 1e6 + model_ms)
+
+
+def model_outputs(predictor, prepared: list, batch_frames: int) -> list:
+    """Each prepared frame's model outputs (ModelOutputs) from one call for all those that make one, None for
+    the others; all None frame by frame (batch_frames 1: each calls the model itself, as serve does)."""
+    inputs = [p.model_features for p in prepared]
+    rows = [i for i, features in enumerate(inputs) if features is not None]
+    shared = [None] * len(prepared)
+    if batch_frames > 1 and rows:
+        for i, outputs in zip(rows, predictor.run_frames([inputs[i] for i in rows])):
+            shared[i] = outputs
+    return shared
 
 
 def accuracy(run: ReplayRun, lane_map) -> dict:
@@ -325,7 +390,7 @@ def run(args: argparse.Namespace) -> int:
     over_budget = {rx for rx, d in recorded.diagnostics.items() if d.get("over_budget")}
     pipe = make_pipeline(config, lane_map, predictor, RecordedBudget(over_budget), CollectingSink())
     settle_garbage_collector()  # as serve does before its first frame
-    result = replay_frames(recorded, pipe)
+    result = replay_frames(recorded, pipe, args.batch_frames)
     report = build_report(recorded, result, lane_map, predictor.sha256, asdict(pipe.counters), started)
     if args.plot:
         from edge_pred.runtime.plots import PlotSettings, write_plots

@@ -78,3 +78,36 @@ def test_no_runtime_module_imports_torch(cv_model):
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "ok"
+
+
+def random_features(rng: np.random.Generator, agents: int, lanes: int, neighbours: int):
+    """dummy_features' shapes with varied histories, lanes, masks and neighbours (every agent with a lane)."""
+    features = dummy_features(agents, lanes, neighbours)
+    features.hist_pos += rng.normal(scale=2.0, size=features.hist_pos.shape).astype(np.float32)
+    features.hist_vel += rng.normal(scale=1.0, size=features.hist_vel.shape).astype(np.float32)
+    features.hist_len[:] = rng.integers(1, features.hist_pos.shape[1] + 1, agents)
+    features.lanes += rng.normal(scale=3.0, size=features.lanes.shape).astype(np.float32)
+    features.lane_mask[:] = rng.random((agents, lanes)) < 0.7
+    features.lane_mask[:, 0] = True
+    features.nbr_idx[:] = rng.integers(0, agents, (agents, neighbours))
+    features.nbr_rel[:] = rng.normal(scale=10.0, size=features.nbr_rel.shape).astype(np.float32)
+    features.nbr_mask[:] = rng.random((agents, neighbours)) < 0.6
+    return features
+
+
+def test_one_call_for_several_frames_gives_each_frame_the_bits_of_its_own_call(served_model):
+    """run_frames (replay's batches): frames of other lane and neighbour widths beside a frame, padded to the
+    widest, change none of its outputs; the call's time is split by agent count."""
+    predictor = OnnxPredictor(served_model)
+    rng = np.random.default_rng(7)
+    frames = [random_features(rng, agents, lanes, neighbours) for agents, lanes, neighbours in ((9, 4, 8), (1, 1, 1), (17, 8, 16), (5, 6, 3))]
+    shared = predictor.run_frames(frames)
+    for features, outputs in zip(frames, shared):
+        for alone, joined in zip(predictor.raw_outputs(features), outputs.outputs):
+            assert alone.dtype == joined.dtype and np.array_equal(alone, joined)
+        alone, joined = predictor.predict(features), predictor.select(outputs.outputs, outputs.model_cpu_ms)
+        assert np.array_equal(alone.xy, joined.xy) and np.array_equal(alone.sigma, joined.sigma)
+        assert np.array_equal(alone.prob, joined.prob) and np.array_equal(alone.lane_index, joined.lane_index)
+    per_agent = [(o.model_cpu_ms / f.num_agents, o.cpu_ms / f.num_agents, o.wall_ms / f.num_agents) for f, o in zip(frames, shared)]
+    np.testing.assert_allclose(per_agent, [per_agent[0]] * len(frames), rtol=1e-9)
+    assert all(0.0 < o.model_cpu_ms <= o.cpu_ms for o in shared)

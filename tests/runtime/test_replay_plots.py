@@ -1,6 +1,7 @@
 """`edge-pred replay --plot` on a real NGSIM log (sim -> serve on loopback zenoh): every kind of picture at
 its stated size, an index whose links exist, figures that add up to the replay report, and a replay that
-still runs and reports without matplotlib."""
+still runs and reports without matplotlib; and on the same log, a replay that batches frames for the model
+gives the frame-by-frame replay's payloads."""
 
 from __future__ import annotations
 
@@ -106,24 +107,63 @@ def test_the_index_links_every_picture_and_holds_the_replay_figures(plotted):
     assert f"### object {object_id}\n" in index
 
 
-@pytest.fixture(scope="module")
-def replayed(ngsim_log):
-    """The log replayed in-process as `edge-pred replay` does: (recorded, run, report)."""
+def replay_in_process(log_path: Path, batch_frames: int = 1):
+    """The log replayed in-process as `edge-pred replay` does: (recorded, run, counters, the frames' diagnostics)."""
     from edge_pred.runtime.config import config_from_json
     from edge_pred.runtime.mapfile import load_map
     from edge_pred.runtime.pipeline.budget import RecordedBudget
     from edge_pred.runtime.pipeline.build import make_pipeline
     from edge_pred.runtime.predictor import OnnxPredictor
-    from edge_pred.runtime.replay import CollectingSink, build_report, read_log, replay_frames
+    from edge_pred.runtime.replay import CollectingSink, read_log, replay_frames
+
+    class ReportingSink(CollectingSink):
+        def __init__(self) -> None:
+            self.reports = []
+
+        def report(self, diagnostics) -> None:
+            self.reports.append(diagnostics)
+
+    recorded = read_log([log_path])
+    config = config_from_json(json.loads(recorded.metadata["config"]))
+    over = {rx for rx, d in recorded.diagnostics.items() if d.get("over_budget")}
+    sink = ReportingSink()
+    pipe = make_pipeline(config, load_map(config.map.path), OnnxPredictor(config.model.path), RecordedBudget(over), sink)
+    run = replay_frames(recorded, pipe, batch_frames)
+    return recorded, run, asdict(pipe.counters), sink.reports
+
+
+@pytest.fixture(scope="module")
+def replayed(ngsim_log):
+    """The log replayed in-process frame by frame: (recorded, run, report)."""
+    from edge_pred.runtime.config import config_from_json
+    from edge_pred.runtime.mapfile import load_map
+    from edge_pred.runtime.replay import build_report
 
     started = time.perf_counter()
-    recorded = read_log([ngsim_log])
-    config = config_from_json(json.loads(recorded.metadata["config"]))
-    lane_map = load_map(config.map.path)
-    over = {rx for rx, d in recorded.diagnostics.items() if d.get("over_budget")}
-    pipe = make_pipeline(config, lane_map, OnnxPredictor(config.model.path), RecordedBudget(over), CollectingSink())
-    run = replay_frames(recorded, pipe)
-    return recorded, run, build_report(recorded, run, lane_map, "", asdict(pipe.counters), started)
+    recorded, run, counters, _ = replay_in_process(ngsim_log)
+    lane_map = load_map(config_from_json(json.loads(recorded.metadata["config"])).map.path)
+    return recorded, run, build_report(recorded, run, lane_map, "", counters, started)
+
+
+TIMING_FIELDS = ("stages_ms", "total_ms", "cpu_ms", "model_cpu_ms")
+
+
+def test_a_batched_replay_publishes_the_payloads_and_diagnostics_of_the_frame_by_frame_one(ngsim_log):
+    """Eight frames to the model at a time: every frame's published objects, statuses, counters and fallback
+    reasons as frame by frame, in order; each frame's share of the model calls inside its own CPU time."""
+    from edge_pred.runtime.replay import _objects_text
+
+    recorded, single, single_counters, single_reports = replay_in_process(ngsim_log, 1)
+    _, batched, batched_counters, batched_reports = replay_in_process(ngsim_log, 8)
+    assert len(batched.frames) == len(single.frames) == len(recorded.predictions) > 8
+    assert [f.rx_index for f in batched.frames] == [f.rx_index for f in single.frames]
+    assert [_objects_text(f.payload) for f in batched.frames] == [_objects_text(f.payload) for f in single.frames]
+    without_timing = lambda d: {k: v for k, v in asdict(d).items() if k not in TIMING_FIELDS}
+    assert [without_timing(d) for d in batched_reports] == [without_timing(d) for d in single_reports]
+    assert batched_counters == single_counters
+    modelled = [d for d in batched_reports if d.model_agents]
+    assert len(modelled) > 8 and all(0.0 < d.model_cpu_ms < d.cpu_ms for d in modelled)
+    assert all(d.model_cpu_ms <= d.stages_ms["inference"] + 1.0 for d in modelled)  # CPU inside the stage's wall time
 
 
 def test_the_per_frame_scores_are_the_replay_reports_k6_over_the_log(replayed):

@@ -18,6 +18,7 @@ from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PerceptionFrame, Pred
 
 if TYPE_CHECKING:
     from edge_pred.features import AgentHistory, FeatureBatch
+    from edge_pred.runtime.pipeline.stages import StageTimer
 
 STAGES = ("decode", "tracks", "lanes", "features", "inference", "publish", "log")
 # Why an object got the fallback, in the order of the fallback rule
@@ -151,6 +152,26 @@ class FrameOutcome:
     prediction: PredictionFrame | None = None
     payload: bytes | None = None
     batches: list[PathBatch] = field(default_factory=list)  # the prediction's paths by batch (the log's Gaussians)
+
+
+@dataclass
+class PreparedFrame:
+    """A frame through the stages up to its features (`stages.prepare_frame`), its inference, publish and log to
+    come (`stages.complete_frame`). plan and features are None where it ends without a prediction (malformed,
+    stale, not tracked); track_counters: the track table's (restarts, dropped_tracks) after its tracks stage,
+    which its counters report whatever frames were tracked since."""
+
+    outcome: FrameOutcome
+    timer: StageTimer
+    track_counters: tuple[int, int]
+    plan: AgentPlan | None = None
+    features: RoutedFeatures | None = None
+
+    @property
+    def model_features(self) -> FeatureBatch | None:
+        """The inputs of the frame's model call, None where it makes none."""
+        features = self.features
+        return features.model if features is not None and features.model_used.any() else None
 
 
 @dataclass

@@ -23,7 +23,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -57,6 +57,7 @@ from edge_pred.runtime.pipeline.records import (
     InterfaceCodec,
     Limits,
     PathBatch,
+    PreparedFrame,
     Received,
     RoutedFeatures,
     RuntimeCounters,
@@ -64,6 +65,9 @@ from edge_pred.runtime.pipeline.records import (
     Sink,
 )
 from edge_pred.runtime.tracks import TrackTable
+
+if TYPE_CHECKING:
+    from edge_pred.runtime.predictor import ModelOutputs
 
 
 @dataclass
@@ -84,14 +88,28 @@ class Pipeline:
 
 
 class StageTimer:
-    """Runs one stage function and records its wall time in ms; `cpu_ms` is thread CPU time since creation."""
+    """Runs one stage function and records its wall time in ms; `cpu_ms` is this thread's CPU time while the
+    timer runs (from creation, less its pauses: replay prepares other frames between a frame's two halves), plus
+    the CPU of work done for the frame elsewhere (`add`: its share of a model call made for several frames)."""
 
     def __init__(self) -> None:
         self.ms: dict[str, float] = {}
+        self._cpu_ns = 0
         self._cpu_start = time.thread_time_ns()
 
     def cpu_ms(self) -> float:
-        return (time.thread_time_ns() - self._cpu_start) / 1e6
+        return (self._cpu_ns + time.thread_time_ns() - self._cpu_start) / 1e6
+
+    def pause(self) -> None:
+        self._cpu_ns += time.thread_time_ns() - self._cpu_start
+
+    def resume(self) -> None:
+        self._cpu_start = time.thread_time_ns()
+
+    def add(self, stage: str, ms: float, cpu_ms: float) -> None:
+        """Wall ms and CPU ms spent on the frame's stage outside this timer."""
+        self.ms[stage] = self.ms.get(stage, 0.0) + ms
+        self._cpu_ns += round(cpu_ms * 1e6)
 
     def run(self, stage: str, fn: Callable, *args):
         start = time.perf_counter_ns()
@@ -189,14 +207,19 @@ def map_frame_batch(
                      xy, sigma, frame_rows)
 
 
-def predict_batches(pipe: Pipeline, history: AgentHistory, plan: AgentPlan, features: RoutedFeatures) -> tuple[list[PathBatch], float]:
+def predict_batches(pipe: Pipeline, history: AgentHistory, plan: AgentPlan, features: RoutedFeatures,
+                    shared: ModelOutputs | None) -> tuple[list[PathBatch], float]:
     """Model predictions where the fallback rule allows, constant velocity elsewhere: one PathBatch each, and
-    the CPU ms of the model's own call (`Prediction.model_cpu_ms`)."""
+    the CPU ms of the model's own call (`Prediction.model_cpu_ms`). shared: the frame's outputs of a model call
+    made for several frames (replay), None to call the model here."""
     batches, model_cpu_ms = [], 0.0
     if features.model_used.any():
         start = time.perf_counter_ns()
         used = np.flatnonzero(features.model_used)
-        prediction = pipe.predictor.predict(features.model)
+        if shared is None:
+            prediction = pipe.predictor.predict(features.model)
+        else:
+            prediction = pipe.predictor.select(shared.outputs, shared.model_cpu_ms)
         model_cpu_ms = prediction.model_cpu_ms
         batches.append(map_frame_batch(history.agent_ids, prediction, features.model, False, used, plan.model_rows[used]))
         pipe.budget.observe(MODEL_PART, len(plan.model_rows), (time.perf_counter_ns() - start) / 1e6)
@@ -218,7 +241,7 @@ def publish_prediction(pipe: Pipeline, frame: PerceptionFrame, batches: list[Pat
     return prediction, payload
 
 
-def _count(pipe: Pipeline, diagnostics: FrameDiagnostics) -> None:
+def _count(pipe: Pipeline, diagnostics: FrameDiagnostics, track_counters: tuple[int, int]) -> None:
     counters = pipe.counters
     counters.received += 1
     setattr(counters, diagnostics.status, getattr(counters, diagnostics.status) + 1)
@@ -227,13 +250,14 @@ def _count(pipe: Pipeline, diagnostics: FrameDiagnostics) -> None:
     for reason, count in diagnostics.fallback_reasons.items():
         counters.fallback_reasons[reason] = counters.fallback_reasons.get(reason, 0) + count
     counters.over_budget_frames += int(diagnostics.over_budget)
-    counters.track_restarts, counters.dropped_tracks = pipe.tracks.counters.restarts, pipe.tracks.counters.dropped_tracks
+    counters.track_restarts, counters.dropped_tracks = track_counters
 
 
-def finish(pipe: Pipeline, outcome: FrameOutcome, timer: StageTimer) -> FrameOutcome:
+def finish(pipe: Pipeline, prepared: PreparedFrame) -> FrameOutcome:
     """Log the frame, count it and report its diagnostics."""
+    outcome, timer = prepared.outcome, prepared.timer
     diagnostics = outcome.diagnostics
-    _count(pipe, diagnostics)
+    _count(pipe, diagnostics, prepared.track_counters)
     timer.run("log", pipe.sink.log, outcome)
     diagnostics.stages_ms = {stage: round(timer.ms.get(stage, 0.0), 4) for stage in STAGES}
     diagnostics.total_ms = round((time.time_ns() - outcome.received.received_ns) / 1e6, 4)
@@ -247,24 +271,37 @@ def finish(pipe: Pipeline, outcome: FrameOutcome, timer: StageTimer) -> FrameOut
 
 def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
     """One received payload through every stage (see the module docstring)."""
+    return complete_frame(pipe, prepare_frame(pipe, received))
+
+
+def prepare_frame(pipe: Pipeline, received: Received) -> PreparedFrame:
+    """The stages up to the features: decode, tracks, the fallback rule's plan, lanes, features. Its timer is
+    paused at the end (`complete_frame` resumes it)."""
     timer = StageTimer()
     diagnostics = FrameDiagnostics(rx_index=received.rx_index, received_ns=received.received_ns, status="malformed")
     outcome = FrameOutcome(received=received, diagnostics=diagnostics)
-    limits = pipe.limits
+    prepared = _prepare(pipe, received, timer, outcome)
+    timer.pause()
+    return prepared
+
+
+def _prepare(pipe: Pipeline, received: Received, timer: StageTimer, outcome: FrameOutcome) -> PreparedFrame:
+    diagnostics, limits, tracks = outcome.diagnostics, pipe.limits, pipe.tracks
     try:
         if received.refused:
             raise MalformedFrame(received.refused)
         frame = timer.run("decode", pipe.codec.decode, received, limits)
     except MalformedFrame as exc:
         diagnostics.reason = exc.reason
-        return finish(pipe, outcome, timer)
+        return PreparedFrame(outcome, timer, (tracks.counters.restarts, tracks.counters.dropped_tracks))
     outcome.frame = frame
     diagnostics.source_seq, diagnostics.objects = frame.seq, len(frame.objects)
     diagnostics.rejected, diagnostics.rejected_objects = frame.rejected[:MAX_REASONS], frame.rejected_count
-    diagnostics.status = "stale" if received.stale else pipe.tracks.classify(frame, received.received_ns)
-    history = timer.run("tracks", pipe.tracks.update, frame, received.received_ns)
+    diagnostics.status = "stale" if received.stale else tracks.classify(frame, received.received_ns)
+    history = timer.run("tracks", tracks.update, frame, received.received_ns)
+    track_counters = (tracks.counters.restarts, tracks.counters.dropped_tracks)
     if history is None or received.stale:
-        return finish(pipe, outcome, timer)
+        return PreparedFrame(outcome, timer, track_counters)
     outcome.history = history
     plan = plan_agents(history, [o.object_class for o in frame.objects], pipe.scope, limits.max_agents)
     diagnostics.over_budget = bool(plan.usable.any()) and pipe.budget.over_budget(received, plan)
@@ -274,12 +311,25 @@ def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
     pipe.budget.observe(LANES_PART, int(plan.usable.sum()), timer.ms["lanes"])
     features = timer.run("features", frame_features, history, plan, candidates, pipe.scope.max_lanes)
     pipe.budget.observe(FEATURES_PART, history.num_agents, timer.ms["features"])
-    batches, model_cpu_ms = timer.run("inference", predict_batches, pipe, history, plan, features)
+    return PreparedFrame(outcome, timer, track_counters, plan, features)
+
+
+def complete_frame(pipe: Pipeline, prepared: PreparedFrame, shared: ModelOutputs | None = None) -> FrameOutcome:
+    """The stages from the inference on: inference, publish, log (`finish`). shared: the frame's outputs of a
+    model call made for several frames (replay), whose wall and CPU shares count in its inference stage."""
+    timer, outcome = prepared.timer, prepared.outcome
+    timer.resume()
+    if prepared.features is None:
+        return finish(pipe, prepared)
+    diagnostics, history, plan, features = outcome.diagnostics, outcome.history, prepared.plan, prepared.features
+    batches, model_cpu_ms = timer.run("inference", predict_batches, pipe, history, plan, features, shared)
+    if shared is not None:
+        timer.add("inference", shared.wall_ms, shared.cpu_ms)
     diagnostics.model_cpu_ms = round(model_cpu_ms, 4)
     outcome.batches = batches
     diagnostics.status = "predicted"
     diagnostics.model_agents = sum(len(b.object_ids) for b in batches if not b.fallback)
     diagnostics.fallback_agents = history.num_agents - diagnostics.model_agents
     diagnostics.fallback_reasons = fallback_reasons(plan, features)
-    outcome.prediction, outcome.payload = timer.run("publish", publish_prediction, pipe, frame, batches, received)
-    return finish(pipe, outcome, timer)
+    outcome.prediction, outcome.payload = timer.run("publish", publish_prediction, pipe, outcome.frame, batches, outcome.received)
+    return finish(pipe, prepared)
