@@ -6,8 +6,9 @@ The thread count is pinned (intra-op from the config, inter-op 1) and the sessio
 on a few batch shapes, so that the first real frame does not pay for allocation.
 
 `run_frames` is one `session.run` for several frames (replay's batches): their inputs joined on the agent
-axis as training joins frames (`concat_batches`: neighbour indices offset per frame, lanes and neighbours
-padded to the widest with their masks False), the outputs split back per frame. Each agent's outputs are the
+axis as training joins frames (`joined_inputs`, the model inputs of `concat_batches`: neighbour indices
+offset per frame, lanes and neighbours padded to the widest with their masks False), the outputs split back
+per frame. Each agent's outputs are the
 same bits as in a call of its frame alone (`tests/runtime/test_predictor.py`), and the call's CPU and wall
 time are split between the frames by their agent counts, the model's cost being nearly linear in agents.
 """
@@ -24,7 +25,7 @@ import onnxruntime as ort
 from edge_pred.contract import LANE_POINTS, MAX_MODES, MODEL_INPUTS, OBS_STEPS
 from edge_pred.errors import ModelLoadError
 from edge_pred.export.manifest import verify_manifest
-from edge_pred.features import FeatureBatch, concat_batches
+from edge_pred.features import FeatureBatch
 from edge_pred.prediction import Prediction, select_modes
 
 WARMUP_SHAPES = ((1, 1, 1), (16, 4, 8), (64, 8, 16))  # (agents, lanes, neighbours)
@@ -63,6 +64,38 @@ def dummy_features(agents: int, lanes: int, neighbours: int) -> FeatureBatch:
         first_lane=np.zeros((agents, lanes), dtype=np.int64),
         lane_names=["0"],
     )
+
+
+def joined_inputs(batches: list[FeatureBatch]) -> dict[str, np.ndarray]:
+    """The model inputs of several frames joined on the agent axis, as `concat_batches` joins them (neighbour
+    indices offset per frame; lanes and neighbours padded to the widest: masks False, a padded neighbour the
+    agent itself, zeros elsewhere), each written once into its joined array (concat_batches pads every array
+    first and joins lane names the model does not read: 13x the time)."""
+    first, agents = batches[0], sum(b.num_agents for b in batches)
+    lanes, neighbours = max(b.lanes.shape[1] for b in batches), max(b.nbr_idx.shape[1] for b in batches)
+    joined = {
+        "hist_pos": np.empty((agents, *first.hist_pos.shape[1:]), dtype=first.hist_pos.dtype),
+        "hist_vel": np.empty((agents, *first.hist_vel.shape[1:]), dtype=first.hist_vel.dtype),
+        "hist_len": np.empty(agents, dtype=first.hist_len.dtype),
+        "lanes": np.zeros((agents, lanes, *first.lanes.shape[2:]), dtype=first.lanes.dtype),
+        "lane_mask": np.zeros((agents, lanes), dtype=first.lane_mask.dtype),
+        "nbr_idx": np.empty((agents, neighbours), dtype=np.int64),
+        "nbr_rel": np.zeros((agents, neighbours, *first.nbr_rel.shape[2:]), dtype=first.nbr_rel.dtype),
+        "nbr_mask": np.zeros((agents, neighbours), dtype=first.nbr_mask.dtype),
+    }
+    start = 0
+    for b in batches:
+        end, width, count = start + b.num_agents, b.lanes.shape[1], b.nbr_idx.shape[1]
+        for name in ("hist_pos", "hist_vel", "hist_len"):
+            joined[name][start:end] = getattr(b, name)
+        joined["lanes"][start:end, :width] = b.lanes
+        joined["lane_mask"][start:end, :width] = b.lane_mask
+        np.add(b.nbr_idx, start, out=joined["nbr_idx"][start:end, :count])
+        joined["nbr_idx"][start:end, count:] = np.arange(start, end)[:, None]
+        joined["nbr_rel"][start:end, :count] = b.nbr_rel
+        joined["nbr_mask"][start:end, :count] = b.nbr_mask
+        start = end
+    return joined
 
 
 @dataclass
@@ -118,9 +151,9 @@ class OnnxPredictor:
     def run_frames(self, batches: list[FeatureBatch]) -> list[ModelOutputs]:
         """The graph's outputs of several frames' inputs in one session.run (see the module docstring)."""
         wall_start, cpu_start = time.perf_counter_ns(), time.thread_time_ns()
-        joined = concat_batches(batches)
+        joined = joined_inputs(batches)
         run_start = time.thread_time_ns()
-        outputs = self.raw_outputs(joined)
+        outputs = self.session.run(list(SELECT_OUTPUTS), joined)
         run_end = time.thread_time_ns()
         model_cpu_ms, cpu_ms = (run_end - run_start) / 1e6, (run_end - cpu_start) / 1e6
         wall_ms = (time.perf_counter_ns() - wall_start) / 1e6

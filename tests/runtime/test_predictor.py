@@ -12,7 +12,7 @@ import pytest
 
 from edge_pred.cli import main
 from edge_pred.errors import ModelIntegrityError
-from edge_pred.runtime.predictor import OnnxPredictor, dummy_features
+from edge_pred.runtime.predictor import OnnxPredictor, dummy_features, joined_inputs
 
 
 @pytest.fixture
@@ -111,3 +111,16 @@ def test_one_call_for_several_frames_gives_each_frame_the_bits_of_its_own_call(s
     per_agent = [(o.model_cpu_ms / f.num_agents, o.cpu_ms / f.num_agents, o.wall_ms / f.num_agents) for f, o in zip(frames, shared)]
     np.testing.assert_allclose(per_agent, [per_agent[0]] * len(frames), rtol=1e-9)
     assert all(0.0 < o.model_cpu_ms <= o.cpu_ms for o in shared)
+
+
+def test_the_joined_inputs_are_those_of_the_training_join():
+    """joined_inputs (replay's batches) gives the model the arrays concat_batches gives it, dtypes included."""
+    from edge_pred.features import concat_batches
+
+    rng = np.random.default_rng(3)
+    frames = [random_features(rng, agents, lanes, neighbours) for agents, lanes, neighbours in ((9, 4, 8), (1, 1, 1), (17, 8, 16), (5, 6, 3))]
+    reference = concat_batches(frames).model_inputs()
+    joined = joined_inputs(frames)
+    assert list(joined) == list(reference)
+    for name, array in reference.items():
+        assert joined[name].dtype == array.dtype and np.array_equal(joined[name], array), name
