@@ -270,22 +270,30 @@ def finish(pipe: Pipeline, prepared: PreparedFrame) -> FrameOutcome:
 
 
 def process_frame(pipe: Pipeline, received: Received) -> FrameOutcome:
-    """One received payload through every stage (see the module docstring)."""
-    return complete_frame(pipe, prepare_frame(pipe, received))
+    """One received payload through every stage (see the module docstring): `prepare_frame`'s stages, then
+    `complete_frame`'s, with no pause between."""
+    return _complete(pipe, _prepare(pipe, received), None)
 
 
 def prepare_frame(pipe: Pipeline, received: Received) -> PreparedFrame:
     """The stages up to the features: decode, tracks, the fallback rule's plan, lanes, features. Its timer is
-    paused at the end (`complete_frame` resumes it)."""
-    timer = StageTimer()
-    diagnostics = FrameDiagnostics(rx_index=received.rx_index, received_ns=received.received_ns, status="malformed")
-    outcome = FrameOutcome(received=received, diagnostics=diagnostics)
-    prepared = _prepare(pipe, received, timer, outcome)
-    timer.pause()
+    paused at the end (`complete_frame` resumes it), so that frames prepared after it do not count in its CPU."""
+    prepared = _prepare(pipe, received)
+    prepared.timer.pause()
     return prepared
 
 
-def _prepare(pipe: Pipeline, received: Received, timer: StageTimer, outcome: FrameOutcome) -> PreparedFrame:
+def complete_frame(pipe: Pipeline, prepared: PreparedFrame, shared: ModelOutputs | None = None) -> FrameOutcome:
+    """The stages from the inference on: inference, publish, log (`finish`). shared: the frame's outputs of a
+    model call made for several frames (replay), whose wall and CPU shares count in its inference stage."""
+    prepared.timer.resume()
+    return _complete(pipe, prepared, shared)
+
+
+def _prepare(pipe: Pipeline, received: Received) -> PreparedFrame:
+    timer = StageTimer()
+    outcome = FrameOutcome(received=received, diagnostics=FrameDiagnostics(rx_index=received.rx_index,
+                                                                           received_ns=received.received_ns, status="malformed"))
     diagnostics, limits, tracks = outcome.diagnostics, pipe.limits, pipe.tracks
     try:
         if received.refused:
@@ -314,11 +322,8 @@ def _prepare(pipe: Pipeline, received: Received, timer: StageTimer, outcome: Fra
     return PreparedFrame(outcome, timer, track_counters, plan, features)
 
 
-def complete_frame(pipe: Pipeline, prepared: PreparedFrame, shared: ModelOutputs | None = None) -> FrameOutcome:
-    """The stages from the inference on: inference, publish, log (`finish`). shared: the frame's outputs of a
-    model call made for several frames (replay), whose wall and CPU shares count in its inference stage."""
+def _complete(pipe: Pipeline, prepared: PreparedFrame, shared: ModelOutputs | None) -> FrameOutcome:
     timer, outcome = prepared.timer, prepared.outcome
-    timer.resume()
     if prepared.features is None:
         return finish(pipe, prepared)
     diagnostics, history, plan, features = outcome.diagnostics, outcome.history, prepared.plan, prepared.features
