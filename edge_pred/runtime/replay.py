@@ -156,6 +156,7 @@ class ReplayRun:
     cpu_s: float  # process CPU time of the replay loop
     model_cpu_s: float  # of it, the exported model's session.run (the frames' diagnostics model_cpu_ms)
     truth: dict[str, tuple[int, np.ndarray]]  # object id -> (first grid step, (steps, 2) observed x, y; NaN unseen)
+    batch_frames: int = 1  # consecutive frames given to the model in one call
 
     def future(self, object_id: str, step: int) -> np.ndarray | None:
         """(PRED_STEPS, 2) observed positions of an object after `step` (a read-only view), or None unless all
@@ -241,7 +242,7 @@ def replay_frames(recorded: RecordedLog, pipe, batch_frames: int = 1) -> ReplayR
         complete_batch(pipe, ready, model_outputs(pipe.predictor, ready.prepared, batch_frames), collector)
     wall_s, cpu_s = time.perf_counter() - start, time.process_time() - cpu_start
     return ReplayRun(collector.frames, collector.frame_ms, collector.stage_ms, wall_s, cpu_s, collector.model_cpu_ms / 1e3,
-                     observed_tracks(collector.seen))
+                     observed_tracks(collector.seen), batch_frames)
 
 
 def prepare_batch(pipe, chunk: list) -> PreparedBatch:
@@ -332,6 +333,7 @@ class ReplayReport:
     overall_speed_x: float | None  # the log's span / wall time of all of `run` before the plots
     model_cpu_share: float | None  # the model's session.run CPU / replay's CPU
     model_bound_speed_x: float | None  # the log's span / the model's CPU: the most replay could reach
+    batch_frames: int  # consecutive frames given to the model in one call (--batch-frames)
     model_sha256: str
     recorded_model_sha256: str
     counters: dict = field(default_factory=dict)
@@ -361,6 +363,7 @@ def build_report(recorded: RecordedLog, run: ReplayRun, lane_map, model_sha256: 
         overall_speed_x=round(recorded.span_s / (time.perf_counter() - started), 1) if recorded.span_s > 0 else None,
         model_cpu_share=round(run.model_cpu_s / run.cpu_s, 3) if run.cpu_s > 0 else None,
         model_bound_speed_x=round(recorded.span_s / run.model_cpu_s, 1) if run.model_cpu_s > 0 and recorded.span_s > 0 else None,
+        batch_frames=run.batch_frames,
         model_sha256=model_sha256,
         recorded_model_sha256=recorded.metadata.get("model_sha256", ""),
         counters=counters,
