@@ -378,6 +378,9 @@ def run(args: argparse.Namespace) -> int:
     from edge_pred.runtime.pipeline.build import make_pipeline, settle_garbage_collector
     from edge_pred.runtime.predictor import OnnxPredictor
 
+    if args.batch_frames < 1:
+        log.error("--batch-frames must be 1 or more, got %d", args.batch_frames)
+        return 2
     started = time.perf_counter()
     recorded = read_log(args.logs)
     if "config" not in recorded.metadata:

@@ -56,3 +56,10 @@ def test_a_future_is_the_next_30_observed_steps_and_none_with_any_unobserved():
     assert run.future("a", 9) is not None and run.future("a", 10) is None  # step 40 unobserved
     assert run.future("a", 41) is not None and run.future("a", 42) is None  # the last one is 71
     assert run.future("a", 1) is None and run.future("b", 4) is None and run.future("c", 0) is None
+
+
+def test_a_batch_of_no_frames_is_refused_before_the_log_is_read(tmp_path, caplog):
+    from edge_pred.cli import main
+
+    assert main(["replay", str(tmp_path / "absent.mcap"), "--batch-frames", "0"]) == 2
+    assert "--batch-frames must be 1 or more" in caplog.text
