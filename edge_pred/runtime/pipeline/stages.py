@@ -4,6 +4,9 @@
 publish, log. Where the frame comes from and where its results go is the caller's business: serve hands in
 frames from zenoh and a sink that publishes and logs, replay hands in recorded frames and a sink that
 collects; the stages are the same functions (tracks -> `lookup_lanes` -> `build_features`, as in training).
+They come in two halves, `prepare_frame` (decode to features) and `complete_frame` (inference to log), which
+`process_frame` runs back to back; replay runs the first half for several frames, the model once for all of
+them, then the second half for each (`edge_pred.runtime.replay`).
 
 Fallback rule (constant velocity, `fallback: true`), so that the model only gets what it was trained on
 (the model's `ModelScope`, from its manifest): each object that goes to the fallback is counted under the
@@ -292,9 +295,9 @@ def complete_frame(pipe: Pipeline, prepared: PreparedFrame, shared: ModelOutputs
 
 def _prepare(pipe: Pipeline, received: Received) -> PreparedFrame:
     timer = StageTimer()
-    outcome = FrameOutcome(received=received, diagnostics=FrameDiagnostics(rx_index=received.rx_index,
-                                                                           received_ns=received.received_ns, status="malformed"))
-    diagnostics, limits, tracks = outcome.diagnostics, pipe.limits, pipe.tracks
+    diagnostics = FrameDiagnostics(rx_index=received.rx_index, received_ns=received.received_ns, status="malformed")
+    outcome = FrameOutcome(received=received, diagnostics=diagnostics)
+    limits, tracks = pipe.limits, pipe.tracks
     try:
         if received.refused:
             raise MalformedFrame(received.refused)
