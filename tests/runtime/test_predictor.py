@@ -124,3 +124,15 @@ def test_the_joined_inputs_are_those_of_the_training_join():
     assert list(joined) == list(reference)
     for name, array in reference.items():
         assert joined[name].dtype == array.dtype and np.array_equal(joined[name], array), name
+
+
+def test_a_model_with_a_hypothesis_per_lane_slot_selects_the_same_modes_from_a_shared_call(cv_model):
+    """The fixture's hypotheses are its lane slots: a frame beside wider ones gets padded slots, of probability
+    0, which the mode selection never takes, so that its modes are the same bits as from its own call."""
+    predictor = OnnxPredictor(cv_model)
+    rng = np.random.default_rng(11)
+    frames = [random_features(rng, agents, lanes, neighbours) for agents, lanes, neighbours in ((6, 2, 3), (4, 8, 5), (3, 1, 1))]
+    for features, outputs in zip(frames, predictor.run_frames(frames)):
+        alone, joined = predictor.predict(features), predictor.select(outputs.outputs, outputs.model_cpu_ms)
+        for name in ("xy", "sigma", "prob", "lane_index"):
+            assert np.array_equal(getattr(alone, name), getattr(joined, name)), name
