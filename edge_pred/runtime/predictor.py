@@ -8,11 +8,10 @@ on a few batch shapes, so that the first real frame does not pay for allocation.
 `run_frames` is one `session.run` for several frames (replay's batches): their inputs joined on the agent
 axis as training joins frames (`joined_inputs`, the model inputs of `concat_batches`: neighbour indices
 offset per frame, lanes and neighbours padded to the widest with their masks False), the outputs split back
-per frame. Each agent's outputs are the
-same bits as in a call of its frame alone (`tests/runtime/test_predictor.py`; a model with a hypothesis per
-lane slot gets the padded slots too, of probability 0, which `select_modes` never takes), and the call's
-CPU and wall time are split between the frames by their agent counts, the model's cost being nearly
-linear in agents.
+per frame. Each agent's outputs are the same bits as in a call of its frame alone
+(`tests/runtime/test_predictor.py`; a model with a hypothesis per lane slot gets the padded slots too, of
+probability 0, which `select_modes` never takes), and the call's CPU and wall time are split between the
+frames by their agent counts, the model's cost being nearly linear in agents.
 """
 
 from __future__ import annotations
