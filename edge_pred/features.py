@@ -11,9 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge_pred.contract import LANE_HORIZON_S, LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, MODEL_INPUTS, NEIGHBOUR_RADIUS_M, OBS_STEPS
-from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses
-from edge_pred.kernels.lanes import agent_frame_lanes
-from edge_pred.maps import FrameLanes, LaneMap
+from edge_pred.kernels.agents import agent_features, frame_poses
+from edge_pred.maps import CANDIDATE_POINTS, FrameLanes, LaneMap
 
 
 @dataclass
@@ -158,20 +157,6 @@ def lookup_lanes_of_rows(
                                                   max_lanes, horizon_s)
 
 
-def _neighbours(origin: np.ndarray, yaw: np.ndarray, cos: np.ndarray, sin: np.ndarray, max_nbrs: int):
-    """Each agent's nearest others within NEIGHBOUR_RADIUS_M: indices (self where padded), (x, y, cos, sin)
-    of their poses in its frame and the mask, (A, M) with M = max(1, min(max_nbrs, A - 1)) (0 for no agent);
-    max_nbrs 0: no search, the one slot padded."""
-    count = origin.shape[0]
-    m = min(max(1, min(max_nbrs, count - 1)), count)
-    if max_nbrs == 0:
-        padded = np.arange(count)[:, None].repeat(m, axis=1)
-        return padded, np.zeros((count, m, 4), dtype=np.float32), np.zeros((count, m), dtype=bool)
-    idx, mask = nearest_within(origin, m, NEIGHBOUR_RADIUS_M)
-    rel_yaw = yaw[idx] - yaw[:, None]
-    return idx, neighbour_poses(origin, cos, sin, idx, mask, np.cos(rel_yaw), np.sin(rel_yaw)), mask
-
-
 def build_features(
     history: AgentHistory,
     candidates: FrameLanes | None,
@@ -180,22 +165,40 @@ def build_features(
 ) -> FeatureBatch:
     """Model inputs for one frame from its history and its agents' candidate lanes (None: no lanes), the first
     max_lanes of each agent, and the nearest max_neighbours others (0: none, the constant-velocity fallback's)."""
-    count = history.num_agents
-    origin = history.positions[:, -1].astype(float)
-    yaw = agent_yaw(history)
-    cos, sin = np.cos(yaw), np.sin(yaw)
-    hist_pos, hist_vel = (np.empty((count, OBS_STEPS, 2), dtype=np.float32) for _ in range(2))
-    hist_len = np.empty(count, dtype=np.int64)
-    agent_frame_history(np.asarray(history.positions, dtype=float), np.asarray(history.velocities, dtype=float),
-                        np.ascontiguousarray(history.valid), np.arange(count), origin, cos, sin, hist_pos, hist_vel,
-                        hist_len)  # views: no copies
-    lanes, lane_mask, first_lane = _agent_frame_lanes(candidates, count, origin, cos, sin, max_lanes)
-    nbr_idx, nbr_rel, nbr_mask = _neighbours(origin, yaw, cos, sin, max_neighbours)
+    return _features(history, np.arange(history.num_agents), history.velocities, candidates, max_lanes, max_neighbours)
+
+
+def own_history_features(history: AgentHistory, rows: np.ndarray, velocities: np.ndarray) -> FeatureBatch:
+    """`build_features` of the given rows of history with these velocities (A, OBS_STEPS, 2) in place of its
+    own, without lanes or neighbours (candidates None, max_neighbours 0: the constant-velocity fallback's
+    inputs), built from the rows' arrays alone: no `AgentHistory.subset`, no lane or neighbour search, the rows'
+    histories read where they are (int64 rows)."""
+    return _features(history, rows, velocities, None, MAX_LANES, 0)
+
+
+# agent_features' candidate arrays (polyline, agent, slot, lane_index, lane_start) for a frame without lanes
+_NO_LANES = (np.empty((0, CANDIDATE_POINTS, 2)),) + tuple(np.empty(0, dtype=np.int64) for _ in range(4))
+
+
+def _features(history: AgentHistory, rows: np.ndarray, velocities: np.ndarray, candidates: FrameLanes | None, max_lanes: int,
+              max_neighbours: int) -> FeatureBatch:
+    """build_features of history's rows (R,) int64 (candidates' agents are the rows' order) with these velocities,
+    in two kernel calls (`frame_poses`, `agent_features`) and numpy's cosines and sines of their angles between."""
+    count = len(rows)
+    slots = min(max(1, min(max_neighbours, count - 1)), count)
+    positions, velocities = np.asarray(history.positions, dtype=float), np.asarray(velocities, dtype=float)
+    origin, yaw, nbr_idx, nbr_mask, angles = frame_poses(positions, velocities, np.asarray(history.headings, dtype=float),
+                                                          rows, slots, max_neighbours > 0, NEIGHBOUR_RADIUS_M)
+    lanes = _NO_LANES if candidates is None else (
+        candidates.polyline, candidates.agent, candidates.slot, candidates.lane_index, candidates.lane_start)
+    hist_pos, hist_vel, hist_len, lane_xy, lane_mask, first_lane, nbr_rel = agent_features(
+        positions, velocities, np.ascontiguousarray(history.valid), rows, origin, np.cos(angles), np.sin(angles), nbr_idx,
+        nbr_mask, *lanes, max_lanes, LANE_POINTS)  # views: no copies
     return FeatureBatch(
         hist_pos=hist_pos,
         hist_vel=hist_vel,
         hist_len=hist_len,
-        lanes=lanes,
+        lanes=lane_xy,
         lane_mask=lane_mask,
         nbr_idx=nbr_idx,
         nbr_rel=nbr_rel,
@@ -205,51 +208,6 @@ def build_features(
         first_lane=first_lane,
         lane_names=[] if candidates is None else candidates.lane_names,
     )
-
-
-def own_history_features(history: AgentHistory, rows: np.ndarray, velocities: np.ndarray) -> FeatureBatch:
-    """`build_features` of the given rows of history with these velocities (A, OBS_STEPS, 2) in place of its
-    own, without lanes or neighbours (candidates None, max_neighbours 0: the constant-velocity fallback's
-    inputs), built from the rows' arrays alone: no `AgentHistory.subset`, no lane or neighbour search, the rows'
-    histories read where they are (int64 rows)."""
-    count = len(rows)
-    origin = history.positions[rows, -1].astype(float)
-    yaw = last_yaw(history.headings[rows, -1], velocities[rows, -1])
-    hist_pos, hist_vel = (np.empty((count, OBS_STEPS, 2), dtype=np.float32) for _ in range(2))
-    hist_len = np.empty(count, dtype=np.int64)
-    agent_frame_history(np.asarray(history.positions, dtype=float), np.asarray(velocities, dtype=float),
-                        np.ascontiguousarray(history.valid), rows, origin, np.cos(yaw), np.sin(yaw), hist_pos, hist_vel,
-                        hist_len)
-    slots = min(count, 1)  # one empty lane and one padded neighbour slot, as build_features pads them
-    return FeatureBatch(
-        hist_pos=hist_pos,
-        hist_vel=hist_vel,
-        hist_len=hist_len,
-        lanes=np.zeros((count, 1, LANE_POINTS, 2), dtype=np.float32),
-        lane_mask=np.zeros((count, 1), dtype=bool),
-        nbr_idx=np.arange(count).reshape(count, 1)[:, :slots],
-        nbr_rel=np.zeros((count, slots, 4), dtype=np.float32),
-        nbr_mask=np.zeros((count, slots), dtype=bool),
-        origin=origin,
-        yaw=yaw,
-        first_lane=np.full((count, 1), -1, dtype=np.int64),
-        lane_names=[],
-    )
-
-
-def _agent_frame_lanes(candidates: FrameLanes | None, count: int, origin: np.ndarray, cos: np.ndarray, sin: np.ndarray,
-                       max_lanes: int):
-    """The first max_lanes candidates of each of `count` agents (cos, sin (A,) of their yaw) resampled to
-    LANE_POINTS in its frame: lanes (A, L, LANE_POINTS, 2) float32 and lane_mask (A, L), L = min(max_lanes,
-    max(1, the most any agent has)), and the first lane of each (`FrameLanes.first_lanes`)."""
-    most = 0 if candidates is None else int(candidates.slot.max(initial=-1)) + 1
-    width = min(max(1, most), max_lanes)
-    lanes = np.zeros((count, width, LANE_POINTS, 2), dtype=np.float32)
-    lane_mask = np.zeros((count, width), dtype=bool)
-    if candidates is None:
-        return lanes, lane_mask, np.full((count, width), -1, dtype=np.int64)
-    agent_frame_lanes(candidates.polyline, candidates.agent, candidates.slot, origin, cos, sin, lanes, lane_mask)
-    return lanes, lane_mask, candidates.first_lanes(width)
 
 
 def _pad_axis1(arr: np.ndarray, width: int) -> np.ndarray:

@@ -81,3 +81,41 @@ def brute_force_neighbours(origin: np.ndarray, yaw: np.ndarray, max_nbrs: int, r
     d, rel_yaw = origin[order] - origin[:, None], yaw[order] - yaw[:, None]
     rel = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], np.cos(rel_yaw), np.sin(rel_yaw)], axis=-1)
     return idx, np.where(mask[..., None], rel, 0.0).astype(np.float32), mask
+
+
+def separate_call_features(history: AgentHistory, candidates: FrameLanes | None, max_lanes: int, max_neighbours: int,
+                           rows: np.ndarray | None = None, velocities: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The model inputs as `build_features` (rows None) and `own_history_features` built them before their two
+    fused kernel calls: numpy's yaw, cosines, sines and lane widths around one kernel per part (histories,
+    neighbour search, neighbour poses, lanes) and FrameLanes.first_lanes. The arrays by FeatureBatch field."""
+    from edge_pred.contract import LANE_POINTS, NEIGHBOUR_RADIUS_M
+    from edge_pred.features import last_yaw
+    from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses
+    from edge_pred.kernels.lanes import agent_frame_lanes
+
+    rows = np.arange(history.num_agents) if rows is None else rows
+    velocities = history.velocities if velocities is None else velocities
+    count = len(rows)
+    origin = history.positions[rows, -1].astype(float)
+    yaw = last_yaw(history.headings[rows, -1], velocities[rows, -1])
+    cos, sin = np.cos(yaw), np.sin(yaw)
+    hist_pos, hist_vel = (np.empty((count, OBS_STEPS, 2), dtype=np.float32) for _ in range(2))
+    hist_len = np.empty(count, dtype=np.int64)
+    agent_frame_history(np.asarray(history.positions, dtype=float), np.asarray(velocities, dtype=float),
+                        np.ascontiguousarray(history.valid), rows, origin, cos, sin, hist_pos, hist_vel, hist_len)
+    most = 0 if candidates is None else int(candidates.slot.max(initial=-1)) + 1
+    width = min(max(1, most), max_lanes)
+    lanes, lane_mask = np.zeros((count, width, LANE_POINTS, 2), dtype=np.float32), np.zeros((count, width), dtype=bool)
+    first_lane = np.full((count, width), -1, dtype=np.int64)
+    if candidates is not None:
+        agent_frame_lanes(candidates.polyline, candidates.agent, candidates.slot, origin, cos, sin, lanes, lane_mask)
+        first_lane = candidates.first_lanes(width)
+    m = min(max(1, min(max_neighbours, count - 1)), count)
+    if max_neighbours == 0:
+        idx, rel, mask = np.arange(count)[:, None].repeat(m, axis=1), np.zeros((count, m, 4), np.float32), np.zeros((count, m), bool)
+    else:
+        idx, mask = nearest_within(origin, m, NEIGHBOUR_RADIUS_M)
+        rel_yaw = yaw[idx] - yaw[:, None]
+        rel = neighbour_poses(origin, cos, sin, idx, mask, np.cos(rel_yaw), np.sin(rel_yaw))
+    return dict(hist_pos=hist_pos, hist_vel=hist_vel, hist_len=hist_len, lanes=lanes, lane_mask=lane_mask, nbr_idx=idx,
+                nbr_rel=rel, nbr_mask=mask, origin=origin, yaw=yaw, first_lane=first_lane)

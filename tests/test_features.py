@@ -14,7 +14,7 @@ from edge_pred.features import (
     own_history_features,
     to_agent_frame,
 )
-from tests.helpers import brute_force_neighbours, history_along, two_lane_road_with_fork
+from tests.helpers import brute_force_neighbours, history_along, separate_call_features, two_lane_road_with_fork
 
 
 def test_agent_frame_round_trip_is_exact():
@@ -225,3 +225,35 @@ def test_own_history_features_are_build_features_of_the_rows_subset_with_those_v
             assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), field.name
         else:
             assert a == b, field.name
+
+
+def _assert_fields_equal(batch, expected: dict) -> None:
+    for name, reference in expected.items():
+        ours = getattr(batch, name)
+        assert ours.dtype == reference.dtype and ours.shape == reference.shape and ours.tobytes() == reference.tobytes(), name
+
+
+def test_the_two_kernel_calls_are_the_former_separate_calls_bit_for_bit_on_real_frames(lankershim_scene):
+    """build_features and own_history_features (frame_poses, agent_features) against the numpy yaw, widths and
+    trigonometry around one kernel per part that they replaced: real NGSIM frames with their candidate lanes,
+    agents without lanes, missing headings and NaN velocities, narrower lane and neighbour caps, no agent."""
+    from edge_pred.data.windows import frame_history
+
+    scene = lankershim_scene
+    for step in (20, 40, 60, 80):
+        present = np.flatnonzero(scene.valid[:, step])
+        history = frame_history(scene, step, present)
+        history.headings[::7, -1] = np.nan
+        history.velocities[1::9, -1, 0] = np.nan
+        cands = lookup_lanes(history, scene.lane_map, np.arange(len(present)) % 4 != 1)
+        assert len(present) > 20 and cands.counts().max() > 2
+        for max_lanes, max_neighbours in ((8, MAX_NEIGHBOURS), (2, 3), (8, 0)):
+            _assert_fields_equal(build_features(history, cands, max_lanes, max_neighbours),
+                                 separate_call_features(history, cands, max_lanes, max_neighbours))
+        _assert_fields_equal(build_features(history, None), separate_call_features(history, None, 8, MAX_NEIGHBOURS))
+        rows = np.flatnonzero(np.arange(len(present)) % 3 == 0).astype(np.int64)[::-1].copy()
+        velocities = history.velocities * 1.5
+        _assert_fields_equal(own_history_features(history, rows, velocities),
+                             separate_call_features(history, None, 8, 0, rows, velocities))
+    empty = history.subset(np.zeros(0, dtype=np.int64))
+    _assert_fields_equal(build_features(empty, None), separate_call_features(empty, None, 8, MAX_NEIGHBOURS))

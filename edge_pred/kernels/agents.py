@@ -1,5 +1,6 @@
 """The features' loops (`edge_pred.features`): histories in each agent's frame, nearest other agents,
-and the agent plan's count of observed steps (`edge_pred.runtime.pipeline.stages.plan_agents`)."""
+the frame's poses and the features in two calls, and the agent plan's count of observed steps
+(`edge_pred.runtime.pipeline.stages.plan_agents`)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import numpy as np
 from numba import njit
 
 from edge_pred.kernels.compile import B2, F1, F2, F3, I1, compiled
+from edge_pred.kernels.lanes import agent_frame_lanes, finite
 
 
 @compiled(f"boolean[::1]({B2}, int64)")
@@ -24,7 +26,7 @@ def observed_at_least(valid, steps):
     return out
 
 
-@compiled(f"void(float64[:, :, :], float64[:, :, :], {B2}, {I1}, {F2}, {F1}, {F1}, float32[:, :, ::1], float32[:, :, ::1], {I1})")
+@njit(inline="always")
 def agent_frame_history(positions, velocities, valid, rows, origin, cos, sin, hist_pos, hist_vel, hist_len):
     """Per output row k, agent a = rows[k] (rows (R,)): its valid steps' positions (less origin[k], origin (R, 2))
     and velocities rotated by -yaw[k] (cos, sin of it), first and in time order, into hist_pos and hist_vel
@@ -112,7 +114,7 @@ def _sorted_by(xy, rows, axis):
     return src
 
 
-@compiled(f"Tuple((int64[:, ::1], {B2}))({F2}, int64, float64)")
+@njit(inline="always")
 def nearest_within(xy, count, radius):
     """Per agent i: the `count` other agents nearest to it within radius (np.sqrt(dx * dx + dy * dy) <= radius,
     dx = xy[i, 0] - xy[j, 0]), nearest first and in index order among equal distances, then i itself in the
@@ -154,7 +156,7 @@ def nearest_within(xy, count, radius):
     return idx, mask
 
 
-@compiled(f"float32[:, :, ::1]({F2}, {F1}, {F1}, int64[:, ::1], {B2}, {F2}, {F2})")
+@njit(inline="always")
 def neighbour_poses(origin, cos, sin, idx, mask, rel_cos, rel_sin):
     """Per agent a and neighbour slot k (idx, mask (A, M): `nearest_within`) holding another agent j =
     idx[a, k]: (x, y) of origin[j] - origin[a] rotated by -yaw[a] (cos, sin of it) with the cosine and sine of
@@ -170,3 +172,75 @@ def neighbour_poses(origin, cos, sin, idx, mask, rel_cos, rel_sin):
                 rel[a, k, 0], rel[a, k, 1] = c * dx + s * dy, -s * dx + c * dy
                 rel[a, k, 2], rel[a, k, 3] = rel_cos[a, k], rel_sin[a, k]
     return rel
+
+
+@compiled(f"Tuple(({F2}, {F1}, int64[:, ::1], {B2}, {F1}))(float64[:, :, :], float64[:, :, :], float64[:, :], {I1}, int64, "
+          "boolean, float64)")
+def frame_poses(positions, velocities, headings, rows, slots, search, radius):
+    """Per output row k, agent a = rows[k] of positions, velocities (A, T, 2) and headings (A, T) (strided views
+    read where they are): the origin of its frame, its last position, and its yaw, its last heading or, where that
+    is not finite, the direction of its np.nan_to_num'd last velocity (`features.last_yaw`, by math.atan2 as
+    `kernels.lanes.last_poses` takes it); with search, its `slots` nearest others within radius
+    (`nearest_within` of the origins), else the slots padded (itself, no mask); and the angles whose cosines
+    and sines the features take (`agent_features`): the yaws, then each slot's heading difference
+    yaw[idx[k, j]] - yaw[k], row by row. origin (R, 2), yaw (R,), idx and mask (R, slots), angles
+    (R + R * slots,)."""
+    big = np.finfo(np.float64).max
+    count, last = len(rows), positions.shape[1] - 1
+    origin, yaw = np.empty((count, 2)), np.empty(count)
+    for k in range(count):
+        a = rows[k]
+        origin[k, 0], origin[k, 1] = positions[a, last, 0], positions[a, last, 1]
+        heading = headings[a, last]
+        if math.isfinite(heading):
+            yaw[k] = heading
+        else:
+            yaw[k] = math.atan2(finite(velocities[a, last, 1], big), finite(velocities[a, last, 0], big))
+    if search:
+        idx, mask = nearest_within(origin, slots, radius)
+    else:
+        idx, mask = np.empty((count, slots), dtype=np.int64), np.zeros((count, slots), dtype=np.bool_)
+        for k in range(count):
+            for j in range(slots):
+                idx[k, j] = k
+    angles = np.empty(count + count * slots)
+    for k in range(count):
+        angles[k] = yaw[k]
+        for j in range(slots):
+            angles[count + k * slots + j] = yaw[idx[k, j]] - yaw[k]
+    return origin, yaw, idx, mask, angles
+
+
+FEATURES = ("Tuple((float32[:, :, ::1], float32[:, :, ::1], int64[::1], float32[:, :, :, ::1], boolean[:, ::1], int64[:, ::1], "
+            "float32[:, :, ::1]))")  # agent_features' outputs
+
+
+@compiled(f"{FEATURES}(float64[:, :, :], float64[:, :, :], {B2}, {I1}, {F2}, {F1}, {F1}, int64[:, ::1], {B2}, {F3}, {I1}, {I1}, "
+          f"{I1}, {I1}, int64, int64)")
+def agent_features(positions, velocities, valid, rows, origin, cos, sin, idx, mask, lines, agent, slot, lane_index, lane_start,
+                   max_lanes, lane_points):
+    """The features of `frame_poses`' R rows (origin, idx, mask; cos and sin of its angles): the histories
+    (`agent_frame_history`: hist_pos, hist_vel (R, T, 2), hist_len (R,)); the first max_lanes candidates of each
+    row (candidate k: polyline lines[k], row agent[k], rank slot[k], first lane lane_index[lane_start[k]]:
+    maps.FrameLanes) resampled to lane_points in its frame (`agent_frame_lanes`: lanes (R, L, lane_points, 2),
+    zeros where none, and lane_mask (R, L), L = min(max_lanes, max(1, the most any row has))) and their first
+    lanes (R, L) (-1 where none: FrameLanes.first_lanes); and the neighbours' poses (`neighbour_poses`:
+    (R, slots, 4))."""
+    count, slots = idx.shape
+    steps = positions.shape[1]
+    hist_pos, hist_vel = np.empty((count, steps, 2), dtype=np.float32), np.empty((count, steps, 2), dtype=np.float32)
+    hist_len = np.empty(count, dtype=np.int64)
+    agent_frame_history(positions, velocities, valid, rows, origin, cos[:count], sin[:count], hist_pos, hist_vel, hist_len)
+    most = 0
+    for k in range(len(slot)):
+        most = max(most, slot[k] + 1)
+    width = min(max(1, most), max_lanes)
+    lanes, lane_mask = np.zeros((count, width, lane_points, 2), dtype=np.float32), np.zeros((count, width), dtype=np.bool_)
+    agent_frame_lanes(lines, agent, slot, origin, cos[:count], sin[:count], lanes, lane_mask)
+    first_lane = np.full((count, width), -1, dtype=np.int64)
+    for k in range(len(slot)):
+        if slot[k] < width:
+            first_lane[agent[k], slot[k]] = lane_index[lane_start[k]]
+    rel = neighbour_poses(origin, cos[:count], sin[:count], idx, mask, cos[count:].reshape((count, slots)),
+                          sin[count:].reshape((count, slots)))
+    return hist_pos, hist_vel, hist_len, lanes, lane_mask, first_lane, rel

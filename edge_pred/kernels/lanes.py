@@ -138,7 +138,7 @@ def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, point
     return out
 
 
-@compiled(f"void({F3}, {I1}, {I1}, {F2}, {F1}, {F1}, float32[:, :, :, ::1], {B2})")
+@njit(inline="always")
 def agent_frame_lanes(lines, agent, slot, origin, cos, sin, lanes, mask):
     """Per k with slot[k] < L: the polyline lines[k] (C, P, 2) resampled to N = lanes.shape[2] points equally
     spaced along its arc length (np.linspace and np.interp over the running sum of its segment lengths; its
@@ -519,7 +519,7 @@ def frame_candidates(xy, heading, speed, horizon_s, grid, cell_start, run_lane, 
 
 
 @njit(inline="always")
-def _finite(value, big):
+def finite(value, big):
     """np.nan_to_num of one float: NaN 0, +-inf +-big."""
     return 0.0 if value != value else min(max(value, -big), big)
 
@@ -537,7 +537,7 @@ def last_poses(positions, velocities, headings, rows):
         if a < 0:
             xy[k, 0], xy[k, 1], heading[k], speed[k] = np.nan, np.nan, np.nan, np.nan
             continue
-        vx, vy = _finite(velocities[a, last, 0], big), _finite(velocities[a, last, 1], big)
+        vx, vy = finite(velocities[a, last, 0], big), finite(velocities[a, last, 1], big)
         xy[k, 0], xy[k, 1] = positions[a, last, 0], positions[a, last, 1]
         heading[k] = headings[a, last] if math.isfinite(headings[a, last]) else math.atan2(vy, vx)
         speed[k] = math.sqrt(vx * vx + vy * vy)
