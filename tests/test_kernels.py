@@ -108,6 +108,21 @@ def test_nearest_within_misses_no_neighbour_at_the_limits_of_floating_point():
     assert np.array_equal(nearest_within(crowd, 16, 50.0)[0], brute_force_nearest(crowd, 16, 50.0)[1])
 
 
+def test_nearest_within_passes_over_no_neighbour_a_few_ulp_within_the_radius_or_the_farthest_kept():
+    """The squared-distance test before the square root: others at the radius and at the full slots' farthest
+    kept distance, and a few ulp either side of them, in every direction, as the brute-force search has them."""
+    rng = np.random.default_rng(11)
+    for _ in range(100):
+        centre = rng.normal(0.0, 1e4, 2)
+        angle = rng.uniform(0.0, 2 * np.pi, 40)
+        reach = np.where(np.arange(40) < 20, 50.0, 30.0) * (1.0 + rng.integers(-4, 5, 40) * 2.0**-52)
+        xy = np.concatenate([[centre], centre + np.stack([reach * np.cos(angle), reach * np.sin(angle)], axis=1)])
+        for count in (5, 20, 40):
+            idx, mask = nearest_within(xy, count, 50.0)
+            _, ref_idx, ref_mask = brute_force_nearest(xy, count, 50.0)
+            assert np.array_equal(idx, ref_idx) and np.array_equal(mask, ref_mask), count
+
+
 def _map_frame_modes(xy, sigma, source, rows, origin, yaw, prob=None, lane_index=None, first_lane=None, names=0):
     """map_frame_modes of the given rows, origin (R, 2) and yaw (R,) those rows'; no lanes and zero
     probabilities unless given."""

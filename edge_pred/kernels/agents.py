@@ -114,6 +114,9 @@ def _sorted_by(xy, rows, axis):
     return src
 
 
+SURELY_FARTHER = 1.0 + 1e-12  # nearest_within: a squared distance beyond (this x reach)**2 has its root beyond reach
+
+
 @njit(inline="always")
 def nearest_within(xy, count, radius):
     """Per agent i: the `count` other agents nearest to it within radius (np.sqrt(dx * dx + dy * dy) <= radius,
@@ -124,7 +127,11 @@ def nearest_within(xy, count, radius):
     then on the other, and stops on a side at the first gap in that coordinate beyond the radius or, once its
     slots are full, beyond its farthest kept distance (at least 2**-500): a distance is never less than |dx| or
     |dy|, in floating point too (sqrt(fl(dx * dx)) = |dx| where dx * dx does not underflow, above 2**-511). An
-    agent with a non-finite coordinate is at no finite distance from any other."""
+    agent with a non-finite coordinate is at no finite distance from any other. An other whose squared distance
+    fl(dx * dx + dy * dy) lies beyond (SURELY_FARTHER * reach)**2 (reach: the radius, or once the slots are full
+    the farthest kept distance) is passed over without its square root: that root lies beyond reach (sqrt
+    rounds correctly, and SURELY_FARTHER's 1e-12 is far above the few ulp of the rounding), so it would be
+    neither within the radius nor kept."""
     agents = len(xy)
     idx, dist = np.empty((agents, count), dtype=np.int64), np.empty((agents, count))
     found = np.zeros(agents, dtype=np.int64)
@@ -134,6 +141,7 @@ def nearest_within(xy, count, radius):
     for p in range(len(ranked)):
         i = ranked[p]
         reach = radius
+        beyond = (SURELY_FARTHER * reach) ** 2
         for step in (1, -1):
             q = p + step
             while 0 <= q < len(ranked):
@@ -141,11 +149,14 @@ def nearest_within(xy, count, radius):
                 if abs(xy[i, axis] - xy[j, axis]) > reach:
                     break
                 dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
-                d = math.sqrt(dx * dx + dy * dy)
-                if d <= radius:
-                    _keep(idx, dist, found, i, j, d)
-                    if found[i] == count:
-                        reach = max(dist[i, count - 1], 2.0**-500)
+                squared = dx * dx + dy * dy
+                if squared <= beyond:
+                    d = math.sqrt(squared)
+                    if d <= radius:
+                        _keep(idx, dist, found, i, j, d)
+                        if found[i] == count:
+                            reach = max(dist[i, count - 1], 2.0**-500)
+                            beyond = (SURELY_FARTHER * reach) ** 2
                 q += step
     mask = np.empty((agents, count), dtype=np.bool_)
     for i in range(agents):
