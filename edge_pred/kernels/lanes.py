@@ -9,7 +9,7 @@ import math
 import numpy as np
 from numba import njit
 
-from edge_pred.kernels.compile import B2, F1, F2, F3, I1, compiled
+from edge_pred.kernels.compile import F1, F2, F3, I1, compiled
 
 
 I2 = "int64[:, ::1]"
