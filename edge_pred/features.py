@@ -6,6 +6,7 @@ heading. Training, evaluation, serve and replay all build model inputs through `
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,12 +127,14 @@ def agent_yaw(history: AgentHistory) -> np.ndarray:
 
 
 def last_yaw(headings: np.ndarray, velocities: np.ndarray) -> np.ndarray:
-    """`agent_yaw` of the last step's headings (A,) and velocities (A, 2): a new array."""
+    """`agent_yaw` of the last step's headings (A,) and velocities (A, 2): a new array. A missing heading's
+    direction comes from libm's atan2 (`math.atan2`), as in the kernels (`kernels.agents.frame_poses`,
+    `kernels.lanes.last_poses`): numpy's float64 arctan2 may be another implementation (SVML on AVX-512)."""
     yaw = headings.copy()
     missing = np.flatnonzero(~np.isfinite(yaw))
     if len(missing):
         vx, vy = np.nan_to_num(np.ascontiguousarray(velocities[missing].T))
-        yaw[missing] = np.arctan2(vy, vx)
+        yaw[missing] = [math.atan2(y, x) for x, y in zip(vx.tolist(), vy.tolist())]
     return yaw
 
 
