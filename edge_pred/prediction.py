@@ -5,7 +5,9 @@ The network (torch or ONNX) returns H hypotheses per agent; `select_modes` keeps
 when an agent has fewer than K, draws the missing modes from the predicted Gaussians of its hypotheses.
 This step lives outside the ONNX graph (a compiled plan, `plan_modes`, and compiled gathers) so that torch,
 ONNX Runtime and the runtime share it. Modes that repeat their hypotheses' means are gathered only when read
-(`SelectedModes`): the runtime's map-frame kernel reads them in the hypotheses (`Prediction.mode_paths`).
+(`SelectedModes`): the runtime's map-frame kernel reads them in the hypotheses (`Prediction.mode_paths`). The
+ONNX predictor's `HypothesisModes` selects only when read: the runtime's map-frame kernel selects and maps them
+in one pass from the network's outputs (`Hypotheses`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 
 from edge_pred.contract import MAX_MODES
 from edge_pred.kernels.modes import MAX_PLAN_MODES, gather_lanes, gather_modes, mode_plan
+from edge_pred.kernels.paths import map_frame_hypotheses, map_frame_modes
 
 if TYPE_CHECKING:
     from edge_pred.features import FeatureBatch
@@ -43,6 +46,14 @@ class Prediction:
     @property
     def num_modes(self) -> int:
         return int(self.prob.shape[1])
+
+    def map_frame(self, rows: np.ndarray, origin: np.ndarray, yaw: np.ndarray, first_lane: np.ndarray, names: int, scale: float,
+                  prob_scale: float) -> tuple[np.ndarray, ...]:
+        """The modes of the given rows in the map frame, rounded (`kernels.paths.map_frame_modes`: its arguments
+        after the modes', yaw (A,) for its cos and sin, its results), read where `mode_paths` says they are."""
+        paths = self.mode_paths()
+        return map_frame_modes(paths.xy, paths.sigma, paths.source, paths.lane_index, self.prob, rows, origin, np.cos(yaw), np.sin(yaw),
+                               first_lane, names, scale, prob_scale)
 
     def mode_paths(self) -> ModePaths:
         """Where the modes' paths, Gaussians and lanes are: here, each in its own row."""
@@ -94,6 +105,61 @@ class SelectedModes(Prediction):
         return self.paths
 
 
+@dataclass
+class Hypotheses:
+    """A network's H hypotheses per agent (agent frame) and the top-k rule `select_modes` applies to them.
+
+    mu: (A, H, T, 2) float32; sigma: (A, H, T, 3) float32; prob: (A, H) float32; lane_index: (A, H) int64;
+    k modes, missing ones drawn from the generator seeded with seed
+    """
+
+    mu: np.ndarray
+    sigma: np.ndarray
+    prob: np.ndarray
+    lane_index: np.ndarray
+    k: int = MAX_MODES
+    seed: int = 0
+
+
+class HypothesisModes(Prediction):
+    """`select_modes` of the hypotheses (which must not change after), selected when first read; mapped to the
+    map frame in the same pass as their selection (`map_frame`)."""
+
+    def __init__(self, hypotheses: Hypotheses, model_cpu_ms: float = 0.0) -> None:
+        self.hypotheses, self.model_cpu_ms = hypotheses, model_cpu_ms
+
+    @cached_property
+    def _selected(self) -> Prediction:
+        h = self.hypotheses
+        return select_modes(h.mu, h.sigma, h.prob, h.lane_index, k=h.k, seed=h.seed)
+
+    @property
+    def xy(self) -> np.ndarray:
+        return self._selected.xy
+
+    @property
+    def sigma(self) -> np.ndarray:
+        return self._selected.sigma
+
+    @property
+    def prob(self) -> np.ndarray:
+        return self._selected.prob
+
+    @property
+    def lane_index(self) -> np.ndarray:
+        return self._selected.lane_index
+
+    def mode_paths(self) -> ModePaths:
+        return self._selected.mode_paths()
+
+    def map_frame(self, rows: np.ndarray, origin: np.ndarray, yaw: np.ndarray, first_lane: np.ndarray, names: int, scale: float,
+                  prob_scale: float) -> tuple[np.ndarray, ...]:
+        """`Prediction.map_frame`'s arrays, the modes selected in the same pass (`kernels.paths.map_frame_hypotheses`)."""
+        h = self.hypotheses
+        return map_frame_hypotheses(h.mu, h.sigma, h.prob, h.lane_index, h.k, normal_pairs(h.seed, len(h.prob) * (h.k - 1)), rows,
+                                    origin, yaw, first_lane, names, scale, prob_scale)
+
+
 class Predictor(Protocol):
     """What eval, serve and replay call: the baselines, `TorchPredictor` and `OnnxPredictor` alike."""
 
@@ -133,8 +199,22 @@ def plan_modes(prob: np.ndarray, k: int = MAX_MODES, seed: int = 0) -> ModeSelec
     if not 1 <= k <= MAX_PLAN_MODES:
         raise ValueError(f"k must be 1 to {MAX_PLAN_MODES}, got {k}")
     source, out_prob, draw, drawn = mode_plan(np.ascontiguousarray(prob, dtype=np.float64), k)
-    z = np.random.default_rng(seed).standard_normal((drawn, 2)) if drawn else np.zeros((0, 2))
-    return ModeSelection(source=source, prob=out_prob, draw=draw, z=z)
+    return ModeSelection(source=source, prob=out_prob, draw=draw, z=normal_pairs(seed, drawn)[:drawn])
+
+
+_NORMAL_PAIRS: dict[int, np.ndarray] = {}
+
+
+def normal_pairs(seed: int, count: int) -> np.ndarray:
+    """At least count (count, 2 or more rows) normal pairs of np.random.default_rng(seed).standard_normal, read-only:
+    its first count pairs are those of standard_normal((count, 2)) (the generator fills in order), drawn once per
+    seed and size and kept."""
+    pairs = _NORMAL_PAIRS.get(seed, np.zeros((0, 2)))
+    if len(pairs) < count:
+        pairs = np.random.default_rng(seed).standard_normal((max(count, 2 * len(pairs), 64), 2))
+        pairs.setflags(write=False)
+        _NORMAL_PAIRS[seed] = pairs
+    return pairs
 
 
 def select_modes(

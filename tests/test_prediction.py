@@ -1,7 +1,8 @@
 import numpy as np
 
 from edge_pred.kernels.modes import MAX_PLAN_MODES, mode_plan
-from edge_pred.prediction import SelectedModes, plan_modes, select_modes
+from edge_pred.kernels.paths import map_frame_hypotheses, map_frame_modes
+from edge_pred.prediction import Hypotheses, HypothesisModes, SelectedModes, normal_pairs, plan_modes, select_modes
 
 
 def _hypotheses(probs: list[float]):
@@ -152,3 +153,49 @@ def test_the_modes_read_through_mode_paths_are_the_prediction_s_paths_with_or_wi
         assert np.array_equal(np.take_along_axis(paths.sigma, pick, axis=1), out.sigma)
         kept, draws = kept + isinstance(out, SelectedModes), draws + (not isinstance(out, SelectedModes))
     assert kept and draws  # the modes left in the hypotheses, and those gathered for their draws
+
+
+def test_normal_pairs_are_the_generator_s_first_draws_whatever_was_asked_before():
+    for seed in (0, 7):
+        for count in (0, 1, 5, 64, 65, 300, 2):
+            pairs = normal_pairs(seed, count)
+            assert len(pairs) >= count and not pairs.flags.writeable
+            assert np.array_equal(pairs[:count], np.random.default_rng(seed).standard_normal((count, 2)))
+
+
+def _map_frame_of(prediction, rows, origin, yaw, first_lane, names):
+    paths = prediction.mode_paths()
+    return map_frame_modes(paths.xy, paths.sigma, paths.source, paths.lane_index, prediction.prob, rows, origin, np.cos(yaw),
+                           np.sin(yaw), first_lane, names, 1000.0, 1e6)
+
+
+def test_map_frame_hypotheses_are_the_selected_modes_mapped_bit_for_bit_drawn_modes_included():
+    """The one pass from the network's outputs against select_modes then map_frame_modes, on random hypotheses
+    (padded ones, agents with fewer than k, |rho| > 1 in the draws, NaN Gaussians) and rows of some agents."""
+    rng = np.random.default_rng(21)
+    draws = 0
+    for trial in range(40):
+        agents, hyps, k = int(rng.integers(0, 30)), int(rng.integers(1, 14)), int(rng.choice([1, 3, 6, 9]))
+        mu, sigma, prob, lane_index = _random_hypotheses(rng, agents, hyps, np.float32)
+        if agents:
+            sigma[0, 0, 3] = np.nan
+        rows = rng.integers(0, agents, int(rng.integers(0, agents + 1))) if agents else np.zeros(0, dtype=np.int64)
+        origin, yaw = rng.uniform(-5e5, 5e5, (agents, 2)), rng.uniform(-np.pi, np.pi, agents)
+        first_lane = rng.integers(-1, 12, (agents, 6))
+        expected = _map_frame_of(select_modes(mu, sigma, prob, lane_index, k=k, seed=trial), rows, origin, yaw, first_lane, 12)
+        ours = map_frame_hypotheses(mu, sigma, prob, lane_index, k, normal_pairs(trial, agents * (k - 1)), rows, origin, yaw,
+                                    first_lane, 12, 1000.0, 1e6)
+        for got, want in zip(ours, expected):
+            assert got.dtype == want.dtype and got.tobytes() == want.tobytes(), f"trial {trial}"
+        draws += plan_modes(prob, k).draw[rows].max(initial=-1) >= 0
+    assert draws > 10
+
+
+def test_hypothesis_modes_read_as_select_modes_of_their_hypotheses():
+    rng = np.random.default_rng(22)
+    mu, sigma, prob, lane_index = _random_hypotheses(rng, 12, 8, np.float32)
+    lazy = HypothesisModes(Hypotheses(mu, sigma, prob, lane_index, k=6, seed=4), model_cpu_ms=1.5)
+    eager = select_modes(mu, sigma, prob, lane_index, k=6, seed=4)
+    for name in ("xy", "sigma", "prob", "lane_index"):
+        assert np.array_equal(getattr(lazy, name), getattr(eager, name))
+    assert lazy.num_modes == 6 and lazy.model_cpu_ms == 1.5

@@ -20,7 +20,7 @@ time (`time.thread_time_ns`) per frame; "report" is the diagnostics record after
 time the cyclic garbage collector ran during the frame (gc.callbacks, within whichever stage it struck),
 "between" the frame's CPU outside every stage and the report (`process_frame`'s own work between stages: the
 agent plan, the fallback reasons, the counters, and these probes' overhead). The probes (session.run,
-select_modes, map_frame_batch, fallback) are nested in "inference".
+map_frame_batch: the model's mode selection with its map-frame mapping, fallback) are nested in "inference".
 
 `outputs` is a sha256 of every published payload with its `latency_ms` left out: equal digests mean the
 same predictions, bit for bit, as another commit's run of the same command and model.
@@ -49,7 +49,6 @@ import orjson
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from edge_pred.runtime import predictor as predictor_module  # noqa: E402
 from edge_pred.runtime.config import DEFAULT_CONFIG, load_config, with_overrides  # noqa: E402
 from edge_pred.runtime.mapfile import load_map  # noqa: E402
 from edge_pred.runtime.messages import PerceptionFrame, encode_perception  # noqa: E402
@@ -64,7 +63,7 @@ from edge_pred.runtime.sim import DEFAULT_DATA, load_scene  # noqa: E402
 from edge_pred.runtime.tracks import STEP_NS  # noqa: E402
 from tools.bench_serve import SIZES, START_STEP, WARMUP, crowded_objects  # noqa: E402
 
-PROBES = ("session.run", "select_modes", "map_frame_batch", "fallback")
+PROBES = ("session.run", "map_frame_batch", "fallback")
 COLUMNS = STAGES + ("report", "gc")
 T0_NS = 1_700_000_000_000_000_000
 
@@ -108,7 +107,6 @@ def install_probes(clock: FrameClock, pipe) -> None:
 
     pipeline_module.StageTimer.run = run
     pipeline_module.map_frame_batch = clock.timed("map_frame_batch", pipeline_module.map_frame_batch)
-    predictor_module.select_modes = clock.timed("select_modes", predictor_module.select_modes)
     session = pipe.predictor.session
 
     class TimedSession:

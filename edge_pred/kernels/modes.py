@@ -51,43 +51,57 @@ def _insert(order: np.ndarray, n: int, index: int, keys: np.ndarray) -> None:
     order[j] = index
 
 
+@njit(inline="always")
+def plan_agent_modes(keys, k, drawn, source, out_prob, draw, scratch):
+    """One agent's k modes of `mode_plan` from its hypotheses' probabilities keys (H,), H >= 1 (float32 or
+    float64, read as float64), in their final order into source, out_prob and draw (k,), its drawn modes
+    numbered from drawn on; returns drawn plus their number. scratch: `plan_scratch(k)`."""
+    rows, mode_prob = scratch
+    top, resort, mode_source, mode_draw = rows[0], rows[1], rows[2], rows[3]
+    n, positive = 0, 0
+    for h in range(len(keys)):
+        positive += 1 if keys[h] > 0.0 else 0
+        if n < k:
+            _insert(top, n, h, keys)
+            n += 1
+        elif _before(keys[h], keys[top[k - 1]]):
+            _insert(top, k - 1, h, keys)
+    kept = min(max(positive, 1), k)
+    for m in range(k):
+        slot = m % kept
+        p = np.float64(keys[top[slot]])
+        p = p if p >= 1e-6 or p != p else 1e-6  # np.maximum(p, 1e-6)
+        mode_source[m] = top[slot]
+        mode_prob[m] = np.float32(p / np.float64((k - slot + kept - 1) // kept))
+        mode_draw[m] = -1 if m < kept else drawn + m - kept
+    total = _row_sum(mode_prob)
+    for m in range(k):
+        mode_prob[m] = mode_prob[m] / total
+        _insert(resort, m, m, mode_prob)
+    for j in range(k):
+        source[j], out_prob[j], draw[j] = mode_source[resort[j]], mode_prob[resort[j]], mode_draw[resort[j]]
+    return drawn + k - kept
+
+
+@njit(inline="always")
+def plan_scratch(k):
+    """The working rows of `plan_agent_modes` for k modes."""
+    return np.empty((4, k), dtype=np.int64), np.empty(k, dtype=np.float32)
+
+
 @compiled(f"Tuple((int64[:, ::1], float32[:, ::1], int64[:, ::1], int64))({F2}, int64)")
 def mode_plan(prob, k):
     """Per agent of prob (A, H), H >= 1, the k <= MAX_PLAN_MODES modes of `edge_pred.prediction.select_modes` in their final
     order: the hypothesis each takes (A, k), its probability (A, k) float32, and for a drawn mode the index of
     its normal pair among the drawn modes (agent then mode order, before the final sort), -1 for a kept one
     (A, k); and the number of drawn modes."""
-    count, hyps = prob.shape
+    count = prob.shape[0]
     source, out_prob = np.empty((count, k), dtype=np.int64), np.empty((count, k), dtype=np.float32)
     draw = np.empty((count, k), dtype=np.int64)
-    top, resort = np.empty(k, dtype=np.int64), np.empty(k, dtype=np.int64)
-    mode_prob, mode_source, mode_draw = np.empty(k, dtype=np.float32), np.empty(k, dtype=np.int64), np.empty(k, dtype=np.int64)
+    scratch = plan_scratch(k)
     drawn = 0
     for a in range(count):
-        keys = prob[a]
-        n, positive = 0, 0
-        for h in range(hyps):
-            positive += 1 if keys[h] > 0.0 else 0
-            if n < k:
-                _insert(top, n, h, keys)
-                n += 1
-            elif _before(keys[h], keys[top[k - 1]]):
-                _insert(top, k - 1, h, keys)
-        kept = min(max(positive, 1), k)
-        for m in range(k):
-            slot = m % kept
-            p = keys[top[slot]]
-            p = p if p >= 1e-6 or p != p else 1e-6  # np.maximum(p, 1e-6)
-            mode_source[m] = top[slot]
-            mode_prob[m] = np.float32(p / np.float64((k - slot + kept - 1) // kept))
-            mode_draw[m] = -1 if m < kept else drawn + m - kept
-        drawn += k - kept
-        total = _row_sum(mode_prob)
-        for m in range(k):
-            mode_prob[m] = mode_prob[m] / total
-            _insert(resort, m, m, mode_prob)
-        for j in range(k):
-            source[a, j], out_prob[a, j], draw[a, j] = mode_source[resort[j]], mode_prob[resort[j]], mode_draw[resort[j]]
+        drawn = plan_agent_modes(prob[a], k, drawn, source[a], out_prob[a], draw[a], scratch)
     return source, out_prob, draw, drawn
 
 

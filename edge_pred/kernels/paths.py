@@ -9,6 +9,7 @@ import numpy as np
 from numba import njit
 
 from edge_pred.kernels.compile import F1, F2, I1, compiled
+from edge_pred.kernels.modes import plan_agent_modes, plan_scratch
 
 F4 = "float64[:, :, :, ::1]"
 
@@ -86,6 +87,70 @@ def map_frame_modes(xy, sigma, source, lane_index, prob, rows, origin, cos, sin,
             _map_frame_points(src_xy[path], dst_xy[i * modes + m], c, s, origin[a, 0], origin[a, 1], scale)
             _map_frame_gaussians(src_sigma[path], dst_sigma[i * modes + m], c, s, scale)
             out_prob[i, m] = _rounded(np.float64(prob[a, m]), prob_scale)
+            slot = lane_index[a, h]
+            lane = first_lane[a, slot] if 0 <= slot < first_lane.shape[1] else -1
+            if lane >= 0 and code[lane] < 0:
+                code[lane], used[distinct] = distinct, lane
+                distinct += 1
+            out_lane[i, m] = code[lane] if lane >= 0 else -1
+    return out_xy, out_sigma, out_prob, out_lane, used[:distinct]
+
+
+@njit(inline="always")
+def _drawn_points(mu, sigma, z, out):
+    """One drawn mode's path (`edge_pred.prediction.select_modes`) into out (flat x, y pairs, float32): the means mu
+    (flat pairs, float32) moved by the Gaussians sigma (flat sigma_x, sigma_y, rho triples, float32) at the normal
+    pair z (2,), in the dtypes numpy's expression takes (float32 rho terms, float64 offsets, a float32 result)."""
+    z0, z1 = z[0], z[1]
+    for t in range(len(out) // 2):
+        sx, sy, rho = sigma[3 * t], sigma[3 * t + 1], sigma[3 * t + 2]
+        spread = np.float32(1.0) - rho * rho
+        spread = np.float32(0.0) if spread < 0.0 else (np.float32(1.0) if spread > 1.0 else spread)  # np.clip, NaN kept
+        dy = np.float64(sy) * (np.float64(rho) * z0 + np.float64(np.sqrt(spread)) * z1)
+        out[2 * t] = np.float32(np.float64(mu[2 * t]) + np.float64(sx) * z0)
+        out[2 * t + 1] = np.float32(np.float64(mu[2 * t + 1]) + dy)
+
+
+NORMALS = "Array(float64, 2, 'C', readonly=True)"  # `edge_pred.prediction.normal_pairs`' cached draws
+
+
+@compiled(f"Tuple(({F4}, {F4}, {F2}, int64[:, ::1], {I1}))(float32[:, :, :, ::1], float32[:, :, :, ::1], float32[:, ::1], "
+          f"int64[:, ::1], int64, {NORMALS}, {I1}, {F2}, {F1}, int64[:, ::1], int64, float64, float64)")
+def map_frame_hypotheses(mu, sigma, prob, lane_index, k, z, rows, origin, yaw, first_lane, names, scale, prob_scale):
+    """`map_frame_modes` of `edge_pred.prediction.select_modes`' k modes (1 <= k <= MAX_PLAN_MODES), straight from A
+    agents' H hypotheses (mu (A, H, T, 2), sigma (A, H, T, 3), prob (A, H), lane_index (A, H)) in one pass: every
+    agent's modes planned (`kernels.modes.mode_plan`), each drawn mode's path drawn with its normal pair of z (D, 2),
+    D at least the number of drawn modes (A (k - 1) at most), in the draw's own dtypes, each row's heading given by
+    its yaw (A,) (its cosine and sine by libm, as numpy's); the same arrays, bit for bit."""
+    agents, hyps, steps = mu.shape[0], mu.shape[1], mu.shape[2]
+    source, mode_prob = np.empty((agents, k), dtype=np.int64), np.empty((agents, k), dtype=np.float32)
+    draw, scratch = np.empty((agents, k), dtype=np.int64), plan_scratch(k)
+    drawn = 0
+    for a in range(agents):
+        drawn = plan_agent_modes(prob[a], k, drawn, source[a], mode_prob[a], draw[a], scratch)
+    if drawn > len(z):
+        raise ValueError("fewer normal pairs than drawn modes")
+    count = len(rows)
+    out_xy, out_sigma = np.empty((count, k, steps, 2)), np.empty((count, k, steps, 3))
+    out_prob, out_lane = np.empty((count, k)), np.empty((count, k), dtype=np.int64)
+    code = np.full(names, -1, dtype=np.int64)
+    used = np.empty(count * k, dtype=np.int64)
+    distinct = 0
+    src_xy, src_sigma = mu.reshape(agents * hyps, steps * 2), sigma.reshape(agents * hyps, steps * 3)
+    dst_xy, dst_sigma = out_xy.reshape(count * k, steps * 2), out_sigma.reshape(count * k, steps * 3)
+    drawn_path = np.empty(steps * 2, dtype=np.float32)
+    for i in range(count):
+        a = rows[i]
+        c, s = math.cos(yaw[a]), math.sin(yaw[a])
+        for m in range(k):
+            h = source[a, m]
+            points = src_xy[a * hyps + h]
+            if draw[a, m] >= 0:
+                _drawn_points(points, src_sigma[a * hyps + h], z[draw[a, m]], drawn_path)
+                points = drawn_path
+            _map_frame_points(points, dst_xy[i * k + m], c, s, origin[a, 0], origin[a, 1], scale)
+            _map_frame_gaussians(src_sigma[a * hyps + h], dst_sigma[i * k + m], c, s, scale)
+            out_prob[i, m] = _rounded(np.float64(mode_prob[a, m]), prob_scale)
             slot = lane_index[a, h]
             lane = first_lane[a, slot] if 0 <= slot < first_lane.shape[1] else -1
             if lane >= 0 and code[lane] < 0:

@@ -27,7 +27,7 @@ from edge_pred.contract import LANE_POINTS, MAX_MODES, MODEL_INPUTS, OBS_STEPS
 from edge_pred.errors import ModelLoadError
 from edge_pred.export.manifest import verify_manifest
 from edge_pred.features import FeatureBatch
-from edge_pred.prediction import Prediction, select_modes
+from edge_pred.prediction import Hypotheses, HypothesisModes, Prediction
 
 WARMUP_SHAPES = ((1, 1, 1), (16, 4, 8), (64, 8, 16))  # (agents, lanes, neighbours)
 SELECT_OUTPUTS = ("mu", "sigma", "prob", "lane_index")
@@ -137,17 +137,16 @@ class OnnxPredictor:
         return self.session.run(list(SELECT_OUTPUTS), features.model_inputs())
 
     def predict(self, features: FeatureBatch) -> Prediction:
+        """The graph's hypotheses, their MAX_MODES modes selected (`select_modes`) when read (`HypothesisModes`)."""
         start = time.thread_time_ns()
         outputs = self.raw_outputs(features)
         return self.select(outputs, (time.thread_time_ns() - start) / 1e6)
 
     def select(self, outputs: list[np.ndarray], model_cpu_ms: float) -> Prediction:
-        """The top modes of the graph's outputs (`select_modes`, this predictor's seed) and the CPU ms of the
-        session.run that made them."""
+        """The graph's outputs as hypotheses whose MAX_MODES modes are selected (`select_modes`, this predictor's
+        seed) when read (`HypothesisModes`), and the CPU ms of the session.run that made them."""
         mu, sigma, prob, lane_index = outputs
-        prediction = select_modes(mu, sigma, prob, lane_index, k=MAX_MODES, seed=self.seed)
-        prediction.model_cpu_ms = model_cpu_ms
-        return prediction
+        return HypothesisModes(Hypotheses(mu, sigma, prob, lane_index, MAX_MODES, self.seed), model_cpu_ms)
 
     def run_frames(self, batches: list[FeatureBatch]) -> list[ModelOutputs]:
         """The graph's outputs of several frames' inputs in one session.run (see the module docstring)."""

@@ -35,7 +35,6 @@ from edge_pred.errors import MalformedFrame
 from edge_pred.export.manifest import ModelScope
 from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes_of_rows, own_history_features
 from edge_pred.kernels.agents import observed_at_least
-from edge_pred.kernels.paths import map_frame_modes
 from edge_pred.maps import FrameLanes, LaneMap
 from edge_pred.prediction import Prediction, Predictor
 from edge_pred.runtime.messages import (
@@ -199,13 +198,11 @@ def map_frame_batch(
     """The predictions of the given rows (int64) of features (frame_rows: their rows in the frame, int64) as a
     PathBatch in the map frame, xy and sigma rounded to XY_DECIMALS (float64, so that map coordinates of
     millions of metres, UTM, keep their millimetres), prob to PROB_DECIMALS, each mode's lane the first lane of
-    the candidate it follows: one kernel call (`kernels.paths.map_frame_modes`), reading the modes where the
-    prediction holds them (no gather copy first)."""
-    paths = prediction.mode_paths()
-    xy, sigma, prob, lane_index, used = map_frame_modes(
-        paths.xy, paths.sigma, paths.source, paths.lane_index, prediction.prob, rows, features.origin, np.cos(features.yaw),
-        np.sin(features.yaw), features.first_lane, len(features.lane_names), 10.0**XY_DECIMALS, 10.0**PROB_DECIMALS)
+    the candidate it follows: one kernel call (`Prediction.map_frame`), reading the modes where the prediction holds
+    them (no gather copy first), the model's selected from its hypotheses in the same pass."""
     names = features.lane_names
+    xy, sigma, prob, lane_index, used = prediction.map_frame(rows, features.origin, features.yaw, features.first_lane, len(names),
+                                                             10.0**XY_DECIMALS, 10.0**PROB_DECIMALS)
     return PathBatch([agent_ids[r] for r in frame_rows.tolist()], fallback, prob, lane_index, [names[i] for i in used.tolist()],
                      xy, sigma, frame_rows)
 
