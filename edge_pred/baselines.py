@@ -28,7 +28,7 @@ from edge_pred.data.windows import LabelledSample
 from edge_pred.features import FeatureBatch
 from edge_pred.kernels.kalman import constant_velocity_modes, filtered_means
 from edge_pred.maps import project_onto_polyline, wrap_angle
-from edge_pred.prediction import Prediction, select_modes
+from edge_pred.prediction import Hypotheses, HypothesisModes, Prediction, select_modes
 
 log = logging.getLogger(__name__)
 
@@ -155,14 +155,15 @@ class KalmanCvPredictor:
     name = "cv"
 
     def predict(self, features: FeatureBatch) -> Prediction:
-        """`kalman_filter`'s means extrapolated, the sigmas of each agent's updates: one kernel call."""
+        """`kalman_filter`'s means extrapolated, the sigmas of each agent's updates: one kernel call. As one
+        hypothesis of probability 1 per agent, the top one of one (`HypothesisModes`: the same mode, mapped to the
+        map frame by the model's kernel)."""
         length = features.hist_len
         steps = int(length.max(initial=1))
         xy, sigma = constant_velocity_modes(features.hist_pos, features.hist_vel, length, filtered_covariances(steps)[1],
                                             predicted_sigmas(steps), DT_S, PRED_STEPS)
         count = len(length)
-        return Prediction(xy=xy, sigma=sigma, prob=np.ones((count, 1), dtype=np.float32),
-                          lane_index=np.full((count, 1), -1, dtype=np.int64))
+        return HypothesisModes(Hypotheses(xy, sigma, np.ones((count, 1), dtype=np.float32), np.full((count, 1), -1, dtype=np.int64), k=1))
 
 
 class CvFanPredictor:

@@ -127,6 +127,24 @@ def test_kalman_cv_s_one_pass_is_kalman_filter_s_means_moved_on_and_the_sigmas_o
     assert out.prob.tolist() == [[1.0]] * count and out.lane_index.tolist() == [[-1]] * count
 
 
+def test_kalman_cv_s_modes_map_to_the_map_frame_as_a_prediction_of_the_same_modes_bit_for_bit():
+    """The fallback's one hypothesis per agent, mapped by the model's kernel (`HypothesisModes.map_frame`), against
+    its modes as a plain Prediction mapped by `map_frame_modes`: the same paths, Gaussians, probabilities, lanes."""
+    from edge_pred.prediction import Prediction
+
+    rng = np.random.default_rng(10)
+    count = 20
+    history = _history(np.cumsum(rng.normal(0, 1, (count, OBS_STEPS, 2)), axis=1) + 4e5, rng.normal(0, 5, (count, OBS_STEPS, 2)))
+    history.valid[:, : OBS_STEPS - 1] = rng.random((count, OBS_STEPS - 1)) < 0.5
+    features = build_features(history, None)
+    out = KalmanCvPredictor().predict(features)
+    plain = Prediction(xy=out.xy, sigma=out.sigma, prob=out.prob, lane_index=out.lane_index)
+    rows = np.array([3, 0, 19, 7, 7])
+    args = (rows, features.origin, features.yaw, np.full((count, 1), -1), 0, 1000.0, 1e6)
+    for ours, reference in zip(out.map_frame(*args), plain.map_frame(*args)):
+        assert ours.dtype == reference.dtype and ours.tobytes() == reference.tobytes()
+
+
 def test_kalman_cv_beats_last_step_extrapolation_on_noisy_tracks():
     rng = np.random.default_rng(7)
     count = 300
