@@ -71,14 +71,14 @@ def gather_window(state, steps, rows, step, planes, headings, valid):
                 planes[p, a, t, 1] = state[r, slot, column + 1] if held else np.nan
 
 
-@compiled(f"Tuple(({F4}, {F2}, {B2}, {I1}))({F3}, int64[:, ::1], {I1}, {I1}, {F2}, int64, boolean, float64, int64, int64)")
-def observe_new_frame(state, steps, last_step, rows, values, step, derive, dt, drop_after, free_step):
+@compiled(f"Tuple(({F4}, {F2}, {B2}, int64))({F3}, int64[:, ::1], {I1}, {I1}, {F2}, int64, boolean, float64, int64, int64, {I1})")
+def observe_new_frame(state, steps, last_step, rows, values, step, derive, dt, drop_after, free_step, stale):
     """A new frame at `step` in one call: its observations into rows (`observe`), then every row unseen for
     more than drop_after steps (last_step below step - drop_after) freed (its last_step free_step), and the
     window of rows ending at `step` (`gather_window`, the fallback's velocities only where derive): its
-    planes (2 or 3, K, T, 2), headings (K, T) and valid steps (K, T); and the rows freed, in increasing order."""
+    planes (2 or 3, K, T, 2), headings (K, T) and valid steps (K, T); and the number of rows freed, written in
+    increasing order to the first slots of stale (at least one per row)."""
     observe(state, steps, last_step, rows, values, step, derive, dt)
-    stale = np.empty(len(last_step), dtype=np.int64)
     count = 0
     for r in range(len(last_step)):
         if last_step[r] < step - drop_after:
@@ -89,4 +89,4 @@ def observe_new_frame(state, steps, last_step, rows, values, step, derive, dt, d
     planes = np.empty((3 if derive else 2, len(rows), window, 2))
     headings, valid = np.empty((len(rows), window)), np.empty((len(rows), window), dtype=np.bool_)
     gather_window(state, steps, rows, step, planes, headings, valid)
-    return planes, headings, valid, stale[:count].copy()
+    return planes, headings, valid, count

@@ -80,6 +80,7 @@ class TrackTable:
         self.last_step = np.empty(0, dtype=np.int64)
         self.row_ids: list[str | None] = []
         self._free: list[int] = []
+        self._stale = np.empty(0, dtype=np.int64)  # the kernel's rows freed, one slot per row
 
     def _new_row(self, object_id: str) -> int:
         """The row of a new track, empty (twice the rows when none is free)."""
@@ -90,6 +91,7 @@ class TrackTable:
             self.last_step = np.concatenate([self.last_step, np.full(more, FREE_ROW_STEP, dtype=np.int64)])
             self.row_ids += [None] * more
             self._free = list(range(rows + more - 1, rows - 1, -1))
+            self._stale = np.empty(rows + more, dtype=np.int64)
         row = self._free.pop()
         self.state[row], self.steps[row], self.last_step[row] = np.nan, EMPTY_STEP, -1
         self.tracks[object_id], self.row_ids[row] = row, object_id
@@ -97,26 +99,32 @@ class TrackTable:
 
     def restarted(self, frame: PerceptionFrame, received_ns: int | None) -> bool:
         """The source restarted with its clock set back (module docstring); never when received_ns is None."""
+        return self._restarted(grid_step(frame.stamp_ns), received_ns)
+
+    def _restarted(self, step: int, received_ns: int | None) -> bool:
         return (received_ns is not None and self.newest_step is not None and self.newest_received_ns is not None
-                and grid_step(frame.stamp_ns) < self.newest_step
-                and received_ns - self.newest_received_ns > self.drop_after_steps * STEP_NS)
+                and step < self.newest_step and received_ns - self.newest_received_ns > self.drop_after_steps * STEP_NS)
 
     def classify(self, frame: PerceptionFrame, received_ns: int | None = None) -> str:
         """'new', 'duplicate' or 'late' (see the module docstring)."""
         step = grid_step(frame.stamp_ns)
-        if self.newest_step is None or step > self.newest_step or self.restarted(frame, received_ns):
+        return "new" if self._restarted(step, received_ns) else self._status(step)
+
+    def _status(self, step: int) -> str:
+        """`classify` of a frame at step that is no restart."""
+        if self.newest_step is None or step > self.newest_step:
             return "new"
         return "duplicate" if step == self.newest_step else "late"
 
     def update(self, frame: PerceptionFrame, received_ns: int | None = None) -> AgentHistory | None:
         """Store the frame; the history of its objects when it is new, else None."""
-        if self.restarted(frame, received_ns):
+        step = grid_step(frame.stamp_ns)
+        if self._restarted(step, received_ns):
             self.counters.dropped_tracks += len(self.tracks)
             self.counters.restarts += 1
             self._forget_all()
             self.newest_step = None
-        status = self.classify(frame)
-        step = grid_step(frame.stamp_ns)
+        status = self._status(step)
         setattr(self.counters, status, getattr(self.counters, status) + 1)
         ids = [o.object_id for o in frame.objects]
         if status != "new":
@@ -125,13 +133,15 @@ class TrackTable:
             return None
         self.newest_step, self.newest_received_ns = step, received_ns
         tracks = self.tracks
-        rows = [tracks.get(i) for i in ids]
-        if None in rows:
-            rows = [tracks[i] if i in tracks else self._new_row(i) for i in ids]
+        try:
+            rows = np.array([tracks[i] for i in ids], dtype=np.int64)
+        except KeyError:  # new tracks
+            rows = np.array([tracks[i] if i in tracks else self._new_row(i) for i in ids], dtype=np.int64)
         planes, headings, valid, stale = observe_new_frame(
-            self.state, self.steps, self.last_step, np.array(rows, dtype=np.int64), frame.object_kinematics(), step,
-            self.derive_velocities, DT_S, self.drop_after_steps, FREE_ROW_STEP)
-        self._forget_rows(stale.tolist())
+            self.state, self.steps, self.last_step, rows, frame.object_kinematics(), step, self.derive_velocities, DT_S,
+            self.drop_after_steps, FREE_ROW_STEP, self._stale)
+        if stale:
+            self._forget_rows(self._stale[:stale].tolist())
         return AgentHistory(
             agent_ids=ids,
             positions=planes[0],
