@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Iterable
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -27,8 +27,9 @@ from edge_pred.contract import DT_S, MAX_MODES, PRED_STEPS
 from edge_pred.data.windows import LabelledSample
 from edge_pred.features import FeatureBatch
 from edge_pred.kernels.kalman import constant_velocity_modes, filtered_means
+from edge_pred.kernels.paths import map_frame_constant_velocity
 from edge_pred.maps import project_onto_polyline, wrap_angle
-from edge_pred.prediction import Hypotheses, HypothesisModes, Prediction, select_modes
+from edge_pred.prediction import Prediction, select_modes
 
 log = logging.getLogger(__name__)
 
@@ -149,21 +150,54 @@ def braking_distance(speed: np.ndarray, accel: float, times: np.ndarray = HORIZO
     return v * tc + 0.5 * accel * tc**2
 
 
+class ConstantVelocityModes(Prediction):
+    """`KalmanCvPredictor`'s one mode per agent of features (which must not change after): `kalman_filter`'s means
+    extrapolated, the sigmas of each agent's updates, computed when first read; mapped to the map frame in the
+    same pass as their extrapolation (`map_frame`)."""
+
+    def __init__(self, features: FeatureBatch) -> None:
+        self.features, self.model_cpu_ms = features, 0.0
+        steps = int(features.hist_len.max(initial=1))
+        self._gains, self._sigmas = filtered_covariances(steps)[1], predicted_sigmas(steps)
+
+    @cached_property
+    def _modes(self) -> tuple[np.ndarray, np.ndarray]:
+        f = self.features
+        return constant_velocity_modes(f.hist_pos, f.hist_vel, f.hist_len, self._gains, self._sigmas, DT_S, PRED_STEPS)
+
+    @property
+    def xy(self) -> np.ndarray:
+        return self._modes[0]
+
+    @property
+    def sigma(self) -> np.ndarray:
+        return self._modes[1]
+
+    @cached_property
+    def prob(self) -> np.ndarray:
+        return np.ones((len(self.features.hist_len), 1), dtype=np.float32)
+
+    @cached_property
+    def lane_index(self) -> np.ndarray:
+        return np.full((len(self.features.hist_len), 1), -1, dtype=np.int64)
+
+    def map_frame(self, rows: np.ndarray, origin: np.ndarray, yaw: np.ndarray, first_lane: np.ndarray, names: int, scale: float,
+                  prob_scale: float) -> tuple[np.ndarray, ...]:
+        """`Prediction.map_frame`'s arrays, each path extrapolated as it is mapped (`kernels.paths.map_frame_constant_velocity`)."""
+        f = self.features
+        return map_frame_constant_velocity(f.hist_pos, f.hist_vel, f.hist_len, self._gains, self._sigmas, DT_S, rows, origin, yaw,
+                                           scale, prob_scale)
+
+
 class KalmanCvPredictor:
     """`cv`: constant-velocity Kalman filter, one mode, sigma from the predicted position covariance."""
 
     name = "cv"
 
     def predict(self, features: FeatureBatch) -> Prediction:
-        """`kalman_filter`'s means extrapolated, the sigmas of each agent's updates: one kernel call. As one
-        hypothesis of probability 1 per agent, the top one of one (`HypothesisModes`: the same mode, mapped to the
-        map frame by the model's kernel)."""
-        length = features.hist_len
-        steps = int(length.max(initial=1))
-        xy, sigma = constant_velocity_modes(features.hist_pos, features.hist_vel, length, filtered_covariances(steps)[1],
-                                            predicted_sigmas(steps), DT_S, PRED_STEPS)
-        count = len(length)
-        return HypothesisModes(Hypotheses(xy, sigma, np.ones((count, 1), dtype=np.float32), np.full((count, 1), -1, dtype=np.int64), k=1))
+        """`kalman_filter`'s means extrapolated, the sigmas of each agent's updates (`ConstantVelocityModes`: one
+        kernel call when read, or none but the map-frame kernel's)."""
+        return ConstantVelocityModes(features)
 
 
 class CvFanPredictor:

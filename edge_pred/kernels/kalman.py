@@ -11,10 +11,11 @@ from edge_pred.kernels.compile import F2, I1, compiled
 
 
 GAINS = "Array(float64, 3, 'C', readonly=True)"  # `baselines.filtered_covariances`' cached gains
+SIGMAS = "Array(float32, 3, 'C', readonly=True)"  # `baselines.predicted_sigmas`' cached sigmas
 
 
 @njit(inline="always")
-def _filtered_mean(hist_pos, hist_vel, a, length, gains, dt, mean, innovation):
+def filtered_mean(hist_pos, hist_vel, a, length, gains, dt, mean, innovation):
     """mean (4,) := agent a's mean after its length - 1 updates: started on its first step (x, y, vx, vy of
     hist_pos, hist_vel (A, T, 2) float32, in float64), then per step t < length predicted by the CV model over dt
     and corrected by gains[t - 1] (4, 4) towards that step (mean + gain (z - mean)); innovation: (4,) scratch."""
@@ -34,18 +35,28 @@ def _filtered_mean(hist_pos, hist_vel, a, length, gains, dt, mean, innovation):
             mean[i] += correction
 
 
+@njit(inline="always")
+def constant_velocity_path(mean, dt, out):
+    """The mean (4,) (x, y, vx, vy) moved on by the CV model one dt per step, in float64, into out (flat x, y
+    pairs of the steps, float32)."""
+    x, y, vx, vy = mean[0], mean[1], mean[2], mean[3]
+    for t in range(len(out) // 2):
+        x, y = x + vx * dt, y + vy * dt
+        out[2 * t], out[2 * t + 1] = x, y
+
+
 @compiled(f"{F2}(float32[:, :, ::1], float32[:, :, ::1], {I1}, {GAINS}, float64)")
 def filtered_means(hist_pos, hist_vel, length, gains, dt):
-    """(A, 4) each agent's mean after its length[a] - 1 updates (`_filtered_mean`); gains (U - 1, 4, 4), U >=
+    """(A, 4) each agent's mean after its length[a] - 1 updates (`filtered_mean`); gains (U - 1, 4, 4), U >=
     every length."""
     out, innovation = np.empty((hist_pos.shape[0], 4)), np.empty(4)
     for a in range(hist_pos.shape[0]):
-        _filtered_mean(hist_pos, hist_vel, a, length[a], gains, dt, out[a], innovation)
+        filtered_mean(hist_pos, hist_vel, a, length[a], gains, dt, out[a], innovation)
     return out
 
 
 @compiled(f"Tuple((float32[:, :, :, ::1], float32[:, :, :, ::1]))(float32[:, :, ::1], float32[:, :, ::1], {I1}, "
-          f"{GAINS}, Array(float32, 3, 'C', readonly=True), float64, int64)")
+          f"{GAINS}, {SIGMAS}, float64, int64)")
 def constant_velocity_modes(hist_pos, hist_vel, hist_len, gains, sigmas, dt, steps):
     """The Kalman CV fallback's one mode per agent in one pass: each agent's filtered mean (`filtered_means` of
     its hist_len (A,) steps of hist_pos and hist_vel (A, T, 2) float32, in float64), moved on by the CV model one
@@ -54,13 +65,10 @@ def constant_velocity_modes(hist_pos, hist_vel, hist_len, gains, sigmas, dt, ste
     hist_len."""
     count = hist_pos.shape[0]
     xy, sigma = np.empty((count, 1, steps, 2), dtype=np.float32), np.empty((count, 1, steps, 3), dtype=np.float32)
-    mean, innovation = np.empty(4), np.empty(4)
+    mean, innovation, paths = np.empty(4), np.empty(4), xy.reshape(count, steps * 2)
     for a in range(count):
-        _filtered_mean(hist_pos, hist_vel, a, hist_len[a], gains, dt, mean, innovation)
-        x, y, vx, vy = mean[0], mean[1], mean[2], mean[3]
-        for t in range(steps):
-            x, y = x + vx * dt, y + vy * dt
-            xy[a, 0, t, 0], xy[a, 0, t, 1] = x, y
+        filtered_mean(hist_pos, hist_vel, a, hist_len[a], gains, dt, mean, innovation)
+        constant_velocity_path(mean, dt, paths[a])
         updates = min(max(hist_len[a] - 1, 0), sigmas.shape[0] - 1)
         for t in range(steps):
             for i in range(3):

@@ -9,6 +9,7 @@ import numpy as np
 from numba import njit
 
 from edge_pred.kernels.compile import F1, F2, I1, compiled
+from edge_pred.kernels.kalman import GAINS, SIGMAS, constant_velocity_path, filtered_mean
 from edge_pred.kernels.modes import plan_agent_modes, plan_scratch
 
 F4 = "float64[:, :, :, ::1]"
@@ -158,6 +159,28 @@ def map_frame_hypotheses(mu, sigma, prob, lane_index, k, z, rows, origin, yaw, f
                 distinct += 1
             out_lane[i, m] = code[lane] if lane >= 0 else -1
     return out_xy, out_sigma, out_prob, out_lane, used[:distinct]
+
+
+@compiled(f"Tuple(({F4}, {F4}, {F2}, int64[:, ::1], {I1}))(float32[:, :, ::1], float32[:, :, ::1], {I1}, {GAINS}, {SIGMAS}, "
+          f"float64, {I1}, {F2}, {F1}, float64, float64)")
+def map_frame_constant_velocity(hist_pos, hist_vel, hist_len, gains, sigmas, dt, rows, origin, yaw, scale, prob_scale):
+    """`map_frame_hypotheses` of the Kalman CV fallback's one mode per agent (`kernels.kalman.constant_velocity_modes`
+    of the same arguments, its steps those of sigmas (U, T, 3), as one hypothesis of probability 1) in one pass,
+    each path extrapolated where it is mapped: the same arrays, bit for bit (probability 1, no lane)."""
+    count, steps = len(rows), sigmas.shape[1]
+    out_xy, out_sigma = np.empty((count, 1, steps, 2)), np.empty((count, 1, steps, 3))
+    out_prob, out_lane = np.full((count, 1), _rounded(1.0, prob_scale)), np.full((count, 1), -1, dtype=np.int64)
+    dst_xy, dst_sigma = out_xy.reshape(count, steps * 2), out_sigma.reshape(count, steps * 3)
+    spreads = sigmas.reshape(sigmas.shape[0], steps * 3)
+    mean, innovation, path = np.empty(4), np.empty(4), np.empty(steps * 2, dtype=np.float32)
+    for i in range(count):
+        a = rows[i]
+        c, s = math.cos(yaw[a]), math.sin(yaw[a])
+        filtered_mean(hist_pos, hist_vel, a, hist_len[a], gains, dt, mean, innovation)
+        constant_velocity_path(mean, dt, path)
+        _map_frame_points(path, dst_xy[i], c, s, origin[a, 0], origin[a, 1], scale)
+        _map_frame_gaussians(spreads[min(max(hist_len[a] - 1, 0), sigmas.shape[0] - 1)], dst_sigma[i], c, s, scale)
+    return out_xy, out_sigma, out_prob, out_lane, np.empty(0, dtype=np.int64)
 
 
 MAX_DECIMAL_UNITS = 1e15  # |value| * 10**decimals under this: at most 15 significant digits, printed exactly
