@@ -27,7 +27,6 @@ from edge_pred.contract import DT_S, MAX_MODES, PRED_STEPS
 from edge_pred.data.windows import LabelledSample
 from edge_pred.features import FeatureBatch
 from edge_pred.kernels.kalman import constant_velocity_modes, filtered_means
-from edge_pred.kernels.paths import map_frame_constant_velocity
 from edge_pred.maps import project_onto_polyline, wrap_angle
 from edge_pred.prediction import Prediction, select_modes
 
@@ -152,18 +151,19 @@ def braking_distance(speed: np.ndarray, accel: float, times: np.ndarray = HORIZO
 
 class ConstantVelocityModes(Prediction):
     """`KalmanCvPredictor`'s one mode per agent of features (which must not change after): `kalman_filter`'s means
-    extrapolated, the sigmas of each agent's updates, computed when first read; mapped to the map frame in the
-    same pass as their extrapolation (`map_frame`)."""
+    extrapolated, the sigmas of each agent's updates (gains and sigmas: the filter's tables for its histories),
+    computed when first read; the runtime's output stage extrapolates and maps them in one pass instead
+    (`kernels.map_frame.map_frame_constant_velocity`)."""
 
     def __init__(self, features: FeatureBatch) -> None:
         self.features, self.model_cpu_ms = features, 0.0
         steps = int(features.hist_len.max(initial=1))
-        self._gains, self._sigmas = filtered_covariances(steps)[1], predicted_sigmas(steps)
+        self.gains, self.sigmas = filtered_covariances(steps)[1], predicted_sigmas(steps)
 
     @cached_property
     def _modes(self) -> tuple[np.ndarray, np.ndarray]:
         f = self.features
-        return constant_velocity_modes(f.hist_pos, f.hist_vel, f.hist_len, self._gains, self._sigmas, DT_S, PRED_STEPS)
+        return constant_velocity_modes(f.hist_pos, f.hist_vel, f.hist_len, self.gains, self.sigmas, DT_S, PRED_STEPS)
 
     @property
     def xy(self) -> np.ndarray:
@@ -181,13 +181,6 @@ class ConstantVelocityModes(Prediction):
     def lane_index(self) -> np.ndarray:
         return np.full((len(self.features.hist_len), 1), -1, dtype=np.int64)
 
-    def map_frame(self, rows: np.ndarray, origin: np.ndarray, yaw: np.ndarray, first_lane: np.ndarray, names: int, scale: float,
-                  prob_scale: float) -> tuple[np.ndarray, ...]:
-        """`Prediction.map_frame`'s arrays, each path extrapolated as it is mapped (`kernels.paths.map_frame_constant_velocity`)."""
-        f = self.features
-        return map_frame_constant_velocity(f.hist_pos, f.hist_vel, f.hist_len, self._gains, self._sigmas, DT_S, rows, origin, yaw,
-                                           scale, prob_scale)
-
 
 class KalmanCvPredictor:
     """`cv`: constant-velocity Kalman filter, one mode, sigma from the predicted position covariance."""
@@ -196,7 +189,7 @@ class KalmanCvPredictor:
 
     def predict(self, features: FeatureBatch) -> Prediction:
         """`kalman_filter`'s means extrapolated, the sigmas of each agent's updates (`ConstantVelocityModes`: one
-        kernel call when read, or none but the map-frame kernel's)."""
+        kernel call when read, none in serve but the map-frame kernel's)."""
         return ConstantVelocityModes(features)
 
 

@@ -20,7 +20,6 @@ import numpy as np
 
 from edge_pred.contract import MAX_MODES
 from edge_pred.kernels.modes import MAX_PLAN_MODES, gather_lanes, gather_modes, mode_plan
-from edge_pred.kernels.paths import map_frame_hypotheses, map_frame_modes
 
 if TYPE_CHECKING:
     from edge_pred.features import FeatureBatch
@@ -46,14 +45,6 @@ class Prediction:
     @property
     def num_modes(self) -> int:
         return int(self.prob.shape[1])
-
-    def map_frame(self, rows: np.ndarray, origin: np.ndarray, yaw: np.ndarray, first_lane: np.ndarray, names: int, scale: float,
-                  prob_scale: float) -> tuple[np.ndarray, ...]:
-        """The modes of the given rows in the map frame, rounded (`kernels.paths.map_frame_modes`: its arguments
-        after the modes', yaw (A,) for its cos and sin, its results), read where `mode_paths` says they are."""
-        paths = self.mode_paths()
-        return map_frame_modes(paths.xy, paths.sigma, paths.source, paths.lane_index, self.prob, rows, origin, np.cos(yaw), np.sin(yaw),
-                               first_lane, names, scale, prob_scale)
 
     def mode_paths(self) -> ModePaths:
         """Where the modes' paths, Gaussians and lanes are: here, each in its own row."""
@@ -122,8 +113,8 @@ class Hypotheses:
 
 
 class HypothesisModes(Prediction):
-    """`select_modes` of the hypotheses (which must not change after), selected when first read; mapped to the
-    map frame in the same pass as their selection (`map_frame`)."""
+    """`select_modes` of the hypotheses (which must not change after), selected when first read; the runtime's
+    output stage selects and maps them in one pass instead (`kernels.map_frame.map_frame_hypotheses`)."""
 
     def __init__(self, hypotheses: Hypotheses, model_cpu_ms: float = 0.0) -> None:
         self.hypotheses, self.model_cpu_ms = hypotheses, model_cpu_ms
@@ -151,13 +142,6 @@ class HypothesisModes(Prediction):
 
     def mode_paths(self) -> ModePaths:
         return self._selected.mode_paths()
-
-    def map_frame(self, rows: np.ndarray, origin: np.ndarray, yaw: np.ndarray, first_lane: np.ndarray, names: int, scale: float,
-                  prob_scale: float) -> tuple[np.ndarray, ...]:
-        """`Prediction.map_frame`'s arrays, the modes selected in the same pass (`kernels.paths.map_frame_hypotheses`)."""
-        h = self.hypotheses
-        return map_frame_hypotheses(h.mu, h.sigma, h.prob, h.lane_index, h.k, normal_pairs(h.seed, len(h.prob) * (h.k - 1)), rows,
-                                    origin, yaw, first_lane, names, scale, prob_scale)
 
 
 class Predictor(Protocol):

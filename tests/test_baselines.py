@@ -127,10 +127,10 @@ def test_kalman_cv_s_one_pass_is_kalman_filter_s_means_moved_on_and_the_sigmas_o
     assert out.prob.tolist() == [[1.0]] * count and out.lane_index.tolist() == [[-1]] * count
 
 
-def test_kalman_cv_s_modes_map_to_the_map_frame_as_a_prediction_of_the_same_modes_bit_for_bit():
-    """The fallback's one hypothesis per agent, mapped by the model's kernel (`HypothesisModes.map_frame`), against
-    its modes as a plain Prediction mapped by `map_frame_modes`: the same paths, Gaussians, probabilities, lanes."""
-    from edge_pred.prediction import Prediction
+def test_kalman_cv_s_modes_map_to_the_map_frame_in_one_pass_as_the_modes_read_bit_for_bit():
+    """The fallback's one-pass map-frame kernel against its modes as read (`constant_velocity_modes`) mapped by
+    `map_frame_modes`: the same paths, Gaussians, probabilities, lanes."""
+    from edge_pred.kernels.map_frame import map_frame_constant_velocity, map_frame_modes
 
     rng = np.random.default_rng(10)
     count = 20
@@ -138,11 +138,13 @@ def test_kalman_cv_s_modes_map_to_the_map_frame_as_a_prediction_of_the_same_mode
     history.valid[:, : OBS_STEPS - 1] = rng.random((count, OBS_STEPS - 1)) < 0.5
     features = build_features(history, None)
     out = KalmanCvPredictor().predict(features)
-    plain = Prediction(xy=out.xy, sigma=out.sigma, prob=out.prob, lane_index=out.lane_index)
-    rows = np.array([3, 0, 19, 7, 7])
-    args = (rows, features.origin, features.yaw, np.full((count, 1), -1), 0, 1000.0, 1e6)
-    for ours, reference in zip(out.map_frame(*args), plain.map_frame(*args)):
-        assert ours.dtype == reference.dtype and ours.tobytes() == reference.tobytes()
+    rows, yaw = np.array([3, 0, 19, 7, 7]), features.yaw
+    ours = map_frame_constant_velocity(features.hist_pos, features.hist_vel, features.hist_len, out.gains, out.sigmas, DT_S, rows,
+                                       features.origin, yaw, 1000.0, 1e6)
+    reference = map_frame_modes(out.xy, out.sigma, np.zeros((count, 1), dtype=np.int64), out.lane_index, out.prob, rows, features.origin,
+                                np.cos(yaw), np.sin(yaw), np.full((count, 1), -1), 0, 1000.0, 1e6)
+    for got, want in zip(ours, reference):
+        assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
 
 
 def test_kalman_cv_beats_last_step_extrapolation_on_noisy_tracks():

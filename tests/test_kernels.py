@@ -12,7 +12,8 @@ import pytest
 from edge_pred.kernels.agents import agent_frame_history, nearest_within, neighbour_poses, observed_at_least
 from edge_pred.kernels.compile import compiled
 from edge_pred.kernels.modes import gather_modes
-from edge_pred.kernels.paths import map_frame_modes, objects_json
+from edge_pred.kernels.map_frame import map_frame_modes
+from edge_pred.kernels.paths import objects_json
 from edge_pred.kernels.tracks import gather_window
 from tests.helpers import brute_force_nearest
 

@@ -1,7 +1,7 @@
 import numpy as np
 
 from edge_pred.kernels.modes import MAX_PLAN_MODES, mode_plan
-from edge_pred.kernels.paths import map_frame_hypotheses, map_frame_modes
+from edge_pred.kernels.map_frame import map_frame_hypotheses, map_frame_modes
 from edge_pred.prediction import Hypotheses, HypothesisModes, SelectedModes, normal_pairs, plan_modes, select_modes
 
 

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ab_compare import REPO, unpack  # noqa: E402
 
 SERVE_PATH = ("edge_pred.runtime.pipeline.stages", "edge_pred.runtime.json_codec")
-KERNEL_MODULES = ("agents", "cdr", "kalman", "lanes", "modes", "paths", "tracks")
+KERNEL_MODULES = ("agents", "cdr", "kalman", "lanes", "map_frame", "modes", "paths", "tracks")
 PROBE = ("import importlib, resource, sys\n"
          "for name in sys.argv[1:]:\n"
          "    importlib.import_module(name)\n"

@@ -30,13 +30,15 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from edge_pred.baselines import ConstantVelocityModes
 from edge_pred.contract import DT_S
 from edge_pred.errors import MalformedFrame
 from edge_pred.export.manifest import ModelScope
 from edge_pred.features import AgentHistory, FeatureBatch, build_features, lookup_lanes_of_rows, own_history_features
 from edge_pred.kernels.agents import observed_at_least
+from edge_pred.kernels.map_frame import map_frame_constant_velocity, map_frame_hypotheses, map_frame_modes
 from edge_pred.maps import FrameLanes, LaneMap
-from edge_pred.prediction import Prediction, Predictor
+from edge_pred.prediction import HypothesisModes, Prediction, Predictor, normal_pairs
 from edge_pred.runtime.messages import (
     PROB_DECIMALS,
     XY_DECIMALS,
@@ -198,11 +200,24 @@ def map_frame_batch(
     """The predictions of the given rows (int64) of features (frame_rows: their rows in the frame, int64) as a
     PathBatch in the map frame, xy and sigma rounded to XY_DECIMALS (float64, so that map coordinates of
     millions of metres, UTM, keep their millimetres), prob to PROB_DECIMALS, each mode's lane the first lane of
-    the candidate it follows: one kernel call (`Prediction.map_frame`), reading the modes where the prediction holds
-    them (no gather copy first), the model's selected from its hypotheses in the same pass."""
-    names = features.lane_names
-    xy, sigma, prob, lane_index, used = prediction.map_frame(rows, features.origin, features.yaw, features.first_lane, len(names),
-                                                             10.0**XY_DECIMALS, 10.0**PROB_DECIMALS)
+    the candidate it follows: one kernel call (`kernels.map_frame`), reading the modes where the prediction holds
+    them (no gather copy first): the model's selected from its hypotheses, the fallback's extrapolated, in the
+    same pass."""
+    names, origin, yaw, scales = features.lane_names, features.origin, features.yaw, (10.0**XY_DECIMALS, 10.0**PROB_DECIMALS)
+    if isinstance(prediction, HypothesisModes):
+        h = prediction.hypotheses
+        z = normal_pairs(h.seed, len(h.prob) * (h.k - 1))
+        arrays = map_frame_hypotheses(h.mu, h.sigma, h.prob, h.lane_index, h.k, z, rows, origin, yaw, features.first_lane, len(names),
+                                      *scales)
+    elif isinstance(prediction, ConstantVelocityModes):
+        f = prediction.features
+        arrays = map_frame_constant_velocity(f.hist_pos, f.hist_vel, f.hist_len, prediction.gains, prediction.sigmas, DT_S, rows, origin,
+                                             yaw, *scales)
+    else:
+        paths = prediction.mode_paths()
+        arrays = map_frame_modes(paths.xy, paths.sigma, paths.source, paths.lane_index, prediction.prob, rows, origin, np.cos(yaw),
+                                 np.sin(yaw), features.first_lane, len(names), *scales)
+    xy, sigma, prob, lane_index, used = arrays
     return PathBatch([agent_ids[r] for r in frame_rows.tolist()], fallback, prob, lane_index, [names[i] for i in used.tolist()],
                      xy, sigma, frame_rows)
 
