@@ -274,6 +274,8 @@ def test_values_are_the_text_orjson_writes(decimals):
     values[3, :, 0] = np.round(rng.uniform(0.0, 1e6, 30) + np.array([512_345.0, 4_123_456.0] * 15), decimals)  # UTM
     widths = 10.0 ** (np.arange(30) % (15 - decimals))  # every whole part's width: 1, 10, ... and 0.9, 9.9, ...
     values[4, :, 0], values[4, :, 1] = widths, np.round(widths - 10.0**-decimals, decimals)
+    last = round(1000.0 - 10.0**-decimals, decimals)  # the edges of the whole parts the writer's tables hold
+    values[5, :6, 2] = [last, -last, 1000.0, -1000.0, 999.0, -(10.0**-decimals)]
     values = values[np.abs(values).max(axis=(1, 2)) < 10.0 ** (15 - decimals)]  # under MAX_DECIMAL_UNITS
     assert len(values) > 150
     assert _value_texts(values, decimals) == _orjson_value_texts(values)

@@ -4,9 +4,12 @@ paths mapped to the map frame first: `kernels.map_frame`)."""
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 from edge_pred.kernels.compile import F2, I1, compiled
 
@@ -188,28 +191,85 @@ def _write_probability(out, n, value, decimals, scale, units_per_one, groups, pa
     return np.int64(_write_fraction(out, np.uint64(n + 1), units, whole, units_per_one, groups, pad))
 
 
-@njit(error_model="numpy")
-def _write_lists(out, n, values, r, h, scale, units_per_one, groups, pad):
-    """Writes values[r, h] (T, C) as orjson writes it, [[v, ...], ...] (_write_decimal); the end, or -1."""
-    n = np.uint64(n)  # unsigned: an index numba need not check for wrapping around
+@intrinsic
+def _store_word(typingctx, out, n, word):
+    """Stores word (uint64) at out[n:n + 8] (n uint64) in one unaligned store, its bytes in memory order."""
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        target = builder.bitcast(builder.gep(data, [args[1]]), ir.IntType(64).as_pointer())
+        builder.store(args[2], target, align=1)
+        return context.get_dummy_value()
+    return types.void(out, n, word), codegen
+
+
+def _texts_table(texts: list[bytes]) -> np.ndarray:
+    """Texts of at most 7 bytes as read-only uint64 entries that hold, in memory order, the text (zero-padded)
+    then its length in the last byte (a little-endian host's high byte)."""
+    assert sys.byteorder == "little"
+    packed = b"".join(text.ljust(7, b"\0") + bytes([len(text)]) for text in texts)
+    entries = np.frombuffer(packed, dtype=np.uint64).copy()
+    entries.setflags(write=False)
+    return entries
+
+
+WORD_WHOLES = 1000  # the whole parts the tables hold: 0 to 999
+_SIGNED_WHOLE_TEXTS = _texts_table([sign + b"%d." % i for i in range(WORD_WHOLES) for sign in (b"", b"-")])  # "-7."
+_FRACTION_TEXTS = _texts_table([(b"%03d" % i).rstrip(b"0").ljust(1, b"0") + b"," for i in range(1000)])  # 120 -> "12,"
+CODE_APART = np.int32(2 * WORD_WHOLES << 10)  # the code of a value _write_decimal writes (its whole part not in the table)
+
+
+@njit(inline="always", error_model="numpy")
+def _value_codes(values, row, codes, apart, first, scale, units_per_one, pad, word_wholes):
+    """Per value i of values[row], into codes[first + i] (int32): (2 whole + sign) << 10 | fraction (its
+    whole part and whether it prints a "-", the fraction as _put_short_fraction takes it) where the whole part
+    is under word_wholes, else CODE_APART, and the value into apart[first + i]. Returns whether every value is
+    one _decimal_units accepts. A loop without a branch, which the compiler vectorises (the division too)."""
+    decimals = True
+    for i in range(values.shape[1]):
+        value = values[row, i]
+        magnitude = abs(value)
+        units = np.rint(magnitude * scale)
+        decimal = (units < MAX_DECIMAL_UNITS) & (units / scale == magnitude)
+        decimals &= decimal
+        whole = np.floor(magnitude)  # a float: math.floor's int64 would go through a scalar conversion
+        sign = 512.0 - math.copysign(512.0, value)  # 1024.0 where the sign bit is set, else 0.0
+        code = whole * 2048.0 + sign + (units - whole * units_per_one) * pad
+        codes[first + i] = np.int32(code) if decimal & (whole < word_wholes) else CODE_APART
+        apart[first + i] = value
+    return decimals
+
+
+@njit(inline="always", error_model="numpy")
+def _write_lists(out, n, codes, apart, first, count, width, scale, units_per_one, groups, pad):
+    """Writes the count values of codes[first:] and apart[first:] (_value_codes), count / width points of width
+    values, as orjson writes them, [[v, ...], ...] (the text of _write_decimal); returns the end (n and the
+    end uint64). A coded value is two 8-byte stores: the text of its sign, whole part and point, then that of
+    its fraction and comma, each from its table (up to 6 bytes past the end, which the next store covers); a
+    value coded CODE_APART is _write_decimal's text and a comma."""
     out[n] = 91  # "["
     n += np.uint64(1)
-    for t in range(values.shape[2]):
+    for t in range(first, first + count, width):
         out[n] = 91
         n += np.uint64(1)
-        for c in range(values.shape[3]):
-            value = values[r, h, t, c]
-            units = _decimal_units(value, scale)
-            if units < 0.0:
-                return -1
-            n = _write_decimal(out, n, value, units, units_per_one, groups, pad)
-            out[n] = 44  # ","
-            n += np.uint64(1)
+        for c in range(np.uint64(t), np.uint64(t + width)):
+            code = np.uint64(codes[c])
+            if code < np.uint64(CODE_APART):
+                whole_text = _SIGNED_WHOLE_TEXTS[code >> np.uint64(10)]
+                fraction_text = _FRACTION_TEXTS[code & np.uint64(1023)]
+                _store_word(out, n, whole_text)
+                n += whole_text >> np.uint64(56)
+                _store_word(out, n, fraction_text)
+                n += fraction_text >> np.uint64(56)
+            else:
+                value = apart[c]
+                n = _write_decimal(out, n, value, _decimal_units(value, scale), units_per_one, groups, pad)
+                out[n] = 44  # ","
+                n += np.uint64(1)
         out[n - np.uint64(1)] = 93  # "]" over the last comma
         out[n] = 44
         n += np.uint64(1)
     out[n - np.uint64(1)] = 93
-    return np.int64(n)
+    return n
 
 
 @compiled(f"Tuple((uint8[::1], {I1}))(uint8[::1], {I1}, boolean, {F2}, int64, int64[:, ::1], {F4}, {F4}, int64)",
@@ -223,13 +283,22 @@ def objects_json(texts, text_ends, fallback, prob, prob_decimals, lane_index, xy
     whole number of 10**-decimals (_write_decimal; decimals 0 to MAX_FIXED_DECIMALS). The texts,
     concatenated, and where each ends (R,); the text of an object with any other value (NaN, a finer value),
     a probability written with a longer exponent, or of every object for other decimals, is empty, for orjson
-    to write that object instead."""
+    to write that object instead.
+
+    Each object's values are coded first (_value_codes, one vectorised loop per array), then written from the
+    codes (_write_lists, inlined, with one return: numba counts no reference per list)."""
     count, modes = prob.shape
     if not 0 <= decimals <= MAX_FIXED_DECIMALS:
         return np.empty(0, dtype=np.uint8), np.zeros(count, dtype=np.int64)
     scale, units_per_one, groups, pad = _decimal_format(decimals)
     prob_scale, prob_units_per_one, prob_groups, prob_pad = _decimal_format(prob_decimals)
     steps = xy.shape[2]
+    # one flat row per object (explicit sizes: a reshape of 0 rows cannot infer them), one code per value of an object
+    xy_count, sigma_count = steps * xy.shape[3], steps * sigma.shape[3]  # a mode's values
+    xy_rows, sigma_rows = xy.reshape(count, modes * xy_count), sigma.reshape(count, modes * sigma_count)
+    object_values = xy_rows.shape[1] + sigma_rows.shape[1]
+    codes, apart = np.empty(object_values, dtype=np.int32), np.empty(object_values)
+    word_wholes = WORD_WHOLES if groups == 1 else 0  # the tables hold fractions of 3 digits at most
     fixed = len(_ID) + len(_FALLBACK) + len(_FALSE) + len(_MODES) + 2
     longest_lane = len(_NULL)
     for k in range(count, len(text_ends)):
@@ -241,6 +310,11 @@ def objects_json(texts, text_ends, fallback, prob, prob_decimals, lane_index, xy
     n = 0
     for r in range(count):
         start = n
+        decimal = _value_codes(xy_rows, r, codes, apart, 0, scale, units_per_one, pad, word_wholes)
+        decimal &= _value_codes(sigma_rows, r, codes, apart, modes * xy_count, scale, units_per_one, pad, word_wholes)
+        if not decimal:
+            ends[r] = n  # no text: orjson writes this object
+            continue
         n = _put(out, n, _ID, 0, len(_ID))
         n = _put(out, n, texts, text_ends[r - 1] if r else 0, text_ends[r])
         n = _put(out, n, _FALLBACK, 0, len(_FALLBACK))
@@ -257,14 +331,14 @@ def objects_json(texts, text_ends, fallback, prob, prob_decimals, lane_index, xy
                 n = _put(out, n, _NULL, 0, len(_NULL))
             else:
                 n = _put(out, n, texts, text_ends[count + lane - 1], text_ends[count + lane])
-            n = _put(out, n, _XY, 0, len(_XY))
-            n = _write_lists(out, n, xy, r, h, scale, units_per_one, groups, pad)
-            if n < 0:
-                break
-            n = _put(out, n, _SIGMA, 0, len(_SIGMA))
-            n = _write_lists(out, n, sigma, r, h, scale, units_per_one, groups, pad)
-            if n < 0:
-                break
+            for part in range(2):  # the path, then the Gaussians: one inlined copy of _write_lists
+                if part == 0:
+                    n, first, length, width = _put(out, n, _XY, 0, len(_XY)), h * xy_count, xy_count, xy.shape[3]
+                else:
+                    n, first = _put(out, n, _SIGMA, 0, len(_SIGMA)), modes * xy_count + h * sigma_count
+                    length, width = sigma_count, sigma.shape[3]
+                n = np.int64(_write_lists(out, np.uint64(n), codes, apart, first, length, width, scale, units_per_one,
+                                          groups, pad))
             out[n], out[n + 1] = 125, 44  # "},"
             n += 2
         if n < 0:
@@ -276,4 +350,3 @@ def objects_json(texts, text_ends, fallback, prob, prob_decimals, lane_index, xy
             n += 2
         ends[r] = n
     return out[:n], ends
-
