@@ -57,24 +57,51 @@ def _moves(dx, dy, min_step):
     return math.hypot(dx, dy) >= min_step
 
 
-@compiled(f"void({WORDS}, Array(uint32, 1, 'C', readonly=True), {I1}, {I1}, {I1}, {I1}, {I1}, {I1}, int64, "
+@compiled(f"int64({I1}, {I1}, {I1}, int64[:, ::1], int64, {I1}, int64[:, ::1], {I1}, {I1})")
+def record_layout(rows, batch_ends, batch_paths_bytes, carried_parts, header_bytes, slots, parts, at, placed_rows):
+    """The PredictedObjects payload's layout for n objects (rows (n,): their frame rows, batch after batch;
+    batch_ends: where each batch's rows end, batch_paths_bytes: the bytes of each of its objects' paths
+    sequence): into slots (n,), each object's place (its rank by frame row); by place, into parts (n, 4) the
+    carried_parts row of its frame row (where its head and tail start in the carried words, their numbers of
+    words), into at (n,) the uint32 word where its record starts (after header_bytes: the first record at
+    4 mod 8 takes one more word, before its kinematics) and into placed_rows (n,) its frame row. Returns the
+    payload's bytes (a multiple of 4: the last tail ends 8-aligned)."""
+    order = np.argsort(rows)
+    end = header_bytes
+    for place in range(len(rows)):
+        i = order[place]
+        batch = 0
+        while batch_ends[batch] <= i:
+            batch += 1
+        row = rows[i]
+        slots[i], placed_rows[place] = place, row
+        for k in range(4):
+            parts[place, k] = carried_parts[row, k]
+        at[place] = end // 4
+        end += 4 * (carried_parts[row, 1] + carried_parts[row, 3]) + batch_paths_bytes[batch]
+        if place == 0 and (header_bytes - 4) % 8:
+            end += 4
+    return end
+
+
+@compiled(f"void({WORDS}, Array(uint32, 1, 'C', readonly=True), {I1}, {I1}, int64[:, ::1], int64, "
           f"{F4}, {F2}, {F2}, {I1}, {F1}, float64, int64)")
-def write_predicted_objects(out, carried, slots, at, head_at, head_words, tail_at, tail_words, kinematics_words,
-                            xy, prob, start, start_row, z, min_step, time_step_ns):
+def write_predicted_objects(out, carried, slots, at, parts, kinematics_words, xy, prob, start, placed_rows, z,
+                            min_step, time_step_ns):
     """Writes a batch's PredictedObject records into out (a payload's uint32 words, CDR counting from the
-    header's end at word 1): row r of the batch is the object at slot slots[r] of the payload, whose record
-    starts at word at[slot]: its head (carried[head_at[slot]:][:head_words[slot]], laid out for an 8-aligned
-    start: a record at 4 mod 8 gets one zero word before its last kinematics_words), its `predicted_paths`
-    sequence, its tail (carried[tail_at[slot]:][:tail_words[slot]]).
-    The sequence: its length H, then per path its length T, T poses (x, y, z[slot], orientation (0, 0,
+    header's end at word 1): row r of the batch is the object at place slots[r] of the payload, whose record
+    starts at word at[place] (record_layout): its head (carried[parts[place, 0]:][:parts[place, 1]], laid out
+    for an 8-aligned start: a record at 4 mod 8 gets one zero word before its last kinematics_words), its
+    `predicted_paths` sequence, its tail (carried[parts[place, 2]:][:parts[place, 3]]).
+    The sequence: its length H, then per path its length T, T poses (x, y, z[row], orientation (0, 0,
     sin, cos) of the half heading), time_step (0 s, time_step_ns) and confidence (prob (R, H) as float32),
-    without padding. xy (R, H, T, 2); a step's heading: its displacement's (from the previous point,
-    the first from start[start_row[slot], :2]) when it is at least min_step long, else the previous
-    heading (start[start_row[slot], 2] before the first such step)."""
+    without padding, row = placed_rows[place] its frame row. xy (R, H, T, 2); a step's heading: its
+    displacement's (from the previous point, the first from start[row, :2]) when it is at least min_step
+    long, else the previous heading (start[row, 2] before the first such step)."""
     modes, steps = xy.shape[1], xy.shape[2]
     for r in range(len(slots)):
         slot = slots[r]
-        word, head, count = at[slot], head_at[slot], head_words[slot]
+        word, head, count = at[slot], parts[slot, 0], parts[slot, 1]
         if (word - 1) % 2:  # the kinematics (8-aligned) need one more word
             _copy_words(out, word, carried, head, count - kinematics_words)
             out[word + count - kinematics_words] = np.uint32(0)
@@ -84,7 +111,7 @@ def write_predicted_objects(out, carried, slots, at, head_at, head_words, tail_a
         else:
             _copy_words(out, word, carried, head, count)
             word += count
-        row = start_row[slot]
+        row = placed_rows[slot]
         half = 0.5 * start[row, 2]
         start_sin, start_cos = math.sin(half), math.cos(half)
         out[word] = np.uint32(modes)
@@ -102,7 +129,7 @@ def write_predicted_objects(out, carried, slots, at, head_at, head_words, tail_a
                     s, c = math.sin(half), math.cos(half)
                 _put_f64(out, word, x)
                 _put_f64(out, word + 2, y)
-                _put_f64(out, word + 4, z[slot])
+                _put_f64(out, word + 4, z[row])
                 out[word + 6], out[word + 7], out[word + 8], out[word + 9] = 0, 0, 0, 0
                 _put_f64(out, word + 10, s)
                 _put_f64(out, word + 12, c)
@@ -110,7 +137,7 @@ def write_predicted_objects(out, carried, slots, at, head_at, head_words, tail_a
                 px, py = x, y
             out[word], out[word + 1], out[word + 2] = np.uint32(0), np.uint32(time_step_ns), _bits_of(np.float32(prob[r, h]))
             word += 3
-        _copy_words(out, word, carried, tail_at[slot], tail_words[slot])
+        _copy_words(out, word, carried, parts[slot, 2], parts[slot, 3])
 
 
 SCANNED, CLASSIFICATION_OVERFLOW, POINTS_OVERFLOW, TRUNCATED, PAST_END = 0, 1, 2, 3, 4  # scan_tracked_objects' status

@@ -61,6 +61,7 @@ from edge_pred.kernels.cdr import (
     TRUNCATED,
     carried_words,
     map_frame_kinematics,
+    record_layout,
     scan_tracked_objects,
     write_predicted_objects,
 )
@@ -356,16 +357,12 @@ class PayloadBuffer:
         return self._bytes[:size]
 
 
-def _record_words(header_bytes: int, head_words: np.ndarray, tail_words: np.ndarray, paths_bytes: np.ndarray
-                  ) -> tuple[np.ndarray, int]:
-    """Where each PredictedObject record starts (uint32 words) after a header of header_bytes, given its
-    carried head's and tail's words and its paths' bytes, and the payload's bytes (a multiple of 4: the last
-    tail ends 8-aligned)."""
-    record_bytes = 4 * (head_words + tail_words) + paths_bytes
-    if len(record_bytes) and (header_bytes - 4) % 8:  # the first object starts 4 mod 8: its kinematics need 4 more bytes
-        record_bytes[0] += 4
-    ends = header_bytes + np.cumsum(record_bytes)
-    return (ends - record_bytes) // 4, int(ends[-1]) if len(ends) else header_bytes
+def _predicted_header(stamp_ns: int, frame_id: str, count: int) -> bytes:
+    """The PredictedObjects payload up to its first object: the encapsulation, the header (stamp, frame_id) and
+    the objects' count (4-aligned), as _Writer writes them."""
+    text = frame_id.encode()
+    head = ENCAPSULATION + _STAMP.pack(*divmod(stamp_ns, 1_000_000_000)) + _U32.pack(len(text) + 1) + text + b"\0"
+    return head + ZEROS[:(-(len(head) - 4)) % 4] + _U32.pack(count)
 
 
 def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame, batches: list | None = None,
@@ -374,33 +371,32 @@ def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame
     and their carried fields), its objects in the order of their frame rows. batches: the pipeline's
     PathBatch list (frame_rows (R,), prob (R, H), xy (R, H, T, 2)) holding every predicted object, so that
     prediction.objects are never made; None: from prediction.objects (in frame order), each a batch of one.
-    Python sizes the records; a kernel call per batch writes its objects' whole records (carried head,
-    paths, carried tail) into one buffer (buffer's, else a new one)."""
+    One kernel call lays the records out (`record_layout`), one per batch writes its objects' whole records
+    (carried head, paths, carried tail) into one buffer (buffer's, else a new one)."""
     if batches is None:
         index = {o.object_id: i for i, o in enumerate(frame.objects)}
         batches = [_ObjectBatch(obj, index[obj.object_id]) for obj in prediction.objects]
     batch_rows = [np.asarray(batch.frame_rows, dtype=np.int64) for batch in batches]
-    rows = np.sort(np.concatenate(batch_rows)) if batches else np.zeros(0, dtype=np.int64)  # the published order
-    slots = [np.searchsorted(rows, r) for r in batch_rows]
-    paths_bytes = np.zeros(len(rows), dtype=np.int64)
-    for batch, batch_slots in zip(batches, slots):
-        paths_bytes[batch_slots] = _paths_sequence_bytes(batch)
-    head_at, head_words, tail_at, tail_words = np.ascontiguousarray(frame.carried.parts[rows].T)
-    w = _Writer()
-    w.header(frame.stamp_ns, frame.frame_id)
-    w.u32(len(rows))
-    header = w.finish()
-    at, size = _record_words(len(header), head_words, tail_words, paths_bytes)
+    rows = np.concatenate(batch_rows) if batches else np.zeros(0, dtype=np.int64)  # batch after batch
+    batch_ends = np.cumsum([len(r) for r in batch_rows], dtype=np.int64)
+    batch_paths_bytes = np.array([_paths_sequence_bytes(batch) for batch in batches], dtype=np.int64)
+    count = len(rows)
+    slots, at, placed_rows = (np.empty(count, dtype=np.int64) for _ in range(3))
+    parts = np.empty((count, 4), dtype=np.int64)
+    header = _predicted_header(frame.stamp_ns, frame.frame_id, count)
+    size = record_layout(rows, batch_ends, batch_paths_bytes, frame.carried.parts, len(header), slots, parts, at,
+                         placed_rows)
     payload = (buffer or PayloadBuffer()).take(size)
     payload[:len(header)] = np.frombuffer(header, dtype=np.uint8)
-    start, z = frame.object_kinematics(), frame.carried.z[rows]
-    for batch, batch_slots in zip(batches, slots):
-        if len(batch_slots):
+    start, first = frame.object_kinematics(), 0
+    for batch, end in zip(batches, batch_ends.tolist()):
+        if end > first:
             xy = np.ascontiguousarray(batch.xy, dtype=np.float64)
             prob = np.ascontiguousarray(np.asarray(batch.prob, dtype=np.float64).reshape(xy.shape[:2]))
-            write_predicted_objects(payload.view(np.uint32), frame.carried.words, batch_slots, at, head_at, head_words,
-                                    tail_at, tail_words, KINEMATICS_BYTES // 4, xy, prob, start, rows, z, MIN_STEP_M,
+            write_predicted_objects(payload.view(np.uint32), frame.carried.words, slots[first:end], at, parts,
+                                    KINEMATICS_BYTES // 4, xy, prob, start, placed_rows, frame.carried.z, MIN_STEP_M,
                                     TIME_STEP_NS)
+        first = end
     return payload.tobytes()
 
 
