@@ -232,8 +232,8 @@ def test_a_kernel_numba_cannot_cache_is_compiled_without_the_cache():
     assert compiled("float64(float64)")(namespace["twice"])(3.5) == 7.0
 
 
-def _buffer(texts: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
-    return np.frombuffer(bytearray(b"".join(texts)), dtype=np.uint8), np.cumsum([len(t) for t in texts], dtype=np.int64)
+def _strings(strings: list[str]) -> np.ndarray:
+    return np.frombuffer(orjson.dumps(strings), dtype=np.uint8)
 
 
 def _object_texts(ids: list[str], fallback: bool, prob: np.ndarray, lanes: list[list[str | None]], xy: np.ndarray,
@@ -241,7 +241,7 @@ def _object_texts(ids: list[str], fallback: bool, prob: np.ndarray, lanes: list[
     """objects_json of objects given as arrays (xy (R, H, T, 2), sigma (R, H, T, 3)), one text per object."""
     names = sorted({lane for row in lanes for lane in row if lane is not None})
     index = np.array([[names.index(lane) if lane is not None else -1 for lane in row] for row in lanes], dtype=np.int64)
-    text, ends = objects_json(*_buffer([orjson.dumps(i) for i in ids] + [orjson.dumps(lane) for lane in names]), fallback, prob, 6,
+    text, ends = objects_json(_strings(ids + names), fallback, prob, 6,
                               index.reshape(prob.shape), xy, sigma, decimals)
     bounds = [0, *ends.tolist()]
     return [text.tobytes()[a:b] for a, b in zip(bounds, bounds[1:])]

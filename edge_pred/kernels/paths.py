@@ -272,14 +272,30 @@ def _write_lists(out, n, codes, apart, first, count, width, scale, units_per_one
     return n
 
 
-@compiled(f"Tuple((uint8[::1], {I1}))(uint8[::1], {I1}, boolean, {F2}, int64, int64[:, ::1], {F4}, {F4}, int64)",
-          error_model="numpy")
-def objects_json(texts, text_ends, fallback, prob, prob_decimals, lane_index, xy, sigma, decimals):
+@njit(inline="always")
+def _string_ends(strings):
+    """Where each string's text ends in strings, orjson's text of a list of strings ("[" then the strings'
+    texts, comma-separated, then "]"): a string's text ends at its first quote not escaped by a backslash."""
+    ends = np.empty(len(strings) // 3, dtype=np.int64)  # '"",' per string at least
+    count, i = 0, 1
+    while i < len(strings) - 1:
+        i += 1  # past the opening quote
+        while strings[i] != 34:  # '"'
+            i += 2 if strings[i] == 92 else 1  # a backslash and the character it escapes
+        i += 1
+        ends[count] = i
+        count += 1
+        i += 1  # past the comma
+    return ends[:count]
+
+
+@compiled(f"Tuple((uint8[::1], {I1}))(Array(uint8, 1, 'C', readonly=True), boolean, {F2}, int64, int64[:, ::1], {F4}, "
+          f"{F4}, int64)", error_model="numpy")
+def objects_json(strings, fallback, prob, prob_decimals, lane_index, xy, sigma, decimals):
     """Per object r of a batch (R objects, H modes), the JSON text orjson writes for
     {"id": ID, "fallback": F, "modes": [{"prob": P, "lane_id": L, "xy": XY, "sigma": SIGMA}, ...]}: ID the
-    text of object r, L that of lane lane_index[r, h], null for -1 (texts: the R objects' texts, then the
-    lanes', concatenated, and text_ends: where each ends, so lane k's text ends at text_ends[R + k]), P prob (R, H)
-    rounded to prob_decimals, XY and SIGMA the lists of xy (R, H, T, 2) and sigma (R, H, T, 3), each value a
+    text of object r, L that of lane lane_index[r, h], null for -1 (strings: orjson's text of the list of the
+    R objects' ids then the lanes' ids, so lane k is its string R + k), P prob (R, H) rounded to prob_decimals, XY and SIGMA the lists of xy (R, H, T, 2) and sigma (R, H, T, 3), each value a
     whole number of 10**-decimals (_write_decimal; decimals 0 to MAX_FIXED_DECIMALS). The texts,
     concatenated, and where each ends (R,); the text of an object with any other value (NaN, a finer value),
     a probability written with a longer exponent, or of every object for other decimals, is empty, for orjson
@@ -300,12 +316,13 @@ def objects_json(texts, text_ends, fallback, prob, prob_decimals, lane_index, xy
     codes, apart = np.empty(object_values, dtype=np.int32), np.empty(object_values)
     word_wholes = WORD_WHOLES if groups == 1 else 0  # the tables hold fractions of 3 digits at most
     fixed = len(_ID) + len(_FALLBACK) + len(_FALSE) + len(_MODES) + 2
+    text_ends = _string_ends(strings)  # string k's text: strings[text_ends[k - 1] + 1:text_ends[k]] (from 1 for k 0)
     longest_lane = len(_NULL)
     for k in range(count, len(text_ends)):
         longest_lane = max(longest_lane, text_ends[k] - (text_ends[k - 1] if k else 0))
     per_mode = (len(_PROB) + PROB_WIDTH + len(_LANE) + longest_lane + len(_XY) + len(_SIGMA) + 2
                 + 2 * (2 + steps * 2) + steps * (xy.shape[3] + sigma.shape[3]) * VALUE_WIDTH)
-    out = np.empty(len(texts) + count * (fixed + modes * per_mode) + 8, dtype=np.uint8)
+    out = np.empty(len(strings) + count * (fixed + modes * per_mode) + 8, dtype=np.uint8)
     ends = np.empty(count, dtype=np.int64)
     n = 0
     for r in range(count):
@@ -316,7 +333,7 @@ def objects_json(texts, text_ends, fallback, prob, prob_decimals, lane_index, xy
             ends[r] = n  # no text: orjson writes this object
             continue
         n = _put(out, n, _ID, 0, len(_ID))
-        n = _put(out, n, texts, text_ends[r - 1] if r else 0, text_ends[r])
+        n = _put(out, n, strings, text_ends[r - 1] + 1 if r else 1, text_ends[r])
         n = _put(out, n, _FALLBACK, 0, len(_FALLBACK))
         n = _put(out, n, _TRUE, 0, len(_TRUE)) if fallback else _put(out, n, _FALSE, 0, len(_FALSE))
         n = _put(out, n, _MODES, 0, len(_MODES))
@@ -330,7 +347,7 @@ def objects_json(texts, text_ends, fallback, prob, prob_decimals, lane_index, xy
             if lane < 0:
                 n = _put(out, n, _NULL, 0, len(_NULL))
             else:
-                n = _put(out, n, texts, text_ends[count + lane - 1], text_ends[count + lane])
+                n = _put(out, n, strings, text_ends[count + lane - 1] + 1, text_ends[count + lane])
             for part in range(2):  # the path, then the Gaussians: one inlined copy of _write_lists
                 if part == 0:
                     n, first, length, width = _put(out, n, _XY, 0, len(_XY)), h * xy_count, xy_count, xy.shape[3]

@@ -5,9 +5,6 @@ orjson writes for the same frame (`encode_prediction`)."""
 
 from __future__ import annotations
 
-from functools import lru_cache
-from itertools import accumulate
-
 import numpy as np
 import orjson
 
@@ -23,27 +20,11 @@ from edge_pred.runtime.messages import (
 )
 from edge_pred.runtime.pipeline.records import Limits, PathBatch, Received
 
-STRING_TEXTS_CACHED = 65536  # distinct lane and object ids whose JSON text is kept (a map's lanes, the tracks)
-
-
-@lru_cache(maxsize=STRING_TEXTS_CACHED)
-def _string_text(string: str) -> bytes:
-    """A string's JSON text (lane and object ids recur from frame to frame)."""
-    return orjson.dumps(string)
-
-
-def _texts_buffer(strings: list[str]) -> tuple[np.ndarray, np.ndarray]:
-    """The strings' JSON texts concatenated (writable uint8) and where each ends."""
-    texts = list(map(_string_text, strings))
-    ends = np.fromiter(accumulate(map(len, texts)), dtype=np.int64, count=len(texts))
-    return np.frombuffer(bytearray(b"".join(texts)), dtype=np.uint8), ends
-
-
 def object_texts(batch: PathBatch) -> list[bytes | memoryview]:
     """Each object's JSON text: the kernel's (a view into its output), or orjson's for an object with a value
     the kernel does not write (NaN, a value finer than XY_DECIMALS)."""
-    texts, text_ends = _texts_buffer(batch.object_ids + batch.lane_names)  # one buffer: a numpy call costs microseconds
-    text, ends = objects_json(texts, text_ends, batch.fallback, np.ascontiguousarray(batch.prob, dtype=np.float64), PROB_DECIMALS,
+    strings = np.frombuffer(orjson.dumps(batch.object_ids + batch.lane_names), dtype=np.uint8)  # ids' texts, one call
+    text, ends = objects_json(strings, batch.fallback, np.ascontiguousarray(batch.prob, dtype=np.float64), PROB_DECIMALS,
                               np.ascontiguousarray(batch.lane_index, dtype=np.int64), np.ascontiguousarray(batch.xy),
                               np.ascontiguousarray(batch.sigma), XY_DECIMALS)
     view, bounds = memoryview(text), [0, *ends.tolist()]
