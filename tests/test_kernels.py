@@ -299,7 +299,7 @@ def test_objects_json_is_the_text_orjson_writes_ids_lanes_and_tiny_probabilities
     count, modes = 9, 6
     prob = np.array([[round(float(p), 6) for p in row] for row in rng.dirichlet(np.ones(modes), count)])
     prob[0, :5] = [0.0, 1.0, 0.000001, 0.000009, 0.00001]  # orjson: 0.0, 1.0, 1e-6, 9e-6, 0.00001
-    ids = ["17", 'a "quoted" id', "é", *map(str, range(count - 3))]
+    ids = ["17", 'a "quoted" id', "é", 'a \\ and a \\"', "", *map(str, range(count - 5))]
     lanes = [[None if (r + h) % 3 == 0 else f"lane {r}.{h}" for h in range(modes)] for r in range(count)]
     xy = np.round(rng.normal(size=(count, modes, 30, 2)) * 1e3 + 5e5, 3)
     sigma = np.round(np.abs(rng.normal(size=(count, modes, 30, 3))), 3)
