@@ -15,6 +15,7 @@ Decode rules for a perception frame:
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -85,14 +86,41 @@ def _number(obj: dict, key: str, limit: float, default: float | None = None, pos
     return value
 
 
+# a sent object's fields, in the order of PerceptionObject's
+_SENT_FIELDS = operator.itemgetter("id", "class", "x", "y", "heading", "vx", "vy", "length", "width")
+
+
 def _decode_objects(items: list) -> tuple[list[PerceptionObject], list[str], np.ndarray]:
     """The objects of the list, its rejected items' reasons (in list order) and the kept objects' (N, 5)
-    kinematics: item by item (`_decode_object`), the ids seen before in the frame rejected."""
+    kinematics: item by item, the ids seen before in the frame rejected. An item with every field, each in
+    the form and range a sender writes, is read in one itemgetter call; any other by `_decode_object` (the
+    same object where both take it), and every later item too once one lacks a field (a frame without
+    velocities pays for one KeyError, not one per item)."""
     objects: list[PerceptionObject] = []
     rejected: list[str] = []
     numbers: list[float] = []  # the kept objects' x, y, heading, vx, vy, one after the other
     seen: set[str] = set()
+    sent = True  # the items so far had every field
     for item in items:
+        if sent:
+            try:
+                fields = _SENT_FIELDS(item)
+            except (KeyError, TypeError):  # a field left out, an item that is not a JSON object
+                sent = type(item) is not dict
+            else:
+                object_id, object_class, x, y, heading, vx, vy, length, width = fields
+                if (type(object_id) is str and 0 < len(object_id) <= MAX_ID_CHARS and object_id not in seen
+                        and type(object_class) is str and len(object_class) <= 32
+                        and type(x) is type(y) is type(heading) is type(vx) is type(vy) is float
+                        and type(length) is type(width) is float
+                        and -MAX_ABS_COORDINATE_M <= x <= MAX_ABS_COORDINATE_M
+                        and -MAX_ABS_COORDINATE_M <= y <= MAX_ABS_COORDINATE_M and -100.0 <= heading <= 100.0
+                        and -MAX_ABS_SPEED_MPS <= vx <= MAX_ABS_SPEED_MPS and -MAX_ABS_SPEED_MPS <= vy <= MAX_ABS_SPEED_MPS
+                        and 0.0 < length <= 100.0 and 0.0 < width <= 100.0):
+                    seen.add(object_id)
+                    objects.append(PerceptionObject(*fields))
+                    numbers += (x, y, heading, vx, vy)
+                    continue
         try:
             obj = _decode_object(item, numbers)
         except MalformedFrame as exc:
