@@ -290,6 +290,10 @@ def test_an_object_with_a_value_that_is_not_a_decimal_gets_no_text_and_the_other
     assert texts[0] == _orjson_value_texts(values[:1])[0]
 
 
+def test_paths_of_no_steps_are_the_empty_lists_orjson_writes():
+    assert _value_texts(np.zeros((2, 0, 3)), 3) == _orjson_value_texts(np.zeros((2, 0, 3)))
+
+
 def test_decimals_orjson_would_write_with_an_exponent_get_no_text():
     assert _value_texts(np.full((2, 30, 3), 0.000003), 6) == [b"", b""]
 

@@ -268,8 +268,9 @@ def _write_lists(out, n, codes, apart, first, count, width, scale, units_per_one
         out[n - np.uint64(1)] = 93  # "]" over the last comma
         out[n] = 44
         n += np.uint64(1)
-    out[n - np.uint64(1)] = 93
-    return n
+    last = n - np.uint64(count > 0)  # over the last comma, or after the "[" of an empty list
+    out[last] = 93
+    return last + np.uint64(1)
 
 
 @njit(inline="always")
