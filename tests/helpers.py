@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from edge_pred.contract import OBS_STEPS
 from edge_pred.features import AgentHistory
 from edge_pred.maps import FrameLanes, Lane, LaneMap
+
+
+def libm_cos_sin(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cosines and sines by libm (`math`), as the kernels compute them: numpy's float64 cos and sin may be
+    another implementation (SVML on an AVX-512 host), so a bit-for-bit reference takes these."""
+    values = angles.tolist()
+    return np.array([math.cos(a) for a in values]), np.array([math.sin(a) for a in values])
 
 
 def straight(x0: float, x1: float, y: float, n: int = 11) -> np.ndarray:

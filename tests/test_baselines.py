@@ -17,7 +17,7 @@ from edge_pred.contract import DT_S, OBS_STEPS, PRED_STEPS
 from edge_pred.data.windows import LabelledSample
 from edge_pred.features import AgentHistory, build_features, to_agent_frame
 from edge_pred.predictors import make_predictor
-from tests.helpers import hand_made_lanes
+from tests.helpers import hand_made_lanes, libm_cos_sin
 
 PAST_S = DT_S * np.arange(-(OBS_STEPS - 1), 1)  # (20,) seconds, 0 = now
 
@@ -142,7 +142,7 @@ def test_kalman_cv_s_modes_map_to_the_map_frame_in_one_pass_as_the_modes_read_bi
     ours = map_frame_constant_velocity(features.hist_pos, features.hist_vel, features.hist_len, out.gains, out.sigmas, DT_S, rows,
                                        features.origin, yaw, 1000.0, 1e6)
     reference = map_frame_modes(out.xy, out.sigma, np.zeros((count, 1), dtype=np.int64), out.lane_index, out.prob, rows, features.origin,
-                                np.cos(yaw), np.sin(yaw), np.full((count, 1), -1), 0, 1000.0, 1e6)
+                                *libm_cos_sin(yaw), np.full((count, 1), -1), 0, 1000.0, 1e6)
     for got, want in zip(ours, reference):
         assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
 

@@ -3,6 +3,7 @@ import numpy as np
 from edge_pred.kernels.modes import MAX_PLAN_MODES, mode_plan
 from edge_pred.kernels.map_frame import map_frame_hypotheses, map_frame_modes
 from edge_pred.prediction import Hypotheses, HypothesisModes, SelectedModes, normal_pairs, plan_modes, select_modes
+from tests.helpers import libm_cos_sin
 
 
 def _hypotheses(probs: list[float]):
@@ -165,8 +166,8 @@ def test_normal_pairs_are_the_generator_s_first_draws_whatever_was_asked_before(
 
 def _map_frame_of(prediction, rows, origin, yaw, first_lane, names):
     paths = prediction.mode_paths()
-    return map_frame_modes(paths.xy, paths.sigma, paths.source, paths.lane_index, prediction.prob, rows, origin, np.cos(yaw),
-                           np.sin(yaw), first_lane, names, 1000.0, 1e6)
+    return map_frame_modes(paths.xy, paths.sigma, paths.source, paths.lane_index, prediction.prob, rows, origin, *libm_cos_sin(yaw),
+                           first_lane, names, 1000.0, 1e6)
 
 
 def test_map_frame_hypotheses_are_the_selected_modes_mapped_bit_for_bit_drawn_modes_included():
