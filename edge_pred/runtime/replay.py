@@ -6,8 +6,10 @@ that with the same model the prediction frames come out identical. `--batch-fram
 consecutive frames through `prepare_frame` (decode to features), the model once for all of them
 (`OnnxPredictor.run_frames`: the same bits per agent as K calls), then each through `complete_frame` (mode
 selection with the same seed, map frame, fallback, publish, counters) in order: serve's `process_frame` runs
-the two back to back, and so does K 1. A frame's model_cpu_ms, inference stage and frame_ms hold its agents'
-share of the shared call's CPU and wall time. Reports:
+the two back to back, and so does K 1. With K > 1 each batch's model call runs on a thread of its own while
+the main thread completes the batch before and prepares the one after (`overlapped_batches`): two cores.
+A frame's model_cpu_ms, inference stage and frame_ms hold its agents' share of the shared call's CPU and wall
+time. Reports:
 - frames / recorded / predicted / matched: a replayed prediction frame matches the recorded one when it
   has the same objects, fallback flags and mode counts and every prob, xy and sigma value is within
   MATCH_TOLERANCE; max_abs_diff is the largest difference over all compared frames;
@@ -226,7 +228,8 @@ class PreparedBatch:
 def replay_frames(recorded: RecordedLog, pipe, batch_frames: int = 1) -> ReplayRun:
     """Every recorded payload through the serve stages, with serve's stale decisions: batch_frames consecutive
     frames at a time through `prepare_frame`, the model once for all of them (`model_outputs`), then each
-    through `complete_frame` in order; batch_frames 1 is `process_frame` frame by frame. A frame's frame_ms is
+    through `complete_frame` in order, the model calls beside the other stages (`overlapped_batches`);
+    batch_frames 1 is `process_frame` frame by frame. A frame's frame_ms is
     the wall time of its two halves plus its share of the model call's (`OnnxPredictor.run_frames`)."""
     from edge_pred.runtime.pipeline.records import Received
 
@@ -236,13 +239,46 @@ def replay_frames(recorded: RecordedLog, pipe, batch_frames: int = 1) -> ReplayR
     received = [Received(raw=rec.raw, received_ns=rec.received_ns, rx_index=rec.rx_index, stale=rec.rx_index in stale)
                 for rec in recorded.perception]
     collector = RunCollector()
+    chunks = [received[first:first + batch_frames] for first in range(0, len(received), batch_frames)]
     start, cpu_start = time.perf_counter(), time.process_time()
-    for first in range(0, len(received), batch_frames):
-        ready = prepare_batch(pipe, received[first:first + batch_frames])
-        complete_batch(pipe, ready, model_outputs(pipe.predictor, ready.prepared, batch_frames), collector)
+    if batch_frames == 1:
+        for chunk in chunks:
+            ready = prepare_batch(pipe, chunk)
+            complete_batch(pipe, ready, model_outputs(pipe.predictor, ready.prepared, batch_frames), collector)
+    else:
+        overlapped_batches(pipe, chunks, batch_frames, collector)
     wall_s, cpu_s = time.perf_counter() - start, time.process_time() - cpu_start
     return ReplayRun(collector.frames, collector.frame_ms, collector.stage_ms, wall_s, cpu_s, collector.model_cpu_ms / 1e3,
                      observed_tracks(collector.seen), batch_frames)
+
+
+GIL_SWITCH_S = 50e-6  # the interpreter's switch interval while the model thread runs (Python's default: 5 ms)
+
+
+def overlapped_batches(pipe, chunks: list[list], batch_frames: int, collector: RunCollector) -> None:
+    """Each batch's model call on a thread of its own while this thread completes the batch before it and
+    prepares the next (ONNX Runtime releases the GIL in session.run; a frame's stages depend on earlier frames
+    only through the tracks, which only `prepare_frame` changes, in order); batches are completed in order.
+    The switch interval is shortened meanwhile: at Python's 5 ms the model thread waited about that long for
+    the GIL before and after each call, behind this thread's stages, and the two barely overlapped."""
+    import sys
+    from concurrent.futures import ThreadPoolExecutor
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(GIL_SWITCH_S)
+    try:
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="replay-model") as model_thread:
+            pending = None
+            for chunk in chunks:
+                ready = prepare_batch(pipe, chunk)
+                running = model_thread.submit(model_outputs, pipe.predictor, ready.prepared, batch_frames)
+                if pending is not None:
+                    complete_batch(pipe, pending[0], pending[1].result(), collector)
+                pending = (ready, running)
+            if pending is not None:
+                complete_batch(pipe, pending[0], pending[1].result(), collector)
+    finally:
+        sys.setswitchinterval(interval)
 
 
 def prepare_batch(pipe, chunk: list) -> PreparedBatch:

@@ -149,12 +149,15 @@ TIMING_FIELDS = ("stages_ms", "total_ms", "cpu_ms", "model_cpu_ms")
 
 
 def test_a_batched_replay_publishes_the_payloads_and_diagnostics_of_the_frame_by_frame_one(ngsim_log):
-    """Eight frames to the model at a time: every frame's published objects, statuses, counters and fallback
-    reasons as frame by frame, in order; each frame's share of the model calls inside its own CPU time."""
+    """Eight frames to the model at a time, on the model's own thread: every frame's published objects, statuses,
+    counters and fallback reasons as frame by frame, in order; each frame's share of the model calls inside its
+    own CPU time; the interpreter's switch interval as it was."""
     from edge_pred.runtime.replay import _objects_text
 
     recorded, single, single_counters, single_reports = replay_in_process(ngsim_log, 1)
+    interval = sys.getswitchinterval()
     _, batched, batched_counters, batched_reports = replay_in_process(ngsim_log, 8)
+    assert sys.getswitchinterval() == interval
     assert len(batched.frames) == len(single.frames) == len(recorded.predictions) > 8
     assert [f.rx_index for f in batched.frames] == [f.rx_index for f in single.frames]
     assert [_objects_text(f.payload) for f in batched.frames] == [_objects_text(f.payload) for f in single.frames]
