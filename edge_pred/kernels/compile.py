@@ -10,8 +10,8 @@ I1, B2 = "int64[::1]", "boolean[:, ::1]"
 
 def compiled(signature: str, **options):
     """njit for one signature, compiled at import: loaded from numba's on-disk cache where one can be written
-    (NUMBA_CACHE_DIR, next to the module, or ~/.cache), else compiled afresh at each start (serve's kernels: 35 to
-    44 s of CPU on the 2-core machine, README) in a read-only install with no home and no NUMBA_CACHE_DIR."""
+    (NUMBA_CACHE_DIR, next to the module, or ~/.cache), else compiled afresh at each start (serve's kernels: 49 to
+    59 s of CPU on the 2-core machine, README) in a read-only install with no home and no NUMBA_CACHE_DIR."""
     def compile_(fn):
         try:
             return njit(signature, cache=True, nogil=True, **options)(fn)
