@@ -56,6 +56,20 @@ def _map_frame_gaussians(src, dst, c, s, scale):
         dst[3 * k], dst[3 * k + 1], dst[3 * k + 2] = _rounded(msx, scale), _rounded(msy, scale), _rounded(mrho, scale)
 
 
+@njit(inline="always")
+def _mode_lane(first_lane, a, slot, code, used, distinct):
+    """A mode's lane as an index into the distinct lanes met so far (used[:distinct], in order of first
+    appearance; code maps a lane name's index to its place there, -1 before): the first lane of row a's candidate
+    slot (first_lane (A, L)), -1 for none, a slot of -1 or beyond L included. Returns (its index, distinct)."""
+    lane = first_lane[a, slot] if 0 <= slot < first_lane.shape[1] else -1
+    if lane < 0:
+        return -1, distinct
+    if code[lane] < 0:
+        code[lane], used[distinct] = distinct, lane
+        distinct += 1
+    return code[lane], distinct
+
+
 @compiled(f"Tuple(({F4}, {F4}, {F2}, int64[:, ::1], {I1}))(float32[:, :, :, ::1], float32[:, :, :, ::1], int64[:, ::1], "
           f"int64[:, ::1], float32[:, ::1], {I1}, {F2}, {F1}, {F1}, int64[:, ::1], int64, float64, float64)")
 def map_frame_modes(xy, sigma, source, lane_index, prob, rows, origin, cos, sin, first_lane, names, scale, prob_scale):
@@ -89,12 +103,7 @@ def map_frame_modes(xy, sigma, source, lane_index, prob, rows, origin, cos, sin,
             _map_frame_points(src_xy[path], dst_xy[i * modes + m], c, s, origin[a, 0], origin[a, 1], scale)
             _map_frame_gaussians(src_sigma[path], dst_sigma[i * modes + m], c, s, scale)
             out_prob[i, m] = _rounded(np.float64(prob[a, m]), prob_scale)
-            slot = lane_index[a, h]
-            lane = first_lane[a, slot] if 0 <= slot < first_lane.shape[1] else -1
-            if lane >= 0 and code[lane] < 0:
-                code[lane], used[distinct] = distinct, lane
-                distinct += 1
-            out_lane[i, m] = code[lane] if lane >= 0 else -1
+            out_lane[i, m], distinct = _mode_lane(first_lane, a, lane_index[a, h], code, used, distinct)
     return out_xy, out_sigma, out_prob, out_lane, used[:distinct]
 
 
@@ -153,12 +162,7 @@ def map_frame_hypotheses(mu, sigma, prob, lane_index, k, z, rows, origin, yaw, f
             _map_frame_points(points, dst_xy[i * k + m], c, s, origin[a, 0], origin[a, 1], scale)
             _map_frame_gaussians(src_sigma[a * hyps + h], dst_sigma[i * k + m], c, s, scale)
             out_prob[i, m] = _rounded(np.float64(mode_prob[a, m]), prob_scale)
-            slot = lane_index[a, h]
-            lane = first_lane[a, slot] if 0 <= slot < first_lane.shape[1] else -1
-            if lane >= 0 and code[lane] < 0:
-                code[lane], used[distinct] = distinct, lane
-                distinct += 1
-            out_lane[i, m] = code[lane] if lane >= 0 else -1
+            out_lane[i, m], distinct = _mode_lane(first_lane, a, lane_index[a, h], code, used, distinct)
     return out_xy, out_sigma, out_prob, out_lane, used[:distinct]
 
 
