@@ -30,7 +30,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import struct
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -68,22 +70,69 @@ def read_log(paths: list[Path]) -> RecordedLog:
 
     metadata: dict[str, str] = {}
     perception, predictions, diagnostics = [], {}, {}
+    read = {PERCEPTION_SCHEMA, TRACKED_OBJECTS, PREDICTION_SCHEMA, DIAGNOSTICS_SCHEMA}
     for path in paths:
         with open(path, "rb") as stream:
             reader = make_reader(stream)
             for record in reader.iter_metadata():
                 if record.name == METADATA_NAME:
                     metadata = dict(record.metadata)
-            for schema, _, message in reader.iter_messages(log_time_order=False):
-                name = schema.name if schema is not None else ""
+            for name, sequence, log_time, data in log_messages(reader, stream, read):
                 if name in (PERCEPTION_SCHEMA, TRACKED_OBJECTS):  # the autoware interface's input: its CDR
-                    perception.append(Received(raw=message.data, received_ns=message.log_time, rx_index=message.sequence))
+                    perception.append(Received(raw=data, received_ns=log_time, rx_index=sequence))
                 elif name == PREDICTION_SCHEMA:
-                    predictions[message.sequence] = message.data
-                elif name == DIAGNOSTICS_SCHEMA:
-                    diagnostics[message.sequence] = json.loads(message.data)
+                    predictions[sequence] = data
+                else:
+                    diagnostics[sequence] = json.loads(data)
     perception.sort(key=lambda r: r.rx_index)
     return RecordedLog(metadata, perception, predictions, diagnostics)
+
+
+RECORD_HEADER = struct.Struct("<BQ")  # an MCAP record's opcode and length
+MESSAGE_HEADER = struct.Struct("<HIQQ")  # a message record's channel id, sequence, log time and publish time
+
+
+def log_messages(reader, stream, schemas: set[str]) -> Iterator[tuple[str, int, int, bytes]]:
+    """(schema name, sequence, log time, data) of a file's messages whose schema is one of schemas, in the order
+    of mcap's `iter_messages(log_time_order=False)`. In a finished file (a summary with chunk indexes) only the
+    chunks holding such messages are read, and of their records only those messages are copied out (mcap's
+    iter_messages parses and copies every record of a chunk in Python, the drawn scene's too)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk
+
+    summary = reader.get_summary()
+    if summary is None or not summary.chunk_indexes:  # no chunk index: mcap reads the file record by record
+        for schema, _, message in reader.iter_messages(log_time_order=False):
+            if schema is not None and schema.name in schemas:
+                yield schema.name, message.sequence, message.log_time, message.data
+        return
+    names = {channel_id: summary.schemas[channel.schema_id].name for channel_id, channel in summary.channels.items()
+             if channel.schema_id in summary.schemas}
+    wanted = {channel_id: name for channel_id, name in names.items() if name in schemas}
+    for index in summary.chunk_indexes:
+        if index.message_index_offsets and wanted.keys().isdisjoint(index.message_index_offsets):
+            continue
+        stream.seek(index.chunk_start_offset + RECORD_HEADER.size)
+        yield from chunk_messages(Chunk.read(ReadDataStream(stream)), wanted)
+
+
+def chunk_messages(chunk, wanted: dict[int, str]) -> Iterator[tuple[str, int, int, bytes]]:
+    """(schema name, sequence, log time, data) of the chunk's messages on the wanted channels (id -> schema name)."""
+    from mcap.opcode import Opcode
+    from mcap.stream_reader import get_chunk_data_stream
+
+    records, size = get_chunk_data_stream(chunk)
+    view = memoryview(records.read(size))
+    offset = 0
+    while offset < size:
+        opcode, length = RECORD_HEADER.unpack_from(view, offset)
+        offset += RECORD_HEADER.size
+        if opcode == Opcode.MESSAGE:
+            channel_id, sequence, log_time, _ = MESSAGE_HEADER.unpack_from(view, offset)
+            name = wanted.get(channel_id)
+            if name is not None:
+                yield name, sequence, log_time, view[offset + MESSAGE_HEADER.size:offset + length].tobytes()
+        offset += length
 
 
 class CollectingSink:

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from edge_pred.runtime.messages import PredictedMode, PredictedObject, PredictionFrame, encode_prediction
-from edge_pred.runtime.replay import PayloadMatch, ReplayedFrame, ReplayRun, compare_frames, observed_tracks
+from edge_pred.runtime.replay import (PayloadMatch, RecordedLog, ReplayedFrame, ReplayRun, compare_frames, observed_tracks,
+                                      read_log)
 
 
 def prediction(latency_ms: float = 3.25, shift: float = 0.0, object_id: str = "17") -> PredictionFrame:
@@ -56,6 +57,62 @@ def test_a_future_is_the_next_30_observed_steps_and_none_with_any_unobserved():
     assert run.future("a", 9) is not None and run.future("a", 10) is None  # step 40 unobserved
     assert run.future("a", 41) is not None and run.future("a", 42) is None  # the last one is 71
     assert run.future("a", 1) is None and run.future("b", 4) is None and run.future("c", 0) is None
+
+
+def write_log(path, use_chunking: bool = True) -> None:
+    """A small serve-like log: the replay's three channels and a drawn scene, chunks of a few messages each."""
+    from mcap.writer import CompressionType, Writer
+
+    from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PERCEPTION_SCHEMA, PREDICTION_SCHEMA
+    from edge_pred.runtime.recorder import METADATA_NAME
+
+    with open(path, "wb") as stream:
+        writer = Writer(stream, chunk_size=2048, compression=CompressionType.ZSTD, use_chunking=use_chunking)
+        writer.start()
+        writer.add_metadata(METADATA_NAME, {"config": "{}", "model_sha256": "ab"})
+        channels = {name: writer.register_channel(topic, "json", writer.register_schema(name, "jsonschema", b"{}"))
+                    for name, topic in ((PERCEPTION_SCHEMA, "p"), (PREDICTION_SCHEMA, "q"), (DIAGNOSTICS_SCHEMA, "d"),
+                                        ("foxglove.SceneUpdate", "/scene"))}
+        rng = np.random.default_rng(1)
+        for rx in (3, 0, 2, 1, 4):  # arrival indices out of order, as rotated files may hold them
+            for name, data in ((PERCEPTION_SCHEMA, rng.bytes(300)), ("foxglove.SceneUpdate", rng.bytes(1500)),
+                               (PREDICTION_SCHEMA, rng.bytes(700)), (DIAGNOSTICS_SCHEMA, json.dumps({"rx": rx}).encode())):
+                writer.add_message(channels[name], log_time=1_000 + rx, publish_time=rx, data=data, sequence=rx)
+        writer.finish()
+
+
+def reference_log(path) -> RecordedLog:
+    """The log as mcap's own iter_messages reads it (read_log before it read the chunks itself)."""
+    from mcap.reader import make_reader
+
+    from edge_pred.runtime.messages import DIAGNOSTICS_SCHEMA, PERCEPTION_SCHEMA, PREDICTION_SCHEMA
+    from edge_pred.runtime.pipeline.records import Received
+
+    recorded = RecordedLog({}, [], {}, {})
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        recorded.metadata = dict(next(iter(reader.iter_metadata())).metadata)
+        for schema, _, message in reader.iter_messages(log_time_order=False):
+            if schema.name == PERCEPTION_SCHEMA:
+                recorded.perception.append(Received(raw=message.data, received_ns=message.log_time, rx_index=message.sequence))
+            elif schema.name == PREDICTION_SCHEMA:
+                recorded.predictions[message.sequence] = message.data
+            elif schema.name == DIAGNOSTICS_SCHEMA:
+                recorded.diagnostics[message.sequence] = json.loads(message.data)
+    recorded.perception.sort(key=lambda r: r.rx_index)
+    return recorded
+
+
+@pytest.mark.parametrize("use_chunking", [True, False], ids=["chunked", "unchunked"])
+def test_the_log_reads_as_mcaps_own_reader_reads_it(tmp_path, use_chunking):
+    path = tmp_path / "serve.mcap"
+    write_log(path, use_chunking)
+    got, expected = read_log([path]), reference_log(path)
+    assert got.metadata == expected.metadata and got.predictions == expected.predictions
+    assert got.diagnostics == expected.diagnostics == {rx: {"rx": rx} for rx in range(5)}
+    assert [(r.raw, r.received_ns, r.rx_index) for r in got.perception] == \
+        [(r.raw, r.received_ns, r.rx_index) for r in expected.perception]
+    assert [r.rx_index for r in got.perception] == list(range(5))
 
 
 def test_a_batch_of_no_frames_is_refused_before_the_log_is_read(tmp_path, caplog):
