@@ -364,7 +364,7 @@ def model_outputs(predictor, prepared: list, batch_frames: int) -> list:
     return shared
 
 
-def accuracy(run: ReplayRun, lane_map) -> dict:
+def accuracy(run: ReplayRun) -> dict:
     """k6 minADE / minFDE / MR (and n) of the replayed predictions against the log's later positions."""
     from edge_pred.contract import PRED_STEPS
     from edge_pred.metrics import TargetErrors, summarize, target_errors
@@ -383,10 +383,21 @@ def accuracy(run: ReplayRun, lane_map) -> dict:
         prediction = Prediction(xy=xy, sigma=np.zeros((n, k, PRED_STEPS, 3), dtype=np.float32),
                                 prob=prob.astype(np.float32), lane_index=np.full((n, k), -1))
         # map-frame paths and truths: identity agent frame (distances do not depend on the frame)
-        parts.append(target_errors(prediction, futures, np.zeros((n, 2)), np.zeros(n), lane_map))
+        parts.append(target_errors(prediction, futures, np.zeros((n, 2)), np.zeros(n), EVERYWHERE_DRIVABLE))
     errors = TargetErrors.concat(parts)
     k6 = asdict(summarize(errors).k6)
     return {"minade": k6["minade"], "minfde": k6["minfde"], "mr": k6["mr"], "n": errors.count}
+
+
+class EverywhereDrivable:
+    """A map whose drivable area holds every point: `accuracy`'s for `target_errors`, whose DAC the report does
+    not give (the map's drivable-area test took half of the scoring's time)."""
+
+    def inside_drivable_area(self, xy: np.ndarray) -> np.ndarray:
+        return np.ones(xy.shape[:-1], dtype=bool)
+
+
+EVERYWHERE_DRIVABLE = EverywhereDrivable()
 
 
 def frame_order(batches: list) -> list[tuple[int, object, int]]:
@@ -424,7 +435,7 @@ class ReplayReport:
     counters: dict = field(default_factory=dict)
 
 
-def build_report(recorded: RecordedLog, run: ReplayRun, lane_map, model_sha256: str, counters: dict,
+def build_report(recorded: RecordedLog, run: ReplayRun, model_sha256: str, counters: dict,
                  started: float) -> ReplayReport:
     """The report; started: time.perf_counter() when the replay began (before reading the log)."""
     replayed = {f.rx_index: f for f in run.frames}
@@ -439,7 +450,7 @@ def build_report(recorded: RecordedLog, run: ReplayRun, lane_map, model_sha256: 
         predicted=len(run.frames),
         matched=sum(c.matched for c in comparisons),
         max_abs_diff=max(diffs) if diffs else None,
-        k6=accuracy(run, lane_map),
+        k6=accuracy(run),
         latency_ms=_percentiles(run.frame_ms),
         recorded_latency_ms=_percentiles(serve_latency),
         stage_share={stage: round(total / grand, 4) for stage, total in totals.items()},
@@ -490,7 +501,7 @@ def run(args: argparse.Namespace) -> int:
     pipe = make_pipeline(config, lane_map, predictor, RecordedBudget(over_budget), CollectingSink())
     settle_garbage_collector()  # as serve does before its first frame
     result = replay_frames(recorded, pipe, args.batch_frames)
-    report = build_report(recorded, result, lane_map, predictor.sha256, asdict(pipe.counters), started)
+    report = build_report(recorded, result, predictor.sha256, asdict(pipe.counters), started)
     if args.plot:
         from edge_pred.runtime.plots import PlotSettings, write_plots
 

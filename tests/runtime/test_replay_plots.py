@@ -135,14 +135,11 @@ def replay_in_process(log_path: Path, batch_frames: int = 1):
 @pytest.fixture(scope="module")
 def replayed(ngsim_log):
     """The log replayed in-process frame by frame: (recorded, run, report)."""
-    from edge_pred.runtime.config import config_from_json
-    from edge_pred.runtime.mapfile import load_map
     from edge_pred.runtime.replay import build_report
 
     started = time.perf_counter()
     recorded, run, counters, _ = replay_in_process(ngsim_log)
-    lane_map = load_map(config_from_json(json.loads(recorded.metadata["config"])).map.path)
-    return recorded, run, build_report(recorded, run, lane_map, "", counters, started)
+    return recorded, run, build_report(recorded, run, "", counters, started)
 
 
 TIMING_FIELDS = ("stages_ms", "total_ms", "cpu_ms", "model_cpu_ms")
