@@ -60,6 +60,12 @@ class TargetErrors:
         return int(self.fde.shape[0])
 
 
+def _drivable_share(xy: np.ndarray, origin: np.ndarray, yaw: np.ndarray, lane_map: LaneMap) -> np.ndarray:
+    """(N,) the share of each target's mode points (xy (N, K, T, 2), agent frame) inside the drivable area."""
+    inside = lane_map.inside_drivable_area(from_agent_frame(xy, origin, yaw))
+    return inside.reshape(len(xy), -1).mean(axis=1)
+
+
 def _best_of_k(dist: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Best-by-FDE mode among the first k of dist (N, K, T): (index (N,), its ADE (N,), its FDE (N,))."""
     top = dist[:, :k]
@@ -73,12 +79,13 @@ def target_errors(
     future: np.ndarray,
     origin: np.ndarray,
     yaw: np.ndarray,
-    lane_map: LaneMap,
+    lane_map: LaneMap | None,
 ) -> TargetErrors:
     """Metrics of N targets.
 
     prediction: the targets' rows, xy (N, K, 30, 2) agent frame; future: (N, 30, 2) true positions, agent
-    frame; origin (N, 2), yaw (N,): the agent frames, to map the modes back for DAC on lane_map.
+    frame; origin (N, 2), yaw (N,): the agent frames, to map the modes back for DAC on lane_map (None: no DAC,
+    NaN, for a caller that does not report it).
     """
     count = future.shape[0]
     if count == 0:
@@ -90,7 +97,7 @@ def target_errors(
     prob6 = prediction.prob[:, :6].astype(np.float64)
     prob6 = prob6 / prob6.sum(axis=1, keepdims=True)
     p_best = prob6[np.arange(count), best6]
-    inside = lane_map.inside_drivable_area(from_agent_frame(xy[:, :6], origin, yaw))
+    dac = np.full(count, np.nan) if lane_map is None else _drivable_share(xy[:, :6], origin, yaw, lane_map)
     return TargetErrors(
         ade=dist[:, 0].mean(axis=1),
         fde=dist[:, 0, -1],
@@ -98,7 +105,7 @@ def target_errors(
         minfde3=minfde3,
         minade6=minade6,
         minfde6=minfde6,
-        dac=inside.reshape(count, -1).mean(axis=1),
+        dac=dac,
         brier_minfde=minfde6 + (1.0 - p_best) ** 2,
     )
 

@@ -383,21 +383,11 @@ def accuracy(run: ReplayRun) -> dict:
         prediction = Prediction(xy=xy, sigma=np.zeros((n, k, PRED_STEPS, 3), dtype=np.float32),
                                 prob=prob.astype(np.float32), lane_index=np.full((n, k), -1))
         # map-frame paths and truths: identity agent frame (distances do not depend on the frame)
-        parts.append(target_errors(prediction, futures, np.zeros((n, 2)), np.zeros(n), EVERYWHERE_DRIVABLE))
+        parts.append(target_errors(prediction, futures, np.zeros((n, 2)), np.zeros(n), None))
     errors = TargetErrors.concat(parts)
     k6 = asdict(summarize(errors).k6)
     return {"minade": k6["minade"], "minfde": k6["minfde"], "mr": k6["mr"], "n": errors.count}
 
-
-class EverywhereDrivable:
-    """A map whose drivable area holds every point: `accuracy`'s for `target_errors`, whose DAC the report does
-    not give (the map's drivable-area test took half of the scoring's time)."""
-
-    def inside_drivable_area(self, xy: np.ndarray) -> np.ndarray:
-        return np.ones(xy.shape[:-1], dtype=bool)
-
-
-EVERYWHERE_DRIVABLE = EverywhereDrivable()
 
 
 def frame_order(batches: list) -> list[tuple[int, object, int]]:
