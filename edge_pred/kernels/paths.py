@@ -219,11 +219,11 @@ CODE_APART = np.int32(2 * WORD_WHOLES << 10)  # the code of a value _write_decim
 
 
 @njit(inline="always", error_model="numpy")
-def _value_codes(values, row, codes, apart, first, scale, units_per_one, pad, word_wholes):
-    """Per value i of values[row], into codes[first + i] (int32): (2 whole + sign) << 10 | fraction (its
-    whole part and whether it prints a "-", the fraction as _put_short_fraction takes it) where the whole part
-    is under word_wholes, else CODE_APART, and the value into apart[first + i]. Returns whether every value is
-    one _decimal_units accepts. A loop without a branch, which the compiler vectorises (the division too)."""
+def _value_codes(values, row, codes, scale, units_per_one, pad, word_wholes):
+    """Per value i of values[row], into codes[i] (int32): (2 whole + sign) << 10 | fraction (its whole part and
+    whether it prints a "-", the fraction as _put_short_fraction takes it) where the whole part is under
+    word_wholes, else CODE_APART (written from the value itself). Returns whether every value is one
+    _decimal_units accepts. A loop without a branch, which the compiler vectorises (the division too)."""
     decimals = True
     for i in range(values.shape[1]):
         value = values[row, i]
@@ -234,18 +234,17 @@ def _value_codes(values, row, codes, apart, first, scale, units_per_one, pad, wo
         whole = np.floor(magnitude)  # a float: math.floor's int64 would go through a scalar conversion
         sign = 512.0 - math.copysign(512.0, value)  # 1024.0 where the sign bit is set, else 0.0
         code = whole * 2048.0 + sign + (units - whole * units_per_one) * pad
-        codes[first + i] = np.int32(code) if decimal & (whole < word_wholes) else CODE_APART
-        apart[first + i] = value
+        codes[i] = np.int32(code) if decimal & (whole < word_wholes) else CODE_APART
     return decimals
 
 
 @njit(inline="always", error_model="numpy")
-def _write_lists(out, n, codes, apart, first, count, width, scale, units_per_one, groups, pad):
-    """Writes the count values of codes[first:] and apart[first:] (_value_codes), count / width points of width
-    values, as orjson writes them, [[v, ...], ...] (the text of _write_decimal); returns the end (n and the
-    end uint64). A coded value is two 8-byte stores: the text of its sign, whole part and point, then that of
-    its fraction and comma, each from its table (up to 6 bytes past the end, which the next store covers); a
-    value coded CODE_APART is _write_decimal's text and a comma."""
+def _write_lists(out, n, codes, values, row, first, count, width, scale, units_per_one, groups, pad):
+    """Writes the count values of values[row, first:] (their codes codes[first:], _value_codes), count / width
+    points of width values, as orjson writes them, [[v, ...], ...] (the text of _write_decimal); returns the end
+    (n and the end uint64). A coded value is two 8-byte stores: the text of its sign, whole part and point, then
+    that of its fraction and comma, each from its table (up to 6 bytes past the end, which the next store
+    covers); a value coded CODE_APART is _write_decimal's text and a comma."""
     out[n] = 91  # "["
     n += np.uint64(1)
     for t in range(first, first + count, width):
@@ -261,7 +260,7 @@ def _write_lists(out, n, codes, apart, first, count, width, scale, units_per_one
                 _store_word(out, n, fraction_text)
                 n += fraction_text >> np.uint64(56)
             else:
-                value = apart[c]
+                value = values[row, c]
                 n = _write_decimal(out, n, value, _decimal_units(value, scale), units_per_one, groups, pad)
                 out[n] = 44  # ","
                 n += np.uint64(1)
@@ -303,18 +302,18 @@ def objects_json(strings, fallback, prob, prob_decimals, lane_index, xy, sigma, 
     to write that object instead.
 
     Each object's values are coded first (_value_codes, one vectorised loop per array), then written from the
-    codes (_write_lists, inlined, with one return: numba counts no reference per list)."""
+    codes (_write_lists, inlined, with one return: numba counts no reference per list), a value coded
+    CODE_APART from the value itself."""
     count, modes = prob.shape
     if not 0 <= decimals <= MAX_FIXED_DECIMALS:
         return np.empty(0, dtype=np.uint8), np.zeros(count, dtype=np.int64)
     scale, units_per_one, groups, pad = _decimal_format(decimals)
     prob_scale, prob_units_per_one, prob_groups, prob_pad = _decimal_format(prob_decimals)
     steps = xy.shape[2]
-    # one flat row per object (explicit sizes: a reshape of 0 rows cannot infer them), one code per value of an object
+    # one flat row per object (explicit sizes: a reshape of 0 rows cannot infer them)
     xy_count, sigma_count = steps * xy.shape[3], steps * sigma.shape[3]  # a mode's values
     xy_rows, sigma_rows = xy.reshape(count, modes * xy_count), sigma.reshape(count, modes * sigma_count)
-    object_values = xy_rows.shape[1] + sigma_rows.shape[1]
-    codes, apart = np.empty(object_values, dtype=np.int32), np.empty(object_values)
+    xy_codes, sigma_codes = np.empty(xy_rows.shape[1], dtype=np.int32), np.empty(sigma_rows.shape[1], dtype=np.int32)
     word_wholes = WORD_WHOLES if groups == 1 else 0  # the tables hold fractions of 3 digits at most
     fixed = len(_ID) + len(_FALLBACK) + len(_FALSE) + len(_MODES) + 2
     text_ends = _string_ends(strings)  # string k's text: strings[text_ends[k - 1] + 1:text_ends[k]] (from 1 for k 0)
@@ -328,8 +327,8 @@ def objects_json(strings, fallback, prob, prob_decimals, lane_index, xy, sigma, 
     n = 0
     for r in range(count):
         start = n
-        decimal = _value_codes(xy_rows, r, codes, apart, 0, scale, units_per_one, pad, word_wholes)
-        decimal &= _value_codes(sigma_rows, r, codes, apart, modes * xy_count, scale, units_per_one, pad, word_wholes)
+        decimal = _value_codes(xy_rows, r, xy_codes, scale, units_per_one, pad, word_wholes)
+        decimal &= _value_codes(sigma_rows, r, sigma_codes, scale, units_per_one, pad, word_wholes)
         if not decimal:
             ends[r] = n  # no text: orjson writes this object
             continue
@@ -351,11 +350,12 @@ def objects_json(strings, fallback, prob, prob_decimals, lane_index, xy, sigma, 
                 n = _put(out, n, strings, text_ends[count + lane - 1] + 1, text_ends[count + lane])
             for part in range(2):  # the path, then the Gaussians: one inlined copy of _write_lists
                 if part == 0:
-                    n, first, length, width = _put(out, n, _XY, 0, len(_XY)), h * xy_count, xy_count, xy.shape[3]
+                    n, codes, values = _put(out, n, _XY, 0, len(_XY)), xy_codes, xy_rows
+                    first, length, width = h * xy_count, xy_count, xy.shape[3]
                 else:
-                    n, first = _put(out, n, _SIGMA, 0, len(_SIGMA)), modes * xy_count + h * sigma_count
-                    length, width = sigma_count, sigma.shape[3]
-                n = np.int64(_write_lists(out, np.uint64(n), codes, apart, first, length, width, scale, units_per_one,
+                    n, codes, values = _put(out, n, _SIGMA, 0, len(_SIGMA)), sigma_codes, sigma_rows
+                    first, length, width = h * sigma_count, sigma_count, sigma.shape[3]
+                n = np.int64(_write_lists(out, np.uint64(n), codes, values, r, first, length, width, scale, units_per_one,
                                           groups, pad))
             out[n], out[n + 1] = 125, 44  # "},"
             n += 2
