@@ -71,7 +71,6 @@ def replay_runs(logs: list[Path], runs: int, batch_frames: int) -> list[dict]:
     lane_map = load_map(config.map.path, projection=config.map.lanelet2_projection())
     predictor = OnnxPredictor(config.model.path, threads=config.model.threads)
     over_budget = {rx for rx, d in recorded.diagnostics.items() if d.get("over_budget")}
-    replay.import_numba_typeof_dependencies()
     meter = StageMeter()
     meter.install()
     settle_garbage_collector()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+# numba's typeof of an array reads numpy.ma, which numpy loads lazily: imported here, not in a first frame (25 to 50 ms)
+import numpy.ma  # noqa: F401
 from numba import njit
 
 F1, F2, F3 = "float64[::1]", "float64[:, ::1]", "float64[:, :, ::1]"  # C-contiguous arrays, as numba spells them

@@ -456,13 +456,6 @@ def build_report(recorded: RecordedLog, run: ReplayRun, model_sha256: str, count
     )
 
 
-def import_numba_typeof_dependencies() -> None:
-    """Import numpy.ma, which numba's typeof of an array imports on a process's first kernel call (numpy loads
-    it lazily): 25 to 50 ms of CPU, a start-up cost like loading the model, paid before the replay's clock
-    starts rather than inside its first frame."""
-    import numpy.ma  # noqa: F401
-
-
 def run(args: argparse.Namespace) -> int:
     from edge_pred.errors import ManifestError, MapError
     from edge_pred.runtime.config import config_from_json
@@ -487,7 +480,6 @@ def run(args: argparse.Namespace) -> int:
         log.error("replay cannot start: %s", exc)
         return 2
     over_budget = {rx for rx, d in recorded.diagnostics.items() if d.get("over_budget")}
-    import_numba_typeof_dependencies()
     pipe = make_pipeline(config, lane_map, predictor, RecordedBudget(over_budget), CollectingSink())
     settle_garbage_collector()  # as serve does before its first frame
     result = replay_frames(recorded, pipe, args.batch_frames)
