@@ -23,7 +23,7 @@ from functools import cached_property, lru_cache
 
 import numpy as np
 
-from edge_pred.contract import DT_S, MAX_MODES, PRED_STEPS
+from edge_pred.contract import DT_S, MAX_MODES, OBS_STEPS, PRED_STEPS
 from edge_pred.data.windows import LabelledSample
 from edge_pred.features import FeatureBatch
 from edge_pred.kernels.kalman import constant_velocity_modes, filtered_means
@@ -98,10 +98,24 @@ def _read_only(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
     return arrays
 
 
-@lru_cache(maxsize=None)
 def filtered_covariances(steps: int) -> tuple[np.ndarray, np.ndarray]:
     """(covariance after 0 .. steps - 1 updates (steps, 4, 4), the gain of updates 1 .. steps - 1 (steps - 1, 4, 4))
-    of the filter started on one measurement, the same for every agent; computed once per `steps`, read-only."""
+    of the filter started on one measurement, the same for every agent; read-only views of one table of at least
+    OBS_STEPS steps, computed once (the first k steps of a longer run are those of a run of k steps), so that the
+    first frames of a stream, whose histories grow one step a frame, share it."""
+    covs, gains = _filter_table(max(steps, OBS_STEPS))
+    return covs[:steps], gains[:steps - 1]
+
+
+def predicted_sigmas(steps: int) -> np.ndarray:
+    """(steps, PRED_STEPS, 3) float32 (sigma_x, sigma_y, rho) of the position covariance at each future step of
+    an agent filtered with 0 .. steps - 1 updates; a read-only view of one table, as `filtered_covariances`."""
+    return _sigma_table(max(steps, OBS_STEPS))[:steps]
+
+
+@lru_cache(maxsize=None)
+def _filter_table(steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """`filtered_covariances` of steps steps, computed; read-only."""
     r = np.diag([KF_POSITION_SIGMA_M**2] * 2 + [KF_VELOCITY_SIGMA_MPS**2] * 2)
     f, q = _cv_matrices(DT_S)
     covs, gains = [r], []
@@ -114,21 +128,15 @@ def filtered_covariances(steps: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=None)
-def predicted_position_covariances(steps: int) -> np.ndarray:
-    """(steps, PRED_STEPS, 2, 2): the position covariance at each future step of an agent filtered with
-    0 .. steps - 1 updates (`filtered_covariances(steps)` propagated by the CV model); read-only."""
+def _sigma_table(steps: int) -> np.ndarray:
+    """`predicted_sigmas` of steps steps, computed from `_filter_table(steps)`'s covariances propagated by the
+    CV model; read-only."""
     f, q = _cv_matrices(DT_S)
-    cov, position_cov = filtered_covariances(steps)[0], []
+    cov, position_cov = _filter_table(steps)[0], []
     for _ in range(PRED_STEPS):
         cov = f @ cov @ f.T + q
         position_cov.append(cov[:, :2, :2])
-    return _read_only(np.stack(position_cov, axis=1))[0]
-
-
-@lru_cache(maxsize=None)
-def predicted_sigmas(steps: int) -> np.ndarray:
-    """(steps, PRED_STEPS, 3) float32 (sigma_x, sigma_y, rho) of `predicted_position_covariances(steps)`; read-only."""
-    c = predicted_position_covariances(steps)
+    c = np.stack(position_cov, axis=1)
     sx, sy = np.sqrt(c[..., 0, 0]), np.sqrt(c[..., 1, 1])
     return _read_only(np.stack([sx, sy, c[..., 0, 1] / (sx * sy)], axis=-1).astype(np.float32))[0]
 

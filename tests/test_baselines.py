@@ -127,6 +127,20 @@ def test_kalman_cv_s_one_pass_is_kalman_filter_s_means_moved_on_and_the_sigmas_o
     assert out.prob.tolist() == [[1.0]] * count and out.lane_index.tolist() == [[-1]] * count
 
 
+def test_the_filter_tables_of_short_histories_are_the_first_rows_of_the_shared_table_bit_for_bit():
+    """`filtered_covariances` and `predicted_sigmas` of k steps (views of one table of OBS_STEPS steps or more)
+    against the same tables computed for a run of k steps alone, below, at and above OBS_STEPS."""
+    from edge_pred.baselines import _filter_table, _sigma_table, filtered_covariances, predicted_sigmas
+
+    for steps in range(1, OBS_STEPS + 4):
+        covs, gains = filtered_covariances(steps)
+        alone_covs, alone_gains = _filter_table.__wrapped__(steps)
+        assert covs.shape == (steps, 4, 4) and gains.shape == (steps - 1, 4, 4)
+        assert covs.tobytes() == alone_covs.tobytes() and gains.tobytes() == alone_gains.tobytes()
+        assert predicted_sigmas(steps).tobytes() == _sigma_table.__wrapped__(steps).tobytes()
+        assert not covs.flags.writeable and not predicted_sigmas(steps).flags.writeable
+
+
 def test_kalman_cv_s_modes_map_to_the_map_frame_in_one_pass_as_the_modes_read_bit_for_bit():
     """The fallback's one-pass map-frame kernel against its modes as read (`constant_velocity_modes`) mapped by
     `map_frame_modes`: the same paths, Gaussians, probabilities, lanes."""
