@@ -22,6 +22,10 @@ ONNX Runtime runs faster (torch only; the trained model is never changed).
   nn.LSTM without sequence_lens, so the node comes from the custom op `lstm_last_hidden` and its translation
   (`CUSTOM_TRANSLATIONS`, which `edge_pred.export.exporter.to_onnx` hands torch.onnx.export).
 
+- `RowsLinear`: the interaction's and the lane attention's layers, applied to (agents, neighbours or lanes, ...)
+  inputs, each one Gemm over the rows flattened to 2-D (bias fused, and ONNX Runtime fuses the ReLU after it)
+  instead of the MatMul and separate Add that nn.Linear exports to on a 3-D input: the same products, bit for bit.
+
 `export_rewrites` applies each rewrite that fits to a copy of the model and names those applied (the manifest's
 `rewrites`). `edge-pred export` validates the rewritten graph against the unmodified torch model, so a rewrite
 that stops computing the trained function fails the export check instead of shipping.
@@ -56,6 +60,8 @@ BLOCKED_DECODER_REWRITE = ("MLP decoder outputs as three layers, the step sums f
                            "(edge_pred.export.rewrite.BlockedMLPDecoder)")
 LAST_HIDDEN_REWRITE = ("history LSTMs read at hist_len - 1 through their sequence lengths "
                        "(edge_pred.export.rewrite.LastHiddenTrajectoryEncoder)")
+ROWS_LINEAR_REWRITE = ("interaction and lane-key layers as one Gemm over flattened rows, bias fused "
+                       "(edge_pred.export.rewrite.RowsLinear)")
 ONNX_GATES = (0, 3, 1, 2)  # ONNX LSTM's gate blocks (i, o, f, c) as indices into nn.LSTM's (i, f, g, o)
 
 
@@ -160,6 +166,42 @@ class GemmLaneEncoder(nn.Module):
         encoded = self.out(h.amax(dim=1))
         slots = torch.zeros(count * width, encoded.shape[-1], dtype=encoded.dtype, device=encoded.device)
         return slots.index_copy(0, real, encoded).reshape(count, width, -1)
+
+
+class RowsLinear(nn.Module):
+    """Drop-in for an nn.Linear (with bias), or an nn.Sequential of such layers and ReLUs, on inputs of any rank:
+    each layer one GEMM over the rows flattened to 2-D once, the bias its C input (ONNX Gemm, which ONNX Runtime
+    fuses with the ReLU after it), instead of a MatMul over the leading axes and a separate Add."""
+
+    def __init__(self, layers: nn.Linear | nn.Sequential) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(layers if isinstance(layers, nn.Sequential) else [layers])
+
+    def forward(self, x: Tensor) -> Tensor:
+        rows = x.reshape(-1, x.shape[-1])
+        for layer in self.layers:
+            rows = torch.addmm(layer.bias, rows, layer.weight.t()) if isinstance(layer, nn.Linear) else layer(rows)
+        return rows.reshape(*x.shape[:-1], rows.shape[-1])
+
+
+def _rows_ready(module: nn.Module) -> bool:
+    """Whether module is a biased nn.Linear or an nn.Sequential of those and ReLUs."""
+    if isinstance(module, nn.Sequential):
+        return len(module) > 0 and all(_rows_ready(m) or isinstance(m, nn.ReLU) for m in module)
+    return isinstance(module, nn.Linear) and module.bias is not None
+
+
+def _with_rows_linears(module: nn.Module) -> int:
+    """Replace every `_rows_ready` child under module by a `RowsLinear`, in place (a Sequential as a whole);
+    how many were replaced."""
+    replaced = 0
+    for name, child in list(module.named_children()):
+        if _rows_ready(child):
+            setattr(module, name, RowsLinear(child))
+            replaced += 1
+        else:
+            replaced += _with_rows_linears(child)
+    return replaced
 
 
 def _gemm_ready(encoder: object) -> bool:
@@ -281,6 +323,9 @@ def export_rewrites(model: nn.Module) -> tuple[nn.Module, list[str]]:
     if _gemm_ready(getattr(rewritten, "lanes", None)):
         rewritten.lanes = GemmLaneEncoder(rewritten.lanes)
         applied.append(LANE_GEMM_REWRITE)
+    per_neighbour = [m for m in (getattr(rewritten, "interaction", None), getattr(rewritten, "attention", None)) if m is not None]
+    if sum(_with_rows_linears(m) for m in per_neighbour):
+        applied.append(ROWS_LINEAR_REWRITE)
     if _last_hidden_ready(getattr(rewritten, "trajectory", None)):
         rewritten.trajectory = LastHiddenTrajectoryEncoder(rewritten.trajectory)
         applied.append(LAST_HIDDEN_REWRITE)

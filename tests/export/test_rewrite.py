@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import onnx
 import pytest
@@ -17,13 +19,15 @@ from edge_pred.export.rewrite import (
     HOIST_REWRITE,
     LANE_GEMM_REWRITE,
     LAST_HIDDEN_REWRITE,
+    ROWS_LINEAR_REWRITE,
     BlockedMLPDecoder,
     GemmLaneEncoder,
     LastHiddenTrajectoryEncoder,
     RepeatedInputLSTM,
+    RowsLinear,
     export_rewrites,
 )
-from edge_pred.model.lane_attention import LaneEncoder, MLPDecoder, TrajectoryEncoder
+from edge_pred.model.lane_attention import InteractionAttention, LaneAttentionHead, LaneEncoder, MLPDecoder, TrajectoryEncoder
 
 
 def test_repeated_input_lstm_equals_nn_lstm_on_a_repeated_input():
@@ -105,6 +109,24 @@ def test_blocked_decoder_equals_the_mlp_decoder_value_for_value():
         torch.testing.assert_close(getattr(got, name), getattr(expected, name), rtol=1e-6, atol=1e-6, msg=name)
 
 
+def test_rows_linear_attention_layers_equal_the_layers_as_trained_bit_for_bit():
+    """The interaction and the lane attention with every layer as `RowsLinear` give the same bits."""
+    from edge_pred.export.rewrite import _with_rows_linears
+
+    torch.manual_seed(12)
+    interaction, head = InteractionAttention(traj_dim=16, hidden=8).eval(), LaneAttentionHead(16, 12, 8).eval()
+    traj, nbr_idx = torch.randn(9, 16), torch.randint(0, 9, (9, 5))
+    nbr_rel, nbr_mask, lanes = torch.randn(9, 5, 4), torch.rand(9, 5) < 0.7, torch.randn(9, 6, 12)
+    with torch.no_grad():
+        expected = interaction(traj, nbr_idx, nbr_rel, nbr_mask), head(traj, lanes)
+        rewritten = [copy.deepcopy(module) for module in (interaction, head)]
+        assert [_with_rows_linears(module) for module in rewritten] == [4, 2]  # a Sequential counts once
+        got = rewritten[0](traj, nbr_idx, nbr_rel, nbr_mask), rewritten[1](traj, lanes)
+    assert isinstance(rewritten[0].neighbour, RowsLinear) and isinstance(rewritten[1].key, RowsLinear)
+    for g, e in zip(got, expected):
+        torch.testing.assert_close(g, e, rtol=0, atol=0)
+
+
 def test_rewritten_model_matches_the_model_as_trained_and_leaves_it_untouched(exported_tiny):
     model = exported_tiny.torch_model
     rewritten, applied = export_rewrites(model)
@@ -112,7 +134,7 @@ def test_rewritten_model_matches_the_model_as_trained_and_leaves_it_untouched(ex
     assert isinstance(rewritten.trajectory, LastHiddenTrajectoryEncoder)
     assert isinstance(model.decoder.lstm, nn.LSTM) and isinstance(model.lanes, LaneEncoder)
     assert isinstance(model.trajectory, TrajectoryEncoder)
-    assert applied == [HOIST_REWRITE, LANE_GEMM_REWRITE, LAST_HIDDEN_REWRITE]
+    assert applied == [HOIST_REWRITE, LANE_GEMM_REWRITE, ROWS_LINEAR_REWRITE, LAST_HIDDEN_REWRITE]
     inputs = case_inputs(next(c for c in VALIDATION_CASES if c.name == "ragged_histories"))
     expected, got = run_torch(model, inputs), run_torch(rewritten, inputs)
     for name in expected:
@@ -120,7 +142,8 @@ def test_rewritten_model_matches_the_model_as_trained_and_leaves_it_untouched(ex
 
 
 def test_manifest_names_the_rewrites_the_shipped_graph_went_through(exported_tiny):
-    assert load_manifest(exported_tiny.model_path).rewrites == [HOIST_REWRITE, LANE_GEMM_REWRITE, LAST_HIDDEN_REWRITE]
+    assert load_manifest(exported_tiny.model_path).rewrites == [HOIST_REWRITE, LANE_GEMM_REWRITE, ROWS_LINEAR_REWRITE,
+                                                                 LAST_HIDDEN_REWRITE]
 
 
 def test_the_shipped_setting_exports_with_its_rewrites_and_is_checked_against_the_same_setting(tmp_path):
@@ -140,7 +163,7 @@ def test_the_shipped_setting_exports_with_its_rewrites_and_is_checked_against_th
     report = export_checkpoint(tmp_path / "mlp.pt", out, decode_lanes=2)
     assert report.passed, report.table() + "\n" + "\n".join(report.problems)
     manifest = load_manifest(out)
-    assert manifest.rewrites == [BLOCKED_DECODER_REWRITE, LANE_GEMM_REWRITE, LAST_HIDDEN_REWRITE]
+    assert manifest.rewrites == [BLOCKED_DECODER_REWRITE, LANE_GEMM_REWRITE, ROWS_LINEAR_REWRITE, LAST_HIDDEN_REWRITE]
     assert manifest.provenance.decode_lanes == 2
     shapes = graph_axes(onnx.load(str(out)))
     assert shapes["prob"] == ("A", 2 * 2) and shapes["mu"] == ("A", 2 * 2, PRED_STEPS, 2) and shapes["lane_prob"] == ("A", "L")
