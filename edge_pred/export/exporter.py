@@ -78,9 +78,38 @@ def strip_debug_metadata(model) -> None:
             graphs.extend(sub for attr in node.attribute for sub in attr.graphs)
 
 
+def drop_unused_optional_outputs(model) -> list[str]:
+    """Unname every node output that no node reads, the graph does not return and the op's schema marks optional
+    (the LSTM nodes' Y of every step, of which the graph reads only Y_h), in place, so that ONNX Runtime neither
+    allocates nor writes it; the names dropped. Only the top-level graph (this export has no subgraphs)."""
+    import onnx
+
+    graph = model.graph
+    read = {name for node in graph.node for name in node.input} | {value.name for value in graph.output}
+    opsets = {o.domain or "ai.onnx": o.version for o in model.opset_import}
+    dropped = []
+    for node in graph.node:
+        domain = node.domain or "ai.onnx"
+        if domain != "ai.onnx" or not onnx.defs.has(node.op_type):
+            continue
+        schema = onnx.defs.get_schema(node.op_type, opsets[domain])
+        for index, name in enumerate(node.output):
+            if name and name not in read and index < len(schema.outputs) and schema.outputs[index].option == \
+                    onnx.defs.OpSchema.FormalParameterOption.Optional:
+                node.output[index] = ""
+                dropped.append(name)
+        while node.output and not node.output[-1]:
+            node.output.pop()
+    kept = [value for value in graph.value_info if value.name not in set(dropped)]
+    del graph.value_info[:]
+    graph.value_info.extend(kept)
+    return dropped
+
+
 def to_onnx(torch_model, opset: int = DEFAULT_OPSET, rewrite: bool = True):
-    """(onnx.ModelProto of the model's inference path with symbolic A, L, M (asserted) and no debug
-    metadata, the names of the rewrites applied). rewrite: apply `edge_pred.export.rewrite.export_rewrites`
+    """(onnx.ModelProto of the model's inference path with symbolic A, L, M (asserted), no debug metadata
+    and no unread optional output (`drop_unused_optional_outputs`), the names of the rewrites applied).
+    rewrite: apply `edge_pred.export.rewrite.export_rewrites`
     (False: the model as trained)."""
     import torch
 
@@ -110,6 +139,7 @@ def to_onnx(torch_model, opset: int = DEFAULT_OPSET, rewrite: bool = True):
         )
     model = program.model_proto
     strip_debug_metadata(model)
+    drop_unused_optional_outputs(model)
     assert_symbolic_axes(model)
     return model, rewrites
 

@@ -178,3 +178,31 @@ def test_a_model_without_lanes_or_a_rewritable_decoder_exports_as_it_is():
     model.decoder.lstm = nn.LSTM(model.decoder.lstm.input_size, 8, batch_first=True, num_layers=2)  # not rewritable
     model.trajectory.vel_lstm = nn.LSTM(2, 8, batch_first=True, num_layers=2)
     assert export_rewrites(model) == (model, [])
+
+
+def test_unread_optional_outputs_are_unnamed_and_the_graph_computes_the_same():
+    """The LSTM's per-step Y, read by no node, loses its name (ONNX Runtime then never writes it); TopK's values,
+    also unread but required by its schema, keep theirs; Y_h is the same bits."""
+    import onnxruntime as ort
+    from onnx import TensorProto, helper, numpy_helper
+
+    from edge_pred.export.exporter import drop_unused_optional_outputs
+
+    rng = np.random.default_rng(13)
+    weights = [numpy_helper.from_array(rng.standard_normal(shape).astype(np.float32), name)
+               for name, shape in (("W", (1, 32, 2)), ("R", (1, 32, 8)), ("B", (1, 64)))]  # fmt: skip
+    weights.append(numpy_helper.from_array(np.array([2], dtype=np.int64), "k"))
+    nodes = [helper.make_node("LSTM", ["x", "W", "R", "B"], ["y_all", "y_last"], hidden_size=8),
+             helper.make_node("Squeeze", ["y_last"], ["h"]),
+             helper.make_node("TopK", ["h", "k"], ["top_values", "top_index"])]  # fmt: skip
+    graph = helper.make_graph(nodes, "g", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [5, 3, 2])],
+                              [helper.make_empty_tensor_value_info(n) for n in ("h", "top_index")], weights)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    x = {"x": rng.standard_normal((5, 3, 2)).astype(np.float32)}
+    before = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, x)
+    assert drop_unused_optional_outputs(model) == ["y_all"]
+    assert list(model.graph.node[0].output) == ["", "y_last"]
+    assert list(model.graph.node[2].output) == ["top_values", "top_index"]
+    after = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, x)
+    for b, a in zip(before, after):
+        np.testing.assert_array_equal(a, b)
