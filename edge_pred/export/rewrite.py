@@ -14,7 +14,8 @@ ONNX Runtime runs faster (torch only; the trained model is never changed).
   (and no Split copying the three blocks apart); the corrections' rows summed over the steps and scaled at
   export (the cumulative sum and the STEP_SCALE_M multiply are linear in the layer's output, so they fold into
   its weights and bias), which leaves no CumSum or Mul on the (N, S, 30, 2) means; the Gaussians' other
-  transforms are `GaussianHead`'s, element for element.
+  transforms are `GaussianHead`'s, element for element, the sigmas laid out channel-major so that the
+  (sigma_x, sigma_y, rho) triples come from a Concat of whole blocks and one Transpose.
 - `LastHiddenTrajectoryEncoder`: `TrajectoryEncoder`'s two history LSTMs, each one ONNX LSTM node given hist_len
   as its sequence_lens, read from its final hidden state Y_h (the state at step hist_len - 1) instead of every
   step's output transposed and gathered there (`gather_last_valid`): the same arithmetic, bit for bit, with the
@@ -225,8 +226,10 @@ def _rows_of(layer: nn.Linear, rows: Tensor) -> nn.Linear:
 class BlockedMLPDecoder(nn.Module):
     """Drop-in for `MLPDecoder`: its output layer as three layers of its rows, the mean corrections (S, T, 2) with
     their rows summed over the steps and scaled by STEP_SCALE_M (in float64, then float32: each output is the
-    anchor's offset itself), the sigmas (S, T, 2), the rhos (S, T); each reshaped in place, then transformed as
-    `GaussianHead` transforms them (rho's multiply before its trailing axis of 1, as there)."""
+    anchor's offset itself), the sigmas channel-major (S, 2, T), the rhos (S, T); each reshaped in place, then
+    transformed as `GaussianHead` transforms them. The sigmas and rhos are joined as (S, 3, T) blocks and
+    transposed to (S, T, 3) (a Concat of whole blocks and one Transpose: a Concat on the trailing axis copies
+    2 and 1 values per step, 2 to 3x slower in ONNX Runtime)."""
 
     def __init__(self, decoder: MLPDecoder) -> None:
         super().__init__()
@@ -234,7 +237,8 @@ class BlockedMLPDecoder(nn.Module):
         self.body, self.speed = decoder.body, decoder.speed
         self.sigma_floor = decoder.gaussian.sigma_floor
         per_step = torch.arange(decoder.head.out_features).reshape(-1, 5)  # rows of the (S x T) steps, 5 values each
-        blocks = (per_step[:, :2].reshape(-1), per_step[:, 2:4].reshape(-1), per_step[:, 4])
+        planar_sigmas = per_step[:, 2:4].reshape(decoder.hypotheses, PRED_STEPS, 2).transpose(1, 2)  # (S, 2, T)
+        blocks = (per_step[:, :2].reshape(-1), planar_sigmas.reshape(-1), per_step[:, 4])
         self.corrections, self.sigmas, self.rhos = (_rows_of(decoder.head, rows) for rows in blocks)
         with torch.no_grad():
             for tensor in (self.corrections.weight, self.corrections.bias):
@@ -246,9 +250,11 @@ class BlockedMLPDecoder(nn.Module):
         shape, hidden = (context.shape[0], self.hypotheses, PRED_STEPS), self.body(context)
         mu = anchors + self.corrections(hidden).reshape(*shape, 2)
         sigmas, rhos = self.sigmas(hidden), self.rhos(hidden)
-        sigma_xy = stable_softplus(sigmas.reshape(*shape, 2)) + self.sigma_floor
-        rho = (0.99 * torch.tanh(rhos.reshape(shape))).unsqueeze(-1)
-        return DecoderOutput(mu=mu, sigma=torch.cat([sigma_xy, rho], dim=-1), speed_logits=self.speed(context))
+        planar = (context.shape[0], self.hypotheses, -1, PRED_STEPS)  # (N, S, channels, T)
+        sigma_xy = stable_softplus(sigmas.reshape(planar)) + self.sigma_floor
+        rho = 0.99 * torch.tanh(rhos.reshape(planar))
+        sigma = torch.cat([sigma_xy, rho], dim=2).transpose(2, 3)
+        return DecoderOutput(mu=mu, sigma=sigma, speed_logits=self.speed(context))
 
 
 def _onnx_gates(tensor: Tensor) -> nn.Parameter:
