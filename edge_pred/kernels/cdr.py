@@ -47,14 +47,35 @@ def _copy_words(out, word, source, at, count):
 
 
 @njit
-def _moves(dx, dy, min_step):
-    """hypot(dx, dy) >= min_step, hypot only where the squared length is within 1e-4 of min_step ** 2 (NaN: False)."""
-    squared, limit = dx * dx + dy * dy, min_step * min_step
+def _moves(dx, dy, squared, min_step):
+    """hypot(dx, dy) >= min_step (squared: dx * dx + dy * dy), hypot only where squared is within 1e-4 of
+    min_step ** 2 (NaN: False)."""
+    limit = min_step * min_step
     if squared > limit * 1.0001:
         return True
     if squared < limit * 0.9999:
         return False
     return math.hypot(dx, dy) >= min_step
+
+
+@njit(inline="always")
+def _half_turn(dx, dy, squared):
+    """sin and cos of half the direction atan2(dy, dx) of a step (squared: dx * dx + dy * dy), without a
+    trigonometric call: the unit vector of the half angle, (cos, sin) along (r + dx, dy) (r the step's length)
+    for dx >= 0, along (|dy|, r - dx) with the sign of dy otherwise, neither a difference of near values (the
+    cosine at +-pi too), so both within 2 ulp of the exact values and within 2.3e-16 of libm's sin / cos of half
+    libm's atan2 (tests/runtime/test_autoware_messages.py). Where squared is out of [1e-290, 1e300] (a step
+    whose squares over- or underflow, infinite, zero): sin / cos of half the atan2."""
+    if 1e-290 <= squared <= 1e300:
+        r = math.sqrt(squared)
+        if dx >= 0.0:
+            c, s = r + dx, dy
+        else:
+            c, s = abs(dy), math.copysign(r - dx, dy)
+        norm = math.sqrt(c * c + s * s)
+        return s / norm, c / norm
+    half = 0.5 * math.atan2(dy, dx)
+    return math.sin(half), math.cos(half)
 
 
 @compiled(f"int64({I1}, {I1}, {I1}, int64[:, ::1], int64, {I1}, int64[:, ::1], {I1}, {I1})")
@@ -94,7 +115,7 @@ def write_predicted_objects(out, carried, slots, at, parts, kinematics_words, xy
     for an 8-aligned start: a record at 4 mod 8 gets one zero word before its last kinematics_words), its
     `predicted_paths` sequence, its tail (carried[parts[place, 2]:][:parts[place, 3]]).
     The sequence: its length H, then per path its length T, T poses (x, y, z[row], orientation (0, 0,
-    sin, cos) of the half heading), time_step (0 s, time_step_ns) and confidence (prob (R, H) as float32),
+    sin, cos) of the half heading, `_half_turn`), time_step (0 s, time_step_ns) and confidence (prob (R, H) as float32),
     without padding, row = placed_rows[place] its frame row. xy (R, H, T, 2); a step's heading: its
     displacement's (from the previous point, the first from start[row, :2]) when it is at least min_step
     long, else the previous heading (start[row, 2] before the first such step)."""
@@ -124,9 +145,9 @@ def write_predicted_objects(out, carried, slots, at, parts, kinematics_words, xy
             for t in range(steps):
                 x, y = xy[r, h, t, 0], xy[r, h, t, 1]
                 dx, dy = x - px, y - py
-                if _moves(dx, dy, min_step):
-                    half = 0.5 * math.atan2(dy, dx)
-                    s, c = math.sin(half), math.cos(half)
+                squared = dx * dx + dy * dy
+                if _moves(dx, dy, squared, min_step):
+                    s, c = _half_turn(dx, dy, squared)
                 _put_f64(out, word, x)
                 _put_f64(out, word + 2, y)
                 _put_f64(out, word + 4, z[row])

@@ -190,8 +190,13 @@ def reference_headings(xy: np.ndarray, start: np.ndarray, start_yaw: np.ndarray)
     return np.where(last >= 0, held, start_yaw[..., None])
 
 
-def reference_encoding(prediction: PredictionFrame, frame: PerceptionFrame, batches) -> bytes:
-    """PredictedObjects in numpy and struct, one object and one path at a time (the encoder before its kernel)."""
+HALF_TURN_TOLERANCE = 5e-16  # |orientation z, w - libm's sin, cos of half the atan2|: 2.3e-16 measured, 2 ulp of 1 here
+
+
+def reference_encoding(prediction: PredictionFrame, frame: PerceptionFrame, batches) -> tuple[bytes, np.ndarray]:
+    """PredictedObjects in numpy and struct, one object and one path at a time (the encoder before its kernel),
+    the orientations libm's sin and cos of half the atan2; and a mask of the payload's bytes that are the poses'
+    orientation z and w."""
     index = {o.object_id: i for i, o in enumerate(frame.objects)}
     paths = {}
     for batch in batches:
@@ -202,26 +207,45 @@ def reference_encoding(prediction: PredictionFrame, frame: PerceptionFrame, batc
             modes, steps = xy.shape[:2]
             half = 0.5 * reference_headings(xy, np.tile([obj.x, obj.y], (modes, 1)), np.full(modes, obj.heading))
             parts = [struct.pack("<I", modes)]
+            orientation = np.zeros((steps, 7), dtype=np.bool_)
+            orientation[:, 5:] = True
+            masks = [np.zeros(4, dtype=np.bool_)]
             for h in range(modes):
                 poses = np.stack([xy[h, :, 0], xy[h, :, 1], np.full(steps, carried.z), np.zeros(steps), np.zeros(steps),
                                   libm_sin(half[h]), libm_cos(half[h])], axis=-1)
                 parts += [struct.pack("<I", steps), poses.astype("<f8").tobytes(),
                           struct.pack("<iIf", 0, 100_000_000, np.asarray(batch.prob, dtype=np.float64)[r, h])]
-            paths[object_id] = b"".join(parts)
+                masks += [np.zeros(4, dtype=np.bool_), np.repeat(orientation.ravel(), 8), np.zeros(12, dtype=np.bool_)]
+            paths[object_id] = b"".join(parts), np.concatenate(masks)
     text = frame.frame_id.encode()
     out = [aw.ENCAPSULATION, struct.pack("<iII", *divmod(frame.stamp_ns, 1_000_000_000), len(text) + 1) + text + b"\0"]
     out.append(bytes(-(len(out[1])) % 4) + struct.pack("<I", len(prediction.objects)))
     pos = sum(map(len, out))
+    masks = [np.zeros(pos, dtype=np.bool_)]
     for k, obj in enumerate(prediction.objects):
         carried = frame.carried[index[obj.object_id]]
         head = carried.head
         if k == 0 and (pos - 4) % 8:
             head = head[:-aw.KINEMATICS_BYTES] + bytes(4) + head[-aw.KINEMATICS_BYTES:]
-        out += [head, paths[obj.object_id], carried.tail]
-    return b"".join(out)
+        path, mask = paths[obj.object_id]
+        out += [head, path, carried.tail]
+        masks += [np.zeros(len(head), dtype=np.bool_), mask, np.zeros(len(carried.tail), dtype=np.bool_)]
+    return b"".join(out), np.concatenate(masks)
 
 
-def test_the_kernels_encoding_is_the_reference_byte_for_byte_short_steps_no_modes_and_several_batches_included():
+def assert_is_the_reference(payload: bytes, reference: tuple[bytes, np.ndarray]) -> None:
+    """payload is reference_encoding's byte for byte but for the orientations' z and w: those within
+    HALF_TURN_TOLERANCE of the reference's, with its signs (the encoder's half-angle unit vector, not atan2)."""
+    expected, orientation = reference
+    got, want = np.frombuffer(payload, dtype=np.uint8), np.frombuffer(expected, dtype=np.uint8)
+    assert len(got) == len(want)
+    np.testing.assert_array_equal(got[~orientation], want[~orientation])
+    got_zw, want_zw = got[orientation].view("<f8"), want[orientation].view("<f8")
+    np.testing.assert_allclose(got_zw, want_zw, rtol=0.0, atol=HALF_TURN_TOLERANCE)
+    np.testing.assert_array_equal(np.signbit(got_zw), np.signbit(want_zw))
+
+
+def test_the_kernels_encoding_is_the_reference_short_steps_no_modes_and_several_batches_included():
     from edge_pred.runtime.pipeline.records import PathBatch
 
     rng = np.random.default_rng(5)
@@ -247,10 +271,34 @@ def test_the_kernels_encoding_is_the_reference_byte_for_byte_short_steps_no_mode
             batches.append(PathBatch([o.object_id for o in objs], False, np.array([[m.prob for m in o.modes] for o in objs]),
                                      *_lane_index(objs), xy, np.zeros(0), np.array(rows)))
         single = [aw._ObjectBatch(obj, row) for row, obj in enumerate(prediction.objects)]
-        assert aw.encode_predicted_objects(prediction, frame) == reference_encoding(prediction, frame, single)
-        assert aw.encode_predicted_objects(batched, frame, batches) == reference_encoding(batched, frame, batches)
-        assert codec.encode(batched, frame, batches) == reference_encoding(batched, frame, batches)
+        assert_is_the_reference(aw.encode_predicted_objects(prediction, frame), reference_encoding(prediction, frame, single))
+        assert_is_the_reference(aw.encode_predicted_objects(batched, frame, batches), reference_encoding(batched, frame, batches))
+        assert_is_the_reference(codec.encode(batched, frame, batches), reference_encoding(batched, frame, batches))
         type_store().deserialize_cdr(aw.encode_predicted_objects(batched, frame, batches), PREDICTED_OBJECTS)
+
+
+def test_the_orientations_are_libms_half_atan2_near_pi_on_the_axes_for_short_far_and_infinite_steps():
+    """Where the half-angle unit vector and libm's sin / cos of half the atan2 differ most: steps westwards and
+    eastwards off the axis by 1e-20 to 1e-3 rad to either side (the cosine near +-pi), along the axes, barely
+    over MIN_STEP_M, a million metres out, and an infinite coordinate and a NaN (atan2 taken, or no heading)."""
+    rng = np.random.default_rng(7)
+    frame = aw.decode_tracked_objects(type_store().serialize_cdr(rosbags_tracked(rng, 1), TRACKED_OBJECTS), 10**7, 1000, seq=0)
+    t = np.arange(30)
+    off_axis = np.where(t % 2, 1.0, -1.0) * np.geomspace(1e-20, 1e-3, 30)  # the y of steps 0.5 m along x
+    xy = np.zeros((6, 30, 2))
+    xy[0] = np.stack([-0.5 * t, off_axis], axis=-1)  # westwards: dy = +-2e-20 ... 2e-3, and exactly 0 where y repeats
+    xy[0, 20:25, 1] = xy[0, 19, 1]
+    xy[1] = np.stack([0.5 * t, off_axis], axis=-1)  # eastwards
+    xy[2] = np.stack([off_axis, np.where(t < 15, 0.5 * t, 7.0 - 0.5 * (t - 15))], axis=-1)  # north, then south
+    turns = rng.uniform(-math.pi, math.pi, 30)
+    xy[3] = np.cumsum(aw.MIN_STEP_M * (1 + 1e-9) * np.stack([np.cos(turns), np.sin(turns)], axis=-1), axis=0)
+    xy[4] = [1.2e6, -3.4e6] + np.cumsum(rng.normal(size=(30, 2)) * rng.choice([0.0, 1.0], size=(30, 2)), axis=0)
+    xy[5] = np.cumsum(rng.normal(size=(30, 2)), axis=0)
+    xy[5, 10], xy[5, 20] = (math.inf, 1.0), (math.nan, 0.0)
+    mode = [PredictedMode(1 / 6, None, xy[h], np.zeros((30, 3))) for h in range(6)]
+    prediction = PredictionFrame(frame.stamp_ns, 0, "sha", 0.1, 1.0, [PredictedObject(frame.objects[0].object_id, False, mode)])
+    single = [aw._ObjectBatch(prediction.objects[0], 0)]
+    assert_is_the_reference(aw.encode_predicted_objects(prediction, frame), reference_encoding(prediction, frame, single))
 
 
 def _lane_index(objs) -> tuple[np.ndarray, list[str]]:
