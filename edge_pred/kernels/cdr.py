@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
@@ -18,7 +19,6 @@ from edge_pred.kernels.compile import F1, F2, I1, compiled
 
 F4 = "float64[:, :, :, ::1]"
 
-LOW_32 = np.uint64(0xFFFFFFFF)
 WORDS = "uint32[::1]"
 
 
@@ -32,12 +32,20 @@ def _bits_of(typingctx, value):
     return bits_type(value), codegen
 
 
-@njit(inline="always")
-def _put_f64(out, word, value):
-    """Writes the float64 value at the uint32 words out[word:word + 2], little endian."""
-    bits = _bits_of(value)
-    out[word] = np.uint32(bits & LOW_32)
-    out[word + 1] = np.uint32(bits >> np.uint64(32))
+@intrinsic
+def _put_f64(typingctx, out, word, value):
+    """Writes the float64 value at the uint32 words out[word:word + 2] as one 8-byte store at their 4-aligned
+    address (a little-endian host, as every uint32 word here assumes): two 4-byte stores cost the encoder a third
+    more."""
+    if value != types.float64 or out.dtype != types.uint32:
+        return None
+
+    def codegen(context, builder, signature, args):
+        words = context.make_array(signature.args[0])(context, builder, args[0])
+        at = builder.bitcast(builder.gep(words.data, [args[1]]), ir.DoubleType().as_pointer())
+        builder.store(args[2], at, align=4)
+        return context.get_dummy_value()
+    return types.void(out, word, value), codegen
 
 
 @njit
@@ -151,7 +159,8 @@ def write_predicted_objects(out, carried, slots, at, parts, kinematics_words, xy
                 _put_f64(out, word, x)
                 _put_f64(out, word + 2, y)
                 _put_f64(out, word + 4, z[row])
-                out[word + 6], out[word + 7], out[word + 8], out[word + 9] = 0, 0, 0, 0
+                _put_f64(out, word + 6, 0.0)
+                _put_f64(out, word + 8, 0.0)
                 _put_f64(out, word + 10, s)
                 _put_f64(out, word + 12, c)
                 word += 14
