@@ -436,7 +436,8 @@ def _scanned(scan, raw: bytes, pos: int, n: int) -> tuple:
     except MalformedFrame as exc:
         return ("refused", exc.reason)
     if isinstance(out, aw._Scan):
-        out = (out.labels, [c.head for c in out.carried], [c.tail for c in out.carried], out.types, out.footprints,
+        out = (out.labels, [c.head for c in out.carried], [c.tail for c in out.carried], out.types,
+               [out.footprint(i) for i in range(len(out.labels))],
                out.kinematics.tolist(),
                *(np.ascontiguousarray(a).tobytes() for a in (out.pose, out.twist, out.dims)))
     return out

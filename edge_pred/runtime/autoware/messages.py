@@ -199,15 +199,14 @@ def _reason(pose: tuple, twist: tuple) -> str:
 @dataclass
 class _Scan:
     """The TrackedObjects of a payload, one item per object: the label of its most probable classification,
-    its UUID, its shape type and footprint bytes, where its kinematics start (numpy int64), its pose (N, 7:
-    position, orientation quaternion x, y, z, w), twist (N, 2: linear x, y) and dimensions (N, 2: x, y)
-    float64, views of numbers (N, 11: the three side by side), what it carries (CarriedParts), and layout
-    (N, 9: scan_tracked_objects' rows)."""
+    its UUID, its shape type, where its kinematics start (numpy int64), its pose (N, 7: position, orientation
+    quaternion x, y, z, w), twist (N, 2: linear x, y) and dimensions (N, 2: x, y) float64, views of numbers
+    (N, 11: the three side by side), what it carries (CarriedParts), layout (N, 9: scan_tracked_objects'
+    rows) and the payload (raw)."""
 
     labels: list[int]
     uuids: list[bytes]
     types: list[int]
-    footprints: list[bytes]
     kinematics: np.ndarray
     pose: np.ndarray
     twist: np.ndarray
@@ -215,6 +214,11 @@ class _Scan:
     numbers: np.ndarray
     carried: CarriedParts
     layout: np.ndarray
+    raw: bytes
+
+    def footprint(self, i: int) -> bytes:
+        """Object i's footprint points (float32 x, y, z each), as bytes (read only for the objects that need it)."""
+        return self.raw[self.layout[i, 3]:self.layout[i, 4]]
 
 
 def _scan(raw: bytes, pos: int, n: int) -> _Scan:
@@ -236,11 +240,9 @@ def _scan(raw: bytes, pos: int, n: int) -> _Scan:
         raise MalformedFrame(f"truncated CDR: {n} objects need {value} bytes, the payload has {size}")
     words, parts = np.empty(size // 4 + 2 * n, dtype=np.uint32), np.empty((n, 4), dtype=np.int64)
     used = carried_words(np.frombuffer(raw, dtype=np.uint32, count=size // 4), layout, KINEMATICS_BYTES, words, parts)
-    start, _, _, points, end_points, _, labels, types, _ = layout.T.tolist()
-    uuids = [raw[a:a + 16] for a in start]
-    footprints = [raw[p:e] for p, e in zip(points, end_points)]
-    return _Scan(labels, uuids, types, footprints, layout[:, 2], numbers[:, :7], numbers[:, 7:9], numbers[:, 9:], numbers,
-                 CarriedParts(words[:used], parts, numbers[:, 2].copy()), layout)
+    start, labels, types = layout[:, [0, 6, 7]].T.tolist()
+    return _Scan(labels, [raw[a:a + 16] for a in start], types, layout[:, 2], numbers[:, :7], numbers[:, 7:9],
+                 numbers[:, 9:], numbers, CarriedParts(words[:used], parts, numbers[:, 2].copy()), layout, raw)
 
 
 def _checked_objects(scan: _Scan, ok: np.ndarray, kinematics: np.ndarray
@@ -263,7 +265,7 @@ def _checked_objects(scan: _Scan, ok: np.ndarray, kinematics: np.ndarray
             if shape_type == BOUNDING_BOX and 0.0 < size[0] <= MAX_SIZE_M and 0.0 < size[1] <= MAX_SIZE_M:
                 length, width = size
             else:
-                length, width = _size(shape_type, size, scan.footprints[i])
+                length, width = _size(shape_type, size, scan.footprint(i))
         except MalformedFrame as exc:
             rejected.append(f"object {uuid.hex()}: {exc.reason}")
             continue
