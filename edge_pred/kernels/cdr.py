@@ -13,6 +13,7 @@ import math
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 from edge_pred.kernels.compile import F1, F2, I1, compiled
@@ -48,10 +49,19 @@ def _put_f64(typingctx, out, word, value):
     return types.void(out, word, value), codegen
 
 
-@njit
-def _copy_words(out, word, source, at, count):
-    for i in range(count):
-        out[word + i] = source[at + i]
+@intrinsic
+def _copy_words(typingctx, out, word, source, at, count):
+    """Copies source[at:at + count] to out[word:word + count] (uint32 words, not overlapping) as one memcpy:
+    numba's loop for it is not vectorised (8 times slower)."""
+    if out.dtype != types.uint32 or source.dtype != types.uint32:
+        return None
+
+    def codegen(context, builder, signature, args):
+        into = context.make_array(signature.args[0])(context, builder, args[0])
+        read = context.make_array(signature.args[2])(context, builder, args[2])
+        cgutils.raw_memcpy(builder, builder.gep(into.data, [args[1]]), builder.gep(read.data, [args[3]]), args[4], 4)
+        return context.get_dummy_value()
+    return types.void(out, word, source, at, count), codegen
 
 
 @njit
