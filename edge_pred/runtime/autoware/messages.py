@@ -49,6 +49,7 @@ import math
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import accumulate
 
 import numpy as np
 
@@ -380,10 +381,10 @@ def encode_predicted_objects(prediction: PredictionFrame, frame: PerceptionFrame
         batches = [_ObjectBatch(obj, index[obj.object_id]) for obj in prediction.objects]
     batch_rows = [np.asarray(batch.frame_rows, dtype=np.int64) for batch in batches]
     rows = np.concatenate(batch_rows) if batches else np.zeros(0, dtype=np.int64)  # batch after batch
-    batch_ends = np.cumsum([len(r) for r in batch_rows], dtype=np.int64)
+    batch_ends = np.fromiter(accumulate(map(len, batch_rows)), dtype=np.int64, count=len(batch_rows))
     batch_paths_bytes = np.array([_paths_sequence_bytes(batch) for batch in batches], dtype=np.int64)
     count = len(rows)
-    slots, at, placed_rows = (np.empty(count, dtype=np.int64) for _ in range(3))
+    slots, at, placed_rows = np.empty((3, count), dtype=np.int64)
     parts = np.empty((count, 4), dtype=np.int64)
     header = _predicted_header(frame.stamp_ns, frame.frame_id, count)
     size = record_layout(rows, batch_ends, batch_paths_bytes, frame.carried.parts, len(header), slots, parts, at,
