@@ -77,21 +77,40 @@ def _moves(dx, dy, squared, min_step):
 
 
 @njit(inline="always")
-def _half_turn(dx, dy, squared):
-    """sin and cos of half the direction atan2(dy, dx) of a step (squared: dx * dx + dy * dy), without a
+def _steps(xy, r, start_x, start_y, dx, dy):
+    """Into dx, dy (H * T,: path after path) the displacement of each step of xy[r] (H, T, 2) from the previous
+    point, the first from (start_x, start_y)."""
+    i = 0
+    for h in range(xy.shape[1]):
+        px, py = start_x, start_y
+        for t in range(xy.shape[2]):
+            x, y = xy[r, h, t, 0], xy[r, h, t, 1]
+            dx[i], dy[i] = x - px, y - py
+            px, py = x, y
+            i += 1
+
+
+@njit(inline="always", error_model="numpy")
+def _half_turns(dx, dy, sines, cosines):
+    """Into sines, cosines the sin and cos of half the direction atan2(dy, dx) of each step, without a
     trigonometric call: the unit vector of the half angle, (cos, sin) along (r + dx, dy) (r the step's length)
     for dx >= 0, along (|dy|, r - dx) with the sign of dy otherwise, neither a difference of near values (the
     cosine at +-pi too), so both within 2 ulp of the exact values and within 2.3e-16 of libm's sin / cos of half
-    libm's atan2 (tests/runtime/test_autoware_messages.py). Where squared is out of [1e-290, 1e300] (a step
-    whose squares over- or underflow, infinite, zero): sin / cos of half the atan2."""
-    if 1e-290 <= squared <= 1e300:
-        r = math.sqrt(squared)
-        if dx >= 0.0:
-            c, s = r + dx, dy
-        else:
-            c, s = abs(dy), math.copysign(r - dx, dy)
+    libm's atan2 (tests/runtime/test_autoware_messages.py) where dx * dx + dy * dy is within [1e-290, 1e300]
+    (the caller takes `_half_atan2` elsewhere: squares that over- or underflow, infinite, zero). A loop LLVM
+    vectorises (4 steps an instruction; error_model="numpy": no branch for a zero division)."""
+    for i in range(len(dx)):
+        r = math.sqrt(dx[i] * dx[i] + dy[i] * dy[i])
+        east = dx[i] >= 0.0
+        c = r + dx[i] if east else abs(dy[i])
+        s = dy[i] if east else math.copysign(r - dx[i], dy[i])
         norm = math.sqrt(c * c + s * s)
-        return s / norm, c / norm
+        sines[i], cosines[i] = s / norm, c / norm
+
+
+@njit(inline="always")
+def _half_atan2(dx, dy):
+    """sin and cos of half atan2(dy, dx)."""
     half = 0.5 * math.atan2(dy, dx)
     return math.sin(half), math.cos(half)
 
@@ -124,7 +143,7 @@ def record_layout(rows, batch_ends, batch_paths_bytes, carried_parts, header_byt
 
 
 @compiled(f"void({WORDS}, Array(uint32, 1, 'C', readonly=True), {I1}, {I1}, int64[:, ::1], int64, "
-          f"{F4}, {F2}, {F2}, {I1}, {F1}, float64, int64)")
+          f"{F4}, {F2}, {F2}, {I1}, {F1}, float64, int64)", error_model="numpy")  # _half_turns vectorised
 def write_predicted_objects(out, carried, slots, at, parts, kinematics_words, xy, prob, start, placed_rows, z,
                             min_step, time_step_ns):
     """Writes a batch's PredictedObject records into out (a payload's uint32 words, CDR counting from the
@@ -133,11 +152,13 @@ def write_predicted_objects(out, carried, slots, at, parts, kinematics_words, xy
     for an 8-aligned start: a record at 4 mod 8 gets one zero word before its last kinematics_words), its
     `predicted_paths` sequence, its tail (carried[parts[place, 2]:][:parts[place, 3]]).
     The sequence: its length H, then per path its length T, T poses (x, y, z[row], orientation (0, 0,
-    sin, cos) of the half heading, `_half_turn`), time_step (0 s, time_step_ns) and confidence (prob (R, H) as float32),
+    sin, cos) of the half heading, `_half_turns`), time_step (0 s, time_step_ns) and confidence (prob (R, H) as float32),
     without padding, row = placed_rows[place] its frame row. xy (R, H, T, 2); a step's heading: its
     displacement's (from the previous point, the first from start[row, :2]) when it is at least min_step
     long, else the previous heading (start[row, 2] before the first such step)."""
     modes, steps = xy.shape[1], xy.shape[2]
+    n = modes * steps  # an object's steps, in scratch arrays (small: a batch's would be mmapped afresh per call)
+    dx, dy, sines, cosines = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     for r in range(len(slots)):
         slot = slots[r]
         word, head, count = at[slot], parts[slot, 0], parts[slot, 1]
@@ -151,6 +172,9 @@ def write_predicted_objects(out, carried, slots, at, parts, kinematics_words, xy
             _copy_words(out, word, carried, head, count)
             word += count
         row = placed_rows[slot]
+        _steps(xy, r, start[row, 0], start[row, 1], dx, dy)
+        _half_turns(dx, dy, sines, cosines)
+        i = 0
         half = 0.5 * start[row, 2]
         start_sin, start_cos = math.sin(half), math.cos(half)
         out[word] = np.uint32(modes)
@@ -159,22 +183,19 @@ def write_predicted_objects(out, carried, slots, at, parts, kinematics_words, xy
             out[word] = np.uint32(steps)
             word += 1
             s, c = start_sin, start_cos
-            px, py = start[row, 0], start[row, 1]
             for t in range(steps):
-                x, y = xy[r, h, t, 0], xy[r, h, t, 1]
-                dx, dy = x - px, y - py
-                squared = dx * dx + dy * dy
-                if _moves(dx, dy, squared, min_step):
-                    s, c = _half_turn(dx, dy, squared)
-                _put_f64(out, word, x)
-                _put_f64(out, word + 2, y)
+                squared = dx[i] * dx[i] + dy[i] * dy[i]
+                if _moves(dx[i], dy[i], squared, min_step):
+                    s, c = (sines[i], cosines[i]) if 1e-290 <= squared <= 1e300 else _half_atan2(dx[i], dy[i])
+                _put_f64(out, word, xy[r, h, t, 0])
+                _put_f64(out, word + 2, xy[r, h, t, 1])
                 _put_f64(out, word + 4, z[row])
                 _put_f64(out, word + 6, 0.0)
                 _put_f64(out, word + 8, 0.0)
                 _put_f64(out, word + 10, s)
                 _put_f64(out, word + 12, c)
                 word += 14
-                px, py = x, y
+                i += 1
             out[word], out[word + 1], out[word + 2] = np.uint32(0), np.uint32(time_step_ns), _bits_of(np.float32(prob[r, h]))
             word += 3
         _copy_words(out, word, carried, parts[slot, 2], parts[slot, 3])
