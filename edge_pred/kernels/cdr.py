@@ -96,16 +96,30 @@ def _half_turns(dx, dy, sines, cosines):
     trigonometric call: the unit vector of the half angle, (cos, sin) along (r + dx, dy) (r the step's length)
     for dx >= 0, along (|dy|, r - dx) with the sign of dy otherwise, neither a difference of near values (the
     cosine at +-pi too), so both within 2 ulp of the exact values and within 2.3e-16 of libm's sin / cos of half
-    libm's atan2 (tests/runtime/test_autoware_messages.py) where dx * dx + dy * dy is within [1e-290, 1e300]
-    (the caller takes `_half_atan2` elsewhere: squares that over- or underflow, infinite, zero). A loop LLVM
-    vectorises (4 steps an instruction; error_model="numpy": no branch for a zero division)."""
+    libm's atan2 (tests/runtime/test_autoware_messages.py) where dx * dx + dy * dy is within [1e-290, 1e300].
+    Returns how many steps' squares are not (over- or underflowing, infinite, zero; NaN not counted): the
+    caller takes those by `_out_of_range_by_atan2`. A loop LLVM vectorises (4 steps an instruction;
+    error_model="numpy": no branch for a zero division)."""
+    beyond = 0
     for i in range(len(dx)):
-        r = math.sqrt(dx[i] * dx[i] + dy[i] * dy[i])
+        squared = dx[i] * dx[i] + dy[i] * dy[i]
+        r = math.sqrt(squared)
         east = dx[i] >= 0.0
         c = r + dx[i] if east else abs(dy[i])
         s = dy[i] if east else math.copysign(r - dx[i], dy[i])
         norm = math.sqrt(c * c + s * s)
         sines[i], cosines[i] = s / norm, c / norm
+        beyond += (squared < 1e-290) | (squared > 1e300)
+    return beyond
+
+
+@njit(inline="always")
+def _out_of_range_by_atan2(dx, dy, sines, cosines):
+    """Into sines, cosines sin and cos of half the atan2 of the steps whose squares are out of `_half_turns`'
+    range."""
+    for i in range(len(dx)):
+        if not 1e-290 <= dx[i] * dx[i] + dy[i] * dy[i] <= 1e300:
+            sines[i], cosines[i] = _half_atan2(dx[i], dy[i])
 
 
 @njit(inline="always")
@@ -173,7 +187,8 @@ def write_predicted_objects(out, carried, slots, at, parts, kinematics_words, xy
             word += count
         row = placed_rows[slot]
         _steps(xy, r, start[row, 0], start[row, 1], dx, dy)
-        _half_turns(dx, dy, sines, cosines)
+        if _half_turns(dx, dy, sines, cosines):
+            _out_of_range_by_atan2(dx, dy, sines, cosines)
         i = 0
         half = 0.5 * start[row, 2]
         start_sin, start_cos = math.sin(half), math.cos(half)
@@ -186,7 +201,7 @@ def write_predicted_objects(out, carried, slots, at, parts, kinematics_words, xy
             for t in range(steps):
                 squared = dx[i] * dx[i] + dy[i] * dy[i]
                 if _moves(dx[i], dy[i], squared, min_step):
-                    s, c = (sines[i], cosines[i]) if 1e-290 <= squared <= 1e300 else _half_atan2(dx[i], dy[i])
+                    s, c = sines[i], cosines[i]
                 _put_f64(out, word, xy[r, h, t, 0])
                 _put_f64(out, word + 2, xy[r, h, t, 1])
                 _put_f64(out, word + 4, z[row])
