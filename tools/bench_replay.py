@@ -14,12 +14,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -28,27 +26,6 @@ sys.path.insert(0, str(REPO / "tools"))
 
 SPEEDS = ("speed_x", "cpu_speed_x", "overall_speed_x", "model_bound_speed_x")
 TIMINGS = SPEEDS + ("latency_ms", "stage_share", "model_cpu_share")  # the report's keys that vary run to run
-
-
-def record_demo(folder: Path, model: Path) -> list[Path]:
-    """The demo as tools/bench_serve.py records it: sim -> serve (default config, a free port) -> MCAP in folder."""
-    from bench_serve import write_zenoh_config
-
-    from edge_pred.runtime.zenoh_session import wait_for_port
-
-    folder.mkdir(parents=True, exist_ok=True)
-    zenoh_config, port = write_zenoh_config(folder)
-    cli = [sys.executable, "-m", "edge_pred.cli"]
-    serve = subprocess.Popen(cli + ["serve", "--model", str(model), "--zenoh-config", str(zenoh_config), "--log-dir", str(folder)],
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        wait_for_port(port)
-        subprocess.run(cli + ["sim", "--zenoh-config", str(zenoh_config), "--wait-s", "60"], check=True, capture_output=True)
-        time.sleep(1.0)
-    finally:
-        serve.send_signal(signal.SIGTERM)
-        serve.communicate(timeout=60)
-    return sorted(folder.glob("serve-*.mcap"))
 
 
 def replay_once(logs: list[Path], folder: Path, index: int, batch_frames: int) -> dict:
@@ -80,6 +57,8 @@ def main() -> int:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if args.record:
+        from bench_serve import record_demo
+
         print("\n".join(map(str, record_demo(args.record.resolve(), args.model))))
         return 0
     if not args.logs:

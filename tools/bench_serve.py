@@ -203,12 +203,12 @@ def bench_latency(model: Path, config: Path, frames: int, folder: Path) -> list[
     return rows
 
 
-def bench_replay(model: Path, folder: Path) -> dict:
-    """The demo: sim -> serve (default config but a free port and a temporary log folder) -> replay."""
+def record_demo(folder: Path, model: Path) -> list[Path]:
+    """The demo log: sim -> serve (default config but a free port, its log in folder); its MCAP files."""
+    folder.mkdir(parents=True, exist_ok=True)
     zenoh_config, port = write_zenoh_config(folder)
-    logs = folder / "demo-logs"
     cli = [sys.executable, "-m", "edge_pred.cli"]
-    serve = subprocess.Popen(cli + ["serve", "--model", str(model), "--zenoh-config", str(zenoh_config), "--log-dir", str(logs)],
+    serve = subprocess.Popen(cli + ["serve", "--model", str(model), "--zenoh-config", str(zenoh_config), "--log-dir", str(folder)],
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         wait_for_port(port)
@@ -217,8 +217,14 @@ def bench_replay(model: Path, folder: Path) -> dict:
     finally:
         serve.send_signal(signal.SIGTERM)
         serve.communicate(timeout=60)
+    return sorted(folder.glob("serve-*.mcap"))
+
+
+def bench_replay(model: Path, folder: Path) -> dict:
+    """The demo (`record_demo`), then its replay."""
     report = folder / "replay.json"
-    subprocess.run(cli + ["replay", *map(str, sorted(logs.glob("serve-*.mcap"))), "--json", str(report)], check=True,
+    logs = record_demo(folder / "demo-logs", model)
+    subprocess.run([sys.executable, "-m", "edge_pred.cli", "replay", *map(str, logs), "--json", str(report)], check=True,
                    capture_output=True)
     return json.loads(report.read_text())
 
