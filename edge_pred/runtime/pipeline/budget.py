@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from edge_pred.runtime.pipeline.records import AgentPlan, Received
 
 # The parts of a frame after its tracks, each priced per agent or object by DeadlineBudget.
@@ -32,7 +34,7 @@ class DeadlineBudget:
 
     def expected_ms(self, plan: AgentPlan) -> float:
         """The rest of a frame whose usable model rows take the model and whose other objects the fallback."""
-        per, usable = self.ms_per, int(plan.usable.sum())
+        per, usable = self.ms_per, int(np.count_nonzero(plan.usable))
         objects = len(plan.model_rows) + len(plan.other_rows)
         return (per[LANES_PART] * usable + per[MODEL_PART] * len(plan.model_rows)
                 + per[FALLBACK_PART] * (objects - usable) + (per[FEATURES_PART] + per[OUTPUT_PART]) * objects)

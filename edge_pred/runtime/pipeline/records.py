@@ -25,7 +25,7 @@ STAGES = ("decode", "tracks", "lanes", "features", "inference", "publish", "log"
 CLASS_REASON, HISTORY_REASON, OVER_BUDGET_REASON, AGENT_CAP_REASON, NO_LANE_REASON = (
     "class", "history", "over_budget", "agent_cap", "no_lane")
 MAX_REASONS = 16  # rejection reasons kept in a frame's diagnostics (all rejected objects are counted)
-REASON_DTYPE = "<U16"
+REASON_DTYPE = np.dtype("<U16")  # a dtype object: arrays of it made without parsing its name
 
 
 @dataclass
@@ -171,7 +171,7 @@ class PreparedFrame:
     def model_features(self) -> FeatureBatch | None:
         """The inputs of the frame's model call, None where it makes none."""
         features = self.features
-        return features.model if features is not None and features.model_used.any() else None
+        return features.model if features is not None and np.count_nonzero(features.model_used) else None
 
 
 @dataclass

@@ -24,7 +24,6 @@ present at t0 is in a training frame.
 from __future__ import annotations
 
 import time
-from collections import Counter
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable
 
@@ -123,23 +122,21 @@ class StageTimer:
             self.ms[stage] = (time.perf_counter_ns() - start) / 1e6
 
 
-def trained_rows(classes: list[str], trained: tuple[str, ...]) -> np.ndarray:
-    """Whether each row's class (classes) is one the model was trained for: one set test when all are."""
-    if set(classes).issubset(trained):
-        return np.ones(len(classes), dtype=bool)
-    return np.array([c in trained for c in classes], dtype=bool)
-
-
 def plan_agents(history: AgentHistory, classes: list[str], scope: ModelScope, max_agents: int) -> AgentPlan:
     """The fallback rule's class, history and agent-cap parts (classes: each history row's object class): the
     model's batch takes the first max_agents objects, those fit for the model first (frame order), then the
     rest, and keeps them in frame order, as a training frame holds its agents in the scene's order. A frame
-    within the cap (serve's usual one) takes every row as it is, without ordering them."""
-    trained_class = trained_rows(classes, scope.classes)
+    within the cap (serve's usual one) takes every row as it is, without ordering them; a frame of trained
+    classes only (one set test) is fit where its history is long enough."""
     enough = observed_at_least(np.ascontiguousarray(history.valid), scope.min_history)
-    fit = trained_class & enough
-    reason = np.full(history.num_agents, "", dtype=REASON_DTYPE)
-    if not fit.all():
+    reason = np.zeros(history.num_agents, dtype=REASON_DTYPE)  # "" in every row
+    if set(classes).issubset(scope.classes):
+        fit = enough
+        if np.count_nonzero(enough) < len(enough):
+            reason[~enough] = HISTORY_REASON
+    else:
+        trained_class = np.array([c in scope.classes for c in classes], dtype=bool)
+        fit = trained_class & enough
         reason[~enough] = HISTORY_REASON
         reason[~trained_class] = CLASS_REASON
     if history.num_agents <= max_agents:
@@ -178,7 +175,7 @@ def fallback_features(history: AgentHistory, rows: np.ndarray) -> FeatureBatch |
 def frame_features(history: AgentHistory, plan: AgentPlan, candidates: FrameLanes, max_lanes: int) -> RoutedFeatures:
     model = build_features(history.subset(plan.model_rows), candidates, max_lanes) if len(plan.model_rows) else None
     used = plan.usable & (candidates.counts() > 0)
-    if used.all() and not len(plan.other_rows):  # every object on the model (serve's usual frame)
+    if np.count_nonzero(used) == len(used) and not len(plan.other_rows):  # every object on the model (serve's usual frame)
         rows = plan.other_rows  # empty
     else:
         rows = np.sort(np.concatenate([plan.model_rows[~used], plan.other_rows])).astype(np.int64)
@@ -186,12 +183,16 @@ def frame_features(history: AgentHistory, plan: AgentPlan, candidates: FrameLane
 
 
 def fallback_reasons(plan: AgentPlan, features: RoutedFeatures) -> dict[str, int]:
-    """How many of the frame's fallback objects each reason of the fallback rule sent there."""
+    """How many of the frame's fallback objects each reason of the fallback rule sent there (in the order the
+    rows first give them): a fallback row without a reason in the plan is a usable model row without a lane."""
     if not len(features.fallback_rows):  # every object on the model
         return {}
-    reason = plan.reason.copy()
-    reason[plan.model_rows[plan.usable & ~features.model_used]] = NO_LANE_REASON
-    return dict(Counter(reason[features.fallback_rows].tolist()))
+    counts: dict[str, int] = {}
+    for reason in plan.reason[features.fallback_rows].tolist():
+        counts[reason] = counts.get(reason, 0) + 1
+    if "" in counts:
+        return {reason or NO_LANE_REASON: count for reason, count in counts.items()}
+    return counts
 
 
 def map_frame_batch(
@@ -228,7 +229,7 @@ def predict_batches(pipe: Pipeline, history: AgentHistory, plan: AgentPlan, feat
     the CPU ms of the model's own call (`Prediction.model_cpu_ms`). shared: the frame's outputs of a model call
     made for several frames (replay), None to call the model here."""
     batches, model_cpu_ms = [], 0.0
-    if features.model_used.any():
+    if np.count_nonzero(features.model_used):
         start = time.perf_counter_ns()
         used = np.flatnonzero(features.model_used)
         if shared is None:
@@ -327,11 +328,11 @@ def _prepare(pipe: Pipeline, received: Received) -> PreparedFrame:
         return PreparedFrame(outcome, timer, track_counters)
     outcome.history = history
     plan = plan_agents(history, [o.object_class for o in frame.objects], pipe.scope, limits.max_agents)
-    diagnostics.over_budget = bool(plan.usable.any()) and pipe.budget.over_budget(received, plan)
+    diagnostics.over_budget = bool(np.count_nonzero(plan.usable)) and pipe.budget.over_budget(received, plan)
     if diagnostics.over_budget:
         plan = fallback_plan(plan)
     candidates = timer.run("lanes", lookup_frame_lanes, pipe, history, plan)
-    pipe.budget.observe(LANES_PART, int(plan.usable.sum()), timer.ms["lanes"])
+    pipe.budget.observe(LANES_PART, int(np.count_nonzero(plan.usable)), timer.ms["lanes"])
     features = timer.run("features", frame_features, history, plan, candidates, pipe.scope.max_lanes)
     pipe.budget.observe(FEATURES_PART, history.num_agents, timer.ms["features"])
     return PreparedFrame(outcome, timer, track_counters, plan, features)
