@@ -425,10 +425,14 @@ def test_the_diagnostics_record_is_the_schema_then_every_field_in_order(scene, p
     now = time.time_ns()
     for rx, raw in enumerate(scene_payloads(scene, 3)):
         diagnostics = process_frame(pipe, Received(raw, now + rx * 100_000_000, rx)).diagnostics
+    malformed = process_frame(pipe, Received(b"{", now + 3 * 100_000_000, 3)).diagnostics
     record = orjson.loads(diagnostics.encode())
     assert record == {"schema": DIAGNOSTICS_SCHEMA, **dataclasses.asdict(diagnostics)}
     assert list(record) == ["schema", *(f.name for f in dataclasses.fields(diagnostics))]
     assert record["counters"]["received"] == 3 and record["stages_ms"]["lanes"] > 0
+    for d in (diagnostics, malformed):  # the bytes of a dict of the fields, as the record was written before
+        fields = {f.name: getattr(d, f.name) for f in dataclasses.fields(d)}
+        assert d.encode() == orjson.dumps({"schema": DIAGNOSTICS_SCHEMA, **fields})
 
 
 def test_a_counters_snapshot_is_dataclasses_replace_s_copy_and_later_counts_leave_it_alone():
