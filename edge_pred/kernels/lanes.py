@@ -1,6 +1,10 @@
 """The lane lookup's loops (`edge_pred.maps`): closest segments, the start lanes near each agent on the lane
 grid, side neighbours, arc-length resampling, lane sequences along successors and near-duplicate
-candidates; and the candidates' lanes in each agent's frame (`edge_pred.features`)."""
+candidates; and the candidates' lanes in each agent's frame (`edge_pred.features`).
+
+The kernels are compiled with error_model="numpy": no ZeroDivisionError branch on each division (none of
+theirs divides by zero where the quotient is used: segments' denom is at least 1e-12, a grid cell and the cost
+scales positive): the same bits."""
 
 from __future__ import annotations
 
@@ -38,7 +42,7 @@ def _signed_distance(x, y, s, d2, segments):
     return math.copysign(math.sqrt(d2), cross)
 
 
-@compiled(f"Tuple(({F1}, {F1}, {I1}))({I1}, {I1}, {F2}, {I1}, {I1}, {SEGMENTS})")
+@compiled(f"Tuple(({F1}, {F1}, {I1}))({I1}, {I1}, {F2}, {I1}, {I1}, {SEGMENTS})", error_model="numpy")
 def project_pairs(agent, lane, xy, seg_start, seg_count, segments):
     """Per (agent, lane) pair p: the closest segment of lane[p] to point xy[agent[p]] (xy: (A, 2); the first of
     equally close ones), the clipped parameter t along it and the signed distance (left positive)."""
@@ -89,7 +93,7 @@ def _right_of(values, lo, hi, x):
 JOIN_GAP_M = 0.05  # a lane that starts within this of where the previous one ends (in x and in y) shares its point
 
 
-@compiled(f"{F3}({I1}, {I1}, {F1}, {F1}, {F2}, {F1}, {F1}, {I1}, int64)")
+@compiled(f"{F3}({I1}, {I1}, {F1}, {F1}, {F2}, {F1}, {F1}, {I1}, int64)", error_model="numpy")
 def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, point_arc, lane_start, num):
     """Per lane sequence c (the lanes seq_lanes[seq_start[c] : seq_start[c + 1]], indices into the lanes whose
     centerlines are points[lane_start[l] : lane_start[l + 1]] (P, 2), point_step[i] the distance from
@@ -188,7 +192,7 @@ def _holds(stack_seq, row, depth, lane):
     return False
 
 
-@compiled(f"Tuple(({I1}, {I1}, {I1}))({I1}, {F1}, {I1}, {I1}, {F1}, int64)")
+@compiled(f"Tuple(({I1}, {I1}, {I1}))({I1}, {F1}, {I1}, {I1}, {F1}, int64)", error_model="numpy")
 def lane_sequences(start, remaining, succ_start, succ, length, max_sequences):
     """Per pair p, the lane sequences from lane start[p] along successors (succ[succ_start[l] :
     succ_start[l + 1]] of lane l, in their order; none already in the sequence) until remaining[p] minus the
@@ -262,7 +266,7 @@ def _stable_order(values, first, last, order):
         order[j] = i
 
 
-@compiled(f"Tuple(({I1}, {I1}))({I1}, {F1}, {F3}, int64, float64)")
+@compiled(f"Tuple(({I1}, {I1}))({I1}, {F1}, {F3}, int64, float64)", error_model="numpy")
 def ranked_candidates(owner, cost, lines, max_lanes, near_m):
     """Per owner (owner (C,) nondecreasing: each agent's candidates together), its candidates by cost (the
     earlier of equal ones first), kept greedily, each farther than near_m on average (every 4th point) from
@@ -331,7 +335,8 @@ def _beyond(x, y, box, k, reach):
     return dx * dx + dy * dy > reach * reach
 
 
-@compiled(f"Tuple(({PAIRS}, {I1}))({F2}, {F1}, {F1}, {I1}, {I1}, {I1}, {I1}, {F2}, {SEGMENTS}, {F1}, float64, float64, float64)")
+@compiled(f"Tuple(({PAIRS}, {I1}))({F2}, {F1}, {F1}, {I1}, {I1}, {I1}, {I1}, {F2}, {SEGMENTS}, {F1}, float64, float64, float64)",
+          error_model="numpy")
 def start_pairs(xy, heading, grid, cell_start, run_lane, run_first, run_stop, run_box, segments, radii, max_heading_error,
                 tolerance, reach):
     """Per agent a with a finite pose (xy (A, 2), heading (A,)), in order: the lanes near its grid cell c
@@ -394,7 +399,7 @@ def start_pairs(xy, heading, grid, cell_start, run_lane, run_first, run_stop, ru
 
 
 
-@compiled(f"{PAIRS}({PAIRS}, {F2}, {I1}, {I1}, {I1}, {I1}, {SEGMENTS})")
+@compiled(f"{PAIRS}({PAIRS}, {F2}, {I1}, {I1}, {I1}, {I1}, {SEGMENTS})", error_model="numpy")
 def with_neighbours(starts, xy, side_start, side, seg_start, seg_count, segments):
     """Start pairs (agent, lane, arc_length, lateral_offset, lane_heading; agent nondecreasing) with, after each
     agent's, the side neighbours of its start lanes (side[side_start[l] : side_start[l + 1]] of lane l, in
@@ -433,7 +438,7 @@ def with_neighbours(starts, xy, side_start, side, seg_start, seg_count, segments
             out_heading[:count].copy())
 
 
-@compiled(f"Tuple(({F1}, {F1}, {F1}))({PAIRS}, {F1}, {F1}, {F1}, float64, float64)")
+@compiled(f"Tuple(({F1}, {F1}, {F1}))({PAIRS}, {F1}, {F1}, {F1}, float64, float64)", error_model="numpy")
 def pair_costs(pairs, heading, ahead, lane_length, offset_scale, heading_scale):
     """Per (agent, lane) pair: |heading[agent] - lane_heading| wrapped, the ranking cost |lateral_offset| /
     offset_scale + that / heading_scale, and what of ahead[agent] the rest of the lane (lane_length) leaves
@@ -460,7 +465,7 @@ def _ahead(speed, horizon_s, min_ahead, margin):
     return wanted if wanted > min_ahead else min_ahead
 
 
-@compiled(f"{CANDIDATES}({PAIRS}, {F2}, {F1}, {F1}, float64, {ROWS})")
+@compiled(f"{CANDIDATES}({PAIRS}, {F2}, {F1}, {F1}, float64, {ROWS})", error_model="numpy")
 def candidate_rows(starts, xy, heading, speed, horizon_s, side_start, side, seg_start, seg_count, segments, lane_length,
                    succ_start, succ, points, point_step, point_arc, point_start, max_lanes, num_points, back, offset_scale,
                    heading_scale, near_m, min_ahead, margin):
@@ -500,7 +505,7 @@ def candidate_rows(starts, xy, heading, speed, horizon_s, side_start, side, seg_
 
 
 @compiled(f"Tuple(({CANDIDATES}, {I1}))({F2}, {F1}, {F1}, float64, {F1}, {I1}, {I1}, {I1}, {I1}, {F2}, {F1}, float64, "
-          f"float64, float64, {ROWS})")
+          f"float64, float64, {ROWS})", error_model="numpy")
 def frame_candidates(xy, heading, speed, horizon_s, grid, cell_start, run_lane, run_first, run_stop, run_box, radii,
                      max_heading_error, tolerance, reach, side_start, side, seg_start, seg_count, segments, lane_length,
                      succ_start, succ, points, point_step, point_arc, point_start, max_lanes, num_points, back, offset_scale,
@@ -524,7 +529,7 @@ def finite(value, big):
     return 0.0 if value != value else min(max(value, -big), big)
 
 
-@compiled(f"Tuple(({F2}, {F1}, {F1}))({F3}, {F3}, {F2}, {I1})")
+@compiled(f"Tuple(({F2}, {F1}, {F1}))({F3}, {F3}, {F2}, {I1})", error_model="numpy")
 def last_poses(positions, velocities, headings, rows):
     """Per k, agent rows[k]'s (-1: none, a NaN pose) position, heading and speed at the last step of positions,
     velocities (A, T, 2) and headings (A, T): the heading, or where it is not finite the direction of the
@@ -545,7 +550,7 @@ def last_poses(positions, velocities, headings, rows):
 
 
 @compiled(f"Tuple(({CANDIDATES}, {I1}))({F3}, {F3}, {F2}, {I1}, float64, {F1}, {I1}, {I1}, {I1}, {I1}, {F2}, {F1}, float64, "
-          f"float64, float64, {ROWS})")
+          f"float64, float64, {ROWS})", error_model="numpy")
 def history_candidates(positions, velocities, headings, rows, horizon_s, grid, cell_start, run_lane, run_first, run_stop,
                        run_box, radii, max_heading_error, tolerance, reach, side_start, side, seg_start, seg_count, segments,
                        lane_length, succ_start, succ, points, point_step, point_arc, point_start, max_lanes, num_points, back,
