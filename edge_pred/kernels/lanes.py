@@ -115,7 +115,7 @@ def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, point
     out = np.empty((count, num, 2))
     for c in range(count):
         lo = start[c] if start[c] > 0.0 else 0.0
-        n = 0
+        n, arc = 0, 0.0  # arc: xp[n - 1], the running sum, kept in a register rather than read back from xp
         for e in range(seq_start[c], seq_start[c + 1]):
             lane = seq_lanes[e]
             first = lane_start[lane]
@@ -126,18 +126,19 @@ def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, point
             for i in range(first, lane_start[lane + 1]):
                 fp[0, n], fp[1, n] = points[i, 0], points[i, 1]
                 if n == 0:
-                    xp[n] = point_arc[i]
+                    arc = point_arc[i]
                 elif i == first:  # from the previous lane's last point
                     dx, dy = fp[0, n] - fp[0, n - 1], fp[1, n] - fp[1, n - 1]
-                    xp[n] = xp[n - 1] + math.sqrt(dx * dx + dy * dy)
+                    arc += math.sqrt(dx * dx + dy * dy)
                 else:
-                    xp[n] = xp[n - 1] + point_step[i]
+                    arc += point_step[i]
+                xp[n] = arc
                 n += 1
-                if xp[n - 1] > end[c]:
+                if arc > end[c]:
                     break
-            if xp[n - 1] > end[c]:
+            if arc > end[c]:
                 break
-        hi = end[c] if end[c] < xp[n - 1] else xp[n - 1]
+        hi = end[c] if end[c] < arc else arc
         _sample_row(out, c, lo, hi if hi > lo else lo, xp, fp, 0, n - 1, num)
     return out
 
