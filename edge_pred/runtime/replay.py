@@ -389,7 +389,6 @@ def accuracy(run: ReplayRun) -> dict:
     return {"minade": k6["minade"], "minfde": k6["minfde"], "mr": k6["mr"], "n": errors.count}
 
 
-
 def frame_order(batches: list) -> list[tuple[int, object, int]]:
     """(frame row, batch, index in the batch) of every object of a prediction's batches, in frame order."""
     return sorted((row, batch, index) for batch in batches for index, row in enumerate(batch.frame_rows.tolist()))
