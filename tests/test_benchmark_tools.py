@@ -1,6 +1,6 @@
 """The benchmark tools: tools/ab_compare.py (its summary, its trees, and this checkout against itself), tools/bench_lanes.py
 --against (an in-process A/B of the lane lookup, here this checkout against itself), tools/stall_probe.py and
-tools/model_cost.py's FLOP count and tools/bench_compile.py's cold and warm imports."""
+tools/model_cost.py's FLOP count, tools/bench_compile.py's cold and warm imports and tools/idle_cost.py's rounds."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ sys.path.insert(0, str(REPO / "tools"))
 
 from ab_compare import flatten, summary_rows, trees  # noqa: E402
 from bench_compile import cold_and_warm  # noqa: E402
+from idle_cost import CALLS_PER_PAUSE, PAUSES_S, measure  # noqa: E402
 from model_cost import graph_flops  # noqa: E402
 
 
@@ -122,3 +123,24 @@ def test_the_flop_count_is_twice_the_multiply_adds_of_matmul_and_lstm(tmp_path):
     matmul = 2 * steps * batch * out * features
     lstm = 2 * steps * batch * 4 * hidden * (out + hidden)
     assert graph_flops(path, inputs) == matmul + lstm
+
+
+def test_idle_cost_times_each_work_after_each_pause_without_the_sleep():
+    """Every work runs CALLS_PER_PAUSE times a round after each pause, and its figure is its own CPU: an empty
+    work reads near zero after 90 ms sleeps, a busy one its work."""
+    calls = {"empty": 0, "busy": 0}
+
+    def empty() -> None:
+        calls["empty"] += 1
+
+    def busy() -> None:
+        calls["busy"] += 1
+        end = time.thread_time_ns() + 2_000_000
+        while time.thread_time_ns() < end:
+            pass
+
+    medians = measure({"empty": empty, "busy": busy}, rounds=1)
+    assert calls == {"empty": sum(CALLS_PER_PAUSE.values()), "busy": sum(CALLS_PER_PAUSE.values())}
+    assert set(medians["empty"]) == set(PAUSES_S) == set(medians["busy"])
+    assert all(ms < 0.5 for ms in medians["empty"].values())
+    assert all(2.0 <= ms < 10.0 for ms in medians["busy"].values())
