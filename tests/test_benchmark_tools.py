@@ -144,3 +144,31 @@ def test_idle_cost_times_each_work_after_each_pause_without_the_sleep():
     assert set(medians["empty"]) == set(PAUSES_S) == set(medians["busy"])
     assert all(ms < 0.5 for ms in medians["empty"].values())
     assert all(2.0 <= ms < 10.0 for ms in medians["busy"].values())
+
+
+def test_the_int8_copy_quantises_the_gemms_and_leaves_the_lstms_float(tmp_path):
+    """tools/bench_latency.py --int8: the Gemm becomes an integer MatMul, the LSTM stays float, and the
+    outputs stay near the float model's."""
+    import numpy as np
+    import onnx
+    import onnxruntime as ort
+    from bench_latency import quantize_int8
+    from onnx import TensorProto, helper, numpy_helper
+
+    batch, features, out, hidden, steps = 3, 16, 8, 4, 6
+    rng = np.random.default_rng(0)
+    weights = [numpy_helper.from_array(rng.standard_normal(shape).astype(np.float32), name) for name, shape in
+               (("w", (out, features)), ("b", (out,)), ("lw", (1, 4 * hidden, out)), ("lr", (1, 4 * hidden, hidden)))]
+    nodes = [helper.make_node("Gemm", ["x", "w", "b"], ["y"], transB=1), helper.make_node("Reshape", ["y", "shape"], ["s"]),
+             helper.make_node("LSTM", ["s", "lw", "lr"], ["h"], hidden_size=hidden)]
+    weights.append(numpy_helper.from_array(np.array([steps, batch, out], np.int64), "shape"))
+    graph = helper.make_graph(nodes, "g", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [steps * batch, features])],
+                              [helper.make_tensor_value_info("h", TensorProto.FLOAT, None)], weights)
+    source, quantised = tmp_path / "float.onnx", tmp_path / "int8.onnx"
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)]), str(source))
+    quantize_int8(source, quantised)
+    ops = {node.op_type for node in onnx.load(str(quantised)).graph.node}
+    assert "MatMulInteger" in ops and "LSTM" in ops and not ops & {"Gemm", "MatMul", "DynamicQuantizeLSTM"}, ops
+    x = {"x": rng.standard_normal((steps * batch, features)).astype(np.float32)}
+    run = lambda path: ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, x)[0]
+    np.testing.assert_allclose(run(quantised), run(source), atol=0.05)

@@ -6,8 +6,8 @@ and 128 agents; calls are interleaved in small blocks so that load from other pr
 machine hits every backend alike. Also: the model's FLOPs per agent counted from the ONNX graph (MatMul,
 Gemm, Conv and LSTM nodes after shape inference at the benchmark's shapes; element-wise ops not counted),
 this CPU's single-core GEMM throughput (numpy/OpenBLAS and torch, measured here), and with --int8 an ONNX
-Runtime dynamic int8 quantisation of the model: its latency and its minFDE6 on the given data vs the float
-model's.
+Runtime dynamic int8 quantisation of the model's MatMul and Gemm nodes: its latency and its minFDE6 on the
+given data vs the float model's (both on the model's own velocity rule).
 
     .venv/bin/python tools/bench_latency.py --model export/lane_attention.onnx --checkpoint runs/shipped/model.pt \
         --int8 --data commonroad:../shared/data/commonroad-ngsim
@@ -40,6 +40,9 @@ from edge_pred.export.manifest import load_manifest  # noqa: E402
 
 AGENT_COUNTS = (1, 8, 32, 64, 128)
 BLOCK = 5  # consecutive calls of one backend before the next takes over
+# --int8 quantises these only: the history LSTMs' int8 form (DynamicQuantizeLSTM) cost INTERACTION val minFDE6
+# 0.612 -> 0.714 (+17%) for no speed at 744e63b's model (their inputs are raw positions and velocities)
+INT8_OPS = ("MatMul", "Gemm")
 
 
 @dataclass
@@ -81,12 +84,20 @@ def measure(backends: dict, inputs: dict[str, np.ndarray], runs: int) -> dict[st
     return times
 
 
-def quantized_copy(model_path: Path, folder: Path) -> Path:
-    """ONNX Runtime dynamic int8 quantisation (weights int8, activations quantised per call), with a manifest."""
+def quantize_int8(model_path: Path, out: Path) -> None:
+    """ONNX Runtime's dynamic int8 quantisation of the INT8_OPS nodes: weights int8 per output channel,
+    activations quantised per call over the whole batch (so an agent's outputs depend on the other agents of
+    the call, unlike the float model's)."""
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
+    quantize_dynamic(str(model_path), str(out), op_types_to_quantize=list(INT8_OPS), per_channel=True,
+                     weight_type=QuantType.QInt8)
+
+
+def quantized_copy(model_path: Path, folder: Path) -> Path:
+    """The model quantised by quantize_int8, with a manifest."""
     out = folder / "lane_attention.onnx"
-    quantize_dynamic(str(model_path), str(folder / "raw.onnx"), weight_type=QuantType.QInt8)
+    quantize_int8(model_path, folder / "raw.onnx")
     source = load_manifest(model_path)
     write_model(onnx.load(str(folder / "raw.onnx")), out, source.provenance, source.rewrites + ["int8 dynamic quantisation"],
                 source.scope)
@@ -95,9 +106,11 @@ def quantized_copy(model_path: Path, folder: Path) -> Path:
 
 
 def min_fde6(model_path: Path, data: str, split: str) -> float:
-    """minFDE6 of `edge-pred eval --predictor onnx:model_path` on data/split, read from its JSON report."""
+    """minFDE6 of `edge-pred eval --predictor onnx:model_path` on data/split with the model's velocity rule,
+    read from its JSON report."""
     report = Path(tempfile.mkdtemp(prefix="bench_eval_")) / "report.json"
-    command = [sys.executable, "-m", "edge_pred.cli", "eval", "--data", data, "--split", split,
+    velocities = load_manifest(model_path).scope.velocities
+    command = [sys.executable, "-m", "edge_pred.cli", "eval", "--data", data, "--split", split, "--velocities", velocities,
                "--predictor", f"onnx:{model_path}", "--json", str(report)]  # fmt: skip
     subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return float(json.loads(report.read_text())["all"]["k6"]["minfde"])
@@ -125,7 +138,7 @@ def main() -> None:
     parser.add_argument(
         "--compare-model", type=Path, help="also time this model (e.g. the previous export, or `edge-pred export --plain`)"
     )
-    parser.add_argument("--int8", action="store_true", help="also try dynamic int8 quantisation (latency + minFDE6)")
+    parser.add_argument("--int8", action="store_true", help="also try dynamic int8 quantisation of INT8_OPS (latency + minFDE6)")
     parser.add_argument("--data", default="commonroad:../shared/data/commonroad-ngsim", help="data for the int8 minFDE6 check")
     parser.add_argument("--split", default="val")
     parser.add_argument("--json", type=Path, help="write all figures to this file")
