@@ -122,6 +122,9 @@ class StageTimer:
             self.ms[stage] = (time.perf_counter_ns() - start) / 1e6
 
 
+_HISTORY_OR_NONE = np.array([HISTORY_REASON, ""], dtype=REASON_DTYPE)  # plan_agents' reason, indexed by enough (0 / 1)
+
+
 def plan_agents(history: AgentHistory, classes: list[str], scope: ModelScope, max_agents: int) -> AgentPlan:
     """The fallback rule's class, history and agent-cap parts (classes: each history row's object class): the
     model's batch takes the first max_agents objects, those fit for the model first (frame order), then the
@@ -129,15 +132,12 @@ def plan_agents(history: AgentHistory, classes: list[str], scope: ModelScope, ma
     within the cap (serve's usual one) takes every row as it is, without ordering them; a frame of trained
     classes only (one set test) is fit where its history is long enough."""
     enough = observed_at_least(np.ascontiguousarray(history.valid), scope.min_history)
-    reason = np.zeros(history.num_agents, dtype=REASON_DTYPE)  # "" in every row
+    reason = _HISTORY_OR_NONE[enough.astype(np.intp)]  # one lookup: "" where enough, else HISTORY_REASON
     if set(classes).issubset(scope.classes):
         fit = enough
-        if np.count_nonzero(enough) < len(enough):
-            reason[~enough] = HISTORY_REASON
     else:
         trained_class = np.array([c in scope.classes for c in classes], dtype=bool)
         fit = trained_class & enough
-        reason[~enough] = HISTORY_REASON
         reason[~trained_class] = CLASS_REASON
     if history.num_agents <= max_agents:
         rows = np.arange(history.num_agents)
