@@ -70,6 +70,7 @@ class TrackTable:
         self.derive_velocities = derive_velocities
         self.newest_step: int | None = None
         self.newest_received_ns: int | None = None  # receive time of the newest new frame
+        self.last_status: str | None = None  # `classify`'s word for the frame `update` stored last
         self.counters = TrackCounters()
         self._forget_all()
 
@@ -117,14 +118,15 @@ class TrackTable:
         return "duplicate" if step == self.newest_step else "late"
 
     def update(self, frame: PerceptionFrame, received_ns: int | None = None) -> AgentHistory | None:
-        """Store the frame; the history of its objects when it is new, else None."""
+        """Store the frame; the history of its objects when it is new, else None. Its status, what `classify` said
+        of it before, is `last_status`."""
         step = grid_step(frame.stamp_ns)
         if self._restarted(step, received_ns):
             self.counters.dropped_tracks += len(self.tracks)
             self.counters.restarts += 1
             self._forget_all()
             self.newest_step = None
-        status = self._status(step)
+        self.last_status = status = self._status(step)
         setattr(self.counters, status, getattr(self.counters, status) + 1)
         ids = [o.object_id for o in frame.objects]
         if status != "new":

@@ -38,6 +38,17 @@ def test_a_late_frame_fills_its_gap_without_being_predicted():
     assert table.counters.new == 3 and table.counters.late == 1
 
 
+def test_last_status_is_what_classify_said_of_the_frame_before_its_update():
+    table = TrackTable(drop_after_steps=10)
+    steps, received = [0, 2, 2, 1, 3, 0], [0, 1, 2, 3, 4, 100]  # receive steps; new, new, duplicate, late, new, restart
+    for step, at in zip(steps, received):
+        frame = frame_at(step, obj("a", float(step)))
+        said = table.classify(frame, at * STEP_NS)
+        table.update(frame, at * STEP_NS)
+        assert table.last_status == said
+    assert [table.counters.new, table.counters.duplicate, table.counters.late, table.counters.restarts] == [4, 1, 1, 1]
+
+
 def test_a_duplicate_frame_never_overwrites_the_first_observation():
     table = TrackTable(drop_after_steps=10)
     table.update(frame_at(0, obj("a", 0.0)))

@@ -321,18 +321,19 @@ def _prepare(pipe: Pipeline, received: Received) -> PreparedFrame:
     outcome.frame = frame
     diagnostics.source_seq, diagnostics.objects = frame.seq, len(frame.objects)
     diagnostics.rejected, diagnostics.rejected_objects = frame.rejected[:MAX_REASONS], frame.rejected_count
-    diagnostics.status = "stale" if received.stale else tracks.classify(frame, received.received_ns)
     history = timer.run("tracks", tracks.update, frame, received.received_ns)
+    diagnostics.status = "stale" if received.stale else tracks.last_status
     track_counters = (tracks.counters.restarts, tracks.counters.dropped_tracks)
     if history is None or received.stale:
         return PreparedFrame(outcome, timer, track_counters)
     outcome.history = history
     plan = plan_agents(history, [o.object_class for o in frame.objects], pipe.scope, limits.max_agents)
-    diagnostics.over_budget = bool(np.count_nonzero(plan.usable)) and pipe.budget.over_budget(received, plan)
+    usable = int(np.count_nonzero(plan.usable))
+    diagnostics.over_budget = bool(usable) and pipe.budget.over_budget(received, plan)
     if diagnostics.over_budget:
-        plan = fallback_plan(plan)
+        plan, usable = fallback_plan(plan), 0
     candidates = timer.run("lanes", lookup_frame_lanes, pipe, history, plan)
-    pipe.budget.observe(LANES_PART, int(np.count_nonzero(plan.usable)), timer.ms["lanes"])
+    pipe.budget.observe(LANES_PART, usable, timer.ms["lanes"])
     features = timer.run("features", frame_features, history, plan, candidates, pipe.scope.max_lanes)
     pipe.budget.observe(FEATURES_PART, history.num_agents, timer.ms["features"])
     return PreparedFrame(outcome, timer, track_counters, plan, features)
