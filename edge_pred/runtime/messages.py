@@ -18,6 +18,7 @@ import math
 import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import orjson
@@ -68,6 +69,37 @@ class PerceptionFrame:
         objects)."""
         return kinematics_of(self.objects) if self.kinematics is None else self.kinematics
 
+    def object_ids(self) -> list[str]:
+        """Each object's id, in objects' order."""
+        return [o.object_id for o in self.objects]
+
+    def object_classes(self) -> list[str]:
+        """Each object's class, in objects' order."""
+        return [o.object_class for o in self.objects]
+
+
+class DecodedFrame(PerceptionFrame):
+    """A frame as `decode_perception` made it: its objects' ids, classes, kinematics and sizes as columns, which the
+    hot path reads (`object_ids`, `object_classes`, `object_kinematics`), its objects made from them when first read
+    (replay, the plots and the tests read them; serve's stages never do). A copy (dataclasses.replace) is a frame of
+    the objects it is given."""
+
+    ids: list[str] | None = None  # the columns (None in a copy: its objects are given)
+    classes: list[str]
+    numbers: list[float]  # each object's x, y, heading, vx, vy, one after the other (kinematics' values)
+    sizes: list[float]  # each object's length, width, one after the other
+
+    @cached_property
+    def objects(self) -> list[PerceptionObject]:
+        n, s = self.numbers, self.sizes
+        return list(map(PerceptionObject, self.ids, self.classes, n[::5], n[1::5], n[2::5], n[3::5], n[4::5], s[::2], s[1::2]))
+
+    def object_ids(self) -> list[str]:
+        return super().object_ids() if self.ids is None else self.ids
+
+    def object_classes(self) -> list[str]:
+        return super().object_classes() if self.ids is None else self.classes
+
 
 def kinematics_of(objects: list[PerceptionObject]) -> np.ndarray:
     """(len(objects), 5) float64: each object's x, y, heading, vx, vy."""
@@ -90,14 +122,16 @@ def _number(obj: dict, key: str, limit: float, default: float | None = None, pos
 _SENT_FIELDS = operator.itemgetter("id", "class", "x", "y", "heading", "vx", "vy", "length", "width")
 
 
-def _decode_objects(items: list) -> tuple[list[PerceptionObject], list[str], np.ndarray]:
-    """The objects of the list, its rejected items' reasons (in list order) and the kept objects' (N, 5)
-    kinematics: item by item, the ids seen before in the frame rejected. An item with every field, each in
-    the form and range a sender writes, is read in one itemgetter call; any other by `_decode_object` (the
-    same object where both take it), and every later item too once one lacks a field (a frame without
-    velocities pays for one KeyError, not one per item)."""
-    objects: list[PerceptionObject] = []
-    rejected: list[str] = []
+def _decode_objects(items: list, frame: DecodedFrame) -> None:
+    """The kept objects of the list into the frame's columns (ids, classes, kinematics (N, 5), sizes), its rejected
+    items' reasons (in list order) into its rejected: item by item, the ids seen before in the frame rejected. An
+    item with every field, each in the form and range a sender writes, is read in one itemgetter call; any other by
+    `_decode_object` (the same object where both take it), and every later item too once one lacks a field (a frame
+    without velocities pays for one KeyError, not one per item)."""
+    ids: list[str] = []
+    classes: list[str] = []
+    sizes: list[float] = []
+    rejected = frame.rejected
     numbers: list[float] = []  # the kept objects' x, y, heading, vx, vy, one after the other
     seen: set[str] = set()
     sent = True  # the items so far had every field
@@ -118,8 +152,10 @@ def _decode_objects(items: list) -> tuple[list[PerceptionObject], list[str], np.
                         and -MAX_ABS_SPEED_MPS <= vx <= MAX_ABS_SPEED_MPS and -MAX_ABS_SPEED_MPS <= vy <= MAX_ABS_SPEED_MPS
                         and 0.0 < length <= 100.0 and 0.0 < width <= 100.0):
                     seen.add(object_id)
-                    objects.append(PerceptionObject(*fields))
+                    ids.append(object_id)
+                    classes.append(object_class)
                     numbers += (x, y, heading, vx, vy)
+                    sizes += (length, width)
                     continue
         try:
             obj = _decode_object(item, numbers)
@@ -131,8 +167,11 @@ def _decode_objects(items: list) -> tuple[list[PerceptionObject], list[str], np.
             del numbers[-5:]
         else:
             seen.add(obj.object_id)
-            objects.append(obj)
-    return objects, rejected, np.array(numbers, dtype=np.float64).reshape(-1, 5)
+            ids.append(obj.object_id)
+            classes.append(obj.object_class)
+            sizes += (obj.length, obj.width)
+    frame.ids, frame.classes, frame.numbers, frame.sizes = ids, classes, numbers, sizes
+    frame.kinematics = np.array(numbers, dtype=np.float64).reshape(-1, 5)
 
 
 def _decode_object(obj: object, numbers: list[float]) -> PerceptionObject:
@@ -210,13 +249,14 @@ def decode_perception(raw: bytes, max_bytes: int, max_objects: int) -> Perceptio
     items = top.get("objects")
     if not isinstance(items, list):
         raise MalformedFrame("objects is not a list")
-    objects, rejected, kinematics = _decode_objects(items[:max_objects])
-    count = len(rejected)
+    frame = DecodedFrame.__new__(DecodedFrame)  # its objects to come from its columns (DecodedFrame)
+    frame.stamp_ns, frame.seq, frame.frame_id, frame.rejected, frame.carried = (
+        stamp_ns, seq, str(top.get("frame_id", "map"))[:64], [], None)
     over = len(items) - min(len(items), max_objects)
+    _decode_objects(items[:max_objects] if over else items, frame)
+    frame.rejected_count = len(frame.rejected) + over
     if over:
-        rejected.append(f"{over} object(s) after the first {max_objects}: over the {max_objects}-object cap")
-    frame = PerceptionFrame(stamp_ns, seq, str(top.get("frame_id", "map"))[:64], objects, rejected, count + over)
-    frame.kinematics = kinematics
+        frame.rejected.append(f"{over} object(s) after the first {max_objects}: over the {max_objects}-object cap")
     return frame
 
 

@@ -254,8 +254,9 @@ class RunCollector:
 
         if outcome.frame is not None:
             step = grid_step(outcome.frame.stamp_ns)
-            for obj in outcome.frame.objects:
-                self.seen.setdefault(obj.object_id, {}).setdefault(step, (obj.x, obj.y))
+            frame = outcome.frame  # its columns, not its objects (a decoded frame makes those only when read)
+            for object_id, xy in zip(frame.object_ids(), frame.object_kinematics()[:, :2].tolist()):
+                self.seen.setdefault(object_id, {}).setdefault(step, tuple(xy))
         if outcome.prediction is None:
             return
         self.frame_ms.append(frame_ms)

@@ -128,7 +128,7 @@ class TrackTable:
             self.newest_step = None
         self.last_status = status = self._status(step)
         setattr(self.counters, status, getattr(self.counters, status) + 1)
-        ids = [o.object_id for o in frame.objects]
+        ids = frame.object_ids()
         if status != "new":
             known = [k for k, i in enumerate(ids) if i in self.tracks]
             self._observe(step, [self.tracks[ids[k]] for k in known], frame.object_kinematics()[known])

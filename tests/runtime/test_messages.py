@@ -176,6 +176,16 @@ def test_a_copy_of_a_decoded_frame_with_other_objects_reads_their_kinematics():
     assert fewer.kinematics is None and fewer.object_kinematics().tolist() == [[7.5, -4.5, 1.57, 5.0, 0.1]]
 
 
+@given(st.lists(perception_item(), max_size=12))
+@settings(max_examples=100, deadline=None)
+def test_a_decoded_frames_ids_and_classes_are_its_objects(items):
+    frame = decode_perception(frame_bytes(items), CAP_BYTES * 10, CAP_OBJECTS)
+    ids, classes = frame.object_ids(), frame.object_classes()  # the columns, read before the objects are made
+    assert ids == [o.object_id for o in frame.objects] and classes == [o.object_class for o in frame.objects]
+    other = dataclasses.replace(frame, objects=frame.objects[::-1])
+    assert other.object_ids() == ids[::-1] and other.object_classes() == classes[::-1]
+
+
 @pytest.mark.parametrize("key", ["x", "y", "heading", "vx", "vy", "length", "width"])
 def test_a_well_formed_frame_with_one_number_at_or_past_its_limit_decodes_as_item_by_item(key):
     limit = {"x": 1e7, "y": 1e7, "heading": 100.0, "vx": 200.0, "vy": 200.0, "length": 100.0, "width": 100.0}[key]

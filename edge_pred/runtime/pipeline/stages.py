@@ -319,7 +319,8 @@ def _prepare(pipe: Pipeline, received: Received) -> PreparedFrame:
         diagnostics.reason = exc.reason
         return PreparedFrame(outcome, timer, (tracks.counters.restarts, tracks.counters.dropped_tracks))
     outcome.frame = frame
-    diagnostics.source_seq, diagnostics.objects = frame.seq, len(frame.objects)
+    classes = frame.object_classes()
+    diagnostics.source_seq, diagnostics.objects = frame.seq, len(classes)
     diagnostics.rejected, diagnostics.rejected_objects = frame.rejected[:MAX_REASONS], frame.rejected_count
     history = timer.run("tracks", tracks.update, frame, received.received_ns)
     diagnostics.status = "stale" if received.stale else tracks.last_status
@@ -327,7 +328,7 @@ def _prepare(pipe: Pipeline, received: Received) -> PreparedFrame:
     if history is None or received.stale:
         return PreparedFrame(outcome, timer, track_counters)
     outcome.history = history
-    plan = plan_agents(history, [o.object_class for o in frame.objects], pipe.scope, limits.max_agents)
+    plan = plan_agents(history, classes, pipe.scope, limits.max_agents)
     usable = int(np.count_nonzero(plan.usable))
     diagnostics.over_budget = bool(usable) and pipe.budget.over_budget(received, plan)
     if diagnostics.over_budget:
