@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge_pred.contract import LANE_HORIZON_S, LANE_POINTS, MAX_LANES, MAX_NEIGHBOURS, MODEL_INPUTS, NEIGHBOUR_RADIUS_M, OBS_STEPS
-from edge_pred.kernels.agents import agent_features, frame_poses
+from edge_pred.kernels.agents import agent_inputs
 from edge_pred.maps import CANDIDATE_POINTS, FrameLanes, LaneMap
 
 
@@ -180,24 +180,22 @@ def own_history_features(history: AgentHistory, rows: np.ndarray, velocities: np
     return _features(history, rows, velocities, None, MAX_LANES, 0)
 
 
-# agent_features' candidate arrays (polyline, agent, slot, lane_index, lane_start) for a frame without lanes
+# agent_inputs' candidate arrays (polyline, agent, slot, lane_index, lane_start) for a frame without lanes
 _NO_LANES = (np.empty((0, CANDIDATE_POINTS, 2)),) + tuple(np.empty(0, dtype=np.int64) for _ in range(4))
 
 
 def _features(history: AgentHistory, rows: np.ndarray, velocities: np.ndarray, candidates: FrameLanes | None, max_lanes: int,
               max_neighbours: int) -> FeatureBatch:
     """build_features of history's rows (R,) int64 (candidates' agents are the rows' order) with these velocities,
-    in two kernel calls (`frame_poses`, `agent_features`) and numpy's cosines and sines of their angles between."""
+    in one kernel call (`agent_inputs`)."""
     count = len(rows)
     slots = min(max(1, min(max_neighbours, count - 1)), count)
-    positions, velocities = np.asarray(history.positions, dtype=float), np.asarray(velocities, dtype=float)
-    origin, yaw, nbr_idx, nbr_mask, angles = frame_poses(positions, velocities, np.asarray(history.headings, dtype=float),
-                                                          rows, slots, max_neighbours > 0, NEIGHBOUR_RADIUS_M)
     lanes = _NO_LANES if candidates is None else (
         candidates.polyline, candidates.agent, candidates.slot, candidates.lane_index, candidates.lane_start)
-    hist_pos, hist_vel, hist_len, lane_xy, lane_mask, first_lane, nbr_rel = agent_features(
-        positions, velocities, np.ascontiguousarray(history.valid), rows, origin, np.cos(angles), np.sin(angles), nbr_idx,
-        nbr_mask, *lanes, max_lanes, LANE_POINTS)  # views: no copies
+    origin, yaw, nbr_idx, nbr_mask, hist_pos, hist_vel, hist_len, lane_xy, lane_mask, first_lane, nbr_rel = agent_inputs(
+        np.asarray(history.positions, dtype=float), np.asarray(velocities, dtype=float),
+        np.asarray(history.headings, dtype=float), np.ascontiguousarray(history.valid), rows, slots, max_neighbours > 0,
+        NEIGHBOUR_RADIUS_M, *lanes, max_lanes, LANE_POINTS)  # views: no copies
     return FeatureBatch(
         hist_pos=hist_pos,
         hist_vel=hist_vel,

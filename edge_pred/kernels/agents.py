@@ -1,5 +1,5 @@
 """The features' loops (`edge_pred.features`): histories in each agent's frame, nearest other agents,
-the frame's poses and the features in two calls, and the agent plan's count of observed steps
+the frame's poses and the features in one call (`agent_inputs`), and the agent plan's count of observed steps
 (`edge_pred.runtime.pipeline.stages.plan_agents`)."""
 
 from __future__ import annotations
@@ -185,8 +185,7 @@ def neighbour_poses(origin, cos, sin, idx, mask, rel_cos, rel_sin):
     return rel
 
 
-@compiled(f"Tuple(({F2}, {F1}, int64[:, ::1], {B2}, {F1}))(float64[:, :, :], float64[:, :, :], float64[:, :], {I1}, int64, "
-          "boolean, float64)")
+@njit(inline="always")
 def frame_poses(positions, velocities, headings, rows, slots, search, radius):
     """Per output row k, agent a = rows[k] of positions, velocities (A, T, 2) and headings (A, T) (strided views
     read where they are): the origin of its frame, its last position, and its yaw, its last heading or, where that
@@ -195,7 +194,7 @@ def frame_poses(positions, velocities, headings, rows, slots, search, radius):
     (`nearest_within` of the origins), else the slots padded (itself, no mask); and the angles whose cosines
     and sines the features take (`agent_features`): the yaws, then each slot's heading difference
     yaw[idx[k, j]] - yaw[k], row by row. origin (R, 2), yaw (R,), idx and mask (R, slots), angles
-    (R + R * slots,)."""
+    (R + R * slots,) (`agent_inputs`)."""
     big = np.finfo(np.float64).max
     count, last = len(rows), positions.shape[1] - 1
     origin, yaw = np.empty((count, 2)), np.empty(count)
@@ -222,12 +221,7 @@ def frame_poses(positions, velocities, headings, rows, slots, search, radius):
     return origin, yaw, idx, mask, angles
 
 
-FEATURES = ("Tuple((float32[:, :, ::1], float32[:, :, ::1], int64[::1], float32[:, :, :, ::1], boolean[:, ::1], int64[:, ::1], "
-            "float32[:, :, ::1]))")  # agent_features' outputs
-
-
-@compiled(f"{FEATURES}(float64[:, :, :], float64[:, :, :], {B2}, {I1}, {F2}, {F1}, {F1}, int64[:, ::1], {B2}, {F3}, {I1}, {I1}, "
-          f"{I1}, {I1}, int64, int64)")
+@njit(inline="always")
 def agent_features(positions, velocities, valid, rows, origin, cos, sin, idx, mask, lines, agent, slot, lane_index, lane_start,
                    max_lanes, lane_points):
     """The features of `frame_poses`' R rows (origin, idx, mask; cos and sin of its angles): the histories
@@ -236,7 +230,7 @@ def agent_features(positions, velocities, valid, rows, origin, cos, sin, idx, ma
     maps.FrameLanes) resampled to lane_points in its frame (`agent_frame_lanes`: lanes (R, L, lane_points, 2),
     zeros where none, and lane_mask (R, L), L = min(max_lanes, max(1, the most any row has))) and their first
     lanes (R, L) (-1 where none: FrameLanes.first_lanes); and the neighbours' poses (`neighbour_poses`:
-    (R, slots, 4))."""
+    (R, slots, 4)) (`agent_inputs`)."""
     count, slots = idx.shape
     steps = positions.shape[1]
     hist_pos, hist_vel = np.empty((count, steps, 2), dtype=np.float32), np.empty((count, steps, 2), dtype=np.float32)
@@ -255,3 +249,25 @@ def agent_features(positions, velocities, valid, rows, origin, cos, sin, idx, ma
     rel = neighbour_poses(origin, cos[:count], sin[:count], idx, mask, cos[count:].reshape((count, slots)),
                           sin[count:].reshape((count, slots)))
     return hist_pos, hist_vel, hist_len, lanes, lane_mask, first_lane, rel
+
+
+INPUTS = (f"Tuple(({F2}, {F1}, int64[:, ::1], {B2}, float32[:, :, ::1], float32[:, :, ::1], int64[::1], float32[:, :, :, ::1], "
+          f"{B2}, int64[:, ::1], float32[:, :, ::1]))")  # agent_inputs' outputs
+
+
+@compiled(f"{INPUTS}(float64[:, :, :], float64[:, :, :], float64[:, :], {B2}, {I1}, int64, boolean, float64, {F3}, {I1}, {I1}, "
+          f"{I1}, {I1}, int64, int64)")
+def agent_inputs(positions, velocities, headings, valid, rows, slots, search, radius, lines, agent, slot, lane_index,
+                 lane_start, max_lanes, lane_points):
+    """The model inputs of history rows `rows` in one call: `frame_poses` (origin, yaw, idx, mask), the cosines and
+    sines of its angles by libm (`math.cos`, `math.sin`: numpy's float64 cos and sin are libm's, bit for bit,
+    tests/test_features.py), and `agent_features` of them (hist_pos, hist_vel, hist_len, lanes, lane_mask,
+    first_lane, nbr_rel)."""
+    origin, yaw, idx, mask, angles = frame_poses(positions, velocities, headings, rows, slots, search, radius)
+    cos, sin = np.empty(len(angles)), np.empty(len(angles))
+    for i in range(len(angles)):
+        cos[i], sin[i] = math.cos(angles[i]), math.sin(angles[i])
+    hist_pos, hist_vel, hist_len, lanes, lane_mask, first_lane, rel = agent_features(
+        positions, velocities, valid, rows, origin, cos, sin, idx, mask, lines, agent, slot, lane_index, lane_start, max_lanes,
+        lane_points)
+    return origin, yaw, idx, mask, hist_pos, hist_vel, hist_len, lanes, lane_mask, first_lane, rel
