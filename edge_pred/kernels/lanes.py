@@ -59,22 +59,22 @@ def project_pairs(agent, lane, xy, seg_start, seg_count, segments):
 def _sample_row(out, r, start, stop, xp, fp, lo_row, last, num):
     """out[r]: `num` arc lengths equally spaced from start to stop (as np.linspace computes them, but for steps
     too small for a normal float) and np.interp of the x and y of fp (2, M) at them over xp[lo_row : last + 1]
-    (nondecreasing)."""
+    (nondecreasing; xp[last + 1] NaN, which ends the search)."""
     step = (stop - start) / (num - 1)
     lo = lo_row
     for k in range(num):
         x = stop if k == num - 1 else k * step + start
         if xp[lo] > x:  # x below the previous one (rounding): from the first index again
             lo = lo_row
-        while lo < last and xp[lo + 1] <= x:  # the last index whose xp <= x, or lo_row where none is
+        while xp[lo + 1] <= x:  # the last index whose xp <= x, or lo_row where none is (NaN <= x is False)
             lo += 1
-        x0 = xp[lo]
-        for c in range(2):
-            f0 = fp[c, lo]
-            if lo == last or x <= x0:
-                out[r, k, c] = f0
-            else:
-                out[r, k, c] = (fp[c, lo + 1] - f0) / (xp[lo + 1] - x0) * (x - x0) + f0
+        x0, fx, fy = xp[lo], fp[0, lo], fp[1, lo]
+        if lo == last or x <= x0:
+            out[r, k, 0], out[r, k, 1] = fx, fy
+        else:
+            span, along = xp[lo + 1] - x0, x - x0
+            out[r, k, 0] = (fp[0, lo + 1] - fx) / span * along + fx
+            out[r, k, 1] = (fp[1, lo + 1] - fy) / span * along + fy
 
 
 @njit(inline="always")
@@ -111,34 +111,36 @@ def sample_sequences(seq_start, seq_lanes, start, end, points, point_step, point
         for e in range(seq_start[c], seq_start[c + 1]):
             size += lane_start[seq_lanes[e] + 1] - lane_start[seq_lanes[e]]
         width = max(width, size)
-    xp, fp = np.empty(width), np.empty((2, width))
+    xp, fp = np.empty(width + 1), np.empty((2, width))
     out = np.empty((count, num, 2))
     for c in range(count):
-        lo = start[c] if start[c] > 0.0 else 0.0
+        lo, stop = (start[c] if start[c] > 0.0 else 0.0), end[c]
         n, arc = 0, 0.0  # arc: xp[n - 1], the running sum, kept in a register rather than read back from xp
         for e in range(seq_start[c], seq_start[c + 1]):
             lane = seq_lanes[e]
-            first = lane_start[lane]
+            first, past = lane_start[lane], lane_start[lane + 1]
             if n == 0:  # from the last point at or before lo: its running sum is the joined one's
-                first = _right_of(point_arc, first, lane_start[lane + 1], lo) - 1
-            elif abs(points[first, 0] - fp[0, n - 1]) <= JOIN_GAP_M and abs(points[first, 1] - fp[1, n - 1]) <= JOIN_GAP_M:
-                first += 1
-            for i in range(first, lane_start[lane + 1]):
-                fp[0, n], fp[1, n] = points[i, 0], points[i, 1]
-                if n == 0:
-                    arc = point_arc[i]
-                elif i == first:  # from the previous lane's last point
-                    dx, dy = fp[0, n] - fp[0, n - 1], fp[1, n] - fp[1, n - 1]
-                    arc += math.sqrt(dx * dx + dy * dy)
-                else:
-                    arc += point_step[i]
-                xp[n] = arc
-                n += 1
-                if arc > end[c]:
-                    break
-            if arc > end[c]:
+                first = _right_of(point_arc, first, past, lo) - 1
+                arc = point_arc[first]
+            else:  # from the previous lane's last point (a lane has two points at least)
+                if abs(points[first, 0] - fp[0, n - 1]) <= JOIN_GAP_M and abs(points[first, 1] - fp[1, n - 1]) <= JOIN_GAP_M:
+                    first += 1
+                dx, dy = points[first, 0] - fp[0, n - 1], points[first, 1] - fp[1, n - 1]
+                arc += math.sqrt(dx * dx + dy * dy)
+            fp[0, n], fp[1, n], xp[n] = points[first, 0], points[first, 1], arc
+            n += 1
+            if arc > stop:
                 break
-        hi = end[c] if end[c] < arc else arc
+            for i in range(first + 1, past):  # the lane's own steps, without a test of the first point's per point
+                arc += point_step[i]
+                fp[0, n], fp[1, n], xp[n] = points[i, 0], points[i, 1], arc
+                n += 1
+                if arc > stop:
+                    break
+            if arc > stop:
+                break
+        xp[n] = np.nan  # _sample_row's end of the search
+        hi = stop if stop < arc else arc
         _sample_row(out, c, lo, hi if hi > lo else lo, xp, fp, 0, n - 1, num)
     return out
 
@@ -151,7 +153,8 @@ def agent_frame_lanes(lines, agent, slot, origin, cos, sin, lanes, mask):
     angle whose cosine and sine are cos[a] and sin[a], as `features.to_agent_frame` does), into lanes[a,
     slot[k]] (A, L, N, 2) float32; mask[a, slot[k]] = True."""
     points, num = lines.shape[1], lanes.shape[2]
-    xp, fp, line = np.empty(points), np.empty((2, points)), np.empty((1, num, 2))
+    xp, fp, line = np.empty(points + 1), np.empty((2, points)), np.empty((1, num, 2))
+    xp[points] = np.nan  # _sample_row's end of the search
     for k in range(len(agent)):
         if slot[k] >= lanes.shape[1]:
             continue
