@@ -5,6 +5,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import orjson
 import pytest
@@ -323,16 +325,23 @@ def test_an_object_objects_json_cannot_write_gets_no_text_and_the_others_still_d
     assert texts[0] == _orjson_object("w", False, prob[0].tolist(), lanes[0], xy[0], sigma[0])
 
 
-def test_the_near_duplicate_mean_distance_is_numpys_mean_within_a_few_ulp():
-    """The lane lookup's mean distance between two candidates (every 4th of 41 points) sums in turn where
-    numpy sums pairwise: equal to numpy's mean at 1e-14 relative, not bit for bit."""
-    from edge_pred.kernels.lanes import _mean_distance
+def test_the_near_duplicate_test_is_the_whole_mean_distances_and_numpys_within_a_few_ulp():
+    """The lane lookup's test of the mean distance between two candidates (every 4th of 41 points), which stops
+    at the first point that settles it, against the whole sum in turn at thresholds on either side of it and
+    of each running sum; the mean in turn is numpy's pairwise mean at 1e-14 relative, not bit for bit."""
+    from edge_pred.kernels.lanes import _farther_on_average
 
     rng = np.random.default_rng(5)
     lines = np.cumsum(rng.normal(0.0, 2.0, (30, 41, 2)), axis=1) + rng.uniform(-1e5, 1e5, (30, 1, 2))
-    for i, j in rng.integers(0, 30, (200, 2)):
-        reference = np.sqrt(((lines[i, ::4] - lines[j, ::4]) ** 2).sum(-1)).mean()
-        assert _mean_distance(lines, i, j, 4) == pytest.approx(reference, rel=1e-14, abs=1e-12)
+    lines[1] = lines[0]  # equal lines: a mean of 0
+    lines[2, 20:] = lines[0, 20:]  # a fork joined: equal from the middle on
+    for i, j in [(0, 1), (0, 2), (2, 0)] + rng.integers(0, 30, (200, 2)).tolist():
+        running = np.cumsum([math.sqrt(dx * dx + dy * dy) for dx, dy in (lines[i, ::4] - lines[j, ::4]).tolist()]) / 11
+        mean = running[-1]
+        assert mean == pytest.approx(np.sqrt(((lines[i, ::4] - lines[j, ::4]) ** 2).sum(-1)).mean(), rel=1e-14, abs=1e-12)
+        for near in [mean, 0.5, 0.0, *running[::3]]:
+            for threshold in (near, np.nextafter(near, -np.inf), np.nextafter(near, np.inf)):
+                assert _farther_on_average(lines, i, j, 4, threshold) == (mean > threshold), (i, j, threshold)
 
 
 def test_neighbour_poses_are_the_numpy_expressions_bit_for_bit():

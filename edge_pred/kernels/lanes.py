@@ -241,15 +241,20 @@ def lane_sequences(start, remaining, succ_start, succ, length, max_sequences):
 
 
 @njit(inline="always")
-def _mean_distance(lines, i, j, stride):
-    """The mean distance between lines[i] and lines[j] (C, N, 2) over every stride-th point, summed in turn
-    (numpy's mean sums in another order: the same value within a few ulp, tests/test_maps.py)."""
+def _farther_on_average(lines, i, j, stride, near_m):
+    """Whether the mean distance between lines[i] and lines[j] (C, N, 2) over every stride-th point, summed in
+    turn (numpy's mean sums in another order: the same value within a few ulp, tests/test_kernels.py), is above
+    near_m: decided at the first point where the running sum over the count is above it, as the whole sum's
+    would be (a sum of nonnegative distances only grows, and so does its quotient by the count, in floating
+    point too; the lines are finite, so no distance is NaN)."""
     count = (lines.shape[1] - 1) // stride + 1
     total = 0.0
     for p in range(count):
         dx, dy = lines[i, p * stride, 0] - lines[j, p * stride, 0], lines[i, p * stride, 1] - lines[j, p * stride, 1]
         total += math.sqrt(dx * dx + dy * dy)
-    return total / count
+        if total / count > near_m:
+            return True
+    return False
 
 
 @njit(inline="always")
@@ -290,7 +295,7 @@ def ranked_candidates(owner, cost, lines, max_lanes, near_m):
                 break
             far = True
             for k in range(group, count):
-                if not _mean_distance(lines, first + r, kept[k], 4) > near_m:
+                if not _farther_on_average(lines, first + r, kept[k], 4, near_m):
                     far = False
                     break
             if far:
