@@ -55,20 +55,22 @@ def agent_frame_history(positions, velocities, valid, rows, origin, cos, sin, hi
 
 
 @njit(inline="always")
-def _keep(idx, dist, found, i, j, d):
-    """Insert other agent j at distance d into agent i's ranked slots (idx, dist (A, M), found (A,)), ranked
-    by distance, then index; the last one is dropped when all M slots are full and j ranks after it."""
-    slots, k = idx.shape[1], found[i]
+def _keep(idx, dist, found, j, d):
+    """Insert other agent j at distance d into the `found` ranked slots (idx, dist (M,)) of one agent, ranked by
+    distance, then index; the last one is dropped when all M slots are full and j ranks after it. Returns the
+    slots now filled."""
+    slots, k = len(idx), found
     if k == slots:
-        if d > dist[i, k - 1] or (d == dist[i, k - 1] and j > idx[i, k - 1]):
-            return
+        if d > dist[k - 1] or (d == dist[k - 1] and j > idx[k - 1]):
+            return found
         k -= 1
     else:
-        found[i] += 1
-    while k > 0 and (d < dist[i, k - 1] or (d == dist[i, k - 1] and j < idx[i, k - 1])):
-        idx[i, k], dist[i, k] = idx[i, k - 1], dist[i, k - 1]
+        found += 1
+    while k > 0 and (d < dist[k - 1] or (d == dist[k - 1] and j < idx[k - 1])):
+        idx[k], dist[k] = idx[k - 1], dist[k - 1]
         k -= 1
-    idx[i, k], dist[i, k] = j, d
+    idx[k], dist[k] = j, d
+    return found
 
 
 @njit(inline="always")
@@ -133,37 +135,39 @@ def nearest_within(xy, count, radius):
     rounds correctly, and SURELY_FARTHER's 1e-12 is far above the few ulp of the rounding), so it would be
     neither within the radius nor kept."""
     agents = len(xy)
-    idx, dist = np.empty((agents, count), dtype=np.int64), np.empty((agents, count))
-    found = np.zeros(agents, dtype=np.int64)
+    idx, mask = np.empty((agents, count), dtype=np.int64), np.zeros((agents, count), dtype=np.bool_)
+    for i in range(agents):
+        for k in range(count):
+            idx[i, k] = i
+    kept, dist = np.empty(count, dtype=np.int64), np.empty(count)  # one agent's slots, as they fill
     finite = _finite_rows(xy)
     axis = 1 if len(finite) and _spread(xy, finite, 1) > _spread(xy, finite, 0) else 0
     ranked = _sorted_by(xy, finite, axis)
+    key = np.empty(len(ranked))  # the scanned coordinate, in scan order
+    for p in range(len(ranked)):
+        key[p] = xy[ranked[p], axis]
     for p in range(len(ranked)):
         i = ranked[p]
-        reach = radius
+        reach, found = radius, 0
         beyond = (SURELY_FARTHER * reach) ** 2
         for step in (1, -1):
             q = p + step
             while 0 <= q < len(ranked):
-                j = ranked[q]
-                if abs(xy[i, axis] - xy[j, axis]) > reach:
+                if abs(key[p] - key[q]) > reach:
                     break
+                j = ranked[q]
                 dx, dy = xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]
                 squared = dx * dx + dy * dy
                 if squared <= beyond:
                     d = math.sqrt(squared)
                     if d <= radius:
-                        _keep(idx, dist, found, i, j, d)
-                        if found[i] == count:
-                            reach = max(dist[i, count - 1], 2.0**-500)
+                        found = _keep(kept, dist, found, j, d)
+                        if found == count:
+                            reach = max(dist[count - 1], 2.0**-500)
                             beyond = (SURELY_FARTHER * reach) ** 2
                 q += step
-    mask = np.empty((agents, count), dtype=np.bool_)
-    for i in range(agents):
-        for k in range(count):
-            mask[i, k] = k < found[i]
-            if not mask[i, k]:
-                idx[i, k] = i
+        for k in range(found):
+            idx[i, k], mask[i, k] = kept[k], True
     return idx, mask
 
 
