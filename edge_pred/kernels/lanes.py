@@ -337,11 +337,13 @@ def _cell(x, y, grid):
 
 
 @njit(inline="always")
-def _beyond(x, y, box, k, reach):
-    """Whether point (x, y) lies farther than reach from the box k (box (4, R): x low, y low, x high, y high)."""
+def _box_square(x, y, box, k):
+    """The squared distance of point (x, y) from the box k (box (4, R): x low, y low, x high, y high). For a box
+    of segments' end points it is at most the squared distance `_closer` finds from (x, y) to any of them: their
+    closest points a + t * ab (0 <= t <= 1) round into the box, and x - that rounds no nearer than the box's edge."""
     dx = max(box[0, k] - x, 0.0, x - box[2, k])
     dy = max(box[1, k] - y, 0.0, y - box[3, k])
-    return dx * dx + dy * dy > reach * reach
+    return dx * dx + dy * dy
 
 
 @compiled(f"Tuple(({PAIRS}, {I1}))({F2}, {F1}, {F1}, {I1}, {I1}, {I1}, {I1}, {F2}, {SEGMENTS}, {F1}, float64, float64, float64)",
@@ -356,7 +358,9 @@ def start_pairs(xy, heading, grid, cell_start, run_lane, run_first, run_stop, ru
     lane lies within tolerance of a radius (GEOS's distance may fall on the other side of it than ours).
     A lane's closest segment is among its runs' wherever it lies within the grid's reach (> radii[1]); runs
     whose box (run_box) lies farther than reach (> radii[1] + tolerance, with a margin for rounding) are passed
-    over: they hold no segment that could be kept or put in doubt, nor one closer than those that could."""
+    over: they hold no segment that could be kept or put in doubt, nor one closer than those that could; and so
+    are the runs whose box lies farther than the lane's closest segment so far (`_box_square`): they hold none
+    closer."""
     cells = np.empty(len(xy), dtype=np.int64)
     for a in range(len(xy)):
         finite = math.isfinite(xy[a, 0]) and math.isfinite(xy[a, 1]) and math.isfinite(heading[a])
@@ -376,8 +380,10 @@ def start_pairs(xy, heading, grid, cell_start, run_lane, run_first, run_stop, ru
             l = run_lane[k]
             d2, s, t, seen = np.inf, run_first[k], 0.0, False
             while k < stop and run_lane[k] == l:
-                if not _beyond(x, y, run_box, k, reach):
-                    d2, s, t = _closer(x, y, run_first[k], run_stop[k], segments, d2, s, t)
+                square = _box_square(x, y, run_box, k)
+                if not square > reach * reach:
+                    if not square > d2:  # else no segment of the run is closer than the lane's closest so far
+                        d2, s, t = _closer(x, y, run_first[k], run_stop[k], segments, d2, s, t)
                     seen = True
                 k += 1
             if not seen:  # every run of the lane passed over
