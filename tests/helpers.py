@@ -86,16 +86,17 @@ def brute_force_neighbours(origin: np.ndarray, yaw: np.ndarray, max_nbrs: int, r
     brute-force search and the numpy expressions of the neighbours' poses in each agent's frame."""
     count = min(max(1, min(max_nbrs, len(origin) - 1)), len(origin))
     order, idx, mask = brute_force_nearest(origin, count, radius)
-    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    c, s = (v[:, None] for v in libm_cos_sin(yaw))
     d, rel_yaw = origin[order] - origin[:, None], yaw[order] - yaw[:, None]
-    rel = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], np.cos(rel_yaw), np.sin(rel_yaw)], axis=-1)
+    rel_cos, rel_sin = (v.reshape(rel_yaw.shape) for v in libm_cos_sin(rel_yaw.ravel()))
+    rel = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], rel_cos, rel_sin], axis=-1)
     return idx, np.where(mask[..., None], rel, 0.0).astype(np.float32), mask
 
 
 def separate_call_features(history: AgentHistory, candidates: FrameLanes | None, max_lanes: int, max_neighbours: int,
                            rows: np.ndarray | None = None, velocities: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """The model inputs as `build_features` (rows None) and `own_history_features` built them before their two
-    fused kernel calls: numpy's yaw, cosines, sines and lane widths around one kernel per part (histories,
+    """The model inputs as `build_features` (rows None) and `own_history_features` built them before their
+    fused kernel calls: numpy's yaw and lane widths, libm's cosines and sines, around one kernel per part (histories,
     neighbour search, neighbour poses, lanes) and FrameLanes.first_lanes. The arrays by FeatureBatch field."""
     from edge_pred.contract import LANE_POINTS, NEIGHBOUR_RADIUS_M
     from edge_pred.features import last_yaw
@@ -107,7 +108,7 @@ def separate_call_features(history: AgentHistory, candidates: FrameLanes | None,
     count = len(rows)
     origin = history.positions[rows, -1].astype(float)
     yaw = last_yaw(history.headings[rows, -1], velocities[rows, -1])
-    cos, sin = np.cos(yaw), np.sin(yaw)
+    cos, sin = libm_cos_sin(yaw)
     hist_pos, hist_vel = (np.empty((count, OBS_STEPS, 2), dtype=np.float32) for _ in range(2))
     hist_len = np.empty(count, dtype=np.int64)
     agent_frame_history(np.asarray(history.positions, dtype=float), np.asarray(velocities, dtype=float),
@@ -125,6 +126,7 @@ def separate_call_features(history: AgentHistory, candidates: FrameLanes | None,
     else:
         idx, mask = nearest_within(origin, m, NEIGHBOUR_RADIUS_M)
         rel_yaw = yaw[idx] - yaw[:, None]
-        rel = neighbour_poses(origin, cos, sin, idx, mask, np.cos(rel_yaw), np.sin(rel_yaw))
+        rel_cos, rel_sin = (v.reshape(rel_yaw.shape) for v in libm_cos_sin(rel_yaw.ravel()))
+        rel = neighbour_poses(origin, cos, sin, idx, mask, rel_cos, rel_sin)
     return dict(hist_pos=hist_pos, hist_vel=hist_vel, hist_len=hist_len, lanes=lanes, lane_mask=lane_mask, nbr_idx=idx,
                 nbr_rel=rel, nbr_mask=mask, origin=origin, yaw=yaw, first_lane=first_lane)

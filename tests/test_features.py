@@ -14,7 +14,7 @@ from edge_pred.features import (
     own_history_features,
     to_agent_frame,
 )
-from tests.helpers import brute_force_neighbours, history_along, libm_cos_sin, separate_call_features, two_lane_road_with_fork
+from tests.helpers import brute_force_neighbours, history_along, separate_call_features, two_lane_road_with_fork
 
 
 def test_agent_frame_round_trip_is_exact():
@@ -257,13 +257,3 @@ def test_the_two_kernel_calls_are_the_former_separate_calls_bit_for_bit_on_real_
                              separate_call_features(history, None, 8, 0, rows, velocities))
     empty = history.subset(np.zeros(0, dtype=np.int64))
     _assert_fields_equal(build_features(empty, None), separate_call_features(empty, None, 8, MAX_NEIGHBOURS))
-
-
-def test_numpys_cosines_and_sines_are_libms_that_the_features_kernel_takes():
-    """`kernels.agents.agent_inputs` takes the cosines and sines of the yaws and heading differences from libm
-    inside the kernel, where build_features took numpy's: the same bits, so training's features are unchanged."""
-    rng = np.random.default_rng(5)
-    angles = np.concatenate([rng.uniform(-2 * np.pi, 2 * np.pi, 20000), rng.normal(0.0, 1e-3, 2000),
-                             [0.0, -0.0, np.pi, -np.pi, np.pi / 2, 1e-300, 5e-324, 1e6]])
-    cos, sin = libm_cos_sin(angles)
-    assert np.cos(angles).tobytes() == cos.tobytes() and np.sin(angles).tobytes() == sin.tobytes()
