@@ -57,6 +57,13 @@ def _map_frame_gaussians(src, dst, c, s, scale):
 
 
 @njit(inline="always")
+def _put_row(src, dst, start):
+    """dst[start:start + len(src)] = src, one value at a time (a slice assignment makes a view and may copy)."""
+    for j in range(len(src)):
+        dst[start + j] = src[j]
+
+
+@njit(inline="always")
 def _mode_lane(first_lane, a, slot, code, used, distinct):
     """A mode's lane as an index into the distinct lanes met so far (used[:distinct], in order of first
     appearance; code maps a lane name's index to its place there, -1 before): the first lane of row a's candidate
@@ -83,43 +90,46 @@ def map_frame_modes(xy, sigma, source, lane_index, prob, rows, origin, cos, sin,
     Returns the paths (R, K, T, 2) and Gaussians (R, K, T, 3) in the map frame, rounded as np.round to
     1 / scale (float64), the probabilities (R, K) float64 rounded to 1 / prob_scale, each mode's lane (R, K)
     int64 as an index into the distinct lanes returned last (indices into the names, in order of first
-    appearance), -1 for none. Each mode's T points are mapped in one vectorised loop (rounding included) for
-    its path and one for its Gaussians, read where the hypotheses hold them (no gather copy first)."""
+    appearance), -1 for none. Each row's K modes are gathered from their hypotheses into one run (K T points),
+    then mapped in one vectorised loop (rounding included) for the paths and one for the Gaussians: a loop of
+    K T iterations leaves fewer to its scalar remainder than K loops of T."""
     count, modes, hyps, steps = len(rows), source.shape[1], xy.shape[1], xy.shape[2]
     out_xy, out_sigma = np.empty((count, modes, steps, 2)), np.empty((count, modes, steps, 3))
     out_prob, out_lane = np.empty((count, modes)), np.empty((count, modes), dtype=np.int64)
     code = np.full(names, -1, dtype=np.int64)
     used = np.empty(count * modes, dtype=np.int64)
     distinct = 0
-    # one flat run per path (explicit sizes: a reshape of 0 rows cannot infer them)
+    # one flat run per path, one per row's modes (explicit sizes: a reshape of 0 rows cannot infer them)
     src_xy, src_sigma = xy.reshape(xy.shape[0] * hyps, steps * 2), sigma.reshape(sigma.shape[0] * hyps, steps * 3)
-    dst_xy, dst_sigma = out_xy.reshape(count * modes, steps * 2), out_sigma.reshape(count * modes, steps * 3)
+    dst_xy, dst_sigma = out_xy.reshape(count, modes * steps * 2), out_sigma.reshape(count, modes * steps * 3)
+    points, spreads = np.empty(modes * steps * 2, dtype=np.float32), np.empty(modes * steps * 3, dtype=np.float32)
     for i in range(count):
         a = rows[i]
-        c, s = cos[a], sin[a]
         for m in range(modes):
             h = source[a, m]
-            path = a * hyps + h
-            _map_frame_points(src_xy[path], dst_xy[i * modes + m], c, s, origin[a, 0], origin[a, 1], scale)
-            _map_frame_gaussians(src_sigma[path], dst_sigma[i * modes + m], c, s, scale)
+            _put_row(src_xy[a * hyps + h], points, m * steps * 2)
+            _put_row(src_sigma[a * hyps + h], spreads, m * steps * 3)
             out_prob[i, m] = _rounded(np.float64(prob[a, m]), prob_scale)
             out_lane[i, m], distinct = _mode_lane(first_lane, a, lane_index[a, h], code, used, distinct)
+        _map_frame_points(points, dst_xy[i], cos[a], sin[a], origin[a, 0], origin[a, 1], scale)
+        _map_frame_gaussians(spreads, dst_sigma[i], cos[a], sin[a], scale)
     return out_xy, out_sigma, out_prob, out_lane, used[:distinct]
 
 
 @njit(inline="always")
-def _drawn_points(mu, sigma, z, out):
-    """One drawn mode's path (`edge_pred.prediction.select_modes`) into out (flat x, y pairs, float32): the means mu
-    (flat pairs, float32) moved by the Gaussians sigma (flat sigma_x, sigma_y, rho triples, float32) at the normal
-    pair z (2,), in the dtypes numpy's expression takes (float32 rho terms, float64 offsets, a float32 result)."""
+def _drawn_points(mu, sigma, z, out, start):
+    """One drawn mode's path (`edge_pred.prediction.select_modes`) into out[start:] (flat x, y pairs, float32): the
+    means mu (flat pairs, float32) moved by the Gaussians sigma (flat sigma_x, sigma_y, rho triples, float32) at the
+    normal pair z (2,), in the dtypes numpy's expression takes (float32 rho terms, float64 offsets, a float32
+    result)."""
     z0, z1 = z[0], z[1]
-    for t in range(len(out) // 2):
+    for t in range(len(mu) // 2):
         sx, sy, rho = sigma[3 * t], sigma[3 * t + 1], sigma[3 * t + 2]
         spread = np.float32(1.0) - rho * rho
         spread = np.float32(0.0) if spread < 0.0 else (np.float32(1.0) if spread > 1.0 else spread)  # np.clip, NaN kept
         dy = np.float64(sy) * (np.float64(rho) * z0 + np.float64(np.sqrt(spread)) * z1)
-        out[2 * t] = np.float32(np.float64(mu[2 * t]) + np.float64(sx) * z0)
-        out[2 * t + 1] = np.float32(np.float64(mu[2 * t + 1]) + dy)
+        out[start + 2 * t] = np.float32(np.float64(mu[2 * t]) + np.float64(sx) * z0)
+        out[start + 2 * t + 1] = np.float32(np.float64(mu[2 * t + 1]) + dy)
 
 
 NORMALS = "Array(float64, 2, 'C', readonly=True)"  # `edge_pred.prediction.normal_pairs`' cached draws
@@ -130,7 +140,8 @@ NORMALS = "Array(float64, 2, 'C', readonly=True)"  # `edge_pred.prediction.norma
 def map_frame_hypotheses(mu, sigma, prob, lane_index, k, z, rows, origin, yaw, first_lane, names, scale, prob_scale):
     """`map_frame_modes` of `edge_pred.prediction.select_modes`' k modes (1 <= k <= MAX_PLAN_MODES), straight from A
     agents' H hypotheses (mu (A, H, T, 2), sigma (A, H, T, 3), prob (A, H), lane_index (A, H)) in one pass: every
-    agent's modes planned (`kernels.modes.mode_plan`), each drawn mode's path drawn with its normal pair of z (D, 2),
+    agent's modes planned (`kernels.modes.mode_plan`), each row's modes gathered into one run as there, each drawn
+    mode's path drawn over its copy with its normal pair of z (D, 2),
     D at least the number of drawn modes (A (k - 1) at most), in the draw's own dtypes, each row's heading given by
     its yaw (A,) (its cosine and sine by libm, as numpy's); the same arrays, bit for bit."""
     agents, hyps, steps = mu.shape[0], mu.shape[1], mu.shape[2]
@@ -148,21 +159,23 @@ def map_frame_hypotheses(mu, sigma, prob, lane_index, k, z, rows, origin, yaw, f
     used = np.empty(count * k, dtype=np.int64)
     distinct = 0
     src_xy, src_sigma = mu.reshape(agents * hyps, steps * 2), sigma.reshape(agents * hyps, steps * 3)
-    dst_xy, dst_sigma = out_xy.reshape(count * k, steps * 2), out_sigma.reshape(count * k, steps * 3)
-    drawn_path = np.empty(steps * 2, dtype=np.float32)
+    dst_xy, dst_sigma = out_xy.reshape(count, k * steps * 2), out_sigma.reshape(count, k * steps * 3)
+    points, spreads = np.empty(k * steps * 2, dtype=np.float32), np.empty(k * steps * 3, dtype=np.float32)
     for i in range(count):
         a = rows[i]
-        c, s = math.cos(yaw[a]), math.sin(yaw[a])
         for m in range(k):
             h = source[a, m]
-            points = src_xy[a * hyps + h]
-            if draw[a, m] >= 0:
-                _drawn_points(points, src_sigma[a * hyps + h], z[draw[a, m]], drawn_path)
-                points = drawn_path
-            _map_frame_points(points, dst_xy[i * k + m], c, s, origin[a, 0], origin[a, 1], scale)
-            _map_frame_gaussians(src_sigma[a * hyps + h], dst_sigma[i * k + m], c, s, scale)
+            _put_row(src_xy[a * hyps + h], points, m * steps * 2)
+            _put_row(src_sigma[a * hyps + h], spreads, m * steps * 3)
             out_prob[i, m] = _rounded(np.float64(mode_prob[a, m]), prob_scale)
             out_lane[i, m], distinct = _mode_lane(first_lane, a, lane_index[a, h], code, used, distinct)
+        for m in range(k):  # apart: in the loop above, the draw's branch keeps the copies from vectorising (1.35x)
+            if draw[a, m] >= 0:
+                h = source[a, m]
+                _drawn_points(src_xy[a * hyps + h], src_sigma[a * hyps + h], z[draw[a, m]], points, m * steps * 2)
+        c, s = math.cos(yaw[a]), math.sin(yaw[a])
+        _map_frame_points(points, dst_xy[i], c, s, origin[a, 0], origin[a, 1], scale)
+        _map_frame_gaussians(spreads, dst_sigma[i], c, s, scale)
     return out_xy, out_sigma, out_prob, out_lane, used[:distinct]
 
 
