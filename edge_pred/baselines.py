@@ -157,16 +157,23 @@ def braking_distance(speed: np.ndarray, accel: float, times: np.ndarray = HORIZO
     return v * tc + 0.5 * accel * tc**2
 
 
+@lru_cache(maxsize=None)
+def _window_tables(steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The filter's gains and predicted sigmas (`filtered_covariances`, `predicted_sigmas`) of histories of up to
+    steps steps, a window's: each history reads the rows of its own length, the same as in the tables of its
+    batch's longest (no reduction over the batch's lengths: 50 to 70 us in a frame, its code cold)."""
+    return filtered_covariances(steps)[1], predicted_sigmas(steps)
+
+
 class ConstantVelocityModes(Prediction):
     """`KalmanCvPredictor`'s one mode per agent of features (which must not change after): `kalman_filter`'s means
-    extrapolated, the sigmas of each agent's updates (gains and sigmas: the filter's tables for its histories),
+    extrapolated, the sigmas of each agent's updates (gains and sigmas: the filter's tables for its window),
     computed when first read; the runtime's output stage extrapolates and maps them in one pass instead
     (`kernels.map_frame.map_frame_constant_velocity`)."""
 
     def __init__(self, features: FeatureBatch) -> None:
         self.features, self.model_cpu_ms = features, 0.0
-        steps = int(features.hist_len.max(initial=1))
-        self.gains, self.sigmas = filtered_covariances(steps)[1], predicted_sigmas(steps)
+        self.gains, self.sigmas = _window_tables(max(features.hist_pos.shape[1], 1))
 
     @cached_property
     def _modes(self) -> tuple[np.ndarray, np.ndarray]:
