@@ -1,6 +1,7 @@
 """The benchmark tools: tools/ab_compare.py (its summary, its trees, and this checkout against itself), tools/bench_lanes.py
 --against (an in-process A/B of the lane lookup, here this checkout against itself), tools/stall_probe.py and
-tools/model_cost.py's FLOP count, tools/bench_compile.py's cold and warm imports and tools/idle_cost.py's rounds."""
+tools/model_cost.py's FLOP count, tools/bench_compile.py's cold and warm imports, tools/idle_cost.py's rounds and
+tools/ab_orders.py's reading of ab_compare's two orders."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tools"))
 
 from ab_compare import flatten, summary_rows, trees  # noqa: E402
+from ab_orders import add_difference, both_orders, read_medians  # noqa: E402
 from bench_compile import cold_and_warm  # noqa: E402
 from idle_cost import CALLS_PER_PAUSE, PAUSES_S, measure  # noqa: E402
 from model_cost import graph_flops  # noqa: E402
@@ -35,6 +37,25 @@ def test_summary_gives_medians_with_ranges_and_the_distinct_texts():
     assert "| ms | 2 (1 to 3) | 5 (4 to 6) |" in rows
     assert "| digest | aa | aa, bb |" in rows
     assert summary_rows(runs, ["ms"])[2:] == ["| ms | 2 (1 to 3) | 5 (4 to 6) |"]
+
+
+def test_both_orders_average_the_sides_and_take_the_geometric_mean_of_the_ratios():
+    """B reads 0.8x A when A runs first (the first output's before) and 0.9x when B runs first (the second
+    output's before): the change is the geometric mean of the two B / A ratios, and each side's value the mean of
+    its two; the derived row is the difference of each side's medians, in both outputs."""
+    ab = {"before": [{"64": {"total": {"mean": 10.0}, "model": {"mean": 6.0}}, "digest": "aa"}],
+          "after": [{"64": {"total": {"mean": 8.0}, "model": {"mean": 6.0}}, "digest": "aa"}]}
+    ba = {"before": [{"64": {"total": {"mean": 9.0}, "model": {"mean": 6.0}}, "digest": "aa"}],
+          "after": [{"64": {"total": {"mean": 10.0}, "model": {"mean": 6.0}}, "digest": "aa"}]}
+    first, second = (read_medians("\n".join(["run 1 before (x)", *summary_rows(runs, [])])) for runs in (ab, ba))
+    assert first == {"64.total.mean": (10.0, 8.0), "64.model.mean": (6.0, 6.0)}
+    for rows in (first, second):
+        add_difference(rows, "outside", "total", "model", ".mean")
+    assert first["64.outside.mean"] == (4.0, 2.0) and second["64.outside.mean"] == (3.0, 4.0)
+    table = {path: (a, b, round(ratio, 4)) for path, a, b, ratio in both_orders(first, second, ".mean")}
+    assert table["64.total.mean"] == (10.0, 8.5, round((0.8 * 0.9) ** 0.5, 4))
+    assert table["64.model.mean"] == (6.0, 6.0, 1.0)
+    assert table["64.outside.mean"] == (4.0, 2.5, round((0.5 * 0.75) ** 0.5, 4))
 
 
 def test_a_cold_import_compiles_what_the_warm_one_reads_from_the_cache():
