@@ -264,8 +264,8 @@ INPUTS = (f"Tuple(({F2}, {F1}, int64[:, ::1], {B2}, float32[:, :, ::1], float32[
 def agent_inputs(positions, velocities, headings, valid, rows, slots, search, radius, lines, agent, slot, lane_index,
                  lane_start, max_lanes, lane_points):
     """The model inputs of history rows `rows` in one call: `frame_poses` (origin, yaw, idx, mask), the cosines and
-    sines of its angles by libm (`math.cos`, `math.sin`: numpy's float64 cos and sin are libm's, bit for bit,
-    tests/test_features.py), and `agent_features` of them (hist_pos, hist_vel, hist_len, lanes, lane_mask,
+    sines of its angles by libm (`math.cos`, `math.sin`, as the other kernels take them: the same bits wherever
+    train, eval, serve and replay run, whatever numpy's own trigonometry dispatches to), and `agent_features` of them (hist_pos, hist_vel, hist_len, lanes, lane_mask,
     first_lane, nbr_rel)."""
     origin, yaw, idx, mask, angles = frame_poses(positions, velocities, headings, rows, slots, search, radius)
     cos, sin = np.empty(len(angles)), np.empty(len(angles))
